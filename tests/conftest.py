@@ -1,0 +1,14 @@
+"""Shared fixtures. Tests drive real things; nothing here mocks a part that runs here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return REPO

@@ -1,0 +1,89 @@
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from plant_sim.errors import ParameterError
+from plant_sim.params import (SECTIONS, dumps_params, load_params, params_from_dict,
+                              resolve_params_path)
+
+
+def test_shipped_sets_load_and_differ():
+    t1 = load_params("paper_table1")
+    before = load_params("before")
+    assert t1.eha.piston_area_m2 == 7.66e-4
+    assert before.eha.motor_displacement_ml_per_rev == 4.6
+    assert t1.hash != before.hash
+
+
+def test_derived_quantities_match_paper_notes():
+    p = load_params("paper_table1")
+    # C2 ~ 250 N s^2/m^2 at Table 1 (paper-notes sec 3), m_J ~ 26 kg (item 5)
+    assert p.eha.pipeline_coefficient_n_s2_per_m2 == pytest.approx(253, rel=0.02)
+    assert p.eha.reflected_mass_kg == pytest.approx(26, rel=0.05)
+    assert p.generator.ke_si_v_s_per_rad == pytest.approx(8.28e-3 * 60 / (2 * math.pi))
+
+
+def test_round_trip_through_toml(tmp_path):
+    p = load_params("paper_table1")
+    f = tmp_path / "x.toml"
+    f.write_text(dumps_params(p, {"made_by": "test"}))
+    q = load_params(f)
+    assert q.hash == p.hash and q.to_dict() == p.to_dict()
+
+
+def _base():
+    return load_params("paper_table1").to_dict()
+
+
+def test_unknown_key_names_file_and_field(tmp_path):
+    d = _base()
+    d["eha"]["piston_aera_m2"] = 1.0
+    with pytest.raises(ParameterError, match=r"mine.toml: \[eha\] unknown key\(s\) piston_aera_m2"):
+        params_from_dict(d, source="mine.toml")
+
+
+def test_missing_field_is_named():
+    d = _base()
+    del d["quarter_car"]["sprung_mass_kg"]
+    with pytest.raises(ParameterError, match=r"\[quarter_car\]\.sprung_mass_kg is missing"):
+        params_from_dict(d)
+
+
+def test_missing_file_lists_shipped_sets():
+    with pytest.raises(ParameterError, match="paper_table1"):
+        resolve_params_path("no_such_set")
+
+
+@settings(max_examples=200, deadline=None)
+@given(section=st.sampled_from(["quarter_car", "eha", "generator", "storage"]),
+       data=st.data())
+def test_any_value_outside_its_range_is_rejected_naming_the_field(section, data):
+    cls = SECTIONS[section]
+    numeric = [f for f in cls.__dataclass_fields__.values()
+               if "choices" not in f.metadata and f.metadata.get("lo") is not None]
+    f = data.draw(st.sampled_from(numeric))
+    lo = f.metadata["lo"]
+    bad = data.draw(st.floats(min_value=-1e9, max_value=lo, allow_nan=False)
+                    .filter(lambda v: v < lo or (f.metadata["lo_open"] and v == lo)))
+    d = _base()
+    d[section][f.name] = int(bad) if f.metadata.get("integer") and float(bad).is_integer() else bad
+    with pytest.raises(ParameterError, match=rf"\[{section}\]\.{f.name}"):
+        params_from_dict(d)
+
+
+@settings(max_examples=100, deadline=None)
+@given(scale=st.floats(min_value=0.5, max_value=2.0))
+def test_in_range_values_are_accepted(scale):
+    p = load_params("paper_table1")
+    q = p.with_values(quarter_car={"sprung_mass_kg": 320 * scale}, eha={"piston_area_m2": 7.66e-4 * scale})
+    assert q.quarter_car.sprung_mass_kg == pytest.approx(320 * scale)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), "heavy", True])
+def test_non_numbers_are_rejected(value):
+    d = _base()
+    d["quarter_car"]["sprung_mass_kg"] = value
+    with pytest.raises(ParameterError, match="sprung_mass_kg"):
+        params_from_dict(d)

@@ -1,0 +1,64 @@
+"""The `eha` command line: one entry point, one module per command.
+
+Each command module exposes `add_arguments(parser)` and `run(args) -> int`. Any
+plant_sim.errors.InputError (bad file, field, frame, flag) becomes a one-line message on
+stderr and exit code 2; success is 0 (architecture.md, command-line contracts)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from plant_sim.errors import InputError
+
+# command -> (module, one-line help). Modules are imported only when their command runs.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("tools.simulate", "one batch-simulator run; prints and writes the metrics"),
+    "demo": ("tools.demo", "the main job: plant process + lockstep session over the wire + report"),
+    "export": ("tools.export", "C header(s) and golden vectors for the firmware"),
+    "gains": ("tools.gains", "design the LQG gain table and regenerate firmware_py constants"),
+    "faults": ("tools.faults", "the fault-injection matrix over the wire"),
+    "rig": ("tools.rig", "real-time session against a bench rig through any python-can interface"),
+    "log2csv": ("tools.log2csv", "convert a BLF/ASC session log to the force-test CSV format"),
+    "identify": ("tools.identify", "RLS identification from a force-test file"),
+    "calibrate": ("tools.calibrate", "fit the paper's undocumented values to Table 2"),
+    "reproduce": ("tools.reproduce", "the paper's Table 2 and bench test side by side with ours"),
+    "sensitivity": ("tools.sensitivity", "A, q, ke swept over +-20 % (paper Figures 6-8)"),
+    "optimize": ("tools.optimize", "GA (paper eq 30) and NSGA-II Pareto front with pymoo"),
+    "discrepancy": ("tools.discrepancy", "find, name and add the effect the model is missing"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse exits 2 on bad flags already; keep its message to one line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = _Parser(prog="eha", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (module_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if only is None or name == only:
+            importlib.import_module(module_name).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only=first if first in COMMANDS else None)
+    args = parser.parse_args(argv)
+    module = importlib.import_module(COMMANDS[args.command][0])
+    try:
+        return int(module.run(args) or 0)
+    except InputError as exc:
+        print(f"eha {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
