@@ -1,0 +1,368 @@
+"""The message codec of the HIL wire: DBC layout (cantools) plus E2E protection.
+
+`hil/eha.dbc` is the single source of the layout. This module owns
+
+* the E2E protection of every frame, AUTOSAR E2E profile 1, variant 1A:
+  - byte 0 is the CRC-8, byte 1 bits 0..3 the alive counter (the `<MSG>_CRC` and
+    `<MSG>_Counter` signals of the DBC);
+  - CRC-8 with the SAE J1850 polynomial 0x1D, MSB first, **register initial value 0x00 and
+    final XOR 0x00**. That is what profile 1 gets from `Crc_CalculateCRC8` when it chains the
+    calls with start value 0xFF and XORs the result with 0xFF: the library's internal XOR 0xFF
+    cancels (the bare SAE J1850 CRC, init 0xFF / XOR 0xFF, check 0x4B, is *not* what profile 1
+    sends). In the RevEng catalogue these parameters are CRC-8/GSM-A, check value 0x37;
+  - bytes covered, in order: the message's 16-bit data ID (DBC attribute `E2EDataID`, low byte
+    then high byte: profile 1 `E2E_P01_DATAID_BOTH`; the ID is never sent, so a frame routed
+    to the wrong id fails the CRC), then payload bytes 1..7 (everything but the CRC byte);
+  - the alive counter counts 0, 1, ..., 14, 0, ... (profile 1: 15 is never sent; a received
+    15 is a counter error);
+* strict encoding: every signal of the message must be given, each inside its DBC range and,
+  for unscaled integer signals, an integer. A violation raises `SignalRangeError` naming the
+  message and the signal; nothing is clamped or rounded behind the caller's back;
+* strict decoding: an unknown id, a DLC other than the DBC length, an extended id, a CRC
+  mismatch or a decoded value outside its DBC range raises a `FrameError` naming the frame;
+* the receiver side: `E2EChecker` (per message) classifies each frame's counter like the
+  profile 1 check (OK, OK_SOME_LOST, REPEATED, WRONG_SEQUENCE) and times data out as stale.
+  Time is whatever the caller counts in (control ticks in lockstep, seconds in real time).
+
+The frame set (ids, rates, directions) is documented in the DBC comments.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import can
+import cantools
+from cantools.database.errors import Error as CantoolsError
+
+from plant_sim.errors import InputError
+
+DBC_PATH = Path(__file__).with_name("eha.dbc")
+
+COUNTER_MODULO = 15  # profile 1: 0..14, 15 is never sent
+COUNTER_NONE = 15  # value of CmdEcho before any command was applied
+
+CRC8_POLY = 0x1D
+CRC8_INIT = 0x00
+CRC8_XOR_OUT = 0x00
+
+
+class FrameError(InputError):
+    """A frame that cannot be encoded or decoded; the message names the frame."""
+
+
+class UnknownFrameError(FrameError):
+    pass
+
+
+class FrameLengthError(FrameError):
+    pass
+
+
+class FrameCrcError(FrameError):
+    pass
+
+
+class SignalRangeError(FrameError):
+    pass
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        reg = byte
+        for _ in range(8):
+            reg = ((reg << 1) ^ poly) & 0xFF if reg & 0x80 else (reg << 1) & 0xFF
+        table.append(reg)
+    return tuple(table)
+
+
+_CRC8_TABLE = _crc8_table(CRC8_POLY)
+
+
+def crc8(data: bytes | bytearray, init: int = CRC8_INIT, xor_out: int = CRC8_XOR_OUT) -> int:
+    """CRC-8, polynomial 0x1D, MSB first (no reflection)."""
+    reg = init
+    table = _CRC8_TABLE
+    for byte in data:
+        reg = table[reg ^ byte]
+    return reg ^ xor_out
+
+
+def e2e_crc(data_id: int, frame: bytes | bytearray) -> int:
+    """Profile 1 CRC of an 8-byte frame: data ID low byte, high byte, then bytes 1..7."""
+    table = _CRC8_TABLE
+    reg = table[CRC8_INIT ^ (data_id & 0xFF)]
+    reg = table[reg ^ (data_id >> 8)]
+    for i in range(1, len(frame)):
+        reg = table[reg ^ frame[i]]
+    return reg ^ CRC8_XOR_OUT
+
+
+@dataclass(frozen=True)
+class _SignalSpec:
+    name: str
+    minimum: float
+    maximum: float
+    integer: bool  # unscaled integer signal: the value must be an int
+    raw_min: int
+    raw_max: int
+    scale: float
+    offset: float
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """What the codec needs of one DBC message (read once at load)."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time_ms: int  # 0 = event-driven
+    data_id: int
+    crc_signal: str
+    counter_signal: str
+    signals: tuple[_SignalSpec, ...]  # payload signals, without CRC and counter
+    senders: tuple[str, ...]
+
+    @functools.cached_property
+    def signal_names(self) -> frozenset[str]:
+        return frozenset(s.name for s in self.signals)
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    name: str
+    frame_id: int
+    counter: int
+    signals: dict[str, float]
+
+
+class FrameCodec:
+    """Encode/decode the frames of one DBC file, with E2E protection."""
+
+    def __init__(self, dbc_path: str | Path = DBC_PATH) -> None:
+        self.dbc_path = Path(dbc_path)
+        try:
+            self.db = cantools.database.load_file(str(self.dbc_path), strict=True)
+        except (OSError, CantoolsError) as exc:
+            raise InputError(f"{self.dbc_path}: cannot load the DBC: {exc}") from exc
+        self._by_name: dict[str, MessageSpec] = {}
+        self._by_id: dict[int, MessageSpec] = {}
+        self._messages: dict[str, cantools.database.can.Message] = {}
+        for msg in self.db.messages:
+            spec = self._spec_of(msg)
+            self._by_name[spec.name] = spec
+            self._by_id[spec.frame_id] = spec
+            self._messages[spec.name] = msg
+
+    def _spec_of(self, msg) -> MessageSpec:
+        crc_name, counter_name = f"{msg.name}_CRC", f"{msg.name}_Counter"
+        names = [s.name for s in msg.signals]
+        where = f"{self.dbc_path}: message {msg.name}"
+        if crc_name not in names or counter_name not in names:
+            raise InputError(f"{where}: needs the E2E signals {crc_name} and {counter_name}")
+        crc_sig, ctr_sig = msg.get_signal_by_name(crc_name), msg.get_signal_by_name(counter_name)
+        if (crc_sig.start, crc_sig.length, ctr_sig.start, ctr_sig.length) != (0, 8, 8, 4):
+            raise InputError(f"{where}: E2E profile 1A layout expected (CRC in byte 0, counter in byte 1 bits 0..3)")
+        if msg.is_extended_frame or msg.length != 8:
+            raise InputError(f"{where}: classic CAN, 11-bit id, 8 bytes expected")
+        attrs = msg.dbc.attributes if msg.dbc is not None else {}
+        if "E2EDataID" not in attrs:
+            raise InputError(f"{where}: attribute E2EDataID missing")
+        payload = []
+        for s in msg.signals:
+            if s.name in (crc_name, counter_name):
+                continue
+            if s.minimum is None or s.maximum is None:
+                raise InputError(f"{where}: signal {s.name} needs a [min|max] range")
+            integer = s.scale == 1 and s.offset == 0 and s.is_float is False
+            raw_min = round((s.minimum - s.offset) / s.scale)
+            raw_max = round((s.maximum - s.offset) / s.scale)
+            payload.append(_SignalSpec(s.name, s.minimum, s.maximum, integer, raw_min, raw_max, s.scale, s.offset))
+        return MessageSpec(
+            name=msg.name,
+            frame_id=msg.frame_id,
+            length=msg.length,
+            cycle_time_ms=int(msg.cycle_time or 0),
+            data_id=int(attrs["E2EDataID"].value),
+            crc_signal=crc_name,
+            counter_signal=counter_name,
+            signals=tuple(payload),
+            senders=tuple(msg.senders),
+        )
+
+    # -- lookup -------------------------------------------------------------------------
+    @property
+    def specs(self) -> tuple[MessageSpec, ...]:
+        return tuple(self._by_name.values())
+
+    def spec(self, name: str) -> MessageSpec:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise UnknownFrameError(f"unknown message {name!r} (DBC {self.dbc_path.name} has {sorted(self._by_name)})") from None
+
+    def spec_by_id(self, frame_id: int) -> MessageSpec:
+        try:
+            return self._by_id[frame_id]
+        except KeyError:
+            raise UnknownFrameError(f"frame id 0x{frame_id:03X} is not in {self.dbc_path.name}") from None
+
+    # -- encode -------------------------------------------------------------------------
+    def encode(self, name: str, signals: Mapping[str, float], counter: int, *, scaling: bool = True) -> can.Message:
+        """One protected frame. `signals` are physical values (scaling=True) or raw integers
+        (scaling=False); every payload signal must be given exactly once."""
+        spec = self.spec(name)
+        if not isinstance(counter, int) or not 0 <= counter < COUNTER_MODULO:
+            raise SignalRangeError(f"message {name}: alive counter must be an int 0..{COUNTER_MODULO - 1}, got {counter!r}")
+        if signals.keys() != spec.signal_names:
+            expected = spec.signal_names
+            missing, extra = expected - set(signals), set(signals) - expected
+            raise SignalRangeError(f"message {name}: missing signals {sorted(missing)}, unknown signals {sorted(extra)}")
+        msg = self._messages[name]
+        data = {spec.crc_signal: 0, spec.counter_signal: counter}
+        for s in spec.signals:
+            try:
+                value = signals[s.name]
+            except KeyError:
+                raise SignalRangeError(f"message {name}: signal {s.name} missing") from None
+            if isinstance(value, bool):
+                value = int(value)
+            if s.integer or not scaling:
+                if not isinstance(value, int):
+                    raise SignalRangeError(f"message {name}: signal {s.name} must be an integer, got {value!r}")
+            elif not isinstance(value, (int, float)) or value != value:
+                raise SignalRangeError(f"message {name}: signal {s.name} must be a number, got {value!r}")
+            lo, hi = (s.minimum, s.maximum) if scaling else (s.raw_min, s.raw_max)
+            if not lo <= value <= hi:
+                raise SignalRangeError(
+                    f"message {name}: signal {s.name} must be in [{lo}, {hi}], got {value!r}")
+            data[s.name] = value
+        payload = bytearray(msg.encode(data, scaling=scaling, strict=False))
+        payload[0] = e2e_crc(spec.data_id, payload)
+        return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, dlc=spec.length, data=payload)
+
+    # -- decode -------------------------------------------------------------------------
+    def check_frame(self, frame: can.Message) -> MessageSpec:
+        """The spec of a received frame after the stateless checks (id, DLC, CRC)."""
+        if frame.is_extended_id or frame.is_remote_frame or frame.is_fd:
+            raise UnknownFrameError(f"frame id 0x{frame.arbitration_id:X}: only classic 11-bit data frames are in the DBC")
+        spec = self.spec_by_id(frame.arbitration_id)
+        data = frame.data
+        if frame.dlc != spec.length or len(data) != spec.length:
+            raise FrameLengthError(f"frame {spec.name} (0x{spec.frame_id:03X}): DLC {spec.length} expected, got {frame.dlc} ({len(data)} bytes)")
+        crc = e2e_crc(spec.data_id, data)
+        if crc != data[0]:
+            raise FrameCrcError(f"frame {spec.name} (0x{spec.frame_id:03X}): CRC-8 0x{crc:02X} expected, got 0x{data[0]:02X}")
+        return spec
+
+    def decode(self, frame: can.Message, *, scaling: bool = True) -> DecodedFrame:
+        spec = self.check_frame(frame)
+        msg = self._messages[spec.name]
+        values = msg.decode(bytes(frame.data), decode_choices=False, scaling=False, allow_excess=False)
+        counter = values.pop(spec.counter_signal)
+        del values[spec.crc_signal]
+        if counter >= COUNTER_MODULO:
+            raise SignalRangeError(f"frame {spec.name}: alive counter {counter} is never sent (0..{COUNTER_MODULO - 1})")
+        for s in spec.signals:
+            raw = values[s.name]
+            if not s.raw_min <= raw <= s.raw_max:
+                raise SignalRangeError(
+                    f"frame {spec.name}: signal {s.name} raw {raw} outside [{s.raw_min}, {s.raw_max}]"
+                    f" ([{s.minimum}, {s.maximum}] scaled)")
+            if scaling and not s.integer:
+                values[s.name] = raw * s.scale + s.offset
+        return DecodedFrame(spec.name, spec.frame_id, counter, values)
+
+
+class AliveCounters:
+    """Sender-side alive counters, one per message (0..14, wrapping)."""
+
+    def __init__(self) -> None:
+        self._next: dict[str, int] = {}
+
+    def next(self, name: str) -> int:
+        value = self._next.get(name, 0)
+        self._next[name] = (value + 1) % COUNTER_MODULO
+        return value
+
+
+class E2EStatus(enum.IntEnum):
+    """Result of one check (names after AUTOSAR E2E_P01CheckStatusType)."""
+
+    OK = 0
+    OK_SOME_LOST = 1  # 1 < delta <= max_delta: frames lost but within tolerance
+    INITIAL = 2  # first frame after start or after a sequence error
+    REPEATED = 3  # same counter as the last frame: duplicate or frozen sender
+    WRONG_SEQUENCE = 4  # delta > max_delta: too many frames lost
+    WRONG_CRC = 5
+    NO_NEW_DATA = 6  # timeout: nothing valid within the timeout
+
+
+class E2EChecker:
+    """Receiver-side check of one message: counter sequence and freshness.
+
+    `check(counter, now)` is called for frames whose CRC passed (the codec checks the CRC;
+    call `crc_failed(now)` for one that did not). Data is fresh while the last accepted frame
+    is no older than `timeout` (same time unit as `now`)."""
+
+    def __init__(self, name: str, *, timeout: float, max_delta_counter: int = 1) -> None:
+        if not 1 <= max_delta_counter < COUNTER_MODULO:
+            raise ValueError(f"max_delta_counter must be 1..{COUNTER_MODULO - 1}")
+        self.name = name
+        self.timeout = timeout
+        self.max_delta_counter = max_delta_counter
+        self.last_counter: int | None = None
+        self.last_ok_time: float | None = None
+        self.last_status = E2EStatus.NO_NEW_DATA
+        self.errors = 0  # REPEATED, WRONG_SEQUENCE, WRONG_CRC
+        self.lost = 0  # frames skipped by the counter (estimate)
+
+    def check(self, counter: int, now: float) -> E2EStatus:
+        if self.last_counter is None:
+            status = E2EStatus.INITIAL
+        else:
+            delta = (counter - self.last_counter) % COUNTER_MODULO
+            if delta == 0:
+                status = E2EStatus.REPEATED
+            elif delta == 1:
+                status = E2EStatus.OK
+            elif delta <= self.max_delta_counter:
+                status = E2EStatus.OK_SOME_LOST
+                self.lost += delta - 1
+            else:
+                status = E2EStatus.WRONG_SEQUENCE
+        if status in (E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE):
+            self.errors += 1
+        if status != E2EStatus.REPEATED:
+            # a wrong sequence resynchronises on the new counter (profile 1 does the same
+            # after SyncCounter frames; here the data is rejected once and the next in-sequence
+            # frame is accepted again)
+            self.last_counter = counter
+        if status in (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL):
+            self.last_ok_time = now
+        self.last_status = status
+        return status
+
+    def crc_failed(self, now: float) -> E2EStatus:
+        self.errors += 1
+        self.last_status = E2EStatus.WRONG_CRC
+        return E2EStatus.WRONG_CRC
+
+    def fresh(self, now: float) -> bool:
+        return self.last_ok_time is not None and now - self.last_ok_time <= self.timeout
+
+    def reset(self) -> None:
+        self.last_counter = None
+        self.last_ok_time = None
+        self.last_status = E2EStatus.NO_NEW_DATA
+
+
+def accepted(status: E2EStatus) -> bool:
+    """Whether the data of a frame with this status may be used."""
+    return status in (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL)
