@@ -94,7 +94,7 @@ def test_frame_routed_to_another_id_fails_the_crc():
 
 
 def test_out_of_range_signal_names_message_and_signal():
-    values = {"DigipotCode": 256, "GateA": 0, "GateB": 0, "CtrlMode": 0, "TickIndex": 0}
+    values = {"DigipotCode": 256, "GateA": 0, "GateB": 0, "EmState": 0, "TickIndex": 0}
     with pytest.raises(SignalRangeError, match=r"EHA_CMD.*DigipotCode.*\[0, 255\].*256"):
         CODEC.encode("EHA_CMD", values, 0)
     with pytest.raises(SignalRangeError, match="EHA_ESTIMATE.*EstSprungVel"):
@@ -108,9 +108,9 @@ def test_out_of_range_signal_names_message_and_signal():
 
 def test_missing_and_unknown_signals_and_bad_counter():
     with pytest.raises(SignalRangeError, match="EHA_CMD.*missing.*TickIndex"):
-        CODEC.encode("EHA_CMD", {"DigipotCode": 1, "GateA": 0, "GateB": 0, "CtrlMode": 0, "Tick": 0}, 0)
+        CODEC.encode("EHA_CMD", {"DigipotCode": 1, "GateA": 0, "GateB": 0, "EmState": 0, "Tick": 0}, 0)
     with pytest.raises(SignalRangeError, match="EHA_CMD.*alive counter"):
-        CODEC.encode("EHA_CMD", {"DigipotCode": 1, "GateA": 0, "GateB": 0, "CtrlMode": 0, "TickIndex": 0}, 15)
+        CODEC.encode("EHA_CMD", {"DigipotCode": 1, "GateA": 0, "GateB": 0, "EmState": 0, "TickIndex": 0}, 15)
 
 
 def test_unknown_id_wrong_dlc_and_counter_15_are_rejected():
@@ -118,7 +118,7 @@ def test_unknown_id_wrong_dlc_and_counter_15_are_rejected():
         CODEC.decode(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
     with pytest.raises(UnknownFrameError, match="EHA_NOPE"):
         CODEC.encode("EHA_NOPE", {}, 0)
-    good = CODEC.encode("EHA_CMD", {"DigipotCode": 1, "GateA": 1, "GateB": 0, "CtrlMode": 1, "TickIndex": 9}, 4)
+    good = CODEC.encode("EHA_CMD", {"DigipotCode": 1, "GateA": 1, "GateB": 0, "EmState": 1, "TickIndex": 9}, 4)
     short = can.Message(arbitration_id=good.arbitration_id, is_extended_id=False, dlc=7, data=good.data[:7])
     with pytest.raises(FrameLengthError, match="EHA_CMD.*DLC 8 expected, got 7"):
         CODEC.decode(short)

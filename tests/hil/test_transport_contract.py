@@ -54,7 +54,7 @@ def test_recv_times_out_with_none(transport_pair):
 def test_protected_frames_survive_both_ways(transport_pair):
     _, ctrl, peer = transport_pair
     counters = AliveCounters()
-    cmd = CODEC.encode("EHA_CMD", {"DigipotCode": 200, "GateA": 1, "GateB": 0, "CtrlMode": 1, "TickIndex": 77},
+    cmd = CODEC.encode("EHA_CMD", {"DigipotCode": 200, "GateA": 1, "GateB": 0, "EmState": 1, "TickIndex": 77},
                        counters.next("EHA_CMD"))
     ctrl.send(cmd)
     back = CODEC.decode(peer.recv(TIMEOUT), scaling=False)

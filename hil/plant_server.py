@@ -1,0 +1,427 @@
+"""The plant process: plant_sim's scalar plant behind the frames of hil/eha.dbc.
+
+    python -m hil.plant_server --transport slcan|serial [--port 0 | --pty] --params NAME|PATH
+        --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
+        [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
+        [--no-slcan-ack]
+
+It binds 127.0.0.1 only (or opens a pty pair) and speaks one client at a time:
+`--transport slcan` emulates a serial CAN adapter (hil.slcan_server) for
+`can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport serial` speaks
+the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`,
+or, with `--pty`, for `serial_for_url(<slave path>)`.
+
+Stdout protocol (one line each, flushed; everything else goes to stderr):
+
+    PORT <n>               the TCP port bound on 127.0.0.1 (with --pty: `PTY <slave path>`)
+    CONNECTED              a client was accepted
+    STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
+                           "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
+                           "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
+                           "last_errors" [...], "log", "truth"}
+
+Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
+connected within --accept-timeout.
+
+Protocol (DBC comments have the frame layout):
+
+* HIL_CTRL reset(seed) rebuilds road (with that seed) and plant, step index 0; start sends the
+  step-0 sensor frames (in real time: starts the 1 kHz clock); stop ends the process. Each is
+  answered with HIL_ACK.
+* Lockstep: each EHA_CMD is one control period: the plant applies it, steps, and answers with
+  the frames due at the new step: EHA_SENSOR_B (every 10th step), HIL_DIAG (every 100th),
+  then EHA_SENSOR_A, which closes the step. An EHA_CMD that fails the E2E check (CRC-8,
+  alive counter) still counts as the period (so both sides stay in step) but its content is
+  not used: the plant holds the last valid command, like a real actuator; it is counted in
+  e2e_errors. A TickIndex that does not follow the previous one counts in missed_commands.
+* Real time: after start the plant steps on its own monotonic 1 kHz clock with the latest
+  valid command and keeps sending when commands stop.
+* Bad input on the link (malformed SLCAN lines, truncated / bad CRC-16 serial frames, unknown
+  ids, wrong DLC) is counted and reported, never fatal; everything logged stays in the log.
+
+Deterministic: lockstep with the same flags and seed gives the same frames (the sensor noise
+is seeded from the road seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import os
+import select
+import signal
+import sys
+import time
+import tty
+from dataclasses import dataclass
+
+import can
+
+from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, accepted
+from hil.log import FrameLog, log_format_of
+from hil.slcan_server import SlcanEndpoint
+from hil.transport import (
+    LOOPBACK,
+    ByteStream,
+    FdStream,
+    FramedStreamEndpoint,
+    StreamEndpoint,
+    TransportClosedError,
+    TransportError,
+    accept_one,
+    listen_loopback,
+)
+from plant_sim.errors import InputError
+from plant_sim.fileio import write_text_atomic
+from plant_sim.params import ParamSet, load_params
+from plant_sim.plant import ScalarPlant
+from plant_sim.road import iso8608_road
+from plant_sim.sensors import SensorModel
+
+CONTROL_PERIOD_S = 1e-3
+CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD (reported only: the plant holds the last)
+POLL_S = 0.05  # longest wait between checks of the stop flag
+
+CMD_CTRL_NONE, CMD_RESET, CMD_START, CMD_STOP = 0, 1, 2, 3
+MODE_LOCKSTEP, MODE_REALTIME = 0, 1
+MODES = {"lockstep": MODE_LOCKSTEP, "realtime": MODE_REALTIME}
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    params: ParamSet
+    road_class: str
+    speed_m_s: float
+    seed: int
+    duration_s: float
+    supercap_initial_v: float | None
+    mode: int
+
+
+class PlantServer:
+    """One plant behind one endpoint. `run()` returns the stop reason."""
+
+    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False) -> None:
+        self.ep: StreamEndpoint | None = None
+        self.cfg = config
+        self.codec = codec or FrameCodec()
+        self.log: FrameLog | None = None
+        self.record_truth = record_truth
+        self.counters = AliveCounters()
+        self.stop_reason: str | None = None
+        self.e2e_errors = 0
+        self.missed_commands = 0
+        self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
+        self.truth: list[tuple] = []
+        c = self.codec
+        self._id_cmd = c.spec("EHA_CMD").frame_id
+        self._id_ctrl = c.spec("HIL_CTRL").frame_id
+        self._b_every = c.spec("EHA_SENSOR_B").cycle_time_ms
+        self._diag_every = c.spec("HIL_DIAG").cycle_time_ms
+        self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
+        self._reset(config.seed)
+
+    # -- plant ---------------------------------------------------------------------------
+    def _reset(self, seed: int) -> None:
+        cfg = self.cfg
+        self.seed = seed
+        road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
+        kwargs = {} if cfg.supercap_initial_v is None else {"supercap_initial_v": cfg.supercap_initial_v}
+        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, **kwargs)
+        self.sensors = SensorModel(seed=seed)
+        self.step_index = 0
+        self.started = False
+        self.held = (cfg.params.generator.digipot_resistance_ohm(255), False, False)
+        self.held_code = 255
+        self.cmd_echo = COUNTER_NONE
+        self.last_tick: int | None = None
+        self.cmd_checker = E2EChecker("EHA_CMD", timeout=CMD_TIMEOUT_TICKS)
+        self.truth.clear()
+
+    # -- frames out ----------------------------------------------------------------------
+    def _send(self, msg: can.Message) -> None:
+        self.ep.send(msg)
+        if self.log is not None:
+            self.log.tx(msg)
+
+    def _send_named(self, name: str, values: dict) -> None:
+        self._send(self.codec.encode(name, values, self.counters.next(name), scaling=False))
+
+    def _send_sensors(self) -> None:
+        out = self.plant.outputs
+        counts = self.sensors.adc_counts(out)
+        step = self.step_index
+        if step % self._b_every == 0:
+            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3],
+                                              "VehicleSpeed": self.sensors.speed_count(self.cfg.speed_m_s),
+                                              "PlantStep": step & 0xFFFFFF})
+        if step % self._diag_every == 0:
+            self._send_diag()
+        self._send_named("EHA_SENSOR_A", {"CmdEcho": self.cmd_echo, "AdcSprungAcc": counts[0],
+                                          "AdcUnsprungAcc": counts[1], "AdcDeflection": counts[2],
+                                          "AdcGenCurrent": counts[4]})
+        if self.record_truth:
+            self.truth.append((step, self.held_code, int(self.held[1]), int(self.held[2]))
+                              + tuple(getattr(out, f) for f in TRUTH_FIELDS))
+
+    def _send_diag(self) -> None:
+        sat = 0xFFFF
+        self._send_named("HIL_DIAG", {"LinkErrors": min(self.ep.stats.error_count, sat),
+                                      "E2eErrors": min(self.e2e_errors, sat),
+                                      "MissedCommands": min(self.missed_commands, sat)})
+
+    def _ack(self, command: int, result: int) -> None:
+        self._send_named("HIL_ACK", {"AckedCommand": command, "AckMode": self.cfg.mode, "AckResult": result,
+                                     "AckSeed": self.seed})
+
+    # -- frames in -----------------------------------------------------------------------
+    def _handle(self, msg: can.Message) -> None:
+        if self.log is not None:
+            self.log.rx(msg)
+        fid = msg.arbitration_id
+        if fid == self._id_cmd and not msg.is_extended_id:
+            self._command(msg)
+        elif fid == self._id_ctrl and not msg.is_extended_id:
+            self._control(msg)
+        else:
+            try:
+                self.codec.check_frame(msg)  # status / estimate: checked, logged, not used
+            except FrameCrcError as exc:
+                self._e2e_error(str(exc))
+            except FrameError as exc:
+                self.ep.stats.count_error("frame", str(exc))
+
+    def _e2e_error(self, detail: str) -> None:
+        self.e2e_errors += 1
+        self.last_e2e_errors.append(detail)
+
+    def _command(self, msg: can.Message) -> None:
+        try:
+            frame = self.codec.decode(msg, scaling=False)
+        except FrameError as exc:
+            self._e2e_error(str(exc))
+            frame = None
+        if frame is not None:
+            status = self.cmd_checker.check(frame.counter, self.step_index)
+            if accepted(status):
+                s = frame.signals
+                code = s["DigipotCode"]
+                self.held = (self.cfg.params.generator.digipot_resistance_ohm(code), bool(s["GateA"]), bool(s["GateB"]))
+                self.held_code = code
+                self.cmd_echo = frame.counter
+                tick = s["TickIndex"]
+                if self.last_tick is not None and tick != (self.last_tick + 1) & 0xFFFF:
+                    self.missed_commands += (tick - self.last_tick - 1) & 0xFFFF
+                self.last_tick = tick
+            else:
+                self._e2e_error(f"EHA_CMD alive counter {frame.counter}: {status.name}")
+        if self.cfg.mode == MODE_LOCKSTEP and self.started:
+            self._advance()
+
+    def _advance(self) -> None:
+        r, a, b = self.held
+        self.plant.step(r, a, b)
+        self.step_index += 1
+        self._send_sensors()
+        if self.step_index >= self._steps_limit:
+            self._ack(CMD_STOP, 0)
+            self.stop_reason = "duration"
+
+    def _control(self, msg: can.Message) -> None:
+        try:
+            frame = self.codec.decode(msg, scaling=False)
+        except FrameError as exc:
+            self._e2e_error(str(exc))
+            return
+        cmd, mode, seed = frame.signals["Command"], frame.signals["Mode"], frame.signals["Seed"]
+        if mode != self.cfg.mode:
+            self._ack(cmd, 1)  # the mode is fixed by the command line
+        elif cmd == CMD_RESET:
+            self._reset(seed)
+            self._ack(cmd, 0)
+        elif cmd == CMD_START:
+            self._ack(cmd, 0)
+            if not self.started:
+                self.started = True
+                self._send_sensors()
+        elif cmd == CMD_STOP:
+            self._ack(cmd, 0)
+            self.stop_reason = "stop_frame"
+        else:
+            self._ack(cmd, 1)
+
+    # -- loops ---------------------------------------------------------------------------
+    def request_stop(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+
+    def attach(self, endpoint: StreamEndpoint, log: FrameLog | None = None) -> None:
+        self.ep = endpoint
+        self.log = log
+
+    def run(self) -> str:
+        try:
+            if self.cfg.mode == MODE_LOCKSTEP:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except TransportClosedError:
+            self.request_stop("peer_disconnected")
+        return self.stop_reason or "peer_disconnected"
+
+    def _run_lockstep(self) -> None:
+        recv, handle = self.ep.recv, self._handle
+        while self.stop_reason is None:
+            msg = recv(POLL_S)
+            if msg is not None:
+                handle(msg)
+
+    def _run_realtime(self) -> None:
+        recv, handle = self.ep.recv, self._handle
+        next_t = None
+        while self.stop_reason is None:
+            if not self.started:
+                msg = recv(POLL_S)
+                if msg is not None:
+                    handle(msg)
+                next_t = time.monotonic() + CONTROL_PERIOD_S
+                continue
+            left = next_t - time.monotonic()
+            if left > 0:
+                msg = recv(min(left, POLL_S))
+                if msg is not None:
+                    handle(msg)
+                continue
+            self._advance()
+            next_t += CONTROL_PERIOD_S
+            if next_t < time.monotonic() - 0.1:
+                next_t = time.monotonic()  # fell far behind (host stalled): do not burst
+
+    def summary(self) -> dict:
+        st = self.ep.stats
+        return {"reason": self.stop_reason, "steps": self.step_index,
+                "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
+                "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
+                "missed_commands": self.missed_commands, "last_errors": list(st.last_errors),
+                "last_e2e_errors": list(self.last_e2e_errors)}
+
+
+TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m",
+                "suspension_velocity_m_s", "sprung_velocity_m_s", "unsprung_velocity_m_s", "tyre_deflection_m",
+                "tyre_dynamic_force_n", "road_displacement_m", "actuator_force_n", "generator_current_a",
+                "generator_emf_v", "regen_power_w", "supercap_voltage_v", "battery_voltage_v", "battery_soc")
+TRUTH_HEADER = ("step", "digipot_code", "gate_a", "gate_b") + TRUTH_FIELDS
+
+
+def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:
+    """The plant's physical outputs per step (what the wire does not carry: tyre force, regen
+    power, ...), one row per sensor sample, for reports and plots."""
+    lines = [",".join(TRUTH_HEADER)]
+    lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in rows]
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL wire.")
+    ap.add_argument("--transport", choices=("slcan", "serial"), required=True)
+    ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
+    ap.add_argument("--pty", action="store_true", help="serial only: open a pty pair and print its slave path")
+    ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
+    ap.add_argument("--road", default="C", help="ISO 8608 road class A..E")
+    ap.add_argument("--speed", type=_positive, default=20.0, help="vehicle speed, m/s")
+    ap.add_argument("--seed", type=int, default=0, help="road and sensor-noise seed")
+    ap.add_argument("--mode", choices=tuple(MODES), default="lockstep")
+    ap.add_argument("--duration", type=_positive, default=60.0, help="road length and run limit, simulated s")
+    ap.add_argument("--supercap-initial-v", type=float, default=None)
+    ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
+    ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
+    ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
+    ap.add_argument("--no-slcan-ack", action="store_true", help="do not answer SLCAN transmits with z CR")
+    return ap
+
+
+def _out(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.pty and args.transport != "serial":
+            raise InputError("--pty: only with --transport serial")
+        if not 0 <= args.port <= 65535:
+            raise InputError(f"--port: 0..65535 expected, got {args.port}")
+        if not 0 <= args.seed <= 0xFFFF_FFFF:
+            raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
+        config = PlantConfig(params=load_params(args.params), road_class=args.road, speed_m_s=args.speed,
+                             seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
+                             mode=MODES[args.mode])
+        # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
+        server = PlantServer(config, record_truth=bool(args.truth))
+        if args.log:
+            log_format_of(args.log)
+        listener = None
+        if args.pty:
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            _out(f"PTY {os.ttyname(slave)}")
+        else:
+            listener = listen_loopback(args.port)
+            _out(f"PORT {listener.getsockname()[1]}")
+    except InputError as exc:
+        print(f"plant_server: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"plant_server: cannot bind {LOOPBACK}:{args.port}: {exc}", file=sys.stderr)
+        return 2
+
+    signal.signal(signal.SIGTERM, lambda signum, frame: server.request_stop("sigterm"))
+    if listener is not None:
+        try:
+            stream: ByteStream = accept_one(listener, args.accept_timeout)
+        except TransportError as exc:
+            print(f"plant_server: {exc}", file=sys.stderr)
+            _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+            return 1
+        finally:
+            listener.close()
+    else:
+        # our slave fd keeps the pty alive until the client has it open; once its first bytes
+        # arrive it is closed, so the client closing the slave reads as EIO: peer disconnected
+        ready, _, _ = select.select([master], [], [], args.accept_timeout)
+        os.close(slave)
+        if not ready:
+            _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+            return 1
+        stream = FdStream(master)
+    endpoint: StreamEndpoint = (SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
+                                if args.transport == "slcan" else FramedStreamEndpoint(stream))
+    _out("CONNECTED")
+    log = FrameLog(args.log) if args.log else None
+    server.attach(endpoint, log)
+    try:
+        server.run()
+    finally:
+        summary = server.summary()
+        if log is not None:
+            summary["log"] = str(log.close())
+        endpoint.close()
+    if args.truth:
+        write_truth_csv(args.truth, server.truth)
+        summary["truth"] = args.truth
+    _out("STOPPED " + json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
