@@ -1,0 +1,520 @@
+"""One tick of the DSP control loop, in hardware order, and the state it keeps between ticks.
+
+Public API (stable; the hil sessions and the export build on it):
+
+    ctl = Controller(policy=POLICY_LQG)          # or POLICY_PAPER_RULE; constants= another
+                                                 # generated module of the same layout
+    fault = ctl.tick(hal)                        # one control period against a Hal:
+                                                 #   IN : hal.read_adc(counts), hal.read_speed(speed)
+                                                 #   OUT: hal.write_digipot(code), hal.set_gates(a, b)
+    fault = ctl.step(adc_status, counts, speed_status, speed_raw)
+                                                 # the same tick without a HAL (golden vectors,
+                                                 # benches): counts = 5 raw ADC counts in
+                                                 # hal.ADC_* order, speed_raw in 0.01 m/s
+    ctl.reset()                                  # cold start (the only way out of FAULT_INTERNAL)
+
+After each tick the outputs are the attributes `digipot_code` (int 0..255), `gate_a`, `gate_b`
+(bool), `fault` (int, the FAULT_* bit word), and for logging `em_state` (EM_*), `force_cmd_n`
+(float32: the force the law asked the EHA for, on the sprung mass, + up), `speed_bin` (int)
+and `estimate` (array('f') of the 5 estimated states).
+
+The tick, in hardware order:
+ 1. ADC counts -> engineering units (generated calibration constants), range / stuck / stale
+    checks; vehicle speed -> m/s with validity checks.
+ 2. Steady-state discrete Kalman filter (current-estimator form) on the augmented state
+    X = [x2-x1, x2', x1-z, x1', z] (z: road displacement, ISO 8608 first-order filtered white
+    noise whose intensity and corner scale with speed), measurements y = [x2'', x1'', x2-x1];
+    the force input is the one measured through the generator current.
+ 3. Gain-table lookup by measured speed: nearest bin of a uniform grid (the Kalman and LQR
+    gains are smooth in speed; the grid is fine enough that the step between bins is small).
+ 4. Semi-active law: F_lqg = -K X_hat, then POLICY_LQG keeps it when it is dissipative
+    (F v < 0) and POLICY_PAPER_RULE when the paper's test x2' (x2' - x1') > 0 holds as well;
+    otherwise R_max (the least force; paper-notes item 6). The magnitude is limited to
+    [F(R_max), F(R_min)] at the estimated relative velocity.
+ 5. Force -> R by inverting F = c_e(R) v + C2 v|v|, c_e(R) = KC / (r + R0 + R), clamp to the
+    digipot range, quantise to the 8-bit code; below V_GUARD the velocity used is V_GUARD so
+    a tiny velocity never asks for R -> 0.
+ 6. Energy manager: MOSFET A/B with the 4 V / 9 V thresholds (debounced), interlock, dead time.
+ 7. Fault manager: every FAULT_* condition sets its bit; any bit set puts out the safe state
+    (both gates off, digipot at the passive code). Recovery: a bit clears after
+    FAULT_RECOVER_TICKS consecutive ticks without its condition (over-voltage: the condition
+    holds until the bank is below EM_OV_RECOVER_V); FAULT_INTERNAL is latched until reset().
+    The energy manager restarts from EM_OFF (dead time first) after the safe state.
+
+Arithmetic: state, gains and the force command live in array('f') buffers (rounded to float32
+on store, as the DSP stores them); integers stay integers (counts, codes, counters).
+Intermediates are evaluated in double and rounded at the stores, so a C float32 build
+reproduces the integer outputs except where a value sits within float32 rounding of a
+quantisation boundary (the golden vectors carry the float32 state for that check).
+"""
+
+from __future__ import annotations
+
+from array import array
+
+from firmware_py import constants as _generated
+from firmware_py.hal import (
+    ADC_CHANNELS,
+    DIGIPOT_CODE_MAX,
+    DIGIPOT_CODE_MIN,
+    HAL_ERROR,
+    HAL_OK,
+    HAL_STALE,
+    Hal,
+    new_adc_buffer,
+    new_speed_buffer,
+)
+
+# Semi-active law policies.
+POLICY_LQG = 0          # passivity-clipped LQG (paper-notes item 9)
+POLICY_PAPER_RULE = 1   # the paper's switching test x2' (x2' - x1') > 0, R_max when it fails
+
+# Fault word bits (C: uint16_t fault).
+FAULT_NONE = 0x0000
+FAULT_ADC_RANGE = 0x0001      # a channel outside its valid count band (open/short/saturated)
+FAULT_ADC_STUCK = 0x0002      # a noisy channel reads the same count for its stuck_ticks
+FAULT_ADC_STALE = 0x0004      # HAL_ERROR, or HAL_STALE for more than FAULT_STALE_TICKS ticks
+FAULT_SPEED_STALE = 0x0008    # the same for the speed input
+FAULT_SPEED_INVALID = 0x0010  # speed above its valid maximum or a jump larger than its max step
+FAULT_OVERVOLTAGE = 0x0020    # supercap at or above EM_OV_CUT_V (no charging at or above it)
+FAULT_ESTIMATOR = 0x0040      # state estimate out of bounds or residual too large: diverged
+FAULT_INTERNAL = 0x0080       # an exception inside the tick (a bug): latched until reset()
+FAULT_BITS = 8
+FAULT_NAMES = ("adc_range", "adc_stuck", "adc_stale", "speed_stale", "speed_invalid",
+               "overvoltage", "estimator", "internal")
+
+# Energy manager states (C: enum).
+EM_OFF = 0                # both off: start-up, safe state; leaves after EM_DEAD_TICKS
+EM_CHARGE = 1             # A on (PWM1 high), B off: boost 1 charges the bank
+EM_DEAD_TO_DISCHARGE = 2  # both off for EM_DEAD_TICKS, then EM_DISCHARGE
+EM_DISCHARGE = 3          # B on (PWM2 high), A off: the bank feeds boost 2 -> battery
+EM_DEAD_TO_CHARGE = 4     # both off for EM_DEAD_TICKS, then EM_CHARGE
+
+_NX = 5   # estimator states
+_NY = 3   # measurements
+
+
+class Controller:
+    """The firmware's whole state and its tick. Buffers are sized once here; tick allocates
+    no containers."""
+
+    def __init__(self, policy: int = POLICY_LQG, constants=_generated) -> None:
+        if policy != POLICY_LQG and policy != POLICY_PAPER_RULE:
+            raise ValueError(f"policy must be POLICY_LQG ({POLICY_LQG}) or POLICY_PAPER_RULE "
+                             f"({POLICY_PAPER_RULE}), got {policy!r}")
+        g = constants
+        self.policy = int(policy)
+        self.constants = g
+        nb = int(g.GT_BINS)
+        # Gain table, float32 as in flash.
+        self._gt_m = array("f", g.GT_M)
+        self._gt_nf = array("f", g.GT_NF)
+        self._gt_l = array("f", g.GT_L)
+        self._gt_ad = array("f", g.GT_AD)
+        self._gt_bd = array("f", g.GT_BD)
+        self._gt_k = array("f", g.GT_K)
+        if (len(self._gt_m) != nb * _NX * _NX or len(self._gt_nf) != nb * _NX
+                or len(self._gt_l) != nb * _NX * _NY or len(self._gt_ad) != nb * _NX * _NX
+                or len(self._gt_bd) != nb * _NX or len(self._gt_k) != nb * _NX):
+            raise ValueError("generated gain table has inconsistent sizes")
+        self._bins = nb
+        # The active bin's gains, copied on a bin change so the tick indexes with constants.
+        self._m = array("f", bytes(4 * _NX * _NX))
+        self._nf = array("f", bytes(4 * _NX))
+        self._l = array("f", bytes(4 * _NX * _NY))
+        self._ad = array("f", bytes(4 * _NX * _NX))
+        self._bd = array("f", bytes(4 * _NX))
+        self._k = array("f", bytes(4 * _NX))
+        # Calibration (float32 like the DSP's flash constants).
+        self._adc_zero = array("f", g.ADC_ZERO_COUNT)
+        self._adc_gain = array("f", g.ADC_UNIT_PER_COUNT)
+        self._adc_min = array("i", g.ADC_VALID_MIN)
+        self._adc_max = array("i", g.ADC_VALID_MAX)
+        self._adc_stuck_ticks = array("i", g.ADC_STUCK_TICKS)
+        # Scalars as float32-rounded Python floats (read once per tick through locals).
+        f32 = array("f", [0.0])
+
+        def r32(v: float) -> float:
+            f32[0] = v
+            return f32[0]
+
+        self._speed_per_count = r32(g.SPEED_M_S_PER_COUNT)
+        self._speed_max_count = int(g.SPEED_VALID_MAX_COUNT)
+        self._speed_max_step = int(g.SPEED_MAX_STEP_COUNT)
+        self._gt_u0 = r32(g.GT_SPEED0_M_S)
+        self._gt_inv_du = r32(1.0 / g.GT_SPEED_STEP_M_S)
+        self._kc = r32(g.EHA_KC)
+        self._r_series = r32(g.EHA_R_SERIES_OHM)
+        self._c2 = r32(g.EHA_C2_N_S2_PER_M2)
+        self._n_per_a = r32(g.EHA_N_PER_A)
+        self._r_min = r32(g.R_MIN_OHM)
+        self._r_max = r32(g.R_MAX_OHM)
+        self._ce_rmin = r32(g.EHA_KC / (g.EHA_R_SERIES_OHM + g.R_MIN_OHM))
+        self._ce_rmax = r32(g.EHA_KC / (g.EHA_R_SERIES_OHM + g.R_MAX_OHM))
+        self._wiper = r32(g.DIGIPOT_WIPER_OHM)
+        self._code_per_ohm = r32(1.0 / g.DIGIPOT_OHM_PER_CODE)
+        self._code_rmax = int(g.DIGIPOT_CODE_RMAX)
+        self._passive_code = int(g.DIGIPOT_PASSIVE_CODE)
+        if not (DIGIPOT_CODE_MIN <= self._passive_code <= DIGIPOT_CODE_MAX
+                and DIGIPOT_CODE_MIN <= self._code_rmax <= DIGIPOT_CODE_MAX):
+            raise ValueError("generated digipot codes outside 0..255")
+        self._v_guard = r32(g.V_GUARD_M_S)
+        self._em_charge_v = r32(g.EM_CHARGE_AT_V)
+        self._em_discharge_v = r32(g.EM_DISCHARGE_AT_V)
+        self._em_ov_cut_v = r32(g.EM_OV_CUT_V)
+        self._em_ov_recover_v = r32(g.EM_OV_RECOVER_V)
+        self._em_dead_ticks = int(g.EM_DEAD_TICKS)
+        self._em_debounce = int(g.EM_DEBOUNCE_TICKS)
+        if self._em_dead_ticks < 1:
+            raise ValueError("EM_DEAD_TICKS must be >= 1")
+        self._stale_ticks = int(g.FAULT_STALE_TICKS)
+        self._recover_ticks = int(g.FAULT_RECOVER_TICKS)
+        self._est_lim = array("f", g.EST_LIMITS)
+        self._est_max_resid = r32(g.EST_MAX_RESIDUAL_M)
+        self._est_resid_ticks = int(g.EST_RESIDUAL_TICKS)
+        # Run-time state.
+        self.estimate = array("f", bytes(4 * _NX))
+        self._f32 = array("f", bytes(4 * 4))      # [force_meas, force_cmd, speed, supercap_v]
+        self._adc_last = array("i", bytes(4 * ADC_CHANNELS))
+        self._adc_same = array("i", bytes(4 * ADC_CHANNELS))
+        self._fault_clear = array("i", bytes(4 * FAULT_BITS))
+        self.adc_counts = new_adc_buffer()
+        self.speed_buffer = new_speed_buffer()
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Cold start: estimator at rest, energy manager off, no faults, lowest speed bin."""
+        for i in range(_NX):
+            self.estimate[i] = 0.0
+        for i in range(4):
+            self._f32[i] = 0.0
+        for i in range(ADC_CHANNELS):
+            self._adc_last[i] = -1
+            self._adc_same[i] = 0
+        for i in range(FAULT_BITS):
+            self._fault_clear[i] = 0
+        self._adc_stale = 0
+        self._speed_stale = 0
+        self._speed_have = 0
+        self._speed_last_raw = 0
+        self._ov_latched = 0
+        self._resid_count = 0
+        self._em_count = 0          # debounce counter
+        self._em_dead = self._em_dead_ticks
+        self.em_state = EM_OFF
+        self.fault = FAULT_NONE
+        self.digipot_code = self._passive_code
+        self.gate_a = False
+        self.gate_b = False
+        self.force_cmd_n = 0.0
+        self.speed_bin = -1
+        self._select_bin(0)
+
+    def _select_bin(self, b: int) -> None:
+        """Copy bin b's gains into the active buffers (runs only when the bin changes)."""
+        if b == self.speed_bin:
+            return
+        m, nf, lg, ad, bd, k = self._m, self._nf, self._l, self._ad, self._bd, self._k
+        gm, gnf, gl, gad, gbd, gk = self._gt_m, self._gt_nf, self._gt_l, self._gt_ad, self._gt_bd, self._gt_k
+        o = b * _NX * _NX
+        for i in range(_NX * _NX):
+            m[i] = gm[o + i]
+            ad[i] = gad[o + i]
+        o = b * _NX
+        for i in range(_NX):
+            nf[i] = gnf[o + i]
+            bd[i] = gbd[o + i]
+            k[i] = gk[o + i]
+        o = b * _NX * _NY
+        for i in range(_NX * _NY):
+            lg[i] = gl[o + i]
+        self.speed_bin = b
+
+    # ------------------------------------------------------------------ entry points
+    def tick(self, hal: Hal) -> int:
+        """One control period: the HAL once in (ADC, speed), the law, the HAL once out
+        (digipot, gates). Returns the fault word."""
+        try:
+            adc_status = hal.read_adc(self.adc_counts)
+            speed_status = hal.read_speed(self.speed_buffer)
+            self._tick(adc_status, self.adc_counts, speed_status, self.speed_buffer[0])
+        except Exception:  # noqa: BLE001 - the one top-level catch: a tick must never raise
+            # (issue 3); any error here is a firmware or driver bug, and the answer a DSP gives
+            # to it is the latched internal fault and the safe state, not a crash of the loop.
+            self._internal_fault()
+        hal.write_digipot(self.digipot_code)
+        hal.set_gates(self.gate_a, self.gate_b)
+        return self.fault
+
+    def step(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> int:
+        """The tick without a HAL: the same code path as tick() between the reads and the
+        writes. Returns the fault word; outputs are in the attributes."""
+        try:
+            self._tick(adc_status, counts, speed_status, speed_raw)
+        except Exception:  # noqa: BLE001 - same top-level catch as tick(), same reason
+            self._internal_fault()
+        return self.fault
+
+    def _internal_fault(self) -> None:
+        self.fault |= FAULT_INTERNAL
+        self._safe_state()
+
+    def _safe_state(self) -> None:
+        self.digipot_code = self._passive_code
+        self.gate_a = False
+        self.gate_b = False
+        self.em_state = EM_OFF
+        self._em_dead = self._em_dead_ticks
+        self._em_count = 0
+
+    # ------------------------------------------------------------------ the tick
+    def _tick(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> None:
+        cond = 0
+        f32 = self._f32
+        x = self.estimate
+
+        # 1a. ADC freshness.
+        adc_status = int(adc_status)
+        if adc_status == HAL_OK:
+            self._adc_stale = 0
+            fresh = True
+        elif adc_status == HAL_STALE:
+            self._adc_stale += 1
+            fresh = False
+        else:  # HAL_ERROR or an unknown status: the buffer is undefined
+            self._adc_stale = self._stale_ticks + 1
+            fresh = False
+        if self._adc_stale > self._stale_ticks:
+            cond |= FAULT_ADC_STALE
+        usable = adc_status == HAL_OK or adc_status == HAL_STALE
+
+        # 1b. ADC range, stuck, conversion (unrolled over the 5 channels).
+        meas_ok = False
+        if usable:
+            n0 = int(counts[0])
+            n1 = int(counts[1])
+            n2 = int(counts[2])
+            n3 = int(counts[3])
+            n4 = int(counts[4])
+            lo = self._adc_min
+            hi = self._adc_max
+            if (n0 < lo[0] or n0 > hi[0] or n1 < lo[1] or n1 > hi[1] or n2 < lo[2] or n2 > hi[2]
+                    or n3 < lo[3] or n3 > hi[3] or n4 < lo[4] or n4 > hi[4]):
+                cond |= FAULT_ADC_RANGE
+            else:
+                meas_ok = fresh
+            if fresh:
+                last = self._adc_last
+                same = self._adc_same
+                st = self._adc_stuck_ticks
+                stuck = False
+                for c, n in ((0, n0), (1, n1), (2, n2), (3, n3), (4, n4)):
+                    if n == last[c]:
+                        s = same[c] + 1
+                        if s > 1000000:
+                            s = 1000000   # saturate: the counter is a C int
+                        same[c] = s
+                        if st[c] > 0 and s >= st[c]:
+                            stuck = True
+                    else:
+                        same[c] = 0
+                        last[c] = n
+                if stuck:
+                    cond |= FAULT_ADC_STUCK
+                    meas_ok = False
+            z = self._adc_zero
+            gn = self._adc_gain
+            acc_s = (n0 - z[0]) * gn[0]
+            acc_u = (n1 - z[1]) * gn[1]
+            defl = (n2 - z[2]) * gn[2]
+            f32[3] = (n3 - z[3]) * gn[3]
+            cur = (n4 - z[4]) * gn[4]
+        else:
+            acc_s = acc_u = defl = cur = 0.0
+        usc = f32[3]
+
+        # 1c. Vehicle speed.
+        speed_status = int(speed_status)
+        if speed_status == HAL_OK:
+            self._speed_stale = 0
+        elif speed_status == HAL_STALE:
+            self._speed_stale += 1
+        else:
+            self._speed_stale = self._stale_ticks + 1
+        if self._speed_stale > self._stale_ticks:
+            cond |= FAULT_SPEED_STALE
+        if speed_status == HAL_OK or speed_status == HAL_STALE:
+            raw = int(speed_raw)
+            step = raw - self._speed_last_raw
+            if (raw < 0 or raw > self._speed_max_count
+                    or (self._speed_have and (step > self._speed_max_step or -step > self._speed_max_step))):
+                cond |= FAULT_SPEED_INVALID
+            else:
+                f32[2] = raw * self._speed_per_count
+            self._speed_last_raw = raw
+            self._speed_have = 1
+
+        # 1d. Over-voltage: set at the cut, held until the bank is below the recover level.
+        if usable and fresh:
+            if usc >= self._em_ov_cut_v:
+                self._ov_latched = 1
+            elif usc < self._em_ov_recover_v:
+                self._ov_latched = 0
+        if self._ov_latched:
+            cond |= FAULT_OVERVOLTAGE
+
+        # 3. Gain-table bin: nearest on the uniform speed grid.
+        b = int((f32[2] - self._gt_u0) * self._gt_inv_du + 0.5)
+        if b < 0:
+            b = 0
+        elif b >= self._bins:
+            b = self._bins - 1
+        if b != self.speed_bin:
+            self._select_bin(b)
+
+        # 2. Estimator. Force input: the EHA force measured through the generator current
+        # (|I| with the sign of the last relative velocity estimate, plus the pipeline term),
+        # so the discharge gap (no load path, I = 0) is seen as it is.
+        x0 = x[0]
+        x1 = x[1]
+        x2 = x[2]
+        x3 = x[3]
+        x4 = x[4]
+        vp = x1 - x3
+        fe = (cur if cur >= 0.0 else -cur) * self._n_per_a + self._c2 * (vp if vp >= 0.0 else -vp) * (
+            vp if vp >= 0.0 else -vp)
+        f32[0] = -fe if vp >= 0.0 else fe
+        fm = f32[0]
+        if meas_ok:
+            m = self._m
+            nf = self._nf
+            lg = self._l
+            x[0] = (m[0] * x0 + m[1] * x1 + m[2] * x2 + m[3] * x3 + m[4] * x4 + nf[0] * fm
+                    + lg[0] * acc_s + lg[1] * acc_u + lg[2] * defl)
+            x[1] = (m[5] * x0 + m[6] * x1 + m[7] * x2 + m[8] * x3 + m[9] * x4 + nf[1] * fm
+                    + lg[3] * acc_s + lg[4] * acc_u + lg[5] * defl)
+            x[2] = (m[10] * x0 + m[11] * x1 + m[12] * x2 + m[13] * x3 + m[14] * x4 + nf[2] * fm
+                    + lg[6] * acc_s + lg[7] * acc_u + lg[8] * defl)
+            x[3] = (m[15] * x0 + m[16] * x1 + m[17] * x2 + m[18] * x3 + m[19] * x4 + nf[3] * fm
+                    + lg[9] * acc_s + lg[10] * acc_u + lg[11] * defl)
+            x[4] = (m[20] * x0 + m[21] * x1 + m[22] * x2 + m[23] * x3 + m[24] * x4 + nf[4] * fm
+                    + lg[12] * acc_s + lg[13] * acc_u + lg[14] * defl)
+            resid = defl - x[0]
+            if resid > self._est_max_resid or -resid > self._est_max_resid:
+                self._resid_count += 1
+            else:
+                self._resid_count = 0
+        else:
+            # No usable measurement: predict only (open loop through the model).
+            a = self._ad
+            bd = self._bd
+            x[0] = a[0] * x0 + a[1] * x1 + a[2] * x2 + a[3] * x3 + a[4] * x4 + bd[0] * fm
+            x[1] = a[5] * x0 + a[6] * x1 + a[7] * x2 + a[8] * x3 + a[9] * x4 + bd[1] * fm
+            x[2] = a[10] * x0 + a[11] * x1 + a[12] * x2 + a[13] * x3 + a[14] * x4 + bd[2] * fm
+            x[3] = a[15] * x0 + a[16] * x1 + a[17] * x2 + a[18] * x3 + a[19] * x4 + bd[3] * fm
+            x[4] = a[20] * x0 + a[21] * x1 + a[22] * x2 + a[23] * x3 + a[24] * x4 + bd[4] * fm
+        x0 = x[0]
+        x1 = x[1]
+        x2 = x[2]
+        x3 = x[3]
+        x4 = x[4]
+        lim = self._est_lim
+        # `not (a <= b)` is also true for NaN, so a NaN estimate counts as diverged.
+        if (not (-lim[0] <= x0 <= lim[0]) or not (-lim[1] <= x1 <= lim[1]) or not (-lim[2] <= x2 <= lim[2])
+                or not (-lim[3] <= x3 <= lim[3]) or not (-lim[4] <= x4 <= lim[4])
+                or self._resid_count >= self._est_resid_ticks):
+            cond |= FAULT_ESTIMATOR
+            for i in range(_NX):
+                x[i] = 0.0
+            x0 = x1 = x2 = x3 = x4 = 0.0
+            self._resid_count = 0
+
+        # 4. Semi-active law.
+        k = self._k
+        f_lqg = -(k[0] * x0 + k[1] * x1 + k[2] * x2 + k[3] * x3 + k[4] * x4)
+        v = x1 - x3
+        av = v if v >= 0.0 else -v
+        vg = av if av > self._v_guard else self._v_guard
+        c2vg = self._c2 * vg
+        f_least = (self._ce_rmax + c2vg) * vg
+        f_most = (self._ce_rmin + c2vg) * vg
+        if self.policy == POLICY_LQG:
+            track = f_lqg * v < 0.0
+        else:
+            track = x1 * v > 0.0 and f_lqg * v < 0.0
+        if track:
+            fmag = f_lqg if f_lqg >= 0.0 else -f_lqg
+            if fmag < f_least:
+                fmag = f_least
+            elif fmag > f_most:
+                fmag = f_most
+            # 5. Invert F = (c_e(R) + C2 |v|) |v| for R.
+            ce = fmag / vg - c2vg
+            r = self._kc / ce - self._r_series
+            if r < self._r_min:
+                r = self._r_min
+            elif r > self._r_max:
+                r = self._r_max
+            code = int((r - self._wiper) * self._code_per_ohm + 0.5)
+            if code < DIGIPOT_CODE_MIN:
+                code = DIGIPOT_CODE_MIN
+            elif code > DIGIPOT_CODE_MAX:
+                code = DIGIPOT_CODE_MAX
+        else:
+            fmag = f_least
+            code = self._code_rmax
+        f32[1] = -fmag if v >= 0.0 else fmag
+        self.force_cmd_n = f32[1]
+
+        # 6. Energy manager (acts on fresh supercap samples only).
+        st = self.em_state
+        if st == EM_CHARGE or st == EM_DISCHARGE:
+            if fresh and usable:
+                beyond = usc >= self._em_discharge_v if st == EM_CHARGE else usc <= self._em_charge_v
+                self._em_count = self._em_count + 1 if beyond else 0
+                if self._em_count >= self._em_debounce:
+                    self._em_count = 0
+                    self._em_dead = self._em_dead_ticks
+                    st = EM_DEAD_TO_DISCHARGE if st == EM_CHARGE else EM_DEAD_TO_CHARGE
+        else:
+            self._em_dead -= 1
+            if self._em_dead <= 0:
+                self._em_dead = 0
+                if st == EM_DEAD_TO_DISCHARGE:
+                    st = EM_DISCHARGE
+                elif st == EM_DEAD_TO_CHARGE:
+                    st = EM_CHARGE
+                else:  # EM_OFF: pick the side the bank's voltage calls for
+                    st = EM_DISCHARGE if usc >= self._em_discharge_v else EM_CHARGE
+                self._em_count = 0
+        self.em_state = st
+        gate_a = st == EM_CHARGE
+        gate_b = st == EM_DISCHARGE
+        if gate_a and usc >= self._em_ov_cut_v:
+            gate_a = False   # never charge at or above the cut, whatever the state says
+
+        # 7. Fault manager.
+        fault = self.fault
+        if cond or fault:
+            clear = self._fault_clear
+            rec = self._recover_ticks
+            bit = 1
+            for i in range(FAULT_BITS):
+                if cond & bit:
+                    fault |= bit
+                    clear[i] = 0
+                elif fault & bit and bit != FAULT_INTERNAL:
+                    clear[i] += 1
+                    if clear[i] >= rec:
+                        clear[i] = 0
+                        fault &= ~bit
+                bit <<= 1
+            self.fault = fault
+        if fault:
+            self._safe_state()
+            return
+        self.digipot_code = code
+        # Interlock: the state machine gives at most one of them; the last word is here.
+        self.gate_a = gate_a and not gate_b
+        self.gate_b = gate_b
