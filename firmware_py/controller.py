@@ -177,6 +177,7 @@ class Controller:
         self._f32 = array("f", bytes(4 * 4))      # [force_meas, force_cmd, speed, supercap_v]
         self._adc_last = array("i", bytes(4 * ADC_CHANNELS))
         self._adc_same = array("i", bytes(4 * ADC_CHANNELS))
+        self._adc_now = array("i", bytes(4 * ADC_CHANNELS))
         self._fault_clear = array("i", bytes(4 * FAULT_BITS))
         self.adc_counts = new_adc_buffer()
         self.speed_buffer = new_speed_buffer()
@@ -309,7 +310,14 @@ class Controller:
                 same = self._adc_same
                 st = self._adc_stuck_ticks
                 stuck = False
-                for c, n in ((0, n0), (1, n1), (2, n2), (3, n3), (4, n4)):
+                cnt = self._adc_now
+                cnt[0] = n0
+                cnt[1] = n1
+                cnt[2] = n2
+                cnt[3] = n3
+                cnt[4] = n4
+                for c in range(ADC_CHANNELS):
+                    n = cnt[c]
                     if n == last[c]:
                         s = same[c] + 1
                         if s > 1000000:

@@ -60,3 +60,220 @@ def lqr_gain(qc: QuarterCarParams, w: LqrWeights = PAPER_WEIGHTS) -> np.ndarray:
     q, n, r = lqr_cost_matrices(qc, w)
     k, _, _ = control.lqr(a, b[:, [1]], q, r, n)
     return np.asarray(k, dtype=float).reshape(-1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Discrete LQG gain table for the firmware (issue 3).
+#
+# Design model: the quarter car of eq (2) plus two things the firmware has to live with:
+#  * the road state. ISO 8608 filtered white noise (paper-notes erratum 1)
+#        z' = -2 pi n00 u z + 2 pi n0 sqrt(G0 u) w(t)
+#    is appended as a fifth state X5 = z, so X = [x2-x1, x2', x1-z, x1', z] and the only
+#    disturbance is w (unit white noise); both the corner 2 pi n00 u and the intensity scale
+#    with the vehicle speed u, which is why the gains are tabulated by speed.
+#  * the rotor inertia reflected to the rod (paper-notes item 5), m_J between the two masses,
+#    when the parameter set's EHA form is "consistent" (0 in paper_literal mode).
+# The force input F is the EHA force on the sprung mass without the inertia term (what the
+# generator current and the pipeline term give the firmware).
+#
+# Cost: the paper's eq (23)-(25) weights on [x2'', x2-x1, tyre term] (erratum 7 as in
+# LqrWeights), discretised *exactly* for a zero-order-held force over one control period by Van
+# Loan's method (the sampled-data LQR: the discrete cost equals the integral of the continuous
+# one over each period), then solved with control.dlqr(Ad, Bd, Qd, Rd, Nd).
+# Kalman: the process noise intensity is discretised the same way (Van Loan), the measurement
+# noise comes from the calibration file, control.dlqe gives the predictor; the firmware runs
+# the current-estimator (filter) form with Lf = P C' (C P C' + R)^-1.
+# ---------------------------------------------------------------------------------------------
+
+ISO8608_G0_M3 = {"A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6, "E": 4096e-6}
+ISO8608_N0_PER_M = 0.1
+ISO8608_N00_PER_M = 0.011
+
+
+def _expm(m: np.ndarray) -> np.ndarray:
+    from scipy.linalg import expm
+    return expm(m)
+
+
+def quarter_car_with_inertia(qc: QuarterCarParams, reflected_mass_kg: float):
+    """(A4, Bz4, Bf4, Cacc) of the quarter car with m_J between the masses.
+
+    A4, Bz4 (road velocity z'), Bf4 (force F on the sprung mass, + up) and the two
+    acceleration output rows Cacc (2x4: x2'', x1'') with their force feed-through Dacc (2,)."""
+    ms, mu = qc.sprung_mass_kg, qc.unsprung_mass_kg
+    ks, cs, kt = qc.spring_stiffness_n_per_m, qc.inherent_damping_n_s_per_m, qc.tyre_stiffness_n_per_m
+    mj = float(reflected_mass_kg)
+    mass = np.array([[ms + mj, -mj], [-mj, mu + mj]])
+    minv = np.linalg.inv(mass)
+    # Generalised forces [on sprung, on unsprung] as rows over X = [x2-x1, x2', x1-z, x1'] and F.
+    f_x = np.array([[-ks, -cs, 0.0, cs], [ks, cs, -kt, -cs]])
+    f_f = np.array([1.0, -1.0])
+    acc_x = minv @ f_x           # rows: x2'', x1''
+    acc_f = minv @ f_f
+    a = np.zeros((4, 4))
+    a[0, 1], a[0, 3] = 1.0, -1.0
+    a[1] = acc_x[0]
+    a[2, 3] = 1.0
+    a[3] = acc_x[1]
+    bz = np.array([0.0, 0.0, -1.0, 0.0])
+    bf = np.array([0.0, acc_f[0], 0.0, acc_f[1]])
+    return a, bz, bf, acc_x, acc_f
+
+
+@dataclass(frozen=True)
+class RoadAugmentedModel:
+    """Continuous design model at one speed. X = [x2-x1, x2', x1-z, x1', z]."""
+    speed_m_s: float
+    a: np.ndarray       # (5, 5)
+    bf: np.ndarray      # (5, 1) force input
+    gw: np.ndarray      # (5, 1) road white noise input (unit intensity)
+    cm: np.ndarray      # (3, 5) measurements [x2'', x1'', x2-x1]
+    dm: np.ndarray      # (3, 1)
+    cw: np.ndarray      # (3, 5) weighted outputs [x2'', x2-x1, tyre term]
+    dw: np.ndarray      # (3, 1)
+
+
+def road_augmented_model(params, speed_m_s: float, road_class: str = "C",
+                         tyre_weight_on: str = "deflection", *, with_inertia: bool = True) -> RoadAugmentedModel:
+    """The design model of the gain table at one vehicle speed (see the block comment).
+    with_inertia=False drops m_J (the paper's eq (2) model)."""
+    if road_class not in ISO8608_G0_M3:
+        raise ValueError(f"road_class must be one of {sorted(ISO8608_G0_M3)}, got {road_class!r}")
+    if not speed_m_s > 0:
+        raise ValueError(f"design speed must be > 0 m/s (the road state is unobservable and "
+                         f"marginally stable at 0), got {speed_m_s}")
+    qc = params.quarter_car
+    mj = params.eha.reflected_mass_kg if (with_inertia and params.eha.form == "consistent") else 0.0
+    a4, bz, bf4, acc_x, acc_f = quarter_car_with_inertia(qc, mj)
+    corner = 2.0 * np.pi * ISO8608_N00_PER_M * speed_m_s
+    gain = 2.0 * np.pi * ISO8608_N0_PER_M * np.sqrt(ISO8608_G0_M3[road_class] * speed_m_s)
+    a = np.zeros((5, 5))
+    a[:4, :4] = a4
+    a[:4, 4] = -corner * bz      # X' = A4 X + bz z' with z' = -corner z + gain w
+    a[4, 4] = -corner
+    gw = np.zeros((5, 1))
+    gw[:4, 0] = gain * bz
+    gw[4, 0] = gain
+    bf = np.zeros((5, 1))
+    bf[:4, 0] = bf4
+    cm = np.zeros((3, 5))
+    cm[0, :4] = acc_x[0]
+    cm[1, :4] = acc_x[1]
+    cm[2, 0] = 1.0
+    dm = np.array([[acc_f[0]], [acc_f[1]], [0.0]])
+    if tyre_weight_on == "deflection":
+        tyre_row = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    elif tyre_weight_on == "load":
+        tyre_row = np.array([0.0, 0.0, qc.tyre_stiffness_n_per_m, 0.0, 0.0])
+    else:
+        raise ValueError(f"tyre_weight_on must be 'deflection' or 'load', got {tyre_weight_on!r}")
+    cw = np.vstack([cm[0], np.eye(5)[0], tyre_row])
+    dw = np.array([[acc_f[0]], [0.0], [0.0]])
+    return RoadAugmentedModel(float(speed_m_s), a, bf, gw, cm, dm, cw, dw)
+
+
+def c2d_zoh(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation (Ad, Bd)."""
+    n, m = b.shape
+    blk = np.zeros((n + m, n + m))
+    blk[:n, :n] = a
+    blk[:n, n:] = b
+    e = _expm(blk * dt_s)
+    return e[:n, :n], e[:n, n:]
+
+
+def discretise_cost(a: np.ndarray, b: np.ndarray, q: np.ndarray, n_cross: np.ndarray,
+                    r: np.ndarray, dt_s: float):
+    """Van Loan: the exact discrete weights (Qd, Nd, Rd) of the continuous cost
+    integral [x;u]' [[Q, N], [N', R]] [x;u] dt over one period with u held (ZOH)."""
+    nx, nu = b.shape
+    k = nx + nu
+    f = np.zeros((k, k))
+    f[:nx, :nx] = a
+    f[:nx, nx:] = b
+    w = np.zeros((k, k))
+    w[:nx, :nx] = q
+    w[:nx, nx:] = n_cross
+    w[nx:, :nx] = n_cross.T
+    w[nx:, nx:] = r
+    h = np.zeros((2 * k, 2 * k))
+    h[:k, :k] = -f.T
+    h[:k, k:] = w
+    h[k:, k:] = f
+    e = _expm(h * dt_s)
+    wd = e[k:, k:].T @ e[:k, k:]
+    wd = 0.5 * (wd + wd.T)
+    return wd[:nx, :nx], wd[:nx, nx:], wd[nx:, nx:]
+
+
+def discretise_noise(a: np.ndarray, g: np.ndarray, w: np.ndarray, dt_s: float) -> np.ndarray:
+    """Van Loan: covariance over one period of the state driven by white noise g w, E[w w'] = W delta."""
+    n = a.shape[0]
+    h = np.zeros((2 * n, 2 * n))
+    h[:n, :n] = -a
+    h[:n, n:] = g @ w @ g.T
+    h[n:, n:] = a.T
+    e = _expm(h * dt_s)
+    qd = e[n:, n:].T @ e[:n, n:]
+    return 0.5 * (qd + qd.T)
+
+
+@dataclass(frozen=True)
+class LqgBin:
+    """One speed bin of the firmware's gain table (discrete, period dt_s)."""
+    speed_m_s: float
+    ad: np.ndarray      # (5, 5)
+    bd: np.ndarray      # (5,)
+    k: np.ndarray       # (5,)  F = -k x
+    lf: np.ndarray      # (5, 3) filter gain
+    m: np.ndarray       # (5, 5) = (I - Lf C) Ad
+    nf: np.ndarray      # (5,)  = (I - Lf C) Bd - Lf D
+    lqr_poles: np.ndarray
+    kalman_poles: np.ndarray
+
+
+def lqg_bin(params, speed_m_s: float, dt_s: float, meas_noise_var: np.ndarray,
+            force_sigma_n: float, w: LqrWeights = PAPER_WEIGHTS, road_class: str = "C",
+            lqr_with_inertia: bool = False) -> LqgBin:
+    """dlqr with the exactly discretised eq (25) cost and the steady-state Kalman filter at one speed.
+
+    The Kalman filter always uses the best model of the plant (with m_J in the consistent
+    form). The regulator uses the paper's eq (2) model unless lqr_with_inertia: the paper's
+    LQR is the design the firmware carries out (and the batch simulator's "lqr_clipped"
+    reference uses it); m_J changes the optimum a lot (it couples the two accelerations) and
+    is a design change to make on purpose, not by default.
+
+    meas_noise_var: variances of [x2'', x1'', x2-x1] per sample (sensor noise + quantisation).
+    force_sigma_n: RMS of the force the model does not explain (rotor inertia residue, friction,
+    current-sensor error), as a per-sample white force error held over one period."""
+    ctl = road_augmented_model(params, speed_m_s, road_class, w.tyre_weight_on, with_inertia=lqr_with_inertia)
+    qw = np.diag([w.q_acc, w.q_deflection, w.q_tyre])
+    q = ctl.cw.T @ qw @ ctl.cw
+    n_cross = ctl.cw.T @ qw @ ctl.dw
+    r = np.array([[w.r_force]]) + ctl.dw.T @ qw @ ctl.dw
+    adc, bdc = c2d_zoh(ctl.a, ctl.bf, dt_s)
+    qd, nd, rd = discretise_cost(ctl.a, ctl.bf, q, n_cross, r, dt_s)
+    k, _, lqr_poles = control.dlqr(adc, bdc, qd, rd, nd)
+    mdl = road_augmented_model(params, speed_m_s, road_class, w.tyre_weight_on, with_inertia=True)
+    ad, bd = c2d_zoh(mdl.a, mdl.bf, dt_s)
+    g = np.hstack([mdl.gw, mdl.bf])
+    wc = np.diag([1.0, force_sigma_n ** 2 * dt_s])
+    qn = discretise_noise(mdl.a, g, wc, dt_s)
+    rn = np.diag(np.asarray(meas_noise_var, dtype=float))
+    _, p, kal_poles = control.dlqe(ad, np.eye(5), mdl.cm, qn, rn)
+    p = np.asarray(p)
+    s = mdl.cm @ p @ mdl.cm.T + rn
+    lf = p @ mdl.cm.T @ np.linalg.inv(s)
+    i_lc = np.eye(5) - lf @ mdl.cm
+    m = i_lc @ ad
+    nf = (i_lc @ bd - lf @ mdl.dm).reshape(-1)
+    return LqgBin(float(speed_m_s), ad, bd.reshape(-1), np.asarray(k).reshape(-1), lf, m, nf,
+                  np.asarray(lqr_poles), np.asarray(kal_poles))
+
+
+def lqg_gain_table(params, speeds_m_s, dt_s: float, meas_noise_var, force_sigma_n: float,
+                   w: LqrWeights = PAPER_WEIGHTS, road_class: str = "C",
+                   lqr_with_inertia: bool = False) -> list[LqgBin]:
+    """The firmware's gain table: one LqgBin per design speed."""
+    return [lqg_bin(params, float(u), dt_s, meas_noise_var, force_sigma_n, w, road_class, lqr_with_inertia)
+            for u in speeds_m_s]

@@ -1,0 +1,248 @@
+"""The controller's inputs as the hardware delivers them: calibration file and sensor model.
+
+`plant_sim/data/calibration.toml` is the single source of every ADC channel's scale, offset,
+valid band, noise and stuck rule, and of the vehicle-speed input's scale. This module loads and
+validates it (`load_calibration`) and turns physical values into what the DSP reads
+(`SensorModel`): volts = zero_v + sensitivity * value, counts = round(volts / vref * 4095) plus
+white noise, quantised, saturated to 0..4095. `eha gains` generates the firmware's conversion
+constants from the same file, so the simulated plant and the firmware agree by construction.
+
+Channel order is firmware_py/hal.py's ADC_* order (checked by `eha gains` and the tests).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from plant_sim.errors import InputError
+
+SCHEMA = "eha-calibration"
+SCHEMA_VERSION = 1
+DEFAULT_CALIBRATION = Path(__file__).parent / "data" / "calibration.toml"
+
+
+class CalibrationError(InputError):
+    """The calibration file is invalid; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class ChannelCalibration:
+    """One ADC channel: volts = zero_v + sensitivity_v_per_unit * value."""
+    name: str
+    plant_output: str
+    unit: str
+    sensitivity_v_per_unit: float
+    zero_v: float
+    noise_sigma: float
+    valid_min_count: int
+    valid_max_count: int
+    stuck_ticks: int
+    vref_v: float
+    max_count: int
+
+    @property
+    def zero_count(self) -> float:
+        """The count that reads value 0 (not rounded: the firmware subtracts it in float)."""
+        return self.zero_v / self.vref_v * self.max_count
+
+    @property
+    def unit_per_count(self) -> float:
+        """value = (counts - zero_count) * unit_per_count."""
+        return self.vref_v / self.max_count / self.sensitivity_v_per_unit
+
+    @property
+    def quantisation_var(self) -> float:
+        """Variance of the rounding error, LSB^2 / 12, in unit^2."""
+        return self.unit_per_count ** 2 / 12.0
+
+    def counts(self, value, noise=0.0):
+        """Physical value (scalar or array) -> integer counts, with an optional noise term in
+        `unit`, rounded and saturated to 0..max_count like a real converter."""
+        ideal = (np.asarray(value, dtype=float) + noise) * (self.sensitivity_v_per_unit / self.vref_v
+                                                            * self.max_count) + self.zero_count
+        return np.clip(np.rint(ideal), 0, self.max_count).astype(np.int64)
+
+    def value(self, counts):
+        """Counts -> physical value (the inverse the firmware computes, in double here)."""
+        return (np.asarray(counts, dtype=float) - self.zero_count) * self.unit_per_count
+
+
+@dataclass(frozen=True)
+class SpeedCalibration:
+    """Vehicle-speed input: unsigned integer counts of 1/units_per_m_s m/s."""
+    units_per_m_s: int
+    max_count: int
+    valid_max_m_s: float
+    max_step_m_s: float
+    noise_sigma_m_s: float
+
+    def counts(self, speed_m_s: float, noise: float = 0.0) -> int:
+        return int(min(max(round((speed_m_s + noise) * self.units_per_m_s), 0), self.max_count))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    channels: tuple[ChannelCalibration, ...]
+    speed: SpeedCalibration
+    adc_bits: int
+    vref_v: float
+    source: str
+    hash: str
+
+    def channel(self, name: str) -> ChannelCalibration:
+        for ch in self.channels:
+            if ch.name == name:
+                return ch
+        raise KeyError(name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(ch.name for ch in self.channels)
+
+
+def calibration_hash(data: Mapping[str, Any]) -> str:
+    """sha256 (16 hex digits) of the parsed file content, canonical JSON (comments and layout
+    do not count)."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+_CHANNEL_FIELDS = {
+    "name": str, "plant_output": str, "unit": str, "sensitivity_v_per_unit": float, "zero_v": float,
+    "noise_sigma": float, "valid_min_count": int, "valid_max_count": int, "stuck_ticks": int,
+}
+_SPEED_FIELDS = {"units_per_m_s": int, "max_count": int, "valid_max_m_s": float, "max_step_m_s": float,
+                 "noise_sigma_m_s": float}
+
+
+def _field(src: str, where: str, table: Mapping[str, Any], key: str, kind: type) -> Any:
+    if key not in table:
+        raise CalibrationError(f"{src}: {where}.{key} is missing")
+    v = table[key]
+    if kind is str:
+        if not isinstance(v, str):
+            raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected a string")
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected a number")
+    if kind is int:
+        if isinstance(v, float) and not v.is_integer():
+            raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected an integer")
+        return int(v)
+    if not math.isfinite(float(v)):
+        raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected a finite number")
+    return float(v)
+
+
+def _unknown(src: str, where: str, table: Mapping[str, Any], known) -> None:
+    extra = sorted(set(table) - set(known))
+    if extra:
+        raise CalibrationError(f"{src}: {where} unknown key(s) {', '.join(extra)}; expected: {', '.join(known)}")
+
+
+def calibration_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Calibration:
+    if data.get("schema") != SCHEMA:
+        raise CalibrationError(f"{source}: schema = {data.get('schema')!r}: expected {SCHEMA!r}")
+    if data.get("version") != SCHEMA_VERSION:
+        raise CalibrationError(f"{source}: version = {data.get('version')!r}: expected {SCHEMA_VERSION}")
+    _unknown(source, "top level", data, ("schema", "version", "adc", "channel", "speed"))
+    adc = data.get("adc")
+    if not isinstance(adc, Mapping):
+        raise CalibrationError(f"{source}: [adc] table is missing")
+    _unknown(source, "[adc]", adc, ("bits", "vref_v"))
+    bits = _field(source, "[adc]", adc, "bits", int)
+    vref = _field(source, "[adc]", adc, "vref_v", float)
+    if not 8 <= bits <= 16:
+        raise CalibrationError(f"{source}: [adc].bits = {bits}: expected 8 .. 16")
+    if not vref > 0:
+        raise CalibrationError(f"{source}: [adc].vref_v = {vref}: expected > 0 V")
+    max_count = (1 << bits) - 1
+    raw_channels = data.get("channel")
+    if not isinstance(raw_channels, list) or not raw_channels:
+        raise CalibrationError(f"{source}: no [[channel]] tables")
+    channels = []
+    for i, t in enumerate(raw_channels):
+        where = f"[[channel]] #{i + 1}"
+        if not isinstance(t, Mapping):
+            raise CalibrationError(f"{source}: {where} must be a table")
+        _unknown(source, where, t, _CHANNEL_FIELDS)
+        vals = {k: _field(source, where, t, k, kind) for k, kind in _CHANNEL_FIELDS.items()}
+        where = f"{where} ({vals['name']})"
+        if vals["sensitivity_v_per_unit"] == 0:
+            raise CalibrationError(f"{source}: {where}.sensitivity_v_per_unit = 0: expected non-zero")
+        if not 0 <= vals["zero_v"] <= vref:
+            raise CalibrationError(f"{source}: {where}.zero_v = {vals['zero_v']}: expected 0 .. {vref} V")
+        if vals["noise_sigma"] < 0:
+            raise CalibrationError(f"{source}: {where}.noise_sigma = {vals['noise_sigma']}: expected >= 0")
+        if not 0 <= vals["valid_min_count"] < vals["valid_max_count"] <= max_count:
+            raise CalibrationError(f"{source}: {where} valid band {vals['valid_min_count']} .. "
+                                   f"{vals['valid_max_count']}: expected 0 <= min < max <= {max_count}")
+        if vals["stuck_ticks"] < 0:
+            raise CalibrationError(f"{source}: {where}.stuck_ticks = {vals['stuck_ticks']}: expected >= 0")
+        channels.append(ChannelCalibration(vref_v=vref, max_count=max_count, **vals))
+    names = [c.name for c in channels]
+    if len(set(names)) != len(names):
+        raise CalibrationError(f"{source}: duplicate channel names in {names}")
+    sp = data.get("speed")
+    if not isinstance(sp, Mapping):
+        raise CalibrationError(f"{source}: [speed] table is missing")
+    _unknown(source, "[speed]", sp, _SPEED_FIELDS)
+    svals = {k: _field(source, "[speed]", sp, k, kind) for k, kind in _SPEED_FIELDS.items()}
+    if svals["units_per_m_s"] <= 0 or svals["max_count"] <= 0:
+        raise CalibrationError(f"{source}: [speed] units_per_m_s and max_count must be > 0")
+    if not 0 < svals["valid_max_m_s"] * svals["units_per_m_s"] <= svals["max_count"]:
+        raise CalibrationError(f"{source}: [speed].valid_max_m_s = {svals['valid_max_m_s']}: expected > 0 "
+                               f"and representable in max_count")
+    if svals["max_step_m_s"] <= 0 or svals["noise_sigma_m_s"] < 0:
+        raise CalibrationError(f"{source}: [speed] max_step_m_s must be > 0 and noise_sigma_m_s >= 0")
+    return Calibration(tuple(channels), SpeedCalibration(**svals), bits, vref, source, calibration_hash(data))
+
+
+def load_calibration(path: str | Path | None = None) -> Calibration:
+    p = Path(path) if path is not None else DEFAULT_CALIBRATION
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CalibrationError(f"{p}: no such calibration file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CalibrationError(f"{p}: not valid TOML: {exc}") from None
+    return calibration_from_dict(data, source=str(p))
+
+
+class SensorModel:
+    """Physical plant outputs -> the raw ADC counts and speed input the DSP reads.
+
+    Noise is white and Gaussian per channel (calibration noise_sigma), drawn from a seeded
+    generator so a run is reproducible."""
+
+    def __init__(self, calibration: Calibration | None = None, seed: int = 0) -> None:
+        self.calibration = calibration if calibration is not None else load_calibration()
+        self._rng = np.random.default_rng(seed)
+        ch = self.calibration.channels
+        self._fields = tuple(c.plant_output for c in ch)
+        self._scale = np.array([c.sensitivity_v_per_unit / c.vref_v * c.max_count for c in ch])
+        self._zero = np.array([c.zero_count for c in ch])
+        self._sigma = np.array([c.noise_sigma for c in ch])
+        self._max = np.array([c.max_count for c in ch], dtype=float)
+
+    def adc_counts_from_values(self, values: Sequence[float]) -> list[int]:
+        """Values in channel order -> counts (noise, quantisation, saturation)."""
+        v = np.asarray(values, dtype=float) + self._sigma * self._rng.standard_normal(len(self._sigma))
+        c = np.clip(np.rint(v * self._scale + self._zero), 0.0, self._max)
+        return [int(n) for n in c]
+
+    def adc_counts(self, outputs: Any) -> list[int]:
+        """A PlantOutputs (any object with the calibration's plant_output attributes) -> counts."""
+        return self.adc_counts_from_values([getattr(outputs, f) for f in self._fields])
+
+    def speed_count(self, speed_m_s: float) -> int:
+        sp = self.calibration.speed
+        noise = sp.noise_sigma_m_s * float(self._rng.standard_normal()) if sp.noise_sigma_m_s > 0 else 0.0
+        return sp.counts(speed_m_s, noise)

@@ -1,0 +1,335 @@
+"""`eha gains`: design the firmware's LQG gain table with python-control and regenerate the
+generated constants module firmware_py/constants.py.
+
+Sources (each hashed into the module, so a stale module is detectable):
+  * the parameter set (plant_sim params; default the one named in firmware_py/firmware.toml),
+  * the calibration file plant_sim/data/calibration.toml (ADC scales, valid bands, noise),
+  * the firmware design file firmware_py/firmware.toml (speed grid, thresholds, fault timing).
+The gain table per speed bin comes from tools.design.lqg_gain_table (dlqr on the exactly
+discretised eq (25) cost, dlqe-based steady-state Kalman filter on the road-augmented model).
+Nothing in the generated module is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+import firmware_py
+from firmware_py import hal
+from plant_sim.errors import InputError
+from plant_sim.fileio import write_text_atomic
+from plant_sim.params import ParamSet, load_params
+from plant_sim.sensors import Calibration, load_calibration
+from tools.design import LqrWeights, lqg_gain_table
+
+FIRMWARE_DIR = Path(firmware_py.__file__).parent
+DESIGN_FILE = FIRMWARE_DIR / "firmware.toml"
+CONSTANTS_FILE = FIRMWARE_DIR / "constants.py"
+DESIGN_SCHEMA = "eha-firmware-design"
+
+
+class DesignFileError(InputError):
+    """firmware.toml is invalid; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class FirmwareDesign:
+    params: str
+    control_period_s: float
+    speed0_m_s: float
+    speed_step_m_s: float
+    bins: int
+    road_class: str
+    force_sigma_n: float
+    lqr_with_inertia: bool
+    tyre_weight_on: str
+    v_guard_m_s: float
+    charge_at_v: float
+    discharge_at_v: float
+    ov_cut_v: float
+    ov_recover_v: float
+    dead_ticks: int
+    debounce_ticks: int
+    stale_ticks: int
+    recover_ticks: int
+    est_limits: tuple[float, ...]
+    est_max_residual_m: float
+    est_residual_ticks: int
+    source: str
+    hash: str
+
+    @property
+    def speeds_m_s(self) -> list[float]:
+        return [self.speed0_m_s + i * self.speed_step_m_s for i in range(self.bins)]
+
+
+def _hash(data: Mapping[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+_DESIGN_LAYOUT: dict[str, dict[str, type]] = {
+    "gain_table": {"speed0_m_s": float, "speed_step_m_s": float, "bins": int, "road_class": str,
+                   "force_sigma_n": float, "lqr_with_inertia": bool, "tyre_weight_on": str},
+    "law": {"v_guard_m_s": float},
+    "energy": {"charge_at_v": float, "discharge_at_v": float, "ov_cut_v": float, "ov_recover_v": float,
+               "dead_ticks": int, "debounce_ticks": int},
+    "faults": {"stale_ticks": int, "recover_ticks": int, "est_limits": list, "est_max_residual_m": float,
+               "est_residual_ticks": int},
+}
+
+
+def _get(src: str, where: str, table: Mapping[str, Any], key: str, kind: type) -> Any:
+    if key not in table:
+        raise DesignFileError(f"{src}: {where}.{key} is missing")
+    v = table[key]
+    if kind is bool:
+        if not isinstance(v, bool):
+            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected true or false")
+        return v
+    if kind is str:
+        if not isinstance(v, str):
+            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a string")
+        return v
+    if kind is list:
+        if not isinstance(v, list) or not all(isinstance(e, (int, float)) and not isinstance(e, bool) and e > 0
+                                              for e in v):
+            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a list of positive numbers")
+        return tuple(float(e) for e in v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a number")
+    if kind is int:
+        if isinstance(v, float) and not v.is_integer():
+            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected an integer")
+        return int(v)
+    if not math.isfinite(v):
+        raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a finite number")
+    return float(v)
+
+
+def load_design(path: str | Path | None = None) -> FirmwareDesign:
+    p = Path(path) if path is not None else DESIGN_FILE
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DesignFileError(f"{p}: no such firmware design file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignFileError(f"{p}: not valid TOML: {exc}") from None
+    src = str(p)
+    if data.get("schema") != DESIGN_SCHEMA or data.get("version") != 1:
+        raise DesignFileError(f"{src}: schema/version = {data.get('schema')!r}/{data.get('version')!r}: "
+                              f"expected {DESIGN_SCHEMA!r}/1")
+    extra = sorted(set(data) - {"schema", "version", "params", "control_period_s", *_DESIGN_LAYOUT})
+    if extra:
+        raise DesignFileError(f"{src}: unknown key(s) {', '.join(extra)}")
+    vals: dict[str, Any] = {"params": _get(src, "top level", data, "params", str),
+                            "control_period_s": _get(src, "top level", data, "control_period_s", float)}
+    for section, layout in _DESIGN_LAYOUT.items():
+        t = data.get(section)
+        if not isinstance(t, Mapping):
+            raise DesignFileError(f"{src}: [{section}] table is missing")
+        extra = sorted(set(t) - set(layout))
+        if extra:
+            raise DesignFileError(f"{src}: [{section}] unknown key(s) {', '.join(extra)}; expected: {', '.join(layout)}")
+        for key, kind in layout.items():
+            vals[key] = _get(src, f"[{section}]", t, key, kind)
+    d = FirmwareDesign(source=src, hash=_hash(data), **vals)
+    checks = [
+        (0 < d.control_period_s <= 0.1, "control_period_s", "0 < period <= 0.1 s"),
+        (d.speed0_m_s > 0, "[gain_table].speed0_m_s", "> 0 m/s (the road state needs a speed)"),
+        (d.speed_step_m_s > 0, "[gain_table].speed_step_m_s", "> 0 m/s"),
+        (1 <= d.bins <= 64, "[gain_table].bins", "1 .. 64"),
+        (d.force_sigma_n >= 0, "[gain_table].force_sigma_n", ">= 0 N"),
+        (d.v_guard_m_s > 0, "[law].v_guard_m_s", "> 0 m/s"),
+        (0 < d.charge_at_v < d.discharge_at_v < d.ov_recover_v < d.ov_cut_v, "[energy] thresholds",
+         "0 < charge_at_v < discharge_at_v < ov_recover_v < ov_cut_v"),
+        (d.dead_ticks >= 1, "[energy].dead_ticks", ">= 1 tick"),
+        (d.debounce_ticks >= 1, "[energy].debounce_ticks", ">= 1 tick"),
+        (d.stale_ticks >= 0, "[faults].stale_ticks", ">= 0"),
+        (d.recover_ticks >= 1, "[faults].recover_ticks", ">= 1"),
+        (len(d.est_limits) == 5, "[faults].est_limits", "5 values (one per estimator state)"),
+        (d.est_residual_ticks >= 1, "[faults].est_residual_ticks", ">= 1"),
+    ]
+    for ok, field, expected in checks:
+        if not ok:
+            raise DesignFileError(f"{src}: {field}: expected {expected}")
+    return d
+
+
+def check_channel_order(cal: Calibration) -> None:
+    if cal.names != hal.ADC_CHANNEL_NAMES:
+        raise InputError(f"{cal.source}: channels {list(cal.names)}: expected exactly "
+                         f"{list(hal.ADC_CHANNEL_NAMES)} in firmware_py/hal.py's ADC order")
+    if cal.adc_bits != hal.ADC_BITS or cal.vref_v != hal.ADC_VREF_V:
+        raise InputError(f"{cal.source}: [adc] bits={cal.adc_bits}, vref_v={cal.vref_v}: expected "
+                         f"{hal.ADC_BITS} and {hal.ADC_VREF_V} (the DSP's converter)")
+
+
+def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) -> dict[str, Any]:
+    """Every constant of firmware_py/constants.py, in file order."""
+    check_channel_order(cal)
+    gen, eha = params.generator, params.eha
+    if gen.digipot_taps != hal.DIGIPOT_CODE_MAX + 1:
+        raise InputError(f"{params.source}: [generator].digipot_taps = {gen.digipot_taps}: the firmware "
+                         f"drives an 8-bit digipot ({hal.DIGIPOT_CODE_MAX + 1} taps)")
+    meas = ("sprung_acc", "unsprung_acc", "deflection")
+    meas_var = np.array([cal.channel(n).noise_sigma ** 2 + cal.channel(n).quantisation_var for n in meas])
+    weights = LqrWeights(tyre_weight_on=design.tyre_weight_on)
+    table = lqg_gain_table(params, design.speeds_m_s, design.control_period_s, meas_var, design.force_sigma_n,
+                           weights, design.road_class, design.lqr_with_inertia)
+    ratio = eha.shaft_ratio_rad_per_m
+    kc = ratio ** 2 * eha.volumetric_efficiency / eha.mechanical_efficiency * gen.ke_si_v_s_per_rad * gen.kt_n_m_per_a
+    ohm_per_code = gen.digipot_max_ohm / (gen.digipot_taps - 1)
+    passive_code = int(round((gen.passive_resistance_ohm - gen.digipot_wiper_ohm) / ohm_per_code))
+    passive_code = min(max(passive_code, 0), gen.digipot_taps - 1)
+    sp = cal.speed
+    c: dict[str, Any] = {
+        "PARAM_SET_NAME": params.name,
+        "PARAM_SET_SOURCE": design.params,
+        "PARAM_HASH": params.hash,
+        "CALIBRATION_HASH": cal.hash,
+        "DESIGN_HASH": design.hash,
+        "CONTROL_PERIOD_S": design.control_period_s,
+        "ADC_ZERO_COUNT": tuple(ch.zero_count for ch in cal.channels),
+        "ADC_UNIT_PER_COUNT": tuple(ch.unit_per_count for ch in cal.channels),
+        "ADC_VALID_MIN": tuple(ch.valid_min_count for ch in cal.channels),
+        "ADC_VALID_MAX": tuple(ch.valid_max_count for ch in cal.channels),
+        "ADC_STUCK_TICKS": tuple(ch.stuck_ticks for ch in cal.channels),
+        "SPEED_M_S_PER_COUNT": 1.0 / sp.units_per_m_s,
+        "SPEED_VALID_MAX_COUNT": int(math.floor(sp.valid_max_m_s * sp.units_per_m_s)),
+        "SPEED_MAX_STEP_COUNT": int(math.floor(sp.max_step_m_s * sp.units_per_m_s)),
+        "EHA_KC": kc,
+        "EHA_R_SERIES_OHM": gen.winding_resistance_ohm + gen.regen_circuit_resistance_ohm,
+        "EHA_C2_N_S2_PER_M2": eha.pipeline_coefficient_n_s2_per_m2,
+        "EHA_N_PER_A": ratio * gen.kt_n_m_per_a / eha.mechanical_efficiency,
+        "DIGIPOT_WIPER_OHM": gen.digipot_wiper_ohm,
+        "DIGIPOT_OHM_PER_CODE": ohm_per_code,
+        "DIGIPOT_CODE_RMAX": gen.digipot_taps - 1,
+        "DIGIPOT_PASSIVE_CODE": passive_code,
+        "R_MIN_OHM": gen.digipot_resistance_ohm(0),
+        "R_MAX_OHM": gen.digipot_resistance_ohm(gen.digipot_taps - 1),
+        "V_GUARD_M_S": design.v_guard_m_s,
+        "EM_CHARGE_AT_V": design.charge_at_v,
+        "EM_DISCHARGE_AT_V": design.discharge_at_v,
+        "EM_OV_CUT_V": design.ov_cut_v,
+        "EM_OV_RECOVER_V": design.ov_recover_v,
+        "EM_DEAD_TICKS": design.dead_ticks,
+        "EM_DEBOUNCE_TICKS": design.debounce_ticks,
+        "FAULT_STALE_TICKS": design.stale_ticks,
+        "FAULT_RECOVER_TICKS": design.recover_ticks,
+        "EST_LIMITS": design.est_limits,
+        "EST_MAX_RESIDUAL_M": design.est_max_residual_m,
+        "EST_RESIDUAL_TICKS": design.est_residual_ticks,
+        "GT_BINS": design.bins,
+        "GT_SPEED0_M_S": design.speed0_m_s,
+        "GT_SPEED_STEP_M_S": design.speed_step_m_s,
+        "GT_SPEEDS_M_S": tuple(design.speeds_m_s),
+        "GT_M": tuple(float(v) for b in table for v in b.m.reshape(-1)),
+        "GT_NF": tuple(float(v) for b in table for v in b.nf),
+        "GT_L": tuple(float(v) for b in table for v in b.lf.reshape(-1)),
+        "GT_AD": tuple(float(v) for b in table for v in b.ad.reshape(-1)),
+        "GT_BD": tuple(float(v) for b in table for v in b.bd),
+        "GT_K": tuple(float(v) for b in table for v in b.k),
+        "GT_LQR_POLE_MAX_ABS": max(float(np.max(np.abs(b.lqr_poles))) for b in table),
+        "GT_KALMAN_POLE_MAX_ABS": max(float(np.max(np.abs(b.kalman_poles))) for b in table),
+    }
+    return c
+
+
+_DOCS = {
+    "ADC_ZERO_COUNT": "per channel (hal.ADC_* order): count that reads 0",
+    "ADC_UNIT_PER_COUNT": "value = (count - zero) * unit_per_count",
+    "EHA_KC": "c_e(R) = EHA_KC / (EHA_R_SERIES_OHM + R)  [N s/m]",
+    "EHA_N_PER_A": "electrical EHA force per generator ampere (2 pi A / q) kt / eta_m",
+    "GT_M": "per bin, 5x5 row-major: (I - Lf C) Ad",
+    "GT_NF": "per bin, 5: (I - Lf C) Bd - Lf D",
+    "GT_L": "per bin, 5x3 row-major: filter gain Lf on [x2'', x1'', x2-x1]",
+    "GT_AD": "per bin, 5x5 row-major: Ad (predict-only when no fresh measurement)",
+    "GT_BD": "per bin, 5: Bd",
+    "GT_K": "per bin, 5: F = -K x  (dlqr, Van Loan cost of eq (25))",
+}
+
+
+def _lit(v: Any) -> str:
+    if isinstance(v, bool):
+        return "True" if v else "False"
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, tuple):
+        items = [_lit(e) for e in v]
+        if len(items) <= 6:
+            return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
+        lines = []
+        for i in range(0, len(items), 5):
+            lines.append("    " + ", ".join(items[i:i + 5]) + ",")
+        return "(\n" + "\n".join(lines) + "\n)"
+    raise TypeError(f"cannot render {type(v).__name__}")
+
+
+def render_constants(c: Mapping[str, Any], params: ParamSet, cal: Calibration, design: FirmwareDesign) -> str:
+    out = [
+        '"""GENERATED by `eha gains` (tools/gains.py). Do not edit: change the sources and regenerate.',
+        "",
+        f"Parameter set: {params.name} (hash {params.hash}).",
+        f"Calibration:   plant_sim/data/calibration.toml (hash {cal.hash}).",
+        f"Design:        firmware_py/firmware.toml (hash {design.hash}).",
+        '"""',
+        "",
+        "# fmt: off",
+    ]
+    for k, v in c.items():
+        if k in _DOCS:
+            out.append(f"# {_DOCS[k]}")
+        out.append(f"{k} = {_lit(v)}")
+    return "\n".join(out) + "\n"
+
+
+def generate(params_name: str | None = None, calibration_path: str | None = None,
+             design_path: str | None = None) -> tuple[str, dict[str, Any]]:
+    design = load_design(design_path)
+    params = load_params(params_name or design.params)
+    if params_name is not None:
+        design = FirmwareDesign(**{**design.__dict__, "params": params_name})
+    cal = load_calibration(calibration_path)
+    c = build_constants(params, cal, design)
+    return render_constants(c, params, cal, design), c
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--params", default=None,
+                        help="parameter set name or TOML path (default: the one named in firmware_py/firmware.toml)")
+    parser.add_argument("--calibration", default=None, help="calibration TOML (default plant_sim/data/calibration.toml)")
+    parser.add_argument("--design", default=None, help="firmware design TOML (default firmware_py/firmware.toml)")
+    parser.add_argument("--out", default=str(CONSTANTS_FILE), help="generated module path (default firmware_py/constants.py)")
+    parser.add_argument("--check", action="store_true",
+                        help="do not write; exit 1 if the module at --out differs from a fresh generation")
+
+
+def run(args: argparse.Namespace) -> int:
+    text, c = generate(args.params, args.calibration, args.design)
+    out = Path(args.out)
+    if args.check:
+        current = out.read_text(encoding="utf-8") if out.exists() else ""
+        if current != text:
+            print(f"{out}: out of date with its sources (run `eha gains`)")
+            return 1
+        print(f"{out}: up to date (params {c['PARAM_HASH']}, calibration {c['CALIBRATION_HASH']}, "
+              f"design {c['DESIGN_HASH']})")
+        return 0
+    write_text_atomic(out, text)
+    print(f"wrote {out}: {c['GT_BINS']} speed bins {c['GT_SPEEDS_M_S'][0]}..{c['GT_SPEEDS_M_S'][-1]} m/s, "
+          f"params {c['PARAM_SET_NAME']} {c['PARAM_HASH']}, calibration {c['CALIBRATION_HASH']}, "
+          f"max |pole| LQR {c['GT_LQR_POLE_MAX_ABS']:.6f} Kalman {c['GT_KALMAN_POLE_MAX_ABS']:.6f}")
+    return 0
