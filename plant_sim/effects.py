@@ -1,0 +1,338 @@
+"""The extra physical effects beyond the paper's EHA model, as small composable terms.
+
+One implementation serves two callers (architecture.md, shared interface 3):
+* the plant (`plant_sim.plant`), which calls the per-step functions on Python floats once per
+  RK4 substep, keeping any state (backlash position, oil-column force, delay line) itself;
+* the discrepancy workflow (`tools.discrepancy`), which calls the same functions on numpy
+  arrays of a whole force-test record, or the record helpers at the bottom of this module,
+  which are loops over exactly those per-step functions.
+
+Every per-step function works on scalars and on numpy arrays alike. Sizes come from
+`plant_sim.params.EffectsParams` (0 = off); the rotor inertia's size is the reflected mass of
+`EhaParams.rotor_inertia_kg_m2` (`EhaParams.reflected_mass_kg`).
+
+Sign convention: a "rod force" is the force the EHA unit exerts against the imposed motion,
+positive when it resists a positive displacement or velocity. This is the sign of the load
+cell on the force-test rig (paper section 3.2: F = ks x + c v + C2 v|v|). The quarter-car plant
+applies minus this force to the sprung mass (and plus to the unsprung one).
+
+The effects and what their sizes mean on the rig:
+
+* coulomb_friction (N), `coulomb_friction_force`: dry friction of the piston and rod seals,
+  a force of constant size that flips with the direction of motion. The paper's section 3.3
+  says it neglects exactly this. Real EHA seals: 20-150 N.
+* rotor_inertia (reflected mass, kg), `inertia_force`: the motor and generator rotor must be
+  spun up and down with the rod; through the shaft ratio 2 pi A / q its inertia J appears at
+  the rod as m_J = J (2 pi A / q)^2 eta_v / eta_m (paper-notes item 5; ~26 kg for J = 2e-5
+  kg m^2 at Table 1). On a single-frequency sine it only lowers the apparent spring by
+  m_J w^2; several frequencies separate it.
+* oil_compressibility (series stiffness, N/m), `DamperLaw`, `oil_column_force_rate`: the oil
+  column (bulk modulus beta, volume V, hoses) is a spring k = beta A^2 / V in series with the
+  hydraulic damping path (a Maxwell element); the piston-side hydraulic force lags the rod
+  motion by about g'(v) / k. beta = 1.5 GPa and V = 0.16 L give ~4e6 N/m; entrained air and
+  soft hoses bring it down to 1e5-1e6 N/m. 0 means a rigid column.
+* force_offset (N), `force_offset`: a constant force: load-cell zero error, gas preload of
+  the accumulator, the weight of a fixture hung on the cell.
+* backlash (m), `backlash_update`, `backlash_velocity`: total free play between the rod and
+  the piston (clevis, rod-end bearing, worn pin). After each reversal the rod travels the gap
+  before the damping path is driven again, so the damping force drops to zero for that
+  travel. The spring is in parallel, outside the play. Real: 0.2-3 mm.
+* rectifier_drop (V), `rectified_current`, `DamperLaw.dead_band_m_s`: the forward drop of the
+  three-phase bridge (two diodes conduct: ~1.2-1.6 V for silicon, ~0.6 V Schottky). No current
+  flows until the EMF exceeds it, so the electrical damping has a velocity dead band
+  v_d = V_drop / k_E with k_E = ke_si (2 pi A / q) eta_v, and outside it the electrical force
+  is short by c_e v_d.
+* sensor_delay (s), `DelayLine`, `delay_record`: the force (and current) channel lags the
+  displacement channel: anti-alias filter group delay, DAQ channel skew, a slow load-cell
+  amplifier. 1-10 ms is typical of an unmatched filter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+
+from plant_sim.params import EffectsParams, EhaParams, GeneratorParams
+
+Num = TypeVar("Num", float, np.ndarray)
+
+#: velocity (m/s) over which the Coulomb friction changes sign: smooth so that the RK4 plant
+#: stays well posed; at the rig's ~1 m/s^2 reversal rate it is crossed in ~2 ms.
+COULOMB_SMOOTHING_M_S = 1e-3
+
+EFFECT_NAMES = ("coulomb_friction", "rotor_inertia", "oil_compressibility", "force_offset",
+                "backlash", "rectifier_drop", "sensor_delay")
+
+
+# --- machine constants used by more than one effect -------------------------------------------
+
+def emf_per_velocity_v_s_per_m(eha: EhaParams, generator: GeneratorParams) -> float:
+    """k_E: generator EMF per rod velocity, E = ke_si * omega, omega = (2 pi A / q) eta_v v."""
+    return generator.ke_si_v_s_per_rad * eha.shaft_ratio_rad_per_m * eha.volumetric_efficiency
+
+
+def force_per_current_n_per_a(eha: EhaParams, generator: GeneratorParams) -> float:
+    """K_F: rod force per loop current, F = (2 pi A / q) kt I / eta_m (paper eq (11), (13))."""
+    return eha.shaft_ratio_rad_per_m * generator.kt_n_m_per_a / eha.mechanical_efficiency
+
+
+def rectifier_dead_band_m_s(drop_v: float, eha: EhaParams, generator: GeneratorParams) -> float:
+    """Rod velocity below which the EMF does not overcome the rectifier drop."""
+    return drop_v / emf_per_velocity_v_s_per_m(eha, generator)
+
+
+# --- per-step terms (scalars or arrays) -------------------------------------------------------
+
+def coulomb_friction_force(velocity_m_s: Num, friction_n: float,
+                           smoothing_m_s: float = COULOMB_SMOOTHING_M_S) -> Num:
+    """Seal friction: friction_n * tanh(v / smoothing). friction_n = 0 gives zeros."""
+    if isinstance(velocity_m_s, np.ndarray):
+        return friction_n * np.tanh(velocity_m_s / smoothing_m_s)
+    return friction_n * math.tanh(velocity_m_s / smoothing_m_s)
+
+
+def inertia_force(acceleration_m_s2: Num, reflected_mass_kg: float) -> Num:
+    """Rotor inertia reflected to the rod: m_J * a (a = rod acceleration)."""
+    return reflected_mass_kg * acceleration_m_s2
+
+
+def force_offset(like: Num, offset_n: float) -> Num:
+    """A constant force offset, shaped like `like` (a scalar or an array)."""
+    return like * 0.0 + offset_n
+
+
+def rectified_current(emf_v: Num, drop_v: float, loop_resistance_ohm: float) -> Num:
+    """Loop current through a bridge rectifier with forward drop `drop_v`:
+    sign(E) max(|E| - drop, 0) / R_loop. With drop_v = 0 this is E / R_loop (paper eq (12))."""
+    if isinstance(emf_v, np.ndarray):
+        return np.sign(emf_v) * np.maximum(np.abs(emf_v) - drop_v, 0.0) / loop_resistance_ohm
+    return math.copysign(max(abs(emf_v) - drop_v, 0.0), emf_v) / loop_resistance_ohm
+
+
+def backlash_update(position_m: Num, engaged_m: Num, gap_m: float) -> Num:
+    """Play operator: the new position of the piston-side end of a linkage with total free
+    play `gap_m`, given the rod position and the previous piston-side position."""
+    half = 0.5 * gap_m
+    if isinstance(position_m, np.ndarray) or isinstance(engaged_m, np.ndarray):
+        return np.minimum(np.maximum(engaged_m, position_m - half), position_m + half)
+    return min(max(engaged_m, position_m - half), position_m + half)
+
+
+def backlash_velocity(velocity_m_s: Num, position_m: Num, engaged_m: Num, gap_m: float) -> Num:
+    """Velocity that reaches the damping path: the rod velocity while the play is taken up in
+    the direction of motion, zero while the rod crosses the gap. `engaged_m` is the value
+    backlash_update returned for this position."""
+    if gap_m == 0.0:
+        return velocity_m_s * 1.0
+    half = 0.5 * gap_m
+    tol = 1e-9 * max(gap_m, 1e-6)
+    d = position_m - engaged_m
+    if isinstance(d, np.ndarray) or isinstance(velocity_m_s, np.ndarray):
+        v = np.asarray(velocity_m_s, dtype=float)
+        pushing = ((d >= half - tol) & (v > 0)) | ((d <= -half + tol) & (v < 0))
+        return np.where(pushing, v, 0.0)
+    pushing = (d >= half - tol and velocity_m_s > 0) or (d <= -half + tol and velocity_m_s < 0)
+    return velocity_m_s if pushing else 0.0
+
+
+@dataclass(frozen=True)
+class DamperLaw:
+    """Hydraulic force of the EHA damping path as a function of the piston velocity u:
+
+        g(u) = c_inherent u + c_electric dz(u, dead_band) + c_quad u|u|
+
+    dz is the rectifier dead band (dz(u, 0) = u), c_electric the generator loop's damping
+    (paper eq (17) first term; depends on the load R), c_quad the pipeline term C2 (eq (17),
+    with the sign of u, paper-notes item 3). g is strictly increasing, so it has an inverse,
+    which the oil column (a series spring) needs."""
+    c_inherent_n_s_per_m: float
+    c_electric_n_s_per_m: float
+    c_quad_n_s2_per_m2: float
+    dead_band_m_s: float = 0.0
+
+    def force(self, u_m_s: Num) -> Num:
+        dz = rectified_current(u_m_s, self.dead_band_m_s, 1.0)
+        return (self.c_inherent_n_s_per_m * u_m_s + self.c_electric_n_s_per_m * dz
+                + self.c_quad_n_s2_per_m2 * u_m_s * abs(u_m_s))
+
+    def velocity(self, force_n: Num) -> Num:
+        """The inverse of force(): the piston velocity that makes `force_n`."""
+        a = self.c_quad_n_s2_per_m2
+        c0 = self.c_inherent_n_s_per_m
+        c1 = c0 + self.c_electric_n_s_per_m
+        vd = self.dead_band_m_s
+        f_band = c0 * vd + a * vd * vd
+        if isinstance(force_n, np.ndarray):
+            mag = np.abs(force_n)
+            inside = _solve_quadratic_array(a, c0, mag)
+            outside = _solve_quadratic_array(a, c1, mag + self.c_electric_n_s_per_m * vd)
+            return np.sign(force_n) * np.where(mag <= f_band, inside, outside)
+        mag = abs(force_n)
+        if mag <= f_band:
+            u = _solve_quadratic(a, c0, mag)
+        else:
+            u = _solve_quadratic(a, c1, mag + self.c_electric_n_s_per_m * vd)
+        return math.copysign(u, force_n)
+
+
+def _solve_quadratic(a: float, b: float, rhs: float) -> float:
+    """The root u >= 0 of a u^2 + b u = rhs (rhs >= 0), stable for a -> 0 (this form never
+    subtracts nearly equal numbers); 0 for rhs = 0."""
+    den = b + math.sqrt(b * b + 4.0 * a * rhs)
+    return 2.0 * rhs / den if den > 0.0 else 0.0
+
+
+def _solve_quadratic_array(a: float, b: float, rhs: np.ndarray) -> np.ndarray:
+    den = b + np.sqrt(b * b + 4.0 * a * rhs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0.0, 2.0 * rhs / np.where(den > 0.0, den, 1.0), 0.0)
+
+
+def oil_column_force_rate(column_force_n: Num, velocity_m_s: Num, stiffness_n_per_m: float,
+                          damper: DamperLaw) -> Num:
+    """d/dt of the force carried by the oil column (a spring k in series with the damping
+    path): k (v_rod - u), u = damper.velocity(F). The plant integrates this as a state; with
+    k = 0 (rigid) the caller uses damper.force(v) directly instead."""
+    return stiffness_n_per_m * (velocity_m_s - damper.velocity(column_force_n))
+
+
+class DelayLine:
+    """A fixed transport delay for one scalar channel sampled every dt_s (the plant's sensor
+    path). Values between samples are interpolated linearly; before the line has filled it
+    returns the first value pushed."""
+
+    def __init__(self, delay_s: float, dt_s: float) -> None:
+        if delay_s < 0 or dt_s <= 0:
+            raise ValueError(f"DelayLine needs delay_s >= 0 and dt_s > 0, got {delay_s}, {dt_s}")
+        self._steps = delay_s / dt_s
+        self._n = int(math.floor(self._steps))
+        self._frac = self._steps - self._n
+        self._buf = [0.0] * (self._n + 2)
+        self._count = 0
+        self._head = 0
+
+    def push(self, value: float) -> float:
+        """Store this sample, return the value `delay_s` ago."""
+        size = len(self._buf)
+        if self._count == 0:
+            self._buf = [float(value)] * size
+        self._head = (self._head + 1) % size
+        self._buf[self._head] = float(value)
+        self._count += 1
+        newer = self._buf[(self._head - self._n) % size]
+        older = self._buf[(self._head - self._n - 1) % size]
+        return newer + self._frac * (older - newer)
+
+
+# --- record helpers for the workflow (loops over the per-step terms) -------------------------
+
+def delay_record(time_s: np.ndarray, values: np.ndarray, delay_s: float) -> np.ndarray:
+    """values(t - delay) on the same time base (linear interpolation; the first value is held
+    before the start), i.e. what a channel `delay_s` late would have recorded."""
+    if delay_s == 0.0:
+        return np.array(values, dtype=float)
+    return np.interp(time_s - delay_s, time_s, values)
+
+
+def backlash_record(position_m: np.ndarray, velocity_m_s: np.ndarray, gap_m: float) -> np.ndarray:
+    """Velocity reaching the damping path over a record, starting with the play centred."""
+    if gap_m == 0.0:
+        return np.array(velocity_m_s, dtype=float)
+    x = np.asarray(position_m, dtype=float).tolist()
+    engaged = np.empty(len(x))
+    e = x[0]
+    for i, xi in enumerate(x):
+        e = backlash_update(xi, e, gap_m)
+        engaged[i] = e
+    return backlash_velocity(np.asarray(velocity_m_s, dtype=float), np.asarray(position_m, dtype=float),
+                             engaged, gap_m)
+
+
+def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_per_m: float,
+                      damper: DamperLaw, substeps: int = 4) -> np.ndarray:
+    """Force through the oil column over a record (trapezoidal rule, A-stable for the stiff
+    column, on `substeps` steps per sample with the velocity interpolated linearly); starts
+    in equilibrium with the first velocity sample."""
+    v = np.asarray(velocity_m_s, dtype=float)
+    if stiffness_n_per_m == 0.0:
+        return damper.force(v)
+    t = np.asarray(time_s, dtype=float).tolist()
+    vl = v.tolist()
+    k = stiffness_n_per_m
+    a = damper.c_quad_n_s2_per_m2
+    c0 = damper.c_inherent_n_s_per_m
+    ce = damper.c_electric_n_s_per_m
+    vd = damper.dead_band_m_s
+    out = np.empty(len(vl))
+    f = float(damper.force(vl[0]))
+    u = vl[0]
+    out[0] = f
+    for i in range(1, len(vl)):
+        h = (t[i] - t[i - 1]) / substeps
+        v0 = vl[i - 1]
+        dv = (vl[i] - v0) / substeps
+        for j in range(substeps):
+            va = v0 + j * dv
+            vb = va + dv
+            # trapezoid: f1 = f + (k h/2)(va - u + vb - u1) with f1 = g(u1): solve
+            # g(u1) + (k h/2) u1 = rhs, monotone in u1; closed form when outside the dead band
+            kh = 0.5 * k * h
+            rhs = f + kh * (va - u + vb)
+            u1 = _solve_damper_plus_spring(rhs, a, c0, ce, vd, kh)
+            f = rhs - kh * u1
+            u = u1
+        out[i] = f
+    return out
+
+
+def _solve_damper_plus_spring(rhs: float, a: float, c0: float, ce: float, vd: float, kh: float) -> float:
+    """The u with g(u) + kh u = rhs for the DamperLaw g(c0, ce, a, vd)."""
+    mag = abs(rhs)
+    b_in = c0 + kh
+    f_band = b_in * vd + a * vd * vd
+    if mag <= f_band:
+        u = _solve_quadratic(a, b_in, mag)
+    else:
+        u = _solve_quadratic(a, b_in + ce, mag + ce * vd)
+    return math.copysign(u, rhs)
+
+
+def active(effects: EffectsParams) -> list[str]:
+    """Names of the effects of a parameter set that are switched on (size != 0)."""
+    sizes = {"coulomb_friction": effects.coulomb_friction_n,
+             "oil_compressibility": effects.oil_compressibility_n_per_m,
+             "force_offset": effects.force_offset_n,
+             "backlash": effects.backlash_m,
+             "rectifier_drop": effects.rectifier_drop_v,
+             "sensor_delay": effects.sensor_delay_s}
+    return [name for name, size in sizes.items() if size != 0.0]
+
+
+def rod_force_record(time_s: np.ndarray, position_m: np.ndarray, velocity_m_s: np.ndarray,
+                     acceleration_m_s2: np.ndarray, *, spring_n_per_m: float, damper: DamperLaw,
+                     effects: EffectsParams, reflected_mass_kg: float = 0.0,
+                     friction_smoothing_m_s: float = COULOMB_SMOOTHING_M_S) -> np.ndarray:
+    """The load-cell force of a displacement-controlled force test with every effect of
+    `effects` composed in the order the hardware has them:
+
+        rod x, v --backlash--> damping-path velocity --oil column (series k)--> hydraulic force
+        + spring ks x + seal friction(v) + reflected rotor mass * a + offset
+        --sensor delay--> recorded force
+
+    The rectifier drop enters through `damper.dead_band_m_s` (see rectifier_dead_band_m_s).
+    The rotor mass is driven by the rod acceleration: exact on its own, a first-order
+    approximation when combined with backlash or a soft oil column."""
+    u = backlash_record(position_m, velocity_m_s, effects.backlash_m)
+    if effects.oil_compressibility_n_per_m > 0.0:
+        hydraulic = oil_column_record(time_s, u, effects.oil_compressibility_n_per_m, damper)
+    else:
+        hydraulic = damper.force(u)
+    force = (spring_n_per_m * np.asarray(position_m, dtype=float) + hydraulic
+             + coulomb_friction_force(np.asarray(velocity_m_s, dtype=float), effects.coulomb_friction_n,
+                                      friction_smoothing_m_s)
+             + inertia_force(np.asarray(acceleration_m_s2, dtype=float), reflected_mass_kg)
+             + effects.force_offset_n)
+    return delay_record(time_s, force, effects.sensor_delay_s)

@@ -1,0 +1,133 @@
+"""plant_sim.effects: each term on scalars and arrays alike, inverses that invert, and the
+record helpers against closed-form answers."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from plant_sim import effects as fx
+from plant_sim.params import EffectsParams, load_params
+
+speeds = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(v=speeds, fc=st.floats(0, 200), drop=st.floats(0, 3), r=st.floats(0.5, 60))
+def test_scalar_and_array_forms_agree(v, fc, drop, r):
+    arr = np.array([v, -v, 0.5 * v])
+    assert np.allclose(fx.coulomb_friction_force(arr, fc), [fx.coulomb_friction_force(x, fc) for x in arr])
+    assert np.allclose(fx.rectified_current(arr, drop, r), [fx.rectified_current(x, drop, r) for x in arr])
+    law = fx.DamperLaw(300.0, 1200.0, 250.0, 0.02)
+    assert np.allclose(law.force(arr), [law.force(x) for x in arr])
+    assert np.allclose(law.velocity(arr * 1000), [law.velocity(x * 1000) for x in arr])
+    e = np.array([0.0, 0.001, -0.002])
+    assert np.allclose(fx.backlash_update(arr * 0.01, e, 0.002),
+                       [fx.backlash_update(x * 0.01, y, 0.002) for x, y in zip(arr, e)])
+
+
+@settings(max_examples=100, deadline=None)
+@given(u=speeds, c0=st.floats(0, 2000), ce=st.floats(0, 3000), a=st.floats(0, 800),
+       vd=st.floats(0, 0.05))
+def test_damper_velocity_inverts_force(u, c0, ce, a, vd):
+    law = fx.DamperLaw(c0, ce, a, vd)
+    if c0 + ce < 1.0 or (c0 < 1.0 and abs(u) < vd):
+        return  # not invertible: flat inside the dead band
+    assert law.velocity(law.force(u)) == pytest.approx(u, abs=1e-9)
+    assert law.velocity(np.array([law.force(u)]))[0] == pytest.approx(u, abs=1e-9)
+
+
+def test_friction_and_rectifier_shapes():
+    assert fx.coulomb_friction_force(0.1, 50.0) == pytest.approx(50.0)
+    assert fx.coulomb_friction_force(-0.1, 50.0) == pytest.approx(-50.0)
+    assert fx.coulomb_friction_force(0.0, 50.0) == 0.0
+    # below the drop no current, above it (E - drop) / R with the sign of E
+    assert fx.rectified_current(1.0, 1.4, 4.2) == 0.0
+    assert fx.rectified_current(-10.0, 1.4, 4.2) == pytest.approx(-8.6 / 4.2)
+    law = fx.DamperLaw(500.0, 1000.0, 0.0, 0.02)
+    assert law.force(0.01) == pytest.approx(5.0)  # inherent only inside the band
+    assert law.force(0.3) == pytest.approx(500 * 0.3 + 1000 * 0.28)
+
+
+def test_machine_constants_match_paper_notes():
+    p = load_params("paper_table1")
+    k_e = fx.emf_per_velocity_v_s_per_m(p.eha, p.generator)
+    k_f = fx.force_per_current_n_per_a(p.eha, p.generator)
+    # paper-notes magnitude check: v = 0.5 m/s -> E ~ 41 V; c_e(R = 4) ~ 1000 N s/m
+    assert 0.5 * k_e == pytest.approx(41, rel=0.03)
+    r_loop = p.generator.winding_resistance_ohm + 4.0 + p.generator.regen_circuit_resistance_ohm
+    assert k_e * k_f / r_loop == pytest.approx(1000, rel=0.05)
+    assert fx.rectifier_dead_band_m_s(1.4, p.eha, p.generator) == pytest.approx(1.4 / k_e)
+
+
+def test_backlash_record_gap_travel():
+    # x = A cos(w t): after the reversal at t = 0.5 s the damping path is idle until the rod
+    # has travelled the whole gap b, i.e. until A (1 - cos(w dt)) = b
+    t = np.arange(0, 1.5, 1e-4)
+    amp, w, gap = 0.03, 2 * np.pi, 0.002
+    x = amp * np.cos(w * t)
+    v = -amp * w * np.sin(w * t)
+    u = fx.backlash_record(x, v, gap)
+    after = (t > 0.5) & (t < 0.9)
+    idle = t[after][np.flatnonzero(u[after] != 0.0)[0]] - 0.5
+    assert idle == pytest.approx(math.acos(1 - gap / amp) / w, abs=2e-4)
+    assert np.all(u[(t > 0.8) & (t < 0.95)] == v[(t > 0.8) & (t < 0.95)])
+    assert np.array_equal(fx.backlash_record(x, v, 0.0), v)
+
+
+def test_oil_column_matches_maxwell_element():
+    # linear damper c in series with k: steady state F = c v / (1 + j w T), T = c / k
+    c, k, f_hz = 1500.0, 3e5, 2.0
+    dt = 1e-3
+    t = np.arange(0, 4, dt)
+    w = 2 * np.pi * f_hz
+    v = 0.2 * np.cos(w * t)
+    f = fx.oil_column_record(t, v, k, fx.DamperLaw(c, 0.0, 0.0))
+    tail = t > 2
+    tau = c / k
+    expected = np.real(c * 0.2 * np.exp(1j * w * t) / (1 + 1j * w * tau))
+    assert np.max(np.abs(f[tail] - expected[tail])) < 0.002 * c * 0.2
+    # stiff column -> the rigid damper
+    law = fx.DamperLaw(400.0, 1100.0, 250.0, 0.01)
+    stiff = fx.oil_column_record(t, v, 1e9, law)
+    assert np.max(np.abs(stiff[tail] - law.force(v[tail]))) < 1.0
+
+
+def test_oil_column_rate_is_the_record_integrand():
+    law = fx.DamperLaw(400.0, 1100.0, 250.0, 0.0)
+    # at equilibrium (column force = damper force of the rod velocity) the rate is zero
+    assert fx.oil_column_force_rate(law.force(0.3), 0.3, 5e5, law) == pytest.approx(0.0, abs=1e-6)
+    arr = fx.oil_column_force_rate(np.array([100.0, -300.0]), np.array([0.2, 0.1]), 5e5, law)
+    assert arr[0] == pytest.approx(fx.oil_column_force_rate(100.0, 0.2, 5e5, law))
+
+
+def test_delay_line_matches_record_delay():
+    dt, delay = 1e-3, 3.4e-3
+    t = np.arange(0, 0.5, dt)
+    y = np.sin(2 * np.pi * 3 * t) + t
+    line = fx.DelayLine(delay, dt)
+    scalar = np.array([line.push(val) for val in y])
+    assert np.allclose(scalar, fx.delay_record(t, y, delay), atol=1e-12)
+    assert np.allclose(fx.delay_record(t, y, 0.0), y)
+    with pytest.raises(ValueError):
+        fx.DelayLine(-1.0, dt)
+
+
+def test_rod_force_record_composes_terms():
+    t = np.arange(0, 2, 1e-3)
+    w = 2 * np.pi
+    x = 0.03 * np.sin(w * t)
+    v = 0.03 * w * np.cos(w * t)
+    a = -0.03 * w * w * np.sin(w * t)
+    law = fx.DamperLaw(500.0, 1000.0, 250.0)
+    base = fx.rod_force_record(t, x, v, a, spring_n_per_m=13000, damper=law, effects=EffectsParams())
+    assert np.allclose(base, 13000 * x + law.force(v))
+    fx_on = EffectsParams(coulomb_friction_n=40.0, force_offset_n=25.0, sensor_delay_s=0.004)
+    with_fx = fx.rod_force_record(t, x, v, a, spring_n_per_m=13000, damper=law, effects=fx_on,
+                                  reflected_mass_kg=26.0)
+    manual = fx.delay_record(t, base + fx.coulomb_friction_force(v, 40.0) + 26.0 * a + 25.0, 0.004)
+    assert np.allclose(with_fx, manual)
+    assert fx.active(fx_on) == ["coulomb_friction", "force_offset", "sensor_delay"]
+    assert fx.active(EffectsParams()) == []
