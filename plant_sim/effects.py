@@ -59,9 +59,12 @@ from plant_sim.params import EffectsParams, EhaParams, GeneratorParams
 
 Num = TypeVar("Num", float, np.ndarray)
 
-#: velocity (m/s) over which the Coulomb friction changes sign: smooth so that the RK4 plant
-#: stays well posed; at the rig's ~1 m/s^2 reversal rate it is crossed in ~2 ms.
-COULOMB_SMOOTHING_M_S = 1e-3
+#: velocity (m/s) over which the Coulomb friction changes sign. Smooth so that the RK4 plant
+#: stays well posed (near v = 0 it acts like a viscous c = F_c / 2e-4: with F_c = 80 N on the
+#: 40 kg unsprung mass that is a 1e-4 s time constant, one 0.1 ms substep, inside RK4's
+#: stability limit), yet sharp enough that a 1 kHz force test sees a step: at the rig's
+#: ~1 m/s^2 reversal rate it is crossed in ~0.4 ms.
+COULOMB_SMOOTHING_M_S = 2e-4
 
 EFFECT_NAMES = ("coulomb_friction", "rotor_inertia", "oil_compressibility", "force_offset",
                 "backlash", "rectifier_drop", "sensor_delay")
@@ -252,13 +255,20 @@ def backlash_record(position_m: np.ndarray, velocity_m_s: np.ndarray, gap_m: flo
 
 
 def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_per_m: float,
-                      damper: DamperLaw, substeps: int = 4) -> np.ndarray:
+                      damper: DamperLaw, substeps: int | None = None) -> np.ndarray:
     """Force through the oil column over a record (trapezoidal rule, A-stable for the stiff
-    column, on `substeps` steps per sample with the velocity interpolated linearly); starts
-    in equilibrium with the first velocity sample."""
+    column, on `substeps` steps per sample with the velocity interpolated linearly; by default
+    enough steps that each is at most half of the column's time constant c / k); starts
+    in equilibrium with the first velocity sample. Scaling the damper law and k by the same
+    factor scales the result by it (the workflow relies on this)."""
     v = np.asarray(velocity_m_s, dtype=float)
     if stiffness_n_per_m == 0.0:
         return damper.force(v)
+    if substeps is None:
+        c_lin = damper.c_inherent_n_s_per_m + damper.c_electric_n_s_per_m
+        tau = c_lin / stiffness_n_per_m if c_lin > 0 else 0.0
+        dt_max = float(np.max(np.diff(time_s))) if len(time_s) > 1 else 0.0
+        substeps = 1 if tau <= 0 else max(1, min(32, int(math.ceil(2.0 * dt_max / tau))))
     t = np.asarray(time_s, dtype=float).tolist()
     vl = v.tolist()
     k = stiffness_n_per_m

@@ -1,0 +1,165 @@
+"""`eha identify CSV [--json OUT]`: recursive least squares on a force-characteristic test.
+
+The paper (section 3.2, eq (4)) fits the EHA's output force of a 1 Hz / 30 mm sine test from
+5 s on, with the model of eq (1) and (17):
+
+    F = ks x + c v + C2 v|v|
+
+ks is the equivalent spring stiffness, c the total linear damping (inherent cs plus the
+generator loop's electrical damping at the test's load, which is not assumed known) and C2 the
+pipeline's quadratic coefficient. The estimate is the recursive least squares one with an
+exponential forgetting factor lambda (memory about 1 / (1 - lambda) samples), so it follows a
+slowly drifting rig; the 95 % confidence intervals come from the exponentially weighted
+least-squares covariance (sandwich form, residual variance from the fit). They assume white
+residuals; coloured residuals (a missing effect, see `eha discrepancy`) make them optimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from plant_sim.errors import InputError
+from plant_sim.fileio import write_json_atomic
+from tools.forcetest import ForceTest, read_forcetest
+
+NAMES = ("ks_n_per_m", "c_n_s_per_m", "c2_n_s2_per_m2")
+UNITS = ("N/m", "N s/m", "N s^2/m^2")
+LABELS = ("ks (spring)", "c (linear damping, inherent + electrical)", "C2 (pipeline, v|v|)")
+Z95 = 1.959963984540054
+MIN_FIT_SAMPLES = 100
+
+
+@dataclass(frozen=True)
+class Estimate:
+    value: float
+    std: float
+    ci95: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Identification:
+    ks_n_per_m: Estimate
+    c_n_s_per_m: Estimate
+    c2_n_s2_per_m2: Estimate
+    forgetting_factor: float
+    start_s: float
+    samples: int
+    rms_residual_n: float
+    nrmse: float
+    #: (time_s, ks, c, C2) of the recursion once a second: how it converged
+    trajectory: list[tuple[float, float, float, float]]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in NAMES:
+            d[k]["ci95"] = list(d[k]["ci95"])
+        d["trajectory"] = [list(row) for row in self.trajectory]
+        return d
+
+
+def nominal_regressors(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Columns of the paper's force model: x, v, v|v|."""
+    return np.column_stack([x, v, v * np.abs(v)])
+
+
+def rls(phi: np.ndarray, y: np.ndarray, forgetting: float, p0: float = 1e6,
+        record_every: int = 0) -> tuple[np.ndarray, np.ndarray, list[tuple[int, np.ndarray]]]:
+    """Recursive least squares with forgetting factor on regressors `phi` (N, p).
+    Returns the final estimate, the final P, and (index, estimate) every `record_every` samples."""
+    n, p = phi.shape
+    theta = np.zeros(p)
+    pm = np.eye(p) * p0
+    history = []
+    lam = forgetting
+    for k in range(n):
+        f = phi[k]
+        pf = pm @ f
+        gain = pf / (lam + f @ pf)
+        theta = theta + gain * (y[k] - f @ theta)
+        pm = (pm - np.outer(gain, pf)) / lam
+        pm = 0.5 * (pm + pm.T)  # keep it symmetric against round-off over long records
+        if record_every and (k + 1) % record_every == 0:
+            history.append((k, theta.copy()))
+    return theta, pm, history
+
+
+def identify(test: ForceTest, *, start_s: float = 0.0, forgetting: float | None = None,
+             memory_s: float = 5.0) -> Identification:
+    """Identify ks, c, C2 from a force test (samples at t >= start_s)."""
+    t = test.time_s
+    if not (0.0 <= start_s < t[-1]):
+        raise InputError(f"{test.source}: --start-s {start_s:g}: expected 0 <= start < the test's "
+                         f"end ({t[-1]:g} s)")
+    v, _ = test.kinematics()
+    keep = t >= start_s
+    n = int(keep.sum())
+    if n < MIN_FIT_SAMPLES:
+        raise InputError(f"{test.source}: only {n} samples from {start_s:g} s on, expected at least {MIN_FIT_SAMPLES}")
+    fs = test.sample_rate_hz
+    if forgetting is None:
+        forgetting = 1.0 - 1.0 / (memory_s * fs)
+    if not (0.0 < forgetting <= 1.0):
+        raise InputError(f"--forgetting {forgetting:g}: expected 0 < lambda <= 1")
+    phi = nominal_regressors(test.displacement_m[keep], v[keep])
+    y = test.force_n[keep]
+    # scale columns to unit RMS so that P stays well conditioned; unscale the answer
+    scale = np.sqrt(np.mean(phi ** 2, axis=0))
+    scale[scale == 0] = 1.0
+    phis = phi / scale
+    theta_s, _, hist = rls(phis, y, forgetting, record_every=max(1, int(round(fs))))
+    theta = theta_s / scale
+    # covariance of the exponentially weighted LS estimate: P (sum w^2 f f') P sigma^2
+    w = forgetting ** np.arange(n - 1, -1, -1, dtype=float)
+    a = (phis * w[:, None]).T @ phis
+    b = (phis * (w ** 2)[:, None]).T @ phis
+    resid = y - phis @ theta_s
+    dof = max(w.sum() - phis.shape[1], 1.0)
+    sigma2 = float(np.sum(w * resid ** 2) / dof)
+    a_inv = np.linalg.inv(a)
+    cov = sigma2 * a_inv @ b @ a_inv / np.outer(scale, scale)
+    std = np.sqrt(np.diag(cov))
+    ests = [Estimate(float(theta[i]), float(std[i]),
+                     (float(theta[i] - Z95 * std[i]), float(theta[i] + Z95 * std[i]))) for i in range(3)]
+    t_fit = t[keep]
+    traj = [(float(t_fit[k]), *(float(x) for x in th / scale)) for k, th in hist]
+    rms = float(np.sqrt(np.mean(resid ** 2)))
+    nrmse = rms / float(np.sqrt(np.mean((y - y.mean()) ** 2)))
+    return Identification(ests[0], ests[1], ests[2], float(forgetting), float(start_s), n, rms, nrmse, traj)
+
+
+def report_lines(ident: Identification, source: str) -> list[str]:
+    lines = [f"RLS identification of {source}: {ident.samples} samples from {ident.start_s:g} s, "
+             f"forgetting factor {ident.forgetting_factor:.6f}"]
+    for name, unit, label in zip(NAMES, UNITS, LABELS):
+        e = getattr(ident, name)
+        lines.append(f"  {label:<44s} {e.value:12.6g} {unit:<10s} 95% CI [{e.ci95[0]:.6g}, {e.ci95[1]:.6g}]")
+    lines.append(f"  residual RMS {ident.rms_residual_n:.3g} N, NRMSE {ident.nrmse:.4f}")
+    return lines
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("csv", help="force-test file (see tools/forcetest.py for the format)")
+    parser.add_argument("--json", metavar="OUT", help="write the estimates as JSON here")
+    parser.add_argument("--start-s", type=float, default=0.0,
+                        help="use samples from this time on (the paper: 5 s, to drop the start-up)")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--memory-s", type=float, default=5.0,
+                       help="forgetting-factor memory in seconds: lambda = 1 - 1/(memory * fs) (default 5)")
+    group.add_argument("--forgetting", type=float, help="the forgetting factor lambda itself, 0 < lambda <= 1")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.memory_s is not None and not (args.memory_s > 0 and math.isfinite(args.memory_s)):
+        raise InputError(f"--memory-s {args.memory_s:g}: expected a positive number of seconds")
+    test = read_forcetest(args.csv)
+    ident = identify(test, start_s=args.start_s, forgetting=args.forgetting, memory_s=args.memory_s)
+    for line in report_lines(ident, args.csv):
+        print(line)
+    if args.json:
+        write_json_atomic(args.json, {"source": str(args.csv), **ident.to_dict()})
+        print(f"  written {args.json}")
+    return 0
