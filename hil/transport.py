@@ -368,19 +368,36 @@ class ByteStream(abc.ABC):
     def close(self) -> None: ...
 
 
+_QUICKACK = getattr(socket, "TCP_QUICKACK", None)
+
+
 class SocketStream(ByteStream):
+    """An accepted TCP connection. The client (pyserial's socket://, python-can's slcan) does
+    not set TCP_NODELAY, so when it writes two frames back to back Nagle holds the second
+    until the first is acknowledged; with the kernel's delayed ACK that is a 40 ms stall. This
+    side therefore acknowledges at once (TCP_QUICKACK, re-armed after every read: Linux clears
+    it) and sends its own frames without delay (TCP_NODELAY)."""
+
     def __init__(self, sock: socket.socket) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock = sock
+        self._quickack()
+
+    def _quickack(self) -> None:
+        if _QUICKACK is not None:
+            self.sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
 
     def fileno(self) -> int:
         return self.sock.fileno()
 
     def read_some(self) -> bytes:
         try:
-            return self.sock.recv(65536)
+            data = self.sock.recv(65536)
         except ConnectionError:
             return b""
+        if data:
+            self._quickack()
+        return data
 
     def write_all(self, data: bytes) -> None:
         try:
