@@ -213,6 +213,7 @@ class LockstepSession:
         self.fault_events: list[FaultEvent] = []
         self.acks: list[dict] = []
         self.wall_s = 0.0
+        self.firmware_s = 0.0  # wall time inside controller.tick (the rest is wire + plant)
         self._last_fault = 0
         c = self.codec
         self._ids = {s.frame_id: s.name for s in c.specs}
@@ -294,7 +295,9 @@ class LockstepSession:
     def tick(self) -> int:
         """One control period; returns the firmware's fault word."""
         ctl, hal = self.controller, self.hal
+        t0 = time.perf_counter()
         fault = ctl.tick(hal)
+        self.firmware_s += time.perf_counter() - t0
         k = self.tick_index
         if fault != self._last_fault:
             self.fault_events.append(FaultEvent(k, fault, self._last_fault))
@@ -362,6 +365,7 @@ class LockstepSession:
             "sim_time_s": sim_s,
             "wall_time_s": self.wall_s,
             "lockstep_realtime_factor": sim_s / self.wall_s if self.wall_s > 0 else 0.0,
+            "firmware_us_per_tick": 1e6 * self.firmware_s / self.tick_index if self.tick_index else 0.0,
             "reply_timeouts": self.stats.reply_timeouts,
             "e2e_errors": self.stats.e2e_errors,
             "frame_errors": self.stats.frame_errors,

@@ -1,0 +1,82 @@
+"""Lockstep throughput: simulated seconds per wall second, plant in a separate process.
+
+    python -m hil.throughput [--transport slcan|serial] [--ticks N] [--seed S]
+
+prints one JSON object: `lockstep_realtime_factor` (what `make bench` reports), microseconds
+per tick split into the firmware tick (this process), and the rest (wire both ways, the
+plant process's step and sensor model); for reference the plant step + sensor model timed
+in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from firmware_py.controller import Controller
+from hil.session import LockstepSession
+from hil.spawn import PlantProcess
+from hil.transport import CanTransport, SerialTransport, Transport
+from plant_sim.params import load_params
+from plant_sim.plant import ScalarPlant
+from plant_sim.road import iso8608_road
+from plant_sim.sensors import SensorModel
+
+CONTROL_PERIOD_S = 1e-3
+
+
+def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> float:
+    road = iso8608_road("C", 20.0, steps * CONTROL_PERIOD_S + 1.0, CONTROL_PERIOD_S, seed)
+    plant = ScalarPlant(load_params(params), road, control_period_s=CONTROL_PERIOD_S)
+    sensors = SensorModel(seed=seed)
+    t0 = time.perf_counter()
+    for i in range(steps):
+        sensors.adc_counts(plant.step(4.0, i % 2 == 0, False))
+    return 1e6 * (time.perf_counter() - t0) / steps
+
+
+def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200) -> dict[str, float]:
+    duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
+    proc = PlantProcess(["--transport", transport, "--port", "0", "--seed", str(seed), "--duration", f"{duration:g}"])
+    link: Transport = CanTransport("slcan", proc.url, 1_000_000) if transport == "slcan" else SerialTransport(proc.url)
+    try:
+        session = LockstepSession(link, Controller())
+        session.start(seed=seed)
+        session.run(warmup)
+        session.wall_s = session.firmware_s = 0.0
+        first = session.tick_index
+        session.run(ticks)
+        wall, fw = session.wall_s, session.firmware_s
+        timeouts = session.stats.reply_timeouts
+        session.stop()
+    finally:
+        link.close()
+        proc.stop(10.0)
+    n = session.tick_index - first
+    plant_us = plant_us_per_step(min(ticks, 2000), seed)
+    wire_and_plant = 1e6 * (wall - fw) / n
+    return {
+        "lockstep_realtime_factor": n * CONTROL_PERIOD_S / wall,
+        "lockstep_us_per_tick": 1e6 * wall / n,
+        "lockstep_firmware_us_per_tick": 1e6 * fw / n,
+        "lockstep_wire_and_plant_us_per_tick": wire_and_plant,
+        "plant_step_and_sensors_us": plant_us,
+        "link_us_per_tick": wire_and_plant - plant_us,
+        "lockstep_reply_timeouts": float(timeouts),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hil.throughput")
+    ap.add_argument("--transport", choices=("slcan", "serial"), default="slcan")
+    ap.add_argument("--ticks", type=int, default=5000)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    print(json.dumps({"transport": args.transport, **measure_lockstep(args.transport, args.ticks, args.seed)}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
