@@ -137,7 +137,7 @@ class PlantServer:
         self.held_code = 255
         self.cmd_echo = COUNTER_NONE
         self.last_tick: int | None = None
-        self.cmd_checker = E2EChecker("EHA_CMD", timeout=CMD_TIMEOUT_TICKS)
+        self.cmd_checker = E2EChecker("EHA_CMD", timeout=CMD_TIMEOUT_TICKS, max_delta_counter=2)
         self.truth.clear()
 
     # -- frames out ----------------------------------------------------------------------

@@ -65,6 +65,7 @@ MODE_LOCKSTEP, MODE_REALTIME = 0, 1
 SENSOR_A_TIMEOUT_TICKS = 3
 SENSOR_B_TIMEOUT_TICKS = 30
 STATUS_EVERY_TICKS = 10
+MAX_DELTA_COUNTER = 2
 
 EST_SIGNALS = ("EstDeflection", "EstSprungVel", "EstTyreDeflection", "EstUnsprungVel")
 
@@ -78,8 +79,10 @@ class WireHal:
 
     def __init__(self, codec: FrameCodec) -> None:
         self.codec = codec
-        self.check_a = E2EChecker("EHA_SENSOR_A", timeout=SENSOR_A_TIMEOUT_TICKS)
-        self.check_b = E2EChecker("EHA_SENSOR_B", timeout=SENSOR_B_TIMEOUT_TICKS)
+        # one lost frame (already reported as that tick's stale/error) is tolerated by the
+        # counter check; two in a row are a WRONG_SEQUENCE error once, then it resynchronises
+        self.check_a = E2EChecker("EHA_SENSOR_A", timeout=SENSOR_A_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
+        self.check_b = E2EChecker("EHA_SENSOR_B", timeout=SENSOR_B_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
         self.b_cycle = codec.spec("EHA_SENSOR_B").cycle_time_ms
         self.counts = array("H", bytes(2 * ADC_CHANNELS))
         self.speed_raw = 0
