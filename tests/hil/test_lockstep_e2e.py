@@ -148,3 +148,22 @@ def test_bad_flags_exit_2_with_one_line(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stdout == ""
     assert len(r.stderr.strip().splitlines()) == 1 and "Q" in r.stderr
+
+
+def test_run_lockstep_writes_log_record_and_truth(tmp_path):
+    import csv
+    import json
+
+    from hil.runner import LockstepRun, run_lockstep
+
+    out = run_lockstep(LockstepRun(out_dir=str(tmp_path / "run"), ticks=250, seed=4, transport="serial"))
+    rec = json.loads(out.record_path.read_text())
+    assert rec["schema"] == "eha-hil-session" and rec["params_hash"] and rec["versions"]["python-can"]
+    assert rec["metrics"]["ticks"] == 250 and rec["plant"]["steps"] == 250
+    assert rec["configuration"]["transport_config"]["kind"] == "serial"
+    assert 0 < rec["bus_load_pct"] <= 40
+    rows = list(csv.DictReader(out.truth_path.open()))
+    assert [int(r["step"]) for r in rows] == list(range(251))
+    # the digipot code the plant applied is the one the controller logged in EHA_CMD
+    cmds = [CODEC.decode(f).signals["DigipotCode"] for f in read_log(out.log_path) if f.arbitration_id == 0x100]
+    assert [int(r["digipot_code"]) for r in rows[1:]] == cmds
