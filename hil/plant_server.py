@@ -59,7 +59,7 @@ from dataclasses import dataclass
 
 import can
 
-from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, accepted
+from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
 from hil.log import FrameLog, log_format_of
 from hil.slcan_server import SlcanEndpoint
 from hil.transport import (
@@ -200,8 +200,11 @@ class PlantServer:
     def _command(self, msg: can.Message) -> None:
         try:
             frame = self.codec.decode(msg, scaling=False)
-        except FrameError as exc:
+        except (FrameCrcError, SignalRangeError) as exc:  # CRC-8 or alive counter 15
             self._e2e_error(str(exc))
+            frame = None
+        except FrameError as exc:  # wrong DLC / extended id on the command id
+            self.ep.stats.count_error("frame", str(exc))
             frame = None
         if frame is not None:
             status = self.cmd_checker.check(frame.counter, self.step_index)
