@@ -135,7 +135,13 @@ class GeneratorParams:
 
 @dataclass(frozen=True)
 class StorageParams:
-    """Rectifier, boost 1, supercap bank, MOSFET A/B, boost 2, series diode, 12 V battery."""
+    """Rectifier, boost 1, supercap bank, MOSFET A/B, boost 2, series diode, 12 V battery.
+
+    discharge_topology: "literal" is the paper's Figure 2: with MOSFET A off (bank
+    discharging) the generator has no load path (open circuit: no current, no regeneration,
+    no controllable damping, paper-notes item 10). "bypass" is the documented alternative:
+    while A is off and B on, boost 1's output feeds boost 2 directly, so the generator keeps
+    its load. Both gates off is open circuit in either topology (the firmware's safe state)."""
     supercap_capacitance_f: float = _num(0, lo_open=True, unit="F")
     supercap_esr_ohm: float = _num(0, unit="ohm")
     supercap_max_v: float = _num(0, lo_open=True, unit="V")
@@ -151,6 +157,10 @@ class StorageParams:
     battery_initial_soc: float = _num(0, 1)
     series_diode_drop_v: float = _num(0, 5, unit="V")
     discharge_topology: str = _choice("literal", "bypass")
+    # Lead-acid rest (open-circuit) voltage, linear in state of charge between these two.
+    # Defaults: the usual 12 V lead-acid table, ~11.9 V flat to ~12.7 V full.
+    battery_ocv_empty_v: float = _num(0, lo_open=True, unit="V", default=11.9)
+    battery_ocv_full_v: float = _num(0, lo_open=True, unit="V", default=12.7)
 
 
 @dataclass(frozen=True)
@@ -283,6 +293,9 @@ def params_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ParamSe
     if storage.supercap_initial_v > storage.supercap_max_v:
         raise ParameterError(f"{source}: [storage].supercap_initial_v = {storage.supercap_initial_v}: "
                              f"expected <= supercap_max_v = {storage.supercap_max_v} V")
+    if storage.battery_ocv_full_v <= storage.battery_ocv_empty_v:
+        raise ParameterError(f"{source}: [storage].battery_ocv_full_v = {storage.battery_ocv_full_v}: "
+                             f"expected > battery_ocv_empty_v = {storage.battery_ocv_empty_v} V")
     gen = built["generator"]
     if gen.passive_resistance_ohm > gen.digipot_max_ohm + gen.digipot_wiper_ohm:
         raise ParameterError(f"{source}: [generator].passive_resistance_ohm = {gen.passive_resistance_ohm}: "

@@ -1,0 +1,143 @@
+"""The composite energy-recovery device of the paper's Figure 2, one control period at a time:
+rectifier + boost 1 into the 25 F supercap bank (with ESR) through MOSFET A; boost 2 from the
+bank through MOSFET B, the stabiliser and the series diode into the 12 V lead-acid battery.
+
+The MOSFET gates are inputs (the firmware decides them). What each combination does:
+* A on, B off: charge. The generator sees its regen load R0; boost 1 delivers eta1 P_reg into
+  the bank while the bank is below boost 1's output voltage (above it boost 1 cannot push
+  charge and its input power is lost in the converter).
+* A off, B on: discharge. Boost 2 draws up to its maximum power from the bank. Literal
+  topology: the generator has no load path (open circuit, I = 0). "bypass": boost 1's output
+  goes straight to boost 2's input (taken before the bank), so the generator stays loaded;
+  generator power boost 2 cannot take is lost.
+* both off: open circuit, nothing moves (the firmware's safe state).
+* both on: both converters work at once (the firmware's interlock should prevent it; the
+  hardware itself would survive, so the plant models it rather than refusing).
+
+Written with numpy so one call serves a scalar plant (floats) and a batch (arrays (P,)).
+Integration is explicit Euler per control period on the bank's *energy* (never a negative
+energy); the time constants here are seconds, the period a millisecond.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Sequence
+
+import numpy as np
+
+from plant_sim.params import StorageParams
+
+SECONDS_PER_HOUR = 3600.0
+
+
+@dataclass(frozen=True)
+class StorageCoefficients:
+    capacitance: float | np.ndarray
+    esr: float | np.ndarray
+    boost1_eff: float | np.ndarray
+    boost1_v: float | np.ndarray
+    boost2_eff: float | np.ndarray
+    boost2_max_w: float | np.ndarray
+    boost2_v: float | np.ndarray
+    capacity_as: float | np.ndarray           # ampere-seconds
+    r_batt: float | np.ndarray
+    diode_v: float | np.ndarray
+    ocv_empty: float | np.ndarray
+    ocv_full: float | np.ndarray
+    bypass: float | np.ndarray                # 1.0 "bypass", 0.0 "literal"
+
+    @classmethod
+    def from_params(cls, s: StorageParams) -> "StorageCoefficients":
+        return cls(capacitance=s.supercap_capacitance_f, esr=s.supercap_esr_ohm,
+                   boost1_eff=s.boost1_efficiency, boost1_v=s.boost1_output_v,
+                   boost2_eff=s.boost2_efficiency, boost2_max_w=s.boost2_max_power_w,
+                   boost2_v=s.boost2_output_v, capacity_as=s.battery_capacity_ah * SECONDS_PER_HOUR,
+                   r_batt=s.battery_internal_resistance_ohm, diode_v=s.series_diode_drop_v,
+                   ocv_empty=s.battery_ocv_empty_v, ocv_full=s.battery_ocv_full_v,
+                   bypass=1.0 if s.discharge_topology == "bypass" else 0.0)
+
+    @classmethod
+    def stack(cls, storages: Sequence[StorageParams]) -> "StorageCoefficients":
+        each = [cls.from_params(s) for s in storages]
+        return cls(**{f.name: np.array([getattr(c, f.name) for c in each], dtype=float)
+                      for f in fields(cls)})
+
+
+def load_path(gate_a, gate_b, bypass):
+    """1.0 when the generator has a load path, else 0.0 (see module docstring). Gates are
+    0/1 (bool or float); arithmetic so floats and arrays both work."""
+    return gate_a + (1.0 - gate_a) * gate_b * bypass
+
+
+def battery_ocv(soc, sc: StorageCoefficients):
+    return sc.ocv_empty + (sc.ocv_full - sc.ocv_empty) * soc
+
+
+@dataclass(frozen=True)
+class StorageStep:
+    supercap_v: float | np.ndarray            # bank (capacitor) voltage after the period
+    battery_soc: float | np.ndarray
+    supercap_terminal_v: float | np.ndarray   # bank voltage + ESR drop during the period
+    battery_terminal_v: float | np.ndarray
+    supercap_current_a: float | np.ndarray    # + charging
+    battery_current_a: float | np.ndarray     # + charging
+    stored_power_w: float | np.ndarray        # into the bank's capacitance (after ESR loss)
+
+
+def _quadratic_current(power_w, v0, r):
+    """Current i >= 0 with (v0 + r i) i = power (a source of voltage v0 behind r taking
+    power); the rationalised root is finite for r = 0 and for v0 = 0 with r > 0."""
+    den = v0 + np.sqrt(v0 * v0 + 4.0 * r * power_w)
+    return np.where(den > 0, 2.0 * power_w / np.where(den > 0, den, 1.0), 0.0)
+
+
+def storage_step(supercap_v, battery_soc, regen_power_w, gate_a, gate_b, dt_s,
+                 sc: StorageCoefficients, *, discharging: bool = True) -> StorageStep:
+    """Advance the bank and the battery by dt_s with the regen circuit's mean input power
+    regen_power_w (= I^2 R0, already 0 without a load path) and the gate levels held.
+    discharging=False is a caller's promise that gate B is off everywhere (skips boost 2)."""
+    a = np.asarray(gate_a, dtype=float)
+    b = np.asarray(gate_b, dtype=float)
+    vc = np.asarray(supercap_v, dtype=float)
+    soc = np.asarray(battery_soc, dtype=float)
+    p_b1 = sc.boost1_eff * np.asarray(regen_power_w, dtype=float)
+    p_to_bank = a * p_b1 * (vc < sc.boost1_v)
+    e_bank = 0.5 * sc.capacitance * vc * vc
+    ocv = battery_ocv(soc, sc)
+    if not discharging:
+        return _bank_step(vc, e_bank, soc, p_to_bank, 0.0, None, ocv, dt_s, sc)
+    p_gen_to_b2 = (1.0 - a) * b * sc.bypass * p_b1
+
+    # Boost 2: what the bank can give this period (its energy, and at most the matched-load
+    # power vc^2 / (4 ESR) through the ESR), plus the bypassed generator power.
+    p_bank_max = np.minimum(e_bank / dt_s,
+                            np.where(sc.esr > 0, 0.999 * vc * vc / (4.0 * np.where(sc.esr > 0, sc.esr, 1.0)),
+                                     np.inf))
+    p_avail_in = p_gen_to_b2 + p_bank_max
+    v_knee = ocv + sc.diode_v
+    i_power = _quadratic_current(sc.boost2_eff * np.minimum(sc.boost2_max_w, p_avail_in), v_knee, sc.r_batt)
+    headroom = sc.boost2_v - v_knee
+    i_volt = np.where(sc.r_batt > 0, np.maximum(headroom, 0.0) / np.where(sc.r_batt > 0, sc.r_batt, 1.0),
+                      np.where(headroom > 0, np.inf, 0.0))
+    i_batt = b * (soc < 1.0) * np.minimum(i_power, i_volt)
+    p_b2_in = (v_knee + sc.r_batt * i_batt) * i_batt / sc.boost2_eff
+    p_from_gen = np.minimum(p_gen_to_b2, p_b2_in)
+    p_from_bank = np.minimum(p_b2_in - p_from_gen, p_bank_max)
+    return _bank_step(vc, e_bank, soc, p_to_bank, p_from_bank, i_batt, ocv, dt_s, sc)
+
+
+def _bank_step(vc, e_bank, soc, p_to_bank, p_from_bank, i_batt, ocv, dt_s, sc) -> StorageStep:
+    p_net = p_to_bank - p_from_bank
+    den = vc + np.sqrt(np.maximum(vc * vc + 4.0 * sc.esr * p_net, 0.0))
+    i_cap = 2.0 * p_net / np.where(den > 0, den, np.inf)      # 0 for an empty ideal bank
+    p_stored = p_net - i_cap * i_cap * sc.esr
+    vc_new = np.sqrt(np.maximum(e_bank + p_stored * dt_s, 0.0) * (2.0 / sc.capacitance))
+    if i_batt is None:                                          # boost 2 idle everywhere
+        soc_new, i_batt, v_batt = soc, np.zeros_like(soc), ocv
+    else:
+        soc_new = np.minimum(soc + i_batt * dt_s / sc.capacity_as, 1.0)
+        v_batt = ocv + i_batt * sc.r_batt
+    return StorageStep(supercap_v=vc_new, battery_soc=soc_new, supercap_terminal_v=vc + i_cap * sc.esr,
+                       battery_terminal_v=v_batt, supercap_current_a=i_cap,
+                       battery_current_a=i_batt, stored_power_w=p_stored)

@@ -1,0 +1,91 @@
+import control
+import numpy as np
+import pytest
+
+from plant_sim.batch import BatchInputError, ideal_resistance, simulate_batch
+from plant_sim.eha import PlantCoefficients, electrical_damping
+from plant_sim.metrics import metrics_from_series
+from plant_sim.params import load_params
+from plant_sim.plant import ScalarPlant
+from plant_sim.quarter_car import state_space
+from plant_sim.road import iso8608_road
+from tools.design import lqr_gain
+
+
+@pytest.fixture(scope="module")
+def t1():
+    return load_params("paper_table1")
+
+
+@pytest.fixture(scope="module")
+def road10():
+    return iso8608_road("C", 20.0, 10.0, 1e-3, 0)
+
+
+def _linear_set(p):
+    return p.with_values(eha={"pipe_friction_coefficient": 0.0, "local_loss_coefficient": 0.0,
+                              "rotor_inertia_kg_m2": 0.0})
+
+
+def test_linear_passive_case_matches_control_forced_response(t1, road10):
+    """Pipeline off, J = 0, fixed R, MOSFET A on: the EHA is a linear damper c_e(R), so the
+    batch simulator must reproduce python-control's forced_response of eq (2) with
+    cs + c_e(R) on the same road (0.5 % RMS)."""
+    lin = _linear_set(t1)
+    r = 4.0
+    res = simulate_batch([lin], road10, policy="passive", resistance_ohm=r)
+    co = PlantCoefficients.from_params(lin)
+    c_total = lin.quarter_car.inherent_damping_n_s_per_m + electrical_damping(r, 1.0, co)
+    qc = lin.quarter_car.__class__(**{**lin.quarter_car.__dict__, "inherent_damping_n_s_per_m": c_total})
+    a, b, c, d = state_space(qc)
+    sys = control.ss(a, b[:, [0]], c, d[:, [0]])
+    n = res.n_steps
+    # the batch holds z' over each 1 ms period: discretise the same way (exact for that input)
+    out = control.forced_response(control.c2d(sys, road10.dt_s, "zoh"), road10.t_s[:n + 1],
+                                  road10.zdot_m_s[:n + 1])
+    y = out.outputs[:, 1:]
+    sigma_a_ref = np.sqrt(np.mean(y[0] ** 2))
+    sigma_fd_ref = np.sqrt(np.mean(y[2] ** 2))
+    assert res.sigma_a[0] == pytest.approx(sigma_a_ref, rel=5e-3)
+    assert res.sigma_fd[0] == pytest.approx(sigma_fd_ref, rel=5e-3)
+
+
+@pytest.mark.parametrize("policy", ["passive", "lqr_clipped", "paper_rule_literal"])
+def test_scalar_plant_and_batch_agree(t1, policy):
+    """The scalar plant (10 RK4 substeps per 1 ms) driven by the same ideal controller and the
+    batch simulator (one RK4 step per 1 ms) give the same metrics within 0.5 %."""
+    road = iso8608_road("C", 20.0, 3.0, 1e-3, 1)
+    k = lqr_gain(t1.quarter_car)
+    plant = ScalarPlant(t1, road)
+    rec = np.empty((4, 3000))
+    for j in range(3000):
+        r = float(ideal_resistance(policy, *plant.state, plant.co, k))
+        o = plant.step(r, True, False)
+        rec[:, j] = (o.sprung_acc_m_s2, o.tyre_dynamic_force_n, o.regen_power_w, o.suspension_velocity_m_s)
+    ms = metrics_from_series(plant.co, *rec).as_dict()
+    mb = simulate_batch([t1], road, policy=policy, lqr_gain=None if policy == "passive" else k).metrics(0)
+    for name in ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi"):
+        assert mb[name] == pytest.approx(ms[name], rel=5e-3), name
+
+
+def test_batch_is_vectorised_over_sets(t1, road10):
+    """P different sets in one call give each set's own single-set result."""
+    sets = [t1, load_params("before"), t1.with_values(eha={"piston_area_m2": 8.5e-4})]
+    k = lqr_gain(t1.quarter_car)
+    short = iso8608_road("C", 20.0, 1.0, 1e-3, 2)
+    together = simulate_batch(sets, short, policy="paper_rule_rmax", lqr_gain=k)
+    for j, s in enumerate(sets):
+        alone = simulate_batch([s], short, policy="paper_rule_rmax", lqr_gain=k)
+        assert together.sigma_a[j] == pytest.approx(alone.sigma_a[0], rel=1e-12)
+        assert together.sigma_preg[j] == pytest.approx(alone.sigma_preg[0], rel=1e-12)
+
+
+def test_bad_requests_are_input_errors(t1, road10):
+    with pytest.raises(BatchInputError, match="policy 'skyhook'"):
+        simulate_batch([t1], road10, policy="skyhook")
+    with pytest.raises(BatchInputError, match="needs lqr_gain"):
+        simulate_batch([t1], road10, policy="lqr_clipped")
+    with pytest.raises(BatchInputError, match=r"lqr_gain shape \(3,\)"):
+        simulate_batch([t1], road10, policy="lqr_clipped", lqr_gain=[1, 2, 3])
+    with pytest.raises(BatchInputError, match="resistance_ohm"):
+        simulate_batch([t1], road10, policy="passive", resistance_ohm=-1.0)
