@@ -130,7 +130,7 @@ class Controller:
         self._adc_gain = array("f", g.ADC_UNIT_PER_COUNT)
         self._adc_min = array("i", g.ADC_VALID_MIN)
         self._adc_max = array("i", g.ADC_VALID_MAX)
-        self._adc_stuck_ticks = array("i", g.ADC_STUCK_TICKS)
+        self._adc_stuck_lim = array("i", [int(t) if int(t) > 0 else 0x7FFFFFFF for t in g.ADC_STUCK_TICKS])
         # Scalars as float32-rounded Python floats (read once per tick through locals).
         f32 = array("f", [0.0])
 
@@ -177,7 +177,6 @@ class Controller:
         self._f32 = array("f", bytes(4 * 4))      # [force_meas, force_cmd, speed, supercap_v]
         self._adc_last = array("i", bytes(4 * ADC_CHANNELS))
         self._adc_same = array("i", bytes(4 * ADC_CHANNELS))
-        self._adc_now = array("i", bytes(4 * ADC_CHANNELS))
         self._fault_clear = array("i", bytes(4 * FAULT_BITS))
         self.adc_counts = new_adc_buffer()
         self.speed_buffer = new_speed_buffer()
@@ -269,6 +268,48 @@ class Controller:
         self._em_dead = self._em_dead_ticks
         self._em_count = 0
 
+
+    def law(self, f_des: float, v_rel: float, x2_dot: float) -> int:
+        """Steps 4 and 5 of the tick: the selected policy on the desired force f_des (N, on the
+        sprung mass, + up) at relative velocity v_rel = x2' - x1' and body velocity x2_dot;
+        returns the digipot code and leaves the commanded force in force_cmd_n."""
+        v = v_rel
+        av = v if v >= 0.0 else -v
+        vg = av if av > self._v_guard else self._v_guard
+        c2vg = self._c2 * vg
+        f_least = (self._ce_rmax + c2vg) * vg
+        f_most = (self._ce_rmin + c2vg) * vg
+        if self.policy == POLICY_LQG:
+            track = f_des * v < 0.0
+        else:
+            track = x2_dot * v > 0.0 and f_des * v < 0.0
+        if track:
+            fmag = f_des if f_des >= 0.0 else -f_des
+            if fmag < f_least:
+                fmag = f_least
+            elif fmag > f_most:
+                fmag = f_most
+            # Invert |F| = (c_e(R) + C2 |v|) |v| for R.
+            ce = fmag / vg - c2vg
+            r = self._kc / ce - self._r_series
+            if r < self._r_min:
+                r = self._r_min
+            elif r > self._r_max:
+                r = self._r_max
+            code = int((r - self._wiper) * self._code_per_ohm + 0.5)
+            if code < DIGIPOT_CODE_MIN:
+                code = DIGIPOT_CODE_MIN
+            elif code > DIGIPOT_CODE_MAX:
+                code = DIGIPOT_CODE_MAX
+        else:
+            # Not dissipative (or the paper's test fails): the least force, R_max (erratum 6).
+            fmag = f_least
+            code = self._code_rmax
+        f32 = self._f32
+        f32[1] = -fmag if v >= 0.0 else fmag
+        self.force_cmd_n = f32[1]
+        return code
+
     # ------------------------------------------------------------------ the tick
     def _tick(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> None:
         cond = 0
@@ -306,29 +347,43 @@ class Controller:
             else:
                 meas_ok = fresh
             if fresh:
+                # Stuck: the same count as last time, counted up to the channel's limit (the
+                # limit is INT32_MAX for unchecked channels, so they never trip).
                 last = self._adc_last
                 same = self._adc_same
-                st = self._adc_stuck_ticks
-                stuck = False
-                cnt = self._adc_now
-                cnt[0] = n0
-                cnt[1] = n1
-                cnt[2] = n2
-                cnt[3] = n3
-                cnt[4] = n4
-                for c in range(ADC_CHANNELS):
-                    n = cnt[c]
-                    if n == last[c]:
-                        s = same[c] + 1
-                        if s > 1000000:
-                            s = 1000000   # saturate: the counter is a C int
-                        same[c] = s
-                        if st[c] > 0 and s >= st[c]:
-                            stuck = True
-                    else:
-                        same[c] = 0
-                        last[c] = n
-                if stuck:
+                sl = self._adc_stuck_lim
+                if n0 == last[0]:
+                    if same[0] < sl[0]:
+                        same[0] += 1
+                else:
+                    last[0] = n0
+                    same[0] = 0
+                if n1 == last[1]:
+                    if same[1] < sl[1]:
+                        same[1] += 1
+                else:
+                    last[1] = n1
+                    same[1] = 0
+                if n2 == last[2]:
+                    if same[2] < sl[2]:
+                        same[2] += 1
+                else:
+                    last[2] = n2
+                    same[2] = 0
+                if n3 == last[3]:
+                    if same[3] < sl[3]:
+                        same[3] += 1
+                else:
+                    last[3] = n3
+                    same[3] = 0
+                if n4 == last[4]:
+                    if same[4] < sl[4]:
+                        same[4] += 1
+                else:
+                    last[4] = n4
+                    same[4] = 0
+                if (same[0] >= sl[0] or same[1] >= sl[1] or same[2] >= sl[2] or same[3] >= sl[3]
+                        or same[4] >= sl[4]):
                     cond |= FAULT_ADC_STUCK
                     meas_ok = False
             z = self._adc_zero
@@ -438,42 +493,10 @@ class Controller:
             x0 = x1 = x2 = x3 = x4 = 0.0
             self._resid_count = 0
 
-        # 4. Semi-active law.
+        # 4.-5. Semi-active law and force -> R -> code.
         k = self._k
         f_lqg = -(k[0] * x0 + k[1] * x1 + k[2] * x2 + k[3] * x3 + k[4] * x4)
-        v = x1 - x3
-        av = v if v >= 0.0 else -v
-        vg = av if av > self._v_guard else self._v_guard
-        c2vg = self._c2 * vg
-        f_least = (self._ce_rmax + c2vg) * vg
-        f_most = (self._ce_rmin + c2vg) * vg
-        if self.policy == POLICY_LQG:
-            track = f_lqg * v < 0.0
-        else:
-            track = x1 * v > 0.0 and f_lqg * v < 0.0
-        if track:
-            fmag = f_lqg if f_lqg >= 0.0 else -f_lqg
-            if fmag < f_least:
-                fmag = f_least
-            elif fmag > f_most:
-                fmag = f_most
-            # 5. Invert F = (c_e(R) + C2 |v|) |v| for R.
-            ce = fmag / vg - c2vg
-            r = self._kc / ce - self._r_series
-            if r < self._r_min:
-                r = self._r_min
-            elif r > self._r_max:
-                r = self._r_max
-            code = int((r - self._wiper) * self._code_per_ohm + 0.5)
-            if code < DIGIPOT_CODE_MIN:
-                code = DIGIPOT_CODE_MIN
-            elif code > DIGIPOT_CODE_MAX:
-                code = DIGIPOT_CODE_MAX
-        else:
-            fmag = f_least
-            code = self._code_rmax
-        f32[1] = -fmag if v >= 0.0 else fmag
-        self.force_cmd_n = f32[1]
+        code = self.law(f_lqg, x1 - x3, x1)
 
         # 6. Energy manager (acts on fresh supercap samples only).
         st = self.em_state
@@ -483,19 +506,19 @@ class Controller:
                 self._em_count = self._em_count + 1 if beyond else 0
                 if self._em_count >= self._em_debounce:
                     self._em_count = 0
-                    self._em_dead = self._em_dead_ticks
+                    # This tick is already off: EM_DEAD_TICKS - 1 more to go.
+                    self._em_dead = self._em_dead_ticks - 1
                     st = EM_DEAD_TO_DISCHARGE if st == EM_CHARGE else EM_DEAD_TO_CHARGE
+        elif self._em_dead > 0:
+            self._em_dead -= 1   # both off: this tick is one of the dead time
         else:
-            self._em_dead -= 1
-            if self._em_dead <= 0:
-                self._em_dead = 0
-                if st == EM_DEAD_TO_DISCHARGE:
-                    st = EM_DISCHARGE
-                elif st == EM_DEAD_TO_CHARGE:
-                    st = EM_CHARGE
-                else:  # EM_OFF: pick the side the bank's voltage calls for
-                    st = EM_DISCHARGE if usc >= self._em_discharge_v else EM_CHARGE
-                self._em_count = 0
+            if st == EM_DEAD_TO_DISCHARGE:
+                st = EM_DISCHARGE
+            elif st == EM_DEAD_TO_CHARGE:
+                st = EM_CHARGE
+            else:  # EM_OFF: pick the side the bank's voltage calls for
+                st = EM_DISCHARGE if usc >= self._em_discharge_v else EM_CHARGE
+            self._em_count = 0
         self.em_state = st
         gate_a = st == EM_CHARGE
         gate_b = st == EM_DISCHARGE

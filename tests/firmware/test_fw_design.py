@@ -1,0 +1,65 @@
+"""The discrete LQG design behind the gain table (tools/design.py)."""
+
+import control
+import numpy as np
+import pytest
+
+from firmware_py import constants as C
+from plant_sim.params import load_params
+from plant_sim.quarter_car import state_space
+from tools.design import (c2d_zoh, discretise_cost, lqg_bin, lqr_cost_matrices, lqr_gain,
+                          road_augmented_model)
+
+MEAS_VAR = np.array([0.05 ** 2, 0.3 ** 2, 2e-4 ** 2])
+
+
+def test_sampled_data_lqr_tends_to_the_continuous_lqr():
+    """Van Loan's discrete cost is exact, so as dt -> 0 dlqr must give the paper's lqr gain."""
+    qc = load_params("paper_table1").quarter_car
+    a, b, _, _ = state_space(qc)
+    b = b[:, [1]]
+    q, n, r = lqr_cost_matrices(qc)
+    kc = lqr_gain(qc)
+    errs = []
+    for dt in (1e-3, 1e-4, 1e-5):
+        ad, bd = c2d_zoh(a, b, dt)
+        qd, nd, rd = discretise_cost(a, b, q, n, r, dt)
+        kd, _, _ = control.dlqr(ad, bd, qd, rd, nd)
+        errs.append(np.max(np.abs(kd.reshape(-1) - kc) / np.abs(kc)))
+    assert errs[2] < 3e-3
+    assert errs[0] > errs[1] > errs[2]   # first-order convergence in dt
+
+
+def test_road_state_does_not_change_the_quarter_car_gains():
+    """z is driven by nothing the car does, so the gains on the four car states are the 4-state
+    dlqr's (block-triangular Riccati); only the gain on z depends on speed."""
+    p = load_params("paper_table1")
+    b1 = lqg_bin(p, 5.0, 1e-3, MEAS_VAR, 100.0)
+    b2 = lqg_bin(p, 30.0, 1e-3, MEAS_VAR, 100.0)
+    np.testing.assert_allclose(b1.k[:4], b2.k[:4], rtol=1e-6)
+    assert abs(b2.k[4]) > abs(b1.k[4]) > 0
+
+
+def test_filter_form_matches_dlqe_predictor_and_is_stable():
+    p = load_params("paper_table1")
+    b = lqg_bin(p, 20.0, 1e-3, MEAS_VAR, 100.0)
+    mdl = road_augmented_model(p, 20.0)
+    ad, _ = c2d_zoh(mdl.a, mdl.bf, 1e-3)
+    from tools.design import discretise_noise
+    qn = discretise_noise(mdl.a, np.hstack([mdl.gw, mdl.bf]), np.diag([1.0, 100.0 ** 2 * 1e-3]), 1e-3)
+    lp, _, _ = control.dlqe(ad, np.eye(5), mdl.cm, qn, np.diag(MEAS_VAR))
+    np.testing.assert_allclose(ad @ b.lf, lp, rtol=1e-6, atol=1e-12)
+    assert np.max(np.abs(np.linalg.eigvals(b.m))) < 1.0
+    assert np.max(np.abs(b.lqr_poles)) < 1.0
+
+
+def test_generated_table_is_stable_in_every_bin():
+    for i in range(C.GT_BINS):
+        m = np.array(C.GT_M[25 * i:25 * i + 25]).reshape(5, 5)
+        assert np.max(np.abs(np.linalg.eigvals(m))) < 1.0
+    assert C.GT_LQR_POLE_MAX_ABS < 1.0 and C.GT_KALMAN_POLE_MAX_ABS < 1.0
+
+
+def test_zero_speed_design_is_refused():
+    with pytest.raises(ValueError, match="speed"):
+        road_augmented_model(load_params("paper_table1"), 0.0)
