@@ -1,0 +1,90 @@
+"""`eha export`: the C header compiles with gcc -std=c99 -Wall -Werror, and the golden vectors
+replay through the tick with every output matching exactly."""
+
+import shutil
+import subprocess
+import sys
+from array import array
+from pathlib import Path
+
+import pytest
+
+from firmware_py import constants as C
+from firmware_py.controller import Controller
+from tools.export import HEADER_NAME, SCENARIOS, read_vectors, render_header
+
+GOLDEN = Path(__file__).parent / "golden"
+GCC = shutil.which("gcc")
+
+
+def replay(path: Path) -> int:
+    """Replay one vector file through a fresh controller; return the number of ticks checked."""
+    meta, rows = read_vectors(path)
+    assert meta["firmware_param_hash"] == C.PARAM_HASH, f"{path}: stale vectors, run `eha export`"
+    assert meta["calibration_hash"] == C.CALIBRATION_HASH and meta["design_hash"] == C.DESIGN_HASH
+    ctl = Controller(policy=int(meta["policy"]))
+    counts = array("H", bytes(10))
+    f32 = array("f", [0.0])
+    for row in rows:
+        tick, adc_status = row[0], row[1]
+        for i in range(5):
+            counts[i] = row[2 + i]
+        ctl.step(adc_status, counts, row[7], row[8])
+        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state]
+        assert got == row[9:14], f"{path.name} tick {tick}: outputs {got}, vectors {row[9:14]}"
+        floats = [ctl.force_cmd_n, *ctl.estimate]
+        for name, g, want in zip(("force_cmd_n", "x0", "x1", "x2", "x3", "x4"), floats, row[14:]):
+            f32[0] = want
+            assert f32[0] == want, f"{path.name} tick {tick}: {name} {want!r} is not a float32 value"
+            assert g == want, f"{path.name} tick {tick}: {name} {g!r} != {want!r}"
+    return len(rows)
+
+
+@pytest.mark.parametrize("name", [s.name for s in SCENARIOS])
+def test_committed_golden_vectors_replay_exactly(name):
+    assert replay(GOLDEN / "vectors" / f"{name}.csv") > 0
+
+
+def test_golden_vectors_cover_every_input_reachable_fault_and_both_thresholds():
+    faults = 0
+    for sc in SCENARIOS:
+        _, rows = read_vectors(GOLDEN / "vectors" / f"{sc.name}.csv")
+        for r in rows:
+            faults |= r[12]
+    assert faults == 0x7F          # all bits but FAULT_INTERNAL
+    _, rows = read_vectors(GOLDEN / "vectors" / "supercap_cycle.csv")
+    states = [r[13] for r in rows]
+    assert states.count(2) >= 2 and states.count(4) >= 2   # through 9 V and through 4 V
+
+
+def test_committed_header_is_current():
+    assert (GOLDEN / HEADER_NAME).read_text(encoding="utf-8") == render_header()
+
+
+@pytest.mark.skipif(GCC is None, reason="gcc not installed")
+def test_header_compiles_with_gcc_c99_wall_werror(tmp_path):
+    (tmp_path / HEADER_NAME).write_text(render_header(), encoding="utf-8")
+    src = tmp_path / "use.c"
+    src.write_text('#include "eha_firmware.h"\n'
+                   "float first_gain(void) { return EHA_GT_K[0][0] + EHA_ADC_ZERO_COUNT[EHA_ADC_DEFLECTION]; }\n"
+                   "unsigned passive(void) { return EHA_DIGIPOT_PASSIVE_CODE + EHA_FAULT_INTERNAL; }\n",
+                   encoding="utf-8")
+    for target in (["-x", "c", str(tmp_path / HEADER_NAME)], [str(src)]):
+        r = subprocess.run([GCC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path),
+                            *target], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+
+
+def test_eha_export_cli_writes_replayable_vectors(tmp_path):
+    out = tmp_path / "exp"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(out), "--only", "fault_speed_invalid",
+                        "--only", "bump"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (out / HEADER_NAME).read_text(encoding="utf-8") == render_header()
+    for name in ("fault_speed_invalid", "bump"):
+        assert replay(out / "vectors" / f"{name}.csv") > 0
+    # bad --out: a file in the way
+    f = tmp_path / "file"
+    f.write_text("x", encoding="utf-8")
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(f)], capture_output=True, text=True)
+    assert r.returncode == 2 and "--out" in r.stderr
