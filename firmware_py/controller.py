@@ -175,6 +175,7 @@ class Controller:
         # Run-time state.
         self.estimate = array("f", bytes(4 * _NX))
         self._f32 = array("f", bytes(4 * 4))      # [force_meas, force_cmd, speed, supercap_v]
+        self._y = array("f", bytes(4 * 4))        # [x2'', x1'', x2-x1, I] this tick
         self._adc_last = array("i", bytes(4 * ADC_CHANNELS))
         self._adc_same = array("i", bytes(4 * ADC_CHANNELS))
         self._fault_clear = array("i", bytes(4 * FAULT_BITS))
@@ -388,11 +389,17 @@ class Controller:
                     meas_ok = False
             z = self._adc_zero
             gn = self._adc_gain
-            acc_s = (n0 - z[0]) * gn[0]
-            acc_u = (n1 - z[1]) * gn[1]
-            defl = (n2 - z[2]) * gn[2]
+            # Engineering units, stored as the DSP's float variables (rounded to float32).
+            y = self._y
+            y[0] = (n0 - z[0]) * gn[0]
+            y[1] = (n1 - z[1]) * gn[1]
+            y[2] = (n2 - z[2]) * gn[2]
             f32[3] = (n3 - z[3]) * gn[3]
-            cur = (n4 - z[4]) * gn[4]
+            y[3] = (n4 - z[4]) * gn[4]
+            acc_s = y[0]
+            acc_u = y[1]
+            defl = y[2]
+            cur = y[3]
         else:
             acc_s = acc_u = defl = cur = 0.0
         usc = f32[3]
