@@ -166,3 +166,59 @@ def test_resistance_command_is_monotonic_in_the_desired_force(v, f1, f2):
         assert 0 <= c <= 255
         if f * v >= 0:   # not dissipative: the least force
             assert c == C.DIGIPOT_CODE_RMAX
+
+
+def _check_sequence(rows):
+    """The gate properties over one input sequence; returns the number of gate edges seen."""
+    ctl = Controller()
+    prev = (False, False)
+    both_off_run = 10 ** 9
+    hist: list[int] = []
+    edges = 0
+    for k, (sc, d0, d1, d2, status) in enumerate(rows):
+        counts = array("H", [2048 + d0, 2048 + d1, 2048 + d2, sc, 2048 + abs(d0)])
+        fault = ctl.step(status, counts, HAL_OK, 2000)
+        a, b = ctl.gate_a, ctl.gate_b
+        assert not fault & FAULT_INTERNAL and 0 <= ctl.digipot_code <= 255
+        assert not (a and b)
+        if fault:
+            assert not a and not b
+        if status == HAL_OK:
+            hist.append(sc)
+        if (a and not prev[0]) or (b and not prev[1]):
+            assert both_off_run >= C.EM_DEAD_TICKS
+        if not fault and prev[0] and not a:
+            assert all(fw_volts(x) >= C.EM_DISCHARGE_AT_V for x in hist[-C.EM_DEBOUNCE_TICKS:])
+        if not fault and prev[1] and not b:
+            assert all(fw_volts(x) <= C.EM_CHARGE_AT_V for x in hist[-C.EM_DEBOUNCE_TICKS:])
+        edges += (a != prev[0]) + (b != prev[1])
+        both_off_run = both_off_run + 1 if not a and not b else 0
+        prev = (a, b)
+    return edges
+
+
+@st.composite
+def bank_walks(draw):
+    """A supercap voltage random walk across both thresholds, small sensor motion, mostly
+    fresh samples: the inputs under which the energy manager actually switches."""
+    n = draw(st.integers(min_value=50, max_value=400))
+    v = draw(st.floats(min_value=2.0, max_value=10.0))
+    rows = []
+    for _ in range(n):
+        v = min(max(v + draw(st.floats(min_value=-0.4, max_value=0.4)), 0.0), 11.0)
+        rows.append((count_for(v), draw(st.integers(-40, 40)), draw(st.integers(-40, 40)),
+                     draw(st.integers(-40, 40)), draw(st.sampled_from([HAL_OK] * 8 + [HAL_STALE]))))
+    return rows
+
+
+@settings(max_examples=60, deadline=None)
+@given(bank_walks())
+def test_gate_properties_over_supercap_random_walks(rows):
+    _check_sequence(rows)
+
+
+def test_random_walk_property_is_not_vacuous():
+    """A fixed walk 3 V -> 10 V -> 3 V under the same checker: the gates do switch."""
+    up = [(count_for(3.0 + 0.05 * i), 1, -1, 1, HAL_OK) for i in range(141)]
+    down = [(count_for(10.0 - 0.05 * i), -1, 1, -1, HAL_OK) for i in range(141)]
+    assert _check_sequence(up + down) >= 4
