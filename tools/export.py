@@ -121,9 +121,10 @@ def render_header() -> str:
     out.append("")
     out.append("/* float constants (float32, as stored in flash) */")
     for name in ("SPEED_M_S_PER_COUNT", "EHA_KC", "EHA_R_SERIES_OHM", "EHA_C2_N_S2_PER_M2", "EHA_N_PER_A",
-                 "DIGIPOT_WIPER_OHM", "DIGIPOT_OHM_PER_CODE", "R_MIN_OHM", "R_MAX_OHM", "V_GUARD_M_S",
+                 "EHA_CE_RMIN_N_S_PER_M", "EHA_CE_RMAX_N_S_PER_M", "DIGIPOT_WIPER_OHM", "DIGIPOT_OHM_PER_CODE",
+                 "DIGIPOT_CODE_PER_OHM", "R_MIN_OHM", "R_MAX_OHM", "V_GUARD_M_S",
                  "EM_CHARGE_AT_V", "EM_DISCHARGE_AT_V", "EM_OV_CUT_V", "EM_OV_RECOVER_V", "EST_MAX_RESIDUAL_M",
-                 "GT_SPEED0_M_S", "GT_SPEED_STEP_M_S"):
+                 "GT_SPEED0_M_S", "GT_SPEED_STEP_M_S", "GT_INV_SPEED_STEP_S_PER_M"):
         cname = name if name.startswith("EHA_") else f"EHA_{name}"
         out.append(f"#define {cname} ({_c_float(getattr(C, name))})")
     out.append("")
