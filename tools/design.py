@@ -48,6 +48,9 @@ def lqr_cost_matrices(qc: QuarterCarParams, w: LqrWeights = PAPER_WEIGHTS):
     c3, d3 = weighted_outputs(qc, w.tyre_weight_on)
     qw = np.diag([w.q_acc, w.q_deflection, w.q_tyre])
     q = c3.T @ qw @ c3
+    # C^T q C is symmetric only up to rounding (the products are summed in a different order
+    # for (i, j) and (j, i)); control.lqr rejects a Q that is not symmetric, so make it exact.
+    q = 0.5 * (q + q.T)
     n = c3.T @ qw @ d3
     r = np.array([[w.r_force]]) + d3.T @ qw @ d3
     return q, n, r
