@@ -1,0 +1,286 @@
+"""`eha calibrate`: fit the values the paper does not print (paper-notes section 3: ms, mu, the
+tyre stiffness, the R range, the pipeline loss, the "before optimisation" A, q, ke) to its
+Table 2 and bench test, by bounded least squares (scipy.optimize.least_squares, trust-region
+reflective), and write the calibrated "after" (Table 1) and "before" parameter sets with
+their provenance.
+
+Residuals are each target's error divided by its tolerance (paper-notes section 4): Table 2's
+eight absolute values (25 %), its four relative changes and the bench test's two (30 % of the
+paper's change), plus hinge terms that keep both sets' damping ratio inside eq (30)'s
+0.2..0.4. So |r| <= 1 means "that target met" and the cost says how far from all of them.
+
+The fit works in coordinates normalised to the bounds; its Jacobian is a forward difference
+computed in ONE batch per road (every perturbed before/after pair together), which is what the
+batch simulator is for. Table 1's A, q, ke and the identified ks, cs are never fitted."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from plant_sim.errors import InputError
+from plant_sim.fileio import write_json_atomic, write_text_atomic
+from plant_sim.params import ParamSet, dumps_params, load_params
+from tools.executor import POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments, executor_from_args
+from tools.reproduce import (ABS_TOLERANCE_PCT, BENCH_KEYS, CHANGE_TOLERANCE_PCT, KEYS, PAPER_BENCH, PAPER_TABLE2,
+                             bench_road, table2_road)
+
+
+@dataclass(frozen=True)
+class FitParameter:
+    """One undocumented value: where it lives, whether it is shared by both sets or belongs to
+    the "before" set only, and its physical bounds."""
+    key: str
+    section: str
+    field: str
+    scope: str  # "both" or "before"
+    lo: float
+    hi: float
+    why: str
+
+
+# Bounds keep every value physical for a mid-size passenger car quarter and this EHA class.
+FIT_PARAMETERS: dict[str, FitParameter] = {p.key: p for p in (
+    FitParameter("ms", "quarter_car", "sprung_mass_kg", "both", 200.0, 500.0, "quarter of a 0.9-2 t car"),
+    FitParameter("mu", "quarter_car", "unsprung_mass_kg", "both", 25.0, 70.0, "wheel, hub, brake, half the link"),
+    FitParameter("kt", "quarter_car", "tyre_stiffness_n_per_m", "both", 1.2e5, 3.5e5, "radial tyre stiffness"),
+    FitParameter("r_max", "generator", "digipot_max_ohm", "both", 10.0, 200.0, "digital potentiometer range"),
+    FitParameter("r_passive", "generator", "passive_resistance_ohm", "both", 0.5, 10.0, "fixed load (passive policy)"),
+    FitParameter("r_winding", "generator", "winding_resistance_ohm", "both", 0.3, 5.0, "generator winding"),
+    FitParameter("r0", "generator", "regen_circuit_resistance_ohm", "both", 0.5, 20.0, "regen-circuit equivalent load"),
+    FitParameter("zeta", "eha", "local_loss_coefficient", "both", 0.0, 20.0, "pipeline local losses (C2)"),
+    FitParameter("a_before", "eha", "piston_area_m2", "before", 5.0e-4, 1.0e-3, "before-optimisation piston"),
+    FitParameter("q_before", "eha", "motor_displacement_ml_per_rev", "before", 3.0, 6.0, "before-optimisation motor"),
+    FitParameter("ke_before", "generator", "ke_v_min_per_rev", "before", 5.0e-3, 1.2e-2, "before-optimisation generator"),
+)}
+DEFAULT_FIT = ("ms", "mu", "kt", "r_max", "zeta", "a_before", "q_before", "ke_before")
+XI_MIN, XI_MAX, XI_TOL = 0.2, 0.4, 0.02
+
+
+def residual_names() -> list[str]:
+    names = [f"table2.{w}.{k}" for w in ("before", "after") for k in KEYS]
+    names += [f"table2.change.{k}" for k in KEYS]
+    names += [f"bench.change.{k}" for k in BENCH_KEYS]
+    names += ["xi.before.low", "xi.before.high", "xi.after.low", "xi.after.high"]
+    return names
+
+
+def residuals_from_metrics(t2: dict[str, np.ndarray], bench: dict[str, np.ndarray], i_before: int,
+                           i_after: int) -> np.ndarray:
+    """The normalised residual vector of one before/after pair (see the module docstring)."""
+    r = []
+    vals = {}
+    for w, i in (("before", i_before), ("after", i_after)):
+        vals[w] = {k: float(t2[k][i]) * (100.0 if k == "eta" else 1.0) for k in KEYS}
+        for k in KEYS:
+            r.append((vals[w][k] / PAPER_TABLE2[w][k] - 1.0) * 100.0 / ABS_TOLERANCE_PCT)
+    for k in KEYS:
+        ours = 100.0 * (vals["after"][k] / vals["before"][k] - 1.0)
+        paper = PAPER_TABLE2["change_pct"][k]
+        r.append((ours - paper) / abs(paper) * 100.0 / CHANGE_TOLERANCE_PCT)
+    for k in BENCH_KEYS:
+        ours = 100.0 * (float(bench[k][i_after]) / float(bench[k][i_before]) - 1.0)
+        paper = PAPER_BENCH["change_pct"][k]
+        r.append((ours - paper) / abs(paper) * 100.0 / CHANGE_TOLERANCE_PCT)
+    for i in (i_before, i_after):
+        xi = float(t2["xi"][i])
+        r.append(max(0.0, XI_MIN - xi) / XI_TOL)
+        r.append(max(0.0, xi - XI_MAX) / XI_TOL)
+    return np.array(r)
+
+
+class Calibration:
+    """The least-squares problem: normalised coordinates u in [0, 1]^n <-> physical values."""
+
+    def __init__(self, before_base: ParamSet, after_base: ParamSet, fit: Sequence[str], executor: Executor,
+                 policy: str, t2_road: RoadSpec, b_road: RoadSpec, *, fd_step: float = 0.01,
+                 progress=lambda _m: None) -> None:
+        unknown = [k for k in fit if k not in FIT_PARAMETERS]
+        if unknown or not fit:
+            raise InputError(f"--fit {','.join(fit)}: unknown parameter(s) {', '.join(unknown) or '(none given)'}; "
+                             f"expected a comma list of {', '.join(FIT_PARAMETERS)}")
+        if len(set(fit)) != len(fit):
+            raise InputError(f"--fit {','.join(fit)}: a parameter is named twice")
+        self.params = [FIT_PARAMETERS[k] for k in fit]
+        self.before_base, self.after_base = before_base, after_base
+        self.ex, self.policy = executor, policy
+        self.t2_ev = Evaluation(road=t2_road, policy=policy, dt_s=t2_road.dt_s)
+        self.b_ev = Evaluation(road=b_road, policy=policy, dt_s=b_road.dt_s)
+        self.fd_step = fd_step
+        self.progress = progress
+        self.lo = np.array([p.lo for p in self.params])
+        self.hi = np.array([p.hi for p in self.params])
+        self.n_fun = 0
+        self.n_jac = 0
+        self.n_sims = 0
+
+    def initial_u(self) -> np.ndarray:
+        """Where the baseline sets (paper-notes section 3) sit in normalised coordinates."""
+        u = []
+        for p in self.params:
+            base = self.before_base if p.scope == "before" else self.after_base
+            v = getattr(getattr(base, p.section), p.field)
+            if not p.lo <= v <= p.hi:
+                raise InputError(f"{base.source}: [{p.section}].{p.field} = {v}: outside the calibration bounds "
+                                 f"{p.lo:g}..{p.hi:g} of '{p.key}'")
+            u.append((v - p.lo) / (p.hi - p.lo))
+        return np.array(u)
+
+    def physical(self, u: np.ndarray) -> dict[str, float]:
+        return {p.key: float(self.lo[i] + u[i] * (self.hi[i] - self.lo[i])) for i, p in enumerate(self.params)}
+
+    def sets(self, u: np.ndarray) -> tuple[ParamSet, ParamSet]:
+        """(before, after) for one coordinate vector: shared values go into both sets."""
+        vals = self.physical(u)
+        upd_both: dict[str, dict[str, float]] = {}
+        upd_before: dict[str, dict[str, float]] = {}
+        for p in self.params:
+            target = upd_before if p.scope == "before" else upd_both
+            target.setdefault(p.section, {})[p.field] = vals[p.key]
+        after = self.after_base.with_values(**upd_both)
+        before = self.before_base.with_values(**{s: {**upd_both.get(s, {}), **upd_before.get(s, {})}
+                                                 for s in set(upd_both) | set(upd_before)})
+        return before, after
+
+    def _simulate(self, pairs: list[tuple[ParamSet, ParamSet]]) -> np.ndarray:
+        flat = [ps for pair in pairs for ps in pair]
+        t2 = self.ex.evaluate(flat, self.t2_ev)
+        bench = self.ex.evaluate(flat, self.b_ev)
+        self.n_sims += 2 * len(flat)
+        return np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])
+
+    def fun(self, u: np.ndarray) -> np.ndarray:
+        self.n_fun += 1
+        r = self._simulate([self.sets(u)])[0]
+        self.progress(f"eval {self.n_fun}: cost {0.5 * float(r @ r):.4f}  " +
+                      " ".join(f"{k}={v:.4g}" for k, v in self.physical(u).items()))
+        return r
+
+    def jac(self, u: np.ndarray) -> np.ndarray:
+        """Forward differences, stepping inward at an upper bound; one batch for all columns."""
+        self.n_jac += 1
+        steps = np.where(u + self.fd_step <= 1.0, self.fd_step, -self.fd_step)
+        points = [u] + [u + steps[j] * np.eye(len(u))[j] for j in range(len(u))]
+        r = self._simulate([self.sets(p) for p in points])
+        self.progress(f"jacobian {self.n_jac}: {len(points)} points in one batch per road")
+        return ((r[1:] - r[0]) / steps[:, None]).T
+
+
+def run_calibration(cal: Calibration, max_nfev: int) -> dict[str, Any]:
+    u0 = cal.initial_u()
+    r0 = cal.fun(u0)
+    t0 = time.perf_counter()
+    res = least_squares(cal.fun, u0, jac=cal.jac, bounds=(0.0, 1.0), method="trf", x_scale=1.0,
+                        max_nfev=max_nfev, xtol=1e-4, ftol=1e-4, gtol=1e-6)
+    r1 = res.fun if res.cost <= 0.5 * float(r0 @ r0) else r0
+    u1 = res.x if res.cost <= 0.5 * float(r0 @ r0) else u0
+    names = residual_names()
+    return {
+        "fit": [p.key for p in cal.params],
+        "bounds": {p.key: [p.lo, p.hi] for p in cal.params},
+        "initial": cal.physical(u0), "calibrated": cal.physical(u1),
+        "at_bound": [p.key for i, p in enumerate(cal.params) if u1[i] <= 1e-3 or u1[i] >= 1 - 1e-3],
+        "initial_cost": 0.5 * float(r0 @ r0), "final_cost": 0.5 * float(r1 @ r1),
+        "initial_residuals": dict(zip(names, map(float, r0))), "final_residuals": dict(zip(names, map(float, r1))),
+        "targets_met": sum(1 for v in r1[:14] if abs(v) <= 1.0), "targets": 14,
+        "status": int(res.status), "message": str(res.message), "nfev": int(res.nfev),
+        "njev": int(res.njev or 0), "n_sims": cal.n_sims, "elapsed_s": time.perf_counter() - t0,
+        "_u": u1,
+    }
+
+
+def _describe(after_base: ParamSet, before_base: ParamSet, result: dict[str, Any], policy: str,
+              roads: tuple[RoadSpec, RoadSpec]) -> dict[str, Any]:
+    return {
+        "generated by": "eha calibrate (tools/calibrate.py), bounded least squares against Kou et al. 2018 "
+                        "Table 2 and the 2 Hz / 30 mm bench test",
+        "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "policy": policy,
+        "roads": f"{roads[0].describe()}; {roads[1].describe()}",
+        "baseline sets": f"{before_base.source} (hash {before_base.hash}), {after_base.source} (hash {after_base.hash})",
+        "fitted": ", ".join(f"{k} = {v:.6g}" for k, v in result["calibrated"].items()),
+        "bounds": ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in result["bounds"].items()),
+        "cost (0.5 sum r^2, r = error / tolerance)": f"{result['initial_cost']:.4f} at the baseline -> "
+                                                   f"{result['final_cost']:.4f}",
+        "targets met (|r| <= 1)": f"{result['targets_met']} of {result['targets']}",
+        "residuals": ", ".join(f"{k} {v:+.3f}" for k, v in result["final_residuals"].items()),
+    }
+
+
+def print_result(r: dict[str, Any], stream=sys.stdout) -> None:
+    print(f"calibration ({r['nfev']} function and {r['njev']} Jacobian evaluations, {r['n_sims']} simulations, "
+          f"{r['elapsed_s']:.1f} s): {r['message']}", file=stream)
+    print(f"  {'parameter':10s} {'baseline':>11s} {'calibrated':>11s}   bounds", file=stream)
+    for k in r["fit"]:
+        lo, hi = r["bounds"][k]
+        flag = "  (at bound)" if k in r["at_bound"] else ""
+        print(f"  {k:10s} {r['initial'][k]:11.5g} {r['calibrated'][k]:11.5g}   {lo:g}..{hi:g}{flag}", file=stream)
+    print(f"  cost {r['initial_cost']:.4f} -> {r['final_cost']:.4f}; targets met {r['targets_met']}/{r['targets']}",
+          file=stream)
+    print(f"  {'residual (error / tolerance)':30s} {'baseline':>9s} {'calibrated':>10s}", file=stream)
+    for k in r["final_residuals"]:
+        print(f"  {k:30s} {r['initial_residuals'][k]:+9.3f} {r['final_residuals'][k]:+10.3f}", file=stream)
+
+
+def _fit_list(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--before-base", default="before", help="baseline 'before' set (default: before)")
+    p.add_argument("--after-base", default="paper_table1", help="baseline Table 1 set (default: paper_table1)")
+    p.add_argument("--fit", type=_fit_list, default=list(DEFAULT_FIT),
+                   help=f"comma list of values to fit, of {', '.join(FIT_PARAMETERS)} (default {','.join(DEFAULT_FIT)})")
+    p.add_argument("--policy", choices=POLICIES, default="paper_rule_literal",
+                   help="policy the paper's numbers are matched with (default: its literal rule)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--dt", type=float, default=1e-3, metavar="S")
+    p.add_argument("--road-seed", type=int, default=1)
+    p.add_argument("--max-nfev", type=int, default=30, help="least-squares function evaluations (default 30)")
+    p.add_argument("--out", default="out/calibrate/calibrated.toml", help="calibrated Table 1 ('after') set")
+    p.add_argument("--out-before", help="calibrated 'before' set (default: beside --out, NAME_before.toml)")
+    p.add_argument("--json", metavar="OUT", help="write the calibration report as JSON")
+    add_executor_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.max_nfev < 1:
+        raise InputError(f"--max-nfev {args.max_nfev}: expected an integer >= 1")
+    before_base = load_params(args.before_base)
+    after_base = load_params(args.after_base)
+    t2, bb = table2_road(args.duration, args.dt, args.road_seed), bench_road(args.duration, args.dt)
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise InputError(f"--out {out}: expected a .toml path")
+    out_before = Path(args.out_before) if args.out_before else out.with_name(f"{out.stem}_before.toml")
+    log = lambda m: print(f"[calibrate] {m}", file=sys.stderr, flush=True)
+    with executor_from_args(args) as ex:
+        cal = Calibration(before_base, after_base, args.fit, ex, args.policy, t2, bb, progress=log)
+        log(f"{len(cal.params)} parameters, {ex.describe()}, policy {args.policy}")
+        result = run_calibration(cal, args.max_nfev)
+        before, after = cal.sets(result.pop("_u"))
+    prov = _describe(after_base, before_base, result, args.policy, (t2, bb))
+    after = dataclasses.replace(after, name=out.stem,
+                                description="Table 1 optimum (A, q, ke) with the undocumented values calibrated "
+                                            "to Table 2 and the bench test by eha calibrate")
+    before = dataclasses.replace(before, name=out_before.stem,
+                                 description="Before optimisation: A, q, ke and the undocumented values "
+                                             "calibrated to Table 2 and the bench test by eha calibrate")
+    write_text_atomic(out, dumps_params(after, prov))
+    write_text_atomic(out_before, dumps_params(before, prov))
+    result.update({"out": str(out), "out_before": str(out_before), "after_hash": after.hash,
+                   "before_hash": before.hash, "policy": args.policy})
+    print_result(result)
+    print(f"wrote {out} and {out_before}")
+    if args.json:
+        write_json_atomic(args.json, result)
+    return 0

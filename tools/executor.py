@@ -1,0 +1,279 @@
+"""One executor interface for batched evaluations of parameter sets.
+
+What is evaluated is an `Evaluation` (road, control policy, time step, whether to keep the
+series); where it is evaluated is an `Executor`: `InProcessExecutor` (default, one
+`simulate_batch` call for the whole batch), or `DaskExecutor` (a Dask scheduler given by
+address, or a LocalCluster of N worker processes started and stopped here, bound to
+127.0.0.1), which splits the batch into one chunk per worker thread.
+
+The base class owns what every executor shares (chunking, reassembly in order, progress);
+each backend implements one primitive, `_run_chunks`. Workers receive plain data (the
+parameter sets as validated dicts and a road *specification*), rebuild and validate them, and
+return plain numpy arrays, so a worker never trusts more than a dict of numbers.
+
+Chunking does not change results: each parameter set is simulated independently on the same
+seeded road, so the Dask path gives the serial numbers (tests/tools/test_executor.py)."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import re
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from plant_sim.errors import InputError
+from plant_sim.params import ParamSet, QuarterCarParams, params_from_dict
+
+# The scalar metrics every evaluation returns, shape (P,) each (shared interface 2).
+METRICS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
+POLICIES = ("passive", "paper_rule_literal", "paper_rule_rmax", "lqr_clipped")
+ROAD_KINDS = ("iso8608", "sine")
+
+Progress = Callable[[str], None]
+
+
+class ExecutorError(InputError):
+    """A bad executor request from the user (scheduler address, worker count)."""
+
+
+def _no_progress(_msg: str) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class RoadSpec:
+    """A road described by numbers, so it can travel to a worker and be rebuilt there.
+
+    kind "iso8608": paper-notes erratum 1 filtered white noise (road_class, speed_m_s, seed);
+    kind "sine": the bench test's displacement input z = amplitude sin(2 pi f t)."""
+    kind: str = "iso8608"
+    duration_s: float = 10.0
+    dt_s: float = 1e-3
+    road_class: str = "C"
+    speed_m_s: float = 20.0
+    seed: int = 1
+    amplitude_m: float = 0.03
+    frequency_hz: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ROAD_KINDS:
+            raise InputError(f"road kind {self.kind!r}: expected one of {', '.join(ROAD_KINDS)}")
+        for name in ("duration_s", "dt_s", "speed_m_s", "amplitude_m", "frequency_hz"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InputError(f"road {name} = {v!r}: expected a finite number > 0")
+        if self.dt_s >= self.duration_s:
+            raise InputError(f"road dt_s = {self.dt_s}: expected < duration_s = {self.duration_s}")
+
+    def build(self):
+        return _build_road(self)
+
+    def describe(self) -> str:
+        if self.kind == "iso8608":
+            return (f"ISO 8608 class {self.road_class}, {self.speed_m_s:g} m/s, {self.duration_s:g} s, "
+                    f"seed {self.seed}")
+        return f"sine {self.frequency_hz:g} Hz / {self.amplitude_m * 1e3:g} mm, {self.duration_s:g} s"
+
+
+@functools.lru_cache(maxsize=8)
+def _build_road(spec: RoadSpec):
+    # Imported here so that importing this module (e.g. for --help) stays cheap.
+    from plant_sim import road as road_mod
+
+    if spec.kind == "iso8608":
+        return road_mod.iso8608_road(spec.road_class, spec.speed_m_s, spec.duration_s, spec.dt_s, spec.seed)
+    return road_mod.sine_road(spec.amplitude_m, spec.frequency_hz, spec.duration_s, spec.dt_s)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What to simulate for every parameter set of a batch.
+
+    The LQR gain (paper eq 23-28 with the paper's weights) is designed per set from its own
+    quarter car, because calibration moves ms, mu and kt; policies that do not use it ignore it."""
+    road: RoadSpec = RoadSpec()
+    policy: str = "paper_rule_literal"
+    dt_s: float = 1e-3
+    resistance_ohm: float | None = None
+    keep_series: bool = False
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise InputError(f"policy {self.policy!r}: expected one of {', '.join(POLICIES)}")
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise InputError(f"dt_s = {self.dt_s!r}: expected a finite number > 0")
+        if self.resistance_ohm is not None and not (math.isfinite(self.resistance_ohm) and self.resistance_ohm >= 0):
+            raise InputError(f"resistance_ohm = {self.resistance_ohm!r}: expected a finite number >= 0")
+
+
+@functools.lru_cache(maxsize=256)
+def _paper_lqr_gain(qc: QuarterCarParams) -> tuple[float, ...]:
+    from tools.design import PAPER_WEIGHTS, lqr_gain
+
+    return tuple(float(k) for k in lqr_gain(qc, PAPER_WEIGHTS))
+
+
+def evaluate_dicts(param_dicts: Sequence[Mapping[str, Any]], ev: Evaluation) -> dict[str, np.ndarray]:
+    """Simulate a chunk; the function a worker runs. Input and output are plain data."""
+    from plant_sim.batch import simulate_batch
+
+    sets = [params_from_dict(d, source=f"<batch item {i}>") for i, d in enumerate(param_dicts)]
+    gain = None
+    if ev.policy != "passive":
+        gain = np.array([_paper_lqr_gain(ps.quarter_car) for ps in sets])
+    result = simulate_batch(sets, ev.road.build(), policy=ev.policy, lqr_gain=gain,
+                            resistance_ohm=ev.resistance_ohm, dt_s=ev.dt_s, keep_series=ev.keep_series)
+    out = {name: np.asarray(getattr(result, name), dtype=float) for name in METRICS}
+    if ev.keep_series:
+        for key, arr in (result.series or {}).items():
+            out[f"series.{key}"] = np.asarray(arr)
+    return out
+
+
+def _concat(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    keys = parts[0].keys()
+    return {k: np.concatenate([p[k] for p in parts], axis=0) for k in keys}
+
+
+class Executor(ABC):
+    """Evaluates batches of parameter sets. Use as a context manager: resources it started
+    (a LocalCluster's processes) are stopped on exit."""
+
+    name = "abstract"
+
+    def evaluate(self, param_sets: Sequence[ParamSet], ev: Evaluation,
+                 progress: Progress = _no_progress) -> dict[str, np.ndarray]:
+        """Metrics (and `series.*` arrays when ev.keep_series) of every set, in input order."""
+        if not param_sets:
+            raise ValueError("evaluate() needs at least one parameter set")
+        dicts = [ps.to_dict() for ps in param_sets]
+        n_chunks = max(1, min(self.parallelism, len(dicts)))
+        bounds = np.linspace(0, len(dicts), n_chunks + 1).round().astype(int)
+        chunks = [dicts[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        parts = self._run_chunks(chunks, ev, progress)
+        return _concat(parts)
+
+    @property
+    @abstractmethod
+    def parallelism(self) -> int:
+        """How many chunks a batch is split into."""
+
+    @abstractmethod
+    def _run_chunks(self, chunks: list[list[dict]], ev: Evaluation, progress: Progress) -> list[dict]:
+        """Evaluate each chunk; return the results in chunk order."""
+
+    def close(self) -> None:
+        return None
+
+    def describe(self) -> str:
+        return self.name
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class InProcessExecutor(Executor):
+    """The whole batch in one simulate_batch call in this process (vectorised over P)."""
+
+    name = "in-process"
+
+    @property
+    def parallelism(self) -> int:
+        return 1
+
+    def _run_chunks(self, chunks, ev, progress):
+        return [evaluate_dicts(c, ev) for c in chunks]
+
+
+_ADDRESS_RE = re.compile(r"^tcp://(?P<host>[A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
+
+
+class DaskExecutor(Executor):
+    """Chunks submitted to a Dask cluster: an existing scheduler (`address`) or a LocalCluster
+    of `workers` single-threaded worker processes bound to 127.0.0.1, owned by this object."""
+
+    name = "dask"
+
+    def __init__(self, *, address: str | None = None, workers: int | None = None,
+                 connect_timeout_s: float = 10.0) -> None:
+        from distributed import Client, LocalCluster
+
+        if (address is None) == (workers is None):
+            raise ExecutorError("DaskExecutor needs exactly one of a scheduler address or a worker count")
+        self._cluster = None
+        if address is not None:
+            m = _ADDRESS_RE.match(address)
+            if not m or not 0 < int(m.group("port")) < 65536:
+                raise ExecutorError(f"--scheduler {address!r}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786")
+            try:
+                self._client = Client(address, timeout=connect_timeout_s)
+            except (OSError, TimeoutError) as exc:
+                raise ExecutorError(f"--scheduler {address}: cannot connect to a Dask scheduler: {exc}") from None
+            self._where = address
+        else:
+            if workers < 1:
+                raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
+            self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                         host="127.0.0.1", dashboard_address=None,
+                                         worker_dashboard_address=None)
+            self._client = Client(self._cluster)
+            self._where = f"LocalCluster of {workers} worker processes at {self._cluster.scheduler_address}"
+        self._threads = max(1, sum(self._client.nthreads().values()))
+
+    @property
+    def parallelism(self) -> int:
+        return self._threads
+
+    @property
+    def scheduler_address(self) -> str:
+        return self._client.scheduler.address
+
+    def describe(self) -> str:
+        return f"dask ({self._where}, {self._threads} worker threads)"
+
+    def _run_chunks(self, chunks, ev, progress):
+        from distributed import as_completed
+
+        futures = [self._client.submit(evaluate_dicts, c, ev, pure=False) for c in chunks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: list[dict | None] = [None] * len(chunks)
+        done = 0
+        for fut in as_completed(futures):
+            results[index[fut.key]] = fut.result()
+            done += 1
+            progress(f"chunk {done}/{len(chunks)} done ({len(chunks[index[fut.key]])} sets)")
+        return results  # type: ignore[return-value]
+
+    def close(self) -> None:
+        self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+
+def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("where evaluations run (default: in this process)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    x.add_argument("--workers", type=int, metavar="N",
+                   help="start a Dask LocalCluster of N worker processes on 127.0.0.1 for this run")
+
+
+def executor_from_args(args: argparse.Namespace) -> Executor:
+    if getattr(args, "scheduler", None):
+        return DaskExecutor(address=args.scheduler)
+    workers = getattr(args, "workers", None)
+    if workers is not None:
+        if workers < 1:
+            raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
+        return DaskExecutor(workers=workers)
+    return InProcessExecutor()
