@@ -136,8 +136,13 @@ def evaluate_dicts(param_dicts: Sequence[Mapping[str, Any]], ev: Evaluation) -> 
 
 
 def _concat(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    keys = parts[0].keys()
-    return {k: np.concatenate([p[k] for p in parts], axis=0) for k in keys}
+    """Chunks back into one batch: per-set arrays are stacked; arrays shared by every set (a
+    series' time axis, shape (N,)) are the same in every chunk and kept once."""
+    out = {}
+    for k, first in parts[0].items():
+        shared = k.startswith("series.") and first.ndim == 1
+        out[k] = first if shared else np.concatenate([p[k] for p in parts], axis=0)
+    return out
 
 
 class Executor(ABC):
