@@ -2,12 +2,13 @@
 
 What is evaluated is an `Evaluation` (road, control policy, time step, whether to keep the
 series); where it is evaluated is an `Executor`: `InProcessExecutor` (default, one
-`simulate_batch` call for the whole batch), or `DaskExecutor` (a Dask scheduler given by
-address, or a LocalCluster of N worker processes started and stopped here, bound to
-127.0.0.1), which splits the batch into one chunk per worker thread.
+`simulate_batch` call per evaluation for the whole batch), or `DaskExecutor` (a Dask
+scheduler given by address, or a LocalCluster of N worker processes started and stopped
+here, bound to 127.0.0.1), which runs evaluations concurrently and splits a batch into
+chunks when there are more worker threads than evaluations.
 
 The base class owns what every executor shares (chunking, reassembly in order, progress);
-each backend implements one primitive, `_run_chunks`. Workers receive plain data (the
+each backend implements one primitive, `_run_jobs`. Workers receive plain data (the
 parameter sets as validated dicts and a road *specification*), rebuild and validate them, and
 return plain numpy arrays, so a worker never trusts more than a dict of numbers.
 
@@ -147,30 +148,43 @@ def _concat(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 class Executor(ABC):
     """Evaluates batches of parameter sets. Use as a context manager: resources it started
-    (a LocalCluster's processes) are stopped on exit."""
+    (a LocalCluster's processes) are stopped on exit.
+
+    A simulate_batch call costs nearly the same for 2 sets as for 50 (its time goes into the
+    per-step numpy calls, not the width P), so splitting one batch gains little; what uses
+    several cores is several *evaluations* at once (e.g. independent road realisations):
+    `evaluate_many` runs them concurrently and splits each batch only when workers are left."""
 
     name = "abstract"
 
     def evaluate(self, param_sets: Sequence[ParamSet], ev: Evaluation,
                  progress: Progress = _no_progress) -> dict[str, np.ndarray]:
         """Metrics (and `series.*` arrays when ev.keep_series) of every set, in input order."""
+        return self.evaluate_many(param_sets, [ev], progress)[0]
+
+    def evaluate_many(self, param_sets: Sequence[ParamSet], evs: Sequence[Evaluation],
+                      progress: Progress = _no_progress) -> list[dict[str, np.ndarray]]:
+        """The same sets under several evaluations; one result dict per evaluation."""
         if not param_sets:
             raise ValueError("evaluate() needs at least one parameter set")
+        if not evs:
+            raise ValueError("evaluate_many() needs at least one evaluation")
         dicts = [ps.to_dict() for ps in param_sets]
-        n_chunks = max(1, min(self.parallelism, len(dicts)))
-        bounds = np.linspace(0, len(dicts), n_chunks + 1).round().astype(int)
-        chunks = [dicts[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        parts = self._run_chunks(chunks, ev, progress)
-        return _concat(parts)
+        per_ev = max(1, min(len(dicts), -(-self.parallelism // len(evs))))
+        bounds = np.linspace(0, len(dicts), per_ev + 1).round().astype(int)
+        jobs = [(j, dicts[a:b], ev) for j, ev in enumerate(evs)
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        parts = self._run_jobs([(c, ev) for _j, c, ev in jobs], progress)
+        return [_concat([part for (j, _c, _e), part in zip(jobs, parts) if j == k]) for k in range(len(evs))]
 
     @property
     @abstractmethod
     def parallelism(self) -> int:
-        """How many chunks a batch is split into."""
+        """How many jobs can run at once."""
 
     @abstractmethod
-    def _run_chunks(self, chunks: list[list[dict]], ev: Evaluation, progress: Progress) -> list[dict]:
-        """Evaluate each chunk; return the results in chunk order."""
+    def _run_jobs(self, jobs: list[tuple[list[dict], Evaluation]], progress: Progress) -> list[dict]:
+        """Evaluate each (chunk, evaluation) job; return the results in job order."""
 
     def close(self) -> None:
         return None
@@ -186,7 +200,7 @@ class Executor(ABC):
 
 
 class InProcessExecutor(Executor):
-    """The whole batch in one simulate_batch call in this process (vectorised over P)."""
+    """Every job in this process, one after the other (each a whole batch, vectorised over P)."""
 
     name = "in-process"
 
@@ -194,8 +208,8 @@ class InProcessExecutor(Executor):
     def parallelism(self) -> int:
         return 1
 
-    def _run_chunks(self, chunks, ev, progress):
-        return [evaluate_dicts(c, ev) for c in chunks]
+    def _run_jobs(self, jobs, progress):
+        return [evaluate_dicts(c, ev) for c, ev in jobs]
 
 
 _ADDRESS_RE = re.compile(r"^tcp://(?P<host>[A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
@@ -244,17 +258,18 @@ class DaskExecutor(Executor):
     def describe(self) -> str:
         return f"dask ({self._where}, {self._threads} worker threads)"
 
-    def _run_chunks(self, chunks, ev, progress):
+    def _run_jobs(self, jobs, progress):
         from distributed import as_completed
 
-        futures = [self._client.submit(evaluate_dicts, c, ev, pure=False) for c in chunks]
+        futures = [self._client.submit(evaluate_dicts, c, ev, pure=False) for c, ev in jobs]
         index = {f.key: i for i, f in enumerate(futures)}
-        results: list[dict | None] = [None] * len(chunks)
+        results: list[dict | None] = [None] * len(jobs)
         done = 0
         for fut in as_completed(futures):
-            results[index[fut.key]] = fut.result()
+            i = index[fut.key]
+            results[i] = fut.result()
             done += 1
-            progress(f"chunk {done}/{len(chunks)} done ({len(chunks[index[fut.key]])} sets)")
+            progress(f"chunk {done}/{len(jobs)} done ({len(jobs[i][0])} sets, {jobs[i][1].road.describe()})")
         return results  # type: ignore[return-value]
 
     def close(self) -> None:

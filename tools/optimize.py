@@ -4,8 +4,14 @@ pymoo, seeded; and, beyond the paper, NSGA-II for the Pareto front of ride comfo
 against regeneration (sigma_Preg) under the same constraints.
 
 Every generation is ONE batched evaluation of the whole population through the executor
-(tools.executor: in-process, or split in chunks over Dask workers); nothing here loops over
-individuals. The optimum is reported next to the paper's Table 1."""
+(tools.executor: in-process, or over Dask workers); nothing here loops over individuals.
+
+The objective is pooled over `segments` independent realisations of the C road (seeds
+road_seed .. road_seed + K - 1), each duration / K long: the pooled RMS sqrt(mean sigma_i^2)
+is exactly the RMS over all K records, so K = 2 x 5 s carries as many samples as the paper's
+one 10 s run, and the K records run concurrently on K workers (a batch's cost barely depends
+on its width, so this, not splitting the population, is what a second core buys). The
+optimum is then simulated on the paper's single 10 s road and reported next to Table 1."""
 
 from __future__ import annotations
 
@@ -15,7 +21,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from pymoo.core.callback import Callback
@@ -46,6 +52,29 @@ def with_design(base: ParamSet, x: np.ndarray) -> ParamSet:
                             generator={"ke_v_min_per_rev": float(x[2])})
 
 
+def segment_evaluations(duration_s: float, dt_s: float, road_seed: int, policy: str,
+                        segments: int) -> list[Evaluation]:
+    """K independent C-road realisations of duration / K each (module docstring)."""
+    if segments < 1:
+        raise InputError(f"--segments {segments}: expected an integer >= 1")
+    return [Evaluation(road=RoadSpec(kind="iso8608", duration_s=duration_s / segments, dt_s=dt_s, road_class="C",
+                                     speed_m_s=20.0, seed=road_seed + i), policy=policy, dt_s=dt_s)
+            for i in range(segments)]
+
+
+def pool_segments(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Metrics over K equally long records: RMS values pooled exactly, xi and G/3 shared;
+    eta (a ratio of integrals the batch result does not expose) is the mean of the segments'."""
+    if len(parts) == 1:
+        return parts[0]
+    out = {k: np.sqrt(np.mean([p[k] ** 2 for p in parts], axis=0)) for k in ("sigma_a", "sigma_fd", "sigma_preg")}
+    out["xi"] = parts[0]["xi"]
+    out["eta"] = np.mean([p["eta"] for p in parts], axis=0)
+    g3 = parts[0]["g3_margin_n"] + parts[0]["sigma_fd"]
+    out["g3_margin_n"] = g3 - out["sigma_fd"]
+    return out
+
+
 def constraint_matrix(metrics: dict[str, np.ndarray]) -> np.ndarray:
     """Eq (30) written as g <= 0 (pymoo's convention, as the paper's toolbox): rows are
     individuals, columns 0.2 - xi, xi - 0.4, sigma_Fd - G/3."""
@@ -59,7 +88,7 @@ class EhaProblem(Problem):
     objectives "ga": minimise -sigma_Preg (the paper's single objective);
     "nsga2": minimise [sigma_a, -sigma_Preg]."""
 
-    def __init__(self, base: ParamSet, evaluation: Evaluation, executor: Executor, *,
+    def __init__(self, base: ParamSet, evaluation: Evaluation | Sequence[Evaluation], executor: Executor, *,
                  objectives: str = "ga", bounds: dict[str, tuple[float, float]] = DEFAULT_BOUNDS,
                  progress=None) -> None:
         if objectives not in ("ga", "nsga2"):
@@ -68,7 +97,10 @@ class EhaProblem(Problem):
         xu = np.array([bounds[v][1] for v in VARIABLES])
         super().__init__(n_var=3, n_obj=1 if objectives == "ga" else 2, n_ieq_constr=3, xl=xl, xu=xu)
         self.base = base
-        self.evaluation = evaluation
+        self.evaluations = [evaluation] if isinstance(evaluation, Evaluation) else list(evaluation)
+        durations = {ev.road.duration_s for ev in self.evaluations}
+        if len(durations) != 1:
+            raise ValueError(f"pooled segments must be equally long, got durations {sorted(durations)}")
         self.executor = executor
         self.objectives = objectives
         self.progress = progress
@@ -77,10 +109,10 @@ class EhaProblem(Problem):
 
     def evaluate_designs(self, x: np.ndarray) -> dict[str, np.ndarray]:
         sets = [with_design(self.base, row) for row in np.atleast_2d(x)]
-        metrics = self.executor.evaluate(sets, self.evaluation, progress=self.progress or (lambda _m: None))
+        parts = self.executor.evaluate_many(sets, self.evaluations, progress=self.progress or (lambda _m: None))
         self.n_batches += 1
-        self.n_sims += len(sets)
-        return metrics
+        self.n_sims += len(sets) * len(self.evaluations)
+        return pool_segments(parts)
 
     def _evaluate(self, x, out, *args, **kwargs):
         m = self.evaluate_designs(x)
@@ -127,6 +159,7 @@ class OptimizeSettings:
     pop_size: int = 50
     generations: int = 40
     seed: int = 1
+    segments: int = 2
 
 
 def _design_dict(x: np.ndarray) -> dict[str, float]:
@@ -194,22 +227,28 @@ def run_nsga2(problem: EhaProblem, settings: OptimizeSettings, stream=sys.stderr
     return out
 
 
-def compare_table1(problem: EhaProblem, ga: dict[str, Any]) -> dict[str, Any]:
-    """The GA optimum next to the paper's Table 1, and Table 1 itself evaluated in our model."""
+def compare_table1(reference: EhaProblem, ga: dict[str, Any]) -> dict[str, Any]:
+    """The GA optimum next to the paper's Table 1, both simulated in ONE batch on the reference
+    evaluation (the paper's single 10 s C road), with eq (30) checked there."""
     t1 = np.array([PAPER_TABLE1[v] for v in VARIABLES])
-    m = problem.evaluate_designs(t1[None, :])
+    rows = [t1] + ([np.array([ga["optimum"][v] for v in VARIABLES])] if ga.get("feasible") else [])
+    m = reference.evaluate_designs(np.array(rows))
+    g = constraint_matrix(m)
     t1_row = _metrics_row(m, 0)
-    g = constraint_matrix(m)[0]
-    out: dict[str, Any] = {"paper_table1": dict(PAPER_TABLE1), "table1_metrics": t1_row,
-                           "table1_feasible": bool((g <= 0).all()),
+    out: dict[str, Any] = {"reference_road": reference.evaluations[0].road.describe(),
+                           "paper_table1": dict(PAPER_TABLE1), "table1_metrics": t1_row,
+                           "table1_feasible": bool((g[0] <= 0).all()),
                            "table1_active_constraints": _active_constraints(t1_row)}
     if ga.get("feasible"):
+        ga_row = _metrics_row(m, 1)
+        out["ga_metrics"] = ga_row
+        out["ga_feasible"] = bool((g[1] <= 0).all())
         out["relative_difference_pct"] = {v: 100.0 * (ga["optimum"][v] / PAPER_TABLE1[v] - 1.0) for v in VARIABLES}
-        # The damping ratio depends on ke A^2 / q^2 only (eq 18); a GA that rides the xi bound can
-        # trade A, q and ke against each other, so compare that group as well.
-        grp = lambda d: d["ke_v_min_per_rev"] * d["piston_area_m2"] ** 2 / d["motor_displacement_ml_per_rev"] ** 2
-        out["ke_a2_over_q2_ratio_to_table1"] = grp(ga["optimum"]) / grp(PAPER_TABLE1)
-        out["sigma_preg_gain_over_table1_pct"] = 100.0 * (ga["metrics"]["sigma_preg"] / t1_row["sigma_preg"] - 1.0)
+        # The electrical damping depends on ke^2 A^2 / q^2 only (eq 18 with kt = ke_SI); a GA
+        # that rides the xi bound can trade A, q and ke against each other along that group.
+        grp = lambda d: (d["ke_v_min_per_rev"] * d["piston_area_m2"] / d["motor_displacement_ml_per_rev"]) ** 2
+        out["ke2_a2_over_q2_ratio_to_table1"] = grp(ga["optimum"]) / grp(PAPER_TABLE1)
+        out["sigma_preg_gain_over_table1_pct"] = 100.0 * (ga_row["sigma_preg"] / t1_row["sigma_preg"] - 1.0)
     return out
 
 
@@ -235,12 +274,13 @@ def plot_front(path: Path, nsga: dict[str, Any], ga: dict[str, Any] | None, t1: 
     front = nsga["front"]
     ax.plot([p["sigma_a"] for p in front], [p["sigma_preg"] for p in front], "o", ms=4,
             label=f"NSGA-II front ({len(front)} points)")
+    # all points on the same (pooled-segment) objective: the front's own evaluation
     if ga and ga.get("feasible"):
         ax.plot(ga["metrics"]["sigma_a"], ga["metrics"]["sigma_preg"], "*", ms=12, color="tab:red",
                 label="GA optimum")
-    if t1:
-        ax.plot(t1["table1_metrics"]["sigma_a"], t1["table1_metrics"]["sigma_preg"], "s", ms=7,
-                color="tab:green", label="paper Table 1 (our model)")
+    if t1 and "table1_objective_metrics" in t1:
+        m = t1["table1_objective_metrics"]
+        ax.plot(m["sigma_a"], m["sigma_preg"], "s", ms=7, color="tab:green", label="paper Table 1 (our model)")
     ax.set_xlabel("sigma_a, RMS sprung acceleration (m/s^2)  [minimise]")
     ax.set_ylabel("sigma_Preg, RMS regenerated power (W)  [maximise]")
     ax.set_title("Ride comfort against regeneration under eq (30)")
@@ -287,6 +327,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pop-size", type=_positive_int, default=50)
     p.add_argument("--generations", type=_positive_int, default=40)
     p.add_argument("--seed", type=int, default=1, help="GA/NSGA-II seed (default 1)")
+    p.add_argument("--segments", type=_positive_int, default=2,
+                   help="road realisations the objective is pooled over, each duration/K long (default 2)")
     add_simulation_arguments(p)
     p.add_argument("--json", metavar="OUT", help="write the results as JSON")
     p.add_argument("--plots", metavar="DIR", help="write ga_convergence.png and pareto_front.png here")
@@ -297,25 +339,30 @@ def run(args: argparse.Namespace) -> int:
     if args.pop_size < 4:
         raise InputError(f"--pop-size {args.pop_size}: expected >= 4 (the paper's GA uses >= 50)")
     base = load_params(args.params)
-    ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=args.duration, dt_s=args.dt, road_class="C",
-                                  speed_m_s=20.0, seed=args.road_seed),
-                    policy=args.policy, dt_s=args.dt)
-    settings = OptimizeSettings(args.pop_size, args.generations, args.seed)
+    evs = segment_evaluations(args.duration, args.dt, args.road_seed, args.policy, args.segments)
+    reference_ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=args.duration, dt_s=args.dt, road_class="C",
+                                            speed_m_s=20.0, seed=args.road_seed), policy=args.policy, dt_s=args.dt)
+    settings = OptimizeSettings(args.pop_size, args.generations, args.seed, args.segments)
     report: dict[str, Any] = {"params": base.source, "params_hash": base.hash, "policy": args.policy,
-                              "road": ev.road.describe(), "bounds": {k: list(v) for k, v in DEFAULT_BOUNDS.items()}}
+                              "objective_roads": [ev.road.describe() for ev in evs],
+                              "road": reference_ev.road.describe(),
+                              "bounds": {k: list(v) for k, v in DEFAULT_BOUNDS.items()}}
     t0 = time.perf_counter()
     with executor_from_args(args) as ex:
         report["executor"] = ex.describe()
-        print(f"[optimize] {ex.describe()}; {ev.road.describe()}; policy {args.policy}", file=sys.stderr)
+        print(f"[optimize] {ex.describe()}; objective pooled over {len(evs)} x {evs[0].road.duration_s:g} s of "
+              f"C road; policy {args.policy}", file=sys.stderr)
+        reference = EhaProblem(base, reference_ev, ex, objectives="ga")
         ga = None
         if args.algorithm in ("ga", "both"):
-            problem = EhaProblem(base, ev, ex, objectives="ga")
-            ga = run_ga(problem, settings)
+            ga_problem = EhaProblem(base, evs, ex, objectives="ga")
+            ga = run_ga(ga_problem, settings)
             report["ga"] = ga
-            report["table1"] = compare_table1(problem, ga)
+            report["table1"] = compare_table1(reference, ga)
+            t1 = np.array([[PAPER_TABLE1[v] for v in VARIABLES]])
+            report["table1"]["table1_objective_metrics"] = _metrics_row(ga_problem.evaluate_designs(t1), 0)
         if args.algorithm in ("nsga2", "both"):
-            problem2 = EhaProblem(base, ev, ex, objectives="nsga2")
-            report["nsga2"] = run_nsga2(problem2, settings)
+            report["nsga2"] = run_nsga2(EhaProblem(base, evs, ex, objectives="nsga2"), settings)
     report["elapsed_s"] = time.perf_counter() - t0
     _print_report(report)
     if args.plots:
@@ -343,12 +390,16 @@ def _print_report(r: dict[str, Any]) -> None:
             for v in VARIABLES:
                 print(f"  {v:32s} {ga['optimum'][v]:12.4g} {PAPER_TABLE1[v]:12.4g} "
                       f"{t1['relative_difference_pct'][v]:+8.1f}")
-            m, tm = ga["metrics"], t1["table1_metrics"]
+            m, tm = t1["ga_metrics"], t1["table1_metrics"]
+            print(f"  metrics on {t1['reference_road']}:")
             print(f"  {'metric':32s} {'GA':>12s} {'Table 1':>12s}")
             for k in ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n"):
                 print(f"  {k:32s} {m[k]:12.4g} {tm[k]:12.4g}")
             print(f"  active constraints at the GA optimum: {', '.join(ga['active_constraints']) or 'none'}; "
-                  f"Table 1 feasible in our model: {t1['table1_feasible']}")
+                  f"GA optimum feasible on the reference road: {t1['ga_feasible']}; Table 1 feasible in our "
+                  f"model: {t1['table1_feasible']} ({', '.join(t1['table1_active_constraints']) or 'inside'})")
+            print(f"  (ke A / q)^2 of the GA optimum / Table 1's: {t1['ke2_a2_over_q2_ratio_to_table1']:.3f}; "
+                  f"sigma_Preg {t1['sigma_preg_gain_over_table1_pct']:+.1f} % over Table 1")
     nsga = r.get("nsga2")
     if nsga is not None:
         front = nsga["front"]

@@ -4,12 +4,14 @@ plain batch and for a whole seeded GA; bad addresses and worker counts are input
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 
 from plant_sim.params import load_params
 from tools.executor import (METRICS, DaskExecutor, Evaluation, ExecutorError, InProcessExecutor, RoadSpec)
-from tools.optimize import EhaProblem, OptimizeSettings, run_ga
+from tools.optimize import EhaProblem, OptimizeSettings, pool_segments, run_ga, segment_evaluations
 
 EV = Evaluation(road=RoadSpec(kind="iso8608", duration_s=1.0, dt_s=1e-3, seed=3), policy="paper_rule_literal")
 
@@ -54,17 +56,42 @@ def test_scheduler_address_path_equals_serial(cluster):
         np.testing.assert_allclose(dist[k], serial[k], rtol=1e-12, atol=0, err_msg=k)
 
 
+def test_evaluate_many_runs_roads_concurrently_and_matches_serial(cluster):
+    sets = _sets(4)
+    evs = [Evaluation(road=RoadSpec(kind="iso8608", duration_s=0.5, seed=s), policy="paper_rule_literal")
+           for s in (1, 2)]
+    lines = []
+    dist = cluster.evaluate_many(sets, evs, progress=lines.append)
+    assert len(lines) == 2  # two workers, two roads: one whole batch per road
+    serial = InProcessExecutor().evaluate_many(sets, evs)
+    for d, s in zip(dist, serial):
+        for k in METRICS:
+            np.testing.assert_allclose(d[k], s[k], rtol=1e-12, atol=0, err_msg=k)
+    assert not np.allclose(serial[0]["sigma_a"], serial[1]["sigma_a"])  # different roads
+
+
 def test_seeded_ga_same_on_dask_and_serial(cluster):
     base = load_params("paper_table1")
-    ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=0.5, dt_s=1e-3, seed=2), policy="paper_rule_literal")
+    evs = segment_evaluations(1.0, 1e-3, 2, "paper_rule_literal", 2)
     settings = OptimizeSettings(pop_size=6, generations=2, seed=7)
-    import io
-    a = run_ga(EhaProblem(base, ev, InProcessExecutor()), settings, stream=io.StringIO())
-    b = run_ga(EhaProblem(base, ev, cluster), settings, stream=io.StringIO())
+    a = run_ga(EhaProblem(base, evs, InProcessExecutor()), settings, stream=io.StringIO())
+    b = run_ga(EhaProblem(base, evs, cluster), settings, stream=io.StringIO())
     assert a["feasible"] == b["feasible"]
     assert [h.get("best_sigma_preg_w") for h in a["history"]] == [h.get("best_sigma_preg_w") for h in b["history"]]
     if a["feasible"]:
         assert a["optimum"] == b["optimum"]
+
+
+def test_pooled_segments_equal_the_rms_of_the_joined_records():
+    sets = _sets(2)
+    evs = [Evaluation(road=RoadSpec(kind="iso8608", duration_s=0.5, seed=s), policy="paper_rule_literal",
+                      keep_series=True) for s in (4, 5)]
+    parts = InProcessExecutor().evaluate_many(sets, evs)
+    pooled = pool_segments(parts)
+    for name, series in (("sigma_a", "series.sprung_acc_m_s2"), ("sigma_fd", "series.tyre_dynamic_force_n"),
+                         ("sigma_preg", "series.regen_power_w")):
+        joined = np.concatenate([p[series] for p in parts], axis=1)
+        np.testing.assert_allclose(pooled[name], np.sqrt(np.mean(joined ** 2, axis=1)), rtol=1e-9, err_msg=name)
 
 
 @pytest.mark.parametrize("address", ["http://127.0.0.1:8786", "127.0.0.1:8786", "tcp://127.0.0.1:99999", "tcp://:1"])
