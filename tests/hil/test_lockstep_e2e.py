@@ -17,8 +17,6 @@ from hil.session import LockstepSession
 from hil.spawn import PlantProcess
 from hil.transport import CanTransport, SerialTransport
 
-# until the plant helper's ScalarPlant is merged into main (then this line goes)
-pytest.importorskip("plant_sim.plant", reason="plant_sim.plant (ScalarPlant) not merged yet")
 
 CODEC = FrameCodec()
 

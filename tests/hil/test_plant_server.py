@@ -14,7 +14,6 @@ from hil.log import read_log
 from hil.spawn import PlantProcess
 from hil.transport import SerialTransport, cobs_decode, cobs_encode, serial_encode
 
-pytest.importorskip("plant_sim.plant", reason="plant_sim.plant (ScalarPlant) not merged yet")
 
 CODEC = FrameCodec()
 TIMEOUT = 10.0
