@@ -56,6 +56,7 @@ import sys
 import time
 import tty
 from dataclasses import dataclass
+from typing import Callable
 
 import can
 
@@ -89,6 +90,9 @@ MODE_LOCKSTEP, MODE_REALTIME = 0, 1
 MODES = {"lockstep": MODE_LOCKSTEP, "realtime": MODE_REALTIME}
 
 
+SensorFilter = Callable[[int, list, int], tuple[list, int]]
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     params: ParamSet
@@ -103,7 +107,13 @@ class PlantConfig:
 class PlantServer:
     """One plant behind one endpoint. `run()` returns the stop reason."""
 
-    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False) -> None:
+    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False,
+                 sensor_filter: SensorFilter | None = None) -> None:
+        """`sensor_filter(step, counts, speed_count) -> (counts, speed_count)` sits between the
+        sensor model and the frames: the place for plant-side faults (frozen sensor, ADC out of
+        range, invalid speed). The values it returns must still fit the DBC ranges (raw 0..4095,
+        0..65535): the codec refuses anything else."""
+        self.sensor_filter = sensor_filter
         self.ep: StreamEndpoint | None = None
         self.cfg = config
         self.codec = codec or FrameCodec()
@@ -152,10 +162,12 @@ class PlantServer:
     def _send_sensors(self) -> None:
         out = self.plant.outputs
         counts = self.sensors.adc_counts(out)
+        speed = self.sensors.speed_count(self.cfg.speed_m_s)
         step = self.step_index
+        if self.sensor_filter is not None:
+            counts, speed = self.sensor_filter(step, counts, speed)
         if step % self._b_every == 0:
-            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3],
-                                              "VehicleSpeed": self.sensors.speed_count(self.cfg.speed_m_s),
+            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3], "VehicleSpeed": speed,
                                               "PlantStep": step & 0xFFFFFF})
         if step % self._diag_every == 0:
             self._send_diag()
