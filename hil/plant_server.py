@@ -239,10 +239,11 @@ class PlantServer:
         r, a, b = self.held
         self.plant.step(r, a, b)
         self.step_index += 1
-        self._send_sensors()
-        if self.step_index >= self._steps_limit:
-            self._ack(CMD_STOP, 0)
-            self.stop_reason = "duration"
+        with self.ep.batch():
+            self._send_sensors()
+            if self.step_index >= self._steps_limit:
+                self._ack(CMD_STOP, 0)
+                self.stop_reason = "duration"
 
     def _control(self, msg: can.Message) -> None:
         try:

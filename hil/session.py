@@ -306,10 +306,12 @@ class LockstepSession:
             self.fault_events.append(FaultEvent(k, fault, self._last_fault))
             self._last_fault = fault
         try:
-            if k % STATUS_EVERY_TICKS == 0:
-                self._send_status(k)
-            self._send("EHA_CMD", {"DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a),
-                                   "GateB": int(hal.gate_b), "EmState": int(ctl.em_state), "TickIndex": k & 0xFFFF})
+            with self.transport.batch():
+                if k % STATUS_EVERY_TICKS == 0:
+                    self._send_status(k)
+                self._send("EHA_CMD", {"DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a),
+                                       "GateB": int(hal.gate_b), "EmState": int(ctl.em_state),
+                                       "TickIndex": k & 0xFFFF})
             hal.next_tick()
             self.tick_index = k + 1
             if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):

@@ -55,8 +55,11 @@ class SlcanEndpoint(StreamEndpoint):
 
     # -- receive: bytes -> lines -> frames or commands ------------------------------------
     def _feed(self, chunk: bytes) -> None:
+        # answers are not written here: they go out with the next frame this side sends or
+        # before it next blocks (StreamEndpoint), so a command frame and its z CR reach the
+        # client in one write with the sensor frame it triggers
         line = self._line
-        replies = bytearray()
+        replies = self._out
         start = 0
         while True:
             end = chunk.find(b"\r", start)
@@ -74,8 +77,6 @@ class SlcanEndpoint(StreamEndpoint):
                 cmd = chunk[start:end]
             start = end + 1
             self._command(cmd, replies)
-        if replies:
-            self.stream.write_all(bytes(replies))
 
     def _malformed(self, cmd: bytes, why: str, replies: bytearray) -> None:
         self.stats.count_error("slcan_malformed", f"{cmd[:40]!r}: {why}")
@@ -150,16 +151,17 @@ class SlcanEndpoint(StreamEndpoint):
             replies += b"Z\r" if extended else b"z\r"
 
     # -- send: frame -> line -------------------------------------------------------------
-    def _send_frame(self, msg: can.Message) -> None:
+    def _encode(self, msg: can.Message) -> bytes:
         if msg.is_extended_id:
             line = b"T%08X%d" % (msg.arbitration_id, msg.dlc)
         else:
             line = b"t%03X%d" % (msg.arbitration_id, msg.dlc)
-        self.stream.write_all(line + msg.data.hex().upper().encode("ascii") + OK)
+        return line + msg.data.hex().upper().encode("ascii") + OK
 
     def send_raw(self, data: bytes) -> None:
         """Bytes as they are (tests and fault injection: a garbage line towards the client)."""
-        self.stream.write_all(data)
+        self._out += data
+        self._flush()
 
 
 def _is_hex(text: bytes) -> bool:

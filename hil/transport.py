@@ -120,6 +120,17 @@ class Transport(abc.ABC):
             self._closed = True
             self._close()
 
+    def batch(self) -> "_Batch":
+        """`with transport.batch(): send(a); send(b)`: backends that can, write the frames in
+        one go at the end (one wake-up of the peer instead of several); others send each at once."""
+        return _Batch(self)
+
+    def _cork(self) -> None:
+        """Start holding frames back (default: nothing to hold)."""
+
+    def _uncork(self) -> None:
+        """Write what was held back."""
+
     @property
     def closed(self) -> bool:
         return self._closed
@@ -140,6 +151,18 @@ class Transport(abc.ABC):
 
     @abc.abstractmethod
     def _close(self) -> None: ...
+
+
+class _Batch:
+    def __init__(self, transport: Transport) -> None:
+        self.transport = transport
+
+    def __enter__(self) -> Transport:
+        self.transport._cork()
+        return self.transport
+
+    def __exit__(self, *exc: object) -> None:
+        self.transport._uncork()
 
 
 # --- python-can -------------------------------------------------------------------------
@@ -322,12 +345,29 @@ class SerialTransport(Transport):
             raise TransportError(f"serial_for_url({url!r}) failed: {exc}") from exc
         self._fd = self.port.fileno()
         self._decoder = SerialDecoder(self.stats)
+        self._out = bytearray()
+        self._corked = False
 
     def _send_frame(self, msg: can.Message) -> None:
-        try:
-            self.port.write(serial_encode(msg))
-        except serial.SerialException as exc:
-            raise TransportClosedError(f"serial {self.url}: {exc}") from exc
+        self._out += serial_encode(msg)
+        if not self._corked:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._out:
+            data = bytes(self._out)
+            self._out.clear()
+            try:
+                self.port.write(data)
+            except serial.SerialException as exc:
+                raise TransportClosedError(f"serial {self.url}: {exc}") from exc
+
+    def _cork(self) -> None:
+        self._corked = True
+
+    def _uncork(self) -> None:
+        self._corked = False
+        self._flush()
 
     def _recv_internal(self, timeout: float | None) -> can.Message | None:
         frames = self._decoder.frames
@@ -468,10 +508,33 @@ class StreamEndpoint(Transport):
         self._fd = stream.fileno()
         self.frames: collections.deque[can.Message] = collections.deque()
         self.peer_closed = False
+        self._out = bytearray()  # bytes waiting to be written (frames while corked, replies)
+        self._corked = False
 
     @abc.abstractmethod
     def _feed(self, chunk: bytes) -> None:
         """Parse bytes into self.frames; count bad input in self.stats."""
+
+    @abc.abstractmethod
+    def _encode(self, msg: can.Message) -> bytes: ...
+
+    def _send_frame(self, msg: can.Message) -> None:
+        self._out += self._encode(msg)
+        if not self._corked:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._out:
+            data = bytes(self._out)
+            self._out.clear()
+            self.stream.write_all(data)
+
+    def _cork(self) -> None:
+        self._corked = True
+
+    def _uncork(self) -> None:
+        self._corked = False
+        self._flush()
 
     def _recv_internal(self, timeout: float | None) -> can.Message | None:
         frames = self.frames
@@ -479,6 +542,8 @@ class StreamEndpoint(Transport):
             return frames.popleft()
         if self.peer_closed:
             raise TransportClosedError(f"{self.kind}: peer closed")
+        if not self._corked:
+            self._flush()  # replies held back from the last chunk go out before we block
         ready, _, _ = select.select([self._fd], [], [], timeout)
         if ready:
             chunk = self.stream.read_some()
@@ -506,8 +571,8 @@ class FramedStreamEndpoint(StreamEndpoint):
     def _feed(self, chunk: bytes) -> None:
         self._decoder.feed(chunk)
 
-    def _send_frame(self, msg: can.Message) -> None:
-        self.stream.write_all(serial_encode(msg))
+    def _encode(self, msg: can.Message) -> bytes:
+        return serial_encode(msg)
 
 
 # --- registry ---------------------------------------------------------------------------

@@ -48,6 +48,7 @@ def test_slcan_malformed_lines_are_counted_and_answered_with_bell():
         errors = ep.stats.errors["slcan_malformed"]
         # the 100-char run is one error (overlong), each other garbage line one
         assert errors == len(garbage), ep.stats.last_errors
+        assert ep.recv(0.05) is None  # the endpoint answers before it blocks again
         replies = _read_until(client, 2 + len(garbage) + 1)
         assert replies.count(b"\a") == len(garbage) and replies.endswith(b"z\r")
         assert ep.bitrate == 1_000_000 and ep.is_open
