@@ -18,7 +18,8 @@ Stdout protocol (one line each, flushed; everything else goes to stderr):
     STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
                            "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
                            "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
-                           "last_errors" [...], "log", "truth"}
+                           "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
+                           (process CPU time since the start command), "log", "truth"}
 
 Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
 connected within --accept-timeout.
@@ -124,6 +125,7 @@ class PlantServer:
         self.e2e_errors = 0
         self.missed_commands = 0
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
+        self.cpu_at_start: float | None = None
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
@@ -210,6 +212,8 @@ class PlantServer:
         self.last_e2e_errors.append(detail)
 
     def _command(self, msg: can.Message) -> None:
+        if len(msg.data) >= 2:
+            self.cmd_echo = msg.data[1] & 0x0F
         try:
             frame = self.codec.decode(msg, scaling=False)
         except (FrameCrcError, SignalRangeError) as exc:  # CRC-8 or alive counter 15
@@ -225,7 +229,6 @@ class PlantServer:
                 code = s["DigipotCode"]
                 self.held = (self.cfg.params.generator.digipot_resistance_ohm(code), bool(s["GateA"]), bool(s["GateB"]))
                 self.held_code = code
-                self.cmd_echo = frame.counter
                 tick = s["TickIndex"]
                 if self.last_tick is not None and tick != (self.last_tick + 1) & 0xFFFF:
                     self.missed_commands += (tick - self.last_tick - 1) & 0xFFFF
@@ -261,6 +264,7 @@ class PlantServer:
             self._ack(cmd, 0)
             if not self.started:
                 self.started = True
+                self.cpu_at_start = time.process_time()
                 self._send_sensors()
         elif cmd == CMD_STOP:
             self._ack(cmd, 0)
@@ -321,7 +325,9 @@ class PlantServer:
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "last_errors": list(st.last_errors),
-                "last_e2e_errors": list(self.last_e2e_errors)}
+                "last_e2e_errors": list(self.last_e2e_errors),
+                "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
+                                      if self.cpu_at_start is not None else 0.0)}
 
 
 TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m",

@@ -12,7 +12,8 @@ frames fill the ADC and speed buffers, the firmware's outputs become the EHA_CMD
 Time in the session is the tick index (deterministic); the only wall clock is the reply
 timeout. What the HAL returns (firmware_py/hal.py statuses):
 
-* ADC: HAL_OK when this tick's EHA_SENSOR_A arrived and passed E2E and EHA_SENSOR_B (the
+* ADC: HAL_OK when this tick's EHA_SENSOR_A (the one whose CmdEcho is the counter of the
+  command just sent: a late answer to an earlier command is data, but not this tick's) arrived and passed E2E and EHA_SENSOR_B (the
   supercap channel) is within its 10-tick schedule; HAL_STALE when EHA_SENSOR_A did not
   arrive this tick (late, lost) or EHA_SENSOR_B is late, the buffer keeping the last values;
   HAL_ERROR when this tick's frame failed E2E (CRC-8, repeated or skipped alive counter),
@@ -49,6 +50,7 @@ from firmware_py.hal import (
     HAL_STALE,
 )
 from hil.codec import (
+    COUNTER_NONE,
     AliveCounters,
     E2EChecker,
     E2EStatus,
@@ -87,7 +89,10 @@ class WireHal:
         self.counts = array("H", bytes(2 * ADC_CHANNELS))
         self.speed_raw = 0
         self.plant_step = -1
-        self.cmd_echo = 15
+        self.cmd_echo = COUNTER_NONE
+        # counter of the EHA_CMD this step must answer (lockstep); None: any frame is new (real time)
+        self.expected_echo: int | None = COUNTER_NONE
+        self.late_frames = 0  # valid EHA_SENSOR_A answering an earlier command (after a timeout)
         self.now = 0  # tick index: the checkers' clock
         self.a_new = False  # a valid EHA_SENSOR_A arrived for this tick
         self.a_error = False  # this tick's EHA_SENSOR_A failed E2E
@@ -109,7 +114,10 @@ class WireHal:
             c[ADC_DEFLECTION] = s["AdcDeflection"]
             c[ADC_GEN_CURRENT] = s["AdcGenCurrent"]
             self.cmd_echo = s["CmdEcho"]
-            self.a_new = True
+            if self.expected_echo is None or self.cmd_echo == self.expected_echo:
+                self.a_new = True
+            else:
+                self.late_frames += 1  # newer data than the buffer had, but not this step's
         else:
             self.a_error = True
 
@@ -228,11 +236,13 @@ class LockstepSession:
         }
 
     # -- frames ----------------------------------------------------------------------------
-    def _send(self, name: str, values: dict, *, scaling: bool = False) -> None:
-        msg = self.codec.encode(name, values, self.counters.next(name), scaling=scaling)
+    def _send(self, name: str, values: dict, *, scaling: bool = False) -> int:
+        counter = self.counters.next(name)
+        msg = self.codec.encode(name, values, counter, scaling=scaling)
         self.transport.send(msg)
         if self.log is not None:
             self.log.tx(msg)
+        return counter
 
     def _receive(self, msg: can.Message) -> str | None:
         """Log, decode and dispatch one received frame; its message name, None if rejected."""
@@ -260,9 +270,11 @@ class LockstepSession:
         self.acks.append(dict(frame.signals))
 
     def _wait_for(self, name: str, timeout_s: float) -> bool:
-        """Receive until a valid frame `name` arrived (True) or the timeout passed (False)."""
+        """Receive until a valid frame `name` arrived (True) or the timeout passed (False).
+        For EHA_SENSOR_A only the answer to the expected command counts (WireHal.a_new)."""
         deadline = time.monotonic() + timeout_s
         recv = self.transport.recv
+        hal = self.hal
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -270,7 +282,7 @@ class LockstepSession:
             msg = recv(left)
             if msg is None:
                 return False
-            if self._receive(msg) == name:
+            if self._receive(msg) == name and (name != "EHA_SENSOR_A" or hal.a_new):
                 return True
 
     def _control(self, command: int, seed: int = 0) -> dict:
@@ -291,6 +303,7 @@ class LockstepSession:
         """Reset the plant (with `seed`, if given) and start it; waits for the step-0 frames."""
         if seed is not None:
             self._control(CMD_RESET, seed)
+        self.hal.expected_echo = COUNTER_NONE  # the step-0 frames answer no command yet
         self._control(CMD_START)
         if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):
             raise SessionError(f"no EHA_SENSOR_A after start within {self.reply_timeout_s} s")
@@ -305,23 +318,32 @@ class LockstepSession:
         if fault != self._last_fault:
             self.fault_events.append(FaultEvent(k, fault, self._last_fault))
             self._last_fault = fault
+        sent = False
         try:
             with self.transport.batch():
                 if k % STATUS_EVERY_TICKS == 0:
                     self._send_status(k)
-                self._send("EHA_CMD", {"DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a),
-                                       "GateB": int(hal.gate_b), "EmState": int(ctl.em_state),
-                                       "TickIndex": k & 0xFFFF})
+                hal.expected_echo = self._send("EHA_CMD", {
+                    "DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a), "GateB": int(hal.gate_b),
+                    "EmState": int(ctl.em_state), "TickIndex": k & 0xFFFF})
+            sent = True
             hal.next_tick()
             self.tick_index = k + 1
             if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):
                 self.stats.reply_timeouts += 1
         except TransportClosedError as exc:
             hal.link_down = True
-            hal.next_tick()
-            self.tick_index = k + 1
-            self.stats.error("link", str(exc))
+            self._link_failed(k, sent, "link", str(exc))
+        except TransportError as exc:  # a device error without losing the link: this tick only
+            self._link_failed(k, sent, "device", str(exc))
+            hal.a_error = True
         return fault
+
+    def _link_failed(self, k: int, sent: bool, kind: str, detail: str) -> None:
+        if not sent:
+            self.hal.next_tick()
+            self.tick_index = k + 1
+        self.stats.error(kind, detail)
 
     def _send_status(self, k: int) -> None:
         ctl = self.controller
@@ -359,7 +381,7 @@ class LockstepSession:
         """Ask the plant to stop (it answers and exits); a gone plant is not an error here."""
         try:
             self._control(CMD_STOP)
-        except (SessionError, TransportClosedError):
+        except TransportError:  # SessionError (no answer) and a closed link included
             pass
 
     # -- record ---------------------------------------------------------------------------
@@ -376,6 +398,7 @@ class LockstepSession:
             "frame_errors": self.stats.frame_errors,
             "sensor_a_counter_errors": self.hal.check_a.errors,
             "sensor_b_counter_errors": self.hal.check_b.errors,
+            "late_sensor_frames": self.hal.late_frames,
             "frames_tx": self.transport.stats.tx_frames,
             "frames_rx": self.transport.stats.rx_frames,
             "link_errors": dict(self.transport.stats.errors),

@@ -5,7 +5,10 @@
 prints one JSON object: `lockstep_realtime_factor` (what `make bench` reports), microseconds
 per tick split into the firmware tick (this process), and the rest (wire both ways, the
 plant process's step and sensor model); for reference the plant step + sensor model timed
-in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire.
+in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire; and
+the CPU time both processes spent per tick (`lockstep_cpu_bound_realtime_factor` = simulated
+time / their summed CPU time: the factor on an otherwise idle 2-core machine, less the
+wake-up latencies).
 """
 
 from __future__ import annotations
@@ -44,17 +47,20 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
     try:
         session = LockstepSession(link, Controller())
         session.start(seed=seed)
+        cpu0 = time.process_time()
         session.run(warmup)
         session.wall_s = session.firmware_s = 0.0
         first = session.tick_index
         session.run(ticks)
         wall, fw = session.wall_s, session.firmware_s
+        ctrl_cpu = time.process_time() - cpu0
         timeouts = session.stats.reply_timeouts
         session.stop()
     finally:
         link.close()
         proc.stop(10.0)
     n = session.tick_index - first
+    plant_cpu = (proc.summary or {}).get("cpu_s_since_start", 0.0)
     plant_us = plant_us_per_step(min(ticks, 2000), seed)
     wire_and_plant = 1e6 * (wall - fw) / n
     return {
@@ -65,6 +71,12 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
         "plant_step_and_sensors_us": plant_us,
         "link_us_per_tick": wire_and_plant - plant_us,
         "lockstep_reply_timeouts": float(timeouts),
+        # CPU time of both processes per tick (warm-up included): what the loop costs without
+        # the waiting for the other helpers' processes on a shared machine
+        "lockstep_controller_cpu_us_per_tick": 1e6 * ctrl_cpu / (n + warmup),
+        "lockstep_plant_cpu_us_per_tick": 1e6 * plant_cpu / (n + warmup),
+        "lockstep_cpu_bound_realtime_factor": (n + warmup) * CONTROL_PERIOD_S / (ctrl_cpu + plant_cpu)
+        if ctrl_cpu + plant_cpu > 0 else 0.0,
     }
 
 

@@ -24,9 +24,9 @@ class Feeder:
         self.ctr = AliveCounters()
         self.k = 0
 
-    def a(self, corrupt: bool = False, counter: int | None = None) -> None:
+    def a(self, corrupt: bool = False, counter: int | None = None, echo: int = 15) -> None:
         c = self.ctr.next("EHA_SENSOR_A") if counter is None else counter
-        msg = CODEC.encode("EHA_SENSOR_A", {"CmdEcho": 15, "AdcSprungAcc": 2048 + self.k % 5, "AdcUnsprungAcc": 2047 + self.k % 3,
+        msg = CODEC.encode("EHA_SENSOR_A", {"CmdEcho": echo, "AdcSprungAcc": 2048 + self.k % 5, "AdcUnsprungAcc": 2047 + self.k % 3,
                                             "AdcDeflection": 2046 + self.k % 7, "AdcGenCurrent": 2048 + self.k % 2}, c, scaling=False)
         self._deliver(msg, corrupt)
 
@@ -103,6 +103,18 @@ def test_corrupt_or_repeated_sensor_frame_is_an_error_this_tick():
     hal.next_tick(); f.k = 3
     f.a(counter=hal.check_a.last_counter)  # frozen sender: the same alive counter again
     assert _read(hal)[0] == HAL_ERROR
+
+
+def test_a_late_answer_to_an_earlier_command_is_not_this_ticks_sample():
+    hal = WireHal(CODEC)
+    f = Feeder(hal)
+    f.step()
+    hal.next_tick(); f.k = 1
+    hal.expected_echo = 4  # the session just sent EHA_CMD with counter 4 ...
+    f.a(echo=3)  # ... and the answer to command 3 arrives (it was late)
+    assert not hal.a_new and hal.late_frames == 1 and _read(hal)[0] == HAL_STALE
+    f.a(echo=4)
+    assert hal.a_new and _read(hal)[0] == HAL_OK
 
 
 def test_firmware_goes_to_the_safe_state_on_a_corrupt_frame():
