@@ -156,3 +156,27 @@ def test_checker_sequence_and_timeout():
     assert chk.fresh(now=10) and not chk.fresh(now=10.5)
     assert chk.errors == 2
     assert chk.crc_failed(now=11) == E2EStatus.WRONG_CRC and chk.errors == 3
+
+
+def _pack_le(fields):
+    """Independent little-endian (Intel) bit packer: [(start_bit, length, raw)] -> 8 bytes."""
+    word = 0
+    for start, length, raw in fields:
+        word |= (raw & ((1 << length) - 1)) << start
+    return word.to_bytes(8, "little")
+
+
+def test_golden_frames_match_the_documented_layout():
+    # the layout of the DBC comments, packed by hand; the CRC over data ID lo, hi, bytes 1..7
+    cmd = CODEC.encode("EHA_CMD", {"DigipotCode": 0xA5, "GateA": 1, "GateB": 0, "EmState": 3, "TickIndex": 0x1234},
+                       9, scaling=False)
+    body = _pack_le([(8, 4, 9), (16, 8, 0xA5), (24, 1, 1), (25, 1, 0), (26, 3, 3), (32, 16, 0x1234)])
+    assert bytes(cmd.data[1:]) == body[1:]
+    assert cmd.data[0] == crc8(bytes([0x00, 0x11]) + body[1:])  # data ID 0x1100
+    sensor = CODEC.encode("EHA_SENSOR_A", {"CmdEcho": 9, "AdcSprungAcc": 0x123, "AdcUnsprungAcc": 0x456,
+                                           "AdcDeflection": 0x789, "AdcGenCurrent": 0xABC}, 4, scaling=False)
+    body = _pack_le([(8, 4, 4), (12, 4, 9), (16, 12, 0x123), (28, 12, 0x456), (40, 12, 0x789), (52, 12, 0xABC)])
+    assert bytes(sensor.data[1:]) == body[1:]
+    # pinned bytes: a change of the wire format shows here first
+    assert cmd.data.hex() == "1009a50d34120000"
+    assert sensor.data.hex() == "cf9423614589c7ab"
