@@ -6,7 +6,7 @@
 #include <stdint.h>
 
 #define EHA_PARAM_SET_NAME "paper_table1"
-#define EHA_PARAM_HASH "c93194760ea22f25"
+#define EHA_PARAM_HASH "f755daa5cb53c1ed"
 #define EHA_CALIBRATION_HASH "c88a12db23848298"
 #define EHA_DESIGN_HASH "f0176359ab14b953"
 #define EHA_CONTROL_PERIOD_US 1000
