@@ -304,13 +304,27 @@ def params_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ParamSe
     return ParamSet(name=data["name"], description=data["description"], source=source, **built)
 
 
+def shipped_sets() -> list[str]:
+    """Names of the parameter sets in plant_sim/data (other TOML files there, such as the
+    calibration, have another schema and are not parameter sets)."""
+    names = []
+    for path in sorted(DATA_DIR.glob("*.toml")):
+        try:
+            schema = tomllib.loads(path.read_text(encoding="utf-8")).get("schema")
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+            continue
+        if schema == SCHEMA:
+            names.append(path.stem)
+    return names
+
+
 def resolve_params_path(name_or_path: str | Path) -> Path:
     """A shipped set by name (plant_sim/data/NAME.toml) or a path to a TOML file."""
     p = Path(name_or_path)
-    if p.suffix != ".toml" and (DATA_DIR / f"{p.name}.toml").exists() and not p.exists():
+    if p.suffix != ".toml" and not p.exists() and p.name in shipped_sets():
         return DATA_DIR / f"{p.name}.toml"
     if not p.exists():
-        shipped = ", ".join(sorted(x.stem for x in DATA_DIR.glob("*.toml")))
+        shipped = ", ".join(shipped_sets())
         raise ParameterError(f"{name_or_path}: no such parameter file; shipped sets: {shipped}")
     return p
 

@@ -87,3 +87,26 @@ def test_non_numbers_are_rejected(value):
     d["quarter_car"]["sprung_mass_kg"] = value
     with pytest.raises(ParameterError, match="sprung_mass_kg"):
         params_from_dict(d)
+
+
+def test_calibration_file_is_not_listed_as_a_parameter_set():
+    from plant_sim.params import shipped_sets
+    names = shipped_sets()
+    assert "paper_table1" in names and "before" in names
+    assert "calibration" not in names
+    with pytest.raises(ParameterError, match="no such parameter file"):
+        load_params("calibration")
+
+
+def test_atomic_output_has_ordinary_mode_and_leaves_nothing_on_failure(tmp_path):
+    import os
+    from plant_sim.fileio import atomic_path, write_json_atomic
+    out = write_json_atomic(tmp_path / "a.json", {"x": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (out.stat().st_mode & 0o777) == (0o666 & ~umask)
+    with pytest.raises(RuntimeError):
+        with atomic_path(tmp_path / "b.json") as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("writer died")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
