@@ -8,8 +8,9 @@
 It binds 127.0.0.1 only (or opens a pty pair) and speaks one client at a time:
 `--transport slcan` emulates a serial CAN adapter (hil.slcan_server) for
 `can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport serial` speaks
-the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`,
-or, with `--pty`, for `serial_for_url(<slave path>)`.
+the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`.
+With `--pty` either one is served on a pty pair instead (the client opens the slave path:
+`can.Bus(interface="slcan", channel="/dev/pts/N")` is then exactly a USB-serial adapter's path).
 
 Stdout protocol (one line each, flushed; everything else goes to stderr):
 
@@ -356,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL wire.")
     ap.add_argument("--transport", choices=("slcan", "serial"), required=True)
     ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
-    ap.add_argument("--pty", action="store_true", help="serial only: open a pty pair and print its slave path")
+    ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")
     ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
     ap.add_argument("--road", default="C", help="ISO 8608 road class A..E")
     ap.add_argument("--speed", type=_positive, default=20.0, help="vehicle speed, m/s")
@@ -379,8 +380,6 @@ def _out(line: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.pty and args.transport != "serial":
-            raise InputError("--pty: only with --transport serial")
         if not 0 <= args.port <= 65535:
             raise InputError(f"--port: 0..65535 expected, got {args.port}")
         if not 0 <= args.seed <= 0xFFFF_FFFF:

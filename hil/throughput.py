@@ -40,9 +40,11 @@ def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> fl
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
-def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200) -> dict[str, float]:
+def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200,
+                     pty: bool = False) -> dict[str, float]:
     duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
-    proc = PlantProcess(["--transport", transport, "--port", "0", "--seed", str(seed), "--duration", f"{duration:g}"])
+    where = ["--pty"] if pty else ["--port", "0"]
+    proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}"])
     link: Transport = CanTransport("slcan", proc.url, 1_000_000) if transport == "slcan" else SerialTransport(proc.url)
     try:
         session = LockstepSession(link, Controller())
@@ -85,8 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--transport", choices=("slcan", "serial"), default="slcan")
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")
     args = ap.parse_args(argv)
-    print(json.dumps({"transport": args.transport, **measure_lockstep(args.transport, args.ticks, args.seed)}, indent=2))
+    result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty)
+    print(json.dumps({"transport": args.transport, "pty": args.pty, **result}, indent=2))
     return 0
 
 

@@ -181,9 +181,9 @@ class CanTransport(Transport):
             raise TransportConfigError("interface udp_multicast is refused: it sends onto the machine's network")
         try:
             if interface == "slcan":
-                # a socket:// adapter has no bootloader to wait for (python-can's default sleep
-                # after open is 2 s, for Arduino-style adapters that reset on DTR)
-                sleep = 0.0 if channel.startswith("socket://") else 2.0
+                # a socket:// URL or a pty has no bootloader to wait for (python-can's default
+                # sleep after open is 2 s, for Arduino-style adapters that reset on DTR)
+                sleep = 0.0 if channel.startswith(("socket://", "/dev/pts/")) else 2.0
                 self.bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate, sleep_after_open=sleep)
             elif bitrate is None:
                 self.bus = can.Bus(interface=interface, channel=channel)
@@ -214,7 +214,7 @@ class CanTransport(Transport):
             return None
 
     def _map(self, exc: can.CanError) -> TransportError:
-        if isinstance(exc.__cause__, serial.SerialException):
+        if isinstance(exc.__cause__, (serial.SerialException, OSError)):  # OSError: EIO of a pty whose master closed
             return TransportClosedError(f"{self.interface} {self.channel}: {exc.__cause__}")
         return TransportError(f"{self.interface} {self.channel}: {exc}")
 
@@ -377,7 +377,7 @@ class SerialTransport(Transport):
         if ready:
             try:
                 chunk = self.port.read(4096)
-            except serial.SerialException as exc:
+            except (serial.SerialException, OSError) as exc:
                 raise TransportClosedError(f"serial {self.url}: {exc}") from exc
             if not chunk:
                 raise TransportClosedError(f"serial {self.url}: peer closed")

@@ -45,6 +45,15 @@ def _serial_pty_pair():
     return ctrl, FramedStreamEndpoint(FdStream(master))
 
 
+def _slcan_pty_pair():
+    # the path of a USB-serial CAN adapter: python-can opens a tty, the plant side is its master
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    ctrl = CanTransport("slcan", os.ttyname(slave), 1_000_000)
+    os.close(slave)
+    return ctrl, SlcanEndpoint(FdStream(master))
+
+
 def _socketcan_pair():
     if not Path("/sys/class/net/vcan0").exists():
         pytest.skip("no vcan0 on this machine (kernel vcan module not loaded)")
@@ -53,6 +62,7 @@ def _socketcan_pair():
 
 PAIRS = {
     "slcan-socket": _slcan_pair,
+    "slcan-pty": _slcan_pty_pair,
     "serial-socket": _serial_socket_pair,
     "serial-pty": _serial_pty_pair,
     "socketcan-vcan0": _socketcan_pair,
