@@ -141,8 +141,8 @@ class PlantServer:
         cfg = self.cfg
         self.seed = seed
         road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
-        kwargs = {} if cfg.supercap_initial_v is None else {"supercap_initial_v": cfg.supercap_initial_v}
-        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, **kwargs)
+        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S,
+                                 supercap_initial_v=cfg.supercap_initial_v)
         self.sensors = SensorModel(seed=seed)
         self.step_index = 0
         self.started = False

@@ -34,7 +34,13 @@ class PlantProcess:
         self.summary: dict | None = None
         self.port: int | None = None
         self.pty: str | None = None
-        first = self.wait_line(("PORT ", "PTY "), startup_timeout_s)
+        try:
+            first = self.wait_line(("PORT ", "PTY "), startup_timeout_s)
+        except PlantProcessError:
+            self._finish(0.0 if self.proc.poll() is not None else 2.0)  # our own child, by pid
+            self._stderr.close()
+            self.proc.stdout.close()
+            raise
         if first.startswith("PORT "):
             self.port = int(first.split()[1])
         else:
@@ -98,7 +104,7 @@ class PlantProcess:
 
     def _finish(self, timeout_s: float) -> int:
         try:
-            return self.proc.wait(timeout_s)
+            return self.proc.wait(max(timeout_s, 0.01))
         except subprocess.TimeoutExpired:
             os.kill(self.proc.pid, signal.SIGTERM)
         try:

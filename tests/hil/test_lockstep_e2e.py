@@ -165,3 +165,9 @@ def test_run_lockstep_writes_log_record_and_truth(tmp_path):
     # the digipot code the plant applied is the one the controller logged in EHA_CMD
     cmds = [CODEC.decode(f).signals["DigipotCode"] for f in read_log(out.log_path) if f.arbitration_id == 0x100]
     assert [int(r["digipot_code"]) for r in rows[1:]] == cmds
+
+
+def test_spawn_reports_a_plant_that_exits_at_once():
+    from hil.spawn import PlantProcessError
+    with pytest.raises(PlantProcessError, match="exited \\(2\\)"):
+        PlantProcess(["--transport", "slcan", "--road", "Q"])
