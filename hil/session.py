@@ -282,7 +282,13 @@ class LockstepSession:
             msg = recv(left)
             if msg is None:
                 return False
-            if self._receive(msg) == name and (name != "EHA_SENSOR_A" or hal.a_new):
+            got = self._receive(msg)
+            if name == "EHA_SENSOR_A":
+                if hal.a_new:
+                    return True
+                if hal.a_error:
+                    return False  # the answer came but failed E2E: this tick reads HAL_ERROR
+            elif got == name:
                 return True
 
     def _control(self, command: int, seed: int = 0) -> dict:
@@ -329,7 +335,7 @@ class LockstepSession:
             sent = True
             hal.next_tick()
             self.tick_index = k + 1
-            if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):
+            if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s) and not hal.a_error:
                 self.stats.reply_timeouts += 1
         except TransportClosedError as exc:
             hal.link_down = True
