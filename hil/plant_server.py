@@ -19,7 +19,7 @@ Stdout protocol (one line each, flushed; everything else goes to stderr):
     STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
                            "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
                            "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
-                           "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
+                           "late_steps" (real time), "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
                            (process CPU time since the start command), "log", "truth"}
 
 Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
@@ -127,6 +127,7 @@ class PlantServer:
         self.missed_commands = 0
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
         self.cpu_at_start: float | None = None
+        self.late_steps = 0  # real time: steps started more than one period late
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
@@ -315,6 +316,8 @@ class PlantServer:
                 if msg is not None:
                     handle(msg)
                 continue
+            if -left > CONTROL_PERIOD_S:
+                self.late_steps += 1  # started more than one period after its deadline
             self._advance()
             next_t += CONTROL_PERIOD_S
             if next_t < time.monotonic() - 0.1:
@@ -325,7 +328,8 @@ class PlantServer:
         return {"reason": self.stop_reason, "steps": self.step_index,
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
-                "missed_commands": self.missed_commands, "last_errors": list(st.last_errors),
+                "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "last_errors": list(st.last_errors),
                 "last_e2e_errors": list(self.last_e2e_errors),
                 "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
                                       if self.cpu_at_start is not None else 0.0)}
