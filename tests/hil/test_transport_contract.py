@@ -88,3 +88,25 @@ def test_plant_side_close_is_seen_by_the_controller(transport_pair):
     peer.close()
     with pytest.raises(TransportClosedError):
         ctrl.recv(TIMEOUT)
+
+
+def test_registry_opens_by_name_and_refuses_what_it_must():
+    from hil.transport import BACKENDS, TransportConfig, TransportConfigError, TransportError, open_transport
+    from hil.transport import accept_one, listen_loopback
+
+    assert set(BACKENDS) == {"can", "slcan", "serial"}
+    with pytest.raises(TransportConfigError, match="unknown transport kind 'usb'"):
+        open_transport(TransportConfig(kind="usb", channel="x"))
+    with pytest.raises(TransportConfigError, match="udp_multicast is refused"):
+        open_transport(TransportConfig(kind="can", interface="udp_multicast", channel="239.0.0.1"))
+    with pytest.raises(TransportConfigError, match="needs an interface"):
+        open_transport(TransportConfig(kind="can", channel="vcan0"))
+    with pytest.raises(TransportError, match="serial_for_url"):
+        open_transport(TransportConfig(kind="serial", channel="/dev/does-not-exist"))
+    listener = listen_loopback(0)
+    cfg = TransportConfig(kind="serial", channel=f"socket://127.0.0.1:{listener.getsockname()[1]}")
+    with open_transport(cfg) as link:
+        peer = accept_one(listener, TIMEOUT)
+        assert link.kind == "serial" and cfg.to_dict()["channel"].startswith("socket://127.0.0.1:")
+        peer.close()
+    listener.close()
