@@ -372,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
     ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
-    ap.add_argument("--no-slcan-ack", action="store_true", help="do not answer SLCAN transmits with z CR")
+    ap.add_argument("--no-slcan-ack", action="store_true", help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
     return ap
 
 

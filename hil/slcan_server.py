@@ -10,7 +10,7 @@ same python-can code path as a USB-CAN adapter on the bench. What python-can 4.6
 | `S0`..`S8` (`S8` = 1 Mbit/s), then an empty command (no data bitrate) | `bitrate=` given | CR; BEL if the channel is open |
 | `sXXYY` | `timing=` given | CR; BEL if open |
 | `O` / `L` | open (normal / listen-only) | CR |
-| `tIIILDD..` / `TIIIIIIIILDD..` / `r`/`R` | `send()` | `z` CR / `Z` CR (LAWICEL auto-poll acknowledge); BEL if closed |
+| `tIIILDD..` / `TIIIIIIIILDD..` / `r`/`R` | `send()` | `z` CR / `Z` CR (LAWICEL with auto poll on; `ack_transmit=False`: CR, auto poll off); BEL if closed |
 | `V`, `N` | `get_version()`, `get_serial_number()` | `V1013` CR, `NEHA0` CR |
 
 python-can does not wait for any of these answers: its receive path reads byte by byte up to
@@ -147,8 +147,12 @@ class SlcanEndpoint(StreamEndpoint):
         self.frames.append(can.Message(
             timestamp=time.time(), arbitration_id=ident, is_extended_id=extended, is_remote_frame=remote,
             dlc=dlc, data=None if remote else bytes.fromhex(data_txt.decode("ascii"))))
+        # LAWICEL: with auto poll enabled a transmit is acknowledged with z CR (Z CR for an
+        # extended frame), with it disabled with a bare CR
         if self.ack_transmit:
             replies += b"Z\r" if extended else b"z\r"
+        else:
+            replies += OK
 
     # -- send: frame -> line -------------------------------------------------------------
     def _encode(self, msg: can.Message) -> bytes:
