@@ -8,7 +8,9 @@ plant process's step and sensor model); for reference the plant step + sensor mo
 in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire; and
 the CPU time both processes spent per tick (`lockstep_cpu_bound_realtime_factor` = simulated
 time / their summed CPU time: the factor on an otherwise idle 2-core machine, less the
-wake-up latencies).
+wake-up latencies); and `rx_cpu_us_per_frame`: the receive path alone (frames sent in bursts
+and read back in this process), which shows python-can's slcan receive cost: it reads one byte
+per pyserial `read(1)` (a Timeout object and two select() calls per byte on a socket:// URL).
 """
 
 from __future__ import annotations
@@ -21,7 +23,19 @@ import time
 from firmware_py.controller import Controller
 from hil.session import LockstepSession
 from hil.spawn import PlantProcess
-from hil.transport import CanTransport, SerialTransport, Transport
+from hil.codec import AliveCounters, FrameCodec
+from hil.slcan_server import SlcanEndpoint
+from hil.transport import (
+    LOOPBACK,
+    CanTransport,
+    FramedStreamEndpoint,
+    SerialTransport,
+    StreamEndpoint,
+    Transport,
+    TransportError,
+    accept_one,
+    listen_loopback,
+)
 from plant_sim.params import load_params
 from plant_sim.plant import ScalarPlant
 from plant_sim.road import iso8608_road
@@ -38,6 +52,32 @@ def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> fl
     for i in range(steps):
         sensors.adc_counts(plant.step(4.0, i % 2 == 0, False))
     return 1e6 * (time.perf_counter() - t0) / steps
+
+
+def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 50) -> float:
+    """CPU time (this process: sender and receiver) per received 8-byte frame over loopback,
+    frames sent in bursts and read back: the receive path alone, without the ping-pong."""
+    codec, counters = FrameCodec(), AliveCounters()
+    values = {"CmdEcho": 1, "AdcSprungAcc": 2000, "AdcUnsprungAcc": 2001, "AdcDeflection": 2002, "AdcGenCurrent": 2003}
+    msgs = [codec.encode("EHA_SENSOR_A", values, counters.next("EHA_SENSOR_A"), scaling=False) for _ in range(frames)]
+    listener = listen_loopback(0)
+    url = f"socket://{LOOPBACK}:{listener.getsockname()[1]}"
+    ctrl: Transport = CanTransport("slcan", url, 1_000_000) if kind == "slcan" else SerialTransport(url)
+    peer: StreamEndpoint = (SlcanEndpoint if kind == "slcan" else FramedStreamEndpoint)(accept_one(listener, 5.0))
+    listener.close()
+    try:
+        t0 = time.process_time()
+        for i in range(0, frames, burst):
+            with peer.batch():
+                for m in msgs[i:i + burst]:
+                    peer.send(m)
+            for _ in range(len(msgs[i:i + burst])):
+                if ctrl.recv(5.0) is None:
+                    raise TransportError(f"{kind}: frame lost on loopback")
+        return 1e6 * (time.process_time() - t0) / frames
+    finally:
+        ctrl.close()
+        peer.close()
 
 
 def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200,
@@ -90,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")
     args = ap.parse_args(argv)
     result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty)
+    result["rx_cpu_us_per_frame"] = receive_cpu_us_per_frame(args.transport)
     print(json.dumps({"transport": args.transport, "pty": args.pty, **result}, indent=2))
     return 0
 
