@@ -11,12 +11,13 @@ Modules (each docstring has the detail):
 | `busload` | worst-case stuffed bits per frame, bus load from the DBC (`python -m hil.busload`) |
 | `transport` | `Transport` (send / recv(timeout) / close), `CanTransport`, `SerialTransport` (COBS + CRC-16), plant-side `FramedStreamEndpoint`, registry `open_transport(TransportConfig)` |
 | `slcan_server` | `SlcanEndpoint`: the plant side's SLCAN/LAWICEL adapter emulation |
+| `socketcand_server` | `SocketcandEndpoint`: the plant side's socketcand daemon emulation (python-can's bulk-reading CAN-over-TCP client) |
 | `plant_server` | `python -m hil.plant_server`: ScalarPlant + SensorModel behind the frames (lockstep or real time) |
 | `spawn` | `PlantProcess`: start/stop the plant process, read its stdout protocol |
 | `session` | `WireHal` (firmware_py.hal.Hal over frames), `LockstepSession` |
 | `runner` | `run_lockstep(LockstepRun)`: spawn + session + BLF log + session record + plant truth CSV |
 | `log` | `FrameLog` (BLF/ASC), `read_log`, `write_session_record` |
-| `throughput` | `python -m hil.throughput`: lockstep simulated s per wall s |
+| `throughput` | `python -m hil.throughput`: lockstep simulated s per wall s, CPU per tick, receive cost per frame |
 
 Frame set (classic CAN, 11-bit ids, 8 bytes, 1 Mbit/s; CTRL = controller, PLANT = plant or rig):
 

@@ -1,13 +1,15 @@
 """The plant process: plant_sim's scalar plant behind the frames of hil/eha.dbc.
 
-    python -m hil.plant_server --transport slcan|serial [--port 0 | --pty] --params NAME|PATH
+    python -m hil.plant_server --transport slcan|socketcand|serial [--port 0 | --pty] --params NAME|PATH
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
         [--no-slcan-ack]
 
 It binds 127.0.0.1 only (or opens a pty pair) and speaks one client at a time:
 `--transport slcan` emulates a serial CAN adapter (hil.slcan_server) for
-`can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport serial` speaks
+`can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport socketcand`
+emulates a socketcand daemon (hil.socketcand_server) for `can.Bus(interface="socketcand",
+host="127.0.0.1", port=PORT, channel="can0")`; `--transport serial` speaks
 the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`.
 With `--pty` either one is served on a pty pair instead (the client opens the slave path:
 `can.Bus(interface="slcan", channel="/dev/pts/N")` is then exactly a USB-serial adapter's path).
@@ -65,6 +67,7 @@ import can
 from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
 from hil.log import FrameLog, log_format_of
 from hil.slcan_server import SlcanEndpoint
+from hil.socketcand_server import SocketcandEndpoint
 from hil.transport import (
     LOOPBACK,
     ByteStream,
@@ -359,7 +362,7 @@ def _positive(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL wire.")
-    ap.add_argument("--transport", choices=("slcan", "serial"), required=True)
+    ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), required=True)
     ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
     ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")
     ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
@@ -429,8 +432,12 @@ def main(argv: list[str] | None = None) -> int:
             _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
             return 1
         stream = FdStream(master)
-    endpoint: StreamEndpoint = (SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
-                                if args.transport == "slcan" else FramedStreamEndpoint(stream))
+    if args.transport == "slcan":
+        endpoint: StreamEndpoint = SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
+    elif args.transport == "socketcand":
+        endpoint = SocketcandEndpoint(stream)
+    else:
+        endpoint = FramedStreamEndpoint(stream)
     _out("CONNECTED")
     log = FrameLog(args.log) if args.log else None
     server.attach(endpoint, log)

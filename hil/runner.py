@@ -31,7 +31,7 @@ class LockstepRun:
     out_dir: str
     ticks: int
     seed: int = 1
-    transport: str = "slcan"  # "slcan" or "serial"
+    transport: str = "slcan"  # "slcan", "socketcand" or "serial"
     params: str = "paper_table1"
     road: str = "C"
     speed_m_s: float = 20.0
@@ -63,7 +63,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
         args += ["--truth", str(truth_path)]
     codec = FrameCodec()
     proc = PlantProcess(args)
-    cfg = TransportConfig(kind=run.transport, channel=proc.url)
+    cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
     link = open_transport(cfg)
     log = FrameLog(out / run.log_name)
     t0 = time.time()

@@ -55,6 +55,15 @@ class PlantProcess:
         """The pyserial URL / python-can slcan channel of the server."""
         return f"socket://{LOOPBACK}:{self.port}" if self.port is not None else str(self.pty)
 
+    @property
+    def address(self) -> str:
+        """HOST:PORT (the socketcand transport's channel)."""
+        return f"{LOOPBACK}:{self.port}"
+
+    def channel_for(self, kind: str) -> str:
+        """The TransportConfig channel of this server for transport `kind`."""
+        return self.address if kind == "socketcand" else self.url
+
     def wait_line(self, prefixes: tuple[str, ...], timeout_s: float) -> str:
         """The next stdout line starting with one of `prefixes` (earlier lines are kept)."""
         deadline = time.monotonic() + timeout_s

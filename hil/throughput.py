@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 
 from firmware_py.controller import Controller
@@ -25,15 +26,16 @@ from hil.session import LockstepSession
 from hil.spawn import PlantProcess
 from hil.codec import AliveCounters, FrameCodec
 from hil.slcan_server import SlcanEndpoint
+from hil.socketcand_server import SocketcandEndpoint
 from hil.transport import (
     LOOPBACK,
-    CanTransport,
     FramedStreamEndpoint,
-    SerialTransport,
     StreamEndpoint,
     Transport,
+    TransportConfig,
     TransportError,
     accept_one,
+    open_transport,
     listen_loopback,
 )
 from plant_sim.params import load_params
@@ -54,17 +56,41 @@ def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> fl
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
-def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 50) -> float:
+def loopback_pair(kind: str) -> tuple[Transport, StreamEndpoint]:
+    """(controller transport, plant-side endpoint) of `kind` over 127.0.0.1 in this process."""
+    endpoint_cls = {"slcan": SlcanEndpoint, "socketcand": SocketcandEndpoint, "serial": FramedStreamEndpoint}[kind]
+    listener = listen_loopback(0)
+    port = listener.getsockname()[1]
+    box: list = []
+    # the socketcand client waits for the server's greeting inside its constructor: accept
+    # in a thread so both ends can make progress
+    def accept() -> None:
+        endpoint = endpoint_cls(accept_one(listener, 10.0))
+        if isinstance(endpoint, SocketcandEndpoint):
+            endpoint.wait_raw_mode(10.0)
+        box.append(endpoint)
+
+    acceptor = threading.Thread(target=accept, daemon=True)
+    acceptor.start()
+    channel = f"{LOOPBACK}:{port}" if kind == "socketcand" else f"socket://{LOOPBACK}:{port}"
+    try:
+        ctrl = open_transport(TransportConfig(kind=kind, channel=channel))
+    finally:
+        acceptor.join(10.0)
+        listener.close()
+    if not box:
+        ctrl.close()
+        raise TransportError(f"{kind}: the loopback peer was not accepted")
+    return ctrl, box[0]
+
+
+def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 20) -> float:
     """CPU time (this process: sender and receiver) per received 8-byte frame over loopback,
     frames sent in bursts and read back: the receive path alone, without the ping-pong."""
     codec, counters = FrameCodec(), AliveCounters()
     values = {"CmdEcho": 1, "AdcSprungAcc": 2000, "AdcUnsprungAcc": 2001, "AdcDeflection": 2002, "AdcGenCurrent": 2003}
     msgs = [codec.encode("EHA_SENSOR_A", values, counters.next("EHA_SENSOR_A"), scaling=False) for _ in range(frames)]
-    listener = listen_loopback(0)
-    url = f"socket://{LOOPBACK}:{listener.getsockname()[1]}"
-    ctrl: Transport = CanTransport("slcan", url, 1_000_000) if kind == "slcan" else SerialTransport(url)
-    peer: StreamEndpoint = (SlcanEndpoint if kind == "slcan" else FramedStreamEndpoint)(accept_one(listener, 5.0))
-    listener.close()
+    ctrl, peer = loopback_pair(kind)
     try:
         t0 = time.process_time()
         for i in range(0, frames, burst):
@@ -85,7 +111,7 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
     duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
     where = ["--pty"] if pty else ["--port", "0"]
     proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}"])
-    link: Transport = CanTransport("slcan", proc.url, 1_000_000) if transport == "slcan" else SerialTransport(proc.url)
+    link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
     try:
         session = LockstepSession(link, Controller())
         session.start(seed=seed)
@@ -124,7 +150,7 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.throughput")
-    ap.add_argument("--transport", choices=("slcan", "serial"), default="slcan")
+    ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), default="slcan")
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")

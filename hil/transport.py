@@ -9,6 +9,8 @@ One small abstract base in the python-can `BusABC` style: the base owns the shar
   `socket://127.0.0.1:PORT` channel reaches the plant process's SLCAN emulation
   (`hil.slcan_server`) exactly as it would reach a USB-CAN adapter; `socketcan`/`vcan0`,
   `pcan`, ... are a configuration change.
+  `socketcand` with channel `127.0.0.1:PORT` ("socketcand") reaches the plant's socketcand
+  emulation (`hil.socketcand_server`), python-can's other stock CAN-over-TCP client.
 * `SerialTransport` ("serial"): a framed binary link over `serial.serial_for_url(url)` (a pty,
   a `socket://` URL or a USB UART). Frame on the wire:
   `COBS(id_le32 | dlc | data[dlc] | crc16_be) 0x00`. id bit 31 = extended id. CRC-16 is
@@ -185,6 +187,12 @@ class CanTransport(Transport):
                 # sleep after open is 2 s, for Arduino-style adapters that reset on DTR)
                 sleep = 0.0 if channel.startswith(("socket://", "/dev/pts/")) else 2.0
                 self.bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate, sleep_after_open=sleep)
+            elif interface == "socketcand":
+                # channel "HOST:PORT" of the daemon; the daemon's own CAN channel is "can0"
+                host, _, port = channel.rpartition(":")
+                if not host or not port.isdigit():
+                    raise TransportConfigError(f"socketcand channel must be HOST:PORT, got {channel!r}")
+                self.bus = can.Bus(interface="socketcand", host=host, port=int(port), channel="can0", tcp_tune=True)
             elif bitrate is None:
                 self.bus = can.Bus(interface=interface, channel=channel)
             else:
@@ -192,9 +200,6 @@ class CanTransport(Transport):
         except (can.CanError, ValueError, OSError, ImportError) as exc:
             raise TransportError(f"can.Bus(interface={interface!r}, channel={channel!r}) failed: {exc}") from exc
 
-    @property
-    def stream_based(self) -> bool:
-        return self.interface == "slcan" and self.channel.startswith("socket://")
 
     def _send_frame(self, msg: can.Message) -> None:
         try:
@@ -603,6 +608,10 @@ def _open_slcan(cfg: TransportConfig) -> Transport:
     return CanTransport("slcan", cfg.channel, cfg.bitrate)
 
 
+def _open_socketcand(cfg: TransportConfig) -> Transport:
+    return CanTransport("socketcand", cfg.channel, None)
+
+
 def _open_serial(cfg: TransportConfig) -> Transport:
     return SerialTransport(cfg.channel, cfg.baudrate)
 
@@ -610,6 +619,7 @@ def _open_serial(cfg: TransportConfig) -> Transport:
 BACKENDS: dict[str, Callable[[TransportConfig], Transport]] = {
     "can": _open_can,
     "slcan": _open_slcan,
+    "socketcand": _open_socketcand,
     "serial": _open_serial,
 }
 

@@ -54,6 +54,11 @@ def _slcan_pty_pair():
     return ctrl, SlcanEndpoint(FdStream(master))
 
 
+def _socketcand_pair():
+    from hil.throughput import loopback_pair
+    return loopback_pair("socketcand")
+
+
 def _socketcan_pair():
     if not Path("/sys/class/net/vcan0").exists():
         pytest.skip("no vcan0 on this machine (kernel vcan module not loaded)")
@@ -63,6 +68,7 @@ def _socketcan_pair():
 PAIRS = {
     "slcan-socket": _slcan_pair,
     "slcan-pty": _slcan_pty_pair,
+    "socketcand-socket": _socketcand_pair,
     "serial-socket": _serial_socket_pair,
     "serial-pty": _serial_pty_pair,
     "socketcan-vcan0": _socketcan_pair,

@@ -15,7 +15,7 @@ from hil.codec import DBC_PATH, FrameCodec
 from hil.log import FrameLog, read_log, write_session_record
 from hil.session import LockstepSession
 from hil.spawn import PlantProcess
-from hil.transport import CanTransport, SerialTransport
+from hil.transport import CanTransport, SerialTransport, TransportConfig, open_transport
 
 
 CODEC = FrameCodec()
@@ -40,7 +40,7 @@ def _run_session(plants, tmp_path, tag, *, seed, ticks, transport="slcan", extra
     plant_log = tmp_path / f"{tag}-plant.blf"
     proc = plants("--transport", transport, "--port", "0", "--seed", str(seed), "--duration", "5",
                   "--log", str(plant_log), *extra)
-    link = (CanTransport("slcan", proc.url, 1_000_000) if transport == "slcan" else SerialTransport(proc.url))
+    link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
     log = FrameLog(tmp_path / f"{tag}-ctrl.blf")
     session = LockstepSession(link, Controller(), log=log)
     try:
@@ -115,6 +115,13 @@ def test_blf_reads_back_and_every_frame_decodes_with_cantools(plants, tmp_path):
 def test_lockstep_over_serial(plants, tmp_path, extra):
     session, proc, _, _ = _run_session(plants, tmp_path, "ser", seed=5, ticks=200, transport="serial", extra=extra)
     assert session.metrics()["reply_timeouts"] == 0 and proc.summary["steps"] == 200
+
+
+def test_lockstep_over_socketcand(plants, tmp_path):
+    session, proc, ctrl_log, _ = _run_session(plants, tmp_path, "scd", seed=5, ticks=200, transport="socketcand")
+    assert session.metrics()["reply_timeouts"] == 0 and proc.summary["steps"] == 200
+    assert proc.summary["link_errors"] == {}
+    assert sum(f.arbitration_id == 0x110 for f in read_log(ctrl_log)) == 201
 
 
 def test_peer_disconnect_and_sigterm_stop_cleanly(plants, tmp_path):

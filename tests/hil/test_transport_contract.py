@@ -72,7 +72,7 @@ def test_peer_close_is_seen_or_times_out(transport_pair):
     ctrl.close()
     # the frame sent before the close is delivered first; then the close is reported
     assert _same(peer.recv(TIMEOUT), _frames(3)[2])
-    if name.startswith("socketcan"):
+    if name.startswith("socketcan-"):
         assert peer.recv(0.05) is None  # a bus has no peer to lose
         return
     with pytest.raises(TransportClosedError):
@@ -83,9 +83,14 @@ def test_peer_close_is_seen_or_times_out(transport_pair):
 
 def test_plant_side_close_is_seen_by_the_controller(transport_pair):
     name, ctrl, peer = transport_pair
-    if name.startswith("socketcan"):
+    if name.startswith("socketcan-"):
         pytest.skip("a CAN bus has no peer to lose")
     peer.close()
+    if name.startswith("socketcand-"):
+        # python-can's socketcand client treats an empty read as "no data": it cannot tell a
+        # closed daemon from a quiet one, so the controller sees a timeout
+        assert ctrl.recv(0.2) is None
+        return
     with pytest.raises(TransportClosedError):
         ctrl.recv(TIMEOUT)
 
@@ -94,7 +99,7 @@ def test_registry_opens_by_name_and_refuses_what_it_must():
     from hil.transport import BACKENDS, TransportConfig, TransportConfigError, TransportError, open_transport
     from hil.transport import accept_one, listen_loopback
 
-    assert set(BACKENDS) == {"can", "slcan", "serial"}
+    assert set(BACKENDS) == {"can", "slcan", "socketcand", "serial"}
     with pytest.raises(TransportConfigError, match="unknown transport kind 'usb'"):
         open_transport(TransportConfig(kind="usb", channel="x"))
     with pytest.raises(TransportConfigError, match="udp_multicast is refused"):
