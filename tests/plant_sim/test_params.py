@@ -87,3 +87,21 @@ def test_non_numbers_are_rejected(value):
     d["quarter_car"]["sprung_mass_kg"] = value
     with pytest.raises(ParameterError, match="sprung_mass_kg"):
         params_from_dict(d)
+
+
+@settings(max_examples=50, deadline=None)
+@given(empty=st.floats(min_value=1.0, max_value=20.0), delta=st.floats(min_value=-5.0, max_value=0.0))
+def test_battery_ocv_must_rise_with_charge(empty, delta):
+    """battery_ocv_full_v <= battery_ocv_empty_v is refused naming the field."""
+    d = _base()
+    d["storage"]["battery_ocv_empty_v"] = empty
+    d["storage"]["battery_ocv_full_v"] = empty + delta
+    with pytest.raises(ParameterError, match=r"\[storage\]\.battery_ocv_full_v"):
+        params_from_dict(d)
+
+
+def test_new_storage_fields_have_defaults_for_older_files():
+    d = _base()
+    del d["storage"]["battery_ocv_empty_v"], d["storage"]["battery_ocv_full_v"]
+    p = params_from_dict(d)
+    assert p.storage.battery_ocv_empty_v == 11.9 and p.storage.battery_ocv_full_v == 12.7

@@ -1,0 +1,41 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+KEYS = {"sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n", "config"}
+
+
+def _eha(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "tools.cli", "simulate", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_simulate_writes_the_metrics(tmp_path, repo_root):
+    out = tmp_path / "m.json"
+    r = _eha("--road", "C", "--speed", "20", "--duration", "2", "--params", "paper_table1",
+             "--policy", "lqr_clipped", "--seed", "3", "--json", str(out), cwd=repo_root)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert set(data) == KEYS
+    assert json.loads(r.stdout) == data
+    cfg = data["config"]
+    assert cfg["params"] == "paper_table1" and cfg["road"] == "C" and cfg["seed"] == 3
+    assert cfg["policy"] == "lqr_clipped" and cfg["duration_s"] == pytest.approx(2.0)
+    assert len(cfg["params_hash"]) == 16
+    assert 0.5 < data["sigma_a"] < 10 and data["sigma_preg"] > 0
+
+
+@pytest.mark.parametrize("args, match", [
+    (("--params", "no_such_set"), "no_such_set"),
+    (("--road", "Q"), "road class 'Q'"),
+    (("--duration", "-1"), "duration_s = -1.0"),
+    (("--policy", "passive", "--resistance", "80"), "resistance_ohm"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, repo_root, args, match):
+    out = tmp_path / "m.json"
+    r = _eha(*args, "--json", str(out), cwd=repo_root)
+    assert r.returncode == 2
+    assert match in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
