@@ -21,6 +21,10 @@ open circuit (paper-notes item 10).
 
 Samples for the metrics are the plant outputs at the end of every period (as ScalarPlant
 reports them), so a batch run and a scalar-plant run of the same case give the same numbers.
+The storage (time constants of seconds) advances every STORAGE_PERIODS periods with the mean
+regen power of those periods, and the gate cycle is decided at the same instants (the scalar
+plant advances it every period: the two differ only by when a threshold crossing is seen,
+by at most STORAGE_PERIODS - 1 periods).
 """
 
 from __future__ import annotations
@@ -78,11 +82,11 @@ def lqr_force(d, v2, e, v1, gain):
     return -(gain[0] * d + gain[1] * v2 + gain[2] * e + gain[3] * v1)
 
 
-def _lqr_force_stacked(x: np.ndarray, gain: np.ndarray) -> np.ndarray:
-    """F* = -K X for a stacked state x (4, P) and gain (4,) or (P, 4)."""
-    if gain.ndim == 1:
-        return -(gain @ x)
-    return -np.einsum("pj,jp->p", gain, x)
+def _lqr_force_stacked(x: np.ndarray, neg_gain: np.ndarray) -> np.ndarray:
+    """F* = -K X for a stacked state x (4, P), given -K of shape (4,) or (P, 4)."""
+    if neg_gain.ndim == 1:
+        return neg_gain @ x
+    return np.einsum("pj,jp->p", neg_gain, x)
 
 
 def clipped_resistance(f_target, v, co: PlantCoefficients):
@@ -174,6 +178,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
         if lqr_gain is None:
             raise BatchInputError(f"policy {policy!r} needs lqr_gain (tools.design.lqr_gain)")
         gain = _as_gain(lqr_gain, p)
+        neg_gain = -gain
     fixed_r = None
     if policy == "passive":
         fixed_r = co.r_passive if resistance_ohm is None else np.broadcast_to(
@@ -202,6 +207,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     gate_b = 1.0 - gate_a
     any_b = bool(np.any(gate_b > 0))
     load = load_path(gate_a, gate_b, sc.bypass)
+    v_term = vc.copy()
     sums = MetricSums((p,))
     chunk = min(n, 512)
     buf = np.empty((4, chunk, p))           # x2'', kt (x1 - z), P_reg, v of the latest samples
@@ -219,7 +225,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     for k in range(n + 1):
         if k < n and policy != "passive":
             r = ideal_resistance(policy, x[0], x[1], x[2], x[3], co, gain, fixed_r,
-                                 f_star=_lqr_force_stacked(x, gain))
+                                 f_star=_lqr_force_stacked(x, neg_gain))
         c_e = electrical_damping(r, load, co)
         if k < n:
             stage(x, kk[0], zdot[k], c_e)
@@ -247,7 +253,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                 f_rod = rod_force(v, c_e_prev, co)
                 a2s, a1s = accelerations_v(x[0], v, x[2], f_rod, co)
                 row = (a2s, a1s, x[0], v, x[1], x[3], x[2], fd, actuator_force(a2s, a1s, f_rod, co), np.abs(i),
-                       p_reg, np.broadcast_to(r_prev, (p,)), vc, soc, gate_a, gate_b)
+                       p_reg, np.broadcast_to(r_prev, (p,)), v_term, soc, gate_a, gate_b)
                 for name, val in zip(SERIES_NAMES, row):
                     series[name][k - 1] = val
             # The bank and battery (time constants of seconds) advance every STORAGE_PERIODS
@@ -255,7 +261,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
             # decided on the bank voltage at the same instants.
             if k % STORAGE_PERIODS == 0 or k == n:
                 st = storage_step(vc, soc, e_reg / t_store, gate_a, gate_b, t_store, sc, discharging=any_b)
-                vc, soc = st.supercap_v, st.battery_soc
+                vc, soc, v_term = st.supercap_v, st.battery_soc, st.supercap_terminal_v
                 e_reg[:] = 0.0
                 t_store = 0.0
                 if any_b or vc.max() >= hi_v:

@@ -53,6 +53,7 @@ class PlantCoefficients:
     k_current: float | np.ndarray          # I = k_current v / Rt, A ohm s/m
     k_emf: float | np.ndarray              # E = k_emf v, V s/m
     c2: float | np.ndarray                 # pipeline N s^2/m^2
+    neg_c2: float | np.ndarray             # -c2 (saves a negation per force evaluation)
     c2_current: float | np.ndarray         # eq (19) extra current term, A s^2/m^2 (literal only)
     r_winding: float | np.ndarray
     r0: float | np.ndarray
@@ -94,7 +95,7 @@ class PlantCoefficients:
             k_force=k_force,
             k_current=ke_si * ratio * eta_v,
             k_emf=ke_si * ratio * eta_v,
-            c2=e.pipeline_coefficient_n_s2_per_m2,
+            c2=e.pipeline_coefficient_n_s2_per_m2, neg_c2=-e.pipeline_coefficient_n_s2_per_m2,
             c2_current=c2_current,
             r_winding=r, r0=r0, r_min=r_min, r_max=r_max, r_passive=g.passive_resistance_ohm,
             ce_min=k_force / (r + r_max + r0), ce_max=k_force / (r + r_min + r0),
@@ -127,10 +128,10 @@ def passive_rod_force(v, co: PlantCoefficients):
     """The part of the rod force R cannot change: the pipeline loss (eq 16-17), C2 v|v|
     (consistent) or C2 v^2 as printed (literal). On the sprung mass, + up."""
     if co.form == "consistent":
-        return -co.c2 * v * abs(v)
+        return co.neg_c2 * v * abs(v)
     if co.form == "paper_literal":
-        return -co.c2 * v * v
-    return -co.c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+        return co.neg_c2 * v * v
+    return co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
 
 
 def rod_force(v, c_e, co: PlantCoefficients):

@@ -14,13 +14,14 @@ The MOSFET gates are inputs (the firmware decides them). What each combination d
 * both on: both converters work at once (the firmware's interlock should prevent it; the
   hardware itself would survive, so the plant models it rather than refusing).
 
-Written with numpy so one call serves a scalar plant (floats) and a batch (arrays (P,)).
+One set of laws serves a scalar plant (Python floats) and a batch (arrays (P,)).
 Integration is explicit Euler per control period on the bank's *energy* (never a negative
 energy); the time constants here are seconds, the period a millisecond.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Sequence
 
@@ -85,58 +86,81 @@ class StorageStep:
     stored_power_w: float | np.ndarray        # into the bank's capacitance (after ESR loss)
 
 
-def _quadratic_current(power_w, v0, r):
+class _FloatOps:
+    """The few non-arithmetic operations of the storage laws, for Python floats: a scalar
+    plant steps 1000 times a second and numpy's per-call cost would dominate."""
+    minimum = staticmethod(min)
+    maximum = staticmethod(max)
+    sqrt = staticmethod(math.sqrt)
+
+    @staticmethod
+    def where(cond, a, b):
+        return a if cond else b
+
+
+class _ArrayOps:
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
+    sqrt = staticmethod(np.sqrt)
+    where = staticmethod(np.where)
+
+
+def _ops(*values):
+    return _ArrayOps if any(isinstance(v, np.ndarray) for v in values) else _FloatOps
+
+
+def _quadratic_current(power_w, v0, r, ops):
     """Current i >= 0 with (v0 + r i) i = power (a source of voltage v0 behind r taking
     power); the rationalised root is finite for r = 0 and for v0 = 0 with r > 0."""
-    den = v0 + np.sqrt(v0 * v0 + 4.0 * r * power_w)
-    return np.where(den > 0, 2.0 * power_w / np.where(den > 0, den, 1.0), 0.0)
+    den = v0 + ops.sqrt(v0 * v0 + 4.0 * r * power_w)
+    return 2.0 * power_w / ops.where(den > 0, den, math.inf)
 
 
 def storage_step(supercap_v, battery_soc, regen_power_w, gate_a, gate_b, dt_s,
                  sc: StorageCoefficients, *, discharging: bool = True) -> StorageStep:
     """Advance the bank and the battery by dt_s with the regen circuit's mean input power
-    regen_power_w (= I^2 R0, already 0 without a load path) and the gate levels held.
+    regen_power_w (= I^2 R0, already 0 without a load path) and the gate levels held (0/1).
+    Floats in (and float coefficients): floats out; any array: arrays.
     discharging=False is a caller's promise that gate B is off everywhere (skips boost 2)."""
-    a = np.asarray(gate_a, dtype=float)
-    b = np.asarray(gate_b, dtype=float)
-    vc = np.asarray(supercap_v, dtype=float)
-    soc = np.asarray(battery_soc, dtype=float)
-    p_b1 = sc.boost1_eff * np.asarray(regen_power_w, dtype=float)
+    ops = _ops(supercap_v, battery_soc, regen_power_w, gate_a, gate_b, sc.capacitance)
+    a, b, vc, soc = gate_a, gate_b, supercap_v, battery_soc
+    p_b1 = sc.boost1_eff * regen_power_w
     p_to_bank = a * p_b1 * (vc < sc.boost1_v)
     e_bank = 0.5 * sc.capacitance * vc * vc
     ocv = battery_ocv(soc, sc)
     if not discharging:
-        return _bank_step(vc, e_bank, soc, p_to_bank, 0.0, None, ocv, dt_s, sc)
+        return _bank_step(vc, e_bank, soc, p_to_bank, 0.0, None, ocv, dt_s, sc, ops)
     p_gen_to_b2 = (1.0 - a) * b * sc.bypass * p_b1
 
     # Boost 2: what the bank can give this period (its energy, and at most the matched-load
     # power vc^2 / (4 ESR) through the ESR), plus the bypassed generator power.
-    p_bank_max = np.minimum(e_bank / dt_s,
-                            np.where(sc.esr > 0, 0.999 * vc * vc / (4.0 * np.where(sc.esr > 0, sc.esr, 1.0)),
-                                     np.inf))
+    esr_ok = sc.esr > 0
+    p_bank_max = ops.minimum(e_bank / dt_s,
+                             ops.where(esr_ok, 0.999 * vc * vc / (4.0 * ops.where(esr_ok, sc.esr, 1.0)), math.inf))
     p_avail_in = p_gen_to_b2 + p_bank_max
     v_knee = ocv + sc.diode_v
-    i_power = _quadratic_current(sc.boost2_eff * np.minimum(sc.boost2_max_w, p_avail_in), v_knee, sc.r_batt)
+    i_power = _quadratic_current(sc.boost2_eff * ops.minimum(sc.boost2_max_w, p_avail_in), v_knee, sc.r_batt, ops)
     headroom = sc.boost2_v - v_knee
-    i_volt = np.where(sc.r_batt > 0, np.maximum(headroom, 0.0) / np.where(sc.r_batt > 0, sc.r_batt, 1.0),
-                      np.where(headroom > 0, np.inf, 0.0))
-    i_batt = b * (soc < 1.0) * np.minimum(i_power, i_volt)
+    rb_ok = sc.r_batt > 0
+    i_volt = ops.where(rb_ok, ops.maximum(headroom, 0.0) / ops.where(rb_ok, sc.r_batt, 1.0),
+                       ops.where(headroom > 0, math.inf, 0.0))
+    i_batt = b * (soc < 1.0) * ops.minimum(i_power, i_volt)
     p_b2_in = (v_knee + sc.r_batt * i_batt) * i_batt / sc.boost2_eff
-    p_from_gen = np.minimum(p_gen_to_b2, p_b2_in)
-    p_from_bank = np.minimum(p_b2_in - p_from_gen, p_bank_max)
-    return _bank_step(vc, e_bank, soc, p_to_bank, p_from_bank, i_batt, ocv, dt_s, sc)
+    p_from_gen = ops.minimum(p_gen_to_b2, p_b2_in)
+    p_from_bank = ops.minimum(p_b2_in - p_from_gen, p_bank_max)
+    return _bank_step(vc, e_bank, soc, p_to_bank, p_from_bank, i_batt, ocv, dt_s, sc, ops)
 
 
-def _bank_step(vc, e_bank, soc, p_to_bank, p_from_bank, i_batt, ocv, dt_s, sc) -> StorageStep:
+def _bank_step(vc, e_bank, soc, p_to_bank, p_from_bank, i_batt, ocv, dt_s, sc, ops) -> StorageStep:
     p_net = p_to_bank - p_from_bank
-    den = vc + np.sqrt(np.maximum(vc * vc + 4.0 * sc.esr * p_net, 0.0))
-    i_cap = 2.0 * p_net / np.where(den > 0, den, np.inf)      # 0 for an empty ideal bank
+    den = vc + ops.sqrt(ops.maximum(vc * vc + 4.0 * sc.esr * p_net, 0.0))
+    i_cap = 2.0 * p_net / ops.where(den > 0, den, math.inf)    # 0 for an empty ideal bank
     p_stored = p_net - i_cap * i_cap * sc.esr
-    vc_new = np.sqrt(np.maximum(e_bank + p_stored * dt_s, 0.0) * (2.0 / sc.capacitance))
+    vc_new = ops.sqrt(ops.maximum(e_bank + p_stored * dt_s, 0.0) * (2.0 / sc.capacitance))
     if i_batt is None:                                          # boost 2 idle everywhere
-        soc_new, i_batt, v_batt = soc, np.zeros_like(soc), ocv
+        soc_new, i_batt, v_batt = soc, 0.0 * soc, ocv
     else:
-        soc_new = np.minimum(soc + i_batt * dt_s / sc.capacity_as, 1.0)
+        soc_new = ops.minimum(soc + i_batt * dt_s / sc.capacity_as, 1.0)
         v_batt = ocv + i_batt * sc.r_batt
     return StorageStep(supercap_v=vc_new, battery_soc=soc_new, supercap_terminal_v=vc + i_cap * sc.esr,
                        battery_terminal_v=v_batt, supercap_current_a=i_cap,
