@@ -35,8 +35,9 @@ from typing import Sequence
 
 import numpy as np
 
-from plant_sim.eha import (PlantCoefficients, electrical_damping, generator_current, passive_rod_force,
-                           resistance_for_damping, rod_force)
+from plant_sim.eha import (PlantCoefficients, check_modelled_effects, electrical_damping, electrical_velocity,
+                           generator_current, max_stable_step_s, passive_rod_force, resistance_for_damping,
+                           rod_force)
 from plant_sim.errors import InputError
 from plant_sim.metrics import Metrics, MetricSums
 from plant_sim.params import ParamSet
@@ -95,7 +96,8 @@ def clipped_resistance(f_target, v, co: PlantCoefficients):
     part must supply f_target - passive_rod_force(v), i.e. c_e = (passive - f_target) / v;
     c_e is clipped into [c_e(R_max), c_e(R_min)], so a non-dissipative demand (or v = 0)
     gives R_max, the least force."""
-    c_req = (passive_rod_force(v, co) - f_target) * v / (v * v + 1e-30)
+    u = electrical_velocity(v, co)
+    c_req = (passive_rod_force(v, co) - f_target) * u / (u * u + 1e-30)
     c = np.minimum(np.maximum(c_req, co.ce_min), co.ce_max)
     return np.minimum(np.maximum(resistance_for_damping(c, co), co.r_min), co.r_max)
 
@@ -156,10 +158,11 @@ def _as_gain(lqr_gain, p: int) -> np.ndarray:
 def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, lqr_gain=None,
                    resistance_ohm=None, dt_s: float = 1e-3, keep_series: bool = False,
                    hysteresis_v: tuple[float, float] = PAPER_HYSTERESIS_V,
-                   supercap_initial_v=None) -> BatchResult:
+                   supercap_initial_v=None, substeps: int = 1) -> BatchResult:
     """Simulate every set over the whole road (module docstring). resistance_ohm (passive
     only) is a float or a (P,) array; supercap_initial_v overrides each set's initial bank
-    voltage (float or (P,))."""
+    voltage (float or (P,)); substeps RK4 steps per control period dt_s (needed only with
+    stiff extra effects such as seal friction: the call says when)."""
     sets = list(param_sets)
     p = len(sets)
     if p == 0:
@@ -171,8 +174,17 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     lo_v, hi_v = hysteresis_v
     if not 0 <= lo_v < hi_v:
         raise BatchInputError(f"hysteresis_v = {hysteresis_v!r}: expected 0 <= low < high V")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise BatchInputError(f"substeps = {substeps!r}: expected an integer >= 1")
+    for s in sets:
+        check_modelled_effects(s, BatchInputError)
     co = PlantCoefficients.stack(sets)
     sc = StorageCoefficients.stack([s.storage for s in sets])
+    h_max = max_stable_step_s(co)
+    if dt_s / substeps > h_max:
+        raise BatchInputError(f"dt_s / substeps = {dt_s / substeps:g} s: RK4 is unstable above {h_max:.3g} s "
+                              f"for these sets (seal friction [effects].coulomb_friction_n acts like a stiff "
+                              f"damper near v = 0); pass substeps >= {math.ceil(dt_s / h_max)}")
     gain = None
     if policy != "passive":
         if lqr_gain is None:
@@ -213,7 +225,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     buf = np.empty((4, chunk, p))           # x2'', kt (x1 - z), P_reg, v of the latest samples
     used = 0
     series = {name: np.empty((n, p)) for name in SERIES_NAMES} if keep_series else None
-    h, h2, h6 = dt_s, 0.5 * dt_s, dt_s / 6.0
+    h = dt_s / substeps
+    h2, h6 = 0.5 * h, h / 6.0
     e_reg = np.zeros(p)                     # regen energy since the last storage update
     t_store = 0.0
     r = fixed_r
@@ -236,7 +249,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
             # derivative evaluation per period.
             v = kk[0, 0] if k < n else x[1] - x[3]
             if k < n:
-                a2 = kk[0, 1] + co.acc_s_g * (c_e - c_e_prev) * v
+                a2 = kk[0, 1] + co.acc_s_g * (c_e - c_e_prev) * electrical_velocity(v, co)
             else:
                 a2 = accelerations_v(x[0], v, x[2], rod_force(v, c_e_prev, co), co)[0]
             i = generator_current(v, r_prev, load_prev, co)
@@ -247,8 +260,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
             if used == chunk or k == n:
                 sums.add_series(buf[0, :used].T, buf[1, :used].T, buf[2, :used].T, buf[3, :used].T)
                 used = 0
-            e_reg += p_reg * h
-            t_store += h
+            e_reg += p_reg * dt_s
+            t_store += dt_s
             if series is not None:
                 f_rod = rod_force(v, c_e_prev, co)
                 a2s, a1s = accelerations_v(x[0], v, x[2], f_rod, co)
@@ -277,10 +290,13 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
         if k == n:
             break
         zd = zdot[k]
-        stage(x + h2 * kk[0], kk[1], zd, c_e)
-        stage(x + h2 * kk[1], kk[2], zd, c_e)
-        stage(x + h * kk[2], kk[3], zd, c_e)
-        x = x + h6 * (kk[0] + kk[3] + 2.0 * (kk[1] + kk[2]))
+        for j in range(substeps):
+            if j:
+                stage(x, kk[0], zd, c_e)
+            stage(x + h2 * kk[0], kk[1], zd, c_e)
+            stage(x + h2 * kk[1], kk[2], zd, c_e)
+            stage(x + h * kk[2], kk[3], zd, c_e)
+            x = x + h6 * (kk[0] + kk[3] + 2.0 * (kk[1] + kk[2]))
         c_e_prev, r_prev, load_prev = c_e, r, load
 
     m = sums.metrics(co)

@@ -31,6 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
+from plant_sim import effects as fx
 from plant_sim.params import ParamSet
 
 
@@ -67,7 +68,15 @@ class PlantCoefficients:
     acc_s_e: float | np.ndarray
     acc_u_g: float | np.ndarray
     acc_u_e: float | np.ndarray
+    # extra effects (plant_sim.effects; EffectsParams, 0 = off)
+    coulomb_n: float | np.ndarray          # seal friction
+    force_offset_n: float | np.ndarray     # constant rod force (resisting + displacement)
+    dead_band_m_s: float | np.ndarray      # rectifier drop / k_E: no current below this |v|
     form: str = "consistent"               # "consistent", "paper_literal" or "mixed" (a batch)
+    # which effect terms any set has on (decided once, so the laws skip the others)
+    has_friction: bool = False
+    has_offset: bool = False
+    has_dead_band: bool = False
 
     @classmethod
     def from_params(cls, p: ParamSet) -> "PlantCoefficients":
@@ -101,7 +110,10 @@ class PlantCoefficients:
             ce_min=k_force / (r + r_max + r0), ce_max=k_force / (r + r_min + r0),
             acc_s_g=inv_ss - inv_su, acc_s_e=inv_su * kt_tyre,
             acc_u_g=inv_su - inv_uu, acc_u_e=inv_uu * kt_tyre,
-            form=e.form,
+            coulomb_n=p.effects.coulomb_friction_n, force_offset_n=p.effects.force_offset_n,
+            dead_band_m_s=fx.rectifier_dead_band_m_s(p.effects.rectifier_drop_v, e, g),
+            form=e.form, has_friction=p.effects.coulomb_friction_n != 0.0,
+            has_offset=p.effects.force_offset_n != 0.0, has_dead_band=p.effects.rectifier_drop_v != 0.0,
         )
 
     @classmethod
@@ -109,9 +121,32 @@ class PlantCoefficients:
         """Arrays of shape (P,) for the batch simulator."""
         each = [cls.from_params(p) for p in param_sets]
         forms = {c.form for c in each}
+        flags = ("has_friction", "has_offset", "has_dead_band")
         return cls(form=forms.pop() if len(forms) == 1 else "mixed",
+                   **{f: any(getattr(c, f) for c in each) for f in flags},
                    **{f.name: np.array([getattr(c, f.name) for c in each], dtype=float)
-                      for f in fields(cls) if f.name != "form"})
+                      for f in fields(cls) if f.name != "form" and f.name not in flags})
+
+
+def check_modelled_effects(p: ParamSet, error: type) -> None:
+    """The plant models seal friction, force offset, rectifier drop and rotor inertia. The
+    stateful effects (oil column, backlash) and the sensor delay live in plant_sim.effects'
+    record model only: refuse a set that asks for them rather than ignore them."""
+    eff = p.effects
+    for name, value in (("oil_compressibility_n_per_m", eff.oil_compressibility_n_per_m),
+                        ("backlash_m", eff.backlash_m), ("sensor_delay_s", eff.sensor_delay_s)):
+        if value != 0.0:
+            raise error(f"{p.source}: [effects].{name} = {value}: not modelled by the plant simulators "
+                        f"(only seal friction, force offset and rectifier drop are); set it to 0")
+
+
+def max_stable_step_s(co: PlantCoefficients) -> float:
+    """Largest RK4 step that keeps the stiffest damping mode of the relative motion stable
+    (real-axis limit 2.78, with margin 2.5): the smoothed seal friction acts near v = 0 like
+    a viscous F_c / smoothing, far stiffer than any damper."""
+    inv_mass = co.acc_s_g - co.acc_u_g            # relative acceleration per unit rod force
+    c = co.cs + co.ce_max + (co.coulomb_n / fx.COULOMB_SMOOTHING_M_S if co.has_friction else 0.0)
+    return float(np.min(2.5 / (np.asarray(c * inv_mass) + 1e-12)))
 
 
 def electrical_damping(resistance_ohm, load, co: PlantCoefficients):
@@ -125,30 +160,47 @@ def resistance_for_damping(c_e, co: PlantCoefficients):
 
 
 def passive_rod_force(v, co: PlantCoefficients):
-    """The part of the rod force R cannot change: the pipeline loss (eq 16-17), C2 v|v|
-    (consistent) or C2 v^2 as printed (literal). On the sprung mass, + up."""
+    """The part of the rod force R cannot change, on the sprung mass (+ up): the pipeline
+    loss (eq 16-17), C2 v|v| (consistent) or C2 v^2 as printed (literal), plus the effects
+    that are on: seal friction and a force offset (plant_sim.effects; their rod-force sign
+    resists the motion, so they enter here negated)."""
     if co.form == "consistent":
-        return co.neg_c2 * v * abs(v)
-    if co.form == "paper_literal":
-        return co.neg_c2 * v * v
-    return co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+        f = co.neg_c2 * v * abs(v)
+    elif co.form == "paper_literal":
+        f = co.neg_c2 * v * v
+    else:
+        f = co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+    if co.has_friction:
+        f = f - fx.coulomb_friction_force(v, co.coulomb_n)
+    if co.has_offset:
+        f = f - fx.force_offset(v, co.force_offset_n)
+    return f
+
+
+def electrical_velocity(v, co: PlantCoefficients):
+    """The part of v that drives current: v itself, or with a rectifier drop the velocity
+    beyond its dead band, sign(v) max(|v| - v_d, 0) (plant_sim.effects.rectified_current)."""
+    if co.has_dead_band:
+        return fx.rectified_current(v, co.dead_band_m_s, 1.0)
+    return v
 
 
 def rod_force(v, c_e, co: PlantCoefficients):
     """Actuator force on the sprung mass (+ up) except the reflected rotor inertia, given the
     electrical damping c_e = electrical_damping(R, load). The one force law of the project:
     the plant, the batch simulator and the force -> R inversion of the ideal controllers all
-    go through passive_rod_force / electrical_damping."""
-    return passive_rod_force(v, co) - c_e * v
+    go through passive_rod_force / electrical_velocity / electrical_damping."""
+    return passive_rod_force(v, co) - c_e * electrical_velocity(v, co)
 
 
 def generator_current(v, resistance_ohm, load, co: PlantCoefficients):
-    """Loop current, A (signed with v). Consistent: ke_si omega / Rt (erratum 4). Literal:
-    eq (19) with its pipeline term."""
+    """Loop current, A (signed with v). Consistent: ke_si omega / Rt (erratum 4), with a
+    rectifier drop (E - drop) / Rt beyond the dead band. Literal: eq (19) with its pipeline
+    term."""
     rt = co.r_winding + resistance_ohm + co.r0
     if co.form == "consistent":
-        return load * co.k_current * v / rt
-    return load * (co.k_current * v / rt + co.literal * co.c2_current * v * v)
+        return load * co.k_current * electrical_velocity(v, co) / rt
+    return load * (co.k_current * electrical_velocity(v, co) / rt + co.literal * co.c2_current * v * v)
 
 
 def generator_emf(v, co: PlantCoefficients):

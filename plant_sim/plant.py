@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from plant_sim.eha import PlantCoefficients, electrical_damping, generator_current, generator_emf, rod_force
+from plant_sim.eha import (PlantCoefficients, check_modelled_effects, electrical_damping, generator_current,
+                           generator_emf, max_stable_step_s, rod_force)
 from plant_sim.errors import InputError
 from plant_sim.params import ParamSet
 from plant_sim.quarter_car import accelerations, actuator_force, rk4_step
@@ -83,7 +84,13 @@ class ScalarPlant:
         self.road = road
         self.control_period_s = float(control_period_s)
         self.substeps = substeps
+        check_modelled_effects(params, PlantInputError)
         self.co = PlantCoefficients.from_params(params)
+        h_max = max_stable_step_s(self.co)
+        if self.control_period_s / substeps > h_max:
+            raise PlantInputError(f"control_period_s / substeps = {self.control_period_s / substeps:g} s: RK4 is "
+                                  f"unstable above {h_max:.3g} s for this set; use substeps >= "
+                                  f"{math.ceil(self.control_period_s / h_max)}")
         self.sc = StorageCoefficients.from_params(st)
         self._h = self.control_period_s / substeps
         self._k = 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant_sim.eha import electrical_damping, generator_current, passive_rod_force, rod_force
+from plant_sim.eha import electrical_damping, electrical_velocity, generator_current, passive_rod_force, rod_force
 from plant_sim.params import QuarterCarParams
 
 
@@ -93,7 +93,8 @@ def rk4_step(d, v2, e, v1, zdot, resistance_ohm, load, h, co, *, account=False):
         v = k[0]
         i = generator_current(v, resistance_ohm, load, co)
         if account:
-            p = (i * i * r0, -co.kt * e_ * zdot, co.cs * v * v, -passive_rod_force(v, co) * v, c_e * v * v)
+            p = (i * i * r0, -co.kt * e_ * zdot, co.cs * v * v, -passive_rod_force(v, co) * v,
+                 c_e * electrical_velocity(v, co) * v)
         else:
             p = i * i * r0
         return k[0], k[1], k[2], k[3], p
