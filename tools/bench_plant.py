@@ -124,6 +124,11 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
     batch_per_sim = (time.process_time() - t0) / N_SETS
     mine = batch.metrics(0)
 
+    big = _sweep_sets(base, 4 * N_SETS)
+    t0 = time.process_time()
+    simulate_batch(big, road, policy="lqr_clipped", lqr_gain=gain)
+    batch_per_sim_200 = (time.process_time() - t0) / len(big)
+
     progress("python-control: sampled-data nlsys (dt = 1 ms, RK45 inside each period)")
     ref_wall, ref = _reference_sampled(base, road, gain, 1e-3)
     progress("python-control: continuous-time nlsys (RK45, max_step = road step)")
@@ -140,6 +145,7 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         "batch_speedup_vs_python_control": ref_wall / batch_per_sim,
         "batch_metric_diff_pct": _diff_pct(mine, ref),
         "batch_ms_per_sim_p50": batch_per_sim * 1e3,
+        "batch_ms_per_sim_p200": batch_per_sim_200 * 1e3,
         "python_control_s_per_sim": ref_wall,
         "batch_speedup_vs_python_control_continuous": cont_wall / batch_per_sim,
         "continuous_control_metric_diff_pct": _diff_pct(mine, cont),
