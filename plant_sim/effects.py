@@ -241,17 +241,25 @@ def delay_record(time_s: np.ndarray, values: np.ndarray, delay_s: float) -> np.n
 
 
 def backlash_record(position_m: np.ndarray, velocity_m_s: np.ndarray, gap_m: float) -> np.ndarray:
-    """Velocity reaching the damping path over a record, starting with the play centred."""
+    """Velocity reaching the damping path over a record, starting with the play centred.
+    The loop is backlash_update's scalar formula written out (a Python call per sample would
+    dominate the workflow's run time); tests check the two agree sample for sample."""
     if gap_m == 0.0:
         return np.array(velocity_m_s, dtype=float)
-    x = np.asarray(position_m, dtype=float).tolist()
-    engaged = np.empty(len(x))
-    e = x[0]
-    for i, xi in enumerate(x):
-        e = backlash_update(xi, e, gap_m)
+    half = 0.5 * gap_m
+    x = np.asarray(position_m, dtype=float)
+    xl = x.tolist()
+    engaged = [0.0] * len(xl)
+    e = xl[0]
+    for i, xi in enumerate(xl):
+        lo = xi - half
+        if e < lo:
+            e = lo
+        hi = xi + half
+        if e > hi:
+            e = hi
         engaged[i] = e
-    return backlash_velocity(np.asarray(velocity_m_s, dtype=float), np.asarray(position_m, dtype=float),
-                             engaged, gap_m)
+    return backlash_velocity(np.asarray(velocity_m_s, dtype=float), x, np.array(engaged), gap_m)
 
 
 def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_per_m: float,
@@ -276,26 +284,39 @@ def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_
     c0 = damper.c_inherent_n_s_per_m
     ce = damper.c_electric_n_s_per_m
     vd = damper.dead_band_m_s
-    out = np.empty(len(vl))
+    out = [0.0] * len(vl)
     f = float(damper.force(vl[0]))
     u = vl[0]
     out[0] = f
+    sqrt = math.sqrt
+    four_a = 4.0 * a
     for i in range(1, len(vl)):
         h = (t[i] - t[i - 1]) / substeps
+        kh = 0.5 * k * h
+        b_in = c0 + kh
+        b_out = b_in + ce
+        f_band = b_in * vd + a * vd * vd
         v0 = vl[i - 1]
         dv = (vl[i] - v0) / substeps
         for j in range(substeps):
             va = v0 + j * dv
-            vb = va + dv
-            # trapezoid: f1 = f + (k h/2)(va - u + vb - u1) with f1 = g(u1): solve
-            # g(u1) + (k h/2) u1 = rhs, monotone in u1; closed form when outside the dead band
-            kh = 0.5 * k * h
-            rhs = f + kh * (va - u + vb)
-            u1 = _solve_damper_plus_spring(rhs, a, c0, ce, vd, kh)
+            # trapezoid: f1 = f + kh (va - u + vb - u1) with f1 = g(u1), i.e. g(u1) + kh u1 =
+            # rhs: _solve_damper_plus_spring written out for speed (same formula)
+            rhs = f + kh * (va - u + va + dv)
+            mag = rhs if rhs >= 0.0 else -rhs
+            if mag <= f_band:
+                den = b_in + sqrt(b_in * b_in + four_a * mag)
+                u1 = 2.0 * mag / den if den > 0.0 else 0.0
+            else:
+                m2 = mag + ce * vd
+                den = b_out + sqrt(b_out * b_out + four_a * m2)
+                u1 = 2.0 * m2 / den if den > 0.0 else 0.0
+            if rhs < 0.0:
+                u1 = -u1
             f = rhs - kh * u1
             u = u1
         out[i] = f
-    return out
+    return np.array(out)
 
 
 def _solve_damper_plus_spring(rhs: float, a: float, c0: float, ce: float, vd: float, kh: float) -> float:

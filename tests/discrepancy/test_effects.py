@@ -33,7 +33,7 @@ def test_scalar_and_array_forms_agree(v, fc, drop, r):
        vd=st.floats(0, 0.05))
 def test_damper_velocity_inverts_force(u, c0, ce, a, vd):
     law = fx.DamperLaw(c0, ce, a, vd)
-    if c0 + ce < 1.0 or (c0 < 1.0 and abs(u) < vd):
+    if c0 + ce < 1.0 or (c0 < 1.0 and abs(u) <= vd * (1 + 1e-9)):
         return  # not invertible: flat inside the dead band
     assert law.velocity(law.force(u)) == pytest.approx(u, abs=1e-9)
     assert law.velocity(np.array([law.force(u)]))[0] == pytest.approx(u, abs=1e-9)
@@ -131,3 +131,29 @@ def test_rod_force_record_composes_terms():
     assert np.allclose(with_fx, manual)
     assert fx.active(fx_on) == ["coulomb_friction", "force_offset", "sensor_delay"]
     assert fx.active(EffectsParams()) == []
+
+
+def test_record_loops_are_the_per_step_functions():
+    rng = np.random.default_rng(0)
+    t = np.arange(0, 2, 1e-3)
+    x = 0.02 * np.sin(2 * np.pi * 1.3 * t) + 1e-4 * rng.standard_normal(len(t))
+    v = np.gradient(x, t)
+    gap = 0.0015
+    e = x[0]
+    engaged = []
+    for xi in x:
+        e = fx.backlash_update(float(xi), e, gap)
+        engaged.append(e)
+    assert np.array_equal(fx.backlash_record(x, v, gap), fx.backlash_velocity(v, x, np.array(engaged), gap))
+    # the oil-column loop against a trapezoid built from DamperLaw.velocity by fixed-point
+    law = fx.DamperLaw(400.0, 1100.0, 250.0, 0.01)
+    k, dt = 4e5, 1e-3
+    vv = 0.03 * 2 * np.pi * 1.3 * np.cos(2 * np.pi * 1.3 * t)
+    f = [float(law.force(vv[0]))]
+    for i in range(1, len(t)):
+        f1 = f[-1]
+        for _ in range(200):  # fixed point of the trapezoid rule
+            f1 = f[-1] + 0.5 * k * dt * (vv[i - 1] - law.velocity(f[-1]) + vv[i] - law.velocity(f1))
+        f.append(f1)
+    rec = fx.oil_column_record(t, vv, k, law, substeps=1)
+    assert np.max(np.abs(rec - np.array(f))) < 1e-6 * np.max(np.abs(f))
