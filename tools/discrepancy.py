@@ -81,6 +81,15 @@ class Record:
     current: np.ndarray | None
     segments: list[Segment]
     params: ParamSet
+    #: columns that cost a simulation (backlash play, oil column), keyed by their shape
+    cache: dict = field(default_factory=dict)
+
+    def cached(self, key: tuple, make):
+        if key not in self.cache:
+            if len(self.cache) > 64:
+                self.cache.pop(next(iter(self.cache)))
+            self.cache[key] = make()
+        return self.cache[key]
 
     @property
     def n(self) -> int:
@@ -184,6 +193,7 @@ class Fit:
     lower: np.ndarray
     upper: np.ndarray
     n_shape: int
+    refined: bool = False
 
     @property
     def n_params(self) -> int:
@@ -195,13 +205,16 @@ class Fit:
 
 def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
     inf = np.inf
-    u = fx.backlash_record(rec.x, rec.v, sh.gap_m) if "backlash" in effects else rec.v
+    gap = sh.gap_m if "backlash" in effects else 0.0
+    u = rec.cached(("play", gap), lambda: fx.backlash_record(rec.x, rec.v, gap)) if gap else rec.v
     cols: list[tuple[str, np.ndarray, float, float]] = [("ks", rec.x, -inf, inf)]
     rect = "rectifier_drop" in effects
     if "oil_compressibility" in effects:
         share = sh.inherent_share if rect else 1.0
         law = fx.DamperLaw(share, 1.0 - share, sh.oil_quad_ratio, sh.dead_band_m_s if rect else 0.0)
-        cols.append(("c_total", fx.oil_column_record(rec.t, u, 1.0 / sh.oil_tau_s, law), 0.0, inf))
+        column = rec.cached(("oil", gap, sh.oil_tau_s, law),
+                            lambda: fx.oil_column_record(rec.t, u, 1.0 / sh.oil_tau_s, law))
+        cols.append(("c_total", column, 0.0, inf))
     elif rect:
         cols.append(("cs", u, 0.0, inf))
         cols.append(("ce", fx.rectified_current(u, sh.dead_band_m_s, 1.0), 0.0, inf))
@@ -223,13 +236,24 @@ def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[st
 
 
 def _solve(mat: np.ndarray, y: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    scale = np.sqrt(np.mean(mat ** 2, axis=0))
-    scale[scale == 0] = 1.0
-    ms = mat / scale
-    coef, *_ = np.linalg.lstsq(ms, y, rcond=None)
-    if np.any(coef < lower * scale - 1e-12) or np.any(coef > upper * scale + 1e-12):
-        coef = lsq_linear(ms, y, bounds=(lower * scale, upper * scale), method="bvls").x
-    return coef / scale
+    """Bounded linear least squares min |mat c - y| with lower <= c <= upper."""
+    return _solve_gram(mat.T @ mat, mat.T @ y, lower, upper)
+
+
+def _solve_gram(gram: np.ndarray, rhs: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The same from the normal equations (a p x p problem however long the record). Columns
+    are scaled to a unit diagonal first; the bounded case runs BVLS on the Cholesky factor,
+    whose squared residual differs from the original one by a constant."""
+    d = np.sqrt(np.diag(gram))
+    d[d == 0] = 1.0
+    g = gram / np.outer(d, d)
+    r = rhs / d
+    coef, *_ = np.linalg.lstsq(g, r, rcond=1e-12)
+    if np.any(coef < lower * d - 1e-12) or np.any(coef > upper * d + 1e-12):
+        chol = np.linalg.cholesky(g + 1e-12 * np.eye(len(g)))
+        b = np.linalg.solve(chol, r)
+        coef = lsq_linear(chol.T, b, bounds=(lower * d, upper * d), method="bvls").x
+    return coef / d
 
 
 def _evaluate(rec: Record, effects: tuple[str, ...], sh: Shapes, n_shape: int) -> Fit:
@@ -345,6 +369,7 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
                 val = _refine(cost, 0.0, max(3.0 * r0, 0.5), False, r0, cost(r0), 1e-3 * max(r0, 0.1))
             sh = replace(sh, **{p: val})
     fit = _evaluate(rec, effects, sh, n_shape)
+    fit.refined = refine_all
     if "rectifier_drop" in effects and "oil_compressibility" not in effects:
         cs, ce = fit.coef["cs"], fit.coef["ce"]
         if cs + ce > 0:
@@ -366,14 +391,14 @@ def _dead_band_from_current(rec: Record) -> float:
 def held_out_rss(rec: Record, fit: Fit) -> np.ndarray:
     """Squared error of each segment when the linear coefficients are refitted without it
     (the shape parameters stay as found on the whole record)."""
-    out = np.empty(len(rec.segments))
-    mask = np.ones(rec.n, dtype=bool)
-    for i, s in enumerate(rec.segments):
-        mask[:] = True
-        mask[s.start:s.stop] = False
-        coef = _solve(fit.columns[mask], rec.f[mask], fit.lower, fit.upper)
-        pred = fit.columns[s.start:s.stop] @ coef
-        out[i] = float(np.sum((rec.f[s.start:s.stop] - pred) ** 2))
+    parts = [(fit.columns[s.start:s.stop], rec.f[s.start:s.stop]) for s in rec.segments]
+    grams = [(m.T @ m, m.T @ y) for m, y in parts]
+    g_all = sum(g for g, _ in grams)
+    r_all = sum(r for _, r in grams)
+    out = np.empty(len(parts))
+    for i, ((m, y), (g, r)) in enumerate(zip(parts, grams)):
+        coef = _solve_gram(g_all - g, r_all - r, fit.lower, fit.upper)
+        out[i] = float(np.sum((y - m @ coef) ** 2))
     return out
 
 
@@ -650,7 +675,7 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
     nominal = _evaluate(rec, (), Shapes(), 0)
     resid0 = rec.f - nominal.pred
     final, chosen, steps = select_effects(rec, nominal, progress)
-    if any(e in SHAPE_OF for e in final.effects):
+    if any(e in SHAPE_OF for e in final.effects) and not final.refined:
         final = fit_model(rec, final.effects, final.shapes, nominal, refine_all=True)
     pred_after = plant_prediction(rec, final) if final.effects else nominal.pred
     gap_before, gap_after = nrmse(rec.f, nominal.pred), nrmse(rec.f, pred_after)
