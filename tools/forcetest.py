@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
@@ -65,6 +64,8 @@ class ForceTest:
         """Rod velocity and acceleration. A logged velocity is used as it is; otherwise both
         come from a Savitzky-Golay derivative of the displacement (cubic, DERIVATIVE_WINDOW_S
         wide), which does not lag and rejects sensor noise."""
+        from scipy.signal import savgol_filter  # here: a bad file is rejected without this import
+
         dt = 1.0 / self.sample_rate_hz
         win = max(5, int(round(DERIVATIVE_WINDOW_S / dt)) | 1)
         if win > len(self):

@@ -68,29 +68,77 @@ def nominal_regressors(x: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def rls(phi: np.ndarray, y: np.ndarray, forgetting: float, p0: float = 1e6,
         record_every: int = 0) -> tuple[np.ndarray, np.ndarray, list[tuple[int, np.ndarray]]]:
-    """Recursive least squares with forgetting factor on regressors `phi` (N, p).
-    Returns the final estimate, the final P, and (index, estimate) every `record_every` samples."""
+    """Recursive least squares with forgetting factor on regressors `phi` (N, p):
+
+        K = P f / (lambda + f' P f);  theta += K (y - f' theta);  P = (P - K f' P) / lambda
+
+    Returns the final estimate, the final P, and (index, estimate) every `record_every`
+    samples. Written on Python floats: for p = 3 that is several times faster than numpy's
+    per-call overhead on 3-vectors."""
     n, p = phi.shape
-    theta = np.zeros(p)
-    pm = np.eye(p) * p0
+    if p == 3:
+        return _rls3(phi, y, forgetting, p0, record_every)
+    theta = [0.0] * p
+    pm = [[p0 if i == j else 0.0 for j in range(p)] for i in range(p)]
     history = []
     lam = forgetting
+    inv_lam = 1.0 / lam
+    rows = phi.tolist()
+    ys = y.tolist()
+    rng = range(p)
     for k in range(n):
-        f = phi[k]
-        pf = pm @ f
-        gain = pf / (lam + f @ pf)
-        theta = theta + gain * (y[k] - f @ theta)
-        pm = (pm - np.outer(gain, pf)) / lam
-        pm = 0.5 * (pm + pm.T)  # keep it symmetric against round-off over long records
+        f = rows[k]
+        pf = [sum(pm[i][j] * f[j] for j in rng) for i in rng]
+        denom = lam + sum(f[i] * pf[i] for i in rng)
+        gain = [pf[i] / denom for i in rng]
+        err = ys[k] - sum(f[i] * theta[i] for i in rng)
+        theta = [theta[i] + gain[i] * err for i in rng]
+        # P symmetric: P - K (P f)' keeps it so up to round-off; symmetrise as we go
+        pm = [[(pm[i][j] - gain[i] * pf[j]) * inv_lam for j in rng] for i in rng]
+        for i in rng:
+            for j in range(i + 1, p):
+                m = 0.5 * (pm[i][j] + pm[j][i])
+                pm[i][j] = pm[j][i] = m
         if record_every and (k + 1) % record_every == 0:
-            history.append((k, theta.copy()))
-    return theta, pm, history
+            history.append((k, np.array(theta)))
+    return np.array(theta), np.array(pm), history
+
+
+def _rls3(phi: np.ndarray, y: np.ndarray, lam: float, p0: float,
+          record_every: int) -> tuple[np.ndarray, np.ndarray, list[tuple[int, np.ndarray]]]:
+    """rls() for three parameters, unrolled (P kept as its six distinct entries)."""
+    a, b, c, d, e, g = p0, 0.0, 0.0, p0, 0.0, p0   # P = [[a b c] [b d e] [c e g]]
+    t0 = t1 = t2 = 0.0
+    inv = 1.0 / lam
+    history = []
+    ys = y.tolist()
+    for k, (f0, f1, f2) in enumerate(phi.tolist()):
+        q0 = a * f0 + b * f1 + c * f2
+        q1 = b * f0 + d * f1 + e * f2
+        q2 = c * f0 + e * f1 + g * f2
+        den = lam + f0 * q0 + f1 * q1 + f2 * q2
+        k0, k1, k2 = q0 / den, q1 / den, q2 / den
+        err = ys[k] - (f0 * t0 + f1 * t1 + f2 * t2)
+        t0 += k0 * err
+        t1 += k1 * err
+        t2 += k2 * err
+        a = (a - k0 * q0) * inv
+        b = (b - k0 * q1) * inv
+        c = (c - k0 * q2) * inv
+        d = (d - k1 * q1) * inv
+        e = (e - k1 * q2) * inv
+        g = (g - k2 * q2) * inv
+        if record_every and (k + 1) % record_every == 0:
+            history.append((k, np.array([t0, t1, t2])))
+    return np.array([t0, t1, t2]), np.array([[a, b, c], [b, d, e], [c, e, g]]), history
 
 
 def identify(test: ForceTest, *, start_s: float = 0.0, forgetting: float | None = None,
              memory_s: float = 5.0) -> Identification:
     """Identify ks, c, C2 from a force test (samples at t >= start_s)."""
     t = test.time_s
+    if forgetting is not None and not (0.0 < forgetting <= 1.0):
+        raise InputError(f"--forgetting {forgetting:g}: expected 0 < lambda <= 1")
     if not (0.0 <= start_s < t[-1]):
         raise InputError(f"{test.source}: --start-s {start_s:g}: expected 0 <= start < the test's "
                          f"end ({t[-1]:g} s)")
