@@ -412,6 +412,8 @@ class Verdict:
     segments_improved: int
     segment_cv_gain: list[float]
     accepted: bool = False
+    #: (rival name, its refined RSS / this one's) when near-equivalent candidates were refined
+    rivals: list[tuple[str, float]] = field(default_factory=list)
 
 
 def judge(rec: Record, base: Fit, base_cv: np.ndarray, cand: Fit, name: str) -> Verdict:
@@ -456,6 +458,8 @@ def select_effects(rec: Record, nominal: Fit, progress=lambda msg: None) -> tupl
                 v.rss_reduction = 1.0 - v.fit.rss / current.rss
             progress("  rivals refined: " + ", ".join(f"{v.name} rss {v.fit.rss:.6g}" for v in rivals))
         best = min(ok, key=lambda v: v.fit.bic(rec.n))
+        if len(rivals) > 1:
+            best.rivals = [(v.name, v.fit.rss / best.fit.rss) for v in rivals if v is not best]
         chosen.append(best)
         current = best.fit
         current_cv = held_out_rss(rec, current)
@@ -695,6 +699,9 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
                 "held_out_gain_per_segment": v.segment_cv_gain,
                 "contribution_rms_n": float(np.sqrt(np.mean(contribution ** 2))),
                 "signature": signature(rec, v.name, resid0),
+                # a rival near 1.0 means the data barely tell the two apart (a short sensor
+                # delay and a stiff oil column both lag the damping force)
+                "refined_rivals_rss_ratio": {name: ratio for name, ratio in v.rivals},
                 "runners_up": [{"name": x.name, "held_out_rss_reduction": x.cv_reduction, "bic_drop": x.bic_drop}
                                for x in sorted(step, key=lambda x: -x.cv_reduction) if x is not v][:3],
             },
@@ -735,9 +742,20 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
                                   "segments_improved": x.segments_improved, "accepted": x.accepted}
                                  for x in step] for step in steps]},
     }
-    report = {"effects": effects_out, "gap_before": gap_before, "gap_after": gap_after,
-              "nominal": nominal_out, "segments": segments_out}
+    report = _finite({"effects": effects_out, "gap_before": gap_before, "gap_after": gap_after,
+                      "nominal": nominal_out, "segments": segments_out})
     return Result(report, rec, nominal, final, nominal.pred, pred_after)
+
+
+def _finite(obj):
+    """JSON has no NaN: a statistic that does not exist (a flat segment) becomes null."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def write_loops_png(path: Path, res: Result) -> None:
