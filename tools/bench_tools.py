@@ -1,8 +1,9 @@
 """Benchmarks of the offline tools for `make bench`:
 
-* ga_seconds: the full default GA of `eha optimize` (population 50, 40 generations, 10 s of
-  Table 2's road at 1 ms, the paper's literal rule) on 2 cores: a LocalCluster of 2 worker
-  processes on 127.0.0.1, each generation one batch split in two chunks. Target <= 30 s.
+* ga_seconds: the full default GA of `eha optimize` (population 50, 40 generations, the
+  objective pooled over 2 x 5 s of C road at 1 ms, the paper's literal rule) on 2 cores: a
+  LocalCluster of 2 worker processes on 127.0.0.1, each generation one batch per road
+  segment, the two segments at once. Target <= 30 s.
   The cluster start-up is reported separately (ga_cluster_start_seconds).
 * sweep_sims_per_second: simulations per second of a batched sweep (the sensitivity sweep,
   27 sets x 10 s) in this process, and the same over the 2-worker cluster."""
@@ -17,19 +18,12 @@ import numpy as np
 
 from plant_sim.params import load_params
 from tools.executor import DaskExecutor, Evaluation, InProcessExecutor, RoadSpec
-from tools.optimize import EhaProblem, OptimizeSettings, run_ga
+from tools.optimize import EhaProblem, OptimizeSettings, run_ga, segment_evaluations
 from tools.sensitivity import sweep
 
 
-def _base():
-    try:
-        return load_params("calibrated")
-    except Exception:  # noqa: BLE001 - fall back to the shipped baseline when no calibration is shipped
-        return load_params("paper_table1")
-
-
 def run(progress: Callable[[str], None]) -> dict[str, float]:
-    base = _base()
+    base = load_params("calibrated")
     ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=10.0, dt_s=1e-3, road_class="C", speed_m_s=20.0,
                                   seed=1), policy="paper_rule_literal", dt_s=1e-3)
     figures: dict[str, float] = {}
@@ -50,8 +44,9 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         dt_dask = time.perf_counter() - t0
         figures["sweep_sims_per_second_dask2"] = 3 * len(factors) / dt_dask
         progress(f"sensitivity sweep on 2 workers: {dt_dask:.2f} s")
-        settings = OptimizeSettings(pop_size=50, generations=40, seed=1)
-        problem = EhaProblem(base, ev, ex, objectives="ga")
+        settings = OptimizeSettings(pop_size=50, generations=40, seed=1, segments=2)
+        evs = segment_evaluations(10.0, 1e-3, 1, "paper_rule_literal", settings.segments)
+        problem = EhaProblem(base, evs, ex, objectives="ga")
         log = io.StringIO()
         t0 = time.perf_counter()
         ga = run_ga(problem, settings, stream=log)

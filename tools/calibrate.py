@@ -54,15 +54,23 @@ FIT_PARAMETERS: dict[str, FitParameter] = {p.key: p for p in (
     FitParameter("mu", "quarter_car", "unsprung_mass_kg", "both", 25.0, 70.0, "wheel, hub, brake, half the link"),
     FitParameter("kt", "quarter_car", "tyre_stiffness_n_per_m", "both", 1.2e5, 3.5e5, "radial tyre stiffness"),
     FitParameter("r_max", "generator", "digipot_max_ohm", "both", 10.0, 200.0, "digital potentiometer range"),
-    FitParameter("r_passive", "generator", "passive_resistance_ohm", "both", 0.5, 10.0, "fixed load (passive policy)"),
+    FitParameter("r_min", "generator", "digipot_wiper_ohm", "both", 0.05, 5.0, "digipot wiper (code 0)"),
+    FitParameter("r_passive", "generator", "passive_resistance_ohm", "both", 0.5, 10.0,
+                 "fixed load (passive policy; also the R of eq (30)'s xi)"),
     FitParameter("r_winding", "generator", "winding_resistance_ohm", "both", 0.3, 5.0, "generator winding"),
     FitParameter("r0", "generator", "regen_circuit_resistance_ohm", "both", 0.5, 20.0, "regen-circuit equivalent load"),
+    FitParameter("pipe_d", "eha", "pipe_diameter_m", "both", 5.0e-3, 15.0e-3, "pipeline bore (C2 ~ 1/d^4)"),
     FitParameter("zeta", "eha", "local_loss_coefficient", "both", 0.0, 20.0, "pipeline local losses (C2)"),
+    FitParameter("rotor_j", "eha", "rotor_inertia_kg_m2", "both", 0.0, 8.0e-5, "rotor + coupling inertia"),
     FitParameter("a_before", "eha", "piston_area_m2", "before", 5.0e-4, 1.0e-3, "before-optimisation piston"),
     FitParameter("q_before", "eha", "motor_displacement_ml_per_rev", "before", 3.0, 6.0, "before-optimisation motor"),
     FitParameter("ke_before", "generator", "ke_v_min_per_rev", "before", 5.0e-3, 1.2e-2, "before-optimisation generator"),
 )}
-DEFAULT_FIT = ("ms", "mu", "kt", "r_max", "zeta", "a_before", "q_before", "ke_before")
+# r_passive is left out by default: with the switching policies it only sets the R at which
+# eq (30)'s xi is evaluated, so fitting it would just move xi into range by definition.
+# zeta is left out because pipe_d already scales the same C2.
+DEFAULT_FIT = ("ms", "mu", "kt", "r_max", "r_min", "r_winding", "r0", "pipe_d", "rotor_j",
+               "a_before", "q_before", "ke_before")
 XI_MIN, XI_MAX, XI_TOL = 0.2, 0.4, 0.02
 
 
@@ -121,6 +129,7 @@ class Calibration:
         self.hi = np.array([p.hi for p in self.params])
         self.n_fun = 0
         self.n_jac = 0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
         self.n_sims = 0
 
     def initial_u(self) -> np.ndarray:
@@ -153,14 +162,16 @@ class Calibration:
 
     def _simulate(self, pairs: list[tuple[ParamSet, ParamSet]]) -> np.ndarray:
         flat = [ps for pair in pairs for ps in pair]
-        t2 = self.ex.evaluate(flat, self.t2_ev)
-        bench = self.ex.evaluate(flat, self.b_ev)
+        t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
         self.n_sims += 2 * len(flat)
         return np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])
 
     def fun(self, u: np.ndarray) -> np.ndarray:
+        if self._last is not None and np.array_equal(self._last[0], u):
+            return self._last[1].copy()  # least_squares starts where the baseline was already simulated
         self.n_fun += 1
         r = self._simulate([self.sets(u)])[0]
+        self._last = (u.copy(), r.copy())
         self.progress(f"eval {self.n_fun}: cost {0.5 * float(r @ r):.4f}  " +
                       " ".join(f"{k}={v:.4g}" for k, v in self.physical(u).items()))
         return r
