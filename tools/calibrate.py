@@ -9,6 +9,14 @@ eight absolute values (25 %), its four relative changes and the bench test's two
 paper's change), plus hinge terms that keep both sets' damping ratio inside eq (30)'s
 0.2..0.4. So |r| <= 1 means "that target met" and the cost says how far from all of them.
 
+Not every target can be met at once, and the fit must be told which to give up. Table 2's
+eta and sigma_Preg together pin the suspension velocity: eta = sum P_reg / sum cs v^2 with
+cs = 500 N s/m and P_reg ~ v^2 (RMS/mean of about sqrt(3) to 2 for a Gaussian-like v) give
+v_rms ~ 0.6 m/s, twice what a quarter car with Table 2's sigma_a shows (~0.3 m/s). So by
+default the two absolute eta levels weigh a fifth (`--eta-level-weight 0.2`): the fit meets
+sigma_Preg (the GA's objective) and the eta *change*, and reports how far the eta levels are.
+Reported residuals are always the unweighted error / tolerance.
+
 The fit works in coordinates normalised to the bounds; its Jacobian is a forward difference
 computed in ONE batch per road (every perturbed before/after pair together), which is what the
 batch simulator is for. Table 1's A, q, ke and the identified ks, cs are never fitted."""
@@ -30,7 +38,8 @@ from scipy.optimize import least_squares
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_json_atomic, write_text_atomic
 from plant_sim.params import ParamSet, dumps_params, load_params
-from tools.executor import POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments, executor_from_args
+from tools.executor import (POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments, check_executor_args,
+                            executor_from_args)
 from tools.reproduce import (ABS_TOLERANCE_PCT, BENCH_KEYS, CHANGE_TOLERANCE_PCT, KEYS, PAPER_BENCH, PAPER_TABLE2,
                              bench_road, table2_road)
 
@@ -62,16 +71,26 @@ FIT_PARAMETERS: dict[str, FitParameter] = {p.key: p for p in (
     FitParameter("pipe_d", "eha", "pipe_diameter_m", "both", 5.0e-3, 15.0e-3, "pipeline bore (C2 ~ 1/d^4)"),
     FitParameter("zeta", "eha", "local_loss_coefficient", "both", 0.0, 20.0, "pipeline local losses (C2)"),
     FitParameter("rotor_j", "eha", "rotor_inertia_kg_m2", "both", 0.0, 8.0e-5, "rotor + coupling inertia"),
-    FitParameter("a_before", "eha", "piston_area_m2", "before", 5.0e-4, 1.0e-3, "before-optimisation piston"),
-    FitParameter("q_before", "eha", "motor_displacement_ml_per_rev", "before", 3.0, 6.0, "before-optimisation motor"),
-    FitParameter("ke_before", "generator", "ke_v_min_per_rev", "before", 5.0e-3, 1.2e-2, "before-optimisation generator"),
+    FitParameter("rotor_j_before", "eha", "rotor_inertia_kg_m2", "before", 0.0, 8.0e-5,
+                 "the earlier prototype's generator (Figure 4) is another machine"),
+    FitParameter("a_before", "eha", "piston_area_m2", "before", 5.0e-4, 1.5e-3, "before-optimisation piston (25-44 mm bore)"),
+    FitParameter("q_before", "eha", "motor_displacement_ml_per_rev", "before", 2.0, 8.0, "before-optimisation motor"),
+    FitParameter("ke_before", "generator", "ke_v_min_per_rev", "before", 3.0e-3, 1.2e-2, "before-optimisation generator"),
 )}
 # r_passive is left out by default: with the switching policies it only sets the R at which
 # eq (30)'s xi is evaluated, so fitting it would just move xi into range by definition.
 # zeta is left out because pipe_d already scales the same C2.
 DEFAULT_FIT = ("ms", "mu", "kt", "r_max", "r_min", "r_winding", "r0", "pipe_d", "rotor_j",
-               "a_before", "q_before", "ke_before")
+               "rotor_j_before", "a_before", "q_before", "ke_before")
 XI_MIN, XI_MAX, XI_TOL = 0.2, 0.4, 0.02
+
+
+def residual_weights(eta_level_weight: float) -> np.ndarray:
+    """Least-squares weight of each residual (module docstring); only the eta levels differ."""
+    if not (np.isfinite(eta_level_weight) and eta_level_weight > 0):
+        raise InputError(f"--eta-level-weight {eta_level_weight}: expected a number > 0")
+    return np.array([eta_level_weight if n in ("table2.before.eta", "table2.after.eta") else 1.0
+                     for n in residual_names()])
 
 
 def residual_names() -> list[str]:
@@ -111,7 +130,7 @@ class Calibration:
 
     def __init__(self, before_base: ParamSet, after_base: ParamSet, fit: Sequence[str], executor: Executor,
                  policy: str, t2_road: RoadSpec, b_road: RoadSpec, *, fd_step: float = 0.01,
-                 progress=lambda _m: None) -> None:
+                 eta_level_weight: float = 0.2, progress=lambda _m: None) -> None:
         unknown = [k for k in fit if k not in FIT_PARAMETERS]
         if unknown or not fit:
             raise InputError(f"--fit {','.join(fit)}: unknown parameter(s) {', '.join(unknown) or '(none given)'}; "
@@ -124,6 +143,7 @@ class Calibration:
         self.t2_ev = Evaluation(road=t2_road, policy=policy, dt_s=t2_road.dt_s)
         self.b_ev = Evaluation(road=b_road, policy=policy, dt_s=b_road.dt_s)
         self.fd_step = fd_step
+        self.weights = residual_weights(eta_level_weight)
         self.progress = progress
         self.lo = np.array([p.lo for p in self.params])
         self.hi = np.array([p.hi for p in self.params])
@@ -164,7 +184,7 @@ class Calibration:
         flat = [ps for pair in pairs for ps in pair]
         t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
         self.n_sims += 2 * len(flat)
-        return np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])
+        return np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))]) * self.weights
 
     def fun(self, u: np.ndarray) -> np.ndarray:
         if self._last is not None and np.array_equal(self._last[0], u):
@@ -192,16 +212,19 @@ def run_calibration(cal: Calibration, max_nfev: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     res = least_squares(cal.fun, u0, jac=cal.jac, bounds=(0.0, 1.0), method="trf", x_scale=1.0,
                         max_nfev=max_nfev, xtol=1e-4, ftol=1e-4, gtol=1e-6)
-    r1 = res.fun if res.cost <= 0.5 * float(r0 @ r0) else r0
-    u1 = res.x if res.cost <= 0.5 * float(r0 @ r0) else u0
+    better = res.cost <= 0.5 * float(r0 @ r0)
+    w1 = res.fun if better else r0
+    u1 = res.x if better else u0
     names = residual_names()
+    r0u, r1 = r0 / cal.weights, w1 / cal.weights  # report error / tolerance, unweighted
     return {
         "fit": [p.key for p in cal.params],
         "bounds": {p.key: [p.lo, p.hi] for p in cal.params},
         "initial": cal.physical(u0), "calibrated": cal.physical(u1),
         "at_bound": [p.key for i, p in enumerate(cal.params) if u1[i] <= 1e-3 or u1[i] >= 1 - 1e-3],
-        "initial_cost": 0.5 * float(r0 @ r0), "final_cost": 0.5 * float(r1 @ r1),
-        "initial_residuals": dict(zip(names, map(float, r0))), "final_residuals": dict(zip(names, map(float, r1))),
+        "initial_cost": 0.5 * float(r0 @ r0), "final_cost": 0.5 * float(w1 @ w1),
+        "weights": {n: float(w) for n, w in zip(names, cal.weights) if w != 1.0},
+        "initial_residuals": dict(zip(names, map(float, r0u))), "final_residuals": dict(zip(names, map(float, r1))),
         "targets_met": sum(1 for v in r1[:14] if abs(v) <= 1.0), "targets": 14,
         "status": int(res.status), "message": str(res.message), "nfev": int(res.nfev),
         "njev": int(res.njev or 0), "n_sims": cal.n_sims, "elapsed_s": time.perf_counter() - t0,
@@ -220,8 +243,9 @@ def _describe(after_base: ParamSet, before_base: ParamSet, result: dict[str, Any
         "baseline sets": f"{before_base.source} (hash {before_base.hash}), {after_base.source} (hash {after_base.hash})",
         "fitted": ", ".join(f"{k} = {v:.6g}" for k, v in result["calibrated"].items()),
         "bounds": ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in result["bounds"].items()),
-        "cost (0.5 sum r^2, r = error / tolerance)": f"{result['initial_cost']:.4f} at the baseline -> "
-                                                   f"{result['final_cost']:.4f}",
+        "cost (0.5 sum (w r)^2, r = error / tolerance)": f"{result['initial_cost']:.4f} at the baseline -> "
+                                                         f"{result['final_cost']:.4f}",
+        "weights": ", ".join(f"{k} {v:g}" for k, v in result["weights"].items()) or "all 1",
         "targets met (|r| <= 1)": f"{result['targets_met']} of {result['targets']}",
         "residuals": ", ".join(f"{k} {v:+.3f}" for k, v in result["final_residuals"].items()),
     }
@@ -256,7 +280,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--dt", type=float, default=1e-3, metavar="S")
     p.add_argument("--road-seed", type=int, default=1)
-    p.add_argument("--max-nfev", type=int, default=30, help="least-squares function evaluations (default 30)")
+    p.add_argument("--eta-level-weight", type=float, default=0.2,
+                   help="least-squares weight of the two absolute eta residuals (default 0.2; see the docstring)")
+    p.add_argument("--max-nfev", type=int, default=40, help="least-squares function evaluations (default 40)")
     p.add_argument("--out", default="out/calibrate/calibrated.toml", help="calibrated Table 1 ('after') set")
     p.add_argument("--out-before", help="calibrated 'before' set (default: beside --out, NAME_before.toml)")
     p.add_argument("--json", metavar="OUT", help="write the calibration report as JSON")
@@ -266,6 +292,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.max_nfev < 1:
         raise InputError(f"--max-nfev {args.max_nfev}: expected an integer >= 1")
+    check_executor_args(args)
     before_base = load_params(args.before_base)
     after_base = load_params(args.after_base)
     t2, bb = table2_road(args.duration, args.dt, args.road_seed), bench_road(args.duration, args.dt)
@@ -275,7 +302,8 @@ def run(args: argparse.Namespace) -> int:
     out_before = Path(args.out_before) if args.out_before else out.with_name(f"{out.stem}_before.toml")
     log = lambda m: print(f"[calibrate] {m}", file=sys.stderr, flush=True)
     with executor_from_args(args) as ex:
-        cal = Calibration(before_base, after_base, args.fit, ex, args.policy, t2, bb, progress=log)
+        cal = Calibration(before_base, after_base, args.fit, ex, args.policy, t2, bb,
+                          eta_level_weight=args.eta_level_weight, progress=log)
         log(f"{len(cal.params)} parameters, {ex.describe()}, policy {args.policy}")
         result = run_calibration(cal, args.max_nfev)
         before, after = cal.sets(result.pop("_u"))

@@ -288,7 +288,20 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
                    help="start a Dask LocalCluster of N worker processes on 127.0.0.1 for this run")
 
 
+def check_executor_args(args: argparse.Namespace) -> None:
+    """The executor flags' own checks, done before any work (and before files are read)."""
+    scheduler = getattr(args, "scheduler", None)
+    if scheduler is not None:
+        m = _ADDRESS_RE.match(scheduler)
+        if not m or not 0 < int(m.group("port")) < 65536:
+            raise ExecutorError(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786")
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
+
+
 def executor_from_args(args: argparse.Namespace) -> Executor:
+    check_executor_args(args)
     if getattr(args, "scheduler", None):
         return DaskExecutor(address=args.scheduler)
     workers = getattr(args, "workers", None)

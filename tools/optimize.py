@@ -31,7 +31,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import write_json_atomic
 from plant_sim.params import ParamSet, load_params
 from tools.executor import (POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments,
-                            executor_from_args)
+                            check_executor_args, executor_from_args)
 
 # Table 1 of the paper (the optimum it reports), in the parameter files' units.
 PAPER_TABLE1 = {"piston_area_m2": 7.66e-4, "motor_displacement_ml_per_rev": 4.25, "ke_v_min_per_rev": 8.28e-3}
@@ -63,12 +63,13 @@ def segment_evaluations(duration_s: float, dt_s: float, road_seed: int, policy: 
 
 
 def pool_segments(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Metrics over K equally long records: RMS values pooled exactly, xi and G/3 shared;
-    eta (a ratio of integrals the batch result does not expose) is the mean of the segments'."""
+    """Metrics over K equally long records: RMS values pooled exactly; G/3 is shared; eta and
+    xi (whose pipeline part is an energy-equivalent coefficient of each run) are ratios of
+    sums the batch result does not expose, so they are the means of the segments' values."""
     if len(parts) == 1:
         return parts[0]
     out = {k: np.sqrt(np.mean([p[k] ** 2 for p in parts], axis=0)) for k in ("sigma_a", "sigma_fd", "sigma_preg")}
-    out["xi"] = parts[0]["xi"]
+    out["xi"] = np.mean([p["xi"] for p in parts], axis=0)
     out["eta"] = np.mean([p["eta"] for p in parts], axis=0)
     g3 = parts[0]["g3_margin_n"] + parts[0]["sigma_fd"]
     out["g3_margin_n"] = g3 - out["sigma_fd"]
@@ -193,8 +194,8 @@ def run_ga(problem: EhaProblem, settings: OptimizeSettings, stream=sys.stderr) -
     res = minimize(problem, GA(pop_size=settings.pop_size, eliminate_duplicates=True),
                    ("n_gen", settings.generations), seed=settings.seed, callback=log, verbose=False)
     out: dict[str, Any] = {"pop_size": settings.pop_size, "generations": settings.generations,
-                           "seed": settings.seed, "n_sims": problem.n_sims, "batches": problem.n_batches,
-                           "history": log.history}
+                           "seed": settings.seed, "segments": len(problem.evaluations), "n_sims": problem.n_sims,
+                           "batches": problem.n_batches, "history": log.history}
     if res.X is None:
         out["feasible"] = False
         return out
@@ -338,8 +339,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.pop_size < 4:
         raise InputError(f"--pop-size {args.pop_size}: expected >= 4 (the paper's GA uses >= 50)")
-    base = load_params(args.params)
+    check_executor_args(args)
     evs = segment_evaluations(args.duration, args.dt, args.road_seed, args.policy, args.segments)
+    base = load_params(args.params)
     reference_ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=args.duration, dt_s=args.dt, road_class="C",
                                             speed_m_s=20.0, seed=args.road_seed), policy=args.policy, dt_s=args.dt)
     settings = OptimizeSettings(args.pop_size, args.generations, args.seed, args.segments)

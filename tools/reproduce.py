@@ -22,7 +22,7 @@ import numpy as np
 from plant_sim.fileio import write_json_atomic
 from plant_sim.params import ParamSet, load_params
 from tools.executor import (POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments,
-                            executor_from_args)
+                            check_executor_args, executor_from_args)
 
 KEYS = ("sigma_a", "sigma_fd", "sigma_preg", "eta")
 BENCH_KEYS = ("sigma_a", "sigma_preg")  # the bench test measured only these (section 5.4)
@@ -207,10 +207,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    before = load_params(args.before)
-    after = load_params(args.after)
+    check_executor_args(args)
     t2 = table2_road(args.duration, args.dt, args.road_seed)
     bb = bench_road(args.duration, args.dt)
+    before = load_params(args.before)
+    after = load_params(args.after)
     with executor_from_args(args) as ex:
         r = reproduce(ex, before, after, policies=tuple(args.policies or POLICIES), t2_road=t2, b_road=bb,
                       plots_dir=Path(args.plots) if args.plots else None,

@@ -18,7 +18,8 @@ import numpy as np
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_json_atomic
 from plant_sim.params import ParamSet, load_params
-from tools.executor import Evaluation, Executor, RoadSpec, add_executor_arguments, executor_from_args
+from tools.executor import (Evaluation, Executor, RoadSpec, add_executor_arguments, check_executor_args,
+                            executor_from_args)
 from tools.optimize import add_simulation_arguments
 
 # (figure, key, section, field, label, what the paper reports: factor of the damping optimum,
@@ -118,9 +119,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--span {args.span}: expected 0 < span < 1")
     if args.points < 3:
         raise InputError(f"--points {args.points}: expected an integer >= 3")
-    base = load_params(args.params)
+    check_executor_args(args)
     ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=args.duration, dt_s=args.dt, road_class="C",
                                   speed_m_s=20.0, seed=args.road_seed), policy=args.policy, dt_s=args.dt)
+    base = load_params(args.params)
     factors = np.linspace(1.0 - args.span, 1.0 + args.span, args.points)
     log = lambda m: print(f"[sensitivity] {m}", file=sys.stderr, flush=True)
     with executor_from_args(args) as ex:
