@@ -18,7 +18,8 @@ Stdout protocol (one line each, flushed; everything else goes to stderr):
     STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
                            "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
                            "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
-                           "last_errors" [...], "log", "truth"}
+                           "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
+                           (process CPU time since the start command), "log", "truth"}
 
 Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
 connected within --accept-timeout.
@@ -56,10 +57,11 @@ import sys
 import time
 import tty
 from dataclasses import dataclass
+from typing import Callable
 
 import can
 
-from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, accepted
+from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
 from hil.log import FrameLog, log_format_of
 from hil.slcan_server import SlcanEndpoint
 from hil.transport import (
@@ -89,6 +91,9 @@ MODE_LOCKSTEP, MODE_REALTIME = 0, 1
 MODES = {"lockstep": MODE_LOCKSTEP, "realtime": MODE_REALTIME}
 
 
+SensorFilter = Callable[[int, list, int], tuple[list, int]]
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     params: ParamSet
@@ -103,7 +108,13 @@ class PlantConfig:
 class PlantServer:
     """One plant behind one endpoint. `run()` returns the stop reason."""
 
-    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False) -> None:
+    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False,
+                 sensor_filter: SensorFilter | None = None) -> None:
+        """`sensor_filter(step, counts, speed_count) -> (counts, speed_count)` sits between the
+        sensor model and the frames: the place for plant-side faults (frozen sensor, ADC out of
+        range, invalid speed). The values it returns must still fit the DBC ranges (raw 0..4095,
+        0..65535): the codec refuses anything else."""
+        self.sensor_filter = sensor_filter
         self.ep: StreamEndpoint | None = None
         self.cfg = config
         self.codec = codec or FrameCodec()
@@ -114,6 +125,7 @@ class PlantServer:
         self.e2e_errors = 0
         self.missed_commands = 0
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
+        self.cpu_at_start: float | None = None
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
@@ -152,10 +164,12 @@ class PlantServer:
     def _send_sensors(self) -> None:
         out = self.plant.outputs
         counts = self.sensors.adc_counts(out)
+        speed = self.sensors.speed_count(self.cfg.speed_m_s)
         step = self.step_index
+        if self.sensor_filter is not None:
+            counts, speed = self.sensor_filter(step, counts, speed)
         if step % self._b_every == 0:
-            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3],
-                                              "VehicleSpeed": self.sensors.speed_count(self.cfg.speed_m_s),
+            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3], "VehicleSpeed": speed,
                                               "PlantStep": step & 0xFFFFFF})
         if step % self._diag_every == 0:
             self._send_diag()
@@ -198,10 +212,15 @@ class PlantServer:
         self.last_e2e_errors.append(detail)
 
     def _command(self, msg: can.Message) -> None:
+        if len(msg.data) >= 2:
+            self.cmd_echo = msg.data[1] & 0x0F
         try:
             frame = self.codec.decode(msg, scaling=False)
-        except FrameError as exc:
+        except (FrameCrcError, SignalRangeError) as exc:  # CRC-8 or alive counter 15
             self._e2e_error(str(exc))
+            frame = None
+        except FrameError as exc:  # wrong DLC / extended id on the command id
+            self.ep.stats.count_error("frame", str(exc))
             frame = None
         if frame is not None:
             status = self.cmd_checker.check(frame.counter, self.step_index)
@@ -210,7 +229,6 @@ class PlantServer:
                 code = s["DigipotCode"]
                 self.held = (self.cfg.params.generator.digipot_resistance_ohm(code), bool(s["GateA"]), bool(s["GateB"]))
                 self.held_code = code
-                self.cmd_echo = frame.counter
                 tick = s["TickIndex"]
                 if self.last_tick is not None and tick != (self.last_tick + 1) & 0xFFFF:
                     self.missed_commands += (tick - self.last_tick - 1) & 0xFFFF
@@ -224,10 +242,11 @@ class PlantServer:
         r, a, b = self.held
         self.plant.step(r, a, b)
         self.step_index += 1
-        self._send_sensors()
-        if self.step_index >= self._steps_limit:
-            self._ack(CMD_STOP, 0)
-            self.stop_reason = "duration"
+        with self.ep.batch():
+            self._send_sensors()
+            if self.step_index >= self._steps_limit:
+                self._ack(CMD_STOP, 0)
+                self.stop_reason = "duration"
 
     def _control(self, msg: can.Message) -> None:
         try:
@@ -245,6 +264,7 @@ class PlantServer:
             self._ack(cmd, 0)
             if not self.started:
                 self.started = True
+                self.cpu_at_start = time.process_time()
                 self._send_sensors()
         elif cmd == CMD_STOP:
             self._ack(cmd, 0)
@@ -305,7 +325,9 @@ class PlantServer:
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "last_errors": list(st.last_errors),
-                "last_e2e_errors": list(self.last_e2e_errors)}
+                "last_e2e_errors": list(self.last_e2e_errors),
+                "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
+                                      if self.cpu_at_start is not None else 0.0)}
 
 
 TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m",
