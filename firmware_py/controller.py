@@ -2,7 +2,7 @@
 
 Public API (stable; the hil sessions and the export build on it):
 
-    ctl = Controller(policy=POLICY_LQG)          # or POLICY_PAPER_RULE; constants= another
+    ctl = Controller(policy=POLICY_LQG)          # or POLICY_PAPER_RULE, POLICY_PASSIVE; constants= another
                                                  # generated module of the same layout
     fault = ctl.tick(hal)                        # one control period against a Hal:
                                                  #   IN : hal.read_adc(counts), hal.read_speed(speed)
@@ -30,7 +30,9 @@ The tick, in hardware order:
  4. Semi-active law: F_lqg = -K X_hat, then POLICY_LQG keeps it when it is dissipative
     (F v < 0) and POLICY_PAPER_RULE when the paper's test x2' (x2' - x1') > 0 holds as well;
     otherwise R_max (the least force; paper-notes item 6). The magnitude is limited to
-    [F(R_max), F(R_min)] at the estimated relative velocity.
+    [F(R_max), F(R_min)] at the estimated relative velocity. POLICY_PASSIVE holds the
+    passive digipot code whatever the estimate says: the fixed damper the controlled runs
+    are compared against (same firmware, same energy manager and fault manager).
  5. Force -> R by inverting F = c_e(R) v + C2 v|v|, c_e(R) = KC / (r + R0 + R), clamp to the
     digipot range, quantise to the 8-bit code; below V_GUARD the velocity used is V_GUARD so
     a tiny velocity never asks for R -> 0.
@@ -68,6 +70,7 @@ from firmware_py.hal import (
 # Semi-active law policies.
 POLICY_LQG = 0          # passivity-clipped LQG (paper-notes item 9)
 POLICY_PAPER_RULE = 1   # the paper's switching test x2' (x2' - x1') > 0, R_max when it fails
+POLICY_PASSIVE = 2      # fixed R at the passive code: the baseline of the comparison
 
 # Fault word bits (C: uint16_t fault).
 FAULT_NONE = 0x0000
@@ -99,9 +102,9 @@ class Controller:
     no containers."""
 
     def __init__(self, policy: int = POLICY_LQG, constants=_generated) -> None:
-        if policy != POLICY_LQG and policy != POLICY_PAPER_RULE:
-            raise ValueError(f"policy must be POLICY_LQG ({POLICY_LQG}) or POLICY_PAPER_RULE "
-                             f"({POLICY_PAPER_RULE}), got {policy!r}")
+        if policy != POLICY_LQG and policy != POLICY_PAPER_RULE and policy != POLICY_PASSIVE:
+            raise ValueError(f"policy must be POLICY_LQG ({POLICY_LQG}), POLICY_PAPER_RULE "
+                             f"({POLICY_PAPER_RULE}) or POLICY_PASSIVE ({POLICY_PASSIVE}), got {policy!r}")
         g = constants
         self.policy = int(policy)
         self.constants = g
@@ -158,6 +161,9 @@ class Controller:
         if not (DIGIPOT_CODE_MIN <= self._passive_code <= DIGIPOT_CODE_MAX
                 and DIGIPOT_CODE_MIN <= self._code_rmax <= DIGIPOT_CODE_MAX):
             raise ValueError("generated digipot codes outside 0..255")
+        # c_e at the passive code's resistance (the wiper plus code steps), for POLICY_PASSIVE's
+        # force report
+        self._ce_passive = r32(self._kc / (self._r_series + self._wiper + self._passive_code / self._code_per_ohm))
         self._v_guard = r32(g.V_GUARD_M_S)
         self._em_charge_v = r32(g.EM_CHARGE_AT_V)
         self._em_discharge_v = r32(g.EM_DISCHARGE_AT_V)
@@ -278,6 +284,13 @@ class Controller:
         av = v if v >= 0.0 else -v
         vg = av if av > self._v_guard else self._v_guard
         c2vg = self._c2 * vg
+        f32 = self._f32
+        if self.policy == POLICY_PASSIVE:
+            # the fixed damper: its force at this velocity, whatever f_des asks
+            fmag = (self._ce_passive + c2vg) * vg
+            f32[1] = -fmag if v >= 0.0 else fmag
+            self.force_cmd_n = f32[1]
+            return self._passive_code
         f_least = (self._ce_rmax + c2vg) * vg
         f_most = (self._ce_rmin + c2vg) * vg
         if self.policy == POLICY_LQG:
@@ -306,7 +319,6 @@ class Controller:
             # Not dissipative (or the paper's test fails): the least force, R_max (erratum 6).
             fmag = f_least
             code = self._code_rmax
-        f32 = self._f32
         f32[1] = -fmag if v >= 0.0 else fmag
         self.force_cmd_n = f32[1]
         return code
