@@ -179,12 +179,19 @@ class WireHal:
 
 @dataclass
 class FaultEvent:
+    """A change of the firmware's fault word (source "firmware"), or a wire failure the
+    session saw (source "link": the link went down, "device": one failed send/receive): the
+    firmware learns of those through HAL_ERROR on its next read, never by an exception."""
+
     tick: int
     fault: int  # the firmware's fault word after this tick
     previous: int
+    source: str = "firmware"
+    detail: str = ""
 
     def to_dict(self) -> dict:
-        return {"tick": self.tick, "fault": self.fault, "previous": self.previous}
+        return {"tick": self.tick, "fault": self.fault, "previous": self.previous, "source": self.source,
+                "detail": self.detail}
 
 
 @dataclass
@@ -210,6 +217,8 @@ class LockstepSession:
     `controller` is a firmware_py Controller (anything with `tick(hal) -> fault` and the
     attributes `digipot_code, gate_a, gate_b, fault, em_state, force_cmd_n, estimate`)."""
 
+    mode = MODE_LOCKSTEP  # the HIL_CTRL Mode this session asks the plant for
+
     def __init__(self, transport: Transport, controller, *, codec: FrameCodec | None = None,
                  log: FrameLog | None = None, reply_timeout_s: float = 2.0) -> None:
         self.transport = transport
@@ -226,6 +235,7 @@ class LockstepSession:
         self.wall_s = 0.0
         self.firmware_s = 0.0  # wall time inside controller.tick (the rest is wire + plant)
         self._last_fault = 0
+        self._link_reported = False
         c = self.codec
         self._ids = {s.frame_id: s.name for s in c.specs}
         self._handlers: dict[str, Callable] = {
@@ -286,7 +296,7 @@ class LockstepSession:
                 return True
 
     def _control(self, command: int, seed: int = 0) -> dict:
-        self._send("HIL_CTRL", {"Command": command, "Mode": MODE_LOCKSTEP, "Seed": seed})
+        self._send("HIL_CTRL", {"Command": command, "Mode": self.mode, "Seed": seed})
         n = len(self.acks)
         deadline = time.monotonic() + self.reply_timeout_s
         while len(self.acks) == n or self.acks[-1]["AckedCommand"] != command:
@@ -343,6 +353,9 @@ class LockstepSession:
         if not sent:
             self.hal.next_tick()
             self.tick_index = k + 1
+        if kind != "link" or not self._link_reported:
+            self._link_reported = self._link_reported or kind == "link"
+            self.fault_events.append(FaultEvent(k, self._last_fault, self._last_fault, source=kind, detail=detail))
         self.stats.error(kind, detail)
 
     def _send_status(self, k: int) -> None:
