@@ -3,7 +3,11 @@
     python -m hil.plant_server --transport slcan|serial [--port 0 | --pty] --params NAME|PATH
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
-        [--no-slcan-ack]
+        [--no-slcan-ack] [--fault NAME@START[-END] ...]
+
+`--fault` switches plant-side faults on for a window of plant steps (hil.faults.PlantFaults:
+frozen_sensor, adc_range, invalid_speed, overvoltage, serial_garbage); the STOPPED summary
+then carries "faults" [args] and "fault_steps" (steps whose samples a fault changed).
 
 It binds 127.0.0.1 only (or opens a pty pair) and speaks one client at a time:
 `--transport slcan` emulates a serial CAN adapter (hil.slcan_server) for
@@ -62,6 +66,7 @@ from typing import Callable
 import can
 
 from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
+from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import FrameLog, log_format_of
 from hil.slcan_server import SlcanEndpoint
 from hil.transport import (
@@ -109,12 +114,13 @@ class PlantServer:
     """One plant behind one endpoint. `run()` returns the stop reason."""
 
     def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False,
-                 sensor_filter: SensorFilter | None = None) -> None:
+                 sensor_filter: SensorFilter | None = None, line_noise: Callable[[int], bytes] | None = None) -> None:
         """`sensor_filter(step, counts, speed_count) -> (counts, speed_count)` sits between the
         sensor model and the frames: the place for plant-side faults (frozen sensor, ADC out of
         range, invalid speed). The values it returns must still fit the DBC ranges (raw 0..4095,
         0..65535): the codec refuses anything else."""
         self.sensor_filter = sensor_filter
+        self.line_noise = line_noise  # step -> raw bytes written onto the line before its frames
         self.ep: StreamEndpoint | None = None
         self.cfg = config
         self.codec = codec or FrameCodec()
@@ -168,6 +174,10 @@ class PlantServer:
         step = self.step_index
         if self.sensor_filter is not None:
             counts, speed = self.sensor_filter(step, counts, speed)
+        if self.line_noise is not None:
+            noise = self.line_noise(step)
+            if noise:  # straight onto the stream, ahead of the step's (batched) frames
+                self.ep.stream.write_all(noise)
         if step % self._b_every == 0:
             self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3], "VehicleSpeed": speed,
                                               "PlantStep": step & 0xFFFFFF})
@@ -368,6 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
     ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
     ap.add_argument("--no-slcan-ack", action="store_true", help="do not answer SLCAN transmits with z CR")
+    ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
+                    help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
     return ap
 
 
@@ -388,8 +400,11 @@ def main(argv: list[str] | None = None) -> int:
         config = PlantConfig(params=load_params(args.params), road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
                              mode=MODES[args.mode])
+        faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
-        server = PlantServer(config, record_truth=bool(args.truth))
+        server = PlantServer(config, record_truth=bool(args.truth),
+                             sensor_filter=faults.sensor_filter if faults else None,
+                             line_noise=faults.line_noise if faults else None)
         if args.log:
             log_format_of(args.log)
         listener = None
@@ -441,6 +456,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.truth:
         write_truth_csv(args.truth, server.truth)
         summary["truth"] = args.truth
+    if faults is not None:
+        summary["faults"] = [spec.to_arg() for spec in faults.specs]
+        summary["fault_steps"] = faults.applied_steps
     _out("STOPPED " + json.dumps(summary))
     return 0
 
