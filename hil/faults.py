@@ -1,0 +1,260 @@
+"""Fault injection on the HIL wire: what can go wrong between the firmware and the plant.
+
+Two places, one per side:
+
+* `FaultTransport(inner)`: a `Transport` wrapper on the controller side. The session sends
+  and receives through it; `inject(WireFault(...))` switches a fault on, `clear()` off, so the
+  driver decides the ticks. Wire faults act on received frames whose message name is in
+  `WireFault.frames` (default: EHA_SENSOR_A, the 1 kHz sensor frame):
+
+  | kind | what the wrapper does to each targeted frame |
+  | --- | --- |
+  | `drop` | never delivers it |
+  | `delay` | delivers it `delay_s` (wall clock) later than it came |
+  | `duplicate` | delivers it twice |
+  | `bad_crc` | flips one payload bit (the E2E CRC-8 no longer matches) |
+  | `stale_counter` | rewrites the alive counter to the first one seen under the fault and recomputes the CRC (a frozen sender: the frame is intact but not new) |
+  | `disconnect` | closes the inner transport at once (an unplugged adapter): every later send/recv raises `TransportClosedError` |
+
+  What the wrapper delivers is what the session logs: its `stats` count exactly the frames
+  that went through (so "frames lost from the log" = stats tx + rx minus the frames in the
+  BLF), and `dropped`, `delayed`, `duplicated`, `corrupted` count what it did.
+
+* `PlantFaults`: the plant process's side, switched on from its command line
+  (`python -m hil.plant_server ... --fault NAME@START[-END]`, repeatable; START and END are
+  plant step indices, END exclusive, no END = until the run ends). `sensor_filter(step,
+  counts, speed)` plugs into `PlantServer(sensor_filter=...)`; `line_noise(step)` gives raw
+  bytes the server writes onto the line before the step's frames:
+
+  | NAME | effect from step START |
+  | --- | --- |
+  | `frozen_sensor` | every ADC channel holds the counts it had at START (a hung sensor front end) |
+  | `adc_range` | the sprung accelerometer reads full scale, 4095 counts (an open input) |
+  | `invalid_speed` | the speed input reads 70.00 m/s (7000 counts), above the firmware's valid maximum |
+  | `overvoltage` | the supercap channel reads 10.6 V (the count the calibration gives for it) |
+  | `serial_garbage` | 9 bytes of line noise (no 0x00, seeded) ahead of the step's frames: the first of them (EHA_SENSOR_A, or EHA_SENSOR_B on its steps) fails its COBS/CRC-16 check and is discarded by the receiver |
+
+  A `plant process killed` fault needs no hook: the driver kills the process it started, by
+  its pid.
+"""
+
+from __future__ import annotations
+
+import collections
+import random
+import time
+from dataclasses import dataclass
+
+import can
+
+from hil.codec import COUNTER_MODULO, FrameCodec, e2e_crc
+from hil.transport import Transport, TransportClosedError
+from plant_sim.errors import InputError
+from plant_sim.sensors import load_calibration
+
+WIRE_FAULTS = ("drop", "delay", "duplicate", "bad_crc", "stale_counter", "disconnect")
+PLANT_FAULTS = ("frozen_sensor", "adc_range", "invalid_speed", "overvoltage", "serial_garbage")
+
+INVALID_SPEED_COUNT = 7000  # 70 m/s, firmware valid maximum is 60 m/s (SPEED_VALID_MAX_COUNT 6000)
+OVERVOLTAGE_V = 10.6  # above the firmware's 10.5 V cut, below the bank's 10.8 V absolute max
+OPEN_INPUT_COUNT = 4095
+GARBAGE_BYTES = 9
+
+
+class FaultSpecError(InputError):
+    """A --fault argument that does not name a known fault or a valid step window."""
+
+
+@dataclass(frozen=True)
+class WireFault:
+    kind: str
+    frames: tuple[str, ...] = ("EHA_SENSOR_A",)
+    delay_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.kind not in WIRE_FAULTS:
+            raise FaultSpecError(f"wire fault {self.kind!r}: expected one of {', '.join(WIRE_FAULTS)}")
+        if not self.delay_s > 0:
+            raise FaultSpecError(f"wire fault delay_s {self.delay_s!r}: expected > 0 s")
+
+
+class FaultTransport(Transport):
+    """A Transport that passes frames to and from `inner`, with the active WireFault applied
+    to the received frames it targets."""
+
+    kind = "fault-injector"
+
+    def __init__(self, inner: Transport, codec: FrameCodec | None = None) -> None:
+        super().__init__()
+        self.inner = inner
+        self.codec = codec or FrameCodec()
+        self.fault: WireFault | None = None
+        self._target_ids: frozenset[int] = frozenset()
+        self._pending: collections.deque[can.Message] = collections.deque()  # ready to deliver
+        self._delayed: collections.deque[tuple[float, can.Message]] = collections.deque()
+        self._frozen_counter: dict[int, int] = {}
+        self.detects_peer_close = inner.detects_peer_close
+        self.dropped = 0
+        self.delayed = 0
+        self.duplicated = 0
+        self.corrupted = 0
+        self.disconnected = False
+
+    # -- control --------------------------------------------------------------------------
+    def inject(self, fault: WireFault) -> None:
+        self.fault = fault
+        self._target_ids = frozenset(self.codec.spec(n).frame_id for n in fault.frames)
+        self._frozen_counter.clear()
+        if fault.kind == "disconnect":
+            self.disconnected = True
+            self.inner.close()
+
+    def clear(self) -> None:
+        """End the fault (delayed frames still arrive when their time comes; a disconnect
+        stays: the link is gone)."""
+        self.fault = None
+        self._target_ids = frozenset()
+
+    def counts(self) -> dict:
+        return {"dropped": self.dropped, "delayed": self.delayed, "duplicated": self.duplicated,
+                "corrupted": self.corrupted, "disconnected": self.disconnected}
+
+    # -- Transport primitives ----------------------------------------------------------------
+    def _check_link(self) -> None:
+        if self.disconnected:
+            raise TransportClosedError("fault injector: transport disconnected")
+
+    def _send_frame(self, msg: can.Message) -> None:
+        self._check_link()
+        self.inner.send(msg)
+
+    def batch(self):
+        return self.inner.batch() if not self.disconnected else super().batch()
+
+    def _recv_internal(self, timeout: float | None) -> can.Message | None:
+        self._check_link()
+        if self._pending:
+            return self._pending.popleft()
+        now = time.monotonic()
+        if self._delayed and self._delayed[0][0] <= now:
+            return self._delayed.popleft()[1]
+        if self._delayed:
+            wait = self._delayed[0][0] - now
+            timeout = wait if timeout is None else min(timeout, wait)
+        msg = self.inner.recv(timeout)
+        if msg is None:
+            return None
+        fault = self.fault
+        if fault is None or msg.is_extended_id or msg.arbitration_id not in self._target_ids:
+            return msg
+        return self._apply(fault, msg)
+
+    def _apply(self, fault: WireFault, msg: can.Message) -> can.Message | None:
+        kind = fault.kind
+        if kind == "drop":
+            self.dropped += 1
+            return None
+        if kind == "delay":
+            self.delayed += 1
+            self._delayed.append((time.monotonic() + fault.delay_s, msg))
+            return None
+        if kind == "duplicate":
+            self.duplicated += 1
+            self._pending.append(_copy(msg))
+            return msg
+        data = bytearray(msg.data)
+        if kind == "bad_crc":
+            data[len(data) - 1] ^= 0x01  # one bit of the last payload byte; the CRC-8 catches any single bit
+        else:  # stale_counter
+            spec = self.codec.spec_by_id(msg.arbitration_id)
+            frozen = self._frozen_counter.setdefault(msg.arbitration_id, data[1] & 0x0F)
+            data[1] = (data[1] & 0xF0) | (frozen % COUNTER_MODULO)
+            data[0] = e2e_crc(spec.data_id, data)
+        self.corrupted += 1
+        out = _copy(msg)
+        out.data = data
+        return out
+
+    def _close(self) -> None:
+        self.inner.close()
+
+
+def _copy(msg: can.Message) -> can.Message:
+    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                       is_remote_frame=msg.is_remote_frame, dlc=msg.dlc, data=bytes(msg.data), channel=msg.channel)
+
+
+# --- plant side -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlantFaultSpec:
+    name: str
+    start: int
+    end: int | None  # exclusive; None = to the end of the run
+
+    def active(self, step: int) -> bool:
+        return step >= self.start and (self.end is None or step < self.end)
+
+    def to_arg(self) -> str:
+        return f"{self.name}@{self.start}" + (f"-{self.end}" if self.end is not None else "")
+
+
+def parse_plant_fault(text: str) -> PlantFaultSpec:
+    """NAME@START or NAME@START-END (plant steps)."""
+    name, sep, window = text.partition("@")
+    if name not in PLANT_FAULTS or not sep:
+        raise FaultSpecError(f"--fault {text!r}: expected NAME@START[-END] with NAME one of {', '.join(PLANT_FAULTS)}")
+    start_txt, dash, end_txt = window.partition("-")
+    try:
+        start = int(start_txt)
+        end = int(end_txt) if dash else None
+    except ValueError:
+        raise FaultSpecError(f"--fault {text!r}: START and END must be integer plant steps") from None
+    if start < 0 or (end is not None and end <= start):
+        raise FaultSpecError(f"--fault {text!r}: expected 0 <= START < END")
+    return PlantFaultSpec(name, start, end)
+
+
+class PlantFaults:
+    """The plant-side faults of one run (several may overlap)."""
+
+    def __init__(self, specs: list[PlantFaultSpec], seed: int = 0) -> None:
+        self.specs = tuple(specs)
+        self._frozen: dict[PlantFaultSpec, list[int]] = {}
+        self._rng = random.Random(seed)
+        cal = load_calibration()
+        self.overvoltage_count = int(cal.channel("supercap_v").counts(OVERVOLTAGE_V))
+        self.applied_steps = 0
+
+    def sensor_filter(self, step: int, counts: list, speed: int) -> tuple[list, int]:
+        hit = False
+        for spec in self.specs:
+            if not spec.active(step):
+                continue
+            name = spec.name
+            if name == "frozen_sensor":
+                counts = list(self._frozen.setdefault(spec, list(counts)))
+            elif name == "adc_range":
+                counts = list(counts)
+                counts[0] = OPEN_INPUT_COUNT
+            elif name == "invalid_speed":
+                speed = INVALID_SPEED_COUNT
+            elif name == "overvoltage":
+                counts = list(counts)
+                counts[3] = self.overvoltage_count
+            else:
+                continue
+            hit = True
+        if hit:
+            self.applied_steps += 1
+        return counts, speed
+
+    def line_noise(self, step: int) -> bytes:
+        for spec in self.specs:
+            if spec.name == "serial_garbage" and spec.active(step):
+                # no 0x00 (it would end the garbage as a frame of its own): the garbage runs
+                # into the next real frame, whose COBS/CRC-16 check then fails
+                self.applied_steps += 1
+                return bytes(self._rng.randrange(1, 256) for _ in range(GARBAGE_BYTES))
+        return b""
