@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import math
 import os
@@ -120,7 +121,8 @@ class PlantServer:
         range, invalid speed). The values it returns must still fit the DBC ranges (raw 0..4095,
         0..65535): the codec refuses anything else."""
         self.sensor_filter = sensor_filter
-        self.line_noise = line_noise  # step -> raw bytes written onto the line before its frames
+        self.line_noise = line_noise  # step -> raw bytes written onto the line before each of its frames
+        self._step_noise = b""
         self.ep: StreamEndpoint | None = None
         self.cfg = config
         self.codec = codec or FrameCodec()
@@ -160,6 +162,9 @@ class PlantServer:
 
     # -- frames out ----------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
+        if self._step_noise:
+            # line noise ahead of every frame of the step (unbatched, so it lands in between)
+            self.ep.stream.write_all(self._step_noise)
         self.ep.send(msg)
         if self.log is not None:
             self.log.tx(msg)
@@ -175,9 +180,7 @@ class PlantServer:
         if self.sensor_filter is not None:
             counts, speed = self.sensor_filter(step, counts, speed)
         if self.line_noise is not None:
-            noise = self.line_noise(step)
-            if noise:  # straight onto the stream, ahead of the step's (batched) frames
-                self.ep.stream.write_all(noise)
+            self._step_noise = self.line_noise(step)
         if step % self._b_every == 0:
             self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3], "VehicleSpeed": speed,
                                               "PlantStep": step & 0xFFFFFF})
@@ -186,6 +189,7 @@ class PlantServer:
         self._send_named("EHA_SENSOR_A", {"CmdEcho": self.cmd_echo, "AdcSprungAcc": counts[0],
                                           "AdcUnsprungAcc": counts[1], "AdcDeflection": counts[2],
                                           "AdcGenCurrent": counts[4]})
+        self._step_noise = b""
         if self.record_truth:
             self.truth.append((step, self.held_code, int(self.held[1]), int(self.held[2]))
                               + tuple(getattr(out, f) for f in TRUTH_FIELDS))
@@ -252,7 +256,7 @@ class PlantServer:
         r, a, b = self.held
         self.plant.step(r, a, b)
         self.step_index += 1
-        with self.ep.batch():
+        with self.ep.batch() if self.line_noise is None else contextlib.nullcontext():
             self._send_sensors()
             if self.step_index >= self._steps_limit:
                 self._ack(CMD_STOP, 0)
