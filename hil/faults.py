@@ -32,7 +32,7 @@ Two places, one per side:
   | `adc_range` | the sprung accelerometer reads full scale, 4095 counts (an open input) |
   | `invalid_speed` | the speed input reads 70.00 m/s (7000 counts), above the firmware's valid maximum |
   | `overvoltage` | the supercap channel reads 10.6 V (the count the calibration gives for it) |
-  | `serial_garbage` | 9 bytes of line noise (no 0x00, seeded) ahead of the step's frames: the first of them (EHA_SENSOR_A, or EHA_SENSOR_B on its steps) fails its COBS/CRC-16 check and is discarded by the receiver |
+  | `serial_garbage` | 9 bytes of line noise (no 0x00, seeded) ahead of every frame of the step: each fails its COBS/CRC-16 check and is discarded by the receiver |
 
   A `plant process killed` fault needs no hook: the driver kills the process it started, by
   its pid.

@@ -1,0 +1,256 @@
+"""`eha faults --json OUT`: the fault-injection matrix over the real wire.
+
+For each of the 12 faults: spawn the plant process (`python -m hil.plant_server`, SLCAN over
+a loopback socket; serial COBS framing for the serial-garbage fault), run a lockstep session of
+the firmware through a `hil.faults.FaultTransport`, switch the fault on at tick S for a window
+of W ticks (plant-side faults through the server's `--fault NAME@S-(S+W)`; wire faults through
+the wrapper; the killed plant by SIGKILL to the pid this command started), and measure
+
+* detected: the firmware's fault word went non-zero (which FAULT_* bits), and/or the session's
+  E2E / link checks counted the fault (CRC-8 or alive-counter errors, reply timeouts, link
+  errors; listed in `detected_by`);
+* ticks_to_safe: first tick at or after S whose outputs are the safe state (fault word set,
+  both MOSFETs off, digipot at the passive code) minus S. S is the first tick whose HAL read
+  the fault can reach (the tick reading plant step S's samples, or the tick after the wire
+  fault was switched on);
+* recovered / recovery_ticks: the fault word back to 0 and staying 0 to the end of the run,
+  counted from the first tick after the window. A killed plant or a disconnected transport
+  do not come back within a session (the link is gone: it takes a new session);
+* frames_lost_from_log: frames the session sent and received (the wrapper's counters) minus
+  the frames the session's BLF log holds when read back with python-can. Must be 0.
+
+Printed as a table; OUT gets the full matrix (JSON, schema "eha-faults"). Logs: one BLF per
+fault under --logs (default: OUT's directory / faults).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from firmware_py import constants as fw_constants
+from firmware_py.controller import FAULT_NAMES, Controller
+from hil.codec import FrameCodec
+from hil.faults import FaultTransport, PlantFaultSpec, WireFault
+from hil.log import FrameLog, read_log, versions
+from hil.session import LockstepSession
+from hil.spawn import PlantProcess
+from hil.transport import TransportConfig, open_transport
+from plant_sim.errors import InputError
+from plant_sim.fileio import write_json_atomic
+
+TARGET_SAFE_TICKS = 3
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    name: str
+    side: str  # "wire", "plant", "kill"
+    wire: WireFault | None = None
+    plant: str | None = None
+    transport: str = "slcan"
+    long_window: bool = False  # the detection needs more ticks than the short window has
+
+
+def fault_cases(delay_s: float) -> tuple[FaultCase, ...]:
+    return (
+        FaultCase("frame_drop", "wire", wire=WireFault("drop")),
+        FaultCase("frame_delay", "wire", wire=WireFault("delay", delay_s=delay_s)),
+        FaultCase("frame_duplicate", "wire", wire=WireFault("duplicate")),
+        FaultCase("bad_crc", "wire", wire=WireFault("bad_crc")),
+        FaultCase("stale_alive_counter", "wire", wire=WireFault("stale_counter")),
+        FaultCase("frozen_sensor", "plant", plant="frozen_sensor", long_window=True),
+        FaultCase("adc_out_of_range", "plant", plant="adc_range"),
+        FaultCase("invalid_speed", "plant", plant="invalid_speed"),
+        FaultCase("supercap_overvoltage", "plant", plant="overvoltage"),
+        FaultCase("plant_process_killed", "kill"),
+        FaultCase("transport_disconnect", "wire", wire=WireFault("disconnect")),
+        FaultCase("serial_garbage_bytes", "plant", plant="serial_garbage", transport="serial"),
+    )
+
+
+@dataclass(frozen=True)
+class MatrixConfig:
+    logs_dir: Path
+    pre_ticks: int = 300
+    window_ticks: int = 20
+    post_ticks: int = 200
+    seed: int = 1
+    reply_timeout_s: float = 0.1
+    delay_s: float = 0.25
+    supercap_initial_v: float = 6.0
+
+
+def _bits(word: int) -> list[str]:
+    return [FAULT_NAMES[i] for i in range(len(FAULT_NAMES)) if word & (1 << i)]
+
+
+def _wire_evidence(session: LockstepSession, ft: FaultTransport) -> dict[str, int]:
+    hal = session.hal
+    inner = ft.inner.stats
+    return {"e2e_crc_errors": session.stats.e2e_errors, "alive_counter_errors": hal.check_a.errors + hal.check_b.errors,
+            "reply_timeouts": session.stats.reply_timeouts, "link_errors": inner.error_count,
+            "late_frames": hal.late_frames,
+            "session_link_events": sum(1 for e in session.fault_events if e.source != "firmware")}
+
+
+def run_case(case: FaultCase, cfg: MatrixConfig, stuck_ticks: int, progress=print) -> dict:
+    s = cfg.pre_ticks
+    w = stuck_ticks + 40 if case.long_window else cfg.window_ticks
+    if s % 10 or w % 10:
+        raise InputError(f"--pre and --window must be multiples of 10 (EHA_SENSOR_B's cycle): {s}, {w}")
+    end = s + w
+    total = end + cfg.post_ticks
+    args = ["--transport", case.transport, "--port", "0", "--seed", str(cfg.seed),
+            "--duration", f"{total * 1e-3 + 1.0:g}", "--supercap-initial-v", repr(cfg.supercap_initial_v),
+            "--accept-timeout", "30"]
+    if case.plant is not None:
+        args += ["--fault", PlantFaultSpec(case.plant, s, end).to_arg()]
+    codec = FrameCodec()
+    log_path = cfg.logs_dir / f"{case.name}.blf"
+    proc = PlantProcess(args)
+    t0 = time.perf_counter()
+    try:
+        link = open_transport(TransportConfig(kind=case.transport, channel=proc.url))
+        ft = FaultTransport(link, codec)
+        log = FrameLog(log_path)
+        ctl = Controller()
+        session = LockstepSession(ft, ctl, codec=codec, log=log, reply_timeout_s=cfg.reply_timeout_s)
+        trace: list[tuple[int, bool, bool, int]] = []
+        evidence_before = evidence_after = None
+        try:
+            session.start(seed=cfg.seed)
+            for k in range(total):
+                # a wire fault switched on before tick k reaches the frames tick k waits for,
+                # which tick k + 1 reads: switch at s - 1 so tick s is the first one reached
+                if k == s - 1:
+                    evidence_before = _wire_evidence(session, ft)
+                    if case.wire is not None:
+                        ft.inject(case.wire)
+                    elif case.side == "kill":
+                        os.kill(proc.pid, signal.SIGKILL)  # the process this command started
+                        proc.proc.wait(10.0)
+                if k == end - 1 and case.wire is not None and case.wire.kind != "disconnect":
+                    ft.clear()
+                if k == end:
+                    evidence_after = _wire_evidence(session, ft)
+                session.tick()
+                trace.append((ctl.fault, session.hal.gate_a, session.hal.gate_b, session.hal.digipot_code))
+            session.stop()
+        finally:
+            ft.close()
+            log.close()
+    finally:
+        proc.stop(10.0)
+    wall = time.perf_counter() - t0
+    logged = len(read_log(log_path))
+    passive = int(fw_constants.DIGIPOT_PASSIVE_CODE)
+
+    def safe(i: int) -> bool:
+        f, a, b, code = trace[i]
+        return f != 0 and not a and not b and code == passive
+
+    clean_before = all(f == 0 for f, _, _, _ in trace[s // 2:s])
+    fault_word = 0
+    for f, _, _, _ in trace[s:]:
+        fault_word |= f
+    safe_tick = next((i for i in range(s, total) if safe(i)), None)
+    last_bad = max((i for i in range(total) if trace[i][0] != 0), default=None)
+    recovered_at = None
+    if trace[-1][0] == 0:
+        recovered_at = end if last_bad is None else max(end, last_bad + 1)
+    rose = {k: evidence_after[k] - evidence_before[k] for k in evidence_before
+            if evidence_after[k] > evidence_before[k]}
+    detected_by = ([f"firmware:{'+'.join(_bits(fault_word))}"] if fault_word else []) + \
+                  [f"session:{k}" for k in sorted(rose)]
+    stats = ft.stats
+    frames_session = stats.tx_frames + stats.rx_frames
+    result = {
+        "fault": case.name, "side": case.side, "transport": case.transport,
+        "injected_at_tick": s, "window_ticks": w, "cleared_at_tick": end, "ticks": total,
+        "detected": bool(fault_word or rose), "detected_by": detected_by, "firmware_fault_bits": _bits(fault_word),
+        "clean_before_fault": clean_before,
+        "safe_tick": safe_tick, "ticks_to_safe": None if safe_tick is None else safe_tick - s,
+        "recovered": recovered_at is not None, "recovery_ticks": None if recovered_at is None else recovered_at - end,
+        "frames_session": frames_session, "frames_logged": logged, "frames_lost_from_log": frames_session - logged,
+        "injector": ft.counts(), "wire_evidence": rose, "session_metrics": session.metrics(),
+        "plant_summary": proc.summary, "plant_exit_code": proc.proc.returncode, "log": str(log_path),
+        "wall_s": round(wall, 3),
+    }
+    progress(f"[faults] {case.name}: detected={result['detected']} ticks_to_safe={result['ticks_to_safe']} "
+             f"recovered={result['recovered']} lost={result['frames_lost_from_log']} ({wall:.1f} s)")
+    return result
+
+
+def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print) -> dict:
+    cases = fault_cases(cfg.delay_s)
+    names = [c.name for c in cases]
+    for n in only or ():
+        if n not in names:
+            raise InputError(f"--only {n!r}: expected one of {', '.join(names)}")
+    cfg.logs_dir.mkdir(parents=True, exist_ok=True)
+    stuck = max(int(t) for t in fw_constants.ADC_STUCK_TICKS)
+    results = [run_case(c, cfg, stuck, progress) for c in cases if not only or c.name in only]
+    n_det = sum(r["detected"] for r in results)
+    n_safe = sum(r["ticks_to_safe"] is not None and r["ticks_to_safe"] <= TARGET_SAFE_TICKS for r in results)
+    return {
+        "schema": "eha-faults", "version": 1, "versions": versions(),
+        "configuration": {"pre_ticks": cfg.pre_ticks, "window_ticks": cfg.window_ticks, "post_ticks": cfg.post_ticks,
+                          "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.delay_s,
+                          "supercap_initial_v": cfg.supercap_initial_v, "stuck_ticks": stuck,
+                          "target_safe_ticks": TARGET_SAFE_TICKS},
+        "summary": {"faults": len(results), "detected": n_det, "safe_within_target": n_safe,
+                    "recovered": sum(r["recovered"] for r in results),
+                    "frames_lost_from_log": sum(r["frames_lost_from_log"] for r in results)},
+        "faults": results,
+    }
+
+
+def table(matrix: dict) -> str:
+    rows = [f"{'fault':<22} {'wire':<6} {'detected':<8} {'safe after':>10} {'recovered':>10} {'lost':>4}  detected by"]
+    for r in matrix["faults"]:
+        safe = "-" if r["ticks_to_safe"] is None else f"{r['ticks_to_safe']} ticks"
+        rec = f"{r['recovery_ticks']} ticks" if r["recovered"] else "no"
+        rows.append(f"{r['fault']:<22} {r['transport']:<6} {'yes' if r['detected'] else 'NO':<8} {safe:>10} {rec:>10} "
+                    f"{r['frames_lost_from_log']:>4}  {', '.join(r['detected_by'])}")
+    s = matrix["summary"]
+    rows.append(f"detected {s['detected']}/{s['faults']}, safe state within {TARGET_SAFE_TICKS} ticks "
+                f"{s['safe_within_target']}/{s['faults']}, recovered {s['recovered']}/{s['faults']}, "
+                f"frames lost from the logs {s['frames_lost_from_log']}")
+    return "\n".join(rows)
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 10 or v % 10:
+        raise argparse.ArgumentTypeError(f"expected a multiple of 10 >= 10, got {v}")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", required=True, help="where to write the matrix (JSON)")
+    parser.add_argument("--logs", default=None, help="directory of the per-fault BLF logs (default: beside --json, faults/)")
+    parser.add_argument("--pre", type=_count, default=300, help="clean ticks before the fault (multiple of 10)")
+    parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (frozen sensor: stuck ticks + 40)")
+    parser.add_argument("--post", type=_count, default=200, help="ticks after the fault (recovery)")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.json)
+    logs = Path(args.logs) if args.logs else out.parent / "faults"
+    cfg = MatrixConfig(logs_dir=logs, pre_ticks=args.pre, window_ticks=args.window, post_ticks=args.post, seed=args.seed)
+    matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    write_json_atomic(out, matrix)
+    print(table(matrix))
+    print(f"matrix written to {out}")
+    return 0
