@@ -89,3 +89,21 @@ def test_bad_requests_are_input_errors(t1, road10):
         simulate_batch([t1], road10, policy="lqr_clipped", lqr_gain=[1, 2, 3])
     with pytest.raises(BatchInputError, match="resistance_ohm"):
         simulate_batch([t1], road10, policy="passive", resistance_ohm=-1.0)
+
+
+def test_series_are_the_scalar_plants_outputs(t1):
+    """keep_series rows are what ScalarPlant.outputs shows period by period (same names)."""
+    road = iso8608_road("C", 20.0, 0.5, 1e-3, 6)
+    k = lqr_gain(t1.quarter_car)
+    res = simulate_batch([t1], road, policy="paper_rule_rmax", lqr_gain=k, keep_series=True)
+    plant = ScalarPlant(t1, road)
+    names = ("sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_velocity_m_s", "tyre_dynamic_force_n",
+             "actuator_force_n", "generator_current_a", "regen_power_w", "load_resistance_ohm")
+    # the two differ only by RK4 error (1 ms vs 0.1 ms steps): 1e-4 of each signal's range
+    scale = {name: 1e-4 * np.abs(res.series[name][0]).max() for name in names}
+    for j in range(500):
+        r = float(ideal_resistance("paper_rule_rmax", *plant.state, plant.co, k))
+        o = plant.step(r, True, False)
+        for name in names:
+            assert res.series[name][0, j] == pytest.approx(getattr(o, name), abs=scale[name]), (name, j)
+    assert res.series["time_s"][-1] == pytest.approx(plant.outputs.time_s)
