@@ -35,11 +35,11 @@ from typing import Sequence
 
 import numpy as np
 
-from plant_sim.eha import (PlantCoefficients, check_modelled_effects, electrical_damping, electrical_velocity,
+from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, electrical_damping, electrical_velocity,
                            generator_current, max_stable_step_s, passive_rod_force, resistance_for_damping,
                            rod_force)
 from plant_sim.errors import InputError
-from plant_sim.metrics import Metrics, MetricSums
+from plant_sim.metrics import METRIC_NAMES, Metrics, MetricSums
 from plant_sim.params import ParamSet
 from plant_sim.quarter_car import accelerations_v, actuator_force, derivatives
 from plant_sim.road import Road
@@ -72,6 +72,9 @@ class BatchResult:
     dt_s: float
     n_steps: int
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    # time at which a set's motion ran away (plant_sim.eha.SimulationDiverged), NaN where it
+    # did not; a diverged set's metrics are NaN and its simulation stopped there
+    diverged_at_s: np.ndarray | None = None
 
     def metrics(self, index: int) -> dict[str, float]:
         return Metrics(self.sigma_a, self.sigma_fd, self.sigma_preg, self.eta, self.xi,
@@ -232,78 +235,92 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     r = fixed_r
     c_e_prev = None
 
+    diverged_at = np.full(p, np.nan)
+
     def stage(xs, out, zd, c_e):
         out[0], out[1], out[2], out[3] = derivatives(xs[0], xs[1], xs[2], xs[3], zd, c_e, co)
 
-    for k in range(n + 1):
-        if k < n and policy != "passive":
-            r = ideal_resistance(policy, x[0], x[1], x[2], x[3], co, gain, fixed_r,
-                                 f_star=_lqr_force_stacked(x, neg_gain))
-        c_e = electrical_damping(r, load, co)
-        if k < n:
-            stage(x, kk[0], zdot[k], c_e)
-        if k > 0:
-            # The sample of period k-1: state x(t_k) with period k-1's R, i.e. what
-            # ScalarPlant.outputs shows. It differs from this period's first RK4 stage only
-            # by the change of c_e (the force law is linear in c_e), which saves a whole
-            # derivative evaluation per period.
-            v = kk[0, 0] if k < n else x[1] - x[3]
+    # a diverging set overflows before the next check; it is flagged and stopped there
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(n + 1):
+            if k < n and policy != "passive":
+                r = ideal_resistance(policy, x[0], x[1], x[2], x[3], co, gain, fixed_r,
+                                     f_star=_lqr_force_stacked(x, neg_gain))
+            c_e = electrical_damping(r, load, co)
             if k < n:
-                a2 = kk[0, 1] + co.acc_s_g * (c_e - c_e_prev) * electrical_velocity(v, co)
-            else:
-                a2 = accelerations_v(x[0], v, x[2], rod_force(v, c_e_prev, co), co)[0]
-            i = generator_current(v, r_prev, load_prev, co)
-            p_reg = i * i * co.r0
-            fd = co.kt * x[2]
-            buf[0, used], buf[1, used], buf[2, used], buf[3, used] = a2, fd, p_reg, v
-            used += 1
-            if used == chunk or k == n:
-                sums.add_series(buf[0, :used].T, buf[1, :used].T, buf[2, :used].T, buf[3, :used].T)
-                used = 0
-            e_reg += p_reg * dt_s
-            t_store += dt_s
-            if series is not None:
-                f_rod = rod_force(v, c_e_prev, co)
-                a2s, a1s = accelerations_v(x[0], v, x[2], f_rod, co)
-                row = (a2s, a1s, x[0], v, x[1], x[3], x[2], fd, actuator_force(a2s, a1s, f_rod, co), np.abs(i),
-                       p_reg, np.broadcast_to(r_prev, (p,)), v_term, soc, gate_a, gate_b)
-                for name, val in zip(SERIES_NAMES, row):
-                    series[name][k - 1] = val
-            # The bank and battery (time constants of seconds) advance every STORAGE_PERIODS
-            # periods with the mean regen power; the paper's charge/discharge cycle is
-            # decided on the bank voltage at the same instants.
-            if k % STORAGE_PERIODS == 0 or k == n:
-                st = storage_step(vc, soc, e_reg / t_store, gate_a, gate_b, t_store, sc, discharging=any_b)
-                vc, soc, v_term = st.supercap_v, st.battery_soc, st.supercap_terminal_v
-                e_reg[:] = 0.0
-                t_store = 0.0
-                if any_b or vc.max() >= hi_v:
-                    to_dis = (gate_a > 0) & (vc >= hi_v)
-                    to_chg = (gate_b > 0) & (vc <= lo_v)
-                    gate_a = np.where(to_dis, 0.0, np.where(to_chg, 1.0, gate_a))
-                    gate_b = 1.0 - gate_a
-                    any_b = bool(np.any(gate_b > 0))
-                    load = load_path(gate_a, gate_b, sc.bypass)
-                    c_e = electrical_damping(r, load, co)
-                    if k < n:
-                        stage(x, kk[0], zdot[k], c_e)
-        if k == n:
-            break
-        zd = zdot[k]
-        for j in range(substeps):
-            if j:
-                stage(x, kk[0], zd, c_e)
-            stage(x + h2 * kk[0], kk[1], zd, c_e)
-            stage(x + h2 * kk[1], kk[2], zd, c_e)
-            stage(x + h * kk[2], kk[3], zd, c_e)
-            x = x + h6 * (kk[0] + kk[3] + 2.0 * (kk[1] + kk[2]))
-        c_e_prev, r_prev, load_prev = c_e, r, load
+                stage(x, kk[0], zdot[k], c_e)
+            if k > 0:
+                # The sample of period k-1: state x(t_k) with period k-1's R, i.e. what
+                # ScalarPlant.outputs shows. It differs from this period's first RK4 stage only
+                # by the change of c_e (the force law is linear in c_e), which saves a whole
+                # derivative evaluation per period.
+                v = kk[0, 0] if k < n else x[1] - x[3]
+                if k < n:
+                    a2 = kk[0, 1] + co.acc_s_g * (c_e - c_e_prev) * electrical_velocity(v, co)
+                else:
+                    a2 = accelerations_v(x[0], v, x[2], rod_force(v, c_e_prev, co), co)[0]
+                i = generator_current(v, r_prev, load_prev, co)
+                p_reg = i * i * co.r0
+                fd = co.kt * x[2]
+                buf[0, used], buf[1, used], buf[2, used], buf[3, used] = a2, fd, p_reg, v
+                used += 1
+                if used == chunk or k == n:
+                    sums.add_series(buf[0, :used].T, buf[1, :used].T, buf[2, :used].T, buf[3, :used].T)
+                    used = 0
+                e_reg += p_reg * dt_s
+                t_store += dt_s
+                if series is not None:
+                    f_rod = rod_force(v, c_e_prev, co)
+                    a2s, a1s = accelerations_v(x[0], v, x[2], f_rod, co)
+                    row = (a2s, a1s, x[0], v, x[1], x[3], x[2], fd, actuator_force(a2s, a1s, f_rod, co), np.abs(i),
+                           p_reg, np.broadcast_to(r_prev, (p,)), v_term, soc, gate_a, gate_b)
+                    for name, val in zip(SERIES_NAMES, row):
+                        series[name][k - 1] = val
+                # The bank and battery (time constants of seconds) advance every STORAGE_PERIODS
+                # periods with the mean regen power; the paper's charge/discharge cycle is
+                # decided on the bank voltage at the same instants.
+                if k % STORAGE_PERIODS == 0 or k == n:
+                    # a runaway set is stopped (state zeroed, flagged) so it cannot poison the others
+                    bad = ~(np.abs(x).max(axis=0) < DIVERGENCE_BOUND)
+                    if bad.any():
+                        fresh = bad & np.isnan(diverged_at)
+                        diverged_at[fresh] = k * dt_s
+                        x[:, bad] = 0.0
+                        e_reg[bad] = 0.0
+                        kk[0][:, bad] = 0.0
+                    st = storage_step(vc, soc, e_reg / t_store, gate_a, gate_b, t_store, sc, discharging=any_b)
+                    vc, soc, v_term = st.supercap_v, st.battery_soc, st.supercap_terminal_v
+                    e_reg[:] = 0.0
+                    t_store = 0.0
+                    if any_b or vc.max() >= hi_v:
+                        to_dis = (gate_a > 0) & (vc >= hi_v)
+                        to_chg = (gate_b > 0) & (vc <= lo_v)
+                        gate_a = np.where(to_dis, 0.0, np.where(to_chg, 1.0, gate_a))
+                        gate_b = 1.0 - gate_a
+                        any_b = bool(np.any(gate_b > 0))
+                        load = load_path(gate_a, gate_b, sc.bypass)
+                        c_e = electrical_damping(r, load, co)
+                        if k < n:
+                            stage(x, kk[0], zdot[k], c_e)
+            if k == n:
+                break
+            zd = zdot[k]
+            for j in range(substeps):
+                if j:
+                    stage(x, kk[0], zd, c_e)
+                stage(x + h2 * kk[0], kk[1], zd, c_e)
+                stage(x + h2 * kk[1], kk[2], zd, c_e)
+                stage(x + h * kk[2], kk[3], zd, c_e)
+                x = x + h6 * (kk[0] + kk[3] + 2.0 * (kk[1] + kk[2]))
+            c_e_prev, r_prev, load_prev = c_e, r, load
 
     m = sums.metrics(co)
+    if not np.all(np.isnan(diverged_at)):
+        m = Metrics(*(np.where(np.isnan(diverged_at), getattr(m, f), np.nan) for f in METRIC_NAMES))
     out_series: dict[str, np.ndarray] = {}
     if series is not None:
         out_series = {name: np.ascontiguousarray(a.T) for name, a in series.items()}
         out_series["time_s"] = (np.arange(n) + 1) * dt_s
     return BatchResult(sigma_a=m.sigma_a, sigma_fd=m.sigma_fd, sigma_preg=m.sigma_preg, eta=m.eta,
                        xi=m.xi, g3_margin_n=m.g3_margin_n, policy=policy, dt_s=float(dt_s), n_steps=n,
-                       series=out_series)
+                       series=out_series, diverged_at_s=diverged_at)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from plant_sim.eha import (PlantCoefficients, check_modelled_effects, electrical_damping, generator_current,
+from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, SimulationDiverged, check_modelled_effects, electrical_damping, generator_current,
                            generator_emf, max_stable_step_s, rod_force)
 from plant_sim.errors import InputError
 from plant_sim.params import ParamSet
@@ -132,6 +132,10 @@ class ScalarPlant:
         for j in range(self.substeps):
             d, v2, e, v1, p = rk4_step(d, v2, e, v1, self._zdot(t0 + j * h), r, load, h, co)
             e_reg += p * h
+        if not max(abs(d), abs(v2), abs(e), abs(v1)) < DIVERGENCE_BOUND:   # also catches NaN
+            raise SimulationDiverged(f"{self.params.source}: the plant's motion ran away at t = "
+                                     f"{t0 + self.control_period_s:.3f} s (eha.form = {self.params.eha.form!r}; "
+                                     f"the paper_literal C2 v^2 term pushes with the motion on rebound)")
         self._x = (d, v2, e, v1)
         self._k += 1
         t1 = self._k * self.control_period_s

@@ -15,6 +15,7 @@ import json
 import math
 
 from plant_sim.batch import POLICIES, simulate_batch
+from plant_sim.eha import SimulationDiverged
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_json_atomic
 from plant_sim.params import load_params
@@ -48,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
         gain = lqr_gain(params.quarter_car, PAPER_WEIGHTS)
     res = simulate_batch([params], road, policy=args.policy, lqr_gain=gain,
                          resistance_ohm=args.resistance, dt_s=args.dt)
+    if not math.isnan(res.diverged_at_s[0]):
+        raise SimulationDiverged(f"{params.source}: the simulation diverged at t = {res.diverged_at_s[0]:.3f} s "
+                                 f"(eha.form = {params.eha.form!r}, road {road.road_class} at {road.speed_m_s:g} m/s)")
     metrics = res.metrics(0)
     out: dict = {k: (v if math.isfinite(v) else None) for k, v in metrics.items()}
     out["config"] = {

@@ -8,7 +8,7 @@ from plant_sim.metrics import metrics_from_series
 from plant_sim.params import load_params
 from plant_sim.plant import ScalarPlant
 from plant_sim.quarter_car import state_space
-from plant_sim.road import iso8608_road
+from plant_sim.road import bump_road, iso8608_road
 from tools.design import lqr_gain
 
 
@@ -107,3 +107,27 @@ def test_series_are_the_scalar_plants_outputs(t1):
         for name in names:
             assert res.series[name][0, j] == pytest.approx(getattr(o, name), abs=scale[name]), (name, j)
     assert res.series["time_s"][-1] == pytest.approx(plant.outputs.time_s)
+
+
+def test_a_runaway_set_is_flagged_and_does_not_poison_the_others(t1):
+    """The printed v^2 pipeline term (paper_literal) pushes with the motion on rebound; on a
+    class E road at 30 m/s with little electrical damping it runs away. The batch flags that
+    set (metrics NaN, time recorded) and the other sets are unaffected; the scalar plant and
+    `eha simulate` refuse with SimulationDiverged (an InputError: exit 2)."""
+    from plant_sim.eha import SimulationDiverged
+    lit = t1.with_values(eha={"form": "paper_literal"})
+    road = iso8608_road("E", 30.0, 2.0, 5e-4, 1)
+    k = lqr_gain(t1.quarter_car)
+    both = simulate_batch([t1, lit], road, policy="paper_rule_rmax", lqr_gain=k)
+    alone = simulate_batch([t1], road, policy="paper_rule_rmax", lqr_gain=k)
+    assert np.isnan(both.diverged_at_s[0]) and 0 < both.diverged_at_s[1] <= 2.0
+    assert np.isnan(both.sigma_a[1]) and np.isnan(both.sigma_preg[1])
+    assert both.sigma_a[0] == pytest.approx(alone.sigma_a[0], rel=1e-12)
+    # open circuit (safe state: only cs + pipeline) over a 15 cm bump at 20 m/s
+    plant = ScalarPlant(lit, bump_road(0.15, 0.5, 20.0, 2.0, 1e-3))
+    with pytest.raises(SimulationDiverged, match="ran away"):
+        for _ in range(2000):
+            plant.step(4.0, False, False)
+    cons = ScalarPlant(t1, bump_road(0.15, 0.5, 20.0, 2.0, 1e-3))
+    for _ in range(2000):
+        cons.step(4.0, False, False)           # v|v| keeps it dissipative: no runaway

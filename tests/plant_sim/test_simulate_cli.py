@@ -39,3 +39,14 @@ def test_bad_input_exits_2_with_one_line(tmp_path, repo_root, args, match):
     assert r.returncode == 2
     assert match in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_runaway_simulation_is_exit_2_not_nan(tmp_path, repo_root):
+    from plant_sim.params import dumps_params, load_params
+    lit = load_params("paper_table1").with_values(eha={"form": "paper_literal"})
+    f = tmp_path / "literal.toml"
+    f.write_text(dumps_params(lit))
+    out = tmp_path / "m.json"
+    r = _eha("--road", "E", "--speed", "30", "--duration", "2", "--dt", "5e-4", "--seed", "1",
+             "--policy", "paper_rule_rmax", "--params", str(f), "--json", str(out), cwd=repo_root)
+    assert r.returncode == 2 and "diverged at t = " in r.stderr and not out.exists()
