@@ -1,4 +1,17 @@
 """Physics of the EHA semi-active energy-regenerative suspension: parameters, road, quarter car,
 EHA, generator loop, storage, extra effects; a scalar step and a vectorised batch simulator.
 
-Imports numpy and scipy only (architecture.md)."""
+Imports numpy and scipy only (architecture.md).
+
+Where things are (one law each, shared by the scalar plant and the batch simulator):
+* road.py: iso8608_road, bump_road, sine_road -> Road (t_s, z_m, zdot_m_s, .at(t)).
+* eha.py: PlantCoefficients (every constant, from one ParamSet or stacked over P), the force
+  law (passive_rod_force, electrical_damping, electrical_velocity, rod_force), the current
+  (generator_current, generator_emf), the extra effects' hooks (plant_sim.effects).
+* quarter_car.py: state_space (the linear design model), accelerations, derivatives, rk4_step.
+* storage.py: load_path (the MOSFET topology), storage_step (boost 1, bank, boost 2, battery).
+* plant.py: ScalarPlant, PlantOutputs (the plant process's one control period).
+* batch.py: simulate_batch, BatchResult, the ideal controllers (ideal_resistance,
+  clipped_resistance).
+* metrics.py: sigma_a, sigma_fd, sigma_preg, eta (paper eq 22), xi, g3_margin_n.
+"""

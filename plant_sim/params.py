@@ -310,7 +310,9 @@ def resolve_params_path(name_or_path: str | Path) -> Path:
     if p.suffix != ".toml" and (DATA_DIR / f"{p.name}.toml").exists() and not p.exists():
         return DATA_DIR / f"{p.name}.toml"
     if not p.exists():
-        shipped = ", ".join(sorted(x.stem for x in DATA_DIR.glob("*.toml")))
+        # plant_sim/data also holds other schemas (calibration.toml): list parameter sets only
+        shipped = ", ".join(sorted(x.stem for x in DATA_DIR.glob("*.toml")
+                                   if f'schema = "{SCHEMA}"' in x.read_text(encoding="utf-8")))
         raise ParameterError(f"{name_or_path}: no such parameter file; shipped sets: {shipped}")
     return p
 
