@@ -35,7 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
-from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, electrical_damping, electrical_velocity,
+from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, digipot_quantised, electrical_damping, electrical_velocity,
                            generator_current, max_stable_step_s, passive_rod_force, resistance_for_damping,
                            rod_force)
 from plant_sim.errors import InputError
@@ -161,11 +161,14 @@ def _as_gain(lqr_gain, p: int) -> np.ndarray:
 def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, lqr_gain=None,
                    resistance_ohm=None, dt_s: float = 1e-3, keep_series: bool = False,
                    hysteresis_v: tuple[float, float] = PAPER_HYSTERESIS_V,
-                   supercap_initial_v=None, substeps: int = 1) -> BatchResult:
+                   supercap_initial_v=None, substeps: int = 1,
+                   digipot_taps_only: bool = False) -> BatchResult:
     """Simulate every set over the whole road (module docstring). resistance_ohm (passive
     only) is a float or a (P,) array; supercap_initial_v overrides each set's initial bank
     voltage (float or (P,)); substeps RK4 steps per control period dt_s (needed only with
-    stiff extra effects such as seal friction: the call says when)."""
+    stiff extra effects such as seal friction: the call says when); digipot_taps_only rounds
+    every commanded R to the digipot's nearest tap (the real actuator's resolution) instead of
+    the ideal controllers' continuous R."""
     sets = list(param_sets)
     p = len(sets)
     if p == 0:
@@ -198,6 +201,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     if policy == "passive":
         fixed_r = co.r_passive if resistance_ohm is None else np.broadcast_to(
             np.asarray(resistance_ohm, dtype=float), (p,)).copy()
+        if digipot_taps_only:
+            fixed_r = digipot_quantised(fixed_r, co)
         if not np.all(np.isfinite(fixed_r)) or np.any(fixed_r < 0) or np.any(fixed_r > co.r_max):
             raise BatchInputError(f"resistance_ohm = {resistance_ohm!r}: expected 0 <= R <= R_max "
                                   f"({float(np.min(co.r_max)):g} ohm)")
@@ -246,6 +251,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
             if k < n and policy != "passive":
                 r = ideal_resistance(policy, x[0], x[1], x[2], x[3], co, gain, fixed_r,
                                      f_star=_lqr_force_stacked(x, neg_gain))
+                if digipot_taps_only:
+                    r = digipot_quantised(r, co)
             c_e = electrical_damping(r, load, co)
             if k < n:
                 stage(x, kk[0], zdot[k], c_e)

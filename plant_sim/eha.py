@@ -72,6 +72,7 @@ class PlantCoefficients:
     r_min: float | np.ndarray              # digipot code 0 (the wiper)
     r_max: float | np.ndarray              # digipot full scale + wiper
     r_passive: float | np.ndarray
+    digipot_steps: float | np.ndarray      # taps - 1
     ce_min: float | np.ndarray             # c_e(R_max): the least electrical damping
     ce_max: float | np.ndarray             # c_e(R_min)
     # x2'' = acc_s_g g - acc_s_e e, x1'' = acc_u_g g - acc_u_e e with g = f_rod - ks d - cs v
@@ -118,6 +119,7 @@ class PlantCoefficients:
             c2=e.pipeline_coefficient_n_s2_per_m2, neg_c2=-e.pipeline_coefficient_n_s2_per_m2,
             c2_current=c2_current,
             r_winding=r, r0=r0, r_min=r_min, r_max=r_max, r_passive=g.passive_resistance_ohm,
+            digipot_steps=float(g.digipot_taps - 1),
             ce_min=k_force / (r + r_max + r0), ce_max=k_force / (r + r_min + r0),
             acc_s_g=inv_ss - inv_su, acc_s_e=inv_su * kt_tyre,
             acc_u_g=inv_su - inv_uu, acc_u_e=inv_uu * kt_tyre,
@@ -163,6 +165,13 @@ def max_stable_step_s(co: PlantCoefficients) -> float:
 def electrical_damping(resistance_ohm, load, co: PlantCoefficients):
     """c_e(R) in N s/m (eq 15 x A, = c_lit of eq 17); 0 without a load path."""
     return load * co.k_force / (co.r_winding + resistance_ohm + co.r0)
+
+
+def digipot_quantised(resistance_ohm, co: PlantCoefficients):
+    """The digipot tap nearest to R (generator.digipot_resistance_ohm of the rounded code)."""
+    span = co.r_max - co.r_min
+    code = np.clip(np.round((resistance_ohm - co.r_min) / span * co.digipot_steps), 0.0, co.digipot_steps)
+    return co.r_min + span * code / co.digipot_steps
 
 
 def resistance_for_damping(c_e, co: PlantCoefficients):

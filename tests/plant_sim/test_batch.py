@@ -131,3 +131,17 @@ def test_a_runaway_set_is_flagged_and_does_not_poison_the_others(t1):
     cons = ScalarPlant(t1, bump_road(0.15, 0.5, 20.0, 2.0, 1e-3))
     for _ in range(2000):
         cons.step(4.0, False, False)           # v|v| keeps it dissipative: no runaway
+
+
+def test_digipot_taps_only(t1):
+    """With the digipot's 256 taps the commanded R sits on a tap and the metrics move by
+    little (the tap step is 50/255 ohm)."""
+    road = iso8608_road("C", 20.0, 2.0, 1e-3, 8)
+    k = lqr_gain(t1.quarter_car)
+    ideal = simulate_batch([t1], road, policy="lqr_clipped", lqr_gain=k)
+    taps = simulate_batch([t1], road, policy="lqr_clipped", lqr_gain=k, digipot_taps_only=True, keep_series=True)
+    g = t1.generator
+    codes = (taps.series["load_resistance_ohm"][0] - g.digipot_wiper_ohm) / g.digipot_max_ohm * (g.digipot_taps - 1)
+    assert np.allclose(codes, np.round(codes), atol=1e-9)
+    assert taps.sigma_a[0] == pytest.approx(ideal.sigma_a[0], rel=0.02)
+    assert taps.sigma_a[0] != ideal.sigma_a[0]
