@@ -13,7 +13,7 @@ Not every target can be met at once, and the fit must be told which to give up. 
 eta and sigma_Preg together pin the suspension velocity: eta = sum P_reg / sum cs v^2 with
 cs = 500 N s/m and P_reg ~ v^2 (RMS/mean of about sqrt(3) to 2 for a Gaussian-like v) give
 v_rms ~ 0.6 m/s, twice what a quarter car with Table 2's sigma_a shows (~0.3 m/s). So by
-default the two absolute eta levels weigh a fifth (`--eta-level-weight 0.2`): the fit meets
+default the two absolute eta levels weigh a tenth (`--eta-level-weight 0.1`): the fit favours
 sigma_Preg (the GA's objective) and the eta *change*, and reports how far the eta levels are.
 Reported residuals are always the unweighted error / tolerance.
 
@@ -130,7 +130,7 @@ class Calibration:
 
     def __init__(self, before_base: ParamSet, after_base: ParamSet, fit: Sequence[str], executor: Executor,
                  policy: str, t2_road: RoadSpec, b_road: RoadSpec, *, fd_step: float = 0.01,
-                 eta_level_weight: float = 0.2, progress=lambda _m: None) -> None:
+                 eta_level_weight: float = 0.1, progress=lambda _m: None) -> None:
         unknown = [k for k in fit if k not in FIT_PARAMETERS]
         if unknown or not fit:
             raise InputError(f"--fit {','.join(fit)}: unknown parameter(s) {', '.join(unknown) or '(none given)'}; "
@@ -280,8 +280,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--dt", type=float, default=1e-3, metavar="S")
     p.add_argument("--road-seed", type=int, default=1)
-    p.add_argument("--eta-level-weight", type=float, default=0.2,
-                   help="least-squares weight of the two absolute eta residuals (default 0.2; see the docstring)")
+    p.add_argument("--eta-level-weight", type=float, default=0.1,
+                   help="least-squares weight of the two absolute eta residuals (default 0.1; see the docstring)")
     p.add_argument("--max-nfev", type=int, default=40, help="least-squares function evaluations (default 40)")
     p.add_argument("--out", default="out/calibrate/calibrated.toml", help="calibrated Table 1 ('after') set")
     p.add_argument("--out-before", help="calibrated 'before' set (default: beside --out, NAME_before.toml)")
