@@ -240,8 +240,10 @@ class DaskExecutor(Executor):
         else:
             if workers < 1:
                 raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
+            # The scheduler always serves HTTP (health, metrics); a random loopback port keeps two
+            # clusters on one machine from colliding on 8787.
             self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", dashboard_address=None,
+                                         host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                          worker_dashboard_address=None)
             self._client = Client(self._cluster)
             self._where = f"LocalCluster of {workers} worker processes at {self._cluster.scheduler_address}"
