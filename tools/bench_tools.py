@@ -39,6 +39,8 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
     t0 = time.perf_counter()
     with DaskExecutor(workers=2) as ex:
         figures["ga_cluster_start_seconds"] = time.perf_counter() - t0
+        # first task on a fresh worker pays its imports (numpy, scipy, control): not a sweep cost
+        ex.evaluate_many([base], [Evaluation(road=RoadSpec(duration_s=0.05, seed=s), dt_s=1e-3) for s in (1, 2)])
         t0 = time.perf_counter()
         sweep(ex, base, ev, factors)
         dt_dask = time.perf_counter() - t0
