@@ -31,7 +31,19 @@ from typing import Sequence
 
 import numpy as np
 
+from plant_sim import effects as fx
+from plant_sim.errors import InputError
 from plant_sim.params import ParamSet
+
+
+# Beyond any physical motion of a quarter car (m, m/s): a state past this has diverged.
+DIVERGENCE_BOUND = 1e3
+
+
+class SimulationDiverged(InputError):
+    """The simulated motion ran away (non-finite or beyond DIVERGENCE_BOUND): the parameter
+    set cannot be simulated on this road. The paper_literal form does this at large rebound
+    velocities: its C2 v^2 term pushes *with* the motion there (erratum 3)."""
 
 
 @dataclass(frozen=True)
@@ -53,12 +65,14 @@ class PlantCoefficients:
     k_current: float | np.ndarray          # I = k_current v / Rt, A ohm s/m
     k_emf: float | np.ndarray              # E = k_emf v, V s/m
     c2: float | np.ndarray                 # pipeline N s^2/m^2
+    neg_c2: float | np.ndarray             # -c2 (saves a negation per force evaluation)
     c2_current: float | np.ndarray         # eq (19) extra current term, A s^2/m^2 (literal only)
     r_winding: float | np.ndarray
     r0: float | np.ndarray
     r_min: float | np.ndarray              # digipot code 0 (the wiper)
     r_max: float | np.ndarray              # digipot full scale + wiper
     r_passive: float | np.ndarray
+    digipot_steps: float | np.ndarray      # taps - 1
     ce_min: float | np.ndarray             # c_e(R_max): the least electrical damping
     ce_max: float | np.ndarray             # c_e(R_min)
     # x2'' = acc_s_g g - acc_s_e e, x1'' = acc_u_g g - acc_u_e e with g = f_rod - ks d - cs v
@@ -66,7 +80,15 @@ class PlantCoefficients:
     acc_s_e: float | np.ndarray
     acc_u_g: float | np.ndarray
     acc_u_e: float | np.ndarray
+    # extra effects (plant_sim.effects; EffectsParams, 0 = off)
+    coulomb_n: float | np.ndarray          # seal friction
+    force_offset_n: float | np.ndarray     # constant rod force (resisting + displacement)
+    dead_band_m_s: float | np.ndarray      # rectifier drop / k_E: no current below this |v|
     form: str = "consistent"               # "consistent", "paper_literal" or "mixed" (a batch)
+    # which effect terms any set has on (decided once, so the laws skip the others)
+    has_friction: bool = False
+    has_offset: bool = False
+    has_dead_band: bool = False
 
     @classmethod
     def from_params(cls, p: ParamSet) -> "PlantCoefficients":
@@ -94,13 +116,17 @@ class PlantCoefficients:
             k_force=k_force,
             k_current=ke_si * ratio * eta_v,
             k_emf=ke_si * ratio * eta_v,
-            c2=e.pipeline_coefficient_n_s2_per_m2,
+            c2=e.pipeline_coefficient_n_s2_per_m2, neg_c2=-e.pipeline_coefficient_n_s2_per_m2,
             c2_current=c2_current,
             r_winding=r, r0=r0, r_min=r_min, r_max=r_max, r_passive=g.passive_resistance_ohm,
+            digipot_steps=float(g.digipot_taps - 1),
             ce_min=k_force / (r + r_max + r0), ce_max=k_force / (r + r_min + r0),
             acc_s_g=inv_ss - inv_su, acc_s_e=inv_su * kt_tyre,
             acc_u_g=inv_su - inv_uu, acc_u_e=inv_uu * kt_tyre,
-            form=e.form,
+            coulomb_n=p.effects.coulomb_friction_n, force_offset_n=p.effects.force_offset_n,
+            dead_band_m_s=fx.rectifier_dead_band_m_s(p.effects.rectifier_drop_v, e, g),
+            form=e.form, has_friction=p.effects.coulomb_friction_n != 0.0,
+            has_offset=p.effects.force_offset_n != 0.0, has_dead_band=p.effects.rectifier_drop_v != 0.0,
         )
 
     @classmethod
@@ -108,14 +134,44 @@ class PlantCoefficients:
         """Arrays of shape (P,) for the batch simulator."""
         each = [cls.from_params(p) for p in param_sets]
         forms = {c.form for c in each}
+        flags = ("has_friction", "has_offset", "has_dead_band")
         return cls(form=forms.pop() if len(forms) == 1 else "mixed",
+                   **{f: any(getattr(c, f) for c in each) for f in flags},
                    **{f.name: np.array([getattr(c, f.name) for c in each], dtype=float)
-                      for f in fields(cls) if f.name != "form"})
+                      for f in fields(cls) if f.name != "form" and f.name not in flags})
+
+
+def check_modelled_effects(p: ParamSet, error: type) -> None:
+    """The plant models seal friction, force offset, rectifier drop and rotor inertia. The
+    stateful effects (oil column, backlash) and the sensor delay live in plant_sim.effects'
+    record model only: refuse a set that asks for them rather than ignore them."""
+    eff = p.effects
+    for name, value in (("oil_compressibility_n_per_m", eff.oil_compressibility_n_per_m),
+                        ("backlash_m", eff.backlash_m), ("sensor_delay_s", eff.sensor_delay_s)):
+        if value != 0.0:
+            raise error(f"{p.source}: [effects].{name} = {value}: not modelled by the plant simulators "
+                        f"(only seal friction, force offset and rectifier drop are); set it to 0")
+
+
+def max_stable_step_s(co: PlantCoefficients) -> float:
+    """Largest RK4 step that keeps the stiffest damping mode of the relative motion stable
+    (real-axis limit 2.78, with margin 2.5): the smoothed seal friction acts near v = 0 like
+    a viscous F_c / smoothing, far stiffer than any damper."""
+    inv_mass = co.acc_s_g - co.acc_u_g            # relative acceleration per unit rod force
+    c = co.cs + co.ce_max + (co.coulomb_n / fx.COULOMB_SMOOTHING_M_S if co.has_friction else 0.0)
+    return float(np.min(2.5 / (np.asarray(c * inv_mass) + 1e-12)))
 
 
 def electrical_damping(resistance_ohm, load, co: PlantCoefficients):
     """c_e(R) in N s/m (eq 15 x A, = c_lit of eq 17); 0 without a load path."""
     return load * co.k_force / (co.r_winding + resistance_ohm + co.r0)
+
+
+def digipot_quantised(resistance_ohm, co: PlantCoefficients):
+    """The digipot tap nearest to R (generator.digipot_resistance_ohm of the rounded code)."""
+    span = co.r_max - co.r_min
+    code = np.clip(np.round((resistance_ohm - co.r_min) / span * co.digipot_steps), 0.0, co.digipot_steps)
+    return co.r_min + span * code / co.digipot_steps
 
 
 def resistance_for_damping(c_e, co: PlantCoefficients):
@@ -124,30 +180,47 @@ def resistance_for_damping(c_e, co: PlantCoefficients):
 
 
 def passive_rod_force(v, co: PlantCoefficients):
-    """The part of the rod force R cannot change: the pipeline loss (eq 16-17), C2 v|v|
-    (consistent) or C2 v^2 as printed (literal). On the sprung mass, + up."""
+    """The part of the rod force R cannot change, on the sprung mass (+ up): the pipeline
+    loss (eq 16-17), C2 v|v| (consistent) or C2 v^2 as printed (literal), plus the effects
+    that are on: seal friction and a force offset (plant_sim.effects; their rod-force sign
+    resists the motion, so they enter here negated)."""
     if co.form == "consistent":
-        return -co.c2 * v * abs(v)
-    if co.form == "paper_literal":
-        return -co.c2 * v * v
-    return -co.c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+        f = co.neg_c2 * v * abs(v)
+    elif co.form == "paper_literal":
+        f = co.neg_c2 * v * v
+    else:
+        f = co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+    if co.has_friction:
+        f = f - fx.coulomb_friction_force(v, co.coulomb_n)
+    if co.has_offset:
+        f = f - fx.force_offset(v, co.force_offset_n)
+    return f
+
+
+def electrical_velocity(v, co: PlantCoefficients):
+    """The part of v that drives current: v itself, or with a rectifier drop the velocity
+    beyond its dead band, sign(v) max(|v| - v_d, 0) (plant_sim.effects.rectified_current)."""
+    if co.has_dead_band:
+        return fx.rectified_current(v, co.dead_band_m_s, 1.0)
+    return v
 
 
 def rod_force(v, c_e, co: PlantCoefficients):
     """Actuator force on the sprung mass (+ up) except the reflected rotor inertia, given the
     electrical damping c_e = electrical_damping(R, load). The one force law of the project:
     the plant, the batch simulator and the force -> R inversion of the ideal controllers all
-    go through passive_rod_force / electrical_damping."""
-    return passive_rod_force(v, co) - c_e * v
+    go through passive_rod_force / electrical_velocity / electrical_damping."""
+    return passive_rod_force(v, co) - c_e * electrical_velocity(v, co)
 
 
 def generator_current(v, resistance_ohm, load, co: PlantCoefficients):
-    """Loop current, A (signed with v). Consistent: ke_si omega / Rt (erratum 4). Literal:
-    eq (19) with its pipeline term."""
+    """Loop current, A (signed with v). Consistent: ke_si omega / Rt (erratum 4), with a
+    rectifier drop (E - drop) / Rt beyond the dead band. Literal: eq (19) with its pipeline
+    term."""
     rt = co.r_winding + resistance_ohm + co.r0
     if co.form == "consistent":
-        return load * co.k_current * v / rt
-    return load * (co.k_current * v / rt + co.literal * co.c2_current * v * v)
+        return load * co.k_current * electrical_velocity(v, co) / rt
+    return load * (co.k_current * electrical_velocity(v, co) / rt + co.literal * co.c2_current * v * v)
 
 
 def generator_emf(v, co: PlantCoefficients):
