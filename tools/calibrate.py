@@ -83,6 +83,7 @@ FIT_PARAMETERS: dict[str, FitParameter] = {p.key: p for p in (
 DEFAULT_FIT = ("ms", "mu", "kt", "r_max", "r_min", "r_winding", "r0", "pipe_d", "rotor_j",
                "rotor_j_before", "a_before", "q_before", "ke_before")
 XI_MIN, XI_MAX, XI_TOL = 0.2, 0.4, 0.02
+DIVERGED_RESIDUAL = 100.0
 
 
 def residual_weights(eta_level_weight: float) -> np.ndarray:
@@ -184,7 +185,9 @@ class Calibration:
         flat = [ps for pair in pairs for ps in pair]
         t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
         self.n_sims += 2 * len(flat)
-        return np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))]) * self.weights
+        r = np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])
+        # a diverged set (NaN metrics) counts as 100 tolerances off on every target: far, but finite
+        return np.where(np.isfinite(r), r, DIVERGED_RESIDUAL) * self.weights
 
     def fun(self, u: np.ndarray) -> np.ndarray:
         if self._last is not None and np.array_equal(self._last[0], u):

@@ -42,6 +42,20 @@ class ExecutorError(InputError):
     """A bad executor request from the user (scheduler address, worker count)."""
 
 
+class SimulationDivergedError(InputError):
+    """A parameter set the user asked to simulate ran away (NaN metrics)."""
+
+
+def require_converged(metrics: dict[str, np.ndarray], names: Sequence[str], what: str) -> None:
+    """Raise, naming the set and the time, if any set of a report's batch diverged."""
+    t = metrics["diverged_at_s"]
+    bad = np.flatnonzero(np.isfinite(t))
+    if bad.size:
+        i = int(bad[0])
+        raise SimulationDivergedError(f"{what}: parameter set {names[i]} diverged at t = {t[i]:.3f} s "
+                                      f"(runaway motion; the paper_literal form's v^2 term does this on rebound)")
+
+
 def _no_progress(_msg: str) -> None:
     return None
 
@@ -130,6 +144,9 @@ def evaluate_dicts(param_dicts: Sequence[Mapping[str, Any]], ev: Evaluation) -> 
     result = simulate_batch(sets, ev.road.build(), policy=ev.policy, lqr_gain=gain,
                             resistance_ohm=ev.resistance_ohm, dt_s=ev.dt_s, keep_series=ev.keep_series)
     out = {name: np.asarray(getattr(result, name), dtype=float) for name in METRICS}
+    # a set whose motion ran away has NaN metrics and the time it diverged (NaN otherwise)
+    diverged = getattr(result, "diverged_at_s", None)
+    out["diverged_at_s"] = np.full(len(sets), np.nan) if diverged is None else np.asarray(diverged, dtype=float)
     if ev.keep_series:
         for key, arr in (result.series or {}).items():
             out[f"series.{key}"] = np.asarray(arr)

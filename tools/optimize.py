@@ -44,6 +44,7 @@ DEFAULT_BOUNDS = {
     "ke_v_min_per_rev": (5.0e-3, 1.2e-2),
 }
 XI_MIN, XI_MAX = 0.2, 0.4
+DIVERGED_PENALTY = 1e9
 
 
 def with_design(base: ParamSet, x: np.ndarray) -> ParamSet:
@@ -118,10 +119,15 @@ class EhaProblem(Problem):
     def _evaluate(self, x, out, *args, **kwargs):
         m = self.evaluate_designs(x)
         if self.objectives == "ga":
-            out["F"] = -m["sigma_preg"][:, None]
+            f = -m["sigma_preg"][:, None]
         else:
-            out["F"] = np.column_stack([m["sigma_a"], -m["sigma_preg"]])
-        out["G"] = constraint_matrix(m)
+            f = np.column_stack([m["sigma_a"], -m["sigma_preg"]])
+        g = constraint_matrix(m)
+        # a design whose motion ran away (NaN metrics) is the worst infeasible design there is
+        bad = ~np.isfinite(np.column_stack([f, g])).all(axis=1)
+        f[bad] = DIVERGED_PENALTY
+        g[bad] = DIVERGED_PENALTY
+        out["F"], out["G"] = f, g
 
 
 class GenerationLog(Callback):

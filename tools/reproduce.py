@@ -22,7 +22,7 @@ import numpy as np
 from plant_sim.fileio import write_json_atomic
 from plant_sim.params import ParamSet, load_params
 from tools.executor import (POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments,
-                            check_executor_args, executor_from_args)
+                            check_executor_args, executor_from_args, require_converged)
 
 KEYS = ("sigma_a", "sigma_fd", "sigma_preg", "eta")
 BENCH_KEYS = ("sigma_a", "sigma_preg")  # the bench test measured only these (section 5.4)
@@ -65,6 +65,7 @@ def simulate_pair(ex: Executor, before: ParamSet, after: ParamSet, road: RoadSpe
                   keep_series: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Before and after in ONE batch on one road: their block, and the raw arrays."""
     m = ex.evaluate([before, after], Evaluation(road=road, policy=policy, dt_s=road.dt_s, keep_series=keep_series))
+    require_converged(m, [before.source, after.source], f"{road.describe()}, policy {policy}")
     b, a = _row(m, 0), _row(m, 1)
     block = {"before": b, "after": a, "change_pct": change_pct(b, a)}
     return block, m

@@ -19,7 +19,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import write_json_atomic
 from plant_sim.params import ParamSet, load_params
 from tools.executor import (Evaluation, Executor, RoadSpec, add_executor_arguments, check_executor_args,
-                            executor_from_args)
+                            executor_from_args, require_converged)
 from tools.optimize import add_simulation_arguments
 
 # (figure, key, section, field, label, what the paper reports: factor of the damping optimum,
@@ -47,6 +47,7 @@ def sweep(ex: Executor, base: ParamSet, ev: Evaluation, factors: np.ndarray, pro
         sets += [base.with_values(**{section: {field: float(v0 * f)}}) for f in factors]
     progress(f"{len(sets)} simulations in one batch ({ev.road.describe()}, policy {ev.policy})")
     m = ex.evaluate(sets, ev, progress=progress)
+    require_converged(m, [f"{key} x {f:.3g}" for _fig, key, *_ in SWEEPS for f in factors], ev.road.describe())
     n = len(factors)
     out: dict[str, Any] = {"factors": [float(f) for f in factors], "base": base.source, "base_hash": base.hash,
                            "policy": ev.policy, "road": ev.road.describe(), "sweeps": {}}
