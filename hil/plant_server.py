@@ -3,13 +3,18 @@
     python -m hil.plant_server --transport slcan|serial [--port 0 | --pty] --params NAME|PATH
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
-        [--no-slcan-ack]
+        [--no-slcan-ack] [--fault NAME@START[-END] ...]
+
+`--fault` switches plant-side faults on for a window of plant steps (hil.faults.PlantFaults:
+frozen_sensor, adc_range, invalid_speed, overvoltage, serial_garbage); the STOPPED summary
+then carries "faults" [args] and "fault_steps" (steps whose samples a fault changed).
 
 It binds 127.0.0.1 only (or opens a pty pair) and speaks one client at a time:
 `--transport slcan` emulates a serial CAN adapter (hil.slcan_server) for
 `can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport serial` speaks
-the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`,
-or, with `--pty`, for `serial_for_url(<slave path>)`.
+the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`.
+With `--pty` either one is served on a pty pair instead (the client opens the slave path:
+`can.Bus(interface="slcan", channel="/dev/pts/N")` is then exactly a USB-serial adapter's path).
 
 Stdout protocol (one line each, flushed; everything else goes to stderr):
 
@@ -18,7 +23,8 @@ Stdout protocol (one line each, flushed; everything else goes to stderr):
     STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
                            "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
                            "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
-                           "last_errors" [...], "log", "truth"}
+                           "late_steps" (real time), "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
+                           (process CPU time since the start command), "log", "truth"}
 
 Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
 connected within --accept-timeout.
@@ -47,6 +53,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import math
 import os
@@ -56,10 +63,12 @@ import sys
 import time
 import tty
 from dataclasses import dataclass
+from typing import Callable
 
 import can
 
-from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, accepted
+from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
+from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import FrameLog, log_format_of
 from hil.slcan_server import SlcanEndpoint
 from hil.transport import (
@@ -89,6 +98,9 @@ MODE_LOCKSTEP, MODE_REALTIME = 0, 1
 MODES = {"lockstep": MODE_LOCKSTEP, "realtime": MODE_REALTIME}
 
 
+SensorFilter = Callable[[int, list, int], tuple[list, int]]
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     params: ParamSet
@@ -103,7 +115,15 @@ class PlantConfig:
 class PlantServer:
     """One plant behind one endpoint. `run()` returns the stop reason."""
 
-    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False) -> None:
+    def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False,
+                 sensor_filter: SensorFilter | None = None, line_noise: Callable[[int], bytes] | None = None) -> None:
+        """`sensor_filter(step, counts, speed_count) -> (counts, speed_count)` sits between the
+        sensor model and the frames: the place for plant-side faults (frozen sensor, ADC out of
+        range, invalid speed). The values it returns must still fit the DBC ranges (raw 0..4095,
+        0..65535): the codec refuses anything else."""
+        self.sensor_filter = sensor_filter
+        self.line_noise = line_noise  # step -> raw bytes written onto the line before each of its frames
+        self._step_noise = b""
         self.ep: StreamEndpoint | None = None
         self.cfg = config
         self.codec = codec or FrameCodec()
@@ -114,6 +134,8 @@ class PlantServer:
         self.e2e_errors = 0
         self.missed_commands = 0
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
+        self.cpu_at_start: float | None = None
+        self.late_steps = 0  # real time: steps started more than one period late
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
@@ -128,8 +150,8 @@ class PlantServer:
         cfg = self.cfg
         self.seed = seed
         road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
-        kwargs = {} if cfg.supercap_initial_v is None else {"supercap_initial_v": cfg.supercap_initial_v}
-        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, **kwargs)
+        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S,
+                                 supercap_initial_v=cfg.supercap_initial_v)
         self.sensors = SensorModel(seed=seed)
         self.step_index = 0
         self.started = False
@@ -142,6 +164,9 @@ class PlantServer:
 
     # -- frames out ----------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
+        if self._step_noise:
+            # line noise ahead of every frame of the step (unbatched, so it lands in between)
+            self.ep.stream.write_all(self._step_noise)
         self.ep.send(msg)
         if self.log is not None:
             self.log.tx(msg)
@@ -152,16 +177,21 @@ class PlantServer:
     def _send_sensors(self) -> None:
         out = self.plant.outputs
         counts = self.sensors.adc_counts(out)
+        speed = self.sensors.speed_count(self.cfg.speed_m_s)
         step = self.step_index
+        if self.sensor_filter is not None:
+            counts, speed = self.sensor_filter(step, counts, speed)
+        if self.line_noise is not None:
+            self._step_noise = self.line_noise(step)
         if step % self._b_every == 0:
-            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3],
-                                              "VehicleSpeed": self.sensors.speed_count(self.cfg.speed_m_s),
+            self._send_named("EHA_SENSOR_B", {"AdcSupercapV": counts[3], "VehicleSpeed": speed,
                                               "PlantStep": step & 0xFFFFFF})
         if step % self._diag_every == 0:
             self._send_diag()
         self._send_named("EHA_SENSOR_A", {"CmdEcho": self.cmd_echo, "AdcSprungAcc": counts[0],
                                           "AdcUnsprungAcc": counts[1], "AdcDeflection": counts[2],
                                           "AdcGenCurrent": counts[4]})
+        self._step_noise = b""
         if self.record_truth:
             self.truth.append((step, self.held_code, int(self.held[1]), int(self.held[2]))
                               + tuple(getattr(out, f) for f in TRUTH_FIELDS))
@@ -198,10 +228,15 @@ class PlantServer:
         self.last_e2e_errors.append(detail)
 
     def _command(self, msg: can.Message) -> None:
+        if len(msg.data) >= 2:
+            self.cmd_echo = msg.data[1] & 0x0F
         try:
             frame = self.codec.decode(msg, scaling=False)
-        except FrameError as exc:
+        except (FrameCrcError, SignalRangeError) as exc:  # CRC-8 or alive counter 15
             self._e2e_error(str(exc))
+            frame = None
+        except FrameError as exc:  # wrong DLC / extended id on the command id
+            self.ep.stats.count_error("frame", str(exc))
             frame = None
         if frame is not None:
             status = self.cmd_checker.check(frame.counter, self.step_index)
@@ -210,7 +245,6 @@ class PlantServer:
                 code = s["DigipotCode"]
                 self.held = (self.cfg.params.generator.digipot_resistance_ohm(code), bool(s["GateA"]), bool(s["GateB"]))
                 self.held_code = code
-                self.cmd_echo = frame.counter
                 tick = s["TickIndex"]
                 if self.last_tick is not None and tick != (self.last_tick + 1) & 0xFFFF:
                     self.missed_commands += (tick - self.last_tick - 1) & 0xFFFF
@@ -224,10 +258,11 @@ class PlantServer:
         r, a, b = self.held
         self.plant.step(r, a, b)
         self.step_index += 1
-        self._send_sensors()
-        if self.step_index >= self._steps_limit:
-            self._ack(CMD_STOP, 0)
-            self.stop_reason = "duration"
+        with self.ep.batch() if self.line_noise is None else contextlib.nullcontext():
+            self._send_sensors()
+            if self.step_index >= self._steps_limit:
+                self._ack(CMD_STOP, 0)
+                self.stop_reason = "duration"
 
     def _control(self, msg: can.Message) -> None:
         try:
@@ -245,6 +280,7 @@ class PlantServer:
             self._ack(cmd, 0)
             if not self.started:
                 self.started = True
+                self.cpu_at_start = time.process_time()
                 self._send_sensors()
         elif cmd == CMD_STOP:
             self._ack(cmd, 0)
@@ -294,6 +330,8 @@ class PlantServer:
                 if msg is not None:
                     handle(msg)
                 continue
+            if -left > CONTROL_PERIOD_S:
+                self.late_steps += 1  # started more than one period after its deadline
             self._advance()
             next_t += CONTROL_PERIOD_S
             if next_t < time.monotonic() - 0.1:
@@ -304,8 +342,11 @@ class PlantServer:
         return {"reason": self.stop_reason, "steps": self.step_index,
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
-                "missed_commands": self.missed_commands, "last_errors": list(st.last_errors),
-                "last_e2e_errors": list(self.last_e2e_errors)}
+                "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "last_errors": list(st.last_errors),
+                "last_e2e_errors": list(self.last_e2e_errors),
+                "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
+                                      if self.cpu_at_start is not None else 0.0)}
 
 
 TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m",
@@ -334,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL wire.")
     ap.add_argument("--transport", choices=("slcan", "serial"), required=True)
     ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
-    ap.add_argument("--pty", action="store_true", help="serial only: open a pty pair and print its slave path")
+    ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")
     ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
     ap.add_argument("--road", default="C", help="ISO 8608 road class A..E")
     ap.add_argument("--speed", type=_positive, default=20.0, help="vehicle speed, m/s")
@@ -345,7 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
     ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
-    ap.add_argument("--no-slcan-ack", action="store_true", help="do not answer SLCAN transmits with z CR")
+    ap.add_argument("--no-slcan-ack", action="store_true", help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
+    ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
+                    help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
     return ap
 
 
@@ -357,8 +400,6 @@ def _out(line: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.pty and args.transport != "serial":
-            raise InputError("--pty: only with --transport serial")
         if not 0 <= args.port <= 65535:
             raise InputError(f"--port: 0..65535 expected, got {args.port}")
         if not 0 <= args.seed <= 0xFFFF_FFFF:
@@ -366,8 +407,11 @@ def main(argv: list[str] | None = None) -> int:
         config = PlantConfig(params=load_params(args.params), road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
                              mode=MODES[args.mode])
+        faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
-        server = PlantServer(config, record_truth=bool(args.truth))
+        server = PlantServer(config, record_truth=bool(args.truth),
+                             sensor_filter=faults.sensor_filter if faults else None,
+                             line_noise=faults.line_noise if faults else None)
         if args.log:
             log_format_of(args.log)
         listener = None
@@ -419,6 +463,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.truth:
         write_truth_csv(args.truth, server.truth)
         summary["truth"] = args.truth
+    if faults is not None:
+        summary["faults"] = [spec.to_arg() for spec in faults.specs]
+        summary["fault_steps"] = faults.applied_steps
     _out("STOPPED " + json.dumps(summary))
     return 0
 

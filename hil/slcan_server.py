@@ -10,7 +10,7 @@ same python-can code path as a USB-CAN adapter on the bench. What python-can 4.6
 | `S0`..`S8` (`S8` = 1 Mbit/s), then an empty command (no data bitrate) | `bitrate=` given | CR; BEL if the channel is open |
 | `sXXYY` | `timing=` given | CR; BEL if open |
 | `O` / `L` | open (normal / listen-only) | CR |
-| `tIIILDD..` / `TIIIIIIIILDD..` / `r`/`R` | `send()` | `z` CR / `Z` CR (LAWICEL auto-poll acknowledge); BEL if closed |
+| `tIIILDD..` / `TIIIIIIIILDD..` / `r`/`R` | `send()` | `z` CR / `Z` CR (LAWICEL with auto poll on; `ack_transmit=False`: CR, auto poll off); BEL if closed |
 | `V`, `N` | `get_version()`, `get_serial_number()` | `V1013` CR, `NEHA0` CR |
 
 python-can does not wait for any of these answers: its receive path reads byte by byte up to
@@ -55,8 +55,11 @@ class SlcanEndpoint(StreamEndpoint):
 
     # -- receive: bytes -> lines -> frames or commands ------------------------------------
     def _feed(self, chunk: bytes) -> None:
+        # answers are not written here: they go out with the next frame this side sends or
+        # before it next blocks (StreamEndpoint), so a command frame and its z CR reach the
+        # client in one write with the sensor frame it triggers
         line = self._line
-        replies = bytearray()
+        replies = self._out
         start = 0
         while True:
             end = chunk.find(b"\r", start)
@@ -74,8 +77,6 @@ class SlcanEndpoint(StreamEndpoint):
                 cmd = chunk[start:end]
             start = end + 1
             self._command(cmd, replies)
-        if replies:
-            self.stream.write_all(bytes(replies))
 
     def _malformed(self, cmd: bytes, why: str, replies: bytearray) -> None:
         self.stats.count_error("slcan_malformed", f"{cmd[:40]!r}: {why}")
@@ -146,20 +147,25 @@ class SlcanEndpoint(StreamEndpoint):
         self.frames.append(can.Message(
             timestamp=time.time(), arbitration_id=ident, is_extended_id=extended, is_remote_frame=remote,
             dlc=dlc, data=None if remote else bytes.fromhex(data_txt.decode("ascii"))))
+        # LAWICEL: with auto poll enabled a transmit is acknowledged with z CR (Z CR for an
+        # extended frame), with it disabled with a bare CR
         if self.ack_transmit:
             replies += b"Z\r" if extended else b"z\r"
+        else:
+            replies += OK
 
     # -- send: frame -> line -------------------------------------------------------------
-    def _send_frame(self, msg: can.Message) -> None:
+    def _encode(self, msg: can.Message) -> bytes:
         if msg.is_extended_id:
             line = b"T%08X%d" % (msg.arbitration_id, msg.dlc)
         else:
             line = b"t%03X%d" % (msg.arbitration_id, msg.dlc)
-        self.stream.write_all(line + msg.data.hex().upper().encode("ascii") + OK)
+        return line + msg.data.hex().upper().encode("ascii") + OK
 
     def send_raw(self, data: bytes) -> None:
         """Bytes as they are (tests and fault injection: a garbage line towards the client)."""
-        self.stream.write_all(data)
+        self._out += data
+        self._flush()
 
 
 def _is_hex(text: bytes) -> bool:

@@ -5,7 +5,12 @@
 prints one JSON object: `lockstep_realtime_factor` (what `make bench` reports), microseconds
 per tick split into the firmware tick (this process), and the rest (wire both ways, the
 plant process's step and sensor model); for reference the plant step + sensor model timed
-in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire.
+in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire; and
+the CPU time both processes spent per tick (`lockstep_cpu_bound_realtime_factor` = simulated
+time / their summed CPU time: the factor on an otherwise idle 2-core machine, less the
+wake-up latencies); and `rx_cpu_us_per_frame`: the receive path alone (frames sent in bursts
+and read back in this process), which shows python-can's slcan receive cost: it reads one byte
+per pyserial `read(1)` (a Timeout object and two select() calls per byte on a socket:// URL).
 """
 
 from __future__ import annotations
@@ -18,7 +23,19 @@ import time
 from firmware_py.controller import Controller
 from hil.session import LockstepSession
 from hil.spawn import PlantProcess
-from hil.transport import CanTransport, SerialTransport, Transport
+from hil.codec import AliveCounters, FrameCodec
+from hil.slcan_server import SlcanEndpoint
+from hil.transport import (
+    LOOPBACK,
+    CanTransport,
+    FramedStreamEndpoint,
+    SerialTransport,
+    StreamEndpoint,
+    Transport,
+    TransportError,
+    accept_one,
+    listen_loopback,
+)
 from plant_sim.params import load_params
 from plant_sim.plant import ScalarPlant
 from plant_sim.road import iso8608_road
@@ -37,24 +54,55 @@ def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> fl
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
-def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200) -> dict[str, float]:
+def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 50) -> float:
+    """CPU time (this process: sender and receiver) per received 8-byte frame over loopback,
+    frames sent in bursts and read back: the receive path alone, without the ping-pong."""
+    codec, counters = FrameCodec(), AliveCounters()
+    values = {"CmdEcho": 1, "AdcSprungAcc": 2000, "AdcUnsprungAcc": 2001, "AdcDeflection": 2002, "AdcGenCurrent": 2003}
+    msgs = [codec.encode("EHA_SENSOR_A", values, counters.next("EHA_SENSOR_A"), scaling=False) for _ in range(frames)]
+    listener = listen_loopback(0)
+    url = f"socket://{LOOPBACK}:{listener.getsockname()[1]}"
+    ctrl: Transport = CanTransport("slcan", url, 1_000_000) if kind == "slcan" else SerialTransport(url)
+    peer: StreamEndpoint = (SlcanEndpoint if kind == "slcan" else FramedStreamEndpoint)(accept_one(listener, 5.0))
+    listener.close()
+    try:
+        t0 = time.process_time()
+        for i in range(0, frames, burst):
+            with peer.batch():
+                for m in msgs[i:i + burst]:
+                    peer.send(m)
+            for _ in range(len(msgs[i:i + burst])):
+                if ctrl.recv(5.0) is None:
+                    raise TransportError(f"{kind}: frame lost on loopback")
+        return 1e6 * (time.process_time() - t0) / frames
+    finally:
+        ctrl.close()
+        peer.close()
+
+
+def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200,
+                     pty: bool = False) -> dict[str, float]:
     duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
-    proc = PlantProcess(["--transport", transport, "--port", "0", "--seed", str(seed), "--duration", f"{duration:g}"])
+    where = ["--pty"] if pty else ["--port", "0"]
+    proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}"])
     link: Transport = CanTransport("slcan", proc.url, 1_000_000) if transport == "slcan" else SerialTransport(proc.url)
     try:
         session = LockstepSession(link, Controller())
         session.start(seed=seed)
+        cpu0 = time.process_time()
         session.run(warmup)
         session.wall_s = session.firmware_s = 0.0
         first = session.tick_index
         session.run(ticks)
         wall, fw = session.wall_s, session.firmware_s
+        ctrl_cpu = time.process_time() - cpu0
         timeouts = session.stats.reply_timeouts
         session.stop()
     finally:
         link.close()
         proc.stop(10.0)
     n = session.tick_index - first
+    plant_cpu = (proc.summary or {}).get("cpu_s_since_start", 0.0)
     plant_us = plant_us_per_step(min(ticks, 2000), seed)
     wire_and_plant = 1e6 * (wall - fw) / n
     return {
@@ -65,6 +113,12 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
         "plant_step_and_sensors_us": plant_us,
         "link_us_per_tick": wire_and_plant - plant_us,
         "lockstep_reply_timeouts": float(timeouts),
+        # CPU time of both processes per tick (warm-up included): what the loop costs without
+        # the waiting for the other helpers' processes on a shared machine
+        "lockstep_controller_cpu_us_per_tick": 1e6 * ctrl_cpu / (n + warmup),
+        "lockstep_plant_cpu_us_per_tick": 1e6 * plant_cpu / (n + warmup),
+        "lockstep_cpu_bound_realtime_factor": (n + warmup) * CONTROL_PERIOD_S / (ctrl_cpu + plant_cpu)
+        if ctrl_cpu + plant_cpu > 0 else 0.0,
     }
 
 
@@ -73,8 +127,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--transport", choices=("slcan", "serial"), default="slcan")
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")
     args = ap.parse_args(argv)
-    print(json.dumps({"transport": args.transport, **measure_lockstep(args.transport, args.ticks, args.seed)}, indent=2))
+    result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty)
+    result["rx_cpu_us_per_frame"] = receive_cpu_us_per_frame(args.transport)
+    print(json.dumps({"transport": args.transport, "pty": args.pty, **result}, indent=2))
     return 0
 
 

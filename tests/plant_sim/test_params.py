@@ -110,3 +110,21 @@ def test_atomic_output_has_ordinary_mode_and_leaves_nothing_on_failure(tmp_path)
             tmp.write_text("half")
             raise RuntimeError("writer died")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+@settings(max_examples=50, deadline=None)
+@given(empty=st.floats(min_value=1.0, max_value=20.0), delta=st.floats(min_value=-5.0, max_value=0.0))
+def test_battery_ocv_must_rise_with_charge(empty, delta):
+    """battery_ocv_full_v <= battery_ocv_empty_v is refused naming the field."""
+    d = _base()
+    d["storage"]["battery_ocv_empty_v"] = empty
+    d["storage"]["battery_ocv_full_v"] = empty + delta
+    with pytest.raises(ParameterError, match=r"\[storage\]\.battery_ocv_full_v"):
+        params_from_dict(d)
+
+
+def test_new_storage_fields_have_defaults_for_older_files():
+    d = _base()
+    del d["storage"]["battery_ocv_empty_v"], d["storage"]["battery_ocv_full_v"]
+    p = params_from_dict(d)
+    assert p.storage.battery_ocv_empty_v == 11.9 and p.storage.battery_ocv_full_v == 12.7
