@@ -42,6 +42,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import atomic_path, write_json_atomic
 from plant_sim.params import EffectsParams, ParamSet, load_params
 from tools.forcetest import ForceTest, read_forcetest
+from tools.identify import identify
 
 CANDIDATES = fx.EFFECT_NAMES
 MAX_EFFECTS = 2
@@ -724,8 +725,12 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
             "residual_harmonics_after_n": segment_harmonics(rec, s, resid1),
         })
     ks, law, _, _ = physical(rec, final)
+    rls = identify(test).to_dict()
+    rls.pop("trajectory")
     nominal_out = {
         "model": "F = ks x + c v + C2 v|v|",
+        # the paper's recursive estimate (eha identify, forgetting memory 5 s) beside the batch fit
+        "rls": rls,
         "parameters": {"ks_n_per_m": nominal.coef["ks"], "c_n_s_per_m": nominal.coef["c"],
                        "c2_n_s2_per_m2": nominal.coef["C2"]},
         "ci95": nominal_ci(rec, nominal),

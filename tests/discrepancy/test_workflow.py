@@ -61,6 +61,14 @@ def test_names_the_hidden_effects(case, bench_file):
         # nothing left to explain: the nominal residual is at the noise floor
         resid = report["nominal"]["residual"]
         assert resid["rms_n"] == pytest.approx(np.hypot(case.noise_n, case.lsb_n / np.sqrt(12)), rel=0.1)
+        # and the nominal fit is the generator's rig: ks, cs + c_e(R) at the unknown load, C2
+        c_true = bench_files.CS_N_S_PER_M + (bench_files.EMF_PER_V * bench_files.FORCE_PER_A
+                                             / bench_files.loop_resistance(case))
+        batch, rls = report["nominal"]["parameters"], report["nominal"]["rls"]
+        for ks, c in ((batch["ks_n_per_m"], batch["c_n_s_per_m"]),
+                      (rls["ks_n_per_m"]["value"], rls["c_n_s_per_m"]["value"])):
+            assert ks == pytest.approx(bench_files.KS_N_PER_M, rel=0.01)
+            assert c == pytest.approx(c_true, rel=0.02)
     # per segment: reported, and where an effect was hidden, better on the whole
     segs = report["segments"]
     assert len(segs) >= 4
