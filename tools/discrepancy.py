@@ -267,16 +267,21 @@ def _evaluate(rec: Record, effects: tuple[str, ...], sh: Shapes, n_shape: int) -
 
 def _search(cost, lo: float, hi: float, n_grid: int, log: bool = False,
             screen_rss: float | None = None) -> float:
-    """Grid, then bounded Brent between the best grid point's neighbours. With `screen_rss`
-    (the model without this effect), a grid that gains less than SCREEN_GAIN of it stops
-    there: such a candidate cannot pass the held-out check, so refining it is wasted work."""
-    grid = np.geomspace(lo, hi, n_grid) if log else np.linspace(lo, hi, n_grid)
+    """Grid, then bounded Brent between the best grid point's neighbours. Sizes span decades
+    (a 1 ms delay and a 20 ms one are both real), so the grid is geometric (log) or 0 plus a
+    geometric run from hi / 200 (linear ranges starting at 0). With `screen_rss` (the model
+    without this effect), a grid that gains less than SCREEN_GAIN of it stops there: such a
+    candidate cannot pass the held-out check, so refining it is wasted work."""
+    if log:
+        grid = np.geomspace(lo, hi, n_grid)
+    else:
+        grid = np.concatenate([[lo], np.geomspace(max(lo, hi / 200.0), hi, n_grid - 1)])
     vals = [cost(float(g)) for g in grid]
     k = int(np.argmin(vals))
     if screen_rss is not None and 1.0 - vals[k] / screen_rss < SCREEN_GAIN:
         return float(grid[k])
     return _refine(cost, float(grid[max(k - 1, 0)]), float(grid[min(k + 1, n_grid - 1)]), log,
-                   float(grid[k]), vals[k], (hi - lo) * 1e-4)
+                   float(grid[k]), vals[k], (hi - lo) * 1e-5)
 
 
 def _refine(cost, a: float, b: float, log: bool, best: float, best_val: float, xatol: float) -> float:
@@ -348,7 +353,7 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
                 return _evaluate(rec, effects, replace(sh, **{p: val}), n_shape).rss
             screen = None if refine_all else base_rss
             if p == "delay_s":
-                val = _search(cost, *DELAY_RANGE_S, 11, screen_rss=screen)
+                val = _search(cost, *DELAY_RANGE_S, 14, screen_rss=screen)
             elif p == "gap_m":
                 val = _search(cost, *GAP_RANGE_M, 17, screen_rss=screen)
             elif p == "dead_band_m_s":
