@@ -23,7 +23,15 @@ is missing, and how much better is the model with it.
    own code) with the fitted sizes; the gap (NRMSE = RMS(measured - model) / std(measured))
    is reported before and after, overall and per segment, and a PNG of the force loops before
    and after is written beside the JSON as `<OUT without .json>.loops.png`.
-5. The JSON has exactly the keys effects, gap_before, gap_after, nominal, segments.
+5. The JSON has exactly the keys effects, gap_before, gap_after, nominal, segments:
+   effects[i] = {name, parameters (sizes in rig units, see effect_parameters), evidence
+   (bic_drop, rss_reduction, held_out_rss_reduction, segments_improved/total,
+   held_out_gain_per_segment, contribution_rms_n, signature, refined_rivals_rss_ratio,
+   runners_up)}; gap_* = NRMSE overall; nominal = {model, parameters, ci95, rls (the paper's
+   recursive estimate), refit_with_effects, samples, sample_rate_hz, residual and
+   residual_after (diagnostics of step 2), selection (every candidate at every step)};
+   segments[i] = {index, group, start_s, end_s, samples, frequency_hz, amplitude_m,
+   peak_velocity_m_s, gap_before, gap_after, rms_residual_*_n, residual_harmonics_*_n}.
 """
 
 from __future__ import annotations
@@ -597,7 +605,12 @@ def residual_diagnostics(rec: Record, resid: np.ndarray) -> dict:
     spec = np.abs(np.fft.rfft(resid)) * 2.0 / len(resid)
     freqs = np.fft.rfftfreq(len(resid), dt)
     order = np.argsort(spec[1:])[::-1][:6] + 1
+    # residual structure in time: RMS per half second (a drift, a transient, one bad segment)
+    win = max(1, int(round(0.5 / dt)))
+    starts = list(range(0, len(resid), win))
     return {
+        "rms_vs_time": {"window_s": win * dt, "start_s": [float(rec.t[i]) for i in starts],
+                        "rms_n": [float(np.sqrt(np.mean(resid[i:i + win] ** 2))) for i in starts]},
         "rms_n": rms,
         "noise_floor_n": floor,
         "structured_fraction": max(0.0, 1.0 - floor ** 2 / rms ** 2) if rms > 0 else 0.0,
