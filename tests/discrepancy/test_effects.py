@@ -157,3 +157,16 @@ def test_record_loops_are_the_per_step_functions():
         f.append(f1)
     rec = fx.oil_column_record(t, vv, k, law, substeps=1)
     assert np.max(np.abs(rec - np.array(f))) < 1e-6 * np.max(np.abs(f))
+
+
+@settings(max_examples=60, deadline=None)
+@given(xs=st.lists(st.floats(-0.05, 0.05, allow_nan=False), min_size=2, max_size=60),
+       gap=st.floats(0.0, 0.01))
+def test_play_operator_stays_within_the_gap(xs, gap):
+    e = xs[0]
+    for x in xs:
+        e_new = fx.backlash_update(x, e, gap)
+        assert abs(x - e_new) <= gap / 2 + 1e-15
+        # it moves only when the rod pushes it at an end of the gap
+        assert e_new == e or abs(abs(x - e_new) - gap / 2) < 1e-12
+        e = e_new

@@ -98,3 +98,21 @@ def test_format_parse_round_trip_property(fs, force):
     back = parse_forcetest(format_forcetest(ft), "p.csv")
     assert np.allclose(back.force_n, ft.force_n, rtol=1e-8, atol=1e-9)
     assert back.metadata["sample_rate_hz"] == f"{fs:g}"
+
+
+@settings(max_examples=150, deadline=None)
+@given(noise=st.lists(st.tuples(st.integers(0, MIN_SAMPLES + 5),
+                                st.text(alphabet="0123456789.,-eE#naif \t:x", max_size=12)), max_size=6))
+def test_parser_never_fails_other_than_format_error(noise):
+    """Any corruption of a good file is either still a good file or a ForceTestFormatError
+    naming the file: never another exception (a parser fed by a rig must not crash)."""
+    lines = ["# sample_rate_hz: 1000", "time_s,displacement_m,force_N"] + [
+        f"{i * 1e-3:.6f},{1e-5 * i:.6g},{3.0 * i:.6g}" for i in range(MIN_SAMPLES + 5)]
+    for pos, text in noise:
+        lines.insert(min(pos + 2, len(lines)), text)
+    try:
+        ft = parse_forcetest("\n".join(lines), "fuzz.csv")
+    except ForceTestFormatError as exc:
+        assert str(exc).startswith("fuzz.csv")
+    else:
+        assert len(ft) >= MIN_SAMPLES and np.all(np.diff(ft.time_s) > 0)
