@@ -301,7 +301,7 @@ def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_
         for j in range(substeps):
             va = v0 + j * dv
             # trapezoid: f1 = f + kh (va - u + vb - u1) with f1 = g(u1), i.e. g(u1) + kh u1 =
-            # rhs: _solve_damper_plus_spring written out for speed (same formula)
+            # rhs, monotone in u1: DamperLaw.velocity's closed form with c0 + kh for c0
             rhs = f + kh * (va - u + va + dv)
             mag = rhs if rhs >= 0.0 else -rhs
             if mag <= f_band:
@@ -317,18 +317,6 @@ def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_
             u = u1
         out[i] = f
     return np.array(out)
-
-
-def _solve_damper_plus_spring(rhs: float, a: float, c0: float, ce: float, vd: float, kh: float) -> float:
-    """The u with g(u) + kh u = rhs for the DamperLaw g(c0, ce, a, vd)."""
-    mag = abs(rhs)
-    b_in = c0 + kh
-    f_band = b_in * vd + a * vd * vd
-    if mag <= f_band:
-        u = _solve_quadratic(a, b_in, mag)
-    else:
-        u = _solve_quadratic(a, b_in + ce, mag + ce * vd)
-    return math.copysign(u, rhs)
 
 
 def active(effects: EffectsParams) -> list[str]:
