@@ -23,7 +23,15 @@ is missing, and how much better is the model with it.
    own code) with the fitted sizes; the gap (NRMSE = RMS(measured - model) / std(measured))
    is reported before and after, overall and per segment, and a PNG of the force loops before
    and after is written beside the JSON as `<OUT without .json>.loops.png`.
-5. The JSON has exactly the keys effects, gap_before, gap_after, nominal, segments.
+5. The JSON has exactly the keys effects, gap_before, gap_after, nominal, segments:
+   effects[i] = {name, parameters (sizes in rig units, see effect_parameters), evidence
+   (bic_drop, rss_reduction, held_out_rss_reduction, segments_improved/total,
+   held_out_gain_per_segment, contribution_rms_n, signature, refined_rivals_rss_ratio,
+   runners_up)}; gap_* = NRMSE overall; nominal = {model, parameters, ci95, rls (the paper's
+   recursive estimate), refit_with_effects, samples, sample_rate_hz, residual and
+   residual_after (diagnostics of step 2), selection (every candidate at every step)};
+   segments[i] = {index, group, start_s, end_s, samples, frequency_hz, amplitude_m,
+   peak_velocity_m_s, gap_before, gap_after, rms_residual_*_n, residual_harmonics_*_n}.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import atomic_path, write_json_atomic
 from plant_sim.params import EffectsParams, ParamSet, load_params
 from tools.forcetest import ForceTest, read_forcetest
+from tools.identify import identify
 
 CANDIDATES = fx.EFFECT_NAMES
 MAX_EFFECTS = 2
@@ -266,16 +275,21 @@ def _evaluate(rec: Record, effects: tuple[str, ...], sh: Shapes, n_shape: int) -
 
 def _search(cost, lo: float, hi: float, n_grid: int, log: bool = False,
             screen_rss: float | None = None) -> float:
-    """Grid, then bounded Brent between the best grid point's neighbours. With `screen_rss`
-    (the model without this effect), a grid that gains less than SCREEN_GAIN of it stops
-    there: such a candidate cannot pass the held-out check, so refining it is wasted work."""
-    grid = np.geomspace(lo, hi, n_grid) if log else np.linspace(lo, hi, n_grid)
+    """Grid, then bounded Brent between the best grid point's neighbours. Sizes span decades
+    (a 1 ms delay and a 20 ms one are both real), so the grid is geometric (log) or 0 plus a
+    geometric run from hi / 200 (linear ranges starting at 0). With `screen_rss` (the model
+    without this effect), a grid that gains less than SCREEN_GAIN of it stops there: such a
+    candidate cannot pass the held-out check, so refining it is wasted work."""
+    if log:
+        grid = np.geomspace(lo, hi, n_grid)
+    else:
+        grid = np.concatenate([[lo], np.geomspace(max(lo, hi / 200.0), hi, n_grid - 1)])
     vals = [cost(float(g)) for g in grid]
     k = int(np.argmin(vals))
     if screen_rss is not None and 1.0 - vals[k] / screen_rss < SCREEN_GAIN:
         return float(grid[k])
     return _refine(cost, float(grid[max(k - 1, 0)]), float(grid[min(k + 1, n_grid - 1)]), log,
-                   float(grid[k]), vals[k], (hi - lo) * 1e-4)
+                   float(grid[k]), vals[k], (hi - lo) * 1e-5)
 
 
 def _refine(cost, a: float, b: float, log: bool, best: float, best_val: float, xatol: float) -> float:
@@ -347,7 +361,7 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
                 return _evaluate(rec, effects, replace(sh, **{p: val}), n_shape).rss
             screen = None if refine_all else base_rss
             if p == "delay_s":
-                val = _search(cost, *DELAY_RANGE_S, 11, screen_rss=screen)
+                val = _search(cost, *DELAY_RANGE_S, 14, screen_rss=screen)
             elif p == "gap_m":
                 val = _search(cost, *GAP_RANGE_M, 17, screen_rss=screen)
             elif p == "dead_band_m_s":
@@ -591,7 +605,12 @@ def residual_diagnostics(rec: Record, resid: np.ndarray) -> dict:
     spec = np.abs(np.fft.rfft(resid)) * 2.0 / len(resid)
     freqs = np.fft.rfftfreq(len(resid), dt)
     order = np.argsort(spec[1:])[::-1][:6] + 1
+    # residual structure in time: RMS per half second (a drift, a transient, one bad segment)
+    win = max(1, int(round(0.5 / dt)))
+    starts = list(range(0, len(resid), win))
     return {
+        "rms_vs_time": {"window_s": win * dt, "start_s": [float(rec.t[i]) for i in starts],
+                        "rms_n": [float(np.sqrt(np.mean(resid[i:i + win] ** 2))) for i in starts]},
         "rms_n": rms,
         "noise_floor_n": floor,
         "structured_fraction": max(0.0, 1.0 - floor ** 2 / rms ** 2) if rms > 0 else 0.0,
@@ -724,8 +743,12 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
             "residual_harmonics_after_n": segment_harmonics(rec, s, resid1),
         })
     ks, law, _, _ = physical(rec, final)
+    rls = identify(test).to_dict()
+    rls.pop("trajectory")
     nominal_out = {
         "model": "F = ks x + c v + C2 v|v|",
+        # the paper's recursive estimate (eha identify, forgetting memory 5 s) beside the batch fit
+        "rls": rls,
         "parameters": {"ks_n_per_m": nominal.coef["ks"], "c_n_s_per_m": nominal.coef["c"],
                        "c2_n_s2_per_m2": nominal.coef["C2"]},
         "ci95": nominal_ci(rec, nominal),
