@@ -7,6 +7,9 @@ that runs on its own clock (`python -m hil.plant_server --mode realtime`) or the
     session.stop()
     session.record()               # mode "realtime", metrics, timing statistics, fault events
 
+or, with the log and the session record written: `run_realtime(RealtimeRun(...))` (what
+`eha rig` and the bench use).
+
 The loop, per period k (release time r_k = r_0 + k T, T = 1 ms):
 
     wait until r_k:  receive frames (recv with a timeout) until r_k - spin, then a busy-wait
@@ -44,10 +47,16 @@ import os
 import time
 from typing import Callable
 
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from firmware_py import constants as fw_constants
+from firmware_py.controller import Controller
+from hil.busload import bus_load
 from hil.codec import FrameCodec
-from hil.log import FrameLog
+from hil.log import FrameLog, write_session_record
 from hil.session import MODE_REALTIME, STATUS_EVERY_TICKS, FaultEvent, LockstepSession
-from hil.transport import Transport, TransportClosedError, TransportError
+from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 
 PERIOD_NS = 1_000_000
 DEFAULT_SPIN_US = 200
@@ -241,3 +250,59 @@ class RealtimeSession(LockstepSession):
         rec["mode"] = "realtime"
         rec["timing"] = self.timing()
         return rec
+
+
+@dataclass(frozen=True)
+class RealtimeRun:
+    """One real-time run against whatever answers on `transport` (the plant process in
+    real-time mode, or the rig)."""
+
+    out_dir: str
+    ticks: int
+    transport: TransportConfig
+    seed: int = 1
+    policy: int = 0  # firmware_py.controller POLICY_*
+    log_name: str = "frames.blf"  # .blf or .asc
+    spin_us: int = DEFAULT_SPIN_US
+
+
+@dataclass(frozen=True)
+class RealtimeOutcome:
+    record: dict
+    log_path: Path
+    record_path: Path
+    session: RealtimeSession
+
+
+def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None,
+                 extra_record: dict | None = None) -> RealtimeOutcome:
+    """Open the transport, run the session with its BLF/ASC log, stop the peer, and write the
+    session record (out_dir/session.json), also when the run ended with an error."""
+    out = Path(run.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    codec = FrameCodec()
+    link = open_transport(run.transport)
+    log = FrameLog(out / run.log_name)
+    t0 = time.time()
+    session = RealtimeSession(link, Controller(policy=run.policy), codec=codec, log=log, spin_us=run.spin_us)
+    try:
+        session.start(seed=run.seed)
+        session.run(run.ticks, progress=progress)
+        session.stop()
+    finally:
+        link.close()
+        log.close()
+        record = {
+            "configuration": {**asdict(run), "transport": run.transport.to_dict(), "dbc": codec.dbc_path.name},
+            "params_hash": fw_constants.PARAM_HASH,
+            "calibration_hash": fw_constants.CALIBRATION_HASH,
+            "design_hash": fw_constants.DESIGN_HASH,
+            "started_unix_s": t0,
+            "bus_load_pct": bus_load(codec).load_pct,
+            **session.record(),
+            "acks": session.acks,
+            "log": str(log.path),
+            **(extra_record or {}),
+        }
+        record_path = write_session_record(out / "session.json", record)
+    return RealtimeOutcome(record, log.path, record_path, session)
