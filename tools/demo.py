@@ -234,6 +234,12 @@ def run(args: argparse.Namespace) -> int:
     switched = any(s["mosfet"] == "B" and s["on"] for s in figs["controlled"]["mosfet_switches"])
     if not switched:
         print(f"[demo] note: the supercap did not reach 9 V within {args.duration:g} s: MOSFET B never switched on")
+    gap = min(figs["passive"]["loaded_pct"], figs["controlled"]["loaded_pct"])
+    if topology == "literal" and gap < 50.0:
+        print(f"[demo] note: in the paper's literal circuit the generator has no load path while MOSFET B "
+              f"discharges the bank (paper-notes item 10): loaded only {figs['passive']['loaded_pct']:.1f} % "
+              f"(passive) / {figs['controlled']['loaded_pct']:.1f} % (controlled) of this run, so both runs are "
+              f"mostly an open-circuit damper; --discharge-topology bypass runs the documented fix")
     wall = time.perf_counter() - t_start
     write_json_atomic(out / "demo_report.json", {
         "schema": "eha-demo", "version": 1, "duration_s": args.duration, "road_class": road, "speed_m_s": speed,
