@@ -45,6 +45,8 @@ def test_every_fault_is_detected_and_reaches_the_safe_state(matrix):
     assert rows["serial_garbage_bytes"]["plant_summary"]["link_errors"] == {} and \
         rows["serial_garbage_bytes"]["session_metrics"]["link_errors"] == {}  # the wrapper's own counters
     assert rows["plant_process_killed"]["plant_exit_code"] == -9
+    for name in LINK_GONE:  # the failed sends are fault events of the session record, not exceptions
+        assert "session:session_link_events" in rows[name]["detected_by"], name
 
 
 def test_recovery_after_the_fault_clears(matrix):
