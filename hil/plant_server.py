@@ -1,6 +1,6 @@
 """The plant process: plant_sim's scalar plant behind the frames of hil/eha.dbc.
 
-    python -m hil.plant_server --transport slcan|serial [--port 0 | --pty] --params NAME|PATH
+    python -m hil.plant_server --transport slcan|socketcand|serial [--port 0 | --pty] --params NAME|PATH
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
         [--no-slcan-ack] [--fault NAME@START[-END] ...]
@@ -11,9 +11,12 @@ then carries "faults" [args] and "fault_steps" (steps whose samples a fault chan
 
 It binds 127.0.0.1 only (or opens a pty pair) and speaks one client at a time:
 `--transport slcan` emulates a serial CAN adapter (hil.slcan_server) for
-`can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport serial` speaks
-the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`,
-or, with `--pty`, for `serial_for_url(<slave path>)`.
+`can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`; `--transport socketcand`
+emulates a socketcand daemon (hil.socketcand_server) for `can.Bus(interface="socketcand",
+host="127.0.0.1", port=PORT, channel="can0")`; `--transport serial` speaks
+the COBS + CRC-16 framing of hil.transport for `serial_for_url("socket://127.0.0.1:PORT")`.
+With `--pty` either one is served on a pty pair instead (the client opens the slave path:
+`can.Bus(interface="slcan", channel="/dev/pts/N")` is then exactly a USB-serial adapter's path).
 
 Stdout protocol (one line each, flushed; everything else goes to stderr):
 
@@ -22,7 +25,7 @@ Stdout protocol (one line each, flushed; everything else goes to stderr):
     STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
                            "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
                            "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
-                           "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
+                           "late_steps" (real time), "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
                            (process CPU time since the start command), "log", "truth"}
 
 Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
@@ -70,6 +73,7 @@ from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, Frame
 from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import FrameLog, log_format_of
 from hil.slcan_server import SlcanEndpoint
+from hil.socketcand_server import SocketcandEndpoint
 from hil.transport import (
     LOOPBACK,
     ByteStream,
@@ -134,6 +138,7 @@ class PlantServer:
         self.missed_commands = 0
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
         self.cpu_at_start: float | None = None
+        self.late_steps = 0  # real time: steps started more than one period late
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
@@ -148,8 +153,8 @@ class PlantServer:
         cfg = self.cfg
         self.seed = seed
         road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
-        kwargs = {} if cfg.supercap_initial_v is None else {"supercap_initial_v": cfg.supercap_initial_v}
-        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, **kwargs)
+        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S,
+                                 supercap_initial_v=cfg.supercap_initial_v)
         self.sensors = SensorModel(seed=seed)
         self.step_index = 0
         self.started = False
@@ -328,6 +333,8 @@ class PlantServer:
                 if msg is not None:
                     handle(msg)
                 continue
+            if -left > CONTROL_PERIOD_S:
+                self.late_steps += 1  # started more than one period after its deadline
             self._advance()
             next_t += CONTROL_PERIOD_S
             if next_t < time.monotonic() - 0.1:
@@ -338,7 +345,8 @@ class PlantServer:
         return {"reason": self.stop_reason, "steps": self.step_index,
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
-                "missed_commands": self.missed_commands, "last_errors": list(st.last_errors),
+                "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "last_errors": list(st.last_errors),
                 "last_e2e_errors": list(self.last_e2e_errors),
                 "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
                                       if self.cpu_at_start is not None else 0.0)}
@@ -368,9 +376,9 @@ def _positive(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL wire.")
-    ap.add_argument("--transport", choices=("slcan", "serial"), required=True)
+    ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), required=True)
     ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
-    ap.add_argument("--pty", action="store_true", help="serial only: open a pty pair and print its slave path")
+    ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")
     ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
     ap.add_argument("--road", default="C", help="ISO 8608 road class A..E")
     ap.add_argument("--speed", type=_positive, default=20.0, help="vehicle speed, m/s")
@@ -381,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
     ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
-    ap.add_argument("--no-slcan-ack", action="store_true", help="do not answer SLCAN transmits with z CR")
+    ap.add_argument("--no-slcan-ack", action="store_true", help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
     ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                     help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
     return ap
@@ -395,8 +403,6 @@ def _out(line: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.pty and args.transport != "serial":
-            raise InputError("--pty: only with --transport serial")
         if not 0 <= args.port <= 65535:
             raise InputError(f"--port: 0..65535 expected, got {args.port}")
         if not 0 <= args.seed <= 0xFFFF_FFFF:
@@ -445,8 +451,12 @@ def main(argv: list[str] | None = None) -> int:
             _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
             return 1
         stream = FdStream(master)
-    endpoint: StreamEndpoint = (SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
-                                if args.transport == "slcan" else FramedStreamEndpoint(stream))
+    if args.transport == "slcan":
+        endpoint: StreamEndpoint = SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
+    elif args.transport == "socketcand":
+        endpoint = SocketcandEndpoint(stream)
+    else:
+        endpoint = FramedStreamEndpoint(stream)
     _out("CONNECTED")
     log = FrameLog(args.log) if args.log else None
     server.attach(endpoint, log)

@@ -34,7 +34,13 @@ class PlantProcess:
         self.summary: dict | None = None
         self.port: int | None = None
         self.pty: str | None = None
-        first = self.wait_line(("PORT ", "PTY "), startup_timeout_s)
+        try:
+            first = self.wait_line(("PORT ", "PTY "), startup_timeout_s)
+        except PlantProcessError:
+            self._finish(0.0 if self.proc.poll() is not None else 2.0)  # our own child, by pid
+            self._stderr.close()
+            self.proc.stdout.close()
+            raise
         if first.startswith("PORT "):
             self.port = int(first.split()[1])
         else:
@@ -48,6 +54,15 @@ class PlantProcess:
     def url(self) -> str:
         """The pyserial URL / python-can slcan channel of the server."""
         return f"socket://{LOOPBACK}:{self.port}" if self.port is not None else str(self.pty)
+
+    @property
+    def address(self) -> str:
+        """HOST:PORT (the socketcand transport's channel)."""
+        return f"{LOOPBACK}:{self.port}"
+
+    def channel_for(self, kind: str) -> str:
+        """The TransportConfig channel of this server for transport `kind`."""
+        return self.address if kind == "socketcand" else self.url
 
     def wait_line(self, prefixes: tuple[str, ...], timeout_s: float) -> str:
         """The next stdout line starting with one of `prefixes` (earlier lines are kept)."""
@@ -98,7 +113,7 @@ class PlantProcess:
 
     def _finish(self, timeout_s: float) -> int:
         try:
-            return self.proc.wait(timeout_s)
+            return self.proc.wait(max(timeout_s, 0.01))
         except subprocess.TimeoutExpired:
             os.kill(self.proc.pid, signal.SIGTERM)
         try:
