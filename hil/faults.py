@@ -110,10 +110,14 @@ class FaultTransport(Transport):
             self.inner.close()
 
     def clear(self) -> None:
-        """End the fault (delayed frames still arrive when their time comes; a disconnect
-        stays: the link is gone)."""
+        """End the fault. Frames still held by a delay are delivered at once (the link lets
+        go of what it held: the receiver sees them as the late, out-of-sequence frames they
+        are, in one burst, so the end of the fault does not depend on the wall clock). A
+        disconnect stays: the link is gone."""
         self.fault = None
         self._target_ids = frozenset()
+        while self._delayed:
+            self._pending.append(self._delayed.popleft()[1])
 
     def counts(self) -> dict:
         return {"dropped": self.dropped, "delayed": self.delayed, "duplicated": self.duplicated,

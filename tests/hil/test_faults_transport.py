@@ -95,6 +95,16 @@ def test_delay_holds_frames_for_the_wall_clock_delay(slcan_pair):
     (msg,) = _collect(ft, 1)
     assert time.monotonic() - t0 >= 0.3 and ft.delayed == 1
     assert CODEC.decode(msg, scaling=False).signals["AdcSprungAcc"] == 2001
+    # frames still held when the fault clears are delivered at once, in order
+    ft.inject(WireFault("delay", delay_s=30.0))
+    for k in (2, 3):
+        peer.send(_sensor_a(ctr, k))
+    assert ft.recv(0.2) is None
+    ft.clear()
+    t1 = time.monotonic()
+    got = _collect(ft, 2)
+    assert time.monotonic() - t1 < 5.0
+    assert [CODEC.decode(m, scaling=False).signals["AdcSprungAcc"] for m in got] == [2002, 2003]
 
 
 def test_disconnect_closes_the_link_for_good(slcan_pair):
