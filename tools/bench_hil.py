@@ -6,7 +6,8 @@
 * `realtime_p99_jitter_us`, `realtime_overrun_pct` (targets <= 200 us, <= 0.1 %): a
   RealtimeSession against `python -m hil.plant_server --mode realtime` over the SLCAN socket
   (the rig's code path), with p50 / max and the controller's CPU per tick beside them; the
-  same over the serial COBS link as `realtime_serial_*`;
+  same over python-can's socketcand client (bulk reads, much less CPU per frame) as
+  `realtime_socketcand_*` and over the serial COBS link as `realtime_serial_*`;
 * `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.busload).
 
 `host_load_avg_1min` is recorded with the real-time figures: on a shared machine the
@@ -33,7 +34,7 @@ def _realtime(kind: str, ticks: int, out_dir: str) -> dict:
     proc = PlantProcess(["--transport", kind, "--port", "0", "--mode", "realtime", "--seed", "1",
                          "--duration", f"{ticks * 1e-3 + 30:g}"])
     try:
-        cfg = TransportConfig(kind=kind, channel=proc.url)
+        cfg = TransportConfig(kind=kind, channel=proc.channel_for(kind))
         outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1))
     finally:
         proc.stop(10.0)
@@ -50,7 +51,8 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         if key in lock:
             out[key] = lock[key]
     with tempfile.TemporaryDirectory(prefix="bench_hil_") as tmp:
-        for kind, prefix in (("slcan", "realtime"), ("serial", "realtime_serial")):
+        for kind, prefix in (("slcan", "realtime"), ("socketcand", "realtime_socketcand"),
+                             ("serial", "realtime_serial")):
             progress(f"real time over {kind}, {REALTIME_TICKS} ticks")
             t = _realtime(kind, REALTIME_TICKS, os.path.join(tmp, kind))
             out[f"{prefix}_p50_jitter_us"] = t["period_jitter_us"]["p50"]
