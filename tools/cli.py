@@ -41,7 +41,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = _Parser(prog="eha", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        # argparse %-formats help strings; "+-20 %" must not be read as a directive
+        escaped = help_text.replace("%", "%%")
+        p = sub.add_parser(name, help=escaped, description=escaped)
         if only is None or name == only:
             importlib.import_module(module_name).add_arguments(p)
     return parser
