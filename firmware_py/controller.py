@@ -75,7 +75,8 @@ POLICY_PASSIVE = 2      # fixed R at the passive code: the baseline of the compa
 # Fault word bits (C: uint16_t fault).
 FAULT_NONE = 0x0000
 FAULT_ADC_RANGE = 0x0001      # a channel outside its valid count band (open/short/saturated)
-FAULT_ADC_STUCK = 0x0002      # a noisy channel reads the same count for its stuck_ticks
+FAULT_ADC_STUCK = 0x0002      # a noisy channel reads the same count for its stuck_ticks, or all of
+                              # them repeat at once for more than FAULT_STALE_TICKS (hung converter)
 FAULT_ADC_STALE = 0x0004      # HAL_ERROR, or HAL_STALE for more than FAULT_STALE_TICKS ticks
 FAULT_SPEED_STALE = 0x0008    # the same for the speed input
 FAULT_SPEED_INVALID = 0x0010  # speed above its valid maximum or a jump larger than its max step
@@ -134,6 +135,9 @@ class Controller:
         self._adc_min = array("i", g.ADC_VALID_MIN)
         self._adc_max = array("i", g.ADC_VALID_MAX)
         self._adc_stuck_lim = array("i", [int(t) if int(t) > 0 else 0x7FFFFFFF for t in g.ADC_STUCK_TICKS])
+        # channels whose noise always toggles LSBs (those with a stuck check)
+        self._adc_noisy = array("i", [1 if int(t) > 0 else 0 for t in g.ADC_STUCK_TICKS])
+        self._adc_noisy_any = 1 if sum(self._adc_noisy) > 0 else 0
         # Scalars as float32-rounded Python floats (read once per tick through locals).
         f32 = array("f", [0.0])
 
@@ -202,6 +206,7 @@ class Controller:
         for i in range(FAULT_BITS):
             self._fault_clear[i] = 0
         self._adc_stale = 0
+        self._adc_frozen = 0
         self._speed_stale = 0
         self._speed_have = 0
         self._speed_last_raw = 0
@@ -397,6 +402,21 @@ class Controller:
                     same[4] = 0
                 if (same[0] >= sl[0] or same[1] >= sl[1] or same[2] >= sl[2] or same[3] >= sl[3]
                         or same[4] >= sl[4]):
+                    cond |= FAULT_ADC_STUCK
+                    meas_ok = False
+                # A hung converter: every noise-checked channel repeats its count in the same
+                # sample. One channel does that by chance often (hence its long stuck_ticks);
+                # all of them together for more than FAULT_STALE_TICKS samples practically
+                # never (about 1e-12 per tick with the calibration's noise): that is no new
+                # conversion, stale data, and trips at the stale limit.
+                nz = self._adc_noisy
+                if (self._adc_noisy_any and (not nz[0] or same[0] > 0) and (not nz[1] or same[1] > 0)
+                        and (not nz[2] or same[2] > 0) and (not nz[3] or same[3] > 0)
+                        and (not nz[4] or same[4] > 0)):
+                    self._adc_frozen += 1
+                else:
+                    self._adc_frozen = 0
+                if self._adc_frozen > self._stale_ticks:
                     cond |= FAULT_ADC_STUCK
                     meas_ok = False
             z = self._adc_zero

@@ -219,6 +219,8 @@ def test_gate_properties_over_supercap_random_walks(rows):
 
 def test_random_walk_property_is_not_vacuous():
     """A fixed walk 3 V -> 10 V -> 3 V under the same checker: the gates do switch."""
-    up = [(count_for(3.0 + 0.05 * i), 1, -1, 1, HAL_OK) for i in range(141)]
-    down = [(count_for(10.0 - 0.05 * i), -1, 1, -1, HAL_OK) for i in range(141)]
+    # the sensor channels move a little each tick, as noisy channels do (all of them frozen
+    # at once is a hung converter, which the fault manager catches)
+    up = [(count_for(3.0 + 0.05 * i), 1 - i % 3, i % 3 - 1, 1 - i % 2, HAL_OK) for i in range(141)]
+    down = [(count_for(10.0 - 0.05 * i), i % 3 - 1, 1 - i % 2, 1 - i % 3, HAL_OK) for i in range(141)]
     assert _check_sequence(up + down) >= 4
