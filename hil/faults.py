@@ -28,7 +28,7 @@ Two places, one per side:
 
   | NAME | effect from step START |
   | --- | --- |
-  | `frozen_sensor` | every ADC channel holds the counts it had at START (a hung sensor front end) |
+  | `frozen_sensor` | every ADC channel holds the counts it had at START - 1 (a hung sensor front end: from START on no new conversion) |
   | `adc_range` | the sprung accelerometer reads full scale, 4095 counts (an open input) |
   | `invalid_speed` | the speed input reads 70.00 m/s (7000 counts), above the firmware's valid maximum |
   | `overvoltage` | the supercap channel reads 10.6 V (the count the calibration gives for it) |
@@ -226,19 +226,23 @@ class PlantFaults:
     def __init__(self, specs: list[PlantFaultSpec], seed: int = 0) -> None:
         self.specs = tuple(specs)
         self._frozen: dict[PlantFaultSpec, list[int]] = {}
+        self._previous: list[int] | None = None
         self._rng = random.Random(seed)
         cal = load_calibration()
         self.overvoltage_count = int(cal.channel("supercap_v").counts(OVERVOLTAGE_V))
         self.applied_steps = 0
 
     def sensor_filter(self, step: int, counts: list, speed: int) -> tuple[list, int]:
+        # the sensor model's counts of the step before (a converter that hangs at step S
+        # delivers again what it converted last, at S - 1)
+        previous, self._previous = self._previous, list(counts)
         hit = False
         for spec in self.specs:
             if not spec.active(step):
                 continue
             name = spec.name
             if name == "frozen_sensor":
-                counts = list(self._frozen.setdefault(spec, list(counts)))
+                counts = list(self._frozen.setdefault(spec, list(previous if previous is not None else counts)))
             elif name == "adc_range":
                 counts = list(counts)
                 counts[0] = OPEN_INPUT_COUNT

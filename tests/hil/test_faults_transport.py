@@ -140,7 +140,7 @@ def test_plant_faults_change_only_their_window():
                           parse_plant_fault("serial_garbage@7-8")], seed=1)
     seen = [faults.sensor_filter(k, [100 + k, 200, 300, 1000, 400], 2000) for k in range(9)]
     assert seen[1] == ([101, 200, 300, 1000, 400], 2000)
-    assert seen[2][0] == seen[3][0] == [102, 200, 300, 1000, 400]  # frozen at step 2's counts
+    assert seen[2][0] == seen[3][0] == [101, 200, 300, 1000, 400]  # from step 2 on: step 1's conversion again
     assert seen[4][0][0] == 104
     assert [s[1] for s in seen] == [2000] * 3 + [INVALID_SPEED_COUNT] * 6
     assert seen[5][0][0] == OPEN_INPUT_COUNT and seen[6][0][3] == faults.overvoltage_count
