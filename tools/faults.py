@@ -54,7 +54,6 @@ class FaultCase:
     wire: WireFault | None = None
     plant: str | None = None
     transport: str = "slcan"
-    long_window: bool = False  # the detection needs more ticks than the short window has
 
 
 def fault_cases(delay_s: float) -> tuple[FaultCase, ...]:
@@ -64,7 +63,7 @@ def fault_cases(delay_s: float) -> tuple[FaultCase, ...]:
         FaultCase("frame_duplicate", "wire", wire=WireFault("duplicate")),
         FaultCase("bad_crc", "wire", wire=WireFault("bad_crc")),
         FaultCase("stale_alive_counter", "wire", wire=WireFault("stale_counter")),
-        FaultCase("frozen_sensor", "plant", plant="frozen_sensor", long_window=True),
+        FaultCase("frozen_sensor", "plant", plant="frozen_sensor"),
         FaultCase("adc_out_of_range", "plant", plant="adc_range"),
         FaultCase("invalid_speed", "plant", plant="invalid_speed"),
         FaultCase("supercap_overvoltage", "plant", plant="overvoltage"),
@@ -99,9 +98,9 @@ def _wire_evidence(session: LockstepSession, ft: FaultTransport) -> dict[str, in
             "session_link_events": sum(1 for e in session.fault_events if e.source != "firmware")}
 
 
-def run_case(case: FaultCase, cfg: MatrixConfig, stuck_ticks: int, progress=print) -> dict:
+def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
     s = cfg.pre_ticks
-    w = stuck_ticks + 40 if case.long_window else cfg.window_ticks
+    w = cfg.window_ticks
     if s % 10 or w % 10:
         raise InputError(f"--pre and --window must be multiples of 10 (EHA_SENSOR_B's cycle): {s}, {w}")
     end = s + w
@@ -194,15 +193,14 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print)
         if n not in names:
             raise InputError(f"--only {n!r}: expected one of {', '.join(names)}")
     cfg.logs_dir.mkdir(parents=True, exist_ok=True)
-    stuck = max(int(t) for t in fw_constants.ADC_STUCK_TICKS)
-    results = [run_case(c, cfg, stuck, progress) for c in cases if not only or c.name in only]
+    results = [run_case(c, cfg, progress) for c in cases if not only or c.name in only]
     n_det = sum(r["detected"] for r in results)
     n_safe = sum(r["ticks_to_safe"] is not None and r["ticks_to_safe"] <= TARGET_SAFE_TICKS for r in results)
     return {
         "schema": "eha-faults", "version": 1, "versions": versions(),
         "configuration": {"pre_ticks": cfg.pre_ticks, "window_ticks": cfg.window_ticks, "post_ticks": cfg.post_ticks,
                           "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.delay_s,
-                          "supercap_initial_v": cfg.supercap_initial_v, "stuck_ticks": stuck,
+                          "supercap_initial_v": cfg.supercap_initial_v,
                           "target_safe_ticks": TARGET_SAFE_TICKS},
         "summary": {"faults": len(results), "detected": n_det, "safe_within_target": n_safe,
                     "recovered": sum(r["recovered"] for r in results),
@@ -239,7 +237,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", required=True, help="where to write the matrix (JSON)")
     parser.add_argument("--logs", default=None, help="directory of the per-fault BLF logs (default: beside --json, faults/)")
     parser.add_argument("--pre", type=_count, default=300, help="clean ticks before the fault (multiple of 10)")
-    parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (frozen sensor: stuck ticks + 40)")
+    parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (multiple of 10)")
     parser.add_argument("--post", type=_count, default=200, help="ticks after the fault (recovery)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")

@@ -29,11 +29,10 @@ def matrix(tmp_path_factory):
 def test_every_fault_is_detected_and_reaches_the_safe_state(matrix):
     rows = {r["fault"]: r for r in matrix["faults"]}
     assert list(rows) == EXPECTED
-    stuck = max(constants.ADC_STUCK_TICKS)
     for name, r in rows.items():
         assert r["clean_before_fault"], name  # no fault word before the injection
         assert r["detected"] and r["firmware_fault_bits"], name
-        limit = stuck + 1 if name == "frozen_sensor" else 3  # a stuck channel needs its stuck_ticks
+        limit = 3
         assert r["ticks_to_safe"] is not None and 0 <= r["ticks_to_safe"] <= limit, (name, r["ticks_to_safe"])
     assert rows["frozen_sensor"]["firmware_fault_bits"] == ["adc_stuck"]
     assert rows["adc_out_of_range"]["firmware_fault_bits"] == ["adc_range"]
