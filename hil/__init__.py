@@ -16,6 +16,8 @@ Modules (each docstring has the detail):
 | `spawn` | `PlantProcess`: start/stop the plant process, read its stdout protocol |
 | `session` | `WireHal` (firmware_py.hal.Hal over frames), `LockstepSession` |
 | `runner` | `run_lockstep(LockstepRun)`: spawn + session + BLF log + session record + plant truth CSV |
+| `realtime` | `RealtimeSession` (the firmware on its own 1 kHz clock, jitter / overrun statistics), `run_realtime(RealtimeRun)` (what `eha rig` runs) |
+| `faults` | `FaultTransport` (drop, delay, duplicate, bad CRC, stale alive counter, disconnect), `PlantFaults` behind the plant server's `--fault NAME@START[-END]` |
 | `log` | `FrameLog` (BLF/ASC), `read_log`, `write_session_record` |
 | `throughput` | `python -m hil.throughput`: lockstep simulated s per wall s, CPU per tick, receive cost per frame |
 
