@@ -8,6 +8,12 @@ talking to it through `can.Bus(interface="slcan", channel="socket://127.0.0.1:PO
 * passive: the same firmware holding the passive digipot code (POLICY_PASSIVE): same wire,
   same road (C class, 20 m/s, same seed), same energy manager.
 
+The plant runs the bypass discharge topology by default (paper-notes item 10): in the paper's
+literal circuit the generator has no load while MOSFET B discharges the bank, and a bank that
+crosses 9 V early leaves both sessions an open-circuit damper for the rest of the run, which
+makes the passive-vs-controlled comparison say nothing (`--discharge-topology literal` runs it
+and the report says how long the generator was loaded).
+
 The supercap starts at 8.9 V (default), so within the run it crosses 9 V and the energy
 manager switches MOSFET A off and B on (dead time between). Printed: a Table-2 style report
 (sigma_a, sigma_Fd, sigma_Preg, eta (paper eq 22), supercap energy gained, regenerated
@@ -177,9 +183,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="initial supercap voltage, V (default 8.9: it crosses 9 V during the run)")
     parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
     parser.add_argument("--params", default="paper_table1", help="parameter set of the plant process")
-    parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="set",
-                        help="storage discharge topology: the parameter set's own (default), the paper's literal "
-                             "circuit (no generator load while B discharges), or the bypass fix (paper-notes item 10)")
+    parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
+                        help="storage discharge topology: the bypass fix of paper-notes item 10 (default: the "
+                             "generator keeps its load while B discharges, so passive and controlled are compared "
+                             "loaded), the paper's literal circuit (no generator load while B discharges: from the "
+                             "9 V crossing on both runs are an open-circuit damper), or the parameter set's own")
 
 
 def run(args: argparse.Namespace) -> int:
