@@ -31,7 +31,7 @@ from typing import Callable
 from firmware_py import constants as C
 from firmware_py import controller as ctl_mod
 from firmware_py import hal as H
-from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE
+from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
 from plant_sim.params import load_params
@@ -103,7 +103,7 @@ def render_header() -> str:
         out.append(f"#define EHA_{name} {int(getattr(H, name))}")
     out.append("")
     out.append("/* policies, fault bits, energy-manager states (firmware_py/controller.py) */")
-    for name in ("POLICY_LQG", "POLICY_PAPER_RULE"):
+    for name in ("POLICY_LQG", "POLICY_PAPER_RULE", "POLICY_PASSIVE"):
         out.append(f"#define EHA_{name} {int(getattr(ctl_mod, name))}")
     for name in ("FAULT_NONE", "FAULT_ADC_RANGE", "FAULT_ADC_STUCK", "FAULT_ADC_STALE", "FAULT_SPEED_STALE",
                  "FAULT_SPEED_INVALID", "FAULT_OVERVOLTAGE", "FAULT_ESTIMATOR", "FAULT_INTERNAL"):
@@ -210,11 +210,24 @@ def _stuck(k, c, st, sp, sst):
     return c, st, sp, sst
 
 
+def _freeze_all():
+    """A hung converter: every channel repeats the counts of the first frozen sample."""
+    held: list[int] = []
+
+    def fn(k, c, st, sp, sst):
+        if not held:
+            held.extend(c)
+        return list(held), st, sp, sst
+    return fn
+
+
 SCENARIOS = (
     Scenario("c_road_20ms_lqg", "ISO 8608 class C at 20 m/s, passivity-clipped LQG, bank at 6 V (charging)",
              lambda: (_params(), _c_road(1500), 1500, POLICY_LQG, 6.0, None)),
     Scenario("c_road_20ms_paper_rule", "the same road with the paper's switching rule (R_max when it fails)",
              lambda: (_params(), _c_road(1500), 1500, POLICY_PAPER_RULE, 6.0, None)),
+    Scenario("c_road_20ms_passive", "the same road holding the passive digipot code (the demo's baseline)",
+             lambda: (_params(), _c_road(1500), 1500, POLICY_PASSIVE, 6.0, None)),
     Scenario("bump", "50 mm x 2 m (1 - cos) bump at 10 m/s, LQG",
              lambda: (_params(), bump_road(0.05, 2.0, 10.0, 1.0, 1e-3, start_s=0.2), 1000, POLICY_LQG, 6.0, None)),
     Scenario("supercap_cycle", "C road, 0.5 F bank from 8.9 V: crosses 9 V (to discharge) and 4 V (to charge) twice",
@@ -224,6 +237,8 @@ SCENARIOS = (
              _fault_case(400, 100, 150, _set_channel(H.ADC_SPRUNG_ACC, 4095))),
     Scenario("fault_adc_stuck", "deflection sensor frozen at one count for 300 ticks",
              _fault_case(600, 100, 400, _stuck)),
+    Scenario("fault_adc_all_frozen", "every ADC channel repeats one sample for 50 ticks (a hung converter)",
+             lambda: (_params(), _c_road(400), 400, POLICY_LQG, 6.0, _window(100, 150, _freeze_all()))),
     Scenario("fault_adc_stale", "ADC frames late (HAL_STALE) for 10 ticks, then one HAL_ERROR",
              _fault_case(400, 100, 111, lambda k, c, st, sp, sst: (c, H.HAL_ERROR if k == 110 else H.HAL_STALE,
                                                                     sp, sst))),

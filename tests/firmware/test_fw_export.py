@@ -88,3 +88,17 @@ def test_eha_export_cli_writes_replayable_vectors(tmp_path):
     f.write_text("x", encoding="utf-8")
     r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(f)], capture_output=True, text=True)
     assert r.returncode == 2 and "--out" in r.stderr
+
+
+def test_hung_converter_vector_trips_adc_stuck_within_five_ticks():
+    from firmware_py.controller import FAULT_ADC_STUCK
+    _, rows = read_vectors(GOLDEN / "vectors" / "fault_adc_all_frozen.csv")
+    first = next(i for i, r in enumerate(rows) if r[12])
+    assert rows[first][12] & FAULT_ADC_STUCK
+    assert 100 < first <= 105          # frozen from tick 100
+
+
+def test_header_lists_every_policy():
+    text = (GOLDEN / "eha_firmware.h").read_text()
+    for name in ("EHA_POLICY_LQG", "EHA_POLICY_PAPER_RULE", "EHA_POLICY_PASSIVE"):
+        assert f"#define {name} " in text

@@ -30,6 +30,7 @@
 /* policies, fault bits, energy-manager states (firmware_py/controller.py) */
 #define EHA_POLICY_LQG 0
 #define EHA_POLICY_PAPER_RULE 1
+#define EHA_POLICY_PASSIVE 2
 #define EHA_FAULT_NONE 0x0000u
 #define EHA_FAULT_ADC_RANGE 0x0001u
 #define EHA_FAULT_ADC_STUCK 0x0002u
