@@ -13,7 +13,11 @@ RTR/SRR/IDE, r0, DLC and the 15-bit CRC are stuffed; the CRC delimiter, ACK slot
 Cyclic messages count at their `GenMsgCycleTime`; event-driven messages (cycle 0: session
 control) are listed but not counted, since they are sent only at session start and stop.
 
-`python -m hil.busload [--bitrate B]` prints the table.
+Two frame sets share the DBC: the road set (`mode="road"`, closed loop with the quarter car:
+EHA_SENSOR_A/B carry the ADC samples) and the bench-test set (`mode="bench"`: the plant sends
+EHA_DAQ instead of the sensor frames). A message of the other set is listed with cycle 0.
+
+`python -m hil.busload [--bitrate B] [--mode road|bench]` prints the table.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ from hil.codec import FrameCodec
 
 DEFAULT_BITRATE = 1_000_000
 BUS_LOAD_TARGET_PCT = 40.0
+MODES = ("road", "bench")
+#: messages sent only in one frame set (everything else is sent in both)
+ONLY_IN = {"EHA_SENSOR_A": "road", "EHA_SENSOR_B": "road", "EHA_DAQ": "bench"}
 
 
 def frame_bits_worst_case(dlc: int, extended: bool = False) -> int:
@@ -68,21 +75,25 @@ class BusLoad:
         return "\n".join(lines)
 
 
-def bus_load(codec: FrameCodec | None = None, bitrate: int = DEFAULT_BITRATE) -> BusLoad:
+def bus_load(codec: FrameCodec | None = None, bitrate: int = DEFAULT_BITRATE, mode: str = "road") -> BusLoad:
+    if mode not in MODES:
+        raise ValueError(f"frame set must be one of {MODES}, got {mode!r}")
     codec = codec or FrameCodec()
     rows = []
     for spec in sorted(codec.specs, key=lambda s: s.frame_id):
         bits = frame_bits_worst_case(spec.length)
-        rate_hz = 1000.0 / spec.cycle_time_ms if spec.cycle_time_ms else 0.0
-        rows.append(BusLoadRow(spec.name, spec.frame_id, spec.length, spec.cycle_time_ms, bits, bits * rate_hz))
+        cycle = spec.cycle_time_ms if ONLY_IN.get(spec.name, mode) == mode else 0
+        rate_hz = 1000.0 / cycle if cycle else 0.0
+        rows.append(BusLoadRow(spec.name, spec.frame_id, spec.length, cycle, bits, bits * rate_hz))
     return BusLoad(bitrate, tuple(rows))
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.busload", description=__doc__.splitlines()[0])
     ap.add_argument("--bitrate", type=int, default=DEFAULT_BITRATE)
+    ap.add_argument("--mode", choices=MODES, default="road", help="frame set: road (closed loop) or bench (DAQ)")
     args = ap.parse_args(argv)
-    print(bus_load(bitrate=args.bitrate).table())
+    print(bus_load(bitrate=args.bitrate, mode=args.mode).table())
     return 0
 
 

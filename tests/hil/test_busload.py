@@ -30,3 +30,18 @@ def test_bus_load_under_target_at_1mbit():
 def test_busload_cli_prints_the_table():
     out = subprocess.run([sys.executable, "-m", "hil.busload"], capture_output=True, text=True, timeout=60, check=True).stdout
     assert "EHA_SENSOR_A" in out and "bus load at 1 Mbit/s" in out
+
+
+def test_bench_frame_set_replaces_the_sensor_frames_and_fits():
+    road = {r.name: r for r in bus_load(mode="road").rows}
+    bench = {r.name: r for r in bus_load(mode="bench").rows}
+    # the road set is unchanged by the DAQ message's presence in the DBC
+    assert road["EHA_DAQ"].bits_per_s == 0.0 and road["EHA_SENSOR_A"].cycle_time_ms == 1
+    assert bench["EHA_SENSOR_A"].bits_per_s == 0.0 and bench["EHA_SENSOR_B"].bits_per_s == 0.0
+    assert bench["EHA_DAQ"].cycle_time_ms == 1 and bench["EHA_DAQ"].bits == 135
+    load = bus_load(mode="bench")
+    expected = sum(r.bits_per_s for r in load.rows) / 1e6 * 100
+    assert abs(load.load_pct - expected) < 1e-9
+    # EHA_CMD + EHA_DAQ at 1 kHz = 27 %, plus the 10 ms / 100 ms frames
+    assert 27.0 < load.load_pct <= BUS_LOAD_TARGET_PCT
+    assert load.load_pct < bus_load(mode="road").load_pct  # EHA_SENSOR_B (10 ms) is not sent
