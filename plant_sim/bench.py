@@ -117,19 +117,13 @@ class BenchPlant:
         self.dt = sample_period_s
         self.substeps = int(substeps)
         gen = params.generator
-        r_load = gen.passive_resistance_ohm if load_resistance_ohm is None else float(load_resistance_ohm)
-        if r_load < 0:
-            raise ParameterError(f"bench test: load_resistance_ohm = {r_load}: expected >= 0")
-        self.load_resistance_ohm = r_load
         co = PlantCoefficients.from_params(params)
         self._co = co
         eff = params.effects
         self.effects = eff
         self.spring = float(co.ks)
         self.reflected_mass_kg = float(co.reflected_mass)
-        self.law = fx.DamperLaw(float(co.cs), float(electrical_damping(r_load, 1.0, co)), float(co.c2),
-                                fx.rectifier_dead_band_m_s(eff.rectifier_drop_v, params.eha, gen))
-        self.loop_resistance_ohm = gen.winding_resistance_ohm + r_load + gen.regen_circuit_resistance_ohm
+        self.set_load_resistance(gen.passive_resistance_ohm if load_resistance_ohm is None else load_resistance_ohm)
         self.k_emf = fx.emf_per_velocity_v_s_per_m(params.eha, gen)
         self.duration_s = sum(s.duration_s for s in self.segments)
         self.n_samples = int(math.floor(self.duration_s / self.dt + 1e-9))
@@ -139,6 +133,20 @@ class BenchPlant:
         self._u_prev = fx.backlash_velocity(v0, x0, self._engaged, eff.backlash_m)
         self._column = float(self.law.force(self._u_prev))
         self._delay = fx.DelayLine(eff.sensor_delay_s, self.dt) if eff.sensor_delay_s > 0 else None
+
+    def set_load_resistance(self, load_resistance_ohm: float) -> None:
+        """The generator's load from the next step on (the plant server's bench mode applies the
+        digipot code of each EHA_CMD). The oil-column and backlash states carry over: a
+        load change on the rig does not reset the hydraulics."""
+        r_load = float(load_resistance_ohm)
+        if not r_load >= 0:
+            raise ParameterError(f"bench test: load_resistance_ohm = {r_load}: expected >= 0")
+        gen = self.params.generator
+        self.load_resistance_ohm = r_load
+        self.law = fx.DamperLaw(float(self._co.cs), float(electrical_damping(r_load, 1.0, self._co)),
+                                float(self._co.c2),
+                                fx.rectifier_dead_band_m_s(self.effects.rectifier_drop_v, self.params.eha, gen))
+        self.loop_resistance_ohm = gen.winding_resistance_ohm + r_load + gen.regen_circuit_resistance_ohm
 
     @property
     def done(self) -> bool:
