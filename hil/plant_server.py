@@ -4,6 +4,7 @@
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
         [--no-slcan-ack] [--fault NAME@START[-END] ...]
+    python -m hil.plant_server --mode bench ...   (force-characteristic bench test: hil.bench_mode)
 
 `--fault` switches plant-side faults on for a window of plant steps (hil.faults.PlantFaults:
 frozen_sensor, adc_range, invalid_speed, overvoltage, serial_garbage); the STOPPED summary
@@ -401,6 +402,10 @@ def _out(line: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    from hil import bench_mode  # the bench-test mode (--mode bench) has its own module and flags
+    if bench_mode.wants_bench(argv):
+        return bench_mode.plant_main(argv)
     args = build_parser().parse_args(argv)
     try:
         if not 0 <= args.port <= 65535:
