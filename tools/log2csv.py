@@ -7,6 +7,11 @@ its signals are displacement, force, current and the sample counter is given on 
 line (`--message`, `--displacement`, `--force`, `--current`, `--step`), so a rig with its own
 DBC (`--dbc`) converts the same way as the HIL wire (hil/eha.dbc, the default).
 
+Without `--dbc` the defaults are the HIL wire's bench-test DAQ frame (hil.bench_mode
+LOG2CSV_DEFAULTS: EHA_DAQ, DaqDisplacement, DaqForce, DaqCurrent, DaqStep x 1 ms), so
+`eha log2csv out/bench/frames.blf --out bench.csv` converts a HIL bench log as it is; any of
+them can still be given. With `--dbc` the rig's message, displacement and force are needed.
+
 Decoding: every frame of the message id, either direction, is decoded with cantools
 (strict: a frame of the wrong length is an error naming it). When the message carries the
 project's E2E protection (signals `<message>_CRC` and `<message>_Counter`, attribute
@@ -29,6 +34,7 @@ import cantools
 import numpy as np
 from cantools.database.errors import Error as CantoolsError
 
+from hil.bench_mode import LOG2CSV_DEFAULTS
 from hil.codec import DBC_PATH, e2e_crc
 from hil.log import read_log
 from plant_sim.errors import InputError
@@ -128,26 +134,46 @@ def convert(log_path: str | Path, *, message: str, displacement: str, force: str
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = LOG2CSV_DEFAULTS
     parser.add_argument("log", help="BLF or ASC log (python-can)")
     parser.add_argument("--out", required=True, metavar="CSV", help="force-test CSV to write")
-    parser.add_argument("--dbc", default=str(DBC_PATH), help="DBC with the DAQ message (default: the HIL wire's)")
-    parser.add_argument("--message", required=True, help="the DBC message that carries one DAQ sample")
-    parser.add_argument("--displacement", required=True, metavar="SIGNAL", help="its rod displacement signal (m)")
-    parser.add_argument("--force", required=True, metavar="SIGNAL", help="its load-cell force signal (N)")
-    parser.add_argument("--current", metavar="SIGNAL", help="its generator current signal (A), if logged")
-    parser.add_argument("--step", metavar="SIGNAL", help="its sample counter (then --sample-period-s is needed)")
-    parser.add_argument("--sample-period-s", type=float, help="DAQ sample period for --step, s")
+    parser.add_argument("--dbc", help="DBC with the DAQ message (default: the HIL wire's, with its bench DAQ frame)")
+    parser.add_argument("--message", help=f"the DBC message that carries one DAQ sample (default without --dbc: {d['message']})")
+    parser.add_argument("--displacement", metavar="SIGNAL", help=f"its rod displacement signal, m ({d['displacement']})")
+    parser.add_argument("--force", metavar="SIGNAL", help=f"its load-cell force signal, N ({d['force']})")
+    parser.add_argument("--current", metavar="SIGNAL", help=f"its generator current signal, A, if logged ({d['current']})")
+    parser.add_argument("--step", metavar="SIGNAL", help=f"its sample counter (then --sample-period-s is needed) ({d['step']})")
+    parser.add_argument("--sample-period-s", type=float, help=f"DAQ sample period for --step, s ({d['sample_period_s']:g})")
+
+
+def _resolve(args: argparse.Namespace) -> dict:
+    """The conversion settings: the flags, filled from the HIL bench DAQ frame without --dbc."""
+    roles = ("message", "displacement", "force", "current", "step", "sample_period_s")
+    given = {k: getattr(args, k) for k in roles}
+    if args.dbc is not None:
+        missing = [f"--{k}" for k in ("message", "displacement", "force") if not given[k]]
+        if missing:
+            raise LogConversionError(f"--dbc {args.dbc}: {', '.join(missing)} needed (the rig DBC's DAQ message "
+                                     "and signals; the defaults are only for the HIL wire's EHA_DAQ)")
+        return {**given, "dbc_path": args.dbc}
+    if given["message"] not in (None, LOG2CSV_DEFAULTS["message"]):
+        # another message of the HIL wire: its signals must be named, nothing is guessed
+        missing = [f"--{k}" for k in ("displacement", "force") if not given[k]]
+        if missing:
+            raise LogConversionError(f"--message {given['message']}: {', '.join(missing)} needed")
+        return {**given, "dbc_path": DBC_PATH}
+    filled = {k: LOG2CSV_DEFAULTS[k] if v is None else v for k, v in given.items()}
+    return {**filled, "dbc_path": DBC_PATH}
 
 
 def run(args: argparse.Namespace) -> int:
-    test, stats = convert(args.log, message=args.message, displacement=args.displacement, force=args.force,
-                          current=args.current, step=args.step, sample_period_s=args.sample_period_s,
-                          dbc_path=args.dbc)
+    opts = _resolve(args)
+    test, stats = convert(args.log, **opts)
     write_forcetest(args.out, test)
     extra = ""
     if "gaps" in stats:
         extra = (f", {int(stats['repeats_dropped'])} repeated frames dropped, {int(stats['gaps'])} gaps "
                  f"({int(stats['samples_missing'])} samples missing)")
-    print(f"{args.log}: {int(stats['frames'])} {args.message} frames -> {len(test)} samples at "
+    print(f"{args.log}: {int(stats['frames'])} {opts['message']} frames -> {len(test)} samples at "
           f"{test.sample_rate_hz:.6g} Hz{extra}; written {args.out}")
     return 0
