@@ -15,7 +15,7 @@ control) are listed but not counted, since they are sent only at session start a
 
 Two frame sets share the DBC: the road set (`mode="road"`, closed loop with the quarter car:
 EHA_SENSOR_A/B carry the ADC samples) and the bench-test set (`mode="bench"`: the plant sends
-EHA_DAQ instead of the sensor frames). A message of the other set is listed with cycle 0.
+EHA_DAQ instead of the sensor frames). A message of the other set is listed as not sent (cycle 0, in_set False).
 
 `python -m hil.busload [--bitrate B] [--mode road|bench]` prints the table.
 """
@@ -50,6 +50,7 @@ class BusLoadRow:
     cycle_time_ms: int
     bits: int
     bits_per_s: float
+    in_set: bool = True  # False: a message of the other frame set (listed, not sent)
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class BusLoad:
     def table(self) -> str:
         lines = [f"{'message':<14} {'id':>5} {'dlc':>3} {'cycle ms':>8} {'bits':>5} {'kbit/s':>8}"]
         for r in self.rows:
-            cycle = str(r.cycle_time_ms) if r.cycle_time_ms else "event"
+            cycle = str(r.cycle_time_ms) if r.cycle_time_ms else ("event" if r.in_set else "not sent")
             lines.append(f"{r.name:<14} 0x{r.frame_id:03X} {r.dlc:>3} {cycle:>8} {r.bits:>5} {r.bits_per_s / 1e3:>8.2f}")
         lines.append(f"bus load at {self.bitrate / 1e6:g} Mbit/s (worst-case stuffing): {self.load_pct:.2f} % "
                      f"(target <= {BUS_LOAD_TARGET_PCT:g} %)")
@@ -82,9 +83,10 @@ def bus_load(codec: FrameCodec | None = None, bitrate: int = DEFAULT_BITRATE, mo
     rows = []
     for spec in sorted(codec.specs, key=lambda s: s.frame_id):
         bits = frame_bits_worst_case(spec.length)
-        cycle = spec.cycle_time_ms if ONLY_IN.get(spec.name, mode) == mode else 0
+        in_set = ONLY_IN.get(spec.name, mode) == mode
+        cycle = spec.cycle_time_ms if in_set else 0
         rate_hz = 1000.0 / cycle if cycle else 0.0
-        rows.append(BusLoadRow(spec.name, spec.frame_id, spec.length, cycle, bits, bits * rate_hz))
+        rows.append(BusLoadRow(spec.name, spec.frame_id, spec.length, cycle, bits, bits * rate_hz, in_set))
     return BusLoad(bitrate, tuple(rows))
 
 

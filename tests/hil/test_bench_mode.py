@@ -83,9 +83,10 @@ def test_bench_over_the_wire_names_the_plants_friction(tmp_path, params_path):
 
     named = {e["name"]: e["parameters"] for e in report["effects"]}
     assert list(named) == ["coulomb_friction"], report["effects"]
-    # a linear coefficient of sign(v) fitted on 5000 samples with 2 N noise has a standard error
-    # of ~0.03 N; what is left is the 0.1 N force quantisation and the fade-in/out near v = 0:
-    # 10 % is generous against those and far tighter than the other effects' confusions
+    # the noise alone leaves ~0.03 N of standard error on a sign(v) coefficient over 5000
+    # samples; measured 49.2 N (-1.5 %: the friction term's smooth sign near v = 0 and the
+    # fade-in/out trade with c). 10 % holds that bias with margin and still tells 50 N from the
+    # 40 N or 60 N a wrong fit would give
     assert named["coulomb_friction"]["friction_n"] == pytest.approx(FRICTION_N, rel=0.10)
     assert report["gap_after"] <= 0.6 * report["gap_before"], (report["gap_before"], report["gap_after"])
 

@@ -38,6 +38,7 @@ def test_bench_frame_set_replaces_the_sensor_frames_and_fits():
     # the road set is unchanged by the DAQ message's presence in the DBC
     assert road["EHA_DAQ"].bits_per_s == 0.0 and road["EHA_SENSOR_A"].cycle_time_ms == 1
     assert bench["EHA_SENSOR_A"].bits_per_s == 0.0 and bench["EHA_SENSOR_B"].bits_per_s == 0.0
+    assert not bench["EHA_SENSOR_A"].in_set and road["HIL_CTRL"].in_set and not road["EHA_DAQ"].in_set
     assert bench["EHA_DAQ"].cycle_time_ms == 1 and bench["EHA_DAQ"].bits == 135
     load = bus_load(mode="bench")
     expected = sum(r.bits_per_s for r in load.rows) / 1e6 * 100
