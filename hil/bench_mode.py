@@ -20,7 +20,7 @@ Stepping: the lockstep contract of the road mode (HIL_CTRL Mode 0): reset / star
 answered with HIL_ACK; start sends the DAQ sample of t = 0; each EHA_CMD is one DAQ period:
 its digipot code sets the generator load (generator.digipot_resistance_ohm) and the plant
 answers with the next EHA_DAQ sample (and HIL_DIAG every 100th sample). An EHA_CMD that fails
-the E2E check still counts as the period but the load is held. After the last sample of the
+the E2E check (or has the wrong DLC) still counts as the period, but the load is held. After the last sample of the
 profile the plant sends an unsolicited HIL_ACK(stop) (as the road mode at --duration; just
 ahead of that sample, in the same batch) and waits for the stop frame; commands after the end are counted (`commands_after_end`), not answered.
 No EHA_SENSOR_A/B frames are sent in this mode (hil.busload mode "bench").
@@ -246,9 +246,9 @@ class BenchServer:
         except (FrameCrcError, SignalRangeError) as exc:
             self._e2e_error(str(exc))
             frame = None
-        except FrameError as exc:
+        except FrameError as exc:  # wrong DLC: on the command id it still counts as the period
             self.ep.stats.count_error("frame", str(exc))
-            return
+            frame = None
         if msg.arbitration_id == self._id_ctrl:
             if frame is not None:
                 self._control(frame.signals)

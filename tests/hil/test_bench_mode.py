@@ -157,3 +157,27 @@ def test_log2csv_with_a_rig_dbc_still_needs_its_names(tmp_path):
         pass
     r = eha("log2csv", str(log), "--out", str(tmp_path / "x.csv"), "--dbc", str(CODEC.dbc_path), timeout=60)
     assert r.returncode == 2 and "--message" in r.stderr and not (tmp_path / "x.csv").exists()
+
+
+def test_corrupt_command_still_counts_as_the_period(tmp_path, monkeypatch):
+    """A command whose CRC-8 fails: the plant steps anyway (lockstep stays in step), counts it
+    and holds the last valid load; the session loses no sample."""
+    from hil import bench_mode
+    send = bench_mode.BenchSession._send
+
+    def corrupting_send(self, name, values):
+        if name == "EHA_CMD" and values["TickIndex"] == 100:
+            msg = self.codec.encode(name, values, self.counters.next(name), scaling=False)
+            msg.data[0] ^= 0xFF
+            self.transport.send(msg)
+            self.log.tx(msg)
+            return
+        send(self, name, values)
+
+    monkeypatch.setattr(bench_mode.BenchSession, "_send", corrupting_send)
+    outcome = run_bench(BenchRun(out_dir=str(tmp_path), segments="2.0:0.02:1", digipot_code=CODE))
+    summary = outcome.record["plant"]
+    assert summary["samples"] == outcome.record["metrics"]["samples"] == 1000
+    assert summary["e2e_errors"] == 1 and "EHA_CMD" in summary["last_e2e_errors"][0]
+    assert summary["load_resistances_ohm"] == [PARAMS.generator.digipot_resistance_ohm(CODE)]
+    assert outcome.record["metrics"]["daq_step_errors"] == 0
