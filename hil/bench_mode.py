@@ -49,7 +49,7 @@ import can
 import numpy as np
 
 from hil.busload import bus_load
-from hil.codec import (COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError,
+from hil.codec import (AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError,
                        SignalRangeError, accepted)
 from hil.log import FrameLog, log_format_of, write_session_record
 from hil.slcan_server import SlcanEndpoint
