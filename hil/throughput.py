@@ -1,6 +1,7 @@
 """Lockstep throughput: simulated seconds per wall second, plant in a separate process.
 
-    python -m hil.throughput [--transport slcan|serial] [--ticks N] [--seed S]
+    python -m hil.throughput [--transport slcan|socketcand|serial] [--ticks N] [--seed S] [--pty]
+        [--pyserial-socket]
 
 prints one JSON object: `lockstep_realtime_factor` (what `make bench` reports), microseconds
 per tick split into the firmware tick (this process), and the rest (wire both ways, the
@@ -10,7 +11,9 @@ the CPU time both processes spent per tick (`lockstep_cpu_bound_realtime_factor`
 time / their summed CPU time: the factor on an otherwise idle 2-core machine, less the
 wake-up latencies); and `rx_cpu_us_per_frame`: the receive path alone (frames sent in bursts
 and read back in this process), which shows python-can's slcan receive cost: it reads one byte
-per pyserial `read(1)` (a Timeout object and two select() calls per byte on a socket:// URL).
+per pyserial `read(1)`: with pyserial's own socket:// handler that is a Timeout object and two
+select() calls per byte (`rx_cpu_us_per_frame_stock_handler`); with hil.serial_urls' buffered
+handler (what hil.transport registers) one recv() per burst (`rx_cpu_us_per_frame`).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import time
 from firmware_py.controller import Controller
 from hil.session import LockstepSession
 from hil.spawn import PlantProcess
+from hil import serial_urls
 from hil.codec import AliveCounters, FrameCodec
 from hil.slcan_server import SlcanEndpoint
 from hil.socketcand_server import SocketcandEndpoint
@@ -56,7 +60,7 @@ def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> fl
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
-def loopback_pair(kind: str) -> tuple[Transport, StreamEndpoint]:
+def loopback_pair(kind: str, buffered_socket: bool = True) -> tuple[Transport, StreamEndpoint]:
     """(controller transport, plant-side endpoint) of `kind` over 127.0.0.1 in this process."""
     endpoint_cls = {"slcan": SlcanEndpoint, "socketcand": SocketcandEndpoint, "serial": FramedStreamEndpoint}[kind]
     listener = listen_loopback(0)
@@ -74,7 +78,7 @@ def loopback_pair(kind: str) -> tuple[Transport, StreamEndpoint]:
     acceptor.start()
     channel = f"{LOOPBACK}:{port}" if kind == "socketcand" else f"socket://{LOOPBACK}:{port}"
     try:
-        ctrl = open_transport(TransportConfig(kind=kind, channel=channel))
+        ctrl = open_transport(TransportConfig(kind=kind, channel=channel, buffered_socket=buffered_socket))
     finally:
         acceptor.join(10.0)
         listener.close()
@@ -84,13 +88,13 @@ def loopback_pair(kind: str) -> tuple[Transport, StreamEndpoint]:
     return ctrl, box[0]
 
 
-def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 20) -> float:
+def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 20, buffered_socket: bool = True) -> float:
     """CPU time (this process: sender and receiver) per received 8-byte frame over loopback,
     frames sent in bursts and read back: the receive path alone, without the ping-pong."""
     codec, counters = FrameCodec(), AliveCounters()
     values = {"CmdEcho": 1, "AdcSprungAcc": 2000, "AdcUnsprungAcc": 2001, "AdcDeflection": 2002, "AdcGenCurrent": 2003}
     msgs = [codec.encode("EHA_SENSOR_A", values, counters.next("EHA_SENSOR_A"), scaling=False) for _ in range(frames)]
-    ctrl, peer = loopback_pair(kind)
+    ctrl, peer = loopback_pair(kind, buffered_socket)
     try:
         t0 = time.process_time()
         for i in range(0, frames, burst):
@@ -107,11 +111,12 @@ def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 20) -> 
 
 
 def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200,
-                     pty: bool = False) -> dict[str, float]:
+                     pty: bool = False, buffered_socket: bool = True) -> dict[str, float]:
     duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
     where = ["--pty"] if pty else ["--port", "0"]
     proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}"])
-    link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
+    link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport),
+                                          buffered_socket=buffered_socket))
     try:
         session = LockstepSession(link, Controller())
         session.start(seed=seed)
@@ -148,16 +153,34 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
     }
 
 
+def receive_cpu_us_per_frame_both(kind: str) -> dict[str, float]:
+    """The receive path with pyserial's own socket:// handler and with hil.serial_urls' buffered
+    one, side by side (only the handler differs; the URL and python-can's code are the same)."""
+    try:
+        stock = receive_cpu_us_per_frame(kind, buffered_socket=False)
+    finally:
+        serial_urls.register()
+    return {"rx_cpu_us_per_frame_stock_handler": stock, "rx_cpu_us_per_frame": receive_cpu_us_per_frame(kind)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.throughput")
     ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), default="slcan")
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")
+    ap.add_argument("--pyserial-socket", action="store_true",
+                    help="the lockstep run with pyserial's own socket:// handler instead of hil.serial_urls' buffered one")
     args = ap.parse_args(argv)
-    result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty)
-    result["rx_cpu_us_per_frame"] = receive_cpu_us_per_frame(args.transport)
-    print(json.dumps({"transport": args.transport, "pty": args.pty, **result}, indent=2))
+    result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty,
+                              buffered_socket=not args.pyserial_socket)
+    if args.transport == "socketcand":
+        result["rx_cpu_us_per_frame"] = receive_cpu_us_per_frame(args.transport)
+    else:
+        result.update(receive_cpu_us_per_frame_both(args.transport))
+    print(json.dumps({"transport": args.transport, "pty": args.pty,
+                      "socket_handler": "pyserial" if args.pyserial_socket else "hil.serial_urls",
+                      **result}, indent=2))
     return 0
 
 

@@ -41,6 +41,7 @@ from typing import Callable, ClassVar
 import can
 import serial
 
+from hil import serial_urls
 from plant_sim.errors import InputError
 
 LOOPBACK = "127.0.0.1"
@@ -170,17 +171,31 @@ class _Batch:
 # --- python-can -------------------------------------------------------------------------
 
 
+def _select_socket_handler(buffered: bool) -> None:
+    """Which pyserial handler the next `socket://` open gets: hil.serial_urls' buffered one
+    (default: python-can's slcan reads byte by byte, and pyserial's own handler pays a
+    select() + recv() per byte) or pyserial's own (`buffered_socket=False`, for comparison)."""
+    if buffered:
+        serial_urls.register()
+    else:
+        serial_urls.unregister()
+
+
+
 class CanTransport(Transport):
     """A python-can bus."""
 
     kind = "can"
     detects_peer_close = False  # a bus has no peer; slcan over socket:// does see it (below)
 
-    def __init__(self, interface: str, channel: str, bitrate: int | None = 1_000_000) -> None:
+    def __init__(self, interface: str, channel: str, bitrate: int | None = 1_000_000, *,
+                 buffered_socket: bool = True) -> None:
         super().__init__()
         self.interface, self.channel, self.bitrate = interface, channel, bitrate
         if interface == "udp_multicast":
             raise TransportConfigError("interface udp_multicast is refused: it sends onto the machine's network")
+        if channel.startswith("socket://"):
+            _select_socket_handler(buffered_socket)
         try:
             if interface == "slcan":
                 # a socket:// URL or a pty has no bootloader to wait for (python-can's default
@@ -340,9 +355,11 @@ class SerialTransport(Transport):
 
     kind = "serial"
 
-    def __init__(self, url: str, baudrate: int = 115200) -> None:
+    def __init__(self, url: str, baudrate: int = 115200, *, buffered_socket: bool = True) -> None:
         super().__init__()
         self.url = url
+        if url.startswith("socket://"):
+            _select_socket_handler(buffered_socket)
         try:
             # timeout 0: reads return what is there; the wait is a select on the fd below
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0)
@@ -378,15 +395,17 @@ class SerialTransport(Transport):
         frames = self._decoder.frames
         if frames:
             return frames.popleft()
-        ready, _, _ = select.select([self._fd], [], [], timeout)
-        if ready:
-            try:
-                chunk = self.port.read(4096)
-            except (serial.SerialException, OSError) as exc:
-                raise TransportClosedError(f"serial {self.url}: {exc}") from exc
-            if not chunk:
-                raise TransportClosedError(f"serial {self.url}: peer closed")
-            self._decoder.feed(chunk)
+        port = self.port
+        try:
+            # a buffering handler (hil.serial_urls) may hold bytes the fd no longer shows
+            ready = port.in_waiting > 0 or bool(select.select([self._fd], [], [], timeout)[0])
+            if ready:
+                chunk = port.read(max(4096, port.in_waiting))
+                if not chunk:
+                    raise TransportClosedError(f"serial {self.url}: peer closed")
+                self._decoder.feed(chunk)
+        except (serial.SerialException, OSError) as exc:
+            raise TransportClosedError(f"serial {self.url}: {exc}") from exc
         return frames.popleft() if frames else None
 
     def _close(self) -> None:
@@ -593,6 +612,7 @@ class TransportConfig:
     interface: str | None = None  # python-can interface for kind "can"
     bitrate: int | None = 1_000_000
     baudrate: int = 115200  # serial line rate (ignored by ptys and sockets)
+    buffered_socket: bool = True  # socket:// channels: hil.serial_urls' handler, not pyserial's
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -601,11 +621,11 @@ class TransportConfig:
 def _open_can(cfg: TransportConfig) -> Transport:
     if not cfg.interface:
         raise TransportConfigError("transport kind 'can' needs an interface (e.g. socketcan, pcan, slcan)")
-    return CanTransport(cfg.interface, cfg.channel, cfg.bitrate)
+    return CanTransport(cfg.interface, cfg.channel, cfg.bitrate, buffered_socket=cfg.buffered_socket)
 
 
 def _open_slcan(cfg: TransportConfig) -> Transport:
-    return CanTransport("slcan", cfg.channel, cfg.bitrate)
+    return CanTransport("slcan", cfg.channel, cfg.bitrate, buffered_socket=cfg.buffered_socket)
 
 
 def _open_socketcand(cfg: TransportConfig) -> Transport:
@@ -613,7 +633,7 @@ def _open_socketcand(cfg: TransportConfig) -> Transport:
 
 
 def _open_serial(cfg: TransportConfig) -> Transport:
-    return SerialTransport(cfg.channel, cfg.baudrate)
+    return SerialTransport(cfg.channel, cfg.baudrate, buffered_socket=cfg.buffered_socket)
 
 
 BACKENDS: dict[str, Callable[[TransportConfig], Transport]] = {

@@ -1,0 +1,235 @@
+"""`socket://HOST:PORT` for pyserial, with a receive buffer.
+
+pyserial's own socket handler serves `read(n)` with a select() and a recv(n) per call and
+answers `in_waiting` with another select() (0 or 1, never the byte count). python-can's
+slcan interface reads its adapter's lines one byte per `read(1)`, so a 22-byte SLCAN frame
+cost ~45 system calls. This handler receives whatever the kernel holds (up to `CHUNK` bytes)
+in one recv() into a buffer and serves reads from it; `in_waiting` is the buffered count
+(plus one non-blocking recv() when the buffer is empty), so python-can's loop reads a whole
+line without a system call per byte.
+
+Same behaviour as pyserial's handler otherwise (the SerialBase interface):
+* `read(size)` returns `size` bytes, or fewer when the port's `timeout` passed (None: block
+  until `size` bytes, 0: what is there now); SerialException "socket disconnected" once the
+  peer has closed and the buffer is empty;
+* `write(data)` sends all of it, honouring `write_timeout` (None: block; 0: one
+  non-blocking send, returns the count; else SerialTimeoutException when it passes);
+* `reset_input_buffer()` drops the buffer and whatever the kernel holds;
+* line settings, break, RTS/DTR are accepted and ignored; CTS/DSR/CD read True, RI False;
+* `fileno()` is the socket's: a select() on it does not see bytes already buffered here,
+  so check `in_waiting` first;
+* options in the URL are refused (pyserial's `?logging=` is not supported).
+Unlike pyserial's, `close()` does not sleep 0.3 s, and the socket has TCP_NODELAY (a small
+command is not held back by Nagle's algorithm behind an unacknowledged one).
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import urllib.parse
+
+from serial.serialutil import PortNotOpenError, SerialBase, SerialException, SerialTimeoutException, Timeout
+
+CHUNK = 65536
+CONNECT_TIMEOUT_S = 5.0
+
+
+class Serial(SerialBase):
+    """A TCP client socket as a serial port, buffered on receive."""
+
+    BAUDRATES = (50, 75, 110, 134, 150, 200, 300, 600, 1200, 1800, 2400, 4800,
+                 9600, 19200, 38400, 57600, 115200)
+
+    # SerialBase.__init__ is kept (serial_for_url constructs with port None, then opens);
+    # the buffer and socket are (re)made by open()
+    _socket: socket.socket | None = None
+    _eof = False
+
+    # -- open / close ---------------------------------------------------------------------
+    def open(self) -> None:
+        if self._port is None:
+            raise SerialException("Port must be configured before it can be used.")
+        if self.is_open:
+            raise SerialException("Port is already open.")
+        address = self.from_url(self.portstr)
+        try:
+            sock = socket.create_connection(address, timeout=CONNECT_TIMEOUT_S)
+        except OSError as exc:
+            raise SerialException(f"Could not open port {self.portstr}: {exc}") from exc
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)  # every wait is a select() with the port's timeout
+        self._socket = sock
+        self._rx = bytearray()
+        self._eof = False
+        self.is_open = True
+        self.reset_input_buffer()
+
+    def close(self) -> None:
+        if self.is_open:
+            sock, self._socket = self._socket, None
+            self.is_open = False
+            self._rx.clear()
+            if sock is not None:
+                try:
+                    sock.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass  # the peer has gone already: nothing to shut down
+                sock.close()
+
+    def from_url(self, url: str) -> tuple[str, int]:
+        """(host, port) of `socket://HOST:PORT`; SerialException naming the URL otherwise."""
+        form = '"socket://<host>:<port>"'
+        parts = urllib.parse.urlsplit(url)
+        if parts.scheme != "socket":
+            raise SerialException(f"expected a string in the form {form}: {url!r} does not start with socket://")
+        if parts.query or parts.path not in ("", "/"):
+            raise SerialException(f"expected a string in the form {form} without options: got {url!r}")
+        try:
+            port = parts.port
+        except ValueError as exc:
+            raise SerialException(f"expected a string in the form {form}: {url!r}: {exc}") from exc
+        if not parts.hostname or port is None:
+            raise SerialException(f"expected a string in the form {form}: {url!r} lacks the host or the port")
+        return parts.hostname, port
+
+    def _reconfigure_port(self) -> None:
+        if self._socket is None:
+            raise SerialException("Can only operate on open ports")
+        # baud rate, parity, ... mean nothing on a socket
+
+    # -- receive --------------------------------------------------------------------------
+    def _fill(self, wait: float | None) -> bool:
+        """Receive into the buffer, waiting up to `wait` s (None: without limit) for bytes.
+        False when nothing came in that time."""
+        sock = self._socket
+        try:
+            data = sock.recv(CHUNK)
+        except (BlockingIOError, InterruptedError):
+            if wait == 0:
+                return False
+            try:
+                ready, _, _ = select.select([sock], [], [], wait)
+            except OSError as exc:
+                raise SerialException(f"read failed: {exc}") from exc
+            if not ready:
+                return False
+            try:
+                data = sock.recv(CHUNK)
+            except (BlockingIOError, InterruptedError):
+                return False
+            except OSError as exc:
+                raise SerialException(f"read failed: {exc}") from exc
+        except OSError as exc:
+            raise SerialException(f"read failed: {exc}") from exc
+        if not data:
+            self._eof = True
+            return False
+        self._rx += data
+        return True
+
+    @property
+    def in_waiting(self) -> int:
+        if not self.is_open:
+            raise PortNotOpenError()
+        if not self._rx and not self._eof:
+            self._fill(0)
+        return len(self._rx)
+
+    def read(self, size: int = 1) -> bytes:
+        if not self.is_open:
+            raise PortNotOpenError()
+        rx = self._rx
+        if len(rx) < size:
+            timeout = Timeout(self._timeout)
+            while len(rx) < size and not self._eof:
+                if not self._fill(timeout.time_left()) and timeout.expired():
+                    break
+            if not rx and self._eof:
+                raise SerialException("socket disconnected")
+        data = bytes(rx[:size])
+        del rx[:size]
+        return data
+
+    def reset_input_buffer(self) -> None:
+        if not self.is_open:
+            raise PortNotOpenError()
+        self._rx.clear()
+        while not self._eof and self._fill(0):
+            self._rx.clear()
+
+    # -- send -----------------------------------------------------------------------------
+    def write(self, data) -> int:
+        if not self.is_open:
+            raise PortNotOpenError()
+        view = memoryview(bytes(data))
+        total = len(view)
+        timeout = Timeout(self._write_timeout)
+        sock = self._socket
+        while view:
+            try:
+                n = sock.send(view)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError as exc:
+                raise SerialException(f"write failed: {exc}") from exc
+            if timeout.is_non_blocking:
+                return n
+            view = view[n:]
+            if view:
+                if timeout.expired():
+                    raise SerialTimeoutException("Write timeout")
+                try:
+                    _, ready, _ = select.select([], [sock], [], timeout.time_left())
+                except OSError as exc:
+                    raise SerialException(f"write failed: {exc}") from exc
+                if not ready and not timeout.is_infinite:
+                    raise SerialTimeoutException("Write timeout")
+        return total
+
+    def reset_output_buffer(self) -> None:
+        if not self.is_open:
+            raise PortNotOpenError()
+
+    def send_break(self, duration: float = 0.25) -> None:
+        if not self.is_open:
+            raise PortNotOpenError()
+
+    # -- modem lines (none on a socket) -----------------------------------------------------
+    def _update_break_state(self) -> None:
+        pass  # no break condition on a socket
+
+    def _update_rts_state(self) -> None:
+        pass  # no RTS line on a socket
+
+    def _update_dtr_state(self) -> None:
+        pass  # no DTR line on a socket
+
+    @property
+    def cts(self) -> bool:
+        if not self.is_open:
+            raise PortNotOpenError()
+        return True
+
+    @property
+    def dsr(self) -> bool:
+        if not self.is_open:
+            raise PortNotOpenError()
+        return True
+
+    @property
+    def ri(self) -> bool:
+        if not self.is_open:
+            raise PortNotOpenError()
+        return False
+
+    @property
+    def cd(self) -> bool:
+        if not self.is_open:
+            raise PortNotOpenError()
+        return True
+
+    def fileno(self) -> int:
+        if self._socket is None:
+            raise PortNotOpenError()
+        return self._socket.fileno()
