@@ -3,7 +3,14 @@
     python -m hil.plant_server --transport slcan|socketcand|serial [--port 0 | --pty] --params NAME|PATH
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
-        [--no-slcan-ack] [--fault NAME@START[-END] ...]
+        [--no-slcan-ack] [--fault NAME@START[-END] ...] [--substeps N]
+
+`--substeps N`: RK4 substeps of the scalar plant per 1 ms period (default DEFAULT_SUBSTEPS = 2,
+or the smallest count RK4 is stable with for the parameter set when that is larger; the count
+used is "substeps" in the STOPPED summary). The road is a zero-order hold at the period and the
+fastest mode of the paper's sets is far below 1/h, so 2 substeps give the metrics of
+plant_sim's default 10 within ~1e-6 relative (tests/hil/test_plant_substeps.py) at half the
+step's cost.
 
 `--fault` switches plant-side faults on for a window of plant steps (hil.faults.PlantFaults:
 frozen_sensor, adc_range, invalid_speed, overvoltage, serial_garbage); the STOPPED summary
@@ -88,11 +95,13 @@ from hil.transport import (
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
+from plant_sim.eha import PlantCoefficients, max_stable_step_s
 from plant_sim.plant import ScalarPlant
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
 
 CONTROL_PERIOD_S = 1e-3
+DEFAULT_SUBSTEPS = 2
 CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD (reported only: the plant holds the last)
 POLL_S = 0.05  # longest wait between checks of the stop flag
 
@@ -113,6 +122,13 @@ class PlantConfig:
     duration_s: float
     supercap_initial_v: float | None
     mode: int
+    substeps: int = DEFAULT_SUBSTEPS
+
+
+def default_substeps(params: ParamSet) -> int:
+    """DEFAULT_SUBSTEPS, or the smallest count RK4 is stable with for `params` if larger."""
+    h_max = max_stable_step_s(PlantCoefficients.from_params(params))
+    return max(DEFAULT_SUBSTEPS, math.ceil(CONTROL_PERIOD_S / h_max))
 
 
 class PlantServer:
@@ -153,7 +169,7 @@ class PlantServer:
         cfg = self.cfg
         self.seed = seed
         road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
-        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S,
+        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, substeps=cfg.substeps,
                                  supercap_initial_v=cfg.supercap_initial_v)
         self.sensors = SensorModel(seed=seed)
         self.step_index = 0
@@ -346,6 +362,7 @@ class PlantServer:
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "substeps": self.cfg.substeps,
                 "last_errors": list(st.last_errors),
                 "last_e2e_errors": list(self.last_e2e_errors),
                 "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
@@ -390,6 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
     ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
     ap.add_argument("--no-slcan-ack", action="store_true", help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
+    ap.add_argument("--substeps", type=int, default=None,
+                    help=f"RK4 substeps per 1 ms period (default {DEFAULT_SUBSTEPS}, more if the set needs them to be stable)")
     ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                     help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
     return ap
@@ -407,9 +426,13 @@ def main(argv: list[str] | None = None) -> int:
             raise InputError(f"--port: 0..65535 expected, got {args.port}")
         if not 0 <= args.seed <= 0xFFFF_FFFF:
             raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
-        config = PlantConfig(params=load_params(args.params), road_class=args.road, speed_m_s=args.speed,
+        params = load_params(args.params)
+        if args.substeps is not None and args.substeps < 1:
+            raise InputError(f"--substeps: an integer >= 1 expected, got {args.substeps}")
+        config = PlantConfig(params=params, road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
-                             mode=MODES[args.mode])
+                             mode=MODES[args.mode],
+                             substeps=args.substeps if args.substeps is not None else default_substeps(params))
         faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
         server = PlantServer(config, record_truth=bool(args.truth),

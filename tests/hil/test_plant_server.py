@@ -11,6 +11,7 @@ import pytest
 
 from hil.codec import AliveCounters, FrameCodec
 from hil.log import read_log
+from hil.plant_server import DEFAULT_SUBSTEPS
 from hil.spawn import PlantProcess
 from hil.transport import SerialTransport, cobs_decode, cobs_encode, serial_encode
 
@@ -70,6 +71,7 @@ def test_slcan_garbage_is_counted_and_the_run_goes_on(plant, tmp_path):
     assert proc.stop(TIMEOUT) == 0
     s = proc.summary
     assert s["reason"] == "stop_frame"
+    assert s["substeps"] == DEFAULT_SUBSTEPS  # the plant's RK4 substeps are in the record
     assert s["link_errors"] == {"slcan_malformed": len(garbage)}
     assert s["e2e_errors"] == 1 and s["steps"] == 6  # the bad-CRC command still closed its period
     assert replies.count(b"\a") == len(garbage)
