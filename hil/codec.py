@@ -145,7 +145,10 @@ class DecodedFrame:
 class FrameCodec:
     """Encode/decode the frames of one DBC file, with E2E protection."""
 
-    def __init__(self, dbc_path: str | Path = DBC_PATH) -> None:
+    def __init__(self, dbc_path: str | Path = DBC_PATH, *, compiled: bool = True) -> None:
+        """`compiled=False`: pack and unpack every frame through cantools (the reference the
+        compiled layouts are tested against); True: cantools' layout compiled into shifts and
+        masks where a message allows it (little-endian integer signals that fit their bits)."""
         self.dbc_path = Path(dbc_path)
         try:
             self.db = cantools.database.load_file(str(self.dbc_path), strict=True)
@@ -159,6 +162,8 @@ class FrameCodec:
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
             self._messages[spec.name] = msg
+        self._layouts: dict[str, tuple[_Field, ...] | None] = {
+            m.name: (_compile_layout(m) if compiled else None) for m in self.db.messages}
 
     def _spec_of(self, msg) -> MessageSpec:
         crc_name, counter_name = f"{msg.name}_CRC", f"{msg.name}_Counter"
@@ -243,7 +248,17 @@ class FrameCodec:
                 raise SignalRangeError(
                     f"message {name}: signal {s.name} must be in [{lo}, {hi}], got {value!r}")
             data[s.name] = value
-        payload = bytearray(msg.encode(data, scaling=scaling, strict=False))
+        layout = self._layouts[name]
+        if layout is None:
+            payload = bytearray(msg.encode(data, scaling=scaling, strict=False))
+        else:
+            word = 0
+            for f in layout:
+                value = data[f.name]
+                # the same raw value cantools computes (its own conversion object)
+                raw = f.conversion.numeric_scaled_to_raw(value) if scaling else round(value)
+                word |= (raw & f.mask) << f.start
+            payload = bytearray(word.to_bytes(8, "little"))
         payload[0] = e2e_crc(spec.data_id, payload)
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, dlc=spec.length, data=payload)
 
@@ -264,7 +279,17 @@ class FrameCodec:
     def decode(self, frame: can.Message, *, scaling: bool = True) -> DecodedFrame:
         spec = self.check_frame(frame)
         msg = self._messages[spec.name]
-        values = msg.decode(bytes(frame.data), decode_choices=False, scaling=False, allow_excess=False)
+        layout = self._layouts[spec.name]
+        if layout is None:
+            values = msg.decode(bytes(frame.data), decode_choices=False, scaling=False, allow_excess=False)
+        else:
+            word = int.from_bytes(frame.data, "little")
+            values = {}
+            for f in layout:
+                raw = (word >> f.start) & f.mask
+                if raw & f.sign_bit:
+                    raw -= f.mask + 1
+                values[f.name] = raw
         counter = values.pop(spec.counter_signal)
         del values[spec.crc_signal]
         if counter >= COUNTER_MODULO:
@@ -278,6 +303,36 @@ class FrameCodec:
             if scaling and not s.integer:
                 values[s.name] = raw * s.scale + s.offset
         return DecodedFrame(spec.name, spec.frame_id, counter, values)
+
+
+@dataclass(frozen=True)
+class _Field:
+    """One signal of a compiled layout: raw = (frame as a little-endian int >> start) & mask."""
+
+    name: str
+    start: int
+    mask: int
+    sign_bit: int  # 0 for unsigned signals
+    conversion: object  # the signal's cantools conversion (scaled -> raw, as cantools does it)
+
+
+def _compile_layout(msg) -> tuple[_Field, ...] | None:
+    """The message's signals as shifts and masks, in cantools' signal order; None when a signal
+    is big-endian or a float, or when its DBC range does not fit its bits (then cantools packs)."""
+    fields = []
+    for s in msg.signals:
+        if s.byte_order != "little_endian" or s.is_float or s.start + s.length > 8 * msg.length:
+            return None
+        lo_bits = -(1 << (s.length - 1)) if s.is_signed else 0
+        hi_bits = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
+        if s.minimum is not None and s.maximum is not None:
+            raw_lo = round((s.minimum - s.offset) / s.scale)
+            raw_hi = round((s.maximum - s.offset) / s.scale)
+            if not lo_bits <= min(raw_lo, raw_hi) <= max(raw_lo, raw_hi) <= hi_bits:
+                return None
+        fields.append(_Field(s.name, s.start, (1 << s.length) - 1, 1 << (s.length - 1) if s.is_signed else 0,
+                             s.conversion))
+    return tuple(fields)
 
 
 class AliveCounters:

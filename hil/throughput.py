@@ -1,7 +1,7 @@
 """Lockstep throughput: simulated seconds per wall second, plant in a separate process.
 
     python -m hil.throughput [--transport slcan|socketcand|serial] [--ticks N] [--seed S] [--pty]
-        [--pyserial-socket]
+        [--pyserial-socket] [--substeps N] [--no-rx]
 
 prints one JSON object: `lockstep_realtime_factor` (what `make bench` reports), microseconds
 per tick split into the firmware tick (this process), and the rest (wire both ways, the
@@ -50,9 +50,9 @@ from plant_sim.sensors import SensorModel
 CONTROL_PERIOD_S = 1e-3
 
 
-def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1") -> float:
+def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1", substeps: int = 10) -> float:
     road = iso8608_road("C", 20.0, steps * CONTROL_PERIOD_S + 1.0, CONTROL_PERIOD_S, seed)
-    plant = ScalarPlant(load_params(params), road, control_period_s=CONTROL_PERIOD_S)
+    plant = ScalarPlant(load_params(params), road, control_period_s=CONTROL_PERIOD_S, substeps=substeps)
     sensors = SensorModel(seed=seed)
     t0 = time.perf_counter()
     for i in range(steps):
@@ -111,10 +111,11 @@ def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 20, buf
 
 
 def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200,
-                     pty: bool = False, buffered_socket: bool = True) -> dict[str, float]:
+                     pty: bool = False, buffered_socket: bool = True, substeps: int | None = None) -> dict[str, float]:
     duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
     where = ["--pty"] if pty else ["--port", "0"]
-    proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}"])
+    extra = ["--substeps", str(substeps)] if substeps is not None else []
+    proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}", *extra])
     link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport),
                                           buffered_socket=buffered_socket))
     try:
@@ -134,10 +135,12 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
         proc.stop(10.0)
     n = session.tick_index - first
     plant_cpu = (proc.summary or {}).get("cpu_s_since_start", 0.0)
-    plant_us = plant_us_per_step(min(ticks, 2000), seed)
+    used_substeps = int((proc.summary or {}).get("substeps", 10))
+    plant_us = plant_us_per_step(min(ticks, 2000), seed, substeps=used_substeps)
     wire_and_plant = 1e6 * (wall - fw) / n
     return {
         "lockstep_realtime_factor": n * CONTROL_PERIOD_S / wall,
+        "plant_substeps": float(used_substeps),
         "lockstep_us_per_tick": 1e6 * wall / n,
         "lockstep_firmware_us_per_tick": 1e6 * fw / n,
         "lockstep_wire_and_plant_us_per_tick": wire_and_plant,
@@ -171,10 +174,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")
     ap.add_argument("--pyserial-socket", action="store_true",
                     help="the lockstep run with pyserial's own socket:// handler instead of hil.serial_urls' buffered one")
+    ap.add_argument("--substeps", type=int, default=None, help="the plant process's --substeps (default: its own)")
+    ap.add_argument("--no-rx", action="store_true", help="skip the receive-path figures")
     args = ap.parse_args(argv)
     result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty,
-                              buffered_socket=not args.pyserial_socket)
-    if args.transport == "socketcand":
+                              buffered_socket=not args.pyserial_socket, substeps=args.substeps)
+    if args.no_rx:
+        pass
+    elif args.transport == "socketcand":
         result["rx_cpu_us_per_frame"] = receive_cpu_us_per_frame(args.transport)
     else:
         result.update(receive_cpu_us_per_frame_both(args.transport))

@@ -104,22 +104,13 @@ class Serial(SerialBase):
         False when nothing came in that time."""
         sock = self._socket
         try:
+            # a wait goes to select() at once: the caller (python-can's loop via in_waiting)
+            # has usually just found the socket empty
+            if wait != 0 and not select.select([sock], [], [], wait)[0]:
+                return False
             data = sock.recv(CHUNK)
         except (BlockingIOError, InterruptedError):
-            if wait == 0:
-                return False
-            try:
-                ready, _, _ = select.select([sock], [], [], wait)
-            except OSError as exc:
-                raise SerialException(f"read failed: {exc}") from exc
-            if not ready:
-                return False
-            try:
-                data = sock.recv(CHUNK)
-            except (BlockingIOError, InterruptedError):
-                return False
-            except OSError as exc:
-                raise SerialException(f"read failed: {exc}") from exc
+            return False
         except OSError as exc:
             raise SerialException(f"read failed: {exc}") from exc
         if not data:
