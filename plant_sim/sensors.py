@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import operator
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -231,16 +232,28 @@ class SensorModel:
         self._zero = np.array([c.zero_count for c in ch])
         self._sigma = np.array([c.noise_sigma for c in ch])
         self._max = np.array([c.max_count for c in ch], dtype=float)
+        # the same numbers as Python floats: per-sample work on 5 channels is cheaper in plain
+        # float arithmetic than in numpy calls, and IEEE double gives the same bits either way
+        self._per_channel = tuple(zip(self._sigma.tolist(), self._scale.tolist(), self._zero.tolist(),
+                                      [c.max_count for c in ch]))
+        self._get_fields = operator.attrgetter(*self._fields)
 
     def adc_counts_from_values(self, values: Sequence[float]) -> list[int]:
-        """Values in channel order -> counts (noise, quantisation, saturation)."""
-        v = np.asarray(values, dtype=float) + self._sigma * self._rng.standard_normal(len(self._sigma))
-        c = np.clip(np.rint(v * self._scale + self._zero), 0.0, self._max)
-        return [int(n) for n in c]
+        """Values in channel order -> counts (noise, quantisation, saturation).
+
+        counts = clip(rint((value + sigma * noise) * scale + zero), 0, max): round() is
+        rint's round-half-even; saturating before rounding gives the same integers (max is an
+        integer), also for +-inf; NaN raises ValueError as int(nan) does."""
+        noise = self._rng.standard_normal(len(self._per_channel)).tolist()
+        out = []
+        for value, n, (sigma, scale, zero, top) in zip(values, noise, self._per_channel, strict=True):
+            x = (float(value) + sigma * n) * scale + zero
+            out.append(top if x >= top else 0 if x <= 0.0 else round(x))
+        return out
 
     def adc_counts(self, outputs: Any) -> list[int]:
         """A PlantOutputs (any object with the calibration's plant_output attributes) -> counts."""
-        return self.adc_counts_from_values([getattr(outputs, f) for f in self._fields])
+        return self.adc_counts_from_values(self._get_fields(outputs))
 
     def speed_count(self, speed_m_s: float) -> int:
         sp = self.calibration.speed
