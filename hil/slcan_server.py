@@ -24,6 +24,7 @@ filter), `X`, `W`, `Q`, `U` (CR).
 
 from __future__ import annotations
 
+import re
 import time
 
 import can
@@ -36,7 +37,7 @@ MAX_LINE = 64  # the longest valid command, an extended 8-byte frame, is 26 char
 
 _BITRATE_CODES = {b"S0": 10_000, b"S1": 20_000, b"S2": 50_000, b"S3": 100_000, b"S4": 125_000,
                   b"S5": 250_000, b"S6": 500_000, b"S7": 750_000, b"S8": 1_000_000, b"S9": 83_300}
-_HEX = frozenset(b"0123456789ABCDEFabcdef")
+_HEX = re.compile(rb"[0-9A-Fa-f]*")  # fullmatch: one C call per field instead of a loop per digit
 
 
 class SlcanEndpoint(StreamEndpoint):
@@ -169,4 +170,4 @@ class SlcanEndpoint(StreamEndpoint):
 
 
 def _is_hex(text: bytes) -> bool:
-    return all(c in _HEX for c in text)
+    return _HEX.fullmatch(text) is not None
