@@ -10,6 +10,7 @@ Modules (each docstring has the detail):
 | `codec` | `FrameCodec.encode(name, signals, counter)` / `.decode(msg)`: strict, E2E profile 1A (CRC-8 0x1D init 0x00 xor 0x00 over data ID lo, hi, bytes 1..7; counter 0..14); `AliveCounters`; `E2EChecker` (receiver: sequence + timeout) |
 | `busload` | worst-case stuffed bits per frame, bus load from the DBC (`python -m hil.busload`) |
 | `transport` | `Transport` (send / recv(timeout) / close), `CanTransport`, `SerialTransport` (COBS + CRC-16), plant-side `FramedStreamEndpoint`, registry `open_transport(TransportConfig)` |
+| `serial_urls` | `register()`: pyserial's `socket://` served by a buffered handler (`serial_urls.protocol_socket`) through `serial.protocol_handler_packages`; `hil.transport` calls it before opening a `socket://` channel (python-can's slcan reads byte by byte) |
 | `slcan_server` | `SlcanEndpoint`: the plant side's SLCAN/LAWICEL adapter emulation |
 | `socketcand_server` | `SocketcandEndpoint`: the plant side's socketcand daemon emulation (python-can's bulk-reading CAN-over-TCP client) |
 | `plant_server` | `python -m hil.plant_server`: ScalarPlant + SensorModel behind the frames (lockstep or real time) |
