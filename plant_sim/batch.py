@@ -35,13 +35,13 @@ from typing import Sequence
 
 import numpy as np
 
-from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, digipot_quantised, electrical_damping, electrical_velocity,
-                           generator_current, max_stable_step_s, passive_rod_force, resistance_for_damping,
-                           rod_force)
+from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, digipot_quantised,
+                           electrical_damping, electrical_velocity, generator_current, max_stable_step_s,
+                           passive_rod_force, resistance_for_damping, rod_force)
 from plant_sim.errors import InputError
 from plant_sim.metrics import METRIC_NAMES, Metrics, MetricSums
 from plant_sim.params import ParamSet
-from plant_sim.quarter_car import accelerations_v, actuator_force, derivatives
+from plant_sim.quarter_car import accelerations_v, actuator_force
 from plant_sim.road import Road
 from plant_sim.storage import StorageCoefficients, load_path, storage_step
 
@@ -86,22 +86,21 @@ def lqr_force(d, v2, e, v1, gain):
     return -(gain[0] * d + gain[1] * v2 + gain[2] * e + gain[3] * v1)
 
 
-def _lqr_force_stacked(x: np.ndarray, neg_gain: np.ndarray) -> np.ndarray:
-    """F* = -K X for a stacked state x (4, P), given -K of shape (4,) or (P, 4)."""
-    if neg_gain.ndim == 1:
-        return neg_gain @ x
-    return np.einsum("pj,jp->p", neg_gain, x)
+def _clipped_damping(f_target, v, passive, co: PlantCoefficients):
+    """The electrical damping c_e in [c_e(R_max), c_e(R_min)] whose force is closest to
+    f_target at suspension velocity v, through the one force law (rod_force = passive_rod_force(v)
+    - c_e electrical_velocity(v)); `passive` is passive_rod_force(v). The electrical part must
+    supply f_target - passive, i.e. c_e = (passive - f_target) / u; a non-dissipative demand
+    (or v = 0) gives c_e(R_max), the least force."""
+    u = electrical_velocity(v, co)
+    c_req = (passive - f_target) * u / (u * u + 1e-30)
+    return np.minimum(np.maximum(c_req, co.ce_min), co.ce_max)
 
 
 def clipped_resistance(f_target, v, co: PlantCoefficients):
-    """The R in [R_min, R_max] whose force is closest to f_target at suspension velocity v,
-    through the one force law (rod_force = passive_rod_force(v) - c_e(R) v): the electrical
-    part must supply f_target - passive_rod_force(v), i.e. c_e = (passive - f_target) / v;
-    c_e is clipped into [c_e(R_max), c_e(R_min)], so a non-dissipative demand (or v = 0)
-    gives R_max, the least force."""
-    u = electrical_velocity(v, co)
-    c_req = (passive_rod_force(v, co) - f_target) * u / (u * u + 1e-30)
-    c = np.minimum(np.maximum(c_req, co.ce_min), co.ce_max)
+    """The R in [R_min, R_max] whose force is closest to f_target at suspension velocity v
+    (_clipped_damping, turned into the digipot resistance that gives it)."""
+    c = _clipped_damping(f_target, v, passive_rod_force(v, co), co)
     return np.minimum(np.maximum(resistance_for_damping(c, co), co.r_min), co.r_max)
 
 
@@ -158,6 +157,67 @@ def _as_gain(lqr_gain, p: int) -> np.ndarray:
     raise BatchInputError(f"lqr_gain shape {k.shape}: expected (4,) or ({p}, 4)")
 
 
+class _Rk4Maps:
+    """One classical RK4 step of length h of the batch's state equations, expanded. With
+    z = [x2-x1, x1-z, x2'-x1', x1'] the derivative is
+
+        [v, x1' - z', (a2 - a1), a1],   (a2, a1) = acc_g g - acc_e (x1 - z),  g = F - ks (x2-x1)
+
+    (plant_sim.quarter_car.accelerations_v with F the rod force including the inherent
+    damper): linear in z, z' and F. Taking the force F_s of each stage as an input, every
+    stage velocity and the state after the step are linear in w = [z; z'] and F_1..F_4; the
+    coefficients (fixed per set) are found by running the RK4 recurrence itself on
+    coefficient vectors over that basis. `free` (7, 5, P): the w-part of the velocities of
+    stages 2-4 and of the new state; `stage_terms[s]` / `state_terms`: the (coefficient, force
+    index) pairs that are not identically zero (RK4 is explicit: stage s sees only F_1..F_s)."""
+
+    def __init__(self, co: PlantCoefficients, h: float, p: int):
+        nb = 9                                  # basis: d, e, v, x1', z', F_1..F_4
+        one = np.ones(p)
+        gr, gu = (co.acc_s_g - co.acc_u_g) * one, co.acc_u_g * one
+        er, eu = (co.acc_s_e - co.acc_u_e) * one, co.acc_u_e * one
+        ks = co.ks * one
+
+        def unit(i):
+            u = np.zeros((nb, p))
+            u[i] = 1.0
+            return u
+
+        z0 = np.stack([unit(0), unit(1), unit(2), unit(3)])
+        zd = unit(4)
+
+        def deriv(zs, s):
+            g = unit(5 + s) - ks * zs[0]
+            return np.stack([zs[2], zs[3] - zd, gr * g - er * zs[1], gu * g - eu * zs[1]])
+
+        stage_v, k_all, zs = [], [], z0
+        for s, c in enumerate((0.5, 0.5, 1.0, None)):
+            k = deriv(zs, s)
+            k_all.append(k)
+            if c is not None:
+                zs = z0 + (c * h) * k
+                stage_v.append(zs[2])
+        z_new = z0 + (h / 6.0) * (k_all[0] + 2.0 * k_all[1] + 2.0 * k_all[2] + k_all[3])
+        self.stage_terms = [[(np.ascontiguousarray(v[5 + j]), j) for j in range(s + 1) if np.any(v[5 + j] != 0.0)]
+                            for s, v in enumerate(stage_v)]
+        for s, v in enumerate(stage_v):     # explicit: no stage sees its own or a later force
+            assert not np.any(v[6 + s:] != 0.0)
+        # The loop keeps w = [z (4), free parts of stages 2-4 (3), z' (1), F_1..F_4 (4), next z' (1)]
+        # (13, P); one contraction `step` (7, 13, P) gives the new z and the next step's free
+        # parts (the free parts of z_new, plus the next z'); `restart` (3, 13, P) gives the
+        # free parts from z and z' alone (at the start, and after a runaway set is zeroed).
+        cols = [0, 1, 2, 3, 7, 8, 9, 10, 11]    # the 9-basis inside w
+        free9 = np.concatenate([np.stack(stage_v)[:, :5], np.zeros((3, 4, p))], axis=1)
+        step = np.zeros((7, 13, p))
+        step[:4, cols] = z_new
+        step[4:, cols] = np.einsum("smp,mjp->sjp", free9[:, :4], z_new)
+        step[4:, 12] = free9[:, 4]
+        self.step = np.ascontiguousarray(step)
+        restart = np.zeros((3, 13, p))
+        restart[:, cols] = free9
+        self.restart = restart
+
+
 def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, lqr_gain=None,
                    resistance_ohm=None, dt_s: float = 1e-3, keep_series: bool = False,
                    hysteresis_v: tuple[float, float] = PAPER_HYSTERESIS_V,
@@ -212,10 +272,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     n = int(round(road.duration_s / dt_s))
     if n < 1:
         raise BatchInputError(f"dt_s = {dt_s:g} s is longer than the road ({road.duration_s:g} s)")
-    zdot = road_velocity_per_step(road, dt_s, n)
+    zdot = road_velocity_per_step(road, dt_s, n).tolist()
 
-    x = np.zeros((4, p))                    # stacked X = [x2-x1, x2', x1-z, x1']
-    kk = np.empty((4, 4, p))                # RK4 stage derivatives
     if supercap_initial_v is None:
         vc = np.array([s.storage.supercap_initial_v for s in sets], dtype=float)
     else:
@@ -228,98 +286,175 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     any_b = bool(np.any(gate_b > 0))
     load = load_path(gate_a, gate_b, sc.bypass)
     v_term = vc.copy()
-    sums = MetricSums((p,))
-    chunk = min(n, 512)
-    buf = np.empty((4, chunk, p))           # x2'', kt (x1 - z), P_reg, v of the latest samples
-    used = 0
-    series = {name: np.empty((n, p)) for name in SERIES_NAMES} if keep_series else None
+
+    # The state is z = [x2-x1, x1-z, x2'-x1', x1'] (4, P), a fixed linear change of the
+    # paper's X (RK4 commutes with it exactly), kept in w = [z; z'] (5, P). RK4 runs expanded
+    # (_Rk4Maps): every stage velocity and the new state are linear in w and the stage rod
+    # forces, with coefficients fixed per set, so a step is four force evaluations
+    # (eha.rod_force, the one force law) and a few multiply-adds.
     h = dt_s / substeps
-    h2, h6 = 0.5 * h, h / 6.0
-    e_reg = np.zeros(p)                     # regen energy since the last storage update
-    t_store = 0.0
-    r = fixed_r
-    c_e_prev = None
+    maps = _Rk4Maps(co, h, p)
+    bufs = [np.zeros((13, p)), np.zeros((13, p))]
+    (b21, _), = maps.stage_terms[0]
+    (b32, _), = maps.stage_terms[1]
+    (b41, _), (b43, _) = maps.stage_terms[2]
+    if [[j for _, j in t] for t in maps.stage_terms] != [[0], [1], [0, 2]]:
+        raise AssertionError("RK4 stage structure")   # classical RK4 has exactly these terms
+    step_coef = maps.step
+    # without a rectifier dead band the electrical force is c_e v, so the inherent damper cs v
+    # joins it in one rod_force call (the force law is linear in c_e); otherwise it is added
+    cs = co.cs * np.ones(p)
+    fold_cs = not co.has_dead_band
+    if policy != "passive":
+        # F* = -K X with X = [d, v + x1', e, x1'] in the z coordinates
+        gz = np.stack([neg_gain[..., 0], neg_gain[..., 2], neg_gain[..., 1], neg_gain[..., 1] + neg_gain[..., 3]],
+                      axis=-1)
+        gz_sets = gz.ndim == 2
+    tv = np.empty(p)
+    mul, add, dot, einsum = np.multiply, np.add, np.dot, np.einsum
 
+    # Samples (the plant outputs at every period's end, as ScalarPlant.outputs shows them) are
+    # recorded for a chunk of periods and turned into metrics (and series) once per chunk
+    # with the shared laws on (chunk, P) arrays; in the loop only the state and the period's
+    # damping are stored.
+    chunk = min(n, 50 * STORAGE_PERIODS)
+    z_rec = np.empty((chunk, 4, p))
+    c_rec = np.empty((chunk, p))            # c_e(R) of the period with a load path
+    p_rec = np.empty((chunk, p))            # P_reg samples (filled per storage block)
+    blk = (chunk + STORAGE_PERIODS - 1) // STORAGE_PERIODS
+    load_rec = np.empty((blk, p))
+    store_rec = np.empty((4, blk, p))       # v_term, soc, gate_a, gate_b over each block
+    sums = MetricSums((p,))
+    series = {name: np.empty((n, p)) for name in SERIES_NAMES} if keep_series else None
     diverged_at = np.full(p, np.nan)
+    all_loaded = bool(np.all(load == 1.0))
+    fixed_c = None if fixed_r is None else electrical_damping(fixed_r, 1.0, co)
+    c = fixed_c
+    c_e = fixed_c if all_loaded else fixed_c * load if fixed_c is not None else None
+    cc = None if c_e is None else c_e + cs
 
-    def stage(xs, out, zd, c_e):
-        out[0], out[1], out[2], out[3] = derivatives(xs[0], xs[1], xs[2], xs[3], zd, c_e, co)
+    def resistance_of(c_blk):
+        """The R of recorded dampings (the controllers decide c_e; R follows from it)."""
+        if fixed_r is not None:
+            return fixed_r
+        return np.minimum(np.maximum(resistance_for_damping(c_blk, co), co.r_min), co.r_max)
 
+    def samples(rows, zr, cr, ld):
+        """(a2, a1, f_rod, v, i) of recorded rows: the shared force, acceleration and current laws."""
+        v = zr[:, 2]
+        c_e_r = cr * ld
+        f_rod = rod_force(v, c_e_r, co)
+        a2, a1 = accelerations_v(zr[:, 0], v, zr[:, 1], f_rod, co)
+        return a2, a1, f_rod, v
+
+    kc = 0                                  # row in the chunk
+    kb = 0                                  # storage block in the chunk
+    k0 = 0                                  # period of the chunk's first row
+    load_rec[0] = load
+    store_rec[:, 0] = v_term, soc, gate_a, gate_b
     # a diverging set overflows before the next check; it is flagged and stopped there
     with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(n + 1):
-            if k < n and policy != "passive":
-                r = ideal_resistance(policy, x[0], x[1], x[2], x[3], co, gain, fixed_r,
-                                     f_star=_lqr_force_stacked(x, neg_gain))
+        cur = bufs[0]
+        cur[7] = cur[12] = zdot[0]
+        cur[4:7] = np.einsum("rip,ip->rp", maps.restart, cur)
+        for k in range(n):
+            zd_next = zdot[k + 1] if k + 1 < n else 0.0
+            z = cur[:4]
+            v = cur[2]
+            pf = passive_rod_force(v, co)
+            if policy != "passive":
+                f_star = einsum("pj,jp->p", gz, z) if gz_sets else dot(gz, z)
+                c = _clipped_damping(f_star, v, pf, co)
+                if policy != "lqr_clipped":
+                    on = (v + z[3]) * v > 0
+                    c = np.where(on, c, co.ce_max if policy == "paper_rule_literal" else co.ce_min)
                 if digipot_taps_only:
-                    r = digipot_quantised(r, co)
-            c_e = electrical_damping(r, load, co)
-            if k < n:
-                stage(x, kk[0], zdot[k], c_e)
-            if k > 0:
-                # The sample of period k-1: state x(t_k) with period k-1's R, i.e. what
-                # ScalarPlant.outputs shows. It differs from this period's first RK4 stage only
-                # by the change of c_e (the force law is linear in c_e), which saves a whole
-                # derivative evaluation per period.
-                v = kk[0, 0] if k < n else x[1] - x[3]
-                if k < n:
-                    a2 = kk[0, 1] + co.acc_s_g * (c_e - c_e_prev) * electrical_velocity(v, co)
+                    c = electrical_damping(digipot_quantised(resistance_of(c), co), 1.0, co)
+                c_e = c if all_loaded else c * load
+                cc = c_e + cs
+            for j in range(substeps):
+                if j:
+                    v = cur[2]
+                    pf = passive_rod_force(v, co)
+                cur[12] = zd_next if j == substeps - 1 else zdot[k]
+                if fold_cs:
+                    cur[8] = f1 = rod_force(v, cc, co, passive=pf)
+                    cur[9] = f2 = rod_force(add(cur[4], mul(b21, f1, tv)), cc, co)
+                    cur[10] = f3 = rod_force(add(cur[5], mul(b32, f2, tv)), cc, co)
+                    v4 = add(cur[6], mul(b41, f1, tv))
+                    cur[11] = rod_force(add(v4, mul(b43, f3, tv), v4), cc, co)
                 else:
-                    a2 = accelerations_v(x[0], v, x[2], rod_force(v, c_e_prev, co), co)[0]
-                i = generator_current(v, r_prev, load_prev, co)
-                p_reg = i * i * co.r0
-                fd = co.kt * x[2]
-                buf[0, used], buf[1, used], buf[2, used], buf[3, used] = a2, fd, p_reg, v
-                used += 1
-                if used == chunk or k == n:
-                    sums.add_series(buf[0, :used].T, buf[1, :used].T, buf[2, :used].T, buf[3, :used].T)
-                    used = 0
-                e_reg += p_reg * dt_s
-                t_store += dt_s
-                if series is not None:
-                    f_rod = rod_force(v, c_e_prev, co)
-                    a2s, a1s = accelerations_v(x[0], v, x[2], f_rod, co)
-                    row = (a2s, a1s, x[0], v, x[1], x[3], x[2], fd, actuator_force(a2s, a1s, f_rod, co), np.abs(i),
-                           p_reg, np.broadcast_to(r_prev, (p,)), v_term, soc, gate_a, gate_b)
-                    for name, val in zip(SERIES_NAMES, row):
-                        series[name][k - 1] = val
+                    cur[8] = f1 = rod_force(v, c_e, co, passive=pf) - cs * v
+                    vs = add(cur[4], mul(b21, f1, tv))
+                    cur[9] = f2 = rod_force(vs, c_e, co) - cs * vs
+                    vs = add(cur[5], mul(b32, f2, tv))
+                    cur[10] = f3 = rod_force(vs, c_e, co) - cs * vs
+                    vs = add(cur[6], mul(b41, f1, tv))
+                    add(vs, mul(b43, f3, tv), vs)
+                    cur[11] = rod_force(vs, c_e, co) - cs * vs
+                nxt = bufs[1] if cur is bufs[0] else bufs[0]
+                einsum("rip,ip->rp", step_coef, cur, out=nxt[:7])
+                nxt[7] = cur[12]
+                cur = nxt
+            z = cur[:4]
+            z_rec[kc] = z
+            c_rec[kc] = c
+            kc += 1
+            k1 = k + 1
+            if k1 % STORAGE_PERIODS == 0 or k1 == n:
+                rows = slice(kb * STORAGE_PERIODS, kc)
+                vb = z_rec[rows, 2]
+                i = generator_current(vb, resistance_of(c_rec[rows]), load, co)
+                pb = p_rec[rows]
+                mul(i, i, pb)
+                mul(pb, co.r0, pb)
+                # a runaway set is stopped (state zeroed, flagged) so it cannot poison the others
+                if not abs(z).max() < DIVERGENCE_BOUND:
+                    bad = ~(np.abs(z).max(axis=0) < DIVERGENCE_BOUND)
+                    fresh = bad & np.isnan(diverged_at)
+                    diverged_at[fresh] = k1 * dt_s
+                    z[:, bad] = 0.0
+                    cur[4:7] = np.einsum("rip,ip->rp", maps.restart, cur)
+                    pb[:, bad] = 0.0
                 # The bank and battery (time constants of seconds) advance every STORAGE_PERIODS
                 # periods with the mean regen power; the paper's charge/discharge cycle is
                 # decided on the bank voltage at the same instants.
-                if k % STORAGE_PERIODS == 0 or k == n:
-                    # a runaway set is stopped (state zeroed, flagged) so it cannot poison the others
-                    bad = ~(np.abs(x).max(axis=0) < DIVERGENCE_BOUND)
-                    if bad.any():
-                        fresh = bad & np.isnan(diverged_at)
-                        diverged_at[fresh] = k * dt_s
-                        x[:, bad] = 0.0
-                        e_reg[bad] = 0.0
-                        kk[0][:, bad] = 0.0
-                    st = storage_step(vc, soc, e_reg / t_store, gate_a, gate_b, t_store, sc, discharging=any_b)
-                    vc, soc, v_term = st.supercap_v, st.battery_soc, st.supercap_terminal_v
-                    e_reg[:] = 0.0
-                    t_store = 0.0
-                    if any_b or vc.max() >= hi_v:
-                        to_dis = (gate_a > 0) & (vc >= hi_v)
-                        to_chg = (gate_b > 0) & (vc <= lo_v)
-                        gate_a = np.where(to_dis, 0.0, np.where(to_chg, 1.0, gate_a))
-                        gate_b = 1.0 - gate_a
-                        any_b = bool(np.any(gate_b > 0))
-                        load = load_path(gate_a, gate_b, sc.bypass)
-                        c_e = electrical_damping(r, load, co)
-                        if k < n:
-                            stage(x, kk[0], zdot[k], c_e)
-            if k == n:
-                break
-            zd = zdot[k]
-            for j in range(substeps):
-                if j:
-                    stage(x, kk[0], zd, c_e)
-                stage(x + h2 * kk[0], kk[1], zd, c_e)
-                stage(x + h2 * kk[1], kk[2], zd, c_e)
-                stage(x + h * kk[2], kk[3], zd, c_e)
-                x = x + h6 * (kk[0] + kk[3] + 2.0 * (kk[1] + kk[2]))
-            c_e_prev, r_prev, load_prev = c_e, r, load
+                m = kc - kb * STORAGE_PERIODS
+                st = storage_step(vc, soc, mul(add.reduce(pb, axis=0), 1.0 / m), gate_a, gate_b, m * dt_s, sc,
+                                  discharging=any_b)
+                vc, soc, v_term = st.supercap_v, st.battery_soc, st.supercap_terminal_v
+                if any_b or vc.max() >= hi_v:
+                    to_dis = (gate_a > 0) & (vc >= hi_v)
+                    to_chg = (gate_b > 0) & (vc <= lo_v)
+                    gate_a = np.where(to_dis, 0.0, np.where(to_chg, 1.0, gate_a))
+                    gate_b = 1.0 - gate_a
+                    any_b = bool(np.any(gate_b > 0))
+                    load = load_path(gate_a, gate_b, sc.bypass)
+                    all_loaded = bool(np.all(load == 1.0))
+                    if fixed_c is not None:
+                        c_e = fixed_c if all_loaded else fixed_c * load
+                        cc = c_e + cs
+                kb += 1
+                if kc == chunk or k1 == n:
+                    zr = z_rec[:kc]
+                    ld = np.repeat(load_rec[:kb], STORAGE_PERIODS, axis=0)[:kc]
+                    a2, a1, f_rod, vr = samples(slice(0, kc), zr, c_rec[:kc], ld)
+                    fd = co.kt * zr[:, 1]
+                    sums.add_series(a2.T, fd.T, p_rec[:kc].T, vr.T)
+                    if series is not None:
+                        rr = np.broadcast_to(resistance_of(c_rec[:kc]), (kc, p))
+                        i = generator_current(vr, rr, ld, co)
+                        st_rows = np.repeat(store_rec[:, :kb], STORAGE_PERIODS, axis=1)[:, :kc]
+                        row = (a2, a1, zr[:, 0], vr, vr + zr[:, 3], zr[:, 3], zr[:, 1], fd,
+                               actuator_force(a2, a1, f_rod, co), np.abs(i), p_rec[:kc], rr,
+                               st_rows[0], st_rows[1], st_rows[2], st_rows[3])
+                        for name, val in zip(SERIES_NAMES, row):
+                            series[name][k0:k0 + kc] = val
+                    k0 += kc
+                    kc = kb = 0
+                load_rec[kb] = load
+                if series is not None:
+                    store_rec[:, kb] = v_term, soc, gate_a, gate_b
 
     m = sums.metrics(co)
     if not np.all(np.isnan(diverged_at)):

@@ -89,6 +89,7 @@ class PlantCoefficients:
     has_friction: bool = False
     has_offset: bool = False
     has_dead_band: bool = False
+    plain: bool = False                    # consistent form, no extra effect on
 
     @classmethod
     def from_params(cls, p: ParamSet) -> "PlantCoefficients":
@@ -127,6 +128,8 @@ class PlantCoefficients:
             dead_band_m_s=fx.rectifier_dead_band_m_s(p.effects.rectifier_drop_v, e, g),
             form=e.form, has_friction=p.effects.coulomb_friction_n != 0.0,
             has_offset=p.effects.force_offset_n != 0.0, has_dead_band=p.effects.rectifier_drop_v != 0.0,
+            plain=(e.form == "consistent" and p.effects.coulomb_friction_n == 0.0 and p.effects.force_offset_n == 0.0
+                   and p.effects.rectifier_drop_v == 0.0),
         )
 
     @classmethod
@@ -137,8 +140,9 @@ class PlantCoefficients:
         flags = ("has_friction", "has_offset", "has_dead_band")
         return cls(form=forms.pop() if len(forms) == 1 else "mixed",
                    **{f: any(getattr(c, f) for c in each) for f in flags},
+                   plain=all(c.plain for c in each),
                    **{f.name: np.array([getattr(c, f.name) for c in each], dtype=float)
-                      for f in fields(cls) if f.name != "form" and f.name not in flags})
+                      for f in fields(cls) if f.name not in ("form", "plain") and f.name not in flags})
 
 
 def check_modelled_effects(p: ParamSet, error: type) -> None:
@@ -205,12 +209,19 @@ def electrical_velocity(v, co: PlantCoefficients):
     return v
 
 
-def rod_force(v, c_e, co: PlantCoefficients):
+def rod_force(v, c_e, co: PlantCoefficients, *, passive=None):
     """Actuator force on the sprung mass (+ up) except the reflected rotor inertia, given the
     electrical damping c_e = electrical_damping(R, load). The one force law of the project:
     the plant, the batch simulator and the force -> R inversion of the ideal controllers all
-    go through passive_rod_force / electrical_velocity / electrical_damping."""
-    return passive_rod_force(v, co) - c_e * electrical_velocity(v, co)
+    go through passive_rod_force / electrical_velocity / electrical_damping. `passive` is
+    passive_rod_force(v) when the caller has it already (the batch's controller does)."""
+    if passive is None:
+        if co.plain:
+            # the same law written with one multiplication less (the batch evaluates it four
+            # times per step): -C2 v|v| - c_e v
+            return v * (co.neg_c2 * abs(v) - c_e)
+        passive = passive_rod_force(v, co)
+    return passive - c_e * electrical_velocity(v, co)
 
 
 def generator_current(v, resistance_ohm, load, co: PlantCoefficients):
