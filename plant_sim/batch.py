@@ -35,6 +35,11 @@ from typing import Sequence
 
 import numpy as np
 
+try:    # einsum's C core without the Python wrapper (a microsecond per call: the batch is call bound)
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:                         # pragma: no cover - other numpy layouts
+    _einsum = np.einsum
+
 from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, digipot_quantised,
                            electrical_damping, electrical_velocity, generator_current, max_stable_step_s,
                            passive_rod_force, resistance_for_damping, rod_force)
@@ -47,7 +52,11 @@ from plant_sim.storage import StorageCoefficients, load_path, storage_step
 
 POLICIES = ("passive", "paper_rule_literal", "paper_rule_rmax", "lqr_clipped")
 PAPER_HYSTERESIS_V = (4.0, 9.0)
-STORAGE_PERIODS = 10   # storage update interval of the batch, control periods
+# storage update interval of the batch, control periods: 50 ms against the bank's time
+# constants of seconds (a threshold crossing is seen at most 49 ms late; the bank's voltage
+# moves by millivolts in that time), and the storage's numpy calls cost as much per update as
+# a whole RK4 step
+STORAGE_PERIODS = 50
 SERIES_NAMES = ("sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m", "suspension_velocity_m_s",
                 "sprung_velocity_m_s", "unsprung_velocity_m_s", "tyre_deflection_m", "tyre_dynamic_force_n",
                 "actuator_force_n", "generator_current_a", "regen_power_w", "load_resistance_ohm",
@@ -311,13 +320,13 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                       axis=-1)
         gz_sets = gz.ndim == 2
     tv = np.empty(p)
-    mul, add, dot, einsum = np.multiply, np.add, np.dot, np.einsum
+    mul, add, sub, dot, einsum = np.multiply, np.add, np.subtract, np.dot, _einsum
 
     # Samples (the plant outputs at every period's end, as ScalarPlant.outputs shows them) are
     # recorded for a chunk of periods and turned into metrics (and series) once per chunk
     # with the shared laws on (chunk, P) arrays; in the loop only the state and the period's
     # damping are stored.
-    chunk = min(n, 50 * STORAGE_PERIODS)
+    chunk = min(n, 10 * STORAGE_PERIODS)
     z_rec = np.empty((chunk, 4, p))
     c_rec = np.empty((chunk, p))            # c_e(R) of the period with a load path
     p_rec = np.empty((chunk, p))            # P_reg samples (filled per storage block)
@@ -354,13 +363,17 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     store_rec[:, 0] = v_term, soc, gate_a, gate_b
     # a diverging set overflows before the next check; it is flagged and stopped there
     with np.errstate(over="ignore", invalid="ignore"):
+        # per buffer: the views the loop touches (made once: a view costs as much as a small op)
+        views = [(buf, buf[:4], buf[2], buf[4], buf[5], buf[6], buf[8], buf[9], buf[10], buf[11], buf[:7])
+                 for buf in bufs]
+        cur_i = 0
         cur = bufs[0]
         cur[7] = cur[12] = zdot[0]
         cur[4:7] = np.einsum("rip,ip->rp", maps.restart, cur)
+        tv2 = np.empty(p)
         for k in range(n):
             zd_next = zdot[k + 1] if k + 1 < n else 0.0
-            z = cur[:4]
-            v = cur[2]
+            cur, z, v, fr0, fr1, fr2, f1, f2, f3, f4, _ = views[cur_i]
             pf = passive_rod_force(v, co)
             if policy != "passive":
                 f_star = einsum("pj,jp->p", gz, z) if gz_sets else dot(gz, z)
@@ -374,28 +387,29 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                 cc = c_e + cs
             for j in range(substeps):
                 if j:
-                    v = cur[2]
+                    cur, z, v, fr0, fr1, fr2, f1, f2, f3, f4, _ = views[cur_i]
                     pf = passive_rod_force(v, co)
                 cur[12] = zd_next if j == substeps - 1 else zdot[k]
                 if fold_cs:
-                    cur[8] = f1 = rod_force(v, cc, co, passive=pf)
-                    cur[9] = f2 = rod_force(add(cur[4], mul(b21, f1, tv)), cc, co)
-                    cur[10] = f3 = rod_force(add(cur[5], mul(b32, f2, tv)), cc, co)
-                    v4 = add(cur[6], mul(b41, f1, tv))
-                    cur[11] = rod_force(add(v4, mul(b43, f3, tv), v4), cc, co)
+                    rod_force(v, cc, co, passive=pf, out=f1)
+                    rod_force(add(fr0, mul(b21, f1, tv), tv2), cc, co, out=f2)
+                    rod_force(add(fr1, mul(b32, f2, tv), tv2), cc, co, out=f3)
+                    add(fr2, mul(b41, f1, tv), tv2)
+                    rod_force(add(tv2, mul(b43, f3, tv), tv2), cc, co, out=f4)
                 else:
-                    cur[8] = f1 = rod_force(v, c_e, co, passive=pf) - cs * v
-                    vs = add(cur[4], mul(b21, f1, tv))
-                    cur[9] = f2 = rod_force(vs, c_e, co) - cs * vs
-                    vs = add(cur[5], mul(b32, f2, tv))
-                    cur[10] = f3 = rod_force(vs, c_e, co) - cs * vs
-                    vs = add(cur[6], mul(b41, f1, tv))
+                    sub(rod_force(v, c_e, co, passive=pf), cs * v, f1)
+                    vs = add(fr0, mul(b21, f1, tv))
+                    sub(rod_force(vs, c_e, co), cs * vs, f2)
+                    vs = add(fr1, mul(b32, f2, tv))
+                    sub(rod_force(vs, c_e, co), cs * vs, f3)
+                    vs = add(fr2, mul(b41, f1, tv))
                     add(vs, mul(b43, f3, tv), vs)
-                    cur[11] = rod_force(vs, c_e, co) - cs * vs
-                nxt = bufs[1] if cur is bufs[0] else bufs[0]
-                einsum("rip,ip->rp", step_coef, cur, out=nxt[:7])
-                nxt[7] = cur[12]
-                cur = nxt
+                    sub(rod_force(vs, c_e, co), cs * vs, f4)
+                cur_i = 1 - cur_i
+                nxt = views[cur_i]
+                einsum("rip,ip->rp", step_coef, cur, out=nxt[10])
+                nxt[0][7] = cur[12]
+                cur = nxt[0]
             z = cur[:4]
             z_rec[kc] = z
             c_rec[kc] = c

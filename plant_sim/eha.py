@@ -209,19 +209,24 @@ def electrical_velocity(v, co: PlantCoefficients):
     return v
 
 
-def rod_force(v, c_e, co: PlantCoefficients, *, passive=None):
+def rod_force(v, c_e, co: PlantCoefficients, *, passive=None, out=None):
     """Actuator force on the sprung mass (+ up) except the reflected rotor inertia, given the
     electrical damping c_e = electrical_damping(R, load). The one force law of the project:
     the plant, the batch simulator and the force -> R inversion of the ideal controllers all
     go through passive_rod_force / electrical_velocity / electrical_damping. `passive` is
-    passive_rod_force(v) when the caller has it already (the batch's controller does)."""
+    passive_rod_force(v) when the caller has it already (the batch's controller does); `out`
+    (arrays only) is where to write the result."""
     if passive is None:
         if co.plain:
             # the same law written with one multiplication less (the batch evaluates it four
             # times per step): -C2 v|v| - c_e v
-            return v * (co.neg_c2 * abs(v) - c_e)
+            if out is None:
+                return v * (co.neg_c2 * abs(v) - c_e)
+            return np.multiply(v, co.neg_c2 * abs(v) - c_e, out=out)
         passive = passive_rod_force(v, co)
-    return passive - c_e * electrical_velocity(v, co)
+    if out is None:
+        return passive - c_e * electrical_velocity(v, co)
+    return np.subtract(passive, c_e * electrical_velocity(v, co), out=out)
 
 
 def generator_current(v, resistance_ohm, load, co: PlantCoefficients):

@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
-from plant_sim.batch import simulate_batch
+from plant_sim.batch import STORAGE_PERIODS, simulate_batch
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
 from plant_sim.storage import StorageCoefficients, battery_ocv, load_path, storage_step
@@ -79,5 +79,6 @@ def test_discharge_gap_in_the_batch(t1):
     assert np.all(p_lit[switch + 1:] == 0.0)
     assert p_byp[switch + 1:].mean() > 20.0
     assert res.sigma_a[0] != res.sigma_a[1]
-    # the batch advances the storage every 10 periods: compare at those instants
-    assert np.all(np.diff(res.series["supercap_voltage_v"][0, switch + 20::10]) < 0)
+    # the batch advances the storage every STORAGE_PERIODS periods: compare at those instants
+    sp = STORAGE_PERIODS
+    assert np.all(np.diff(res.series["supercap_voltage_v"][0, switch + 2 * sp::sp]) < 0)
