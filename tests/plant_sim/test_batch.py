@@ -145,3 +145,34 @@ def test_digipot_taps_only(t1):
     assert np.allclose(codes, np.round(codes), atol=1e-9)
     assert taps.sigma_a[0] == pytest.approx(ideal.sigma_a[0], rel=0.02)
     assert taps.sigma_a[0] != ideal.sigma_a[0]
+
+
+def test_expanded_rk4_step_is_the_scalar_plants_rk4_step(t1):
+    """The batch's RK4 (expanded into per-set maps over the stage forces) is the same step as
+    quarter_car.rk4_step on the same equations: one step from random states agrees to rounding."""
+    from plant_sim.batch import _Rk4Maps
+    from plant_sim.eha import rod_force
+    from plant_sim.quarter_car import rk4_step
+    sets = [t1, t1.with_values(eha={"piston_area_m2": 8.5e-4}), load_params("before")]
+    co = PlantCoefficients.stack(sets)
+    h, zd = 1e-3, 0.37
+    maps = _Rk4Maps(co, h, len(sets))
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = rng.normal(0.0, [0.02, 0.3, 0.005, 0.4], (len(sets), 4)).T        # X = [d, v2, e, v1]
+        r = rng.uniform(co.r_min, co.r_max)
+        c_e = electrical_damping(r, 1.0, co)
+        w = np.zeros((13, len(sets)))
+        w[:4] = x[0], x[2], x[1] - x[3], x[3]                                # z = [d, e, v, v1]
+        w[7] = w[12] = zd
+        w[4:7] = np.einsum("rip,ip->rp", maps.restart, w)
+        forces = [rod_force(w[2], c_e, co) - co.cs * w[2]]
+        for fs, terms in zip(w[4:7], maps.stage_terms):
+            vs = fs + sum(coef * forces[j] for coef, j in terms)
+            forces.append(rod_force(vs, c_e, co) - co.cs * vs)
+        w[8:12] = forces
+        z_new = np.einsum("rip,ip->rp", maps.step, w)[:4]
+        for j, s in enumerate(sets):
+            one = PlantCoefficients.from_params(s)
+            d, v2, e, v1, _ = rk4_step(*x[:, j], zd, float(r[j]), 1.0, h, one)
+            assert z_new[:, j] == pytest.approx([d, e, v2 - v1, v1], rel=1e-9, abs=1e-15)
