@@ -1,7 +1,10 @@
 """The batch simulator: P parameter sets driven over one road at once, vectorised over the
 sets (arrays of shape (P,), no Python loop over sets), with the paper's ideal controllers.
-Same equations as the scalar plant (plant_sim.quarter_car.rk4_step, plant_sim.eha,
-plant_sim.storage); one RK4 step per control period dt_s (R, gates and road velocity held).
+Same equations as the scalar plant (the quarter car of plant_sim.quarter_car, the force and
+current laws of plant_sim.eha, plant_sim.storage); one RK4 step per control period dt_s (R,
+gates and road velocity held), the same step as quarter_car.rk4_step but expanded into fixed
+per-set maps (_Rk4Maps): numpy's cost per call, not arithmetic, bounds a batch, so a step is
+one contraction and four rod_force evaluations.
 
 Controllers (ideal: full state, no sensors, decided at the start of each period):
 * "passive": fixed R = resistance_ohm, or each set's generator.passive_resistance_ohm.
@@ -24,7 +27,8 @@ reports them), so a batch run and a scalar-plant run of the same case give the s
 The storage (time constants of seconds) advances every STORAGE_PERIODS periods with the mean
 regen power of those periods, and the gate cycle is decided at the same instants (the scalar
 plant advances it every period: the two differ only by when a threshold crossing is seen,
-by at most STORAGE_PERIODS - 1 periods).
+by at most STORAGE_PERIODS - 1 periods). The samples' metrics and series are computed per
+chunk of periods from the recorded states with the same laws.
 """
 
 from __future__ import annotations

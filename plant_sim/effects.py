@@ -49,6 +49,7 @@ The effects and what their sizes mean on the rig:
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 from typing import TypeVar
@@ -200,6 +201,37 @@ def oil_column_force_rate(column_force_n: Num, velocity_m_s: Num, stiffness_n_pe
     path): k (v_rod - u), u = damper.velocity(F). The plant integrates this as a state; with
     k = 0 (rigid) the caller uses damper.force(v) directly instead."""
     return stiffness_n_per_m * (velocity_m_s - damper.velocity(column_force_n))
+
+
+def oil_column_step(force_n: float, piston_velocity_m_s: float, v_start_m_s: float, v_end_m_s: float,
+                    h_s: float, stiffness_n_per_m: float, damper: DamperLaw) -> tuple[float, float]:
+    """One trapezoidal step (A-stable for the stiff column) of the oil column, the scalar step
+    the plant takes per substep: the column force and the piston velocity after h_s, given
+    them before and the velocity driving the column (the rod's, or what backlash passes) at
+    the step's start and end. The same formula as oil_column_record's inner loop (a test
+    checks the two sample for sample): f1 = f + (k h / 2) (v_start - u + v_end - u1), f1 = g(u1)."""
+    kh = 0.5 * stiffness_n_per_m * h_s
+    rhs = force_n + kh * (v_start_m_s - piston_velocity_m_s + v_end_m_s)
+    u1 = _solve_damper_plus_spring(rhs, damper.c_quad_n_s2_per_m2, damper.c_inherent_n_s_per_m,
+                                   damper.c_electric_n_s_per_m, damper.dead_band_m_s, kh)
+    return rhs - kh * u1, u1
+
+
+class SampleDelay:
+    """A delay of exactly `n_samples` samples for a tuple of channels (the plant's sensor
+    path at its control period): push the newest values, get those of n_samples ago; before
+    the line has filled it returns `initial`."""
+
+    def __init__(self, n_samples: int, initial: tuple) -> None:
+        if n_samples < 0:
+            raise ValueError(f"SampleDelay needs n_samples >= 0, got {n_samples}")
+        self._line = collections.deque([tuple(initial)] * n_samples)
+
+    def push(self, values: tuple) -> tuple:
+        if not self._line:
+            return tuple(values)
+        self._line.append(tuple(values))
+        return self._line.popleft()
 
 
 class DelayLine:

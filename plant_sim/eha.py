@@ -146,15 +146,25 @@ class PlantCoefficients:
 
 
 def check_modelled_effects(p: ParamSet, error: type) -> None:
-    """The plant models seal friction, force offset, rectifier drop and rotor inertia. The
-    stateful effects (oil column, backlash) and the sensor delay live in plant_sim.effects'
-    record model only: refuse a set that asks for them rather than ignore them."""
+    """The batch simulator models seal friction, force offset, rectifier drop and rotor
+    inertia. The stateful effects (oil column, backlash) and the sensor delay are modelled by
+    the scalar plant (check_plant_effects) and by plant_sim.effects' record model, not by the
+    batch: refuse a set that asks for them rather than ignore them."""
     eff = p.effects
     for name, value in (("oil_compressibility_n_per_m", eff.oil_compressibility_n_per_m),
                         ("backlash_m", eff.backlash_m), ("sensor_delay_s", eff.sensor_delay_s)):
         if value != 0.0:
-            raise error(f"{p.source}: [effects].{name} = {value}: not modelled by the plant simulators "
-                        f"(only seal friction, force offset and rectifier drop are); set it to 0")
+            raise error(f"{p.source}: [effects].{name} = {value}: not modelled by the batch simulator "
+                        f"(the scalar plant ScalarPlant models it); set it to 0")
+
+
+def check_plant_effects(p: ParamSet, error: type) -> None:
+    """The scalar plant models every effect; the oil column needs a damping law it can invert
+    (plant_sim.effects.DamperLaw: strictly increasing), which the printed C2 v^2 term is not."""
+    if p.effects.oil_compressibility_n_per_m != 0.0 and p.eha.form == "paper_literal":
+        raise error(f"{p.source}: [effects].oil_compressibility_n_per_m = {p.effects.oil_compressibility_n_per_m}"
+                    f" with eha.form = 'paper_literal': the series oil column needs the consistent form "
+                    f"(the printed C2 v^2 is not an invertible damping law)")
 
 
 def max_stable_step_s(co: PlantCoefficients) -> float:
@@ -183,22 +193,43 @@ def resistance_for_damping(c_e, co: PlantCoefficients):
     return co.k_force / c_e - co.r_winding - co.r0
 
 
-def passive_rod_force(v, co: PlantCoefficients):
-    """The part of the rod force R cannot change, on the sprung mass (+ up): the pipeline
-    loss (eq 16-17), C2 v|v| (consistent) or C2 v^2 as printed (literal), plus the effects
-    that are on: seal friction and a force offset (plant_sim.effects; their rod-force sign
-    resists the motion, so they enter here negated)."""
+def pipeline_force(v, co: PlantCoefficients):
+    """The pipeline loss on the sprung mass (eq 16-17): -C2 v|v| (consistent) or -C2 v^2 as
+    printed (literal), v the velocity of the oil path (the piston's)."""
     if co.form == "consistent":
-        f = co.neg_c2 * v * abs(v)
-    elif co.form == "paper_literal":
-        f = co.neg_c2 * v * v
-    else:
-        f = co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+        return co.neg_c2 * v * abs(v)
+    if co.form == "paper_literal":
+        return co.neg_c2 * v * v
+    return co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+
+
+def seal_force(v, co: PlantCoefficients):
+    """Seal friction and force offset on the sprung mass at rod velocity v (plant_sim.effects;
+    their rod-force sign resists the motion, so they enter negated); 0.0 when both are off."""
+    f = 0.0
     if co.has_friction:
         f = f - fx.coulomb_friction_force(v, co.coulomb_n)
     if co.has_offset:
         f = f - fx.force_offset(v, co.force_offset_n)
     return f
+
+
+def passive_rod_force(v, co: PlantCoefficients):
+    """The part of the rod force R cannot change, on the sprung mass (+ up): pipeline_force
+    plus the seal effects that are on (seal_force), all at the rod velocity v."""
+    f = pipeline_force(v, co)
+    if co.has_friction:
+        f = f - fx.coulomb_friction_force(v, co.coulomb_n)
+    if co.has_offset:
+        f = f - fx.force_offset(v, co.force_offset_n)
+    return f
+
+
+def hydraulic_force(u, c_e, co: PlantCoefficients):
+    """The force of the damping path (pipeline + generator loop) on the sprung mass when the
+    oil path moves at u: rod_force without the seal effects. With backlash or an oil column
+    u is the piston's velocity, not the rod's."""
+    return pipeline_force(u, co) - c_e * electrical_velocity(u, co)
 
 
 def electrical_velocity(v, co: PlantCoefficients):

@@ -10,6 +10,27 @@ The storage advances once per period with the period's mean regenerated power.
 
 The per-substep work uses Python floats only (no numpy), so a 1 kHz real-time session has
 time to spare.
+
+The stateful extra effects of `params.effects` (plant_sim.effects; the batch simulator does
+not model these):
+* backlash_m: free play between the rod and the piston (effects.backlash_update /
+  backlash_velocity on the suspension deflection): the damping path (pipeline + generator
+  loop) moves with the piston, so after a reversal its force and the generator current are
+  zero until the rod has crossed the gap; the seal effects (friction, offset) stay on the rod.
+  The play's state advances once per substep.
+* oil_compressibility_n_per_m: the oil column, a spring k between the rod (or what the play
+  passes) and the piston: k (x_rod - x_p) = F_damper(v_p), F_damper the damping path's law
+  (effects.DamperLaw, inverted). The column force and piston velocity are states advanced
+  per substep by effects.oil_column_step (trapezoidal, stable however stiff the column); the
+  mechanics' RK4 substep holds the column force of the substep's start (a one-substep lag,
+  0.1 ms against the dynamics' tens of ms). The generator turns with the piston.
+* sensor_delay_s: a measurement effect: the fields the sensors stand for, the accelerometers
+  (sprung_acc_m_s2, unsprung_acc_m_s2), the force cell (actuator_force_n) and the current
+  channel (generator_current_a), report their value round(delay / control period) periods
+  ago (effects.SampleDelay); the state, the deflection (the displacement reference, as on the
+  force-test rig) and the storage are not delayed.
+The reflected rotor mass stays on the rod with backlash or an oil column (a first-order
+approximation, as in effects.rod_force_record).
 """
 
 from __future__ import annotations
@@ -17,11 +38,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, SimulationDiverged, check_modelled_effects, electrical_damping, generator_current,
-                           generator_emf, max_stable_step_s, rod_force)
+from plant_sim import effects as fx
+from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, SimulationDiverged, check_plant_effects,
+                           electrical_damping, generator_current, generator_emf, hydraulic_force,
+                           max_stable_step_s, rod_force, seal_force)
 from plant_sim.errors import InputError
 from plant_sim.params import ParamSet
-from plant_sim.quarter_car import accelerations, actuator_force, rk4_step
+from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, rk4_step
 from plant_sim.road import Road
 from plant_sim.storage import StorageCoefficients, battery_ocv, load_path, storage_step
 
@@ -84,8 +107,20 @@ class ScalarPlant:
         self.road = road
         self.control_period_s = float(control_period_s)
         self.substeps = substeps
-        check_modelled_effects(params, PlantInputError)
+        check_plant_effects(params, PlantInputError)
         self.co = PlantCoefficients.from_params(params)
+        eff = params.effects
+        self._gap = float(eff.backlash_m)
+        self._k_oil = float(eff.oil_compressibility_n_per_m)
+        self._stateful = self._gap != 0.0 or self._k_oil != 0.0
+        self._engaged = 0.0                     # piston-side end of the play (centred at rest)
+        self._col_force = 0.0                   # oil-column force (effects sign: + resists)
+        self._u = 0.0                           # piston velocity
+        self._delay_n = int(round(eff.sensor_delay_s / self.control_period_s))
+        if eff.sensor_delay_s != 0.0 and self._delay_n == 0:
+            raise PlantInputError(f"{params.source}: [effects].sensor_delay_s = {eff.sensor_delay_s}: below half a "
+                                  f"control period ({self.control_period_s:g} s), the plant's sensor sample; "
+                                  f"expected 0 or >= {0.5 * self.control_period_s:g} s")
         h_max = max_stable_step_s(self.co)
         if self.control_period_s / substeps > h_max:
             raise PlantInputError(f"control_period_s / substeps = {self.control_period_s / substeps:g} s: RK4 is "
@@ -105,6 +140,9 @@ class ScalarPlant:
             supercap_voltage_v=self._vc, battery_voltage_v=float(battery_ocv(self._soc, self.sc)),
             battery_soc=self._soc, load_resistance_ohm=self.co.r_passive, gate_a=False, gate_b=False,
             generator_loaded=False, supercap_current_a=0.0, battery_current_a=0.0)
+        o = self.outputs
+        self._delay = fx.SampleDelay(self._delay_n, (o.sprung_acc_m_s2, o.unsprung_acc_m_s2, o.actuator_force_n,
+                                                     o.generator_current_a)) if self._delay_n else None
 
     @property
     def state(self) -> tuple[float, float, float, float]:
@@ -129,9 +167,12 @@ class ScalarPlant:
         d, v2, e, v1 = self._x
         t0 = self._k * self.control_period_s
         e_reg = 0.0
-        for j in range(self.substeps):
-            d, v2, e, v1, p = rk4_step(d, v2, e, v1, self._zdot(t0 + j * h), r, load, h, co)
-            e_reg += p * h
+        if self._stateful:
+            d, v2, e, v1, e_reg = self._substeps_with_effects(d, v2, e, v1, t0, r, load)
+        else:
+            for j in range(self.substeps):
+                d, v2, e, v1, p = rk4_step(d, v2, e, v1, self._zdot(t0 + j * h), r, load, h, co)
+                e_reg += p * h
         if not max(abs(d), abs(v2), abs(e), abs(v1)) < DIVERGENCE_BOUND:   # also catches NaN
             raise SimulationDiverged(f"{self.params.source}: the plant's motion ran away at t = "
                                      f"{t0 + self.control_period_s:.3f} s (eha.form = {self.params.eha.form!r}; "
@@ -144,18 +185,101 @@ class ScalarPlant:
         self._vc, self._soc = float(s.supercap_v), float(s.battery_soc)
 
         v = v2 - v1
-        f_rod = rod_force(v, electrical_damping(r, load, co), co)
+        c_e = electrical_damping(r, load, co)
+        if self._stateful:
+            f_rod = self._rod_force_with_effects(d, v, c_e)
+            u = self._piston_velocity(d, v)
+        else:
+            f_rod = rod_force(v, c_e, co)
+            u = v
         a2, a1 = accelerations(d, v2, e, v1, f_rod, co)
-        i = generator_current(v, r, load, co)
+        i = generator_current(u, r, load, co)
+        f_act = actuator_force(a2, a1, f_rod, co)
+        i_abs = abs(i)
+        if self._delay is not None:
+            a2, a1, f_act, i_abs = self._delay.push((a2, a1, f_act, i_abs))
         z = float(self.road.z_m[self.road.index(t1)])
         self.outputs = PlantOutputs(
             time_s=t1, sprung_acc_m_s2=a2, unsprung_acc_m_s2=a1, suspension_deflection_m=d,
             suspension_velocity_m_s=v, sprung_velocity_m_s=v2, unsprung_velocity_m_s=v1,
             tyre_deflection_m=e, tyre_dynamic_force_n=co.kt * e, road_displacement_m=z,
-            actuator_force_n=actuator_force(a2, a1, f_rod, co), generator_current_a=abs(i),
-            generator_emf_v=abs(generator_emf(v, co)), regen_power_w=i * i * co.r0,
+            actuator_force_n=f_act, generator_current_a=i_abs,
+            generator_emf_v=abs(generator_emf(u, co)), regen_power_w=i * i * co.r0,
             supercap_voltage_v=float(s.supercap_terminal_v), battery_voltage_v=float(s.battery_terminal_v),
             battery_soc=self._soc, load_resistance_ohm=r, gate_a=ga, gate_b=gb,
             generator_loaded=load > 0, supercap_current_a=float(s.supercap_current_a),
             battery_current_a=float(s.battery_current_a))
         return self.outputs
+
+    # --- the stateful effects (module docstring) -------------------------------------------
+
+    def _piston_velocity(self, d: float, v: float) -> float:
+        """Velocity of the damping path: the column's piston, or what the play passes."""
+        if self._k_oil:
+            return self._u
+        if self._gap:
+            return fx.backlash_velocity(v, d, self._engaged, self._gap)
+        return v
+
+    def _rod_force_with_effects(self, d: float, v: float, c_e: float) -> float:
+        """Rod force on the sprung mass: the damping path through the play / the oil column,
+        plus the seal effects on the rod."""
+        if self._k_oil:
+            hyd = -self._col_force
+        else:
+            hyd = hydraulic_force(fx.backlash_velocity(v, d, self._engaged, self._gap), c_e, self.co)
+        return hyd + seal_force(v, self.co)
+
+    def _substeps_with_effects(self, d, v2, e, v1, t0, r, load):
+        """The period's substeps with backlash and/or the oil column: RK4 of the quarter car
+        (quarter_car.accelerations_v) with the rod force of _rod_force_with_effects (play
+        state and column force held over the substep), then the play (effects.backlash_update)
+        and the column (effects.oil_column_step) advance. Returns the state and the regen
+        energy (trapezoidal in the piston velocity with the column, RK4-weighted without)."""
+        co, h = self.co, self._h
+        c_e = electrical_damping(r, load, co)
+        gap, k_oil = self._gap, self._k_oil
+        damper = fx.DamperLaw(0.0, c_e, co.c2, co.dead_band_m_s) if k_oil else None
+        e_reg = 0.0
+        for j in range(self.substeps):
+            zd = self._zdot(t0 + j * h)
+
+            def f(d_, v2_, e_, v1_):
+                v = v2_ - v1_
+                a2, a1 = accelerations_v(d_, v, e_, self._rod_force_with_effects(d_, v, c_e), co)
+                return v, a2, v1_ - zd, a1
+
+            def power(d_, v2_, v1_):
+                if k_oil:
+                    return 0.0
+                i = generator_current(fx.backlash_velocity(v2_ - v1_, d_, self._engaged, gap) if gap
+                                      else v2_ - v1_, r, load, co)
+                return i * i * co.r0
+
+            v_in0 = fx.backlash_velocity(v2 - v1, d, self._engaged, gap) if gap else v2 - v1
+            h2 = 0.5 * h
+            k1 = f(d, v2, e, v1)
+            x2 = (d + h2 * k1[0], v2 + h2 * k1[1], e + h2 * k1[2], v1 + h2 * k1[3])
+            k2 = f(*x2)
+            x3 = (d + h2 * k2[0], v2 + h2 * k2[1], e + h2 * k2[2], v1 + h2 * k2[3])
+            k3 = f(*x3)
+            x4 = (d + h * k3[0], v2 + h * k3[1], e + h * k3[2], v1 + h * k3[3])
+            k4 = f(*x4)
+            if not k_oil:
+                e_reg += h / 6.0 * (power(d, v2, v1) + 2.0 * power(x2[0], x2[1], x2[3])
+                                    + 2.0 * power(x3[0], x3[1], x3[3]) + power(x4[0], x4[1], x4[3]))
+            h6 = h / 6.0
+            d += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            v2 += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            e += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            v1 += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+            if gap:
+                self._engaged = fx.backlash_update(d, self._engaged, gap)
+            if k_oil:
+                v_in1 = fx.backlash_velocity(v2 - v1, d, self._engaged, gap) if gap else v2 - v1
+                i0 = generator_current(self._u, r, load, co)
+                self._col_force, self._u = fx.oil_column_step(self._col_force, self._u, v_in0, v_in1, h, k_oil,
+                                                              damper)
+                i1 = generator_current(self._u, r, load, co)
+                e_reg += 0.5 * h * (i0 * i0 + i1 * i1) * co.r0
+        return d, v2, e, v1, e_reg
