@@ -89,6 +89,7 @@ class PlantCoefficients:
     has_friction: bool = False
     has_offset: bool = False
     has_dead_band: bool = False
+    plain: bool = False                    # consistent form, no extra effect on
 
     @classmethod
     def from_params(cls, p: ParamSet) -> "PlantCoefficients":
@@ -127,6 +128,8 @@ class PlantCoefficients:
             dead_band_m_s=fx.rectifier_dead_band_m_s(p.effects.rectifier_drop_v, e, g),
             form=e.form, has_friction=p.effects.coulomb_friction_n != 0.0,
             has_offset=p.effects.force_offset_n != 0.0, has_dead_band=p.effects.rectifier_drop_v != 0.0,
+            plain=(e.form == "consistent" and p.effects.coulomb_friction_n == 0.0 and p.effects.force_offset_n == 0.0
+                   and p.effects.rectifier_drop_v == 0.0),
         )
 
     @classmethod
@@ -137,20 +140,31 @@ class PlantCoefficients:
         flags = ("has_friction", "has_offset", "has_dead_band")
         return cls(form=forms.pop() if len(forms) == 1 else "mixed",
                    **{f: any(getattr(c, f) for c in each) for f in flags},
+                   plain=all(c.plain for c in each),
                    **{f.name: np.array([getattr(c, f.name) for c in each], dtype=float)
-                      for f in fields(cls) if f.name != "form" and f.name not in flags})
+                      for f in fields(cls) if f.name not in ("form", "plain") and f.name not in flags})
 
 
 def check_modelled_effects(p: ParamSet, error: type) -> None:
-    """The plant models seal friction, force offset, rectifier drop and rotor inertia. The
-    stateful effects (oil column, backlash) and the sensor delay live in plant_sim.effects'
-    record model only: refuse a set that asks for them rather than ignore them."""
+    """The batch simulator models seal friction, force offset, rectifier drop and rotor
+    inertia. The stateful effects (oil column, backlash) and the sensor delay are modelled by
+    the scalar plant (check_plant_effects) and by plant_sim.effects' record model, not by the
+    batch: refuse a set that asks for them rather than ignore them."""
     eff = p.effects
     for name, value in (("oil_compressibility_n_per_m", eff.oil_compressibility_n_per_m),
                         ("backlash_m", eff.backlash_m), ("sensor_delay_s", eff.sensor_delay_s)):
         if value != 0.0:
-            raise error(f"{p.source}: [effects].{name} = {value}: not modelled by the plant simulators "
-                        f"(only seal friction, force offset and rectifier drop are); set it to 0")
+            raise error(f"{p.source}: [effects].{name} = {value}: not modelled by the batch simulator "
+                        f"(the scalar plant ScalarPlant models it); set it to 0")
+
+
+def check_plant_effects(p: ParamSet, error: type) -> None:
+    """The scalar plant models every effect; the oil column needs a damping law it can invert
+    (plant_sim.effects.DamperLaw: strictly increasing), which the printed C2 v^2 term is not."""
+    if p.effects.oil_compressibility_n_per_m != 0.0 and p.eha.form == "paper_literal":
+        raise error(f"{p.source}: [effects].oil_compressibility_n_per_m = {p.effects.oil_compressibility_n_per_m}"
+                    f" with eha.form = 'paper_literal': the series oil column needs the consistent form "
+                    f"(the printed C2 v^2 is not an invertible damping law)")
 
 
 def max_stable_step_s(co: PlantCoefficients) -> float:
@@ -179,22 +193,43 @@ def resistance_for_damping(c_e, co: PlantCoefficients):
     return co.k_force / c_e - co.r_winding - co.r0
 
 
-def passive_rod_force(v, co: PlantCoefficients):
-    """The part of the rod force R cannot change, on the sprung mass (+ up): the pipeline
-    loss (eq 16-17), C2 v|v| (consistent) or C2 v^2 as printed (literal), plus the effects
-    that are on: seal friction and a force offset (plant_sim.effects; their rod-force sign
-    resists the motion, so they enter here negated)."""
+def pipeline_force(v, co: PlantCoefficients):
+    """The pipeline loss on the sprung mass (eq 16-17): -C2 v|v| (consistent) or -C2 v^2 as
+    printed (literal), v the velocity of the oil path (the piston's)."""
     if co.form == "consistent":
-        f = co.neg_c2 * v * abs(v)
-    elif co.form == "paper_literal":
-        f = co.neg_c2 * v * v
-    else:
-        f = co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+        return co.neg_c2 * v * abs(v)
+    if co.form == "paper_literal":
+        return co.neg_c2 * v * v
+    return co.neg_c2 * v * (co.literal * v + (1.0 - co.literal) * abs(v))
+
+
+def seal_force(v, co: PlantCoefficients):
+    """Seal friction and force offset on the sprung mass at rod velocity v (plant_sim.effects;
+    their rod-force sign resists the motion, so they enter negated); 0.0 when both are off."""
+    f = 0.0
     if co.has_friction:
         f = f - fx.coulomb_friction_force(v, co.coulomb_n)
     if co.has_offset:
         f = f - fx.force_offset(v, co.force_offset_n)
     return f
+
+
+def passive_rod_force(v, co: PlantCoefficients):
+    """The part of the rod force R cannot change, on the sprung mass (+ up): pipeline_force
+    plus the seal effects that are on (seal_force), all at the rod velocity v."""
+    f = pipeline_force(v, co)
+    if co.has_friction:
+        f = f - fx.coulomb_friction_force(v, co.coulomb_n)
+    if co.has_offset:
+        f = f - fx.force_offset(v, co.force_offset_n)
+    return f
+
+
+def hydraulic_force(u, c_e, co: PlantCoefficients):
+    """The force of the damping path (pipeline + generator loop) on the sprung mass when the
+    oil path moves at u: rod_force without the seal effects. With backlash or an oil column
+    u is the piston's velocity, not the rod's."""
+    return pipeline_force(u, co) - c_e * electrical_velocity(u, co)
 
 
 def electrical_velocity(v, co: PlantCoefficients):
@@ -205,12 +240,24 @@ def electrical_velocity(v, co: PlantCoefficients):
     return v
 
 
-def rod_force(v, c_e, co: PlantCoefficients):
+def rod_force(v, c_e, co: PlantCoefficients, *, passive=None, out=None):
     """Actuator force on the sprung mass (+ up) except the reflected rotor inertia, given the
     electrical damping c_e = electrical_damping(R, load). The one force law of the project:
     the plant, the batch simulator and the force -> R inversion of the ideal controllers all
-    go through passive_rod_force / electrical_velocity / electrical_damping."""
-    return passive_rod_force(v, co) - c_e * electrical_velocity(v, co)
+    go through passive_rod_force / electrical_velocity / electrical_damping. `passive` is
+    passive_rod_force(v) when the caller has it already (the batch's controller does); `out`
+    (arrays only) is where to write the result."""
+    if passive is None:
+        if co.plain:
+            # the same law written with one multiplication less (the batch evaluates it four
+            # times per step): -C2 v|v| - c_e v
+            if out is None:
+                return v * (co.neg_c2 * abs(v) - c_e)
+            return np.multiply(v, co.neg_c2 * abs(v) - c_e, out=out)
+        passive = passive_rod_force(v, co)
+    if out is None:
+        return passive - c_e * electrical_velocity(v, co)
+    return np.subtract(passive, c_e * electrical_velocity(v, co), out=out)
 
 
 def generator_current(v, resistance_ohm, load, co: PlantCoefficients):
