@@ -22,7 +22,10 @@ Time: with `--step SIGNAL` (a sample counter in the same frame, unwrapped at its
 t = step * --sample-period-s, which is exact however the frames were delivered; without it
 the log's timestamps are used (wall clock: fine for a rig logging at a fixed rate, jittery
 for a lockstep HIL session). Samples whose step repeats (a frame logged twice) are dropped;
-gaps are reported on stdout and kept as gaps (the time column says where).
+gaps are reported on stdout and kept as gaps (the time column says where); a gap longer than
+the counter's period (128 samples for EHA_DAQ's 7-bit DaqStep) cannot be seen in it.
+A frame whose 1-bit `...Saturated` flag is set (EHA_DAQ's DaqSaturated: a value sent at its
+range limit) is an error naming the first such frame and their count.
 """
 
 from __future__ import annotations
@@ -85,6 +88,10 @@ def convert(log_path: str | Path, *, message: str, displacement: str, force: str
         raise
     except Exception as exc:  # python-can raises bare exceptions of many kinds on a corrupt log
         raise LogConversionError(f"{log_path}: not a readable {log_path.suffix} log: {type(exc).__name__}: {exc}") from None
+    # a 1-bit signal named ...Saturated flags a sample sent at its range limit (EHA_DAQ's
+    # DaqSaturated): such a sample is not a measurement, and the converter does not pass it on
+    sat_flags = [s.name for s in msg.signals if s.name.endswith("Saturated") and s.length == 1]
+    saturated: list[str] = []
     rows: list[tuple[float, ...]] = []
     n_frames = 0
     for idx, fr in enumerate(frames):
@@ -102,9 +109,14 @@ def convert(log_path: str | Path, *, message: str, displacement: str, force: str
             values = msg.decode(data, decode_choices=False)
         except CantoolsError as exc:
             raise LogConversionError(f"{where}: cannot decode: {exc}") from None
+        if any(values[f] for f in sat_flags):
+            saturated.append(where)
         rows.append((float(fr.timestamp), *(float(values[wanted[k]]) for k in ("displacement", "force")),
                      float(values[current]) if current else 0.0,
                      float(values[step]) if step else 0.0))
+    if saturated:
+        raise LogConversionError(f"{saturated[0]}: {'/'.join(sat_flags)} set: a value was at its signal's range "
+                                 f"limit ({len(saturated)} such frames); lower the amplitude or widen the range")
     if len(rows) < MIN_SAMPLES:
         raise LogConversionError(f"{log_path}: {len(rows)} frames of {message}, expected at least {MIN_SAMPLES}")
     arr = np.array(rows)

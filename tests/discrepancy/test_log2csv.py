@@ -147,3 +147,35 @@ def test_timestamps_as_timebase_and_bad_logs(rig, tmp_path):
     assert proc.returncode == 2 and "no signal 'Position'" in proc.stderr
     proc = eha("log2csv", str(tmp_path / "s.txt"), "--out", str(tmp_path / "z.csv"), "--dbc", str(dbc), *ARGS)
     assert proc.returncode == 2
+
+
+def test_hil_daq_defaults_and_saturated_samples_refused(tmp_path):
+    """EHA_DAQ frames of the HIL wire convert with the defaults (7-bit DaqStep unwrapped); a
+    sample flagged DaqSaturated is refused, naming the frame, not passed on as data."""
+    from hil.codec import FrameCodec
+    codec = FrameCodec()
+    n = 400
+    frames = []
+    for k in range(n):
+        x = 0.03 * np.sin(2 * np.pi * k / 1000)
+        sig = {"DaqSaturated": 0, "DaqStep": k % 128, "DaqDisplacement": round(x, 5),
+               "DaqForce": round(13000 * x, 1), "DaqCurrent": 0.0}
+        fr = codec.encode("EHA_DAQ", sig, k % 15)
+        frames.append(can.Message(timestamp=1.0 + k * 1e-3, arbitration_id=fr.arbitration_id,
+                                  is_extended_id=False, data=fr.data))
+    good = _write(tmp_path / "bench.blf", frames)
+    csv = tmp_path / "bench.csv"
+    proc = eha("log2csv", str(good), "--out", str(csv))
+    assert proc.returncode == 0, proc.stderr
+    test = read_forcetest(csv)
+    assert np.allclose(test.time_s, np.arange(n) * 1e-3)
+    assert np.allclose(test.force_n, 13000 * test.displacement_m, atol=13000 * 0.5e-5 + 0.05 + 1e-9)
+    sat = codec.encode("EHA_DAQ", {"DaqSaturated": 1, "DaqStep": 120, "DaqDisplacement": 0.04095,
+                                   "DaqForce": 3276.7, "DaqCurrent": 0.0}, 0)
+    frames[120] = can.Message(timestamp=frames[120].timestamp, arbitration_id=sat.arbitration_id,
+                              is_extended_id=False, data=sat.data)
+    bad = _write(tmp_path / "sat.blf", frames)
+    proc = eha("log2csv", str(bad), "--out", str(tmp_path / "sat.csv"))
+    assert proc.returncode == 2
+    assert "frame 120 (EHA_DAQ" in proc.stderr and "DaqSaturated" in proc.stderr and "(1 such frames)" in proc.stderr
+    assert not (tmp_path / "sat.csv").exists()
