@@ -351,6 +351,19 @@ def oil_column_record(time_s: np.ndarray, velocity_m_s: np.ndarray, stiffness_n_
     return np.array(out)
 
 
+def _solve_damper_plus_spring(rhs: float, a: float, c0: float, ce: float, vd: float, kh: float) -> float:
+    """The u with g(u) + kh u = rhs for the DamperLaw g(c0, ce, a, vd): the implicit step of
+    the oil column (oil_column_step; oil_column_record writes the same formula out inline)."""
+    mag = abs(rhs)
+    b_in = c0 + kh
+    f_band = b_in * vd + a * vd * vd
+    if mag <= f_band:
+        u = _solve_quadratic(a, b_in, mag)
+    else:
+        u = _solve_quadratic(a, b_in + ce, mag + ce * vd)
+    return math.copysign(u, rhs)
+
+
 def active(effects: EffectsParams) -> list[str]:
     """Names of the effects of a parameter set that are switched on (size != 0)."""
     sizes = {"coulomb_friction": effects.coulomb_friction_n,
