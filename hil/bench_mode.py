@@ -52,10 +52,8 @@ from hil.busload import bus_load
 from hil.codec import (AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError,
                        SignalRangeError, accepted)
 from hil.log import FrameLog, log_format_of, write_session_record
-from hil.slcan_server import SlcanEndpoint
-from hil.socketcand_server import SocketcandEndpoint
 from hil.spawn import PlantProcess
-from hil.transport import (LOOPBACK, ByteStream, FramedStreamEndpoint, StreamEndpoint, TransportClosedError,
+from hil.transport import (LOOPBACK, ByteStream, StreamEndpoint, TransportClosedError,
                            TransportConfig, TransportError, accept_one, listen_loopback, open_transport)
 from plant_sim.bench import SWEEP_16S, BenchPlant, SineSegment, check_segments
 from plant_sim.errors import InputError
@@ -363,13 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _out(line: str) -> None:
-    sys.stdout.write(line + "\n")
-    sys.stdout.flush()
-
-
 def plant_main(argv: list[str]) -> int:
     """`python -m hil.plant_server --mode bench ...` (same stdout protocol and exit codes)."""
+    from hil.plant_server import _out, open_endpoint, serve  # plant_server imports this module lazily
     args = build_parser().parse_args(argv)
     try:
         if not 0 <= args.port <= 65535:
@@ -398,22 +392,7 @@ def plant_main(argv: list[str]) -> int:
         return 1
     finally:
         listener.close()
-    if args.transport == "slcan":
-        endpoint: StreamEndpoint = SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
-    elif args.transport == "socketcand":
-        endpoint = SocketcandEndpoint(stream)
-    else:
-        endpoint = FramedStreamEndpoint(stream)
-    _out("CONNECTED")
-    log = FrameLog(args.log) if args.log else None
-    server.attach(endpoint, log)
-    try:
-        server.run()
-    finally:
-        summary = server.summary()
-        if log is not None:
-            summary["log"] = str(log.close())
-        endpoint.close()
+    summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
     _out("STOPPED " + json.dumps(summary))
     return 0
 

@@ -420,6 +420,32 @@ def _out(line: str) -> None:
     sys.stdout.flush()
 
 
+def open_endpoint(kind: str, stream: ByteStream, *, ack_transmit: bool) -> StreamEndpoint:
+    """The plant side of a transport kind on an accepted stream (the road and bench modes share it)."""
+    if kind == "slcan":
+        return SlcanEndpoint(stream, ack_transmit=ack_transmit)
+    if kind == "socketcand":
+        return SocketcandEndpoint(stream)
+    return FramedStreamEndpoint(stream)
+
+
+def serve(server, endpoint: StreamEndpoint, log_path: str | None) -> dict:
+    """Announce CONNECTED, run `server` (a PlantServer or a bench_mode.BenchServer) on `endpoint`
+    with every frame to `log_path`, and return its summary, with the log's path, however the run
+    ends; the endpoint is closed and the log kept."""
+    _out("CONNECTED")
+    log = FrameLog(log_path) if log_path else None
+    server.attach(endpoint, log)
+    try:
+        server.run()
+    finally:
+        summary = server.summary()
+        if log is not None:
+            summary["log"] = str(log.close())
+        endpoint.close()
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from hil import bench_mode  # the bench-test mode (--mode bench) has its own module and flags
@@ -479,22 +505,7 @@ def main(argv: list[str] | None = None) -> int:
             _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
             return 1
         stream = FdStream(master)
-    if args.transport == "slcan":
-        endpoint: StreamEndpoint = SlcanEndpoint(stream, ack_transmit=not args.no_slcan_ack)
-    elif args.transport == "socketcand":
-        endpoint = SocketcandEndpoint(stream)
-    else:
-        endpoint = FramedStreamEndpoint(stream)
-    _out("CONNECTED")
-    log = FrameLog(args.log) if args.log else None
-    server.attach(endpoint, log)
-    try:
-        server.run()
-    finally:
-        summary = server.summary()
-        if log is not None:
-            summary["log"] = str(log.close())
-        endpoint.close()
+    summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
     if args.truth:
         write_truth_csv(args.truth, server.truth)
         summary["truth"] = args.truth
