@@ -80,6 +80,7 @@ import can
 from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
 from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import FrameLog, log_format_of
+from hil.pollwait import DEFAULT_SPIN_S
 from hil.slcan_server import SlcanEndpoint
 from hil.socketcand_server import SocketcandEndpoint
 from hil.transport import (
@@ -316,6 +317,8 @@ class PlantServer:
     def attach(self, endpoint: StreamEndpoint, log: FrameLog | None = None) -> None:
         self.ep = endpoint
         self.log = log
+        if self.cfg.mode == MODE_LOCKSTEP:
+            endpoint.spin_s = DEFAULT_SPIN_S  # the next command is due within a tick
 
     def run(self) -> str:
         try:

@@ -69,6 +69,9 @@ def _fine_slcan_reads(transport: Transport, timeout_s: float) -> None:
         port = bus.serialPortOrig
         if port.timeout is None or port.timeout > timeout_s:
             port.timeout = timeout_s
+        if hasattr(port, "spin_s"):
+            # hil.serial_urls' lockstep polling window: this loop sleeps until its own spin
+            port.spin_s = 0.0
 
 
 def percentile(sorted_values: list[int], q: float) -> float:

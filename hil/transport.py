@@ -42,6 +42,7 @@ import can
 import serial
 
 from hil import serial_urls
+from hil.pollwait import wait_readable
 from plant_sim.errors import InputError
 
 LOOPBACK = "127.0.0.1"
@@ -534,6 +535,9 @@ class StreamEndpoint(Transport):
         self.peer_closed = False
         self._out = bytearray()  # bytes waiting to be written (frames while corked, replies)
         self._corked = False
+        # poll window before a blocking wait (hil.pollwait); the plant server sets it for
+        # lockstep, where the next command is due within a tick, and leaves it 0 otherwise
+        self.spin_s = 0.0
 
     @abc.abstractmethod
     def _feed(self, chunk: bytes) -> None:
@@ -568,8 +572,7 @@ class StreamEndpoint(Transport):
             raise TransportClosedError(f"{self.kind}: peer closed")
         if not self._corked:
             self._flush()  # replies held back from the last chunk go out before we block
-        ready, _, _ = select.select([self._fd], [], [], timeout)
-        if ready:
+        if wait_readable(self._fd, timeout, self.spin_s):
             chunk = self.stream.read_some()
             if not chunk:
                 self.peer_closed = True

@@ -26,6 +26,8 @@ command is not held back by Nagle's algorithm behind an unacknowledged one).
 from __future__ import annotations
 
 import select
+
+from hil.pollwait import DEFAULT_SPIN_S, wait_readable
 import socket
 import urllib.parse
 
@@ -62,6 +64,9 @@ class Serial(SerialBase):
         self._socket = sock
         self._rx = bytearray()
         self._eof = False
+        # python-can's slcan waits for each answer through read(); polling briefly before
+        # blocking saves a wake-up per lockstep round trip (hil.pollwait)
+        self.spin_s = DEFAULT_SPIN_S
         self.is_open = True
         self.reset_input_buffer()
 
@@ -106,7 +111,7 @@ class Serial(SerialBase):
         try:
             # a wait goes to select() at once: the caller (python-can's loop via in_waiting)
             # has usually just found the socket empty
-            if wait != 0 and not select.select([sock], [], [], wait)[0]:
+            if wait != 0 and not wait_readable(sock.fileno(), wait, self.spin_s):
                 return False
             data = sock.recv(CHUNK)
         except (BlockingIOError, InterruptedError):
