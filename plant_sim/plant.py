@@ -150,9 +150,7 @@ class ScalarPlant:
         return self._x
 
     def _zdot(self, t: float) -> float:
-        road = self.road
-        k = min(max(int(math.floor(t / road.dt_s + 1e-9)), 0), len(road.t_s) - 1)
-        return float(road.zdot_m_s[k])
+        return float(self.road.zdot_m_s[self.road.index(t)])
 
     def step(self, load_resistance_ohm: float, gate_a: bool, gate_b: bool) -> PlantOutputs:
         r = load_resistance_ohm
@@ -198,7 +196,7 @@ class ScalarPlant:
         i_abs = abs(i)
         if self._delay is not None:
             a2, a1, f_act, i_abs = self._delay.push((a2, a1, f_act, i_abs))
-        z = float(self.road.z_m[self.road.index(t1)])
+        z = float(self.road.z_m[self.road.index(float(t1))])
         self.outputs = PlantOutputs(
             time_s=t1, sprung_acc_m_s2=a2, unsprung_acc_m_s2=a1, suspension_deflection_m=d,
             suspension_velocity_m_s=v, sprung_velocity_m_s=v2, unsprung_velocity_m_s=v1,

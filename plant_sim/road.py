@@ -58,6 +58,9 @@ class Road:
 
     def index(self, t_s: float | np.ndarray) -> int | np.ndarray:
         """Sample index holding at time t (zero-order hold; clamped to the record's ends)."""
+        if isinstance(t_s, float):
+            # the scalar plant asks twice per period: the same IEEE operations without numpy
+            return min(max(int(math.floor(t_s / self.dt_s + 1e-9)), 0), len(self.t_s) - 1)
         k = np.floor(np.asarray(t_s) / self.dt_s + 1e-9).astype(np.int64)
         k = np.clip(k, 0, len(self.t_s) - 1)
         return int(k) if k.ndim == 0 else k
