@@ -19,11 +19,12 @@ a property of the controller, not an error of either simulator.
 
 Times are this process's CPU time (time.process_time): the machine is shared, and wall time
 would charge other jobs to whichever side ran while they did. Everything here runs on one
-thread.
+thread. Each side is timed REPEATS times and its best run kept, as timeit does.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Callable
 
@@ -111,6 +112,9 @@ def _diff_pct(a: dict, b: dict) -> float:
     return max(abs(a[k] - b[k]) / abs(b[k]) * 100.0 for k in COMPARED)
 
 
+REPEATS = 3
+
+
 def run(progress: Callable[[str], None]) -> dict[str, float]:
     base = load_params("paper_table1")
     road = iso8608_road("C", 20.0, 10.0, 1e-3, 0)
@@ -119,9 +123,12 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
 
     progress(f"simulate_batch: {N_SETS} sets x 10 s, lqr_clipped")
     simulate_batch(sets[:2], iso8608_road("C", 20.0, 0.2, 1e-3, 0), policy="lqr_clipped", lqr_gain=gain)
-    t0 = time.process_time()
-    batch = simulate_batch(sets, road, policy="lqr_clipped", lqr_gain=gain)
-    batch_per_sim = (time.process_time() - t0) / N_SETS
+    # best of REPEATS on both sides (timeit's convention: noise on a shared machine only adds)
+    batch_per_sim = math.inf
+    for _ in range(REPEATS):
+        t0 = time.process_time()
+        batch = simulate_batch(sets, road, policy="lqr_clipped", lqr_gain=gain)
+        batch_per_sim = min(batch_per_sim, (time.process_time() - t0) / N_SETS)
     mine = batch.metrics(0)
 
     big = _sweep_sets(base, 4 * N_SETS)
@@ -130,7 +137,10 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
     batch_per_sim_200 = (time.process_time() - t0) / len(big)
 
     progress("python-control: sampled-data nlsys (dt = 1 ms, RK45 inside each period)")
-    ref_wall, ref = _reference_sampled(base, road, gain, 1e-3)
+    ref_wall = math.inf
+    for _ in range(REPEATS):
+        wall, ref = _reference_sampled(base, road, gain, 1e-3)
+        ref_wall = min(ref_wall, wall)
     progress("python-control: continuous-time nlsys (RK45, max_step = road step)")
     cont_wall, cont = _reference_continuous(base, road, gain)
 
