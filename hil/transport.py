@@ -46,6 +46,8 @@ from hil.pollwait import wait_readable
 from plant_sim.errors import InputError
 
 LOOPBACK = "127.0.0.1"
+# python-can interfaces this project never opens (the brief: tests touch loopback only)
+REFUSED_INTERFACES = {"udp_multicast": "it sends onto the machine's network"}
 
 
 class TransportError(Exception):
@@ -193,8 +195,8 @@ class CanTransport(Transport):
                  buffered_socket: bool = True) -> None:
         super().__init__()
         self.interface, self.channel, self.bitrate = interface, channel, bitrate
-        if interface == "udp_multicast":
-            raise TransportConfigError("interface udp_multicast is refused: it sends onto the machine's network")
+        if interface in REFUSED_INTERFACES:
+            raise TransportConfigError(f"interface {interface} is refused: {REFUSED_INTERFACES[interface]}")
         if channel.startswith("socket://"):
             _select_socket_handler(buffered_socket)
         try:

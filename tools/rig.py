@@ -28,11 +28,10 @@ import can
 
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
-from hil.transport import TransportConfig, TransportError
+from hil.transport import REFUSED_INTERFACES, TransportConfig, TransportError
 from plant_sim.errors import InputError
 
 POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
-REFUSED_INTERFACES = {"udp_multicast": "it sends onto the machine's network"}
 
 
 class RigConfigError(InputError):
