@@ -55,7 +55,7 @@ from firmware_py.controller import Controller
 from hil.busload import bus_load
 from hil.codec import FrameCodec
 from hil.log import FrameLog, write_session_record
-from hil.session import MODE_REALTIME, STATUS_EVERY_TICKS, FaultEvent, LockstepSession
+from hil.session import MODE_REALTIME, FaultEvent, LockstepSession
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 
 PERIOD_NS = 1_000_000
@@ -133,22 +133,12 @@ class RealtimeSession(LockstepSession):
     def tick(self) -> int:
         """One period's work (frames, firmware, commands) at the current time; returns the fault
         word. `run` calls it at each release time."""
-        ctl, hal = self.controller, self.hal
-        t0 = time.perf_counter()
-        fault = ctl.tick(hal)
-        self.firmware_s += time.perf_counter() - t0
+        hal = self.hal
+        fault = self._firmware_tick()
         k = self.tick_index
-        if fault != self._last_fault:
-            self.fault_events.append(FaultEvent(k, fault, self._last_fault))
-            self._last_fault = fault
         if not hal.link_down:
             try:
-                with self.transport.batch():
-                    if k % STATUS_EVERY_TICKS == 0:
-                        self._send_status(k)
-                    self._send("EHA_CMD", {
-                        "DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a), "GateB": int(hal.gate_b),
-                        "EmState": int(ctl.em_state), "TickIndex": k & 0xFFFF})
+                self._send_commands(k)
             except TransportClosedError as exc:
                 hal.link_down = True
                 self._record_link("link", str(exc))

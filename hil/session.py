@@ -324,24 +324,36 @@ class LockstepSession:
         if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):
             raise SessionError(f"no EHA_SENSOR_A after start within {self.reply_timeout_s} s")
 
+    def _firmware_tick(self) -> int:
+        """The firmware's tick through the wire HAL, timed; a change of the fault word becomes a
+        fault event of the record. Shared by the lockstep and the real-time sessions."""
+        t0 = time.perf_counter()
+        fault = self.controller.tick(self.hal)
+        self.firmware_s += time.perf_counter() - t0
+        if fault != self._last_fault:
+            self.fault_events.append(FaultEvent(self.tick_index, fault, self._last_fault))
+            self._last_fault = fault
+        return fault
+
+    def _send_commands(self, k: int) -> int:
+        """Period k's frames in one write: EHA_STATUS when due, then EHA_CMD from the HAL's
+        outputs. Returns EHA_CMD's alive counter (what the plant echoes)."""
+        ctl, hal = self.controller, self.hal
+        with self.transport.batch():
+            if k % STATUS_EVERY_TICKS == 0:
+                self._send_status(k)
+            return self._send("EHA_CMD", {
+                "DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a), "GateB": int(hal.gate_b),
+                "EmState": int(ctl.em_state), "TickIndex": k & 0xFFFF})
+
     def tick(self) -> int:
         """One control period; returns the firmware's fault word."""
-        ctl, hal = self.controller, self.hal
-        t0 = time.perf_counter()
-        fault = ctl.tick(hal)
-        self.firmware_s += time.perf_counter() - t0
+        hal = self.hal
+        fault = self._firmware_tick()
         k = self.tick_index
-        if fault != self._last_fault:
-            self.fault_events.append(FaultEvent(k, fault, self._last_fault))
-            self._last_fault = fault
         sent = False
         try:
-            with self.transport.batch():
-                if k % STATUS_EVERY_TICKS == 0:
-                    self._send_status(k)
-                hal.expected_echo = self._send("EHA_CMD", {
-                    "DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a), "GateB": int(hal.gate_b),
-                    "EmState": int(ctl.em_state), "TickIndex": k & 0xFFFF})
+            hal.expected_echo = self._send_commands(k)
             sent = True
             hal.next_tick()
             self.tick_index = k + 1
