@@ -6,6 +6,11 @@
   is written beside its target as `.<name>.*.part` and renamed onto the target by `close()`,
   also when the session ended with an error: the frames up to that point are whole and kept
   (only a killed process leaves the `.part` behind, never a half file under the target name).
+  A real-time loop cannot afford the writer's own pauses: python-can's BLF writer deflates a
+  whole container (128 KiB by default, 2-3 ms here) inside the `on_message_received` that
+  fills it. `hold()` keeps the frames in memory, in order, until `drain()` writes them, which
+  the loop calls where its period has slack; with `container_bytes` (BLF) each container is
+  small enough (8 KiB: ~0.2 ms) to be written in that slack. `close()` drains first.
 * `read_log(path)`: the frames back (`can.BLFReader` / `can.ASCReader`).
 * `write_session_record(path, record)`: the session record JSON (configuration, parameter
   hash, versions, metrics, fault events), written atomically with plant_sim.fileio.
@@ -27,6 +32,9 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import atomic_path, write_json_atomic
 
 LOG_FORMATS = ("blf", "asc")
+# BLF container size for real-time loops (FrameLog.hold): deflating one takes ~0.2 ms here,
+# which fits in a period's slack; python-can's default 128 KiB takes 2-3 ms
+REALTIME_CONTAINER_BYTES = 8192
 SESSION_RECORD_SCHEMA = "eha-hil-session"
 SESSION_RECORD_VERSION = 1
 
@@ -45,34 +53,72 @@ def log_format_of(path: str | os.PathLike[str]) -> str:
 class FrameLog:
     """Every frame of a session, in order, to a BLF or ASC file."""
 
-    def __init__(self, path: str | os.PathLike[str], *, channel: int = 1) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, channel: int = 1, container_bytes: int | None = None) -> None:
         self.path = Path(path)
         self.format = log_format_of(self.path)
+        if container_bytes is not None and not (isinstance(container_bytes, int) and container_bytes >= 1024):
+            raise LogFormatError(f"{path}: container_bytes = {container_bytes!r}: expected an integer >= 1024")
         self._atomic = atomic_path(self.path)
         self._tmp = self._atomic.__enter__()
         if self.format == "blf":
-            self._writer: can.io.generic.MessageWriter = can.BLFWriter(self._tmp, channel=channel)
+            extra = {} if container_bytes is None else {"max_container_size": container_bytes}
+            self._writer: can.io.generic.MessageWriter = can.BLFWriter(self._tmp, channel=channel, **extra)
         else:
             self._writer = can.ASCWriter(self._tmp, channel=channel)
+        self._write = self._writer.on_message_received
+        self._held: list[can.Message] | None = None
         self.frames_logged = 0
         self._closed = False
 
     def tx(self, msg: can.Message) -> None:
         msg.is_rx = False
         msg.timestamp = time.time()
-        self._writer.on_message_received(msg)
+        if self._held is None:
+            self._write(msg)
+        else:
+            self._held.append(msg)
         self.frames_logged += 1
 
     def rx(self, msg: can.Message) -> None:
         msg.is_rx = True
-        self._writer.on_message_received(msg)
+        if self._held is None:
+            self._write(msg)
+        else:
+            self._held.append(msg)
         self.frames_logged += 1
+
+    # -- holding frames for a real-time loop ----------------------------------------------
+    def hold(self) -> None:
+        """From now on keep frames in memory until `drain()` (or `release()` / `close()`)."""
+        if self._held is None:
+            self._held = []
+
+    @property
+    def held(self) -> int:
+        return len(self._held) if self._held else 0
+
+    def drain(self) -> None:
+        """Write the held frames (in order); holding goes on."""
+        held = self._held
+        if held:
+            write = self._write
+            for msg in held:
+                write(msg)
+            held.clear()
+
+    def release(self) -> None:
+        """Drain and write every later frame at once again."""
+        self.drain()
+        self._held = None
 
     def close(self) -> Path:
         if not self._closed:
             self._closed = True
-            self._writer.stop()
-            self._atomic.__exit__(None, None, None)
+            try:
+                self.release()
+            finally:
+                self._writer.stop()
+                self._atomic.__exit__(None, None, None)
         return self.path
 
     def __enter__(self) -> "FrameLog":

@@ -79,8 +79,9 @@ import can
 
 from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, FrameCrcError, FrameError, SignalRangeError, accepted
 from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
-from hil.log import FrameLog, log_format_of
+from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, log_format_of
 from hil.pollwait import DEFAULT_SPIN_S
+from hil.rtsched import RealtimeSched, apply_realtime
 from hil.slcan_server import SlcanEndpoint
 from hil.socketcand_server import SocketcandEndpoint
 from hil.transport import (
@@ -106,6 +107,7 @@ CONTROL_PERIOD_S = 1e-3
 DEFAULT_SUBSTEPS = 2
 CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD (reported only: the plant holds the last)
 POLL_S = 0.05  # longest wait between checks of the stop flag
+LOG_DRAIN_SLACK_S = 4e-4  # real time: the log is written in waits with this much left (hil.realtime)
 
 CMD_CTRL_NONE, CMD_RESET, CMD_START, CMD_STOP = 0, 1, 2, 3
 MODE_LOCKSTEP, MODE_REALTIME = 0, 1
@@ -339,6 +341,9 @@ class PlantServer:
 
     def _run_realtime(self) -> None:
         recv, handle = self.ep.recv, self._handle
+        log = self.log
+        if log is not None:
+            log.hold()  # written in the slack of a period (hil.log.FrameLog.hold), never in a step
         next_t = None
         while self.stop_reason is None:
             if not self.started:
@@ -349,6 +354,9 @@ class PlantServer:
                 continue
             left = next_t - time.monotonic()
             if left > 0:
+                if log is not None and log.held and left >= LOG_DRAIN_SLACK_S:
+                    log.drain()
+                    continue
                 msg = recv(min(left, POLL_S))
                 if msg is not None:
                     handle(msg)
@@ -415,6 +423,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"RK4 substeps per 1 ms period (default {DEFAULT_SUBSTEPS}, more if the set needs them to be stable)")
     ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                     help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
+    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="real-time mode: run at SCHED_FIFO priority N (1..99; refused by the kernel without "
+                         "CAP_SYS_NICE: then SCHED_OTHER, said in the STOPPED summary)")
+    ap.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the process to CPU K")
     return ap
 
 
@@ -432,12 +444,12 @@ def open_endpoint(kind: str, stream: ByteStream, *, ack_transmit: bool) -> Strea
     return FramedStreamEndpoint(stream)
 
 
-def serve(server, endpoint: StreamEndpoint, log_path: str | None) -> dict:
+def serve(server, endpoint: StreamEndpoint, log_path: str | None, *, log_container_bytes: int | None = None) -> dict:
     """Announce CONNECTED, run `server` (a PlantServer or a bench_mode.BenchServer) on `endpoint`
     with every frame to `log_path`, and return its summary, with the log's path, however the run
     ends; the endpoint is closed and the log kept."""
     _out("CONNECTED")
-    log = FrameLog(log_path) if log_path else None
+    log = FrameLog(log_path, container_bytes=log_container_bytes) if log_path else None
     server.attach(endpoint, log)
     try:
         server.run()
@@ -474,6 +486,10 @@ def main(argv: list[str] | None = None) -> int:
                              line_noise=faults.line_noise if faults else None)
         if args.log:
             log_format_of(args.log)
+        if args.rt_priority is not None and config.mode != MODE_REALTIME:
+            raise InputError("--rt-priority: only with --mode realtime (a lockstep plant polls its link "
+                             "and would run into the kernel's real-time throttling)")
+        sched = RealtimeSched(args.rt_priority, args.cpu)
         listener = None
         if args.pty:
             master, slave = os.openpty()
@@ -508,7 +524,11 @@ def main(argv: list[str] | None = None) -> int:
             _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
             return 1
         stream = FdStream(master)
-    summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
+    applied = apply_realtime(sched) if sched.requested else None
+    summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log,
+                    log_container_bytes=REALTIME_CONTAINER_BYTES if config.mode == MODE_REALTIME else None)
+    if applied is not None:
+        summary["scheduling"] = applied.to_dict()
     if args.truth:
         write_truth_csv(args.truth, server.truth)
         summary["truth"] = args.truth

@@ -12,7 +12,9 @@ or, with the log and the session record written: `run_realtime(RealtimeRun(...))
 
 The loop, per period k (release time r_k = r_0 + k T, T = 1 ms):
 
-    wait until r_k:  receive frames (recv with a timeout) until r_k - spin, then a busy-wait
+    wait until r_k:  write the frames logged so far if the wait has slack (hil.log.FrameLog.hold:
+                     the BLF writer's deflate pauses never land in a tick),
+                     receive frames (recv with a timeout) until r_k - spin, then a busy-wait
                      on time.perf_counter_ns() for the last `spin_us` (sleep alone wakes up
                      late by a scheduler quantum; spinning the whole period would take a core);
                      a frame that lands in the spin is handled in the next period's wait
@@ -54,12 +56,16 @@ from firmware_py import constants as fw_constants
 from firmware_py.controller import Controller
 from hil.busload import bus_load
 from hil.codec import FrameCodec
-from hil.log import FrameLog, write_session_record
+from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, write_session_record
+from hil.rtsched import RealtimeSched, apply_realtime, restore
 from hil.session import MODE_REALTIME, FaultEvent, LockstepSession
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 
 PERIOD_NS = 1_000_000
 DEFAULT_SPIN_US = 200
+# the log is written in a wait with at least this much time left before its wake-up: a drain of
+# a few frames that completes a container costs ~0.2 ms (hil.log.REALTIME_CONTAINER_BYTES)
+LOG_DRAIN_SLACK_NS = 400_000
 
 
 def _fine_slcan_reads(transport: Transport, timeout_s: float) -> None:
@@ -116,10 +122,14 @@ class RealtimeSession(LockstepSession):
         recv = self.transport.recv
         clock = time.perf_counter_ns
         wake = deadline_ns - self.spin_ns
+        log = self.log
         while True:
             left = wake - clock()
             if left <= 0:
                 break
+            if log is not None and log.held and left >= LOG_DRAIN_SLACK_NS:
+                log.drain()
+                continue
             msg = recv(left / 1e9)
             if msg is not None:
                 self._receive(msg)
@@ -164,6 +174,8 @@ class RealtimeSession(LockstepSession):
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.disable()  # a collection in the loop is a multi-millisecond stall
+        if self.log is not None:
+            self.log.hold()
         t_wall = time.perf_counter()
         cpu0 = time.process_time()
         try:
@@ -203,6 +215,8 @@ class RealtimeSession(LockstepSession):
                         self.skipped += behind
                         release += behind * period
         finally:
+            if self.log is not None:
+                self.log.release()
             if gc_was_enabled:
                 gc.enable()
             self.wall_s += time.perf_counter() - t_wall
@@ -257,6 +271,8 @@ class RealtimeRun:
     policy: int = 0  # firmware_py.controller POLICY_*
     log_name: str = "frames.blf"  # .blf or .asc
     spin_us: int = DEFAULT_SPIN_US
+    rt_priority: int | None = None  # SCHED_FIFO priority of this process for the run (hil.rtsched)
+    cpu: int | None = None  # the CPU to pin this process to for the run
 
 
 @dataclass(frozen=True)
@@ -274,13 +290,19 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     codec = FrameCodec()
+    sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is opened
     link = open_transport(run.transport)
-    log = FrameLog(out / run.log_name)
+    log = FrameLog(out / run.log_name, container_bytes=REALTIME_CONTAINER_BYTES)
     t0 = time.time()
     session = RealtimeSession(link, Controller(policy=run.policy), codec=codec, log=log, spin_us=run.spin_us)
+    applied = None
     try:
         session.start(seed=run.seed)
-        session.run(run.ticks, progress=progress)
+        applied = apply_realtime(sched)
+        try:
+            session.run(run.ticks, progress=progress)
+        finally:
+            restore(applied)
         session.stop()
     finally:
         link.close()
@@ -294,6 +316,7 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
             "bus_load_pct": bus_load(codec).load_pct,
             **session.record(),
             "acks": session.acks,
+            "scheduling": applied.to_dict() if applied is not None else None,
             "log": str(log.path),
             **(extra_record or {}),
         }

@@ -3,10 +3,13 @@
 * `lockstep_realtime_factor`: simulated seconds per wall second of a lockstep session over
   the SLCAN socket against the plant in its own process (hil.throughput.measure_lockstep;
   target >= 5), with the per-tick split it measures beside it;
-* `realtime_p99_jitter_us`, `realtime_overrun_pct` (targets <= 200 us, <= 0.1 %): a
+* `realtime_p99_jitter_us`, `realtime_overrun_pct` (targets <= 200 us, <= 0.1 %): a 10 s
   RealtimeSession against `python -m hil.plant_server --mode realtime` over the SLCAN socket
-  (the rig's code path), with p50 / max and the controller's CPU per tick beside them; the
-  same over python-can's socketcand client (bulk reads, much less CPU per frame) as
+  (the rig's code path), with p50 / max and the controller's CPU per tick beside them, both
+  processes at SCHED_FIFO priority RT_PRIORITY on a CPU each (how a HIL host runs them;
+  `realtime_sched_fifo` is 1 when the kernel granted it, 0 when it refused and the run was
+  time-shared); beside it the same under the default policy as `realtime_sched_other_*`,
+  and over python-can's socketcand client (bulk reads, much less CPU per frame) as
   `realtime_socketcand_*` and over the serial COBS link as `realtime_serial_*`;
 * `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.busload).
 
@@ -28,17 +31,36 @@ from hil.transport import TransportConfig
 
 LOCKSTEP_TICKS = 5000
 REALTIME_TICKS = 5000
+REALTIME_SLCAN_TICKS = 10000  # the headline figures: 10 s, so 0.1 % is 10 overruns, not 5
+RT_PRIORITY = 50
 
 
-def _realtime(kind: str, ticks: int, out_dir: str) -> dict:
+def _cpus() -> tuple[int | None, int | None]:
+    """(plant CPU, controller CPU): one each when the process may use two, else no pinning."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (None, None)
+
+
+def _realtime(kind: str, ticks: int, out_dir: str, rt: bool) -> dict:
+    """One real-time run; `rt`: both processes at SCHED_FIFO RT_PRIORITY, each on its own CPU
+    (what a HIL host does; hil.rtsched), else the default time-sharing policy. The timing dict
+    gets "sched_fifo" 1.0 / 0.0: what the controller loop actually ran under."""
+    plant_cpu, ctrl_cpu = _cpus() if rt else (None, None)
+    extra = ["--rt-priority", str(RT_PRIORITY)] if rt else []
+    if plant_cpu is not None:
+        extra += ["--cpu", str(plant_cpu)]
     proc = PlantProcess(["--transport", kind, "--port", "0", "--mode", "realtime", "--seed", "1",
-                         "--duration", f"{ticks * 1e-3 + 30:g}"])
+                         "--duration", f"{ticks * 1e-3 + 30:g}", *extra])
     try:
         cfg = TransportConfig(kind=kind, channel=proc.channel_for(kind))
-        outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1))
+        outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1,
+                                           rt_priority=RT_PRIORITY if rt else None, cpu=ctrl_cpu))
     finally:
         proc.stop(10.0)
-    return outcome.record["timing"]
+    timing = dict(outcome.record["timing"])
+    sched = outcome.record.get("scheduling") or {}
+    timing["sched_fifo"] = 1.0 if sched.get("policy") == "SCHED_FIFO" else 0.0
+    return timing
 
 
 def run(progress: Callable[[str], None]) -> dict[str, float]:
@@ -51,10 +73,13 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         if key in lock:
             out[key] = lock[key]
     with tempfile.TemporaryDirectory(prefix="bench_hil_") as tmp:
-        for kind, prefix in (("slcan", "realtime"), ("socketcand", "realtime_socketcand"),
-                             ("serial", "realtime_serial")):
-            progress(f"real time over {kind}, {REALTIME_TICKS} ticks")
-            t = _realtime(kind, REALTIME_TICKS, os.path.join(tmp, kind))
+        for kind, prefix, ticks, rt in (("slcan", "realtime", REALTIME_SLCAN_TICKS, True),
+                                        ("slcan", "realtime_sched_other", REALTIME_TICKS, False),
+                                        ("socketcand", "realtime_socketcand", REALTIME_TICKS, True),
+                                        ("serial", "realtime_serial", REALTIME_TICKS, True)):
+            progress(f"real time over {kind}, {ticks} ticks, {'SCHED_FIFO' if rt else 'SCHED_OTHER'}")
+            t = _realtime(kind, ticks, os.path.join(tmp, prefix), rt)
+            out[f"{prefix}_sched_fifo"] = t["sched_fifo"]
             out[f"{prefix}_p50_jitter_us"] = t["period_jitter_us"]["p50"]
             out[f"{prefix}_p99_jitter_us"] = t["period_jitter_us"]["p99"]
             out[f"{prefix}_max_jitter_us"] = t["period_jitter_us"]["max"]

@@ -58,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-format", choices=("blf", "asc"), default="blf")
     parser.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
                         help="busy-wait before each release, us (the rest of the period sleeps in receive)")
+    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="run the loop at SCHED_FIFO priority N (1..99), as on a real-time HIL host; "
+                             "without the privilege the run goes on under SCHED_OTHER and the record says so")
+    parser.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the loop to CPU K")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     ticks = int(round(args.duration * 1000))
     cfg = TransportConfig(kind="can", channel=args.channel, interface=interface, bitrate=args.bitrate)
     run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed, policy=POLICIES[args.policy],
-                          log_name=f"frames.{args.log_format}", spin_us=args.spin_us)
+                          log_name=f"frames.{args.log_format}", spin_us=args.spin_us,
+                          rt_priority=args.rt_priority, cpu=args.cpu)
 
     def progress(k: int) -> None:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
@@ -90,5 +95,9 @@ def run(args: argparse.Namespace) -> int:
           f"jitter p50 {t['period_jitter_us']['p50']:.0f} us, p99 {t['period_jitter_us']['p99']:.0f} us, "
           f"max {t['period_jitter_us']['max']:.0f} us; overruns {t['overrun_pct']:.2f} %; "
           f"fault events {len(faults)}; frames logged {m['frames_logged']}")
+    sched = outcome.record.get("scheduling") or {}
+    if sched:
+        print(f"scheduling {sched['policy']} priority {sched['priority']} cpu {sched['cpu']}"
+              + (f" (refused: {sched['refused']})" if sched["refused"] else ""))
     print(f"log {outcome.log_path}, record {outcome.record_path}")
     return 0
