@@ -14,7 +14,8 @@ The loop, per period k (release time r_k = r_0 + k T, T = 1 ms):
 
     wait until r_k:  write the frames logged so far if the wait has slack (hil.log.FrameLog.hold:
                      the BLF writer's deflate pauses never land in a tick),
-                     receive frames (recv with a timeout) until r_k - spin, then a busy-wait
+                     receive frames (recv with a timeout of at most WAIT_SLICE_NS) until
+                     r_k - spin, then a busy-wait
                      on time.perf_counter_ns() for the last `spin_us` (sleep alone wakes up
                      late by a scheduler quantum; spinning the whole period would take a core);
                      a frame that lands in the spin is handled in the next period's wait
@@ -66,6 +67,11 @@ DEFAULT_SPIN_US = 200
 # the log is written in a wait with at least this much time left before its wake-up: a drain of
 # a few frames that completes a container costs ~0.2 ms (hil.log.REALTIME_CONTAINER_BYTES)
 LOG_DRAIN_SLACK_NS = 400_000
+# the longest single blocking receive: a virtual CPU that idles longer than the hypervisor's
+# halt polling (KVM: 200 us by default) is descheduled on the host, and ~1 % of its wake-ups then
+# come 0.1-1 ms late (measured here over socketcand and serial, whose receives wait in one
+# select; the slcan port timeout below already cut its waits into half-spin slices)
+WAIT_SLICE_NS = 100_000
 
 
 def _fine_slcan_reads(transport: Transport, timeout_s: float) -> None:
@@ -130,7 +136,7 @@ class RealtimeSession(LockstepSession):
             if log is not None and log.held and left >= LOG_DRAIN_SLACK_NS:
                 log.drain()
                 continue
-            msg = recv(left / 1e9)
+            msg = recv((left if left < WAIT_SLICE_NS else WAIT_SLICE_NS) / 1e9)
             if msg is not None:
                 self._receive(msg)
                 n += 1

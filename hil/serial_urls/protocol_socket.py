@@ -62,7 +62,7 @@ class Serial(SerialBase):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)  # every wait is a select() with the port's timeout
         self._socket = sock
-        self._rx = bytearray()
+        self._buf, self._pos = b"", 0
         self._eof = False
         # python-can's slcan waits for each answer through read(); polling briefly before
         # blocking saves a wake-up per lockstep round trip (hil.pollwait)
@@ -74,7 +74,7 @@ class Serial(SerialBase):
         if self.is_open:
             sock, self._socket = self._socket, None
             self.is_open = False
-            self._rx.clear()
+            self._buf, self._pos = b"", 0
             if sock is not None:
                 try:
                     sock.shutdown(socket.SHUT_RDWR)
@@ -121,38 +121,49 @@ class Serial(SerialBase):
         if not data:
             self._eof = True
             return False
-        self._rx += data
+        pos = self._pos
+        self._buf = self._buf[pos:] + data if pos < len(self._buf) else data
+        self._pos = 0
         return True
 
     @property
     def in_waiting(self) -> int:
         if not self.is_open:
             raise PortNotOpenError()
-        if not self._rx and not self._eof:
+        n = len(self._buf) - self._pos
+        if not n and not self._eof:
             self._fill(0)
-        return len(self._rx)
+            n = len(self._buf) - self._pos
+        return n
 
     def read(self, size: int = 1) -> bytes:
+        # the buffer is immutable bytes and a read position: a read the buffer can serve is one
+        # slice (python-can's slcan calls read(1) per byte). A closed port has an empty buffer,
+        # so it always takes the checked path below.
+        pos = self._pos
+        end = pos + size
+        if end <= len(self._buf):
+            self._pos = end
+            return self._buf[pos:end]
         if not self.is_open:
             raise PortNotOpenError()
-        rx = self._rx
-        if len(rx) < size:
-            timeout = Timeout(self._timeout)
-            while len(rx) < size and not self._eof:
-                if not self._fill(timeout.time_left()) and timeout.expired():
-                    break
-            if not rx and self._eof:
-                raise SerialException("socket disconnected")
-        data = bytes(rx[:size])
-        del rx[:size]
+        timeout = Timeout(self._timeout)
+        while len(self._buf) - self._pos < size and not self._eof:
+            if not self._fill(timeout.time_left()) and timeout.expired():
+                break
+        pos = self._pos
+        if pos >= len(self._buf) and self._eof:
+            raise SerialException("socket disconnected")
+        data = self._buf[pos:pos + size]
+        self._pos = pos + len(data)
         return data
 
     def reset_input_buffer(self) -> None:
         if not self.is_open:
             raise PortNotOpenError()
-        self._rx.clear()
+        self._buf, self._pos = b"", 0
         while not self._eof and self._fill(0):
-            self._rx.clear()
+            self._buf, self._pos = b"", 0
 
     # -- send -----------------------------------------------------------------------------
     def write(self, data) -> int:
