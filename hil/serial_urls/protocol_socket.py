@@ -4,14 +4,16 @@ pyserial's own socket handler serves `read(n)` with a select() and a recv(n) per
 answers `in_waiting` with another select() (0 or 1, never the byte count). python-can's
 slcan interface reads its adapter's lines one byte per `read(1)`, so a 22-byte SLCAN frame
 cost ~45 system calls. This handler receives whatever the kernel holds (up to `CHUNK` bytes)
-in one recv() into a buffer and serves reads from it; `in_waiting` is the buffered count
-(plus one non-blocking recv() when the buffer is empty), so python-can's loop reads a whole
-line without a system call per byte.
+in one recv_into() into an `io.BufferedReader`, whose own (C) `read` is bound on the open
+port: python-can's loop reads a whole line with one system call and no Python frame per
+byte. `in_waiting` is the buffered count (plus one non-blocking receive when it is empty).
 
 Same behaviour as pyserial's handler otherwise (the SerialBase interface):
 * `read(size)` returns `size` bytes, or fewer when the port's `timeout` passed (None: block
   until `size` bytes, 0: what is there now); SerialException "socket disconnected" once the
-  peer has closed and the buffer is empty;
+  peer has closed and the buffer is empty. One difference: a read that is served in pieces
+  (some bytes buffered, more asked for) may wait up to the timeout for each further piece,
+  where pyserial's bounds the whole call; for python-can's one-byte reads they are the same;
 * `write(data)` sends all of it, honouring `write_timeout` (None: block; 0: one
   non-blocking send, returns the count; else SerialTimeoutException when it passes);
 * `reset_input_buffer()` drops the buffer and whatever the kernel holds;
@@ -25,6 +27,7 @@ command is not held back by Nagle's algorithm behind an unacknowledged one).
 
 from __future__ import annotations
 
+import io
 import select
 
 from hil.pollwait import DEFAULT_SPIN_S, wait_readable
@@ -62,8 +65,9 @@ class Serial(SerialBase):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)  # every wait is a select() with the port's timeout
         self._socket = sock
-        self._buf, self._pos = b"", 0
         self._eof = False
+        self._peeking = False
+        self._open_reader()
         # python-can's slcan waits for each answer through read(); polling briefly before
         # blocking saves a wake-up per lockstep round trip (hil.pollwait)
         self.spin_s = DEFAULT_SPIN_S
@@ -74,7 +78,7 @@ class Serial(SerialBase):
         if self.is_open:
             sock, self._socket = self._socket, None
             self.is_open = False
-            self._buf, self._pos = b"", 0
+            self.__dict__.pop("read", None)  # back to the checked class method
             if sock is not None:
                 try:
                     sock.shutdown(socket.SHUT_RDWR)
@@ -104,66 +108,47 @@ class Serial(SerialBase):
         # baud rate, parity, ... mean nothing on a socket
 
     # -- receive --------------------------------------------------------------------------
-    def _fill(self, wait: float | None) -> bool:
-        """Receive into the buffer, waiting up to `wait` s (None: without limit) for bytes.
-        False when nothing came in that time."""
-        sock = self._socket
-        try:
-            # a wait goes to select() at once: the caller (python-can's loop via in_waiting)
-            # has usually just found the socket empty
-            if wait != 0 and not wait_readable(sock.fileno(), wait, self.spin_s):
-                return False
-            data = sock.recv(CHUNK)
-        except (BlockingIOError, InterruptedError):
-            return False
-        except OSError as exc:
-            raise SerialException(f"read failed: {exc}") from exc
-        if not data:
-            self._eof = True
-            return False
-        pos = self._pos
-        self._buf = self._buf[pos:] + data if pos < len(self._buf) else data
-        self._pos = 0
-        return True
-
     @property
     def in_waiting(self) -> int:
         if not self.is_open:
             raise PortNotOpenError()
-        n = len(self._buf) - self._pos
-        if not n and not self._eof:
-            self._fill(0)
-            n = len(self._buf) - self._pos
-        return n
+        self._peeking = True  # the raw read below must not wait
+        try:
+            return len(self._reader.peek())
+        except SerialException:
+            return 0  # the peer has closed and nothing is buffered: the next read() says so
+        finally:
+            self._peeking = False
 
     def read(self, size: int = 1) -> bytes:
-        # the buffer is immutable bytes and a read position: a read the buffer can serve is one
-        # slice (python-can's slcan calls read(1) per byte). A closed port has an empty buffer,
-        # so it always takes the checked path below.
-        pos = self._pos
-        end = pos + size
-        if end <= len(self._buf):
-            self._pos = end
-            return self._buf[pos:end]
+        # An open port serves read() from an instance attribute: its io.BufferedReader's own
+        # read (see _open_reader). This method is what a closed port (or a caller going through
+        # the class) gets.
         if not self.is_open:
             raise PortNotOpenError()
-        timeout = Timeout(self._timeout)
-        while len(self._buf) - self._pos < size and not self._eof:
-            if not self._fill(timeout.time_left()) and timeout.expired():
-                break
-        pos = self._pos
-        if pos >= len(self._buf) and self._eof:
-            raise SerialException("socket disconnected")
-        data = self._buf[pos:pos + size]
-        self._pos = pos + len(data)
-        return data
+        return self._reader.read(size)
+
+    def _open_reader(self) -> None:
+        # python-can's slcan calls port.read(1) once per byte: with the BufferedReader's read
+        # bound on the instance, a byte already received costs a C call, no Python frame
+        self._reader = io.BufferedReader(_SocketRaw(self), CHUNK)
+        self.read = self._reader.read  # type: ignore[method-assign]
 
     def reset_input_buffer(self) -> None:
         if not self.is_open:
             raise PortNotOpenError()
-        self._buf, self._pos = b"", 0
-        while not self._eof and self._fill(0):
-            self._buf, self._pos = b"", 0
+        self._peeking = True
+        try:
+            while True:
+                try:
+                    n = len(self._reader.peek())
+                except SerialException:
+                    return  # the peer has closed: nothing more will come
+                if not n:
+                    return
+                self._reader.read(n)
+        finally:
+            self._peeking = False
 
     # -- send -----------------------------------------------------------------------------
     def write(self, data) -> int:
@@ -240,3 +225,42 @@ class Serial(SerialBase):
         if self._socket is None:
             raise PortNotOpenError()
         return self._socket.fileno()
+
+
+class _SocketRaw(io.RawIOBase):
+    """The socket as the raw stream under Serial's BufferedReader: one recv_into() of whatever
+    the kernel holds per call, waiting (hil.pollwait: the port's spin window, then select)
+    for up to the port's timeout when nothing is there, except while the port only peeks.
+    Returns 0 for "nothing within the timeout" (the BufferedReader keeps no end-of-file
+    state, so that is a short read, as pyserial's) and once at the peer's close, after which
+    it raises SerialException("socket disconnected")."""
+
+    def __init__(self, port: Serial) -> None:
+        super().__init__()
+        self._port = port
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        port = self._port
+        sock = port._socket
+        if sock is None:
+            raise PortNotOpenError()
+        if port._eof:
+            raise SerialException("socket disconnected")
+        try:
+            try:
+                n = sock.recv_into(buffer)
+            except (BlockingIOError, InterruptedError):
+                wait = 0 if port._peeking else port._timeout
+                if wait == 0 or not wait_readable(sock.fileno(), wait, port.spin_s):
+                    return 0
+                n = sock.recv_into(buffer)
+        except (BlockingIOError, InterruptedError):
+            return 0
+        except OSError as exc:
+            raise SerialException(f"read failed: {exc}") from exc
+        if n == 0:
+            port._eof = True
+        return n
