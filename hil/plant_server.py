@@ -166,6 +166,8 @@ class PlantServer:
         self._b_every = c.spec("EHA_SENSOR_B").cycle_time_ms
         self._diag_every = c.spec("HIL_DIAG").cycle_time_ms
         self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
+        gen = config.params.generator
+        self._r_of_code = tuple(gen.digipot_resistance_ohm(code) for code in range(256))  # the 8-bit digipot
         self._reset(config.seed)
 
     # -- plant ---------------------------------------------------------------------------
@@ -178,7 +180,7 @@ class PlantServer:
         self.sensors = SensorModel(seed=seed)
         self.step_index = 0
         self.started = False
-        self.held = (cfg.params.generator.digipot_resistance_ohm(255), False, False)
+        self.held = (self._r_of_code[255], False, False)
         self.held_code = 255
         self.cmd_echo = COUNTER_NONE
         self.last_tick: int | None = None
@@ -266,7 +268,7 @@ class PlantServer:
             if accepted(status):
                 s = frame.signals
                 code = s["DigipotCode"]
-                self.held = (self.cfg.params.generator.digipot_resistance_ohm(code), bool(s["GateA"]), bool(s["GateB"]))
+                self.held = (self._r_of_code[code], bool(s["GateA"]), bool(s["GateB"]))
                 self.held_code = code
                 tick = s["TickIndex"]
                 if self.last_tick is not None and tick != (self.last_tick + 1) & 0xFFFF:

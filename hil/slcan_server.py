@@ -135,7 +135,14 @@ class SlcanEndpoint(StreamEndpoint):
             return
         dlc = dlc_chr - 0x30
         data_txt = cmd[2 + id_len:]
-        if len(data_txt) != (0 if remote else 2 * dlc) or not _is_hex(data_txt):
+        data = None
+        if len(data_txt) == (0 if remote else 2 * dlc):
+            try:
+                # fromhex skips whitespace: a line with spaces decodes short and fails below
+                data = bytes.fromhex(data_txt.decode("ascii"))
+            except (ValueError, UnicodeDecodeError):
+                data = None
+        if data is None or len(data) * 2 != len(data_txt):
             self._malformed(cmd, f"DLC {dlc} needs {0 if remote else 2 * dlc} hex digits, got {data_txt[:20]!r}", replies)
             return
         ident = int(id_txt, 16)
@@ -147,7 +154,7 @@ class SlcanEndpoint(StreamEndpoint):
             return
         self.frames.append(can.Message(
             timestamp=time.time(), arbitration_id=ident, is_extended_id=extended, is_remote_frame=remote,
-            dlc=dlc, data=None if remote else bytes.fromhex(data_txt.decode("ascii"))))
+            dlc=dlc, data=None if remote else data))
         # LAWICEL: with auto poll enabled a transmit is acknowledged with z CR (Z CR for an
         # extended frame), with it disabled with a bare CR
         if self.ack_transmit:

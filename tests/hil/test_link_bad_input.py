@@ -41,7 +41,10 @@ def _read_until(sock, n_bytes_with_terminator):
 def test_slcan_malformed_lines_are_counted_and_answered_with_bell():
     client, ep = _raw_client_and_endpoint(SlcanEndpoint)
     try:
-        garbage = [b"t10G2AABB", b"t1002AAB", b"t1009" + b"00" * 9, b"Q9", b"x" * 100, b"T1FFFFFFF800", b"tFFF"]
+        # bad id, short data, DLC 9, unknown command, overlong, extended id out of range,
+        # no DLC, a non-hex data digit, whitespace in the data (bytes.fromhex would skip it)
+        garbage = [b"t10G2AABB", b"t1002AAB", b"t1009" + b"00" * 9, b"Q9", b"x" * 100, b"T1FFFFFFF800", b"tFFF",
+                   b"t1002ABCG", b"t1002AB D", b"t1002 ABC"]
         client.sendall(b"S8\rO\r" + b"\r".join(garbage) + b"\rt1002ABCD\r")
         got = ep.recv(TIMEOUT)
         assert (got.arbitration_id, bytes(got.data)) == (0x100, b"\xab\xcd")
