@@ -154,10 +154,21 @@ class Serial(SerialBase):
     def write(self, data) -> int:
         if not self.is_open:
             raise PortNotOpenError()
-        view = memoryview(bytes(data))
-        total = len(view)
-        timeout = Timeout(self._write_timeout)
         sock = self._socket
+        data = bytes(data)
+        total = len(data)
+        try:
+            n = sock.send(data)  # a command line fits the socket buffer: one call, no timer
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError as exc:
+            raise SerialException(f"write failed: {exc}") from exc
+        if n == total:
+            return total
+        timeout = Timeout(self._write_timeout)
+        if timeout.is_non_blocking:
+            return n
+        view = memoryview(data)[n:]
         while view:
             try:
                 n = sock.send(view)
