@@ -37,6 +37,7 @@ from typing import Mapping
 
 import can
 import cantools
+from cantools.database.conversion import IdentityConversion, LinearConversion, NamedSignalConversion
 from cantools.database.errors import Error as CantoolsError
 
 from plant_sim.errors import InputError
@@ -164,6 +165,14 @@ class FrameCodec:
             self._messages[spec.name] = msg
         self._layouts: dict[str, tuple[_Field, ...] | None] = {
             m.name: (_compile_layout(m) if compiled else None) for m in self.db.messages}
+        # the hot paths' plans, flat tuples (no attribute lookups in the loops); only for
+        # compiled messages, the others always take the checked path
+        self._encode_plans: dict[str, tuple] = {}
+        self._decode_plans: dict[int, tuple] = {}
+        for name, layout in self._layouts.items():
+            if layout is not None:
+                spec = self._by_name[name]
+                self._encode_plans[name], self._decode_plans[spec.frame_id] = _plans(spec, layout)
 
     def _spec_of(self, msg) -> MessageSpec:
         crc_name, counter_name = f"{msg.name}_CRC", f"{msg.name}_Counter"
@@ -222,6 +231,56 @@ class FrameCodec:
     def encode(self, name: str, signals: Mapping[str, float], counter: int, *, scaling: bool = True) -> can.Message:
         """One protected frame. `signals` are physical values (scaling=True) or raw integers
         (scaling=False); every payload signal must be given exactly once."""
+        plan = self._encode_plans.get(name)
+        # the fast path takes only what the checked path accepts (a plain dict with exactly
+        # the payload signals, values of the exact types int/float/bool, in range) and packs it
+        # to the same bytes; anything else, errors included, goes the checked path, so the
+        # exceptions and their messages are the checked path's own
+        if plan is None or signals.__class__ is not dict or len(signals) != plan[2] \
+                or not isinstance(counter, int) or not 0 <= counter < COUNTER_MODULO:
+            return self._encode_checked(name, signals, counter, scaling)
+        word = counter << 8
+        try:
+            if scaling:
+                for sig, start, mask, integer, lo, hi, kind, offset, scale, convert in plan[4]:
+                    value = signals[sig]
+                    if value.__class__ is not int:
+                        if value.__class__ is bool:
+                            value = int(value)
+                        elif integer or value.__class__ is not float:
+                            return self._encode_checked(name, signals, counter, scaling)
+                    if not lo <= value <= hi:  # also refuses NaN
+                        return self._encode_checked(name, signals, counter, scaling)
+                    # the raw value cantools computes: its own expression for a linear
+                    # conversion, its conversion object for anything else
+                    if kind == _RAW_IDENTITY:
+                        raw = value
+                    elif kind == _RAW_LINEAR:
+                        raw = round((value - offset) / scale)
+                    else:
+                        raw = convert(value)
+                    word |= (raw & mask) << start
+            else:
+                for sig, start, mask, lo, hi in plan[3]:
+                    value = signals[sig]
+                    if value.__class__ is not int:
+                        if value.__class__ is not bool:
+                            return self._encode_checked(name, signals, counter, scaling)
+                        value = int(value)
+                    if not lo <= value <= hi:
+                        return self._encode_checked(name, signals, counter, scaling)
+                    word |= (value & mask) << start
+        except KeyError:  # same count, other names
+            return self._encode_checked(name, signals, counter, scaling)
+        data = bytearray(word.to_bytes(8, "little"))
+        t = _CRC8_TABLE
+        data[0] = t[t[t[t[t[t[t[plan[1] ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]] ^ data[5]] ^ data[6]] ^ data[7]]
+        # dlc left to python-can (len(data) == 8): each keyword costs in Message.__init__
+        return can.Message(arbitration_id=plan[0], is_extended_id=False, data=data)
+
+    def _encode_checked(self, name: str, signals: Mapping[str, float], counter: int, scaling: bool) -> can.Message:
+        """encode() with every check spelled out, packing through the compiled layout or
+        cantools: the reference the fast path is held to, and the path of every error."""
         spec = self.spec(name)
         if not isinstance(counter, int) or not 0 <= counter < COUNTER_MODULO:
             raise SignalRangeError(f"message {name}: alive counter must be an int 0..{COUNTER_MODULO - 1}, got {counter!r}")
@@ -277,6 +336,32 @@ class FrameCodec:
         return spec
 
     def decode(self, frame: can.Message, *, scaling: bool = True) -> DecodedFrame:
+        plan = self._decode_plans.get(frame.arbitration_id)
+        # as in encode: the fast path decodes what the checked path would decode, to the same
+        # values; any frame it would refuse goes the checked path, which raises
+        if plan is None or frame.is_extended_id or frame.is_remote_frame or frame.is_fd:
+            return self._decode_checked(frame, scaling)
+        data = frame.data
+        if frame.dlc != 8 or len(data) != 8:
+            return self._decode_checked(frame, scaling)
+        t = _CRC8_TABLE
+        if t[t[t[t[t[t[t[plan[2] ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]] ^ data[5]] ^ data[6]] ^ data[7]] != data[0] \
+                or data[1] & 0x0F >= COUNTER_MODULO:
+            return self._decode_checked(frame, scaling)
+        word = int.from_bytes(data, "little")
+        values = {}
+        for sig, start, mask, sign, modulus, checked, lo, hi, scaled, scale, offset in plan[4 if scaling else 3]:
+            raw = (word >> start) & mask
+            if raw & sign:
+                raw -= modulus
+            if checked and not lo <= raw <= hi:
+                return self._decode_checked(frame, scaling)
+            values[sig] = raw * scale + offset if scaled else raw
+        return DecodedFrame(plan[0], plan[1], data[1] & 0x0F, values)
+
+    def _decode_checked(self, frame: can.Message, scaling: bool) -> DecodedFrame:
+        """decode() with every check spelled out (compiled layout or cantools): the reference
+        the fast path is held to, and the path of every error."""
         spec = self.check_frame(frame)
         msg = self._messages[spec.name]
         layout = self._layouts[spec.name]
@@ -333,6 +418,56 @@ def _compile_layout(msg) -> tuple[_Field, ...] | None:
         fields.append(_Field(s.name, s.start, (1 << s.length) - 1, 1 << (s.length - 1) if s.is_signed else 0,
                              s.conversion))
     return tuple(fields)
+
+
+_RAW_IDENTITY, _RAW_LINEAR, _RAW_CONVERSION = 0, 1, 2  # how encode gets a raw value from a scaled one
+
+
+def _raw_kind(conversion) -> tuple[int, float, float]:
+    """How cantools turns a scaled value into the raw one for this conversion: (kind, offset,
+    scale). Identity (also behind named choices) is round(value), i.e. the int itself;
+    LinearConversion is round((value - offset) / scale); anything else calls the object."""
+    if isinstance(conversion, NamedSignalConversion):
+        inner = conversion._conversion  # cantools delegates numeric values to it
+        if type(inner) is IdentityConversion and not inner.is_float:
+            return _RAW_IDENTITY, 0, 1
+    elif type(conversion) is IdentityConversion and not conversion.is_float:
+        return _RAW_IDENTITY, 0, 1
+    elif type(conversion) is LinearConversion and not conversion.is_float:
+        return _RAW_LINEAR, conversion.offset, conversion.scale
+    return _RAW_CONVERSION, 0, 1
+
+
+def _plans(spec: MessageSpec, layout: tuple[_Field, ...]) -> tuple[tuple, tuple]:
+    """The encode and decode plans of one compiled message.
+
+    encode: (frame_id, CRC register after the data ID, number of payload signals,
+    raw fields (name, start, mask, raw min, raw max),
+    scaled fields (name, start, mask, integer, min, max, raw kind, offset, scale, conversion)).
+    decode: (name, frame_id, CRC register after the data ID, raw fields, scaled fields), a
+    field being (name, start, mask, sign bit, 2**length, range check needed, raw min, raw max,
+    scaled, scale, offset); the range check is left out where the raw range covers every bit
+    pattern of the signal."""
+    t = _CRC8_TABLE
+    crc_start = t[t[CRC8_INIT ^ (spec.data_id & 0xFF)] ^ (spec.data_id >> 8)]
+    fields = {f.name: f for f in layout}
+    enc_raw, enc_scaled, dec_raw, dec_scaled = [], [], [], []
+    for s in spec.signals:  # payload signals in cantools' order (the decoded dict's order)
+        f = fields[s.name]
+        kind, offset, scale = _raw_kind(f.conversion)
+        if s.integer and kind != _RAW_IDENTITY:
+            kind = _RAW_CONVERSION
+        enc_raw.append((s.name, f.start, f.mask, s.raw_min, s.raw_max))
+        enc_scaled.append((s.name, f.start, f.mask, s.integer, s.minimum, s.maximum, kind, offset, scale,
+                           f.conversion.numeric_scaled_to_raw))
+        bits_lo, bits_hi = (-f.sign_bit, f.sign_bit - 1) if f.sign_bit else (0, f.mask)
+        checked = not (s.raw_min <= bits_lo and bits_hi <= s.raw_max)
+        common = (s.name, f.start, f.mask, f.sign_bit, f.mask + 1, checked, s.raw_min, s.raw_max)
+        dec_raw.append((*common, False, 1, 0))
+        dec_scaled.append((*common, not s.integer, s.scale, s.offset))
+    encode_plan = (spec.frame_id, crc_start, len(spec.signals), tuple(enc_raw), tuple(enc_scaled))
+    decode_plan = (spec.name, spec.frame_id, crc_start, tuple(dec_raw), tuple(dec_scaled))
+    return encode_plan, decode_plan
 
 
 class AliveCounters:
