@@ -31,13 +31,14 @@ from __future__ import annotations
 
 import enum
 import functools
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
 import can
 import cantools
-from cantools.database.conversion import IdentityConversion, LinearConversion, NamedSignalConversion
+from cantools.database.conversion import IdentityConversion, LinearConversion
 from cantools.database.errors import Error as CantoolsError
 
 from plant_sim.errors import InputError
@@ -83,6 +84,14 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
 
 
 _CRC8_TABLE = _crc8_table(CRC8_POLY)
+
+_Message = can.Message
+_new_object = object.__new__
+# can.Message's leading parameters, passed positionally by the encode fast path
+_MESSAGE_ARGS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                 "dlc", "data")
+if tuple(inspect.signature(can.Message).parameters)[:len(_MESSAGE_ARGS)] != _MESSAGE_ARGS:
+    raise ImportError(f"python-can {can.__version__}: can.Message's parameters are not {_MESSAGE_ARGS}")
 
 
 def crc8(data: bytes | bytearray, init: int = CRC8_INIT, xor_out: int = CRC8_XOR_OUT) -> int:
@@ -241,42 +250,39 @@ class FrameCodec:
             return self._encode_checked(name, signals, counter, scaling)
         word = counter << 8
         try:
-            if scaling:
-                for sig, start, mask, integer, lo, hi, kind, offset, scale, convert in plan[4]:
-                    value = signals[sig]
-                    if value.__class__ is not int:
-                        if value.__class__ is bool:
-                            value = int(value)
-                        elif integer or value.__class__ is not float:
-                            return self._encode_checked(name, signals, counter, scaling)
-                    if not lo <= value <= hi:  # also refuses NaN
+            # integer signals first, order does not matter here: each ORs its own bits in
+            for sig, start, mask, lo, hi in plan[4] if scaling else plan[3]:
+                value = signals[sig]
+                if value.__class__ is not int:
+                    if value.__class__ is not bool:
                         return self._encode_checked(name, signals, counter, scaling)
-                    # the raw value cantools computes: its own expression for a linear
-                    # conversion, its conversion object for anything else
-                    if kind == _RAW_IDENTITY:
-                        raw = value
-                    elif kind == _RAW_LINEAR:
-                        raw = round((value - offset) / scale)
-                    else:
-                        raw = convert(value)
-                    word |= (raw & mask) << start
-            else:
-                for sig, start, mask, lo, hi in plan[3]:
+                    value = int(value)
+                if not lo <= value <= hi:
+                    return self._encode_checked(name, signals, counter, scaling)
+                word |= (value & mask) << start
+            if scaling:
+                for sig, start, mask, lo, hi, integer, linear, offset, scale, convert in plan[5]:
                     value = signals[sig]
-                    if value.__class__ is not int:
+                    if value.__class__ is not float and value.__class__ is not int:
                         if value.__class__ is not bool:
                             return self._encode_checked(name, signals, counter, scaling)
                         value = int(value)
-                    if not lo <= value <= hi:
+                    elif integer and value.__class__ is float:
                         return self._encode_checked(name, signals, counter, scaling)
-                    word |= (value & mask) << start
-        except KeyError:  # same count, other names
+                    if not lo <= value <= hi:  # also refuses NaN
+                        return self._encode_checked(name, signals, counter, scaling)
+                    # the raw value cantools computes: its own expression for its linear
+                    # conversion, the conversion object itself for anything else
+                    raw = round((value - offset) / scale) if linear else convert(value)
+                    word |= (raw & mask) << start
+        except KeyError:  # as many signals as the message has, but other names
             return self._encode_checked(name, signals, counter, scaling)
         data = bytearray(word.to_bytes(8, "little"))
         t = _CRC8_TABLE
         data[0] = t[t[t[t[t[t[t[plan[1] ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]] ^ data[5]] ^ data[6]] ^ data[7]]
-        # dlc left to python-can (len(data) == 8): each keyword costs in Message.__init__
-        return can.Message(arbitration_id=plan[0], is_extended_id=False, data=data)
+        # positional: python-can matches keywords by name, a fifth of Message.__init__'s
+        # cost; the order is checked at import (_MESSAGE_ARGS)
+        return _Message(0.0, plan[0], False, False, False, None, 8, data)
 
     def _encode_checked(self, name: str, signals: Mapping[str, float], counter: int, scaling: bool) -> can.Message:
         """encode() with every check spelled out, packing through the compiled layout or
@@ -350,14 +356,26 @@ class FrameCodec:
             return self._decode_checked(frame, scaling)
         word = int.from_bytes(data, "little")
         values = {}
-        for sig, start, mask, sign, modulus, checked, lo, hi, scaled, scale, offset in plan[4 if scaling else 3]:
-            raw = (word >> start) & mask
+        for sig, start, mask in plan[3]:  # every payload signal, in cantools' order
+            values[sig] = (word >> start) & mask
+        # then only the signals that need more (sign, range check, scaling); assigning an
+        # existing key keeps the dict's order
+        for sig, sign, modulus, checked, lo, hi, scaled, scale, offset in plan[5] if scaling else plan[4]:
+            raw = values[sig]
             if raw & sign:
                 raw -= modulus
             if checked and not lo <= raw <= hi:
                 return self._decode_checked(frame, scaling)
             values[sig] = raw * scale + offset if scaled else raw
-        return DecodedFrame(plan[0], plan[1], data[1] & 0x0F, values)
+        # a frozen dataclass's __init__ sets each field through object.__setattr__, half of
+        # the cost of a decode; the instance's __dict__ filled directly is the same object
+        out = _new_object(DecodedFrame)
+        d = out.__dict__
+        d["name"] = plan[0]
+        d["frame_id"] = plan[1]
+        d["counter"] = data[1] & 0x0F
+        d["signals"] = values
+        return out
 
     def _decode_checked(self, frame: can.Message, scaling: bool) -> DecodedFrame:
         """decode() with every check spelled out (compiled layout or cantools): the reference
@@ -420,53 +438,52 @@ def _compile_layout(msg) -> tuple[_Field, ...] | None:
     return tuple(fields)
 
 
-_RAW_IDENTITY, _RAW_LINEAR, _RAW_CONVERSION = 0, 1, 2  # how encode gets a raw value from a scaled one
-
-
-def _raw_kind(conversion) -> tuple[int, float, float]:
-    """How cantools turns a scaled value into the raw one for this conversion: (kind, offset,
-    scale). Identity (also behind named choices) is round(value), i.e. the int itself;
-    LinearConversion is round((value - offset) / scale); anything else calls the object."""
-    if isinstance(conversion, NamedSignalConversion):
-        inner = conversion._conversion  # cantools delegates numeric values to it
-        if type(inner) is IdentityConversion and not inner.is_float:
-            return _RAW_IDENTITY, 0, 1
-    elif type(conversion) is IdentityConversion and not conversion.is_float:
-        return _RAW_IDENTITY, 0, 1
-    elif type(conversion) is LinearConversion and not conversion.is_float:
-        return _RAW_LINEAR, conversion.offset, conversion.scale
-    return _RAW_CONVERSION, 0, 1
+def _raw_kind(conversion) -> tuple[bool, bool, float, float]:
+    """How cantools turns a scaled value into the raw one: (identity, linear, offset, scale).
+    IdentityConversion is round(value), for an int the int itself; LinearConversion is
+    round((value - offset) / scale); anything else (named choices, integer scale) calls the
+    conversion object, as the checked path does."""
+    if type(conversion) is IdentityConversion and not conversion.is_float:
+        return True, False, 0, 1
+    if type(conversion) is LinearConversion and not conversion.is_float:
+        return False, True, conversion.offset, conversion.scale
+    return False, False, 0, 1
 
 
 def _plans(spec: MessageSpec, layout: tuple[_Field, ...]) -> tuple[tuple, tuple]:
-    """The encode and decode plans of one compiled message.
+    """The encode and decode plans of one compiled message, flat tuples.
 
     encode: (frame_id, CRC register after the data ID, number of payload signals,
-    raw fields (name, start, mask, raw min, raw max),
-    scaled fields (name, start, mask, integer, min, max, raw kind, offset, scale, conversion)).
-    decode: (name, frame_id, CRC register after the data ID, raw fields, scaled fields), a
-    field being (name, start, mask, sign bit, 2**length, range check needed, raw min, raw max,
-    scaled, scale, offset); the range check is left out where the raw range covers every bit
-    pattern of the signal."""
+    raw fields, scaled integer fields: both (name, start, mask, min, max) (raw resp. physical
+    range), other scaled fields (name, start, mask, min, max, integer, linear, offset, scale,
+    conversion)).
+    decode: (name, frame_id, CRC register after the data ID, fields (name, start, mask) of
+    every payload signal in cantools' order, then the fields that need more when raw resp.
+    scaled (name, sign bit, 2**length, range check needed, raw min, raw max, scaled, scale,
+    offset)); no range check where the raw range covers every bit pattern of the signal."""
     t = _CRC8_TABLE
     crc_start = t[t[CRC8_INIT ^ (spec.data_id & 0xFF)] ^ (spec.data_id >> 8)]
     fields = {f.name: f for f in layout}
-    enc_raw, enc_scaled, dec_raw, dec_scaled = [], [], [], []
+    enc_raw, enc_int, enc_other, dec_all, dec_raw, dec_scaled = [], [], [], [], [], []
     for s in spec.signals:  # payload signals in cantools' order (the decoded dict's order)
         f = fields[s.name]
-        kind, offset, scale = _raw_kind(f.conversion)
-        if s.integer and kind != _RAW_IDENTITY:
-            kind = _RAW_CONVERSION
         enc_raw.append((s.name, f.start, f.mask, s.raw_min, s.raw_max))
-        enc_scaled.append((s.name, f.start, f.mask, s.integer, s.minimum, s.maximum, kind, offset, scale,
-                           f.conversion.numeric_scaled_to_raw))
+        identity, linear, offset, scale = _raw_kind(f.conversion)
+        if s.integer and identity:
+            enc_int.append((s.name, f.start, f.mask, s.minimum, s.maximum))
+        else:
+            enc_other.append((s.name, f.start, f.mask, s.minimum, s.maximum, s.integer, linear, offset, scale,
+                              f.conversion.numeric_scaled_to_raw))
+        dec_all.append((s.name, f.start, f.mask))
         bits_lo, bits_hi = (-f.sign_bit, f.sign_bit - 1) if f.sign_bit else (0, f.mask)
         checked = not (s.raw_min <= bits_lo and bits_hi <= s.raw_max)
-        common = (s.name, f.start, f.mask, f.sign_bit, f.mask + 1, checked, s.raw_min, s.raw_max)
-        dec_raw.append((*common, False, 1, 0))
-        dec_scaled.append((*common, not s.integer, s.scale, s.offset))
-    encode_plan = (spec.frame_id, crc_start, len(spec.signals), tuple(enc_raw), tuple(enc_scaled))
-    decode_plan = (spec.name, spec.frame_id, crc_start, tuple(dec_raw), tuple(dec_scaled))
+        more = (s.name, f.sign_bit, f.mask + 1, checked, s.raw_min, s.raw_max)
+        if f.sign_bit or checked:
+            dec_raw.append((*more, False, 1, 0))
+        if f.sign_bit or checked or not s.integer:
+            dec_scaled.append((*more, not s.integer, s.scale, s.offset))
+    encode_plan = (spec.frame_id, crc_start, len(spec.signals), tuple(enc_raw), tuple(enc_int), tuple(enc_other))
+    decode_plan = (spec.name, spec.frame_id, crc_start, tuple(dec_all), tuple(dec_raw), tuple(dec_scaled))
     return encode_plan, decode_plan
 
 
