@@ -24,6 +24,18 @@
   profile 1 check (OK, OK_SOME_LOST, REPEATED, WRONG_SEQUENCE) and times data out as stale.
   Time is whatever the caller counts in (control ticks in lockstep, seconds in real time).
 
+Speed: encode and decode run on both ends of every lockstep round trip (a 200 us budget), so
+each has two paths. The *fast path* works from per-message plans compiled at load (flat
+tuples of start bit, mask, ranges, conversion constants; the CRC register after the data ID
+precomputed; the alive counter packed into the same integer as the signals) and takes only
+input that the *checked path* would accept: a plain dict with exactly the payload signals,
+values of the exact types int, float or bool, in range; received frames that are classic,
+known, 8 bytes, CRC-valid, counter <= 14, in range. Everything else (errors, int or float
+subclasses, other mappings, messages the layout compiler refuses, `compiled=False`) goes the
+checked path (`_encode_checked`, `_decode_checked`), which spells every check out and raises
+the errors, so the fast path adds no behaviour of its own: the same bytes, values, types and
+exceptions (tests/hil/test_codec_compiled.py holds both against cantools).
+
 The frame set (ids, rates, directions) is documented in the DBC comments.
 """
 
@@ -367,8 +379,8 @@ class FrameCodec:
             if checked and not lo <= raw <= hi:
                 return self._decode_checked(frame, scaling)
             values[sig] = raw * scale + offset if scaled else raw
-        # a frozen dataclass's __init__ sets each field through object.__setattr__, half of
-        # the cost of a decode; the instance's __dict__ filled directly is the same object
+        # a frozen dataclass's __init__ sets each field through object.__setattr__ (0.5 us
+        # more than filling the instance's __dict__ directly, which gives the same object)
         out = _new_object(DecodedFrame)
         d = out.__dict__
         d["name"] = plan[0]
