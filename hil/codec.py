@@ -24,6 +24,18 @@
   profile 1 check (OK, OK_SOME_LOST, REPEATED, WRONG_SEQUENCE) and times data out as stale.
   Time is whatever the caller counts in (control ticks in lockstep, seconds in real time).
 
+Speed: encode and decode run on both ends of every lockstep round trip (a 200 us budget), so
+each has two paths. The *fast path* works from per-message plans compiled at load (flat
+tuples of start bit, mask, ranges, conversion constants; the CRC register after the data ID
+precomputed; the alive counter packed into the same integer as the signals) and takes only
+input that the *checked path* would accept: a plain dict with exactly the payload signals,
+values of the exact types int, float or bool, in range; received frames that are classic,
+known, 8 bytes, CRC-valid, counter <= 14, in range. Everything else (errors, int or float
+subclasses, other mappings, messages the layout compiler refuses, `compiled=False`) goes the
+checked path (`_encode_checked`, `_decode_checked`), which spells every check out and raises
+the errors, so the fast path adds no behaviour of its own: the same bytes, values, types and
+exceptions (tests/hil/test_codec_compiled.py holds both against cantools).
+
 The frame set (ids, rates, directions) is documented in the DBC comments.
 """
 
@@ -31,12 +43,14 @@ from __future__ import annotations
 
 import enum
 import functools
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
 import can
 import cantools
+from cantools.database.conversion import IdentityConversion, LinearConversion
 from cantools.database.errors import Error as CantoolsError
 
 from plant_sim.errors import InputError
@@ -82,6 +96,14 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
 
 
 _CRC8_TABLE = _crc8_table(CRC8_POLY)
+
+_Message = can.Message
+_new_object = object.__new__
+# can.Message's leading parameters, passed positionally by the encode fast path
+_MESSAGE_ARGS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                 "dlc", "data")
+if tuple(inspect.signature(can.Message).parameters)[:len(_MESSAGE_ARGS)] != _MESSAGE_ARGS:
+    raise ImportError(f"python-can {can.__version__}: can.Message's parameters are not {_MESSAGE_ARGS}")
 
 
 def crc8(data: bytes | bytearray, init: int = CRC8_INIT, xor_out: int = CRC8_XOR_OUT) -> int:
@@ -164,6 +186,14 @@ class FrameCodec:
             self._messages[spec.name] = msg
         self._layouts: dict[str, tuple[_Field, ...] | None] = {
             m.name: (_compile_layout(m) if compiled else None) for m in self.db.messages}
+        # the hot paths' plans, flat tuples (no attribute lookups in the loops); only for
+        # compiled messages, the others always take the checked path
+        self._encode_plans: dict[str, tuple] = {}
+        self._decode_plans: dict[int, tuple] = {}
+        for name, layout in self._layouts.items():
+            if layout is not None:
+                spec = self._by_name[name]
+                self._encode_plans[name], self._decode_plans[spec.frame_id] = _plans(spec, layout)
 
     def _spec_of(self, msg) -> MessageSpec:
         crc_name, counter_name = f"{msg.name}_CRC", f"{msg.name}_Counter"
@@ -222,6 +252,53 @@ class FrameCodec:
     def encode(self, name: str, signals: Mapping[str, float], counter: int, *, scaling: bool = True) -> can.Message:
         """One protected frame. `signals` are physical values (scaling=True) or raw integers
         (scaling=False); every payload signal must be given exactly once."""
+        plan = self._encode_plans.get(name)
+        # the fast path takes only what the checked path accepts (a plain dict with exactly
+        # the payload signals, values of the exact types int/float/bool, in range) and packs it
+        # to the same bytes; anything else, errors included, goes the checked path, so the
+        # exceptions and their messages are the checked path's own
+        if plan is None or signals.__class__ is not dict or len(signals) != plan[2] \
+                or not isinstance(counter, int) or not 0 <= counter < COUNTER_MODULO:
+            return self._encode_checked(name, signals, counter, scaling)
+        word = counter << 8
+        try:
+            # integer signals first, order does not matter here: each ORs its own bits in
+            for sig, start, mask, lo, hi in plan[4] if scaling else plan[3]:
+                value = signals[sig]
+                if value.__class__ is not int:
+                    if value.__class__ is not bool:
+                        return self._encode_checked(name, signals, counter, scaling)
+                    value = int(value)
+                if not lo <= value <= hi:
+                    return self._encode_checked(name, signals, counter, scaling)
+                word |= (value & mask) << start
+            if scaling:
+                for sig, start, mask, lo, hi, integer, linear, offset, scale, convert in plan[5]:
+                    value = signals[sig]
+                    if value.__class__ is not float and value.__class__ is not int:
+                        if value.__class__ is not bool:
+                            return self._encode_checked(name, signals, counter, scaling)
+                        value = int(value)
+                    elif integer and value.__class__ is float:
+                        return self._encode_checked(name, signals, counter, scaling)
+                    if not lo <= value <= hi:  # also refuses NaN
+                        return self._encode_checked(name, signals, counter, scaling)
+                    # the raw value cantools computes: its own expression for its linear
+                    # conversion, the conversion object itself for anything else
+                    raw = round((value - offset) / scale) if linear else convert(value)
+                    word |= (raw & mask) << start
+        except KeyError:  # as many signals as the message has, but other names
+            return self._encode_checked(name, signals, counter, scaling)
+        data = bytearray(word.to_bytes(8, "little"))
+        t = _CRC8_TABLE
+        data[0] = t[t[t[t[t[t[t[plan[1] ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]] ^ data[5]] ^ data[6]] ^ data[7]]
+        # positional: python-can matches keywords by name, a fifth of Message.__init__'s
+        # cost; the order is checked at import (_MESSAGE_ARGS)
+        return _Message(0.0, plan[0], False, False, False, None, 8, data)
+
+    def _encode_checked(self, name: str, signals: Mapping[str, float], counter: int, scaling: bool) -> can.Message:
+        """encode() with every check spelled out, packing through the compiled layout or
+        cantools: the reference the fast path is held to, and the path of every error."""
         spec = self.spec(name)
         if not isinstance(counter, int) or not 0 <= counter < COUNTER_MODULO:
             raise SignalRangeError(f"message {name}: alive counter must be an int 0..{COUNTER_MODULO - 1}, got {counter!r}")
@@ -277,6 +354,44 @@ class FrameCodec:
         return spec
 
     def decode(self, frame: can.Message, *, scaling: bool = True) -> DecodedFrame:
+        plan = self._decode_plans.get(frame.arbitration_id)
+        # as in encode: the fast path decodes what the checked path would decode, to the same
+        # values; any frame it would refuse goes the checked path, which raises
+        if plan is None or frame.is_extended_id or frame.is_remote_frame or frame.is_fd:
+            return self._decode_checked(frame, scaling)
+        data = frame.data
+        if frame.dlc != 8 or len(data) != 8:
+            return self._decode_checked(frame, scaling)
+        t = _CRC8_TABLE
+        if t[t[t[t[t[t[t[plan[2] ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]] ^ data[5]] ^ data[6]] ^ data[7]] != data[0] \
+                or data[1] & 0x0F >= COUNTER_MODULO:
+            return self._decode_checked(frame, scaling)
+        word = int.from_bytes(data, "little")
+        values = {}
+        for sig, start, mask in plan[3]:  # every payload signal, in cantools' order
+            values[sig] = (word >> start) & mask
+        # then only the signals that need more (sign, range check, scaling); assigning an
+        # existing key keeps the dict's order
+        for sig, sign, modulus, checked, lo, hi, scaled, scale, offset in plan[5] if scaling else plan[4]:
+            raw = values[sig]
+            if raw & sign:
+                raw -= modulus
+            if checked and not lo <= raw <= hi:
+                return self._decode_checked(frame, scaling)
+            values[sig] = raw * scale + offset if scaled else raw
+        # a frozen dataclass's __init__ sets each field through object.__setattr__ (0.5 us
+        # more than filling the instance's __dict__ directly, which gives the same object)
+        out = _new_object(DecodedFrame)
+        d = out.__dict__
+        d["name"] = plan[0]
+        d["frame_id"] = plan[1]
+        d["counter"] = data[1] & 0x0F
+        d["signals"] = values
+        return out
+
+    def _decode_checked(self, frame: can.Message, scaling: bool) -> DecodedFrame:
+        """decode() with every check spelled out (compiled layout or cantools): the reference
+        the fast path is held to, and the path of every error."""
         spec = self.check_frame(frame)
         msg = self._messages[spec.name]
         layout = self._layouts[spec.name]
@@ -333,6 +448,55 @@ def _compile_layout(msg) -> tuple[_Field, ...] | None:
         fields.append(_Field(s.name, s.start, (1 << s.length) - 1, 1 << (s.length - 1) if s.is_signed else 0,
                              s.conversion))
     return tuple(fields)
+
+
+def _raw_kind(conversion) -> tuple[bool, bool, float, float]:
+    """How cantools turns a scaled value into the raw one: (identity, linear, offset, scale).
+    IdentityConversion is round(value), for an int the int itself; LinearConversion is
+    round((value - offset) / scale); anything else (named choices, integer scale) calls the
+    conversion object, as the checked path does."""
+    if type(conversion) is IdentityConversion and not conversion.is_float:
+        return True, False, 0, 1
+    if type(conversion) is LinearConversion and not conversion.is_float:
+        return False, True, conversion.offset, conversion.scale
+    return False, False, 0, 1
+
+
+def _plans(spec: MessageSpec, layout: tuple[_Field, ...]) -> tuple[tuple, tuple]:
+    """The encode and decode plans of one compiled message, flat tuples.
+
+    encode: (frame_id, CRC register after the data ID, number of payload signals,
+    raw fields, scaled integer fields: both (name, start, mask, min, max) (raw resp. physical
+    range), other scaled fields (name, start, mask, min, max, integer, linear, offset, scale,
+    conversion)).
+    decode: (name, frame_id, CRC register after the data ID, fields (name, start, mask) of
+    every payload signal in cantools' order, then the fields that need more when raw resp.
+    scaled (name, sign bit, 2**length, range check needed, raw min, raw max, scaled, scale,
+    offset)); no range check where the raw range covers every bit pattern of the signal."""
+    t = _CRC8_TABLE
+    crc_start = t[t[CRC8_INIT ^ (spec.data_id & 0xFF)] ^ (spec.data_id >> 8)]
+    fields = {f.name: f for f in layout}
+    enc_raw, enc_int, enc_other, dec_all, dec_raw, dec_scaled = [], [], [], [], [], []
+    for s in spec.signals:  # payload signals in cantools' order (the decoded dict's order)
+        f = fields[s.name]
+        enc_raw.append((s.name, f.start, f.mask, s.raw_min, s.raw_max))
+        identity, linear, offset, scale = _raw_kind(f.conversion)
+        if s.integer and identity:
+            enc_int.append((s.name, f.start, f.mask, s.minimum, s.maximum))
+        else:
+            enc_other.append((s.name, f.start, f.mask, s.minimum, s.maximum, s.integer, linear, offset, scale,
+                              f.conversion.numeric_scaled_to_raw))
+        dec_all.append((s.name, f.start, f.mask))
+        bits_lo, bits_hi = (-f.sign_bit, f.sign_bit - 1) if f.sign_bit else (0, f.mask)
+        checked = not (s.raw_min <= bits_lo and bits_hi <= s.raw_max)
+        more = (s.name, f.sign_bit, f.mask + 1, checked, s.raw_min, s.raw_max)
+        if f.sign_bit or checked:
+            dec_raw.append((*more, False, 1, 0))
+        if f.sign_bit or checked or not s.integer:
+            dec_scaled.append((*more, not s.integer, s.scale, s.offset))
+    encode_plan = (spec.frame_id, crc_start, len(spec.signals), tuple(enc_raw), tuple(enc_int), tuple(enc_other))
+    decode_plan = (spec.name, spec.frame_id, crc_start, tuple(dec_all), tuple(dec_raw), tuple(dec_scaled))
+    return encode_plan, decode_plan
 
 
 class AliveCounters:
