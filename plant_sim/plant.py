@@ -11,6 +11,27 @@ The storage advances once per period with the period's mean regenerated power.
 The per-substep work uses Python floats only (no numpy), so a 1 kHz real-time session has
 time to spare.
 
+Two implementations of the period, with bit-for-bit the same results:
+* the general path (`fast=False`, and always with a stateful effect below): the shared laws
+  as written, quarter_car.rk4_step per substep and storage.storage_step per period, the
+  reference the batch simulator and the energy-balance tests also run;
+* the fast path (default whenever backlash, oil column and sensor delay are off; friction,
+  offset, rectifier drop, rotor inertia and either eha.form stay on it): the same expressions
+  in the same order, written out in one function (RK4 unrolled, per-period constants such as
+  c_e(R) computed once, as rk4_step computes them identically per substep; storage through
+  storage.ScalarStorage). tests/plant_sim/test_plant_fast.py runs both side by side and
+  asserts identical bits for every field of every period.
+
+Per-period interface (what the HIL plant process calls, cheapest first):
+* `advance(R, gate_a, gate_b) -> None`: one period, the same checks and errors as step(), no
+  PlantOutputs built;
+* `output_values`: the latest PlantOutputs' field values as a plain tuple in OUTPUT_FIELDS
+  order (`output_index(names)` maps field names to positions once; SensorModel.adc_counts_of
+  uses it);
+* `outputs`: the latest PlantOutputs, built on first access after a period and cached;
+* `step(R, gate_a, gate_b) -> PlantOutputs`: advance() then outputs.
+`plant_us_per_period` times these (the bench figure).
+
 The stateful extra effects of `params.effects` (plant_sim.effects; the batch simulator does
 not model these):
 * backlash_m: free play between the rod and the piston (effects.backlash_update /
@@ -36,7 +57,10 @@ approximation, as in effects.rod_force_record).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, fields
+
+import numpy as np
 
 from plant_sim import effects as fx
 from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, SimulationDiverged, check_plant_effects,
@@ -46,7 +70,7 @@ from plant_sim.errors import InputError
 from plant_sim.params import ParamSet
 from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, rk4_step
 from plant_sim.road import Road
-from plant_sim.storage import StorageCoefficients, battery_ocv, load_path, storage_step
+from plant_sim.storage import ScalarStorage, StorageCoefficients, battery_ocv, load_path, storage_step
 
 
 class PlantInputError(InputError):
@@ -82,17 +106,45 @@ class PlantOutputs:
     battery_current_a: float              # + charging
 
 
+#: PlantOutputs' field names in order: the layout of ScalarPlant.output_values
+OUTPUT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(PlantOutputs))
+_OUTPUT_POS = {name: i for i, name in enumerate(OUTPUT_FIELDS)}
+
+
+def output_index(names) -> tuple[int, ...]:
+    """Positions of the named PlantOutputs fields in ScalarPlant.output_values."""
+    unknown = [n for n in names if n not in _OUTPUT_POS]
+    if unknown:
+        raise PlantInputError(f"unknown PlantOutputs field(s) {', '.join(map(repr, unknown))}; expected "
+                              f"one of {', '.join(OUTPUT_FIELDS)}")
+    return tuple(_OUTPUT_POS[n] for n in names)
+
+
+def outputs_from_values(values) -> PlantOutputs:
+    """PlantOutputs(*values) (values in OUTPUT_FIELDS order), equal to it field for field, at
+    about half the cost: the frozen dataclass's __init__ sets every field through
+    object.__setattr__, one call each; this fills the instance dict in one go. PlantOutputs
+    has no __post_init__ to skip (the fast-path test checks the two build equal objects)."""
+    o = object.__new__(PlantOutputs)
+    o.__dict__.update(zip(OUTPUT_FIELDS, values))
+    return o
+
+
 class ScalarPlant:
-    """ScalarPlant(params, road, *, control_period_s=1e-3, substeps=10, supercap_initial_v=None).
+    """ScalarPlant(params, road, *, control_period_s=1e-3, substeps=10, supercap_initial_v=None,
+    fast=True).
 
     `step(load_resistance_ohm, gate_a, gate_b)` advances one control period and returns the
-    new PlantOutputs; `outputs` is always the latest (before the first step: the initial
-    rest state, generator idle, storage at its initial values). The car starts at rest at its
-    static equilibrium (states are deviations from it) with the tyre on the road's first
-    sample. Past the road's end the road holds its last value."""
+    new PlantOutputs; `advance(...)` does the same without building it. `outputs` is always
+    the latest (before the first step: the initial rest state, generator idle, storage at its
+    initial values) and `output_values` the same values as a tuple in OUTPUT_FIELDS order.
+    The car starts at rest at its static equilibrium (states are deviations from it) with the
+    tyre on the road's first sample. Past the road's end the road holds its last value.
+    `fast=False` forces the general (reference) path (module docstring); `fast` tells which
+    path runs."""
 
     def __init__(self, params: ParamSet, road: Road, *, control_period_s: float = 1e-3,
-                 substeps: int = 10, supercap_initial_v: float | None = None):
+                 substeps: int = 10, supercap_initial_v: float | None = None, fast: bool = True):
         if not (isinstance(control_period_s, (int, float)) and math.isfinite(control_period_s)
                 and control_period_s > 0):
             raise PlantInputError(f"control_period_s = {control_period_s!r}: expected a finite number > 0 s")
@@ -132,7 +184,7 @@ class ScalarPlant:
         self._x = (0.0, 0.0, 0.0, 0.0)          # x2-x1, x2', x1-z, x1'
         self._vc = float(vc0)
         self._soc = float(st.battery_initial_soc)
-        self.outputs = PlantOutputs(
+        o = PlantOutputs(
             time_s=0.0, sprung_acc_m_s2=0.0, unsprung_acc_m_s2=0.0, suspension_deflection_m=0.0,
             suspension_velocity_m_s=0.0, sprung_velocity_m_s=0.0, unsprung_velocity_m_s=0.0,
             tyre_deflection_m=0.0, tyre_dynamic_force_n=0.0, road_displacement_m=float(road.z_m[0]),
@@ -140,26 +192,57 @@ class ScalarPlant:
             supercap_voltage_v=self._vc, battery_voltage_v=float(battery_ocv(self._soc, self.sc)),
             battery_soc=self._soc, load_resistance_ohm=self.co.r_passive, gate_a=False, gate_b=False,
             generator_loaded=False, supercap_current_a=0.0, battery_current_a=0.0)
-        o = self.outputs
+        self._outputs: PlantOutputs | None = o
+        self.output_values: tuple = tuple(getattr(o, name) for name in OUTPUT_FIELDS)
         self._delay = fx.SampleDelay(self._delay_n, (o.sprung_acc_m_s2, o.unsprung_acc_m_s2, o.actuator_force_n,
                                                      o.generator_current_a)) if self._delay_n else None
+        self.fast = bool(fast) and not self._stateful and self._delay is None
+        if self.fast:
+            self._init_fast()
 
     @property
     def state(self) -> tuple[float, float, float, float]:
         """X = [x2-x1, x2', x1-z, x1'] (paper eq (2))."""
         return self._x
 
+    @property
+    def outputs(self) -> PlantOutputs:
+        """The latest PlantOutputs (built from output_values on first access, then cached)."""
+        o = self._outputs
+        if o is None:
+            o = self._outputs = outputs_from_values(self.output_values)
+        return o
+
     def _zdot(self, t: float) -> float:
         return float(self.road.zdot_m_s[self.road.index(t)])
 
     def step(self, load_resistance_ohm: float, gate_a: bool, gate_b: bool) -> PlantOutputs:
+        """One control period; returns the new PlantOutputs (= advance() + outputs)."""
+        self.advance(load_resistance_ohm, gate_a, gate_b)
+        return self.outputs
+
+    def advance(self, load_resistance_ohm: float, gate_a: bool, gate_b: bool) -> None:
+        """One control period with R (ohm, 0..R_max) and the gate levels held; updates the
+        state, output_values and (lazily) outputs. Bad R: PlantInputError; a run-away motion:
+        SimulationDiverged (the state is left at the period's start)."""
         r = load_resistance_ohm
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) \
                 or not 0.0 <= r <= self.co.r_max:
             raise PlantInputError(f"load_resistance_ohm = {r!r}: expected 0 <= R <= {self.co.r_max:g} ohm "
                                   f"(digipot full scale + wiper)")
-        r = float(r)
-        ga, gb = bool(gate_a), bool(gate_b)
+        if self.fast:
+            self._advance_fast(float(r), bool(gate_a), bool(gate_b))
+        else:
+            self._advance_general(float(r), bool(gate_a), bool(gate_b))
+        self._outputs = None
+
+    def _diverged(self, t0: float) -> SimulationDiverged:
+        return SimulationDiverged(f"{self.params.source}: the plant's motion ran away at t = "
+                                  f"{t0 + self.control_period_s:.3f} s (eha.form = {self.params.eha.form!r}; "
+                                  f"the paper_literal C2 v^2 term pushes with the motion on rebound)")
+
+    def _advance_general(self, r: float, ga: bool, gb: bool) -> None:
+        """The period through the shared laws as written (the reference; module docstring)."""
         load = load_path(float(ga), float(gb), self.sc.bypass)
         co, h = self.co, self._h
         d, v2, e, v1 = self._x
@@ -172,9 +255,7 @@ class ScalarPlant:
                 d, v2, e, v1, p = rk4_step(d, v2, e, v1, self._zdot(t0 + j * h), r, load, h, co)
                 e_reg += p * h
         if not max(abs(d), abs(v2), abs(e), abs(v1)) < DIVERGENCE_BOUND:   # also catches NaN
-            raise SimulationDiverged(f"{self.params.source}: the plant's motion ran away at t = "
-                                     f"{t0 + self.control_period_s:.3f} s (eha.form = {self.params.eha.form!r}; "
-                                     f"the paper_literal C2 v^2 term pushes with the motion on rebound)")
+            raise self._diverged(t0)
         self._x = (d, v2, e, v1)
         self._k += 1
         t1 = self._k * self.control_period_s
@@ -197,17 +278,157 @@ class ScalarPlant:
         if self._delay is not None:
             a2, a1, f_act, i_abs = self._delay.push((a2, a1, f_act, i_abs))
         z = float(self.road.z_m[self.road.index(float(t1))])
-        self.outputs = PlantOutputs(
-            time_s=t1, sprung_acc_m_s2=a2, unsprung_acc_m_s2=a1, suspension_deflection_m=d,
-            suspension_velocity_m_s=v, sprung_velocity_m_s=v2, unsprung_velocity_m_s=v1,
-            tyre_deflection_m=e, tyre_dynamic_force_n=co.kt * e, road_displacement_m=z,
-            actuator_force_n=f_act, generator_current_a=i_abs,
-            generator_emf_v=abs(generator_emf(u, co)), regen_power_w=i * i * co.r0,
-            supercap_voltage_v=float(s.supercap_terminal_v), battery_voltage_v=float(s.battery_terminal_v),
-            battery_soc=self._soc, load_resistance_ohm=r, gate_a=ga, gate_b=gb,
-            generator_loaded=load > 0, supercap_current_a=float(s.supercap_current_a),
-            battery_current_a=float(s.battery_current_a))
-        return self.outputs
+        # PlantOutputs' field order (OUTPUT_FIELDS)
+        self.output_values = (
+            t1, a2, a1, d, v, v2, v1, e, co.kt * e, z, f_act, i_abs, abs(generator_emf(u, co)), i * i * co.r0,
+            float(s.supercap_terminal_v), float(s.battery_terminal_v), self._soc, r, ga, gb, load > 0,
+            float(s.supercap_current_a), float(s.battery_current_a))
+
+    # --- the fast path (module docstring) ---------------------------------------------------
+
+    def _init_fast(self) -> None:
+        """Constants of the fast path, each the value the general path computes."""
+        road = self.road
+        self._load_of = {(a, b): load_path(float(a), float(b), self.sc.bypass)
+                         for a in (False, True) for b in (False, True)}
+        # memoryviews index to Python floats (the same doubles as float(array[k])) without
+        # numpy's per-item cost or a list's memory
+        self._zdot_mv = memoryview(np.ascontiguousarray(road.zdot_m_s, dtype=float))
+        self._z_mv = memoryview(np.ascontiguousarray(road.z_m, dtype=float))
+        self._road_dt = road.dt_s
+        self._road_last = len(road.t_s) - 1
+        self._h2 = 0.5 * self._h
+        self._h6 = self._h / 6.0
+        self._store = ScalarStorage(self.sc, self.control_period_s)
+
+    def _force_law(self, c_e: float, rt: float, load: float):
+        """law(v) -> (f_rod, i) for a set that is not co.plain: eha.rod_force(v, c_e) and
+        eha.generator_current(v, R, load) written out for floats, with this period's c_e,
+        Rt = r + R + R0 and load path (the same operations in the same order)."""
+        co = self.co
+        nc2 = co.neg_c2
+        literal = co.form != "consistent"
+        fric, coulomb, smooth = co.has_friction, co.coulomb_n, fx.COULOMB_SMOOTHING_M_S
+        offs, offset = co.has_offset, co.force_offset_n
+        dead, vd = co.has_dead_band, co.dead_band_m_s
+        lk, kc, lc2 = load * co.k_current, co.k_current, co.literal * co.c2_current
+        tanh, copysign = math.tanh, math.copysign
+
+        def law(v):
+            f = nc2 * v * v if literal else nc2 * v * abs(v)         # eha.pipeline_force
+            if fric:
+                f = f - coulomb * tanh(v / smooth)                   # effects.coulomb_friction_force
+            if offs:
+                f = f - (v * 0.0 + offset)                           # effects.force_offset
+            if dead:
+                # effects.rectified_current(v, vd, 1.0): max(x, 0.0) is `0.0 if 0.0 > x else x`;
+                # its final / 1.0 is exact and left out
+                x = abs(v) - vd
+                ev = copysign(0.0 if 0.0 > x else x, v)
+            else:
+                ev = v
+            if literal:
+                i = load * (kc * ev / rt + lc2 * v * v)
+            else:
+                i = lk * ev / rt
+            return f - c_e * ev, i
+
+        return law
+
+    def _advance_fast(self, r: float, ga: bool, gb: bool) -> None:
+        """_advance_general without stateful effects, written out: rk4_step's stages unrolled
+        (k1..k4 of (x, p)), storage.ScalarStorage, the outputs' arithmetic. co.plain sets
+        (consistent, no friction/offset/drop) get rod_force's plain law inline, the others
+        _force_law's closure."""
+        co = self.co
+        load = self._load_of[ga, gb]
+        r0 = co.r0
+        rt = co.r_winding + r + r0
+        c_e = load * co.k_force / rt                  # eha.electrical_damping
+        lk = load * co.k_current
+        plain = co.plain
+        law = None if plain else self._force_law(c_e, rt, load)
+        nc2, ks, cs = co.neg_c2, co.ks, co.cs
+        sg, se, ug, ue = co.acc_s_g, co.acc_s_e, co.acc_u_g, co.acc_u_e
+        h, h2, h6 = self._h, self._h2, self._h6
+        period = self.control_period_s
+        zdot, dt, last = self._zdot_mv, self._road_dt, self._road_last
+        d, v2, e, v1 = self._x
+        t0 = self._k * period
+        e_reg = 0.0
+        for j in range(self.substeps):
+            k = int((t0 + j * h) / dt + 1e-9)         # road.index (t >= 0: int() is floor)
+            zd = zdot[k if k < last else last]
+            # k1 at x
+            v = v2 - v1
+            if plain:
+                f = v * (nc2 * abs(v) - c_e)
+                i = lk * v / rt
+            else:
+                f, i = law(v)
+            g = f - ks * d - cs * v
+            k1a, k1b, k1c, k1d = v, sg * g - se * e, v1 - zd, ug * g - ue * e
+            p1 = i * i * r0
+            # k2 at x + h/2 k1
+            d_, v2_, e_, v1_ = d + h2 * k1a, v2 + h2 * k1b, e + h2 * k1c, v1 + h2 * k1d
+            v = v2_ - v1_
+            if plain:
+                f = v * (nc2 * abs(v) - c_e)
+                i = lk * v / rt
+            else:
+                f, i = law(v)
+            g = f - ks * d_ - cs * v
+            k2a, k2b, k2c, k2d = v, sg * g - se * e_, v1_ - zd, ug * g - ue * e_
+            p2 = i * i * r0
+            # k3 at x + h/2 k2
+            d_, v2_, e_, v1_ = d + h2 * k2a, v2 + h2 * k2b, e + h2 * k2c, v1 + h2 * k2d
+            v = v2_ - v1_
+            if plain:
+                f = v * (nc2 * abs(v) - c_e)
+                i = lk * v / rt
+            else:
+                f, i = law(v)
+            g = f - ks * d_ - cs * v
+            k3a, k3b, k3c, k3d = v, sg * g - se * e_, v1_ - zd, ug * g - ue * e_
+            p3 = i * i * r0
+            # k4 at x + h k3
+            d_, v2_, e_, v1_ = d + h * k3a, v2 + h * k3b, e + h * k3c, v1 + h * k3d
+            v = v2_ - v1_
+            if plain:
+                f = v * (nc2 * abs(v) - c_e)
+                i = lk * v / rt
+            else:
+                f, i = law(v)
+            g = f - ks * d_ - cs * v
+            p4 = i * i * r0
+            d = d + h6 * (k1a + 2.0 * k2a + 2.0 * k3a + v)
+            v2 = v2 + h6 * (k1b + 2.0 * k2b + 2.0 * k3b + (sg * g - se * e_))
+            e = e + h6 * (k1c + 2.0 * k2c + 2.0 * k3c + (v1_ - zd))
+            v1 = v1 + h6 * (k1d + 2.0 * k2d + 2.0 * k3d + (ug * g - ue * e_))
+            e_reg += (p1 + 2.0 * p2 + 2.0 * p3 + p4) / 6.0 * h
+        if not max(abs(d), abs(v2), abs(e), abs(v1)) < DIVERGENCE_BOUND:   # also catches NaN
+            raise self._diverged(t0)
+        self._x = (d, v2, e, v1)
+        self._k += 1
+        t1 = self._k * period
+        a = 1.0 if ga else 0.0
+        b = 1.0 if gb else 0.0
+        vc, soc, vc_term, vb_term, i_cap, i_batt = self._store.step(self._vc, self._soc, e_reg / period, a, b)
+        self._vc, self._soc = vc, soc
+        v = v2 - v1
+        if plain:
+            f = v * (nc2 * abs(v) - c_e)
+            i = lk * v / rt
+        else:
+            f, i = law(v)
+        g = f - ks * d - cs * v
+        a2, a1 = sg * g - se * e, ug * g - ue * e
+        k = int(t1 / dt + 1e-9)
+        # PlantOutputs' field order (OUTPUT_FIELDS), the general path's expressions
+        self.output_values = (
+            t1, a2, a1, d, v, v2, v1, e, co.kt * e, self._z_mv[k if k < last else last],
+            f - co.reflected_mass * (a2 - a1), abs(i), abs(co.k_emf * v), i * i * r0,
+            vc_term, vb_term, soc, r, ga, gb, load > 0, i_cap, i_batt)
 
     # --- the stateful effects (module docstring) -------------------------------------------
 
