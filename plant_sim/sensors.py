@@ -8,6 +8,13 @@ white noise, quantised, saturated to 0..4095. `eha gains` generates the firmware
 constants from the same file, so the simulated plant and the firmware agree by construction.
 
 Channel order is firmware_py/hal.py's ADC_* order (checked by `eha gains` and the tests).
+
+Per-period use by the plant process: `SensorModel.adc_counts_of(plant)` gives the counts of
+`adc_counts(plant.outputs)` for a plant_sim.plant.ScalarPlant without the PlantOutputs being
+built: it reads the channels' `plant_output` fields from `plant.output_values` (positions from
+plant_sim.plant.output_index, mapped once). The noise normals are drawn from the seeded
+generator in blocks and handed out in draw order, so every seeded run gets the same numbers,
+channel for channel, as one standard_normal(n) call per sample would give.
 """
 
 from __future__ import annotations
@@ -24,10 +31,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from plant_sim.errors import InputError
+from plant_sim.plant import PlantInputError, output_index
 
 SCHEMA = "eha-calibration"
 SCHEMA_VERSION = 1
 DEFAULT_CALIBRATION = Path(__file__).parent / "data" / "calibration.toml"
+#: normals drawn ahead per generator call: the generator's per-call cost is paid once per
+#: this many, the sequence is the one single draws give
+NOISE_BLOCK = 1000
 
 
 class CalibrationError(InputError):
@@ -236,7 +247,25 @@ class SensorModel:
         # float arithmetic than in numpy calls, and IEEE double gives the same bits either way
         self._per_channel = tuple(zip(self._sigma.tolist(), self._scale.tolist(), self._zero.tolist(),
                                       [c.max_count for c in ch]))
-        self._get_fields = operator.attrgetter(*self._fields)
+        self._get_fields = _tuple_getter(operator.attrgetter, self._fields)
+        self._pick_values = None                  # over ScalarPlant.output_values, on first use
+        self._noise: list[float] = []
+        self._noise_pos = 0
+
+    def _refill(self, n: int) -> None:
+        """Keep the normals not handed out yet, append a block of at least n, restart at 0.
+        A block of standard_normal(k) is the same sequence as k single draws (the generator
+        fills arrays one normal after the other; tests/plant_sim/test_plant_fast.py checks)."""
+        self._noise = self._noise[self._noise_pos:] + self._rng.standard_normal(max(NOISE_BLOCK, n)).tolist()
+        self._noise_pos = 0
+
+    def _normals(self, n: int) -> list[float]:
+        """The generator's next n standard normals."""
+        if self._noise_pos + n > len(self._noise):
+            self._refill(n)
+        pos = self._noise_pos
+        self._noise_pos = pos + n
+        return self._noise[pos:pos + n]
 
     def adc_counts_from_values(self, values: Sequence[float]) -> list[int]:
         """Values in channel order -> counts (noise, quantisation, saturation).
@@ -244,18 +273,52 @@ class SensorModel:
         counts = clip(rint((value + sigma * noise) * scale + zero), 0, max): round() is
         rint's round-half-even; saturating before rounding gives the same integers (max is an
         integer), also for +-inf; NaN raises ValueError as int(nan) does."""
-        noise = self._rng.standard_normal(len(self._per_channel)).tolist()
-        out = []
-        for value, n, (sigma, scale, zero, top) in zip(values, noise, self._per_channel, strict=True):
-            x = (float(value) + sigma * n) * scale + zero
-            out.append(top if x >= top else 0 if x <= 0.0 else round(x))
+        per_channel = self._per_channel
+        n_ch = len(per_channel)
+        # _normals(n_ch) inlined (this runs once per plant period)
+        if self._noise_pos + n_ch > len(self._noise):
+            self._refill(n_ch)
+        k = self._noise_pos
+        self._noise_pos = k + n_ch
+        noise = self._noise
+        if len(values) != n_ch:
+            raise ValueError(f"adc_counts_from_values: {len(values)} values for {n_ch} channels "
+                             f"({', '.join(self.calibration.names)})")
+        out = [0] * n_ch
+        j = 0
+        for sigma, scale, zero, top in per_channel:
+            x = (float(values[j]) + sigma * noise[k]) * scale + zero
+            out[j] = top if x >= top else 0 if x <= 0.0 else round(x)
+            j += 1
+            k += 1
         return out
 
     def adc_counts(self, outputs: Any) -> list[int]:
         """A PlantOutputs (any object with the calibration's plant_output attributes) -> counts."""
         return self.adc_counts_from_values(self._get_fields(outputs))
 
+    def adc_counts_of(self, plant: Any) -> list[int]:
+        """adc_counts(plant.outputs) for a ScalarPlant (anything with `output_values` in
+        plant_sim.plant.OUTPUT_FIELDS order) without building its PlantOutputs."""
+        pick = self._pick_values
+        if pick is None:
+            try:
+                index = output_index(self._fields)
+            except PlantInputError as exc:
+                raise CalibrationError(f"{self.calibration.source}: a channel's plant_output is not a plant "
+                                       f"output: {exc}") from None
+            pick = self._pick_values = _tuple_getter(operator.itemgetter, index)
+        return self.adc_counts_from_values(pick(plant.output_values))
+
     def speed_count(self, speed_m_s: float) -> int:
         sp = self.calibration.speed
-        noise = sp.noise_sigma_m_s * float(self._rng.standard_normal()) if sp.noise_sigma_m_s > 0 else 0.0
+        noise = sp.noise_sigma_m_s * self._normals(1)[0] if sp.noise_sigma_m_s > 0 else 0.0
         return sp.counts(speed_m_s, noise)
+
+
+def _tuple_getter(getter, keys):
+    """operator.attrgetter / itemgetter of keys that returns a tuple also for one key."""
+    if len(keys) == 1:
+        one = getter(keys[0])
+        return lambda obj: (one(obj),)
+    return getter(*keys)
