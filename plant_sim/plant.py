@@ -502,3 +502,41 @@ class ScalarPlant:
                 i1 = generator_current(self._u, r, load, co)
                 e_reg += 0.5 * h * (i0 * i0 + i1 * i1) * co.r0
         return d, v2, e, v1, e_reg
+
+
+TIMING_MODES = ("advance", "step", "reference")
+
+
+def plant_us_per_period(params: str | ParamSet = "paper_table1", *, substeps: int = 2, mode: str = "advance",
+                        periods: int = 3000, repeats: int = 3, seed: int = 0) -> float:
+    """Wall time (us, best of `repeats` runs of `periods` periods) of the HIL plant process's
+    per-period plant work on an ISO 8608 class C road at 20 m/s, R = 4 ohm, gate A toggling
+    each period. `mode`:
+    * "advance": advance() + SensorModel.adc_counts_of(plant), the cheapest interface;
+    * "step": step() + SensorModel.adc_counts(plant.outputs) (a PlantOutputs every period);
+    * "reference": as "step" on the general path (fast=False), i.e. the cost before the
+      fast path existed.
+    Runs in this process; for a bench figure, not for asserts."""
+    # sensors imports this module (output_index), so it comes in here, not at the top
+    from plant_sim.params import load_params
+    from plant_sim.road import iso8608_road
+    from plant_sim.sensors import SensorModel
+    if mode not in TIMING_MODES:
+        raise ValueError(f"plant_us_per_period mode = {mode!r}: expected one of {', '.join(TIMING_MODES)}")
+    ps = load_params(params) if isinstance(params, str) else params
+    period = 1e-3
+    road = iso8608_road("C", 20.0, periods * period + 0.1, period, seed)
+    best = math.inf
+    for _ in range(repeats):
+        plant = ScalarPlant(ps, road, control_period_s=period, substeps=substeps, fast=mode != "reference")
+        sensors = SensorModel(seed=seed)
+        t0 = time.perf_counter()
+        if mode == "advance":
+            for k in range(periods):
+                plant.advance(4.0, k % 2 == 0, False)
+                sensors.adc_counts_of(plant)
+        else:
+            for k in range(periods):
+                sensors.adc_counts(plant.step(4.0, k % 2 == 0, False))
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best / periods
