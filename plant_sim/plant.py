@@ -226,14 +226,16 @@ class ScalarPlant:
         state, output_values and (lazily) outputs. Bad R: PlantInputError; a run-away motion:
         SimulationDiverged (the state is left at the period's start)."""
         r = load_resistance_ohm
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) \
-                or not 0.0 <= r <= self.co.r_max:
-            raise PlantInputError(f"load_resistance_ohm = {r!r}: expected 0 <= R <= {self.co.r_max:g} ohm "
-                                  f"(digipot full scale + wiper)")
+        if not (type(r) is float and 0.0 <= r <= self.co.r_max):    # the common case, decided fast
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) \
+                    or not 0.0 <= r <= self.co.r_max:
+                raise PlantInputError(f"load_resistance_ohm = {r!r}: expected 0 <= R <= {self.co.r_max:g} ohm "
+                                      f"(digipot full scale + wiper)")
+            r = float(r)
         if self.fast:
-            self._advance_fast(float(r), bool(gate_a), bool(gate_b))
+            self._advance_fast(r, bool(gate_a), bool(gate_b))
         else:
-            self._advance_general(float(r), bool(gate_a), bool(gate_b))
+            self._advance_general(r, bool(gate_a), bool(gate_b))
         self._outputs = None
 
     def _diverged(self, t0: float) -> SimulationDiverged:
@@ -289,8 +291,12 @@ class ScalarPlant:
     def _init_fast(self) -> None:
         """Constants of the fast path, each the value the general path computes."""
         road = self.road
-        self._load_of = {(a, b): load_path(float(a), float(b), self.sc.bypass)
-                         for a in (False, True) for b in (False, True)}
+        # [gate_a][gate_b] -> load path (bools index tuples)
+        self._load_of = tuple(tuple(load_path(float(a), float(b), self.sc.bypass) for b in (False, True))
+                              for a in (False, True))
+        co = self.co
+        self._consts = (co.r0, co.r_winding, co.k_force, co.k_current, co.plain, co.neg_c2, co.ks, co.cs,
+                        co.acc_s_g, co.acc_s_e, co.acc_u_g, co.acc_u_e, co.kt, co.reflected_mass, co.k_emf)
         # memoryviews index to Python floats (the same doubles as float(array[k])) without
         # numpy's per-item cost or a list's memory
         self._zdot_mv = memoryview(np.ascontiguousarray(road.zdot_m_s, dtype=float))
@@ -340,22 +346,19 @@ class ScalarPlant:
         (k1..k4 of (x, p)), storage.ScalarStorage, the outputs' arithmetic. co.plain sets
         (consistent, no friction/offset/drop) get rod_force's plain law inline, the others
         _force_law's closure."""
-        co = self.co
-        load = self._load_of[ga, gb]
-        r0 = co.r0
-        rt = co.r_winding + r + r0
-        c_e = load * co.k_force / rt                  # eha.electrical_damping
-        lk = load * co.k_current
-        plain = co.plain
+        r0, r_winding, k_force, k_current, plain, nc2, ks, cs, sg, se, ug, ue, kt, m_j, k_emf = self._consts
+        load = self._load_of[ga][gb]
+        rt = r_winding + r + r0
+        c_e = load * k_force / rt                     # eha.electrical_damping
+        lk = load * k_current
         law = None if plain else self._force_law(c_e, rt, load)
-        nc2, ks, cs = co.neg_c2, co.ks, co.cs
-        sg, se, ug, ue = co.acc_s_g, co.acc_s_e, co.acc_u_g, co.acc_u_e
         h, h2, h6 = self._h, self._h2, self._h6
         period = self.control_period_s
         zdot, dt, last = self._zdot_mv, self._road_dt, self._road_last
         d, v2, e, v1 = self._x
         t0 = self._k * period
         e_reg = 0.0
+        # one statement per stage value below: a 4-tuple assignment would build a tuple
         for j in range(self.substeps):
             k = int((t0 + j * h) / dt + 1e-9)         # road.index (t >= 0: int() is floor)
             zd = zdot[k if k < last else last]
@@ -367,10 +370,16 @@ class ScalarPlant:
             else:
                 f, i = law(v)
             g = f - ks * d - cs * v
-            k1a, k1b, k1c, k1d = v, sg * g - se * e, v1 - zd, ug * g - ue * e
+            k1a = v
+            k1b = sg * g - se * e
+            k1c = v1 - zd
+            k1d = ug * g - ue * e
             p1 = i * i * r0
             # k2 at x + h/2 k1
-            d_, v2_, e_, v1_ = d + h2 * k1a, v2 + h2 * k1b, e + h2 * k1c, v1 + h2 * k1d
+            d_ = d + h2 * k1a
+            v2_ = v2 + h2 * k1b
+            e_ = e + h2 * k1c
+            v1_ = v1 + h2 * k1d
             v = v2_ - v1_
             if plain:
                 f = v * (nc2 * abs(v) - c_e)
@@ -378,10 +387,16 @@ class ScalarPlant:
             else:
                 f, i = law(v)
             g = f - ks * d_ - cs * v
-            k2a, k2b, k2c, k2d = v, sg * g - se * e_, v1_ - zd, ug * g - ue * e_
+            k2a = v
+            k2b = sg * g - se * e_
+            k2c = v1_ - zd
+            k2d = ug * g - ue * e_
             p2 = i * i * r0
             # k3 at x + h/2 k2
-            d_, v2_, e_, v1_ = d + h2 * k2a, v2 + h2 * k2b, e + h2 * k2c, v1 + h2 * k2d
+            d_ = d + h2 * k2a
+            v2_ = v2 + h2 * k2b
+            e_ = e + h2 * k2c
+            v1_ = v1 + h2 * k2d
             v = v2_ - v1_
             if plain:
                 f = v * (nc2 * abs(v) - c_e)
@@ -389,10 +404,16 @@ class ScalarPlant:
             else:
                 f, i = law(v)
             g = f - ks * d_ - cs * v
-            k3a, k3b, k3c, k3d = v, sg * g - se * e_, v1_ - zd, ug * g - ue * e_
+            k3a = v
+            k3b = sg * g - se * e_
+            k3c = v1_ - zd
+            k3d = ug * g - ue * e_
             p3 = i * i * r0
-            # k4 at x + h k3
-            d_, v2_, e_, v1_ = d + h * k3a, v2 + h * k3b, e + h * k3c, v1 + h * k3d
+            # k4 at x + h k3, and the RK4 sums in rk4_step's order
+            d_ = d + h * k3a
+            v2_ = v2 + h * k3b
+            e_ = e + h * k3c
+            v1_ = v1 + h * k3d
             v = v2_ - v1_
             if plain:
                 f = v * (nc2 * abs(v) - c_e)
@@ -400,21 +421,20 @@ class ScalarPlant:
             else:
                 f, i = law(v)
             g = f - ks * d_ - cs * v
-            p4 = i * i * r0
             d = d + h6 * (k1a + 2.0 * k2a + 2.0 * k3a + v)
             v2 = v2 + h6 * (k1b + 2.0 * k2b + 2.0 * k3b + (sg * g - se * e_))
             e = e + h6 * (k1c + 2.0 * k2c + 2.0 * k3c + (v1_ - zd))
             v1 = v1 + h6 * (k1d + 2.0 * k2d + 2.0 * k3d + (ug * g - ue * e_))
-            e_reg += (p1 + 2.0 * p2 + 2.0 * p3 + p4) / 6.0 * h
+            e_reg += (p1 + 2.0 * p2 + 2.0 * p3 + i * i * r0) / 6.0 * h
         if not max(abs(d), abs(v2), abs(e), abs(v1)) < DIVERGENCE_BOUND:   # also catches NaN
             raise self._diverged(t0)
         self._x = (d, v2, e, v1)
         self._k += 1
         t1 = self._k * period
-        a = 1.0 if ga else 0.0
-        b = 1.0 if gb else 0.0
-        vc, soc, vc_term, vb_term, i_cap, i_batt = self._store.step(self._vc, self._soc, e_reg / period, a, b)
-        self._vc, self._soc = vc, soc
+        vc, soc, vc_term, vb_term, i_cap, i_batt = self._store.step(self._vc, self._soc, e_reg / period,
+                                                                    1.0 if ga else 0.0, 1.0 if gb else 0.0)
+        self._vc = vc
+        self._soc = soc
         v = v2 - v1
         if plain:
             f = v * (nc2 * abs(v) - c_e)
@@ -422,12 +442,13 @@ class ScalarPlant:
         else:
             f, i = law(v)
         g = f - ks * d - cs * v
-        a2, a1 = sg * g - se * e, ug * g - ue * e
+        a2 = sg * g - se * e
+        a1 = ug * g - ue * e
         k = int(t1 / dt + 1e-9)
         # PlantOutputs' field order (OUTPUT_FIELDS), the general path's expressions
         self.output_values = (
-            t1, a2, a1, d, v, v2, v1, e, co.kt * e, self._z_mv[k if k < last else last],
-            f - co.reflected_mass * (a2 - a1), abs(i), abs(co.k_emf * v), i * i * r0,
+            t1, a2, a1, d, v, v2, v1, e, kt * e, self._z_mv[k if k < last else last],
+            f - m_j * (a2 - a1), abs(i), abs(k_emf * v), i * i * r0,
             vc_term, vb_term, soc, r, ga, gb, load > 0, i_cap, i_batt)
 
     # --- the stateful effects (module docstring) -------------------------------------------

@@ -183,69 +183,56 @@ class ScalarStorage:
     `b if b < a else a` is what the builtin min(a, b) returns (`b if b > a else a` for max,
     also for NaN and signed zeros), so the results are bit for bit those of storage_step."""
 
-    __slots__ = ("dt_s", "boost1_eff", "boost1_v", "half_c", "ocv_empty", "ocv_span", "bypass", "esr",
-                 "esr_ok", "four_esr_guarded", "four_esr", "diode_v", "boost2_eff", "boost2_max_w",
-                 "boost2_v", "r_batt", "rb_ok", "rb_guarded", "four_rb", "two_over_c", "capacity_as")
+    __slots__ = ("dt_s", "_c")
 
     def __init__(self, sc: StorageCoefficients, dt_s: float) -> None:
         self.dt_s = dt_s
-        self.boost1_eff, self.boost1_v = sc.boost1_eff, sc.boost1_v
-        self.half_c = 0.5 * sc.capacitance
-        self.ocv_empty, self.ocv_span = sc.ocv_empty, sc.ocv_full - sc.ocv_empty
-        self.bypass = sc.bypass
-        self.esr = sc.esr
-        self.esr_ok = sc.esr > 0
-        self.four_esr_guarded = 4.0 * (sc.esr if self.esr_ok else 1.0)
-        self.four_esr = 4.0 * sc.esr
-        self.diode_v = sc.diode_v
-        self.boost2_eff, self.boost2_max_w, self.boost2_v = sc.boost2_eff, sc.boost2_max_w, sc.boost2_v
-        self.r_batt = sc.r_batt
-        self.rb_ok = sc.r_batt > 0
-        self.rb_guarded = sc.r_batt if self.rb_ok else 1.0
-        self.four_rb = 4.0 * sc.r_batt
-        self.two_over_c = 2.0 / sc.capacitance
-        self.capacity_as = sc.capacity_as
+        esr_ok, rb_ok = sc.esr > 0, sc.r_batt > 0
+        # one tuple, unpacked per step: cheaper than ~20 attribute loads
+        self._c = (dt_s, sc.boost1_eff, sc.boost1_v, 0.5 * sc.capacitance, sc.ocv_empty, sc.ocv_full - sc.ocv_empty,
+                   sc.bypass, sc.esr, esr_ok, 4.0 * (sc.esr if esr_ok else 1.0), 4.0 * sc.esr, sc.diode_v,
+                   sc.boost2_eff, sc.boost2_max_w, sc.boost2_v, sc.r_batt, rb_ok, sc.r_batt if rb_ok else 1.0,
+                   4.0 * sc.r_batt, 2.0 / sc.capacitance, sc.capacity_as)
 
     def step(self, vc: float, soc: float, regen_power_w: float, a: float, b: float) -> tuple:
         """One period; a, b the gate levels as 0.0/1.0 (storage_step's float form)."""
+        (dt_s, boost1_eff, boost1_v, half_c, ocv_empty, ocv_span, bypass, esr, esr_ok, four_esr_guarded, four_esr,
+         diode_v, boost2_eff, boost2_max_w, boost2_v, r_batt, rb_ok, rb_guarded, four_rb, two_over_c,
+         capacity_as) = self._c
         sqrt = math.sqrt
         inf = math.inf
-        dt_s = self.dt_s
-        p_b1 = self.boost1_eff * regen_power_w
-        p_to_bank = a * p_b1 * (vc < self.boost1_v)
-        e_bank = self.half_c * vc * vc
-        ocv = self.ocv_empty + self.ocv_span * soc
-        p_gen_to_b2 = (1.0 - a) * b * self.bypass * p_b1
+        p_b1 = boost1_eff * regen_power_w
+        p_to_bank = a * p_b1 * (vc < boost1_v)
+        e_bank = half_c * vc * vc
+        ocv = ocv_empty + ocv_span * soc
+        p_gen_to_b2 = (1.0 - a) * b * bypass * p_b1
         # boost 2 (storage_step's comments)
         x = e_bank / dt_s
-        y = 0.999 * vc * vc / self.four_esr_guarded if self.esr_ok else inf
+        y = 0.999 * vc * vc / four_esr_guarded if esr_ok else inf
         p_bank_max = y if y < x else x
         p_avail_in = p_gen_to_b2 + p_bank_max
-        v_knee = ocv + self.diode_v
-        x = self.boost2_max_w
-        pw = self.boost2_eff * (p_avail_in if p_avail_in < x else x)
-        den = v_knee + sqrt(v_knee * v_knee + self.four_rb * pw)
+        v_knee = ocv + diode_v
+        pw = boost2_eff * (p_avail_in if p_avail_in < boost2_max_w else boost2_max_w)
+        den = v_knee + sqrt(v_knee * v_knee + four_rb * pw)
         i_power = 2.0 * pw / (den if den > 0 else inf)
-        headroom = self.boost2_v - v_knee
-        if self.rb_ok:
-            i_volt = (0.0 if 0.0 > headroom else headroom) / self.rb_guarded
+        headroom = boost2_v - v_knee
+        if rb_ok:
+            i_volt = (0.0 if 0.0 > headroom else headroom) / rb_guarded
         else:
             i_volt = inf if headroom > 0 else 0.0
-        r_batt = self.r_batt
         i_batt = b * (soc < 1.0) * (i_volt if i_volt < i_power else i_power)
-        p_b2_in = (v_knee + r_batt * i_batt) * i_batt / self.boost2_eff
+        p_b2_in = (v_knee + r_batt * i_batt) * i_batt / boost2_eff
         p_from_gen = p_b2_in if p_b2_in < p_gen_to_b2 else p_gen_to_b2
         x = p_b2_in - p_from_gen
         p_from_bank = p_bank_max if p_bank_max < x else x
         # the bank (_bank_step)
-        esr = self.esr
         p_net = p_to_bank - p_from_bank
-        x = vc * vc + self.four_esr * p_net
+        x = vc * vc + four_esr * p_net
         den = vc + sqrt(0.0 if 0.0 > x else x)
         i_cap = 2.0 * p_net / (den if den > 0 else inf)
         p_stored = p_net - i_cap * i_cap * esr
         x = e_bank + p_stored * dt_s
-        vc_new = sqrt((0.0 if 0.0 > x else x) * self.two_over_c)
-        x = soc + i_batt * dt_s / self.capacity_as
+        vc_new = sqrt((0.0 if 0.0 > x else x) * two_over_c)
+        x = soc + i_batt * dt_s / capacity_as
         soc_new = 1.0 if 1.0 < x else x
         return vc_new, soc_new, vc + i_cap * esr, ocv + i_batt * r_batt, i_cap, i_batt
