@@ -99,7 +99,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
 from plant_sim.eha import PlantCoefficients, max_stable_step_s
-from plant_sim.plant import ScalarPlant
+from plant_sim.plant import ScalarPlant, output_index
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
 
@@ -200,8 +200,8 @@ class PlantServer:
         self._send(self.codec.encode(name, values, self.counters.next(name), scaling=False))
 
     def _send_sensors(self) -> None:
-        out = self.plant.outputs
-        counts = self.sensors.adc_counts(out)
+        # the plant's values without building its PlantOutputs (plant_sim.plant: advance / output_values)
+        counts = self.sensors.adc_counts_of(self.plant)
         speed = self.sensors.speed_count(self.cfg.speed_m_s)
         step = self.step_index
         if self.sensor_filter is not None:
@@ -218,8 +218,9 @@ class PlantServer:
                                           "AdcGenCurrent": counts[4]})
         self._step_noise = b""
         if self.record_truth:
+            values = self.plant.output_values
             self.truth.append((step, self.held_code, int(self.held[1]), int(self.held[2]))
-                              + tuple(getattr(out, f) for f in TRUTH_FIELDS))
+                              + tuple(values[i] for i in _TRUTH_POS))
 
     def _send_diag(self) -> None:
         sat = 0xFFFF
@@ -281,7 +282,7 @@ class PlantServer:
 
     def _advance(self) -> None:
         r, a, b = self.held
-        self.plant.step(r, a, b)
+        self.plant.advance(r, a, b)
         self.step_index += 1
         with self.ep.batch() if self.line_noise is None else contextlib.nullcontext():
             self._send_sensors()
@@ -388,6 +389,7 @@ TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_de
                 "tyre_dynamic_force_n", "road_displacement_m", "actuator_force_n", "generator_current_a",
                 "generator_emf_v", "regen_power_w", "supercap_voltage_v", "battery_voltage_v", "battery_soc")
 TRUTH_HEADER = ("step", "digipot_code", "gate_a", "gate_b") + TRUTH_FIELDS
+_TRUTH_POS = output_index(TRUTH_FIELDS)
 
 
 def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:

@@ -56,7 +56,8 @@ def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1", subst
     sensors = SensorModel(seed=seed)
     t0 = time.perf_counter()
     for i in range(steps):
-        sensors.adc_counts(plant.step(4.0, i % 2 == 0, False))
+        plant.advance(4.0, i % 2 == 0, False)
+        sensors.adc_counts_of(plant)  # what the plant process does per period
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
