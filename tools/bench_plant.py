@@ -17,7 +17,12 @@ how a Simulink model like the paper's runs) as a continuous `control.nlsys` with
 max_step = the road step; its metric difference to the batch is the cost of 1 kHz sampling,
 a property of the controller, not an error of either simulator.
 
-Times are this process's CPU time (time.process_time): the machine is shared, and wall time
+`plant_process_us_per_period`: the HIL plant process's work per lockstep period (2 RK4
+substeps, ScalarPlant.advance + SensorModel.adc_counts_of, plant_sim.plant.plant_us_per_period,
+wall time, best of 3), beside the same on the general path (`fast=False`, the reference the
+fast path is tested bit-identical against) and their ratio `plant_fast_path_speedup`.
+
+Other times are this process's CPU time (time.process_time): the machine is shared, and wall time
 would charge other jobs to whichever side ran while they did. Everything here runs on one
 thread. Each side is timed REPEATS times and its best run kept, as timeit does.
 """
@@ -36,7 +41,7 @@ from plant_sim.batch import ideal_resistance, simulate_batch
 from plant_sim.eha import PlantCoefficients, electrical_damping, generator_current, rod_force
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import ParamSet, load_params
-from plant_sim.plant import ScalarPlant
+from plant_sim.plant import ScalarPlant, plant_us_per_period
 from plant_sim.quarter_car import accelerations, derivatives
 from plant_sim.road import iso8608_road
 from tools.design import lqr_gain
@@ -150,6 +155,9 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
     for _ in range(2000):
         plant.step(4.0, True, False)
     plant_us = (time.process_time() - t0) / 2000 * 1e6
+    progress("plant process's per-period work (2 substeps): fast path and general path side by side")
+    fast_us = plant_us_per_period(base, substeps=2, mode="advance")
+    general_us = plant_us_per_period(base, substeps=2, mode="reference")
 
     return {
         "batch_speedup_vs_python_control": ref_wall / batch_per_sim,
@@ -160,4 +168,8 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         "batch_speedup_vs_python_control_continuous": cont_wall / batch_per_sim,
         "continuous_control_metric_diff_pct": _diff_pct(mine, cont),
         "scalar_plant_us_per_period": plant_us,
+        # what hil.plant_server does per lockstep period: advance() + SensorModel.adc_counts_of
+        "plant_process_us_per_period": fast_us,
+        "plant_process_general_path_us_per_period": general_us,
+        "plant_fast_path_speedup": general_us / fast_us,
     }
