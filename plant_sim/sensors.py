@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import operator
 import tomllib
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ import numpy as np
 
 from plant_sim.errors import InputError
 from plant_sim.plant import PlantInputError, output_index
+from plant_sim.tomlfields import check_known, typed_field
 
 SCHEMA = "eha-calibration"
 SCHEMA_VERSION = 1
@@ -135,28 +135,11 @@ _SPEED_FIELDS = {"units_per_m_s": int, "max_count": int, "valid_max_m_s": float,
 
 
 def _field(src: str, where: str, table: Mapping[str, Any], key: str, kind: type) -> Any:
-    if key not in table:
-        raise CalibrationError(f"{src}: {where}.{key} is missing")
-    v = table[key]
-    if kind is str:
-        if not isinstance(v, str):
-            raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected a string")
-        return v
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected a number")
-    if kind is int:
-        if isinstance(v, float) and not v.is_integer():
-            raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected an integer")
-        return int(v)
-    if not math.isfinite(float(v)):
-        raise CalibrationError(f"{src}: {where}.{key} = {v!r}: expected a finite number")
-    return float(v)
+    return typed_field(src, where, table, key, kind, CalibrationError)
 
 
 def _unknown(src: str, where: str, table: Mapping[str, Any], known) -> None:
-    extra = sorted(set(table) - set(known))
-    if extra:
-        raise CalibrationError(f"{src}: {where} unknown key(s) {', '.join(extra)}; expected: {', '.join(known)}")
+    check_known(src, where, table, known, CalibrationError)
 
 
 def calibration_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Calibration:

@@ -29,6 +29,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
+from plant_sim.tomlfields import check_known, typed_field
 from tools.design import LqrWeights, lqg_gain_table
 
 FIRMWARE_DIR = Path(firmware_py.__file__).parent
@@ -88,31 +89,7 @@ _DESIGN_LAYOUT: dict[str, dict[str, type]] = {
 
 
 def _get(src: str, where: str, table: Mapping[str, Any], key: str, kind: type) -> Any:
-    if key not in table:
-        raise DesignFileError(f"{src}: {where}.{key} is missing")
-    v = table[key]
-    if kind is bool:
-        if not isinstance(v, bool):
-            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected true or false")
-        return v
-    if kind is str:
-        if not isinstance(v, str):
-            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a string")
-        return v
-    if kind is list:
-        if not isinstance(v, list) or not all(isinstance(e, (int, float)) and not isinstance(e, bool) and e > 0
-                                              for e in v):
-            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a list of positive numbers")
-        return tuple(float(e) for e in v)
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a number")
-    if kind is int:
-        if isinstance(v, float) and not v.is_integer():
-            raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected an integer")
-        return int(v)
-    if not math.isfinite(v):
-        raise DesignFileError(f"{src}: {where}.{key} = {v!r}: expected a finite number")
-    return float(v)
+    return typed_field(src, where, table, key, kind, DesignFileError)
 
 
 def load_design(path: str | Path | None = None) -> FirmwareDesign:
@@ -136,9 +113,7 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
         t = data.get(section)
         if not isinstance(t, Mapping):
             raise DesignFileError(f"{src}: [{section}] table is missing")
-        extra = sorted(set(t) - set(layout))
-        if extra:
-            raise DesignFileError(f"{src}: [{section}] unknown key(s) {', '.join(extra)}; expected: {', '.join(layout)}")
+        check_known(src, f"[{section}]", t, layout, DesignFileError)
         for key, kind in layout.items():
             vals[key] = _get(src, f"[{section}]", t, key, kind)
     d = FirmwareDesign(source=src, hash=_hash(data), **vals)

@@ -1,0 +1,56 @@
+"""Typed fields of the project's small TOML files (calibration, firmware design): one reader,
+so every file names a bad field the same way, `<file>: [section].key = value: expected ...`.
+
+    v = typed_field(src, "[adc]", table, "bits", int, CalibrationError)
+    check_known(src, "[adc]", table, ("bits", "vref_v"), CalibrationError)
+
+Kinds: `str`; `bool` (TOML true/false only); `int` (an integer, or a float with an integral
+value); `float` (any finite number, never a bool); `list` (a list of positive numbers,
+returned as a tuple of floats). The caller passes its own InputError subclass, so each file
+keeps its error type.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable, Mapping
+
+from plant_sim.errors import InputError
+
+
+def typed_field(src: str, where: str, table: Mapping[str, Any], key: str, kind: type,
+                error: type[InputError]) -> Any:
+    if key not in table:
+        raise error(f"{src}: {where}.{key} is missing")
+    v = table[key]
+    if kind is bool:
+        if not isinstance(v, bool):
+            raise error(f"{src}: {where}.{key} = {v!r}: expected true or false")
+        return v
+    if kind is str:
+        if not isinstance(v, str):
+            raise error(f"{src}: {where}.{key} = {v!r}: expected a string")
+        return v
+    if kind is list:
+        if not isinstance(v, list) or not all(isinstance(e, (int, float)) and not isinstance(e, bool) and e > 0
+                                              for e in v):
+            raise error(f"{src}: {where}.{key} = {v!r}: expected a list of positive numbers")
+        return tuple(float(e) for e in v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise error(f"{src}: {where}.{key} = {v!r}: expected a number")
+    if kind is int:
+        if isinstance(v, float) and not v.is_integer():
+            raise error(f"{src}: {where}.{key} = {v!r}: expected an integer")
+        return int(v)
+    if not math.isfinite(v):
+        raise error(f"{src}: {where}.{key} = {v!r}: expected a finite number")
+    return float(v)
+
+
+def check_known(src: str, where: str, table: Mapping[str, Any], known: Iterable[str],
+                error: type[InputError]) -> None:
+    """Refuse keys outside `known`, naming them and what is expected."""
+    known = tuple(known)
+    extra = sorted(set(table) - set(known))
+    if extra:
+        raise error(f"{src}: {where} unknown key(s) {', '.join(extra)}; expected: {', '.join(known)}")
