@@ -39,7 +39,6 @@ import argparse
 import json
 import math
 import signal
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -53,8 +52,7 @@ from hil.codec import (AliveCounters, E2EChecker, FrameCodec, FrameCrcError, Fra
                        SignalRangeError, accepted)
 from hil.log import FrameLog, log_format_of, write_session_record
 from hil.spawn import PlantProcess
-from hil.transport import (LOOPBACK, ByteStream, StreamEndpoint, TransportClosedError,
-                           TransportConfig, TransportError, accept_one, listen_loopback, open_transport)
+from hil.transport import StreamEndpoint, TransportClosedError, TransportConfig, TransportError, open_transport
 from plant_sim.bench import SWEEP_16S, BenchPlant, SineSegment, check_segments
 from plant_sim.errors import InputError
 from plant_sim.params import EffectsParams, ParamSet, load_params
@@ -363,7 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def plant_main(argv: list[str]) -> int:
     """`python -m hil.plant_server --mode bench ...` (same stdout protocol and exit codes)."""
-    from hil.plant_server import _out, open_endpoint, serve  # plant_server imports this module lazily
+    # plant_server imports this module lazily
+    from hil.plant_server import LinkListener, _out, open_endpoint, serve, startup_failed
     args = build_parser().parse_args(argv)
     try:
         if not 0 <= args.port <= 65535:
@@ -375,23 +374,16 @@ def plant_main(argv: list[str]) -> int:
         server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n))
         if args.log:
             log_format_of(args.log)
-        listener = listen_loopback(args.port)
-        _out(f"PORT {listener.getsockname()[1]}")
     except InputError as exc:
-        print(f"plant_server: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"plant_server: cannot bind {LOOPBACK}:{args.port}: {exc}", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGTERM, lambda signum, frame: server.request_stop("sigterm"))
+        return startup_failed(exc)
     try:
-        stream: ByteStream = accept_one(listener, args.accept_timeout)
-    except TransportError as exc:
-        print(f"plant_server: {exc}", file=sys.stderr)
-        _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+        link = LinkListener(args.port)
+    except OSError as exc:
+        return startup_failed(exc, args.port)
+    signal.signal(signal.SIGTERM, lambda signum, frame: server.request_stop("sigterm"))
+    stream = link.accept(args.accept_timeout)
+    if stream is None:
         return 1
-    finally:
-        listener.close()
     summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
     _out("STOPPED " + json.dumps(summary))
     return 0

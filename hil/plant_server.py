@@ -465,6 +465,50 @@ def serve(server, endpoint: StreamEndpoint, log_path: str | None, *, log_contain
     return summary
 
 
+class LinkListener:
+    """Where the controller connects: a TCP listener on 127.0.0.1 (`PORT <n>` on stdout) or a
+    pty pair (`PTY <slave path>`). Shared by every mode of the plant process."""
+
+    def __init__(self, port: int, *, pty: bool = False) -> None:
+        self.listener = None
+        if pty:
+            self.master, self.slave = os.openpty()
+            tty.setraw(self.slave)
+            _out(f"PTY {os.ttyname(self.slave)}")
+        else:
+            self.listener = listen_loopback(port)
+            _out(f"PORT {self.listener.getsockname()[1]}")
+
+    def accept(self, timeout_s: float) -> ByteStream | None:
+        """The connected stream, or None after `STOPPED {"reason": "accept_timeout"}`."""
+        if self.listener is not None:
+            try:
+                return accept_one(self.listener, timeout_s)
+            except TransportError as exc:
+                print(f"plant_server: {exc}", file=sys.stderr)
+                _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+                return None
+            finally:
+                self.listener.close()
+        # our slave fd keeps the pty alive until the client has it open; once its first bytes
+        # arrive it is closed, so the client closing the slave reads as EIO: peer disconnected
+        ready, _, _ = select.select([self.master], [], [], timeout_s)
+        os.close(self.slave)
+        if not ready:
+            _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+            return None
+        return FdStream(self.master)
+
+
+def startup_failed(exc: Exception, port: int | None = None) -> int:
+    """Exit code 2 with one line on stderr: bad input, or (`port` given) a failed bind."""
+    if port is None:
+        print(f"plant_server: {exc}", file=sys.stderr)
+    else:
+        print(f"plant_server: cannot bind {LOOPBACK}:{port}: {exc}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from hil import bench_mode  # the bench-test mode (--mode bench) has its own module and flags
@@ -494,40 +538,16 @@ def main(argv: list[str] | None = None) -> int:
             raise InputError("--rt-priority: only with --mode realtime (a lockstep plant polls its link "
                              "and would run into the kernel's real-time throttling)")
         sched = RealtimeSched(args.rt_priority, args.cpu)
-        listener = None
-        if args.pty:
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            _out(f"PTY {os.ttyname(slave)}")
-        else:
-            listener = listen_loopback(args.port)
-            _out(f"PORT {listener.getsockname()[1]}")
     except InputError as exc:
-        print(f"plant_server: {exc}", file=sys.stderr)
-        return 2
+        return startup_failed(exc)
+    try:
+        link = LinkListener(args.port, pty=args.pty)
     except OSError as exc:
-        print(f"plant_server: cannot bind {LOOPBACK}:{args.port}: {exc}", file=sys.stderr)
-        return 2
-
+        return startup_failed(exc, args.port)
     signal.signal(signal.SIGTERM, lambda signum, frame: server.request_stop("sigterm"))
-    if listener is not None:
-        try:
-            stream: ByteStream = accept_one(listener, args.accept_timeout)
-        except TransportError as exc:
-            print(f"plant_server: {exc}", file=sys.stderr)
-            _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
-            return 1
-        finally:
-            listener.close()
-    else:
-        # our slave fd keeps the pty alive until the client has it open; once its first bytes
-        # arrive it is closed, so the client closing the slave reads as EIO: peer disconnected
-        ready, _, _ = select.select([master], [], [], args.accept_timeout)
-        os.close(slave)
-        if not ready:
-            _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
-            return 1
-        stream = FdStream(master)
+    stream = link.accept(args.accept_timeout)
+    if stream is None:
+        return 1
     applied = apply_realtime(sched) if sched.requested else None
     summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log,
                     log_container_bytes=REALTIME_CONTAINER_BYTES if config.mode == MODE_REALTIME else None)

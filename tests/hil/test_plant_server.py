@@ -118,3 +118,34 @@ def test_realtime_plant_keeps_sending_when_commands_stop(plant):
     finally:
         link.close()
     assert proc.stop(TIMEOUT) == 0 and proc.summary["reason"] == "peer_disconnected"
+
+
+@pytest.mark.parametrize("mode_flags", [[], ["--mode", "bench"]])
+def test_a_port_in_use_is_exit_2_naming_the_address(mode_flags):
+    import subprocess
+    import sys
+
+    from hil.transport import listen_loopback
+
+    taken = listen_loopback(0)  # no SO_REUSEPORT: a second bind on this port fails
+    try:
+        port = str(taken.getsockname()[1])
+        r = subprocess.run([sys.executable, "-m", "hil.plant_server", *mode_flags, "--transport", "slcan",
+                            "--port", port], capture_output=True, text=True, timeout=60)
+    finally:
+        taken.close()
+    assert r.returncode == 2 and r.stdout == ""
+    assert f"cannot bind 127.0.0.1:{port}" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("where", [["--port", "0"], ["--pty"]])
+def test_no_client_within_the_accept_timeout_is_exit_1_with_its_stopped_line(where):
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "hil.plant_server", "--transport", "slcan", *where,
+                        "--accept-timeout", "0.3"], capture_output=True, text=True, timeout=60)
+    lines = r.stdout.splitlines()
+    assert r.returncode == 1 and lines[0].split()[0] in ("PORT", "PTY")
+    assert lines[-1].startswith("STOPPED ") and json.loads(lines[-1][8:]) == {"reason": "accept_timeout"}
