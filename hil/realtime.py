@@ -59,7 +59,7 @@ from hil.busload import bus_load
 from hil.codec import FrameCodec
 from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, write_session_record
 from hil.rtsched import RealtimeSched, apply_realtime, restore
-from hil.session import MODE_REALTIME, FaultEvent, LockstepSession
+from hil.session import MODE_REALTIME, FaultEvent, LockstepSession, SessionRun, firmware_identity
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 
 PERIOD_NS = 1_000_000
@@ -265,17 +265,12 @@ class RealtimeSession(LockstepSession):
         return rec
 
 
-@dataclass(frozen=True)
-class RealtimeRun:
+@dataclass(frozen=True, kw_only=True)
+class RealtimeRun(SessionRun):
     """One real-time run against whatever answers on `transport` (the plant process in
-    real-time mode, or the rig)."""
+    real-time mode, or the rig); out_dir, ticks, seed, policy, log_name: hil.session.SessionRun."""
 
-    out_dir: str
-    ticks: int
     transport: TransportConfig
-    seed: int = 1
-    policy: int = 0  # firmware_py.controller POLICY_*
-    log_name: str = "frames.blf"  # .blf or .asc
     spin_us: int = DEFAULT_SPIN_US
     rt_priority: int | None = None  # SCHED_FIFO priority of this process for the run (hil.rtsched)
     cpu: int | None = None  # the CPU to pin this process to for the run
@@ -318,6 +313,7 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
             "params_hash": fw_constants.PARAM_HASH,
             "calibration_hash": fw_constants.CALIBRATION_HASH,
             "design_hash": fw_constants.DESIGN_HASH,
+            "firmware": firmware_identity(),
             "started_unix_s": t0,
             "bus_load_pct": bus_load(codec).load_pct,
             **session.record(),

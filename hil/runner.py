@@ -20,24 +20,22 @@ from firmware_py.controller import Controller
 from hil.busload import bus_load
 from hil.codec import FrameCodec
 from hil.log import FrameLog, write_session_record
-from hil.session import LockstepSession
+from hil.session import LockstepSession, SessionRun, firmware_identity
 from hil.spawn import PlantProcess
 from hil.transport import TransportConfig, open_transport
 from plant_sim.params import load_params
 
 
-@dataclass(frozen=True)
-class LockstepRun:
-    out_dir: str
-    ticks: int
-    seed: int = 1
+@dataclass(frozen=True, kw_only=True)
+class LockstepRun(SessionRun):
+    """A lockstep run against a plant process this run spawns (out_dir, ticks, seed, policy,
+    log_name: hil.session.SessionRun)."""
+
     transport: str = "slcan"  # "slcan", "socketcand" or "serial"
     params: str = "paper_table1"
     road: str = "C"
     speed_m_s: float = 20.0
     supercap_initial_v: float | None = None
-    policy: int = 0  # firmware_py.controller POLICY_*
-    log_name: str = "frames.blf"  # .blf or .asc
     truth: bool = True
 
 
@@ -78,7 +76,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
         proc.stop(10.0)
     record = {
         "configuration": {**asdict(run), "transport_config": cfg.to_dict(), "dbc": codec.dbc_path.name},
-        "params_hash": params.hash,
+        "params_hash": params.hash,  # the plant's set (the firmware's is under "firmware")
+        "firmware": firmware_identity(),
         "started_unix_s": t0,
         "bus_load_pct": bus_load(codec).load_pct,
         **session.record(),

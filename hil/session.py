@@ -38,6 +38,7 @@ from typing import Callable
 
 import can
 
+from firmware_py import constants as fw_constants
 from firmware_py.hal import (
     ADC_CHANNELS,
     ADC_DEFLECTION,
@@ -209,6 +210,25 @@ class SessionCounters:
             self.frame_errors += 1
         if len(self.last_errors) < 32:
             self.last_errors.append(f"{kind}: {detail}")
+
+
+@dataclass(frozen=True)
+class SessionRun:
+    """What every end-to-end run (hil.runner.LockstepRun, hil.realtime.RealtimeRun) is asked
+    for; each adds its own fields (keyword-only)."""
+
+    out_dir: str
+    ticks: int
+    seed: int = 1
+    policy: int = 0  # firmware_py.controller POLICY_*
+    log_name: str = "frames.blf"  # .blf or .asc
+
+
+def firmware_identity() -> dict:
+    """Which firmware build ran: the hashes of the parameter set, calibration and design file
+    its constants were generated from (firmware_py.constants, tools/gains.py)."""
+    return {"params_hash": fw_constants.PARAM_HASH, "calibration_hash": fw_constants.CALIBRATION_HASH,
+            "design_hash": fw_constants.DESIGN_HASH}
 
 
 class LockstepSession:

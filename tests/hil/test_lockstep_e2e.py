@@ -166,6 +166,10 @@ def test_run_lockstep_writes_log_record_and_truth(tmp_path):
     assert rec["schema"] == "eha-hil-session" and rec["params_hash"] and rec["versions"]["python-can"]
     assert rec["metrics"]["ticks"] == 250 and rec["plant"]["steps"] == 250
     assert rec["configuration"]["transport_config"]["kind"] == "serial"
+    from firmware_py import constants
+
+    assert rec["firmware"] == {"params_hash": constants.PARAM_HASH, "calibration_hash": constants.CALIBRATION_HASH,
+                               "design_hash": constants.DESIGN_HASH}
     assert 0 < rec["bus_load_pct"] <= 40
     rows = list(csv.DictReader(out.truth_path.open()))
     assert [int(r["step"]) for r in rows] == list(range(251))

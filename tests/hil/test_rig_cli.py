@@ -35,6 +35,7 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path):
     rec = json.loads((tmp_path / "session.json").read_text())
     assert rec["schema"] == "eha-hil-session" and rec["mode"] == "realtime"
     assert rec["configuration"]["transport"]["interface"] == "slcan" and rec["params_hash"]
+    assert rec["firmware"]["design_hash"] == rec["design_hash"] and rec["scheduling"]["policy"] == "SCHED_OTHER"
     t = rec["timing"]
     assert t["ticks"] == 500 and set(t["period_jitter_us"]) == {"p50", "p99", "max"} and "overrun_pct" in t
     frames = read_log(tmp_path / "frames.blf")
