@@ -58,7 +58,7 @@ from firmware_py.controller import Controller
 from hil.busload import bus_load
 from hil.codec import FrameCodec
 from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, write_session_record
-from hil.rtsched import RealtimeSched, apply_realtime, restore
+from hil.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, restore, steal_pct
 from hil.session import MODE_REALTIME, FaultEvent, LockstepSession, SessionRun, firmware_identity
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 
@@ -115,6 +115,7 @@ class RealtimeSession(LockstepSession):
         self.skipped = 0
         self.frames_per_tick_max = 0
         self.cpu_s = 0.0  # this process's CPU time in run(), spin included
+        self.host_steal_pct = -1.0  # hypervisor steal over the last run() (hil.rtsched.steal_pct)
 
     def start(self, seed: int | None = None) -> None:
         super().start(seed)
@@ -184,6 +185,7 @@ class RealtimeSession(LockstepSession):
             self.log.hold()
         t_wall = time.perf_counter()
         cpu0 = time.process_time()
+        host0 = host_cpu_ticks()
         try:
             release = clock() + period
             prev_start: int | None = None
@@ -227,6 +229,7 @@ class RealtimeSession(LockstepSession):
                 gc.enable()
             self.wall_s += time.perf_counter() - t_wall
             self.cpu_s += time.process_time() - cpu0
+            self.host_steal_pct = steal_pct(host0, host_cpu_ticks())
 
     # -- record -------------------------------------------------------------------------------
     def timing(self) -> dict:
@@ -250,6 +253,9 @@ class RealtimeSession(LockstepSession):
             "controller_cpu_us_per_tick": 1e6 * self.cpu_s / ticks if ticks else 0.0,
             "firmware_us_per_tick": 1e6 * self.firmware_s / ticks if ticks else 0.0,
             "host_load_avg_1min": os.getloadavg()[0],
+            # the share of the machine's CPU time a hypervisor gave to others during the run:
+            # above a few % the tails are the host's, whatever the policy (-1: not known)
+            "host_steal_pct": self.host_steal_pct,
         }
 
     def metrics(self, control_period_s: float = 1e-3) -> dict:

@@ -111,3 +111,27 @@ def restore(applied: RtApplied) -> None:
         os.sched_setaffinity(0, applied.previous_affinity)
     except OSError:
         pass  # the previous set was granted before, so it is still a valid set
+
+
+def host_cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) of this machine's CPU time in clock ticks since boot (/proc/stat; None
+    where there is none). Steal is time a hypervisor ran something else while this guest's
+    virtual CPU was ready to run: no scheduling policy inside the guest can win it back, so a
+    real-time figure is read together with the steal share over the same interval."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    values = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return values[7], sum(values)
+
+
+def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float:
+    """Steal as a percentage of all CPU time between two host_cpu_ticks() readings (-1.0 when
+    either is missing or no time passed)."""
+    if before is None or after is None or after[1] <= before[1]:
+        return -1.0
+    return 100.0 * (after[0] - before[0]) / (after[1] - before[1])

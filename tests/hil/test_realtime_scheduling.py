@@ -111,3 +111,14 @@ def test_rig_at_fifo_against_a_fifo_plant_records_the_policy_and_logs_every_fram
     assert len(read_log(tmp_path / "rig" / "frames.blf")) == rec["metrics"]["frames_logged"]
     plant_frames = read_log(tmp_path / "plant.blf")
     assert len(plant_frames) == proc.summary["frames_rx"] + proc.summary["frames_tx"]
+
+
+def test_host_steal_share_from_two_readings():
+    from hil.rtsched import host_cpu_ticks, steal_pct
+
+    assert steal_pct((10, 1000), (30, 2000)) == pytest.approx(2.0)
+    assert steal_pct((10, 1000), (10, 1000)) == -1.0 and steal_pct(None, (1, 2)) == -1.0
+    now = host_cpu_ticks()
+    if now is not None:  # Linux: /proc/stat's cpu line
+        steal, total = now
+        assert 0 <= steal <= total
