@@ -101,7 +101,7 @@ def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool,
         t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt)
         if kept is None or 0 <= t["host_steal_pct"] < kept["host_steal_pct"]:
             kept = t
-        if 0 <= t["host_steal_pct"] <= STEAL_RERUN_PCT:
+        if t["host_steal_pct"] <= STEAL_RERUN_PCT:  # also -1: no steal figure on this host
             return kept, i + 1
         progress(f"  host steal {t['host_steal_pct']:.1f} % during that run: again")
     return kept, REALTIME_MAX_RUNS
