@@ -6,14 +6,23 @@
 prints one JSON object: `lockstep_realtime_factor` (what `make bench` reports), microseconds
 per tick split into the firmware tick (this process), and the rest (wire both ways, the
 plant process's step and sensor model); for reference the plant step + sensor model timed
-in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire; and
-the CPU time both processes spent per tick (`lockstep_cpu_bound_realtime_factor` = simulated
-time / their summed CPU time: the factor on an otherwise idle 2-core machine, less the
-wake-up latencies); and `rx_cpu_us_per_frame`: the receive path alone (frames sent in bursts
-and read back in this process), which shows python-can's slcan receive cost: it reads one byte
-per pyserial `read(1)`: with pyserial's own socket:// handler that is a Timeout object and two
-select() calls per byte (`rx_cpu_us_per_frame_stock_handler`); with hil.serial_urls' buffered
-handler (what hil.transport registers) one recv() per burst (`rx_cpu_us_per_frame`).
+in this process with the same parameters, so `link_us_per_tick` ~ the cost of the wire; the
+CPU time both processes spent per tick (both poll while the other works, hil.pollwait, so
+`lockstep_cpu_bound_realtime_factor` = simulated time / their summed CPU time is a floor, not
+what an idle machine would give); and `rx_cpu_us_per_frame`: the receive path alone (frames
+sent in bursts and read back in this process), which shows python-can's slcan receive cost:
+it reads one byte per pyserial `read(1)`: with pyserial's own socket:// handler that is a
+Timeout object and two select() calls per byte (`rx_cpu_us_per_frame_stock_handler`); with
+hil.serial_urls' buffered handler (what hil.transport registers) one recv_into() per burst
+and a C call per byte (`rx_cpu_us_per_frame`).
+
+Where one round trip went, measured on this 2-core VM with timestamps on both sides (medians,
+us, ~180 in all at 5.5x real time): firmware tick 23; EHA_CMD encoded and sent (python-can
+slcan + the TCP send) 27; to the plant's parse 17; plant: decode and checks 12, the plant
+step (2 RK4 substeps) 20, sensor counts, frames and send 30; back to the controller 2;
+python-can's per-byte slcan parse of the ack and EHA_SENSOR_A, decode and HAL 47. The same
+code paths cost about half as much in a single-process microbenchmark (firmware tick 8.5,
+plant period 30): the rest is the two processes sharing the machine.
 """
 
 from __future__ import annotations
