@@ -294,10 +294,10 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
                  extra_record: dict | None = None) -> RealtimeOutcome:
     """Open the transport, run the session with its BLF/ASC log, stop the peer, and write the
     session record (out_dir/session.json), also when the run ended with an error."""
+    sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is made or opened
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     codec = FrameCodec()
-    sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is opened
     link = open_transport(run.transport)
     log = FrameLog(out / run.log_name, container_bytes=REALTIME_CONTAINER_BYTES)
     t0 = time.time()

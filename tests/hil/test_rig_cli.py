@@ -63,3 +63,11 @@ def test_unknown_or_refused_interface_exits_2_naming_it(tmp_path, interface, exp
 def test_bad_bitrate_exits_2(tmp_path):
     r = _eha("rig", "--interface", "slcan", "--channel", "socket://127.0.0.1:9", "--bitrate", "5", timeout=60)
     assert r.returncode == 2 and "--bitrate" in r.stderr
+
+
+@pytest.mark.parametrize("flags,named", [(["--rt-priority", "0"], "--rt-priority"), (["--cpu", "4096"], "--cpu")])
+def test_bad_scheduling_flags_exit_2_before_anything_is_written(tmp_path, flags, named):
+    r = _eha("rig", "--interface", "slcan", "--channel", "socket://127.0.0.1:9", *flags, "--out", str(tmp_path / "o"),
+             timeout=60)
+    assert r.returncode == 2 and named in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
