@@ -11,8 +11,10 @@
   processes at SCHED_FIFO priority RT_PRIORITY on a CPU each (how a HIL host runs them;
   `realtime_sched_fifo` is 1 when the kernel granted it, 0 when it refused and the run was
   time-shared); beside it the same under the default policy as `realtime_sched_other_*`,
-  and over python-can's socketcand client (bulk reads, much less CPU per frame) as
-  `realtime_socketcand_*` and over the serial COBS link as `realtime_serial_*`;
+  over a pty pair as `realtime_slcan_pty_*` (python-can's slcan on pyserial's own serial
+  port: the code path of a USB-serial SLCAN adapter on the rig), over python-can's
+  socketcand client (bulk reads, much less CPU per frame) as `realtime_socketcand_*` and
+  over the serial COBS link as `realtime_serial_*`;
 * `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.busload).
 
 A real-time run during which the hypervisor stole more than STEAL_RERUN_PCT of the CPU
@@ -56,7 +58,7 @@ def _cpus() -> tuple[int | None, int | None]:
     return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (None, None)
 
 
-def _realtime(kind: str, ticks: int, out_dir: str, rt: bool) -> dict:
+def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False) -> dict:
     """One real-time run; `rt`: both processes at SCHED_FIFO RT_PRIORITY, each on its own CPU
     (what a HIL host does; hil.rtsched), else the default time-sharing policy. The timing dict
     gets "sched_fifo" 1.0 / 0.0: what the controller loop actually ran under."""
@@ -64,7 +66,8 @@ def _realtime(kind: str, ticks: int, out_dir: str, rt: bool) -> dict:
     extra = ["--rt-priority", str(RT_PRIORITY)] if rt else []
     if plant_cpu is not None:
         extra += ["--cpu", str(plant_cpu)]
-    proc = PlantProcess(["--transport", kind, "--port", "0", "--mode", "realtime", "--seed", "1",
+    where = ["--pty"] if pty else ["--port", "0"]
+    proc = PlantProcess(["--transport", kind, *where, "--mode", "realtime", "--seed", "1",
                          "--duration", f"{ticks * 1e-3 + 30:g}", *extra])
     try:
         cfg = TransportConfig(kind=kind, channel=proc.channel_for(kind))
@@ -91,14 +94,14 @@ def _lockstep_best(progress: Callable[[str], None]) -> tuple[dict, list[float], 
     return best, [r[0]["lockstep_realtime_factor"] for r in runs], [r[1] for r in runs]
 
 
-def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool,
+def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool,
                           progress: Callable[[str], None]) -> tuple[dict, int]:
     """One real-time run, repeated (up to REALTIME_MAX_RUNS) while the hypervisor stole more
     than STEAL_RERUN_PCT of the machine's CPU time during it; the run with the least steal is
     kept. The choice looks only at the steal, never at the jitter. Returns (timing, runs)."""
     kept = None
     for i in range(REALTIME_MAX_RUNS):
-        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt)
+        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt, pty)
         if kept is None or 0 <= t["host_steal_pct"] < kept["host_steal_pct"]:
             kept = t
         if t["host_steal_pct"] <= STEAL_RERUN_PCT:  # also -1: no steal figure on this host
@@ -119,12 +122,14 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         if key in lock:
             out[key] = lock[key]
     with tempfile.TemporaryDirectory(prefix="bench_hil_") as tmp:
-        for kind, prefix, ticks, rt in (("slcan", "realtime", REALTIME_SLCAN_TICKS, True),
-                                        ("slcan", "realtime_sched_other", REALTIME_TICKS, False),
-                                        ("socketcand", "realtime_socketcand", REALTIME_TICKS, True),
-                                        ("serial", "realtime_serial", REALTIME_TICKS, True)):
-            progress(f"real time over {kind}, {ticks} ticks, {'SCHED_FIFO' if rt else 'SCHED_OTHER'}")
-            t, n_runs = _realtime_least_steal(kind, ticks, os.path.join(tmp, prefix), rt, progress)
+        for kind, prefix, ticks, rt, pty in (("slcan", "realtime", REALTIME_SLCAN_TICKS, True, False),
+                                             ("slcan", "realtime_sched_other", REALTIME_TICKS, False, False),
+                                             ("slcan", "realtime_slcan_pty", REALTIME_TICKS, True, True),
+                                             ("socketcand", "realtime_socketcand", REALTIME_TICKS, True, False),
+                                             ("serial", "realtime_serial", REALTIME_TICKS, True, False)):
+            progress(f"real time over {kind}{' (pty)' if pty else ''}, {ticks} ticks, "
+                     f"{'SCHED_FIFO' if rt else 'SCHED_OTHER'}")
+            t, n_runs = _realtime_least_steal(kind, ticks, os.path.join(tmp, prefix), rt, pty, progress)
             out[f"{prefix}_runs"] = float(n_runs)
             out[f"{prefix}_sched_fifo"] = t["sched_fifo"]
             out[f"{prefix}_p50_jitter_us"] = t["period_jitter_us"]["p50"]
