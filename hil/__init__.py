@@ -17,9 +17,12 @@ Modules (each docstring has the detail):
 | `spawn` | `PlantProcess`: start/stop the plant process, read its stdout protocol |
 | `session` | `WireHal` (firmware_py.hal.Hal over frames), `LockstepSession` |
 | `runner` | `run_lockstep(LockstepRun)`: spawn + session + BLF log + session record + plant truth CSV |
-| `realtime` | `RealtimeSession` (the firmware on its own 1 kHz clock, jitter / overrun statistics), `run_realtime(RealtimeRun)` (what `eha rig` runs) |
+| `realtime` | `RealtimeSession` (the firmware on its own 1 kHz clock, jitter / overrun statistics, host steal), `run_realtime(RealtimeRun)` (what `eha rig` runs) |
 | `faults` | `FaultTransport` (drop, delay, duplicate, bad CRC, stale alive counter, disconnect), `PlantFaults` behind the plant server's `--fault NAME@START[-END]` |
-| `log` | `FrameLog` (BLF/ASC), `read_log`, `write_session_record` |
+| `log` | `FrameLog` (BLF/ASC; `hold()` / `drain()` for real-time loops), `read_log`, `write_session_record` |
+| `rtsched` | `apply_realtime(RealtimeSched(priority, cpu))`: SCHED_FIFO and CPU pinning for the real-time loops (`--rt-priority`, `--cpu`), refusals recorded; `host_cpu_ticks` / `steal_pct`: the hypervisor's steal during a run |
+| `pollwait` | `wait_readable`: poll briefly before blocking (a lockstep round trip without scheduler wake-ups) |
+| `bench_mode` | the plant process's force-test mode (`--mode bench`: the vibration table, `EHA_DAQ` samples) |
 | `throughput` | `python -m hil.throughput`: lockstep simulated s per wall s, CPU per tick, receive cost per frame |
 
 Frame set (classic CAN, 11-bit ids, 8 bytes, 1 Mbit/s; CTRL = controller, PLANT = plant or rig):

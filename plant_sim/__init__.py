@@ -9,8 +9,12 @@ Where things are (one law each, shared by the scalar plant and the batch simulat
   law (passive_rod_force, electrical_damping, electrical_velocity, rod_force), the current
   (generator_current, generator_emf), the extra effects' hooks (plant_sim.effects).
 * quarter_car.py: state_space (the linear design model), accelerations, derivatives, rk4_step.
-* storage.py: load_path (the MOSFET topology), storage_step (boost 1, bank, boost 2, battery).
-* plant.py: ScalarPlant, PlantOutputs (the plant process's one control period).
+* storage.py: load_path (the MOSFET topology), storage_step (boost 1, bank, boost 2, battery),
+  ScalarStorage (the same arithmetic for floats, the scalar plant's fast path).
+* plant.py: ScalarPlant, PlantOutputs (the plant process's one control period: advance(),
+  output_values, outputs, step(); a fast path bit-identical to the general one).
+* sensors.py: the calibration file and SensorModel (values -> ADC counts, adc_counts_of(plant)).
+* tomlfields.py: the typed field reader of the calibration and firmware-design TOML files.
 * batch.py: simulate_batch, BatchResult, the ideal controllers (ideal_resistance,
   clipped_resistance).
 * metrics.py: sigma_a, sigma_fd, sigma_preg, eta (paper eq 22), xi, g3_margin_n.
