@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from plant_sim.errors import ParameterError
+from plant_sim.tomlfields import read_toml
 
 SCHEMA = "eha-params"
 SCHEMA_VERSION = 1
@@ -331,13 +332,7 @@ def resolve_params_path(name_or_path: str | Path) -> Path:
 
 def load_params(name_or_path: str | Path) -> ParamSet:
     path = resolve_params_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"{path}: not UTF-8 text: {exc}") from None
-    return params_from_dict(data, source=str(path))
+    return params_from_dict(read_toml(path, ParameterError, "parameter file"), source=str(path))
 
 
 def _toml_value(v: Any) -> str:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import operator
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -31,7 +30,7 @@ import numpy as np
 
 from plant_sim.errors import InputError
 from plant_sim.plant import PlantInputError, output_index
-from plant_sim.tomlfields import check_known, typed_field
+from plant_sim.tomlfields import check_known, read_toml, typed_field
 
 SCHEMA = "eha-calibration"
 SCHEMA_VERSION = 1
@@ -202,13 +201,7 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ca
 
 def load_calibration(path: str | Path | None = None) -> Calibration:
     p = Path(path) if path is not None else DEFAULT_CALIBRATION
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationError(f"{p}: no such calibration file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationError(f"{p}: not valid TOML: {exc}") from None
-    return calibration_from_dict(data, source=str(p))
+    return calibration_from_dict(read_toml(p, CalibrationError, "calibration file"), source=str(p))
 
 
 class SensorModel:

@@ -1,6 +1,8 @@
-"""Typed fields of the project's small TOML files (calibration, firmware design): one reader,
-so every file names a bad field the same way, `<file>: [section].key = value: expected ...`.
+"""The project's small TOML files (parameter sets, calibration, firmware design): one way to
+read a file and one reader of typed fields, so every file names what is wrong the same way,
+`<file>: [section].key = value: expected ...`.
 
+    data = read_toml(path, CalibrationError, "calibration file")
     v = typed_field(src, "[adc]", table, "bits", int, CalibrationError)
     check_known(src, "[adc]", table, ("bits", "vref_v"), CalibrationError)
 
@@ -13,6 +15,8 @@ keeps its error type.
 from __future__ import annotations
 
 import math
+import tomllib
+from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from plant_sim.errors import InputError
@@ -54,3 +58,18 @@ def check_known(src: str, where: str, table: Mapping[str, Any], known: Iterable[
     extra = sorted(set(table) - set(known))
     if extra:
         raise error(f"{src}: {where} unknown key(s) {', '.join(extra)}; expected: {', '.join(known)}")
+
+
+def read_toml(path: Path, error: type[InputError], what: str) -> dict[str, Any]:
+    """The file's TOML table; `error` naming the file for a missing file ("no such `what`"),
+    something that is not UTF-8 text, or invalid TOML."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a directory, expected a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None

@@ -16,7 +16,6 @@ import argparse
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -29,7 +28,7 @@ from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
-from plant_sim.tomlfields import check_known, typed_field
+from plant_sim.tomlfields import check_known, read_toml, typed_field
 from tools.design import LqrWeights, lqg_gain_table
 
 FIRMWARE_DIR = Path(firmware_py.__file__).parent
@@ -94,12 +93,7 @@ def _get(src: str, where: str, table: Mapping[str, Any], key: str, kind: type) -
 
 def load_design(path: str | Path | None = None) -> FirmwareDesign:
     p = Path(path) if path is not None else DESIGN_FILE
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DesignFileError(f"{p}: no such firmware design file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise DesignFileError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p, DesignFileError, "firmware design file")
     src = str(p)
     if data.get("schema") != DESIGN_SCHEMA or data.get("version") != 1:
         raise DesignFileError(f"{src}: schema/version = {data.get('schema')!r}/{data.get('version')!r}: "

@@ -56,3 +56,21 @@ def test_numbers_are_finite_floats_or_refused(v):
     else:
         with pytest.raises(FileError):
             _read(v, float)
+
+
+@pytest.mark.parametrize("content,says", [(b"\xff\xfe not text", "not UTF-8 text"), (b"a = [1,", "not valid TOML")])
+def test_every_toml_file_of_the_project_names_a_file_that_cannot_be_read(tmp_path, content, says):
+    from plant_sim.errors import ParameterError
+    from plant_sim.params import load_params
+    from plant_sim.sensors import CalibrationError, load_calibration
+    from tools.gains import DesignFileError, load_design
+
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(content)
+    for load, error in ((load_params, ParameterError), (load_calibration, CalibrationError), (load_design, DesignFileError)):
+        with pytest.raises(error, match=f"bad.toml: {says}"):
+            load(bad)
+    with pytest.raises(CalibrationError, match="no such calibration file"):
+        load_calibration(tmp_path / "missing.toml")
+    with pytest.raises(DesignFileError, match="is a directory"):
+        load_design(tmp_path)
