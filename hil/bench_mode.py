@@ -52,6 +52,7 @@ from hil.codec import (AliveCounters, E2EChecker, FrameCodec, FrameCrcError, Fra
                        SignalRangeError, accepted)
 from hil.log import FrameLog, log_format_of, write_session_record
 from hil.spawn import PlantProcess
+from hil.plant_link import LinkListener, add_link_arguments, check_link_arguments, open_endpoint, out, serve, startup_failed
 from hil.transport import StreamEndpoint, TransportClosedError, TransportConfig, TransportError, open_transport
 from plant_sim.bench import SWEEP_16S, BenchPlant, SineSegment, check_segments
 from plant_sim.errors import InputError
@@ -333,42 +334,25 @@ def _nonneg(text: str) -> float:
     return v
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server --mode bench",
                                  description="Simulated force-characteristic bench test behind the HIL wire.")
     ap.add_argument("--mode", choices=("bench",), required=True)
-    ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), required=True)
-    ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
-    ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
+    add_link_arguments(ap)
     ap.add_argument("--seed", type=int, default=0, help="load-cell noise seed")
     ap.add_argument("--segments", default=None, metavar="F:A:D[,F:A:D...]",
                     help="sine segments frequency_hz:amplitude_m:duration_s (default: the 16 s sweep)")
     ap.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
                     help=f"plant-side effect size (repeatable): {', '.join(EffectsParams.__dataclass_fields__)}")
     ap.add_argument("--force-noise-n", type=_nonneg, default=0.0, help="load-cell noise, N RMS")
-    ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
-    ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
-    ap.add_argument("--no-slcan-ack", action="store_true", help="answer SLCAN transmits with a bare CR")
     return ap
 
 
 def plant_main(argv: list[str]) -> int:
     """`python -m hil.plant_server --mode bench ...` (same stdout protocol and exit codes)."""
-    # plant_server imports this module lazily
-    from hil.plant_server import LinkListener, _out, open_endpoint, serve, startup_failed
     args = build_parser().parse_args(argv)
     try:
-        if not 0 <= args.port <= 65535:
-            raise BenchArgumentError(f"--port: 0..65535 expected, got {args.port}")
-        if not 0 <= args.seed <= 0xFFFF_FFFF:
-            raise BenchArgumentError(f"--seed: 0..4294967295 expected, got {args.seed}")
+        check_link_arguments(args)
         segments = parse_segments(args.segments) if args.segments is not None else SWEEP_16S
         params = with_effects(load_params(args.params), parse_effects(args.effect))
         server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n))
@@ -385,7 +369,7 @@ def plant_main(argv: list[str]) -> int:
     if stream is None:
         return 1
     summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
-    _out("STOPPED " + json.dumps(summary))
+    out("STOPPED " + json.dumps(summary))
     return 0
 
 

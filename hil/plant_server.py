@@ -67,11 +67,9 @@ import contextlib
 import json
 import math
 import os
-import select
 import signal
 import sys
 import time
-import tty
 from dataclasses import dataclass
 from typing import Callable
 
@@ -82,19 +80,9 @@ from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, log_format_of
 from hil.pollwait import DEFAULT_SPIN_S
 from hil.rtsched import RealtimeSched, apply_realtime
-from hil.slcan_server import SlcanEndpoint
-from hil.socketcand_server import SocketcandEndpoint
-from hil.transport import (
-    LOOPBACK,
-    ByteStream,
-    FdStream,
-    FramedStreamEndpoint,
-    StreamEndpoint,
-    TransportClosedError,
-    TransportError,
-    accept_one,
-    listen_loopback,
-)
+from hil.plant_link import (LinkListener, add_link_arguments, check_link_arguments, open_endpoint, out,
+                            positive_number, serve, startup_failed)
+from hil.transport import StreamEndpoint, TransportClosedError
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
@@ -400,29 +388,17 @@ def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL wire.")
-    ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), required=True)
-    ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
+    add_link_arguments(ap)
     ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")
-    ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
     ap.add_argument("--road", default="C", help="ISO 8608 road class A..E")
-    ap.add_argument("--speed", type=_positive, default=20.0, help="vehicle speed, m/s")
+    ap.add_argument("--speed", type=positive_number, default=20.0, help="vehicle speed, m/s")
     ap.add_argument("--seed", type=int, default=0, help="road and sensor-noise seed")
     ap.add_argument("--mode", choices=tuple(MODES), default="lockstep")
-    ap.add_argument("--duration", type=_positive, default=60.0, help="road length and run limit, simulated s")
+    ap.add_argument("--duration", type=positive_number, default=60.0, help="road length and run limit, simulated s")
     ap.add_argument("--supercap-initial-v", type=float, default=None)
-    ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
-    ap.add_argument("--accept-timeout", type=_positive, default=30.0, help="s to wait for the client")
-    ap.add_argument("--no-slcan-ack", action="store_true", help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
     ap.add_argument("--substeps", type=int, default=None,
                     help=f"RK4 substeps per 1 ms period (default {DEFAULT_SUBSTEPS}, more if the set needs them to be stable)")
     ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
@@ -434,81 +410,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _out(line: str) -> None:
-    sys.stdout.write(line + "\n")
-    sys.stdout.flush()
-
-
-def open_endpoint(kind: str, stream: ByteStream, *, ack_transmit: bool) -> StreamEndpoint:
-    """The plant side of a transport kind on an accepted stream (the road and bench modes share it)."""
-    if kind == "slcan":
-        return SlcanEndpoint(stream, ack_transmit=ack_transmit)
-    if kind == "socketcand":
-        return SocketcandEndpoint(stream)
-    return FramedStreamEndpoint(stream)
-
-
-def serve(server, endpoint: StreamEndpoint, log_path: str | None, *, log_container_bytes: int | None = None) -> dict:
-    """Announce CONNECTED, run `server` (a PlantServer or a bench_mode.BenchServer) on `endpoint`
-    with every frame to `log_path`, and return its summary, with the log's path, however the run
-    ends; the endpoint is closed and the log kept."""
-    _out("CONNECTED")
-    log = FrameLog(log_path, container_bytes=log_container_bytes) if log_path else None
-    server.attach(endpoint, log)
-    try:
-        server.run()
-    finally:
-        summary = server.summary()
-        if log is not None:
-            summary["log"] = str(log.close())
-        endpoint.close()
-    return summary
-
-
-class LinkListener:
-    """Where the controller connects: a TCP listener on 127.0.0.1 (`PORT <n>` on stdout) or a
-    pty pair (`PTY <slave path>`). Shared by every mode of the plant process."""
-
-    def __init__(self, port: int, *, pty: bool = False) -> None:
-        self.listener = None
-        if pty:
-            self.master, self.slave = os.openpty()
-            tty.setraw(self.slave)
-            _out(f"PTY {os.ttyname(self.slave)}")
-        else:
-            self.listener = listen_loopback(port)
-            _out(f"PORT {self.listener.getsockname()[1]}")
-
-    def accept(self, timeout_s: float) -> ByteStream | None:
-        """The connected stream, or None after `STOPPED {"reason": "accept_timeout"}`."""
-        if self.listener is not None:
-            try:
-                return accept_one(self.listener, timeout_s)
-            except TransportError as exc:
-                print(f"plant_server: {exc}", file=sys.stderr)
-                _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
-                return None
-            finally:
-                self.listener.close()
-        # our slave fd keeps the pty alive until the client has it open; once its first bytes
-        # arrive it is closed, so the client closing the slave reads as EIO: peer disconnected
-        ready, _, _ = select.select([self.master], [], [], timeout_s)
-        os.close(self.slave)
-        if not ready:
-            _out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
-            return None
-        return FdStream(self.master)
-
-
-def startup_failed(exc: Exception, port: int | None = None) -> int:
-    """Exit code 2 with one line on stderr: bad input, or (`port` given) a failed bind."""
-    if port is None:
-        print(f"plant_server: {exc}", file=sys.stderr)
-    else:
-        print(f"plant_server: cannot bind {LOOPBACK}:{port}: {exc}", file=sys.stderr)
-    return 2
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from hil import bench_mode  # the bench-test mode (--mode bench) has its own module and flags
@@ -516,10 +417,7 @@ def main(argv: list[str] | None = None) -> int:
         return bench_mode.plant_main(argv)
     args = build_parser().parse_args(argv)
     try:
-        if not 0 <= args.port <= 65535:
-            raise InputError(f"--port: 0..65535 expected, got {args.port}")
-        if not 0 <= args.seed <= 0xFFFF_FFFF:
-            raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
+        check_link_arguments(args)
         params = load_params(args.params)
         if args.substeps is not None and args.substeps < 1:
             raise InputError(f"--substeps: an integer >= 1 expected, got {args.substeps}")
@@ -559,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     if faults is not None:
         summary["faults"] = [spec.to_arg() for spec in faults.specs]
         summary["fault_steps"] = faults.applied_steps
-    _out("STOPPED " + json.dumps(summary))
+    out("STOPPED " + json.dumps(summary))
     return 0
 
 
