@@ -14,6 +14,7 @@ Modules (each docstring has the detail):
 | `slcan_server` | `SlcanEndpoint`: the plant side's SLCAN/LAWICEL adapter emulation |
 | `socketcand_server` | `SocketcandEndpoint`: the plant side's socketcand daemon emulation (python-can's bulk-reading CAN-over-TCP client) |
 | `plant_server` | `python -m hil.plant_server`: ScalarPlant + SensorModel behind the frames (lockstep or real time) |
+| `plant_link` | what the plant process's modes share: the link flags, the listener (127.0.0.1 or a pty), the stdout protocol, the serve loop |
 | `spawn` | `PlantProcess`: start/stop the plant process, read its stdout protocol |
 | `session` | `WireHal` (firmware_py.hal.Hal over frames), `LockstepSession` |
 | `runner` | `run_lockstep(LockstepRun)`: spawn + session + BLF log + session record + plant truth CSV |

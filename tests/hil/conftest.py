@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from hil.slcan_server import SlcanEndpoint
+from hil.spawn import PlantProcess
 from hil.transport import (
     CanTransport,
     FdStream,
@@ -97,3 +98,19 @@ def serial_socket_pair():
     yield ctrl, peer
     ctrl.close()
     peer.close()
+
+
+@pytest.fixture
+def plants():
+    """spawn(*args) -> a PlantProcess; every one still running is terminated after the test."""
+    started: list[PlantProcess] = []
+
+    def spawn(*args: str) -> PlantProcess:
+        proc = PlantProcess(list(args))
+        started.append(proc)
+        return proc
+
+    yield spawn
+    for proc in started:  # only the processes this test started, by their pid
+        if proc.proc.returncode is None:
+            proc.terminate(5.0)

@@ -21,21 +21,6 @@ from hil.transport import CanTransport, SerialTransport, TransportConfig, open_t
 CODEC = FrameCodec()
 
 
-@pytest.fixture
-def plants():
-    started: list[PlantProcess] = []
-
-    def spawn(*args: str) -> PlantProcess:
-        proc = PlantProcess(list(args))
-        started.append(proc)
-        return proc
-
-    yield spawn
-    for proc in started:  # only the processes this test started, by their pid
-        if proc.proc.returncode is None:
-            proc.terminate(5.0)
-
-
 def _run_session(plants, tmp_path, tag, *, seed, ticks, transport="slcan", extra=()):
     plant_log = tmp_path / f"{tag}-plant.blf"
     proc = plants("--transport", transport, "--port", "0", "--seed", str(seed), "--duration", "5",

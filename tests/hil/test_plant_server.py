@@ -12,27 +12,11 @@ import pytest
 from hil.codec import AliveCounters, FrameCodec
 from hil.log import read_log
 from hil.plant_server import DEFAULT_SUBSTEPS
-from hil.spawn import PlantProcess
 from hil.transport import SerialTransport, cobs_decode, cobs_encode, serial_encode
 
 
 CODEC = FrameCodec()
 TIMEOUT = 10.0
-
-
-@pytest.fixture
-def plant():
-    started: list[PlantProcess] = []
-
-    def spawn(*args: str) -> PlantProcess:
-        proc = PlantProcess(list(args))
-        started.append(proc)
-        return proc
-
-    yield spawn
-    for proc in started:
-        if proc.proc.returncode is None:
-            proc.terminate(5.0)
 
 
 def _slcan(msg: can.Message) -> bytes:
@@ -57,9 +41,9 @@ def _drain(sock: socket.socket) -> bytes:
         out += chunk
 
 
-def test_slcan_garbage_is_counted_and_the_run_goes_on(plant, tmp_path):
+def test_slcan_garbage_is_counted_and_the_run_goes_on(plants, tmp_path):
     log = tmp_path / "plant.blf"
-    proc = plant("--transport", "slcan", "--port", "0", "--duration", "2", "--log", str(log))
+    proc = plants("--transport", "slcan", "--port", "0", "--duration", "2", "--log", str(log))
     ctrl, cmd = _script()
     bad_crc = cmd(1)
     bad_crc.data[3] ^= 0x10
@@ -82,8 +66,8 @@ def test_slcan_garbage_is_counted_and_the_run_goes_on(plant, tmp_path):
     assert sum(not f.is_rx for f in frames) == s["frames_tx"]
 
 
-def test_serial_truncated_and_bad_crc16_are_counted(plant):
-    proc = plant("--transport", "serial", "--port", "0", "--duration", "2")
+def test_serial_truncated_and_bad_crc16_are_counted(plants):
+    proc = plants("--transport", "serial", "--port", "0", "--duration", "2")
     ctrl, cmd = _script()
     first = serial_encode(cmd(0))
     good = serial_encode(cmd(1))
@@ -101,8 +85,8 @@ def test_serial_truncated_and_bad_crc16_are_counted(plant):
     assert s["link_errors"]["serial_crc16"] == 1 and s["e2e_errors"] == 0
 
 
-def test_realtime_plant_keeps_sending_when_commands_stop(plant):
-    proc = plant("--transport", "serial", "--port", "0", "--mode", "realtime", "--duration", "5")
+def test_realtime_plant_keeps_sending_when_commands_stop(plants):
+    proc = plants("--transport", "serial", "--port", "0", "--mode", "realtime", "--duration", "5")
     ctr = AliveCounters()
     link = SerialTransport(proc.url)
     try:
