@@ -35,6 +35,9 @@ LOG_FORMATS = ("blf", "asc")
 # BLF container size for real-time loops (FrameLog.hold): deflating one takes ~0.2 ms here,
 # which fits in a period's slack; python-can's default 128 KiB takes 2-3 ms
 REALTIME_CONTAINER_BYTES = 8192
+# a real-time loop that found no slack for this many held frames (~1.3 s at 1 kHz) writes them
+# anyway: one late period rather than a log that grows without bound in memory
+HOLD_MAX_FRAMES = 4096
 SESSION_RECORD_SCHEMA = "eha-hil-session"
 SESSION_RECORD_VERSION = 1
 
@@ -96,6 +99,11 @@ class FrameLog:
     @property
     def held(self) -> int:
         return len(self._held) if self._held else 0
+
+    @property
+    def must_drain(self) -> bool:
+        """Held frames reached HOLD_MAX_FRAMES: drain now, slack or not."""
+        return self._held is not None and len(self._held) >= HOLD_MAX_FRAMES
 
     def drain(self) -> None:
         """Write the held frames (in order); holding goes on."""

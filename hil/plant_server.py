@@ -96,6 +96,7 @@ DEFAULT_SUBSTEPS = 2
 CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD (reported only: the plant holds the last)
 POLL_S = 0.05  # longest wait between checks of the stop flag
 LOG_DRAIN_SLACK_S = 4e-4  # real time: the log is written in waits with this much left (hil.realtime)
+WAIT_SLICE_S = 1e-4  # real time: the longest blocking receive (hil.realtime.WAIT_SLICE_NS says why)
 
 CMD_CTRL_NONE, CMD_RESET, CMD_START, CMD_STOP = 0, 1, 2, 3
 MODE_LOCKSTEP, MODE_REALTIME = 0, 1
@@ -348,13 +349,15 @@ class PlantServer:
                 if log is not None and log.held and left >= LOG_DRAIN_SLACK_S:
                     log.drain()
                     continue
-                msg = recv(min(left, POLL_S))
+                msg = recv(min(left, WAIT_SLICE_S))
                 if msg is not None:
                     handle(msg)
                 continue
             if -left > CONTROL_PERIOD_S:
                 self.late_steps += 1  # started more than one period after its deadline
             self._advance()
+            if log is not None and log.must_drain:
+                log.drain()  # no slack for a long time: bound the memory (hil.log.HOLD_MAX_FRAMES)
             next_t += CONTROL_PERIOD_S
             if next_t < time.monotonic() - 0.1:
                 next_t = time.monotonic()  # fell far behind (host stalled): do not burst

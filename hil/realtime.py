@@ -211,6 +211,8 @@ class RealtimeSession(LockstepSession):
                 if before_tick is not None:
                     before_tick(self.tick_index)
                 self.tick()
+                if self.log is not None and self.log.must_drain:
+                    self.log.drain()  # no slack for a long time: bound the memory (hil.log.HOLD_MAX_FRAMES)
                 if progress is not None and self.tick_index % progress_every == 0:
                     progress(self.tick_index)
                 release += period

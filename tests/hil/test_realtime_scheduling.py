@@ -122,3 +122,20 @@ def test_host_steal_share_from_two_readings():
     if now is not None:  # Linux: /proc/stat's cpu line
         steal, total = now
         assert 0 <= steal <= total
+
+
+def test_a_hold_without_slack_asks_to_be_drained_at_its_bound(tmp_path):
+    from hil.log import HOLD_MAX_FRAMES
+
+    log = FrameLog(tmp_path / "f.blf")
+    frames = _frames(HOLD_MAX_FRAMES)
+    log.hold()
+    for m in frames[:-1]:
+        log.tx(m)
+    assert not log.must_drain
+    log.tx(frames[-1])
+    assert log.must_drain
+    log.drain()
+    assert not log.must_drain and log.held == 0
+    log.close()
+    assert len(read_log(tmp_path / "f.blf")) == HOLD_MAX_FRAMES
