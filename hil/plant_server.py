@@ -33,7 +33,8 @@ Stdout protocol (one line each, flushed; everything else goes to stderr):
     STOPPED <json>         at exit: {"reason": "stop_frame"|"sigterm"|"peer_disconnected"|
                            "duration"|"accept_timeout", "steps", "sim_time_s", "frames_rx",
                            "frames_tx", "link_errors" {kind: n}, "e2e_errors", "missed_commands",
-                           "late_steps" (real time), "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
+                           "late_steps" and "step_lateness_us" {p50, p99, max} (real time: how late each
+                           step started after its 1 ms deadline), "last_errors" [...], "last_e2e_errors" [...], "cpu_s_since_start"
                            (process CPU time since the start command), "log", "truth"}
 
 Exit code 0 after any clean stop, 2 on bad input (bad flags, parameter file), 1 when no client
@@ -79,7 +80,7 @@ from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, Frame
 from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, log_format_of
 from hil.pollwait import DEFAULT_SPIN_S
-from hil.rtsched import RealtimeSched, apply_realtime
+from hil.rtsched import RealtimeSched, apply_realtime, percentile
 from hil.plant_link import (LinkListener, add_link_arguments, check_link_arguments, open_endpoint, out,
                             positive_number, serve, startup_failed)
 from hil.transport import StreamEndpoint, TransportClosedError
@@ -148,6 +149,7 @@ class PlantServer:
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
         self.cpu_at_start: float | None = None
         self.late_steps = 0  # real time: steps started more than one period late
+        self.step_lateness_ns: list[int] = []  # real time: each step's start after its deadline
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
@@ -355,6 +357,7 @@ class PlantServer:
                 continue
             if -left > CONTROL_PERIOD_S:
                 self.late_steps += 1  # started more than one period after its deadline
+            self.step_lateness_ns.append(int(-left * 1e9))
             self._advance()
             if log is not None and log.must_drain:
                 log.drain()  # no slack for a long time: bound the memory (hil.log.HOLD_MAX_FRAMES)
@@ -362,12 +365,18 @@ class PlantServer:
             if next_t < time.monotonic() - 0.1:
                 next_t = time.monotonic()  # fell far behind (host stalled): do not burst
 
+    def _lateness_us(self) -> dict:
+        late = sorted(self.step_lateness_ns)
+        return {"p50": percentile(late, 50) / 1e3, "p99": percentile(late, 99) / 1e3,
+                "max": (late[-1] if late else 0) / 1e3}
+
     def summary(self) -> dict:
         st = self.ep.stats
         return {"reason": self.stop_reason, "steps": self.step_index,
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "step_lateness_us": self._lateness_us(),
                 "substeps": self.cfg.substeps,
                 "last_errors": list(st.last_errors),
                 "last_e2e_errors": list(self.last_e2e_errors),

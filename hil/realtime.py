@@ -58,7 +58,7 @@ from firmware_py.controller import Controller
 from hil.busload import bus_load
 from hil.codec import FrameCodec
 from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, write_session_record
-from hil.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, restore, steal_pct
+from hil.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, percentile, restore, steal_pct
 from hil.session import MODE_REALTIME, FaultEvent, LockstepSession, SessionRun, firmware_identity
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 
@@ -84,14 +84,6 @@ def _fine_slcan_reads(transport: Transport, timeout_s: float) -> None:
         if hasattr(port, "spin_s"):
             # hil.serial_urls' lockstep polling window: this loop sleeps until its own spin
             port.spin_s = 0.0
-
-
-def percentile(sorted_values: list[int], q: float) -> float:
-    """Nearest-rank percentile of an ascending list (q in 0..100)."""
-    if not sorted_values:
-        return 0.0
-    rank = max(1, min(len(sorted_values), int(-(-q * len(sorted_values) // 100))))
-    return float(sorted_values[rank - 1])
 
 
 class RealtimeSession(LockstepSession):

@@ -135,3 +135,11 @@ def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> 
     if before is None or after is None or after[1] <= before[1]:
         return -1.0
     return 100.0 * (after[0] - before[0]) / (after[1] - before[1])
+
+
+def percentile(sorted_values, q: float) -> float:
+    """Nearest-rank percentile of an ascending sequence (q in 0..100; 0.0 when empty)."""
+    if not sorted_values:
+        return 0.0
+    rank = max(1, min(len(sorted_values), int(-(-q * len(sorted_values) // 100))))
+    return float(sorted_values[rank - 1])

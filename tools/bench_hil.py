@@ -76,6 +76,7 @@ def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False) 
     finally:
         proc.stop(10.0)
     timing = dict(outcome.record["timing"])
+    timing["plant_step_lateness_us"] = (proc.summary or {}).get("step_lateness_us", {"p99": -1.0, "max": -1.0})
     sched = outcome.record.get("scheduling") or {}
     timing["sched_fifo"] = 1.0 if sched.get("policy") == "SCHED_FIFO" else 0.0
     return timing
@@ -139,6 +140,9 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
             out[f"{prefix}_controller_cpu_us_per_tick"] = t["controller_cpu_us_per_tick"]
             out[f"{prefix}_host_load_avg_1min"] = t["host_load_avg_1min"]
             out[f"{prefix}_host_steal_pct"] = t["host_steal_pct"]
+            # the plant process's own 1 kHz clock: how late its steps started
+            out[f"{prefix}_plant_p99_step_lateness_us"] = t["plant_step_lateness_us"]["p99"]
+            out[f"{prefix}_plant_max_step_lateness_us"] = t["plant_step_lateness_us"]["max"]
     out["can_bus_load_pct"] = bus_load().load_pct
     progress(f"lockstep x{out['lockstep_realtime_factor']:.2f} (host steal {out['lockstep_host_steal_pct']:.1f} %), "
              f"real time p99 jitter {out['realtime_p99_jitter_us']:.0f} us, overruns {out['realtime_overrun_pct']:.2f} % "

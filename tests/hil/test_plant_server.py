@@ -102,6 +102,9 @@ def test_realtime_plant_keeps_sending_when_commands_stop(plants):
     finally:
         link.close()
     assert proc.stop(TIMEOUT) == 0 and proc.summary["reason"] == "peer_disconnected"
+    late = proc.summary["step_lateness_us"]  # its own clock's record: how late each step started
+    assert set(late) == {"p50", "p99", "max"} and 0 <= late["p50"] <= late["p99"] <= late["max"]
+    assert proc.summary["steps"] >= 290
 
 
 @pytest.mark.parametrize("mode_flags", [[], ["--mode", "bench"]])
