@@ -71,6 +71,7 @@ import os
 import signal
 import sys
 import time
+from array import array
 from dataclasses import dataclass
 from typing import Callable
 
@@ -80,9 +81,9 @@ from hil.codec import COUNTER_NONE, AliveCounters, E2EChecker, FrameCodec, Frame
 from hil.faults import PLANT_FAULTS, PlantFaults, parse_plant_fault
 from hil.log import REALTIME_CONTAINER_BYTES, FrameLog, log_format_of
 from hil.pollwait import DEFAULT_SPIN_S
-from hil.rtsched import RealtimeSched, apply_realtime, percentile
 from hil.plant_link import (LinkListener, add_link_arguments, check_link_arguments, open_endpoint, out,
                             positive_number, serve, startup_failed)
+from hil.rtsched import RealtimeSched, apply_realtime, percentile
 from hil.transport import StreamEndpoint, TransportClosedError
 from plant_sim.errors import InputError
 from plant_sim.fileio import write_text_atomic
@@ -149,7 +150,7 @@ class PlantServer:
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
         self.cpu_at_start: float | None = None
         self.late_steps = 0  # real time: steps started more than one period late
-        self.step_lateness_ns: list[int] = []  # real time: each step's start after its deadline
+        self.step_lateness_ns = array("q")  # real time: each step's start after its deadline (int64 ns)
         self.truth: list[tuple] = []
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id

@@ -48,6 +48,7 @@ from __future__ import annotations
 import gc
 import os
 import time
+from array import array
 from typing import Callable
 
 from dataclasses import asdict, dataclass
@@ -101,8 +102,9 @@ class RealtimeSession(LockstepSession):
         self.spin_ns = int(spin_us) * 1000
         self.hal.expected_echo = None
         _fine_slcan_reads(transport, self.spin_ns / 2e9)
-        self._starts: list[int] = []
-        self._lateness: list[int] = []
+        # int64 ns per tick (8 bytes each, not a Python int object: an hour is 29 MB per array)
+        self._starts = array("q")
+        self._lateness = array("q")
         self.overruns = 0
         self.skipped = 0
         self.frames_per_tick_max = 0
