@@ -43,7 +43,7 @@ from hil.throughput import measure_lockstep
 from hil.transport import TransportConfig
 
 LOCKSTEP_TICKS = 5000
-LOCKSTEP_RUNS = 3
+LOCKSTEP_RUNS = 5
 # a real-time run is repeated while the hypervisor took more than this share of the CPU time
 STEAL_RERUN_PCT = 1.0
 REALTIME_MAX_RUNS = 3
