@@ -34,6 +34,7 @@ import threading
 import time
 
 from firmware_py.controller import Controller
+from hil.rtsched import host_cpu_ticks, steal_pct
 from hil.session import LockstepSession
 from hil.spawn import PlantProcess
 from hil import serial_urls
@@ -187,8 +188,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--substeps", type=int, default=None, help="the plant process's --substeps (default: its own)")
     ap.add_argument("--no-rx", action="store_true", help="skip the receive-path figures")
     args = ap.parse_args(argv)
+    host0 = host_cpu_ticks()
     result = measure_lockstep(args.transport, args.ticks, args.seed, pty=args.pty,
                               buffered_socket=not args.pyserial_socket, substeps=args.substeps)
+    result["lockstep_host_steal_pct"] = steal_pct(host0, host_cpu_ticks())  # hil.rtsched: read it beside the factor
     if args.no_rx:
         pass
     elif args.transport == "socketcand":
