@@ -46,8 +46,23 @@ from hil.pollwait import wait_readable
 from plant_sim.errors import InputError
 
 LOOPBACK = "127.0.0.1"
-# python-can interfaces this project never opens (the brief: tests touch loopback only)
-REFUSED_INTERFACES = {"udp_multicast": "it sends onto the machine's network"}
+# The python-can interfaces this harness opens: drivers of a CAN adapter on this machine (USB,
+# PCI, serial), the kernel's socketcan, slcan (a serial line or a socket:// URL), socketcand (one
+# TCP connection to the daemon named by HOST:PORT) and the in-process virtual bus. Any other
+# python-can interface is refused: one that is not an adapter could put the frames onto the
+# machine's network, and the brief keeps every test on loopback. An allow-list, so a new
+# python-can interface is refused until someone has looked at it.
+LOCAL_INTERFACES = frozenset({
+    "canalystii", "cantact", "etas", "gs_usb", "iscan", "ixxat", "kvaser", "neousys", "neovi", "nican",
+    "nixnet", "pcan", "robotell", "seeedstudio", "serial", "slcan", "socketcan", "socketcand", "systec",
+    "usb2can", "vector", "virtual",
+})
+REFUSAL = "not a local CAN adapter, socketcan, slcan, socketcand or virtual (it could send onto the machine's network)"
+
+
+def refused_interface(name: str) -> bool:
+    """True for a python-can interface name outside LOCAL_INTERFACES."""
+    return name not in LOCAL_INTERFACES
 
 
 class TransportError(Exception):
@@ -195,8 +210,8 @@ class CanTransport(Transport):
                  buffered_socket: bool = True) -> None:
         super().__init__()
         self.interface, self.channel, self.bitrate = interface, channel, bitrate
-        if interface in REFUSED_INTERFACES:
-            raise TransportConfigError(f"interface {interface} is refused: {REFUSED_INTERFACES[interface]}")
+        if refused_interface(interface):
+            raise TransportConfigError(f"interface {interface} is refused: {REFUSAL}")
         if channel.startswith("socket://"):
             _select_socket_handler(buffered_socket)
         try:

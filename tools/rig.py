@@ -14,7 +14,9 @@ jitter and overruns, fault events), which feed `eha log2csv` / `eha identify` /
 `eha discrepancy`.
 
 Exit 0 after the run; 2 on bad input (an interface python-can does not have, named in the
-message; `udp_multicast`, which would send onto the machine's network; a bad number); 1 when
+message; a python-can interface that is not a local adapter, socketcan, slcan, socketcand or
+virtual, which could send onto the machine's network: hil.transport.LOCAL_INTERFACES; a bad
+number); 1 when
 the interface cannot be opened or the rig does not answer.
 """
 
@@ -28,7 +30,7 @@ import can
 
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
-from hil.transport import REFUSED_INTERFACES, TransportConfig, TransportError
+from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
 from plant_sim.errors import InputError
 
 POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
@@ -39,11 +41,11 @@ class RigConfigError(InputError):
 
 
 def check_interface(name: str) -> str:
-    if name in REFUSED_INTERFACES:
-        raise RigConfigError(f"--interface {name!r} is refused: {REFUSED_INTERFACES[name]}")
-    known = sorted(set(can.interfaces.VALID_INTERFACES) - set(REFUSED_INTERFACES))
-    if name not in known:
+    known = sorted(set(can.interfaces.VALID_INTERFACES) & LOCAL_INTERFACES)
+    if name not in can.interfaces.VALID_INTERFACES:
         raise RigConfigError(f"--interface {name!r}: not a python-can interface; known: {', '.join(known)}")
+    if refused_interface(name):
+        raise RigConfigError(f"--interface {name!r} is refused: {REFUSAL}; use one of {', '.join(known)}")
     return name
 
 

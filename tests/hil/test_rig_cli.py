@@ -7,10 +7,12 @@ import json
 import subprocess
 import sys
 
+import can
 import cantools
 import pytest
 
 from hil.codec import DBC_PATH, FrameCodec
+from hil.transport import LOCAL_INTERFACES
 from hil.log import read_log
 from hil.spawn import PlantProcess
 
@@ -50,8 +52,16 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path):
     assert names[("HIL_CTRL", False)] == 3 and "jitter p50" in r.stdout
 
 
-@pytest.mark.parametrize("interface,expect", [("carrier_pigeon", "not a python-can interface"),
-                                              ("udp_multicast", "refused")])
+# python-can's interfaces that are not local adapters (hil.transport.LOCAL_INTERFACES): each is refused
+NOT_LOCAL = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
+
+
+def test_python_can_has_interfaces_the_harness_refuses():
+    assert NOT_LOCAL, "the refusal below would test nothing"
+
+
+@pytest.mark.parametrize("interface,expect", [("carrier_pigeon", "not a python-can interface")]
+                         + [(name, "refused") for name in NOT_LOCAL])
 def test_unknown_or_refused_interface_exits_2_naming_it(tmp_path, interface, expect):
     r = _eha("rig", "--interface", interface, "--channel", "x", "--out", str(tmp_path / "o"), timeout=60)
     assert r.returncode == 2 and r.stdout == ""

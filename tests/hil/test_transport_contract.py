@@ -102,8 +102,15 @@ def test_registry_opens_by_name_and_refuses_what_it_must():
     assert set(BACKENDS) == {"can", "slcan", "socketcand", "serial"}
     with pytest.raises(TransportConfigError, match="unknown transport kind 'usb'"):
         open_transport(TransportConfig(kind="usb", channel="x"))
-    with pytest.raises(TransportConfigError, match="udp_multicast is refused"):
-        open_transport(TransportConfig(kind="can", interface="udp_multicast", channel="239.0.0.1"))
+    import can
+
+    from hil.transport import LOCAL_INTERFACES
+
+    not_local = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
+    assert not_local  # python-can has interfaces that are not local adapters: each is refused before any bus opens
+    for name in not_local:
+        with pytest.raises(TransportConfigError, match=f"{name} is refused: not a local CAN adapter"):
+            open_transport(TransportConfig(kind="can", interface=name, channel="x"))
     with pytest.raises(TransportConfigError, match="needs an interface"):
         open_transport(TransportConfig(kind="can", channel="vcan0"))
     with pytest.raises(TransportError, match="serial_for_url"):
