@@ -186,6 +186,43 @@ class _Batch:
         self.transport._uncork()
 
 
+class ByteTransport(Transport):
+    """A transport over a byte stream: frames are encoded into a write buffer, which goes out at
+    once, or at the end of a `batch()` (one write, one wake-up of the peer, for the frames of a
+    period). Subclasses give `_encode(msg) -> bytes` and `_write(data)`; anything else that must
+    reach the peer (adapter replies) may be appended to `_out` and goes with the next flush."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._out = bytearray()
+        self._corked = False
+
+    @abc.abstractmethod
+    def _encode(self, msg: can.Message) -> bytes: ...
+
+    @abc.abstractmethod
+    def _write(self, data: bytes) -> None:
+        """All of `data` to the peer; TransportClosedError when the link is gone."""
+
+    def _send_frame(self, msg: can.Message) -> None:
+        self._out += self._encode(msg)
+        if not self._corked:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._out:
+            data = bytes(self._out)
+            self._out.clear()
+            self._write(data)
+
+    def _cork(self) -> None:
+        self._corked = True
+
+    def _uncork(self) -> None:
+        self._corked = False
+        self._flush()
+
+
 # --- python-can -------------------------------------------------------------------------
 
 
@@ -368,7 +405,7 @@ class SerialDecoder:
             dlc=dlc, data=data))
 
 
-class SerialTransport(Transport):
+class SerialTransport(ByteTransport):
     """Framed frames over `serial.serial_for_url(url)`."""
 
     kind = "serial"
@@ -385,29 +422,15 @@ class SerialTransport(Transport):
             raise TransportError(f"serial_for_url({url!r}) failed: {exc}") from exc
         self._fd = self.port.fileno()
         self._decoder = SerialDecoder(self.stats)
-        self._out = bytearray()
-        self._corked = False
 
-    def _send_frame(self, msg: can.Message) -> None:
-        self._out += serial_encode(msg)
-        if not self._corked:
-            self._flush()
+    def _encode(self, msg: can.Message) -> bytes:
+        return serial_encode(msg)
 
-    def _flush(self) -> None:
-        if self._out:
-            data = bytes(self._out)
-            self._out.clear()
-            try:
-                self.port.write(data)
-            except serial.SerialException as exc:
-                raise TransportClosedError(f"serial {self.url}: {exc}") from exc
-
-    def _cork(self) -> None:
-        self._corked = True
-
-    def _uncork(self) -> None:
-        self._corked = False
-        self._flush()
+    def _write(self, data: bytes) -> None:
+        try:
+            self.port.write(data)
+        except serial.SerialException as exc:
+            raise TransportClosedError(f"serial {self.url}: {exc}") from exc
 
     def _recv_internal(self, timeout: float | None) -> can.Message | None:
         frames = self._decoder.frames
@@ -541,7 +564,7 @@ def accept_one(listener: socket.socket, timeout: float | None) -> SocketStream:
     return SocketStream(conn)
 
 
-class StreamEndpoint(Transport):
+class StreamEndpoint(ByteTransport):
     """Base of the plant-side endpoints over a ByteStream: owns the select/read loop."""
 
     def __init__(self, stream: ByteStream) -> None:
@@ -550,8 +573,6 @@ class StreamEndpoint(Transport):
         self._fd = stream.fileno()
         self.frames: collections.deque[can.Message] = collections.deque()
         self.peer_closed = False
-        self._out = bytearray()  # bytes waiting to be written (frames while corked, replies)
-        self._corked = False
         # poll window before a blocking wait (hil.pollwait); the plant server sets it for
         # lockstep, where the next command is due within a tick, and leaves it 0 otherwise
         self.spin_s = 0.0
@@ -560,26 +581,8 @@ class StreamEndpoint(Transport):
     def _feed(self, chunk: bytes) -> None:
         """Parse bytes into self.frames; count bad input in self.stats."""
 
-    @abc.abstractmethod
-    def _encode(self, msg: can.Message) -> bytes: ...
-
-    def _send_frame(self, msg: can.Message) -> None:
-        self._out += self._encode(msg)
-        if not self._corked:
-            self._flush()
-
-    def _flush(self) -> None:
-        if self._out:
-            data = bytes(self._out)
-            self._out.clear()
-            self.stream.write_all(data)
-
-    def _cork(self) -> None:
-        self._corked = True
-
-    def _uncork(self) -> None:
-        self._corked = False
-        self._flush()
+    def _write(self, data: bytes) -> None:
+        self.stream.write_all(data)
 
     def _recv_internal(self, timeout: float | None) -> can.Message | None:
         frames = self.frames
