@@ -18,7 +18,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -29,6 +29,7 @@ from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
 from plant_sim.tomlfields import check_known, read_toml, typed_field
+from tools.constcheck import Preimage, compare_constants, read_module_constants
 from tools.design import LqrWeights, lqg_gain_table
 
 FIRMWARE_DIR = Path(firmware_py.__file__).parent
@@ -142,9 +143,22 @@ def check_channel_order(cal: Calibration) -> None:
                          f"{hal.ADC_BITS} and {hal.ADC_VREF_V} (the DSP's converter)")
 
 
+def rounding_preimages(params: ParamSet, cal: Calibration) -> dict[str, Preimage]:
+    """The floats that the integer constants are rounded from (the staleness check needs them
+    to tell a rounding edge from a real change)."""
+    gen, sp = params.generator, cal.speed
+    ohm_per_code = gen.digipot_max_ohm / (gen.digipot_taps - 1)
+    return {
+        "DIGIPOT_PASSIVE_CODE": Preimage((gen.passive_resistance_ohm - gen.digipot_wiper_ohm) / ohm_per_code, "round"),
+        "SPEED_VALID_MAX_COUNT": Preimage(sp.valid_max_m_s * sp.units_per_m_s, "floor"),
+        "SPEED_MAX_STEP_COUNT": Preimage(sp.max_step_m_s * sp.units_per_m_s, "floor"),
+    }
+
+
 def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) -> dict[str, Any]:
     """Every constant of firmware_py/constants.py, in file order."""
     check_channel_order(cal)
+    pre = rounding_preimages(params, cal)
     gen, eha = params.generator, params.eha
     if gen.digipot_taps != hal.DIGIPOT_CODE_MAX + 1:
         raise InputError(f"{params.source}: [generator].digipot_taps = {gen.digipot_taps}: the firmware "
@@ -157,8 +171,7 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
     ratio = eha.shaft_ratio_rad_per_m
     kc = ratio ** 2 * eha.volumetric_efficiency / eha.mechanical_efficiency * gen.ke_si_v_s_per_rad * gen.kt_n_m_per_a
     ohm_per_code = gen.digipot_max_ohm / (gen.digipot_taps - 1)
-    passive_code = int(round((gen.passive_resistance_ohm - gen.digipot_wiper_ohm) / ohm_per_code))
-    passive_code = min(max(passive_code, 0), gen.digipot_taps - 1)
+    passive_code = min(max(int(round(pre["DIGIPOT_PASSIVE_CODE"].value)), 0), gen.digipot_taps - 1)
     sp = cal.speed
     c: dict[str, Any] = {
         "PARAM_SET_NAME": params.name,
@@ -173,8 +186,8 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "ADC_VALID_MAX": tuple(ch.valid_max_count for ch in cal.channels),
         "ADC_STUCK_TICKS": tuple(ch.stuck_ticks for ch in cal.channels),
         "SPEED_M_S_PER_COUNT": 1.0 / sp.units_per_m_s,
-        "SPEED_VALID_MAX_COUNT": int(math.floor(sp.valid_max_m_s * sp.units_per_m_s)),
-        "SPEED_MAX_STEP_COUNT": int(math.floor(sp.max_step_m_s * sp.units_per_m_s)),
+        "SPEED_VALID_MAX_COUNT": int(math.floor(pre["SPEED_VALID_MAX_COUNT"].value)),
+        "SPEED_MAX_STEP_COUNT": int(math.floor(pre["SPEED_MAX_STEP_COUNT"].value)),
         "EHA_KC": kc,
         "EHA_R_SERIES_OHM": gen.winding_resistance_ohm + gen.regen_circuit_resistance_ohm,
         "EHA_C2_N_S2_PER_M2": eha.pipeline_coefficient_n_s2_per_m2,
@@ -272,15 +285,30 @@ def render_constants(c: Mapping[str, Any], params: ParamSet, cal: Calibration, d
     return "\n".join(out) + "\n"
 
 
+class Generated(NamedTuple):
+    text: str                         # the module as `eha gains` writes it
+    constants: dict[str, Any]         # its values, in file order
+    preimages: dict[str, Preimage]    # the floats its integer constants are rounded from
+
+
 def generate(params_name: str | None = None, calibration_path: str | None = None,
-             design_path: str | None = None) -> tuple[str, dict[str, Any]]:
+             design_path: str | None = None) -> Generated:
     design = load_design(design_path)
     params = load_params(params_name or design.params)
     if params_name is not None:
         design = FirmwareDesign(**{**design.__dict__, "params": params_name})
     cal = load_calibration(calibration_path)
     c = build_constants(params, cal, design)
-    return render_constants(c, params, cal, design), c
+    return Generated(render_constants(c, params, cal, design), c, rounding_preimages(params, cal))
+
+
+def stale_constants(path: str | Path, fresh: Generated) -> list[str]:
+    """What differs between the module at `path` and a fresh generation, by the rule of
+    tools.constcheck (hashes exact, floats within float32 rounding); empty when current."""
+    p = Path(path)
+    if not p.exists():
+        return [f"{p}: missing"]
+    return compare_constants(read_module_constants(p), fresh.constants, fresh.preimages)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -290,16 +318,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--design", default=None, help="firmware design TOML (default firmware_py/firmware.toml)")
     parser.add_argument("--out", default=str(CONSTANTS_FILE), help="generated module path (default firmware_py/constants.py)")
     parser.add_argument("--check", action="store_true",
-                        help="do not write; exit 1 if the module at --out differs from a fresh generation")
+                        help="do not write; exit 1 if the module at --out differs from a fresh generation "
+                             "(hashes and integers exactly, floats beyond 2 float32 ulps), naming each constant")
 
 
 def run(args: argparse.Namespace) -> int:
-    text, c = generate(args.params, args.calibration, args.design)
+    fresh = generate(args.params, args.calibration, args.design)
+    text, c = fresh.text, fresh.constants
     out = Path(args.out)
     if args.check:
-        current = out.read_text(encoding="utf-8") if out.exists() else ""
-        if current != text:
-            print(f"{out}: out of date with its sources (run `eha gains`)")
+        diffs = stale_constants(out, fresh)
+        if diffs:
+            print(f"{out}: out of date with its sources (run `eha gains`):")
+            for line in diffs:
+                print(f"  {line}")
             return 1
         print(f"{out}: up to date (params {c['PARAM_HASH']}, calibration {c['CALIBRATION_HASH']}, "
               f"design {c['DESIGN_HASH']})")
