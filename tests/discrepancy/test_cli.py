@@ -22,13 +22,14 @@ def friction_file(bench_file):
     return bench_file("coulomb_80N_1hz_500Hz")
 
 
-def test_both_entry_points_give_the_same_report(tmp_path, friction_file):
+def test_both_entry_points_give_the_same_report(tmp_path, friction_file, json_keys_snapshot):
     out1, out2 = tmp_path / "a" / "eha.json", tmp_path / "b" / "module.json"
     p1 = run("-m", "tools.cli", "discrepancy", str(friction_file), "--json", str(out1))
     p2 = run("-m", "tools.discrepancy", str(friction_file), "--json", str(out2), "--quiet")
     assert p1.returncode == 0, p1.stderr
     assert p2.returncode == 0, p2.stderr
     r1, r2 = json.loads(out1.read_text()), json.loads(out2.read_text())
+    json_keys_snapshot("discrepancy", r1)
     assert set(r1) == KEYS
     assert r1 == r2
     assert [e["name"] for e in r1["effects"]] == ["coulomb_friction"]

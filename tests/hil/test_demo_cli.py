@@ -17,7 +17,7 @@ from plant_sim.road import iso8608_road
 from tools.fwsim import run_closed_loop
 
 
-def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path):
+def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snapshot):
     out = tmp_path / "demo"
     r = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--out", str(out), "--duration", "0.5",
                         "--supercap-initial-v", "8.9"], capture_output=True, text=True, timeout=240)
@@ -29,11 +29,13 @@ def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path):
         assert needle in text, needle
     for name in ("controlled", "passive"):
         rec = json.loads((out / name / "session.json").read_text())
+        json_keys_snapshot("demo_session", rec)
         assert rec["metrics"]["ticks"] == 500 and rec["metrics"]["reply_timeouts"] == 0
         assert len(read_log(out / name / "frames.blf")) == rec["metrics"]["frames_logged"] > 1000
     for png in ("sprung_acceleration.png", "tyre_load.png", "regen_power.png", "supercap_mosfets.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rep = json.loads((out / "demo_report.json").read_text())
+    json_keys_snapshot("demo_report", rep)
     # started at 8.9 V the bank crosses 9 V: the energy manager turns A off and B on
     assert rep["mosfet_b_switched_on"]
     sw = rep["controlled"]["mosfet_switches"]

@@ -67,12 +67,13 @@ def test_no_frame_is_lost_from_the_logs(matrix):
     assert "detected 12/12" in table(matrix)
 
 
-def test_cli_writes_the_matrix_and_refuses_an_unknown_fault(tmp_path):
+def test_cli_writes_the_matrix_and_refuses_an_unknown_fault(tmp_path, json_keys_snapshot):
     out = tmp_path / "m.json"
     r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(out), "--only", "adc_out_of_range",
                         "--pre", "100", "--window", "10", "--post", "110"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     m = json.loads(out.read_text())
+    json_keys_snapshot("faults", m)
     assert m["schema"] == "eha-faults" and [f["fault"] for f in m["faults"]] == ["adc_out_of_range"]
     assert (tmp_path / "faults" / "adc_out_of_range.blf").exists() and "adc_out_of_range" in r.stdout
     bad = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(tmp_path / "x.json"), "--only",

@@ -3,8 +3,10 @@ a lockstep session between them over the SLCAN socket (python-can slcan bus) and
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
+import struct
 
 import cantools
 import can
@@ -67,8 +69,22 @@ def _frames(path):
     return [(f.arbitration_id, f.is_rx, f.dlc, bytes(f.data)) for f in read_log(path)]
 
 
+def frames_sha256(frames) -> str:
+    h = hashlib.sha256()
+    for arb, is_rx, dlc, data in frames:
+        h.update(struct.pack("<I?B", arb, is_rx, dlc) + data)
+    return h.hexdigest()
+
+
+# The controller's log of seed 11, 300 ticks, as recorded: a change of the physics, the
+# firmware, the frame layout or the session that moves one bit of one frame changes it.
+# Regenerate only on purpose, and say in the commit which change moved it.
+SEED11_LOG_SHA256 = "acfc8c5f53098a7850117167d52c9430dfaece60c572640feae9530121ed931e"
+
+
 def test_same_seed_gives_bit_identical_logs(plants, tmp_path):
     _, _, a, pa = _run_session(plants, tmp_path, "s1", seed=11, ticks=300)
+    assert frames_sha256(_frames(a)) == SEED11_LOG_SHA256
     _, _, b, pb = _run_session(plants, tmp_path, "s2", seed=11, ticks=300)
     _, _, c, _ = _run_session(plants, tmp_path, "s3", seed=12, ticks=300)
     fa, fb = _frames(a), _frames(b)

@@ -23,7 +23,7 @@ def _eha(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path):
+def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path, json_keys_snapshot):
     proc = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
     try:
         r = _eha("rig", "--interface", "slcan", "--channel", proc.url, "--bitrate", "1000000", "--duration", "0.5",
@@ -35,6 +35,7 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path):
             proc.terminate(5.0)
     assert proc.summary["reason"] == "stop_frame" and proc.summary["e2e_errors"] == 0
     rec = json.loads((tmp_path / "session.json").read_text())
+    json_keys_snapshot("rig_session", rec)
     assert rec["schema"] == "eha-hil-session" and rec["mode"] == "realtime"
     assert rec["configuration"]["transport"]["interface"] == "slcan" and rec["params_hash"]
     assert rec["firmware"]["design_hash"] == rec["design_hash"] and rec["scheduling"]["policy"] == "SCHED_OTHER"

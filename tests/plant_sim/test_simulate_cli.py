@@ -12,12 +12,13 @@ def _eha(*args, cwd):
                           capture_output=True, text=True, timeout=120)
 
 
-def test_simulate_writes_the_metrics(tmp_path, repo_root):
+def test_simulate_writes_the_metrics(tmp_path, repo_root, json_keys_snapshot):
     out = tmp_path / "m.json"
     r = _eha("--road", "C", "--speed", "20", "--duration", "2", "--params", "paper_table1",
              "--policy", "lqr_clipped", "--seed", "3", "--json", str(out), cwd=repo_root)
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
+    json_keys_snapshot("simulate", data)
     assert set(data) == KEYS
     assert json.loads(r.stdout) == data
     cfg = data["config"]

@@ -29,7 +29,7 @@ def test_fit_reduces_the_residuals_from_the_baseline():
     assert r["initial"]["ms"] == 320.0 and r["initial"]["ke_before"] == 8.0e-3
 
 
-def test_cli_writes_reloadable_sets_with_provenance(tmp_path):
+def test_cli_writes_reloadable_sets_with_provenance(tmp_path, json_keys_snapshot):
     out = tmp_path / "cal.toml"
     rep = tmp_path / "cal.json"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "calibrate", "--duration", "0.5", "--fit", "kt,q_before",
@@ -37,6 +37,7 @@ def test_cli_writes_reloadable_sets_with_provenance(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(rep.read_text())
+    json_keys_snapshot("calibrate", report)
     after = load_params(out)
     before = load_params(tmp_path / "cal_before.toml")
     assert after.hash == report["after_hash"] and before.hash == report["before_hash"]

@@ -35,13 +35,14 @@ def eha(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, timeout=120)
 
 
-def test_recovers_paper_values_through_cli(tmp_path):
+def test_recovers_paper_values_through_cli(tmp_path, json_keys_snapshot):
     csv = write_forcetest(tmp_path / "paper.csv", paper_test())
     out = tmp_path / "id.json"
     proc = eha("identify", str(csv), "--start-s", "5", "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "ks (spring)" in proc.stdout and "95% CI" in proc.stdout
     res = json.loads(out.read_text())
+    json_keys_snapshot("identify", res)
     assert res["ks_n_per_m"]["value"] == pytest.approx(KS, rel=0.02)
     assert res["c_n_s_per_m"]["value"] == pytest.approx(CS, rel=0.02)
     lo, hi = res["ks_n_per_m"]["ci95"]

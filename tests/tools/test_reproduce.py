@@ -27,7 +27,8 @@ def report(tmp_path_factory):
     return json.loads(out.read_text()), d
 
 
-def test_required_layout(report):
+def test_required_layout(report, json_keys_snapshot):
+    json_keys_snapshot("reproduce", report[0])
     r, _ = report
     assert set(r["table2"]) == {"before", "after", "change_pct"}
     assert set(r["table2"]["change_pct"]) == KEYS

@@ -40,13 +40,14 @@ def test_sweep_holds_the_other_parameters(result):
     assert mids[0] == mids[1] == mids[2]
 
 
-def test_cli_writes_json_and_one_png_per_figure(tmp_path):
+def test_cli_writes_json_and_one_png_per_figure(tmp_path, json_keys_snapshot):
     out = tmp_path / "s.json"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "sensitivity", "--points", "3", "--duration", "0.5",
                            "--json", str(out), "--plots", str(tmp_path / "png")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     r = json.loads(out.read_text())
+    json_keys_snapshot("sensitivity", r)
     assert set(r["sweeps"]) == {"A", "q", "ke"}
     for name in ("fig06_piston_area", "fig07_motor_displacement", "fig08_ke"):
         png = tmp_path / "png" / f"{name}.png"
