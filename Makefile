@@ -19,12 +19,13 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check .
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) -m tools.bench --out out/bench.json
+	$(PY) -m tools.perf --out out/bench.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -1,5 +1,8 @@
 """One tick of the DSP control loop, in hardware order, and the state it keeps between ticks.
 
+Over 600 lines on purpose: this module stands for the one C file of the DSP's control loop
+(its state, its tick and every step of the tick), and a reviewer reads it beside that file.
+
 Public API (stable; the hil sessions and the export build on it):
 
     ctl = Controller(policy=POLICY_LQG)          # or POLICY_PAPER_RULE, POLICY_PASSIVE; constants= another
@@ -59,7 +62,6 @@ from firmware_py.hal import (
     ADC_CHANNELS,
     DIGIPOT_CODE_MAX,
     DIGIPOT_CODE_MIN,
-    HAL_ERROR,
     HAL_OK,
     HAL_STALE,
     Hal,
@@ -100,7 +102,22 @@ _NY = 3   # measurements
 
 class Controller:
     """The firmware's whole state and its tick. Buffers are sized once here; tick allocates
-    no containers."""
+    no containers.
+
+    Parameters
+    ----------
+    policy : int
+        The semi-active law: POLICY_LQG (passivity-clipped LQG), POLICY_PAPER_RULE (the
+        paper's switching test) or POLICY_PASSIVE (the fixed passive code).
+    constants : module
+        The generated constants module (default firmware_py.constants); another module of the
+        same layout runs the same code on another gain table.
+
+    Raises
+    ------
+    ValueError
+        An unknown policy, or a constants module whose gain-table sizes disagree.
+    """
 
     def __init__(self, policy: int = POLICY_LQG, constants=_generated) -> None:
         if policy != POLICY_LQG and policy != POLICY_PAPER_RULE and policy != POLICY_PASSIVE:
@@ -195,7 +212,13 @@ class Controller:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Cold start: estimator at rest, energy manager off, no faults, lowest speed bin."""
+        """Cold start: estimator at rest, energy manager off, no faults, lowest speed bin.
+
+        Returns
+        -------
+        None
+            The only way out of the latched FAULT_INTERNAL.
+        """
         for i in range(_NX):
             self.estimate[i] = 0.0
         for i in range(4):
@@ -246,7 +269,24 @@ class Controller:
     # ------------------------------------------------------------------ entry points
     def tick(self, hal: Hal) -> int:
         """One control period: the HAL once in (ADC, speed), the law, the HAL once out
-        (digipot, gates). Returns the fault word."""
+        (digipot, gates).
+
+        Parameters
+        ----------
+        hal : firmware_py.hal.Hal
+            The hardware: read_adc, read_speed, write_digipot, set_gates.
+
+        Returns
+        -------
+        int
+            The fault word (FAULT_* bits); 0 when healthy. The outputs are also in the
+            attributes digipot_code, gate_a, gate_b, fault, em_state, force_cmd_n, estimate.
+
+        Raises
+        ------
+        Nothing
+            A fault, an exception of the HAL included, becomes a fault bit and the safe state.
+        """
         try:
             adc_status = hal.read_adc(self.adc_counts)
             speed_status = hal.read_speed(self.speed_buffer)
@@ -261,7 +301,29 @@ class Controller:
 
     def step(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> int:
         """The tick without a HAL: the same code path as tick() between the reads and the
-        writes. Returns the fault word; outputs are in the attributes."""
+        writes (golden vectors, benches, replays).
+
+        Parameters
+        ----------
+        adc_status : int
+            HAL_OK, HAL_STALE or HAL_ERROR for this tick's conversion.
+        counts : sequence of int
+            The 5 raw ADC counts in hal.ADC_* order.
+        speed_status : int
+            HAL_OK, HAL_STALE or HAL_ERROR for the vehicle-speed input.
+        speed_raw : int
+            The vehicle speed in 0.01 m/s.
+
+        Returns
+        -------
+        int
+            The fault word; the outputs are in the attributes.
+
+        Raises
+        ------
+        Nothing
+            As tick(): a fault is a fault bit and the safe state.
+        """
         try:
             self._tick(adc_status, counts, speed_status, speed_raw)
         except Exception:  # noqa: BLE001 - same top-level catch as tick(), same reason

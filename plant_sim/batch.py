@@ -44,10 +44,20 @@ try:    # einsum's C core without the Python wrapper (a microsecond per call: th
 except ImportError:                         # pragma: no cover - other numpy layouts
     _einsum = np.einsum
 
-from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, check_modelled_effects, digipot_quantised,
-                           electrical_damping, electrical_velocity, generator_current, max_stable_step_s,
-                           passive_rod_force, resistance_for_damping, rod_force)
-from plant_sim.errors import InputError
+from eha_common.errors import InputError
+from plant_sim.eha import (
+    DIVERGENCE_BOUND,
+    PlantCoefficients,
+    check_modelled_effects,
+    digipot_quantised,
+    electrical_damping,
+    electrical_velocity,
+    generator_current,
+    max_stable_step_s,
+    passive_rod_force,
+    resistance_for_damping,
+    rod_force,
+)
 from plant_sim.metrics import METRIC_NAMES, Metrics, MetricSums
 from plant_sim.params import ParamSet
 from plant_sim.quarter_car import accelerations_v, actuator_force
@@ -236,12 +246,47 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                    hysteresis_v: tuple[float, float] = PAPER_HYSTERESIS_V,
                    supercap_initial_v=None, substeps: int = 1,
                    digipot_taps_only: bool = False) -> BatchResult:
-    """Simulate every set over the whole road (module docstring). resistance_ohm (passive
-    only) is a float or a (P,) array; supercap_initial_v overrides each set's initial bank
-    voltage (float or (P,)); substeps RK4 steps per control period dt_s (needed only with
-    stiff extra effects such as seal friction: the call says when); digipot_taps_only rounds
-    every commanded R to the digipot's nearest tap (the real actuator's resolution) instead of
-    the ideal controllers' continuous R."""
+    """Simulate every set over the whole road at once (vectorised over the sets).
+
+    Parameters
+    ----------
+    param_sets : sequence of ParamSet
+        The P sets; at least one.
+    road : Road
+        The road under every set.
+    policy : str
+        One of POLICIES (module docstring).
+    lqr_gain : array or None
+        The full-state gain of the LQR policies, (4,) or (P, 4).
+    resistance_ohm : float, array or None
+        The fixed R of the passive policy, a float or a (P,) array.
+    dt_s : float
+        Control period and integration step, s.
+    keep_series : bool
+        Whether the result keeps the (P, N) time series.
+    hysteresis_v : (float, float)
+        The supercap thresholds (charge below the first, discharge above the second), V.
+    supercap_initial_v : float, array or None
+        Overrides each set's initial bank voltage.
+    substeps : int
+        RK4 steps per control period (needed only with stiff extra effects such as seal
+        friction: the call says when).
+    digipot_taps_only : bool
+        Round every commanded R to the digipot's nearest tap (the real actuator's resolution)
+        instead of the ideal controllers' continuous R.
+
+    Returns
+    -------
+    BatchResult
+        Metrics of every set as (P,) arrays; a set whose motion ran away has NaN metrics and
+        its time in `diverged_at_s`.
+
+    Raises
+    ------
+    BatchInputError
+        An empty list, an unknown policy, a bad step, thresholds or substeps, or an effect the
+        batch simulator does not model.
+    """
     sets = list(param_sets)
     p = len(sets)
     if p == 0:

@@ -30,9 +30,9 @@ from typing import Sequence
 
 import numpy as np
 
+from eha_common.errors import ParameterError
 from plant_sim import effects as fx
 from plant_sim.eha import PlantCoefficients, electrical_damping
-from plant_sim.errors import ParameterError
 from plant_sim.params import ParamSet
 
 

@@ -31,19 +31,19 @@ from typing import Sequence
 
 import numpy as np
 
+from eha_common.errors import SimulationDivergedError
 from plant_sim import effects as fx
-from plant_sim.errors import InputError
 from plant_sim.params import ParamSet
-
 
 # Beyond any physical motion of a quarter car (m, m/s): a state past this has diverged.
 DIVERGENCE_BOUND = 1e3
 
 
-class SimulationDiverged(InputError):
-    """The simulated motion ran away (non-finite or beyond DIVERGENCE_BOUND): the parameter
-    set cannot be simulated on this road. The paper_literal form does this at large rebound
-    velocities: its C2 v^2 term pushes *with* the motion there (erratum 3)."""
+# The simulated motion ran away (non-finite or beyond DIVERGENCE_BOUND): the parameter set
+# cannot be simulated on this road. The paper_literal form does this at large rebound
+# velocities: its C2 v^2 term pushes *with* the motion there (erratum 3). The old name stays
+# importable for code that catches it.
+SimulationDiverged = SimulationDivergedError
 
 
 @dataclass(frozen=True)

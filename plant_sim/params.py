@@ -30,8 +30,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-from plant_sim.errors import ParameterError
-from plant_sim.tomlfields import read_toml
+from eha_common.errors import ParameterError
+from eha_common.tomlfields import read_toml
 
 SCHEMA = "eha-params"
 SCHEMA_VERSION = 1
@@ -331,6 +331,25 @@ def resolve_params_path(name_or_path: str | Path) -> Path:
 
 
 def load_params(name_or_path: str | Path) -> ParamSet:
+    """The one loader of parameter sets.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A shipped set's name (plant_sim/data/NAME.toml: paper_table1, before, calibrated,
+        calibrated_before) or the path of a TOML file of the same schema.
+
+    Returns
+    -------
+    ParamSet
+        Frozen and validated, with its source path and content hash.
+
+    Raises
+    ------
+    ParameterError
+        No such set or file, a TOML syntax error, an unknown or missing field, a value of the
+        wrong type or outside its range; the message names the file and the field.
+    """
     path = resolve_params_path(name_or_path)
     return params_from_dict(read_toml(path, ParameterError, "parameter file"), source=str(path))
 

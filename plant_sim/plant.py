@@ -1,5 +1,5 @@
 """The scalar plant: one quarter car with its EHA, generator loop and storage, advanced one
-control period at a time (what `hil.plant_server` wraps and the rig stands for).
+control period at a time (what `hil.plant.server` wraps and the rig stands for).
 
 Inputs per period are what the controller's outputs drive: the digipot resistance R and the
 gate levels of MOSFET A and B (see plant_sim.storage for what each combination means; both
@@ -30,7 +30,7 @@ Per-period interface (what the HIL plant process calls, cheapest first):
   uses it);
 * `outputs`: the latest PlantOutputs, built on first access after a period and cached;
 * `step(R, gate_a, gate_b) -> PlantOutputs`: advance() then outputs.
-`plant_us_per_period` times these (the bench figure).
+tools.perf.plant times these (the bench figure).
 
 The stateful extra effects of `params.effects` (plant_sim.effects; the batch simulator does
 not model these):
@@ -57,16 +57,25 @@ approximation, as in effects.rod_force_record).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, fields
 
 import numpy as np
 
+from eha_common.errors import InputError
 from plant_sim import effects as fx
-from plant_sim.eha import (DIVERGENCE_BOUND, PlantCoefficients, SimulationDiverged, check_plant_effects,
-                           electrical_damping, generator_current, generator_emf, hydraulic_force,
-                           max_stable_step_s, rod_force, seal_force)
-from plant_sim.errors import InputError
+from plant_sim.eha import (
+    DIVERGENCE_BOUND,
+    PlantCoefficients,
+    SimulationDiverged,
+    check_plant_effects,
+    electrical_damping,
+    generator_current,
+    generator_emf,
+    hydraulic_force,
+    max_stable_step_s,
+    rod_force,
+    seal_force,
+)
 from plant_sim.params import ParamSet
 from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, rk4_step
 from plant_sim.road import Road
@@ -141,7 +150,28 @@ class ScalarPlant:
     The car starts at rest at its static equilibrium (states are deviations from it) with the
     tyre on the road's first sample. Past the road's end the road holds its last value.
     `fast=False` forces the general (reference) path (module docstring); `fast` tells which
-    path runs."""
+    path runs.
+
+    Parameters
+    ----------
+    params : ParamSet
+        The parameter set (plant_sim.params.load_params).
+    road : Road
+        The road profile under the tyre, sampled at its own step.
+    control_period_s : float
+        The control period one step() spans, s.
+    substeps : int
+        RK4 steps per control period (>= 1).
+    supercap_initial_v : float or None
+        The bank's voltage at start; None: the parameter set's.
+    fast : bool
+        Whether the fast path may run (it runs only where the set allows it).
+
+    Raises
+    ------
+    PlantInputError
+        A bad period, substep count or initial voltage, or an effect the plant does not model.
+    """
 
     def __init__(self, params: ParamSet, road: Road, *, control_period_s: float = 1e-3,
                  substeps: int = 10, supercap_initial_v: float | None = None, fast: bool = True):
@@ -217,14 +247,52 @@ class ScalarPlant:
         return float(self.road.zdot_m_s[self.road.index(t)])
 
     def step(self, load_resistance_ohm: float, gate_a: bool, gate_b: bool) -> PlantOutputs:
-        """One control period; returns the new PlantOutputs (= advance() + outputs)."""
+        """One control period (advance(), then the outputs).
+
+        Parameters
+        ----------
+        load_resistance_ohm : float
+            The generator's external load R over the period, ohm (0 .. R_max).
+        gate_a, gate_b : bool
+            The MOSFET A (charge) and B (discharge) gate levels over the period.
+
+        Returns
+        -------
+        PlantOutputs
+            The plant's state and measurements at the period's end.
+
+        Raises
+        ------
+        PlantInputError
+            R outside 0 .. R_max or not finite.
+        SimulationDivergedError
+            The motion ran away; the state is left at the period's start.
+        """
         self.advance(load_resistance_ohm, gate_a, gate_b)
         return self.outputs
 
     def advance(self, load_resistance_ohm: float, gate_a: bool, gate_b: bool) -> None:
-        """One control period with R (ohm, 0..R_max) and the gate levels held; updates the
-        state, output_values and (lazily) outputs. Bad R: PlantInputError; a run-away motion:
-        SimulationDiverged (the state is left at the period's start)."""
+        """One control period with R and the gate levels held; updates the state,
+        output_values and (lazily) outputs.
+
+        Parameters
+        ----------
+        load_resistance_ohm : float
+            The generator's external load R, ohm (0 .. R_max).
+        gate_a, gate_b : bool
+            The MOSFET gate levels.
+
+        Returns
+        -------
+        None
+
+        Raises
+        ------
+        PlantInputError
+            R outside 0 .. R_max or not finite.
+        SimulationDivergedError
+            The motion ran away; the state is left at the period's start.
+        """
         r = load_resistance_ohm
         if not (type(r) is float and 0.0 <= r <= self.co.r_max):    # the common case, decided fast
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) \
@@ -487,7 +555,7 @@ class ScalarPlant:
             def f(d_, v2_, e_, v1_):
                 v = v2_ - v1_
                 a2, a1 = accelerations_v(d_, v, e_, self._rod_force_with_effects(d_, v, c_e), co)
-                return v, a2, v1_ - zd, a1
+                return v, a2, v1_ - zd, a1  # noqa: B023 (called within this iteration only)
 
             def power(d_, v2_, v1_):
                 if k_oil:
@@ -525,39 +593,3 @@ class ScalarPlant:
         return d, v2, e, v1, e_reg
 
 
-TIMING_MODES = ("advance", "step", "reference")
-
-
-def plant_us_per_period(params: str | ParamSet = "paper_table1", *, substeps: int = 2, mode: str = "advance",
-                        periods: int = 3000, repeats: int = 3, seed: int = 0) -> float:
-    """Wall time (us, best of `repeats` runs of `periods` periods) of the HIL plant process's
-    per-period plant work on an ISO 8608 class C road at 20 m/s, R = 4 ohm, gate A toggling
-    each period. `mode`:
-    * "advance": advance() + SensorModel.adc_counts_of(plant), the cheapest interface;
-    * "step": step() + SensorModel.adc_counts(plant.outputs) (a PlantOutputs every period);
-    * "reference": as "step" on the general path (fast=False), i.e. the cost before the
-      fast path existed.
-    Runs in this process; for a bench figure, not for asserts."""
-    # sensors imports this module (output_index), so it comes in here, not at the top
-    from plant_sim.params import load_params
-    from plant_sim.road import iso8608_road
-    from plant_sim.sensors import SensorModel
-    if mode not in TIMING_MODES:
-        raise ValueError(f"plant_us_per_period mode = {mode!r}: expected one of {', '.join(TIMING_MODES)}")
-    ps = load_params(params) if isinstance(params, str) else params
-    period = 1e-3
-    road = iso8608_road("C", 20.0, periods * period + 0.1, period, seed)
-    best = math.inf
-    for _ in range(repeats):
-        plant = ScalarPlant(ps, road, control_period_s=period, substeps=substeps, fast=mode != "reference")
-        sensors = SensorModel(seed=seed)
-        t0 = time.perf_counter()
-        if mode == "advance":
-            for k in range(periods):
-                plant.advance(4.0, k % 2 == 0, False)
-                sensors.adc_counts_of(plant)
-        else:
-            for k in range(periods):
-                sensors.adc_counts(plant.step(4.0, k % 2 == 0, False))
-        best = min(best, time.perf_counter() - t0)
-    return 1e6 * best / periods

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_sim.errors import InputError
+from eha_common.errors import InputError
 
 N0_PER_M = 0.1
 N00_PER_M = 0.011

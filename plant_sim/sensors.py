@@ -28,9 +28,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from plant_sim.errors import InputError
+from eha_common.errors import InputError
+from eha_common.tomlfields import check_known, read_toml, typed_field
 from plant_sim.plant import PlantInputError, output_index
-from plant_sim.tomlfields import check_known, read_toml, typed_field
 
 SCHEMA = "eha-calibration"
 SCHEMA_VERSION = 1

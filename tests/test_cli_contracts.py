@@ -11,8 +11,8 @@ import os
 import sys
 
 import pytest
+from contract_snapshots import SNAPSHOTS, check_snapshot
 
-from conftest import SNAPSHOTS, check_snapshot
 from tools.cli import COMMANDS
 
 SNAPSHOTS_DIR = SNAPSHOTS / "help"
@@ -25,7 +25,7 @@ ENTRY_POINTS = [(f"eha-{name}", "tools.cli", [name, "--help"]) for name in COMMA
     ("hil.plant_server-bench", "hil.plant_server", ["--mode", "bench", "--help"]),
     ("hil.busload", "hil.busload", ["--help"]),
     ("hil.throughput", "hil.throughput", ["--help"]),
-    ("tools.discrepancy", "tools.discrepancy", ["--help"]),
+    ("tools.discrepancy", "tools.discrepancy.__main__", ["--help"]),
 ]
 
 

@@ -1,7 +1,7 @@
 """The `eha` command line: one entry point, one module per command.
 
 Each command module exposes `add_arguments(parser)` and `run(args) -> int`. Any
-plant_sim.errors.InputError (bad file, field, frame, flag) becomes a one-line message on
+eha_common.errors.InputError (bad file, field, frame, flag) becomes a one-line message on
 stderr and exit code 2; success is 0 (architecture.md, command-line contracts)."""
 
 from __future__ import annotations
@@ -10,23 +10,23 @@ import argparse
 import importlib
 import sys
 
-from plant_sim.errors import InputError
+from eha_common.errors import InputError
 
 # command -> (module, one-line help). Modules are imported only when their command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("tools.simulate", "one batch-simulator run; prints and writes the metrics"),
-    "demo": ("tools.demo", "the main job: plant process + lockstep session over the wire + report"),
-    "export": ("tools.export", "C header(s) and golden vectors for the firmware"),
-    "gains": ("tools.gains", "design the LQG gain table and regenerate firmware_py constants"),
-    "faults": ("tools.faults", "the fault-injection matrix over the wire"),
-    "rig": ("tools.rig", "real-time session against a bench rig through any python-can interface"),
-    "log2csv": ("tools.log2csv", "convert a BLF/ASC session log to the force-test CSV format"),
-    "identify": ("tools.identify", "RLS identification from a force-test file"),
-    "calibrate": ("tools.calibrate", "fit the paper's undocumented values to Table 2"),
-    "reproduce": ("tools.reproduce", "the paper's Table 2 and bench test side by side with ours"),
-    "sensitivity": ("tools.sensitivity", "A, q, ke swept over +-20 % (paper Figures 6-8)"),
-    "optimize": ("tools.optimize", "GA (paper eq 30) and NSGA-II Pareto front with pymoo"),
-    "discrepancy": ("tools.discrepancy", "find, name and add the effect the model is missing"),
+    "simulate": ("tools.commands.simulate", "one batch-simulator run; prints and writes the metrics"),
+    "demo": ("tools.commands.demo", "the main job: plant process + lockstep session over the wire + report"),
+    "export": ("tools.commands.export", "C header(s) and golden vectors for the firmware"),
+    "gains": ("tools.commands.gains", "design the LQG gain table and regenerate firmware_py constants"),
+    "faults": ("tools.commands.faults", "the fault-injection matrix over the wire"),
+    "rig": ("tools.commands.rig", "real-time session against a bench rig through any python-can interface"),
+    "log2csv": ("tools.commands.log2csv", "convert a BLF/ASC session log to the force-test CSV format"),
+    "identify": ("tools.commands.identify", "RLS identification from a force-test file"),
+    "calibrate": ("tools.commands.calibrate", "fit the paper's undocumented values to Table 2"),
+    "reproduce": ("tools.commands.reproduce", "the paper's Table 2 and bench test side by side with ours"),
+    "sensitivity": ("tools.commands.sensitivity", "A, q, ke swept over +-20 % (paper Figures 6-8)"),
+    "optimize": ("tools.commands.optimize", "GA (paper eq 30) and NSGA-II Pareto front with pymoo"),
+    "discrepancy": ("tools.commands.discrepancy", "find, name and add the effect the model is missing"),
 }
 
 

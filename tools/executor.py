@@ -27,7 +27,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from plant_sim.errors import InputError
+from eha_common.errors import InputError, SimulationDivergedError
 from plant_sim.params import ParamSet, QuarterCarParams, params_from_dict
 
 # The scalar metrics every evaluation returns, shape (P,) each (shared interface 2).
@@ -40,10 +40,6 @@ Progress = Callable[[str], None]
 
 class ExecutorError(InputError):
     """A bad executor request from the user (scheduler address, worker count)."""
-
-
-class SimulationDivergedError(InputError):
-    """A parameter set the user asked to simulate ran away (NaN metrics)."""
 
 
 def require_converged(metrics: dict[str, np.ndarray], names: Sequence[str], what: str) -> None:
@@ -329,3 +325,33 @@ def executor_from_args(args: argparse.Namespace) -> Executor:
             raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
         return DaskExecutor(workers=workers)
     return InProcessExecutor()
+
+
+def add_simulation_arguments(p: argparse.ArgumentParser, *, duration_s: float = 10.0) -> None:
+    """Flags shared by the tools that run Table 2's scenario (C road, 20 m/s)."""
+    p.add_argument("--duration", type=positive_float, default=duration_s, metavar="S",
+                   help=f"simulated time per evaluation (default {duration_s:g} s, the paper's)")
+    p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S", help="time step (default 1e-3 s)")
+    p.add_argument("--road-seed", type=int, default=1, help="seed of the ISO 8608 road (default 1)")
+    p.add_argument("--policy", choices=POLICIES, default="paper_rule_literal",
+                   help="control policy (default: the paper's literal switching rule)")
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v

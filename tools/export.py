@@ -20,7 +20,6 @@ are the Python model's float32 stores (see firmware_py/controller.py on rounding
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 from array import array
@@ -28,12 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from eha_common.errors import InputError
 from firmware_py import constants as C
 from firmware_py import controller as ctl_mod
 from firmware_py import hal as H
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
-from plant_sim.errors import InputError
-from plant_sim.fileio import write_text_atomic
 from plant_sim.params import load_params
 from plant_sim.road import bump_road, iso8608_road
 from tools.fwsim import Injection, run_closed_loop
@@ -242,11 +240,17 @@ SCENARIOS = (
     Scenario("fault_adc_stale", "ADC frames late (HAL_STALE) for 10 ticks, then one HAL_ERROR",
              _fault_case(400, 100, 111, lambda k, c, st, sp, sst: (c, H.HAL_ERROR if k == 110 else H.HAL_STALE,
                                                                     sp, sst))),
-    Scenario("fault_speed_stale", "speed input stale for 10 ticks", _fault_case(400, 100, 110, _status(speed=H.HAL_STALE))),
+    Scenario("fault_speed_stale", "speed input stale for 10 "
+                                  ""
+                                  ""
+                                  "ticks", _fault_case(400, 100, 110, _status(speed=H.HAL_STALE))),
     Scenario("fault_speed_invalid", "speed reads 70 m/s for 20 ticks", _fault_case(400, 100, 120, _speed_value(7000))),
     Scenario("fault_overvoltage", "supercap divider reads 10.6 V for 30 ticks",
              _fault_case(400, 100, 130, _set_channel(H.ADC_SUPERCAP_V, _sc_count(10.6)))),
-    Scenario("fault_estimator", "both accelerometers read +30 m/s^2 more than the truth (in range) from tick 100 to 300",
+    Scenario("fault_estimator", "both accelerometers read +30 m/s^2 more than the truth (in range) from tick 100 to "
+                                ""
+                                ""
+                                "300",
              _fault_case(600, 100, 300, _accel_offset)),
 )
 
@@ -310,22 +314,3 @@ def read_vectors(path: str | Path) -> tuple[dict[str, str], list[list]]:
     return meta, rows
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--only", action="append", choices=[s.name for s in SCENARIOS],
-                        help="write only this scenario's vectors (repeatable); the header is always written")
-
-
-def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
-    write_text_atomic(out / HEADER_NAME, render_header())
-    names = set(args.only or [s.name for s in SCENARIOS])
-    for sc in SCENARIOS:
-        if sc.name in names:
-            text = render_vectors(sc)
-            write_text_atomic(out / "vectors" / f"{sc.name}.csv", text)
-            print(f"wrote {out / 'vectors' / (sc.name + '.csv')}: {text.count(chr(10)) - 8} ticks")
-    print(f"wrote {out / HEADER_NAME}")
-    return 0

@@ -2,7 +2,7 @@
 
 For each of the 12 faults: spawn the plant process (`python -m hil.plant_server`, SLCAN over
 a loopback socket; serial COBS framing for the serial-garbage fault), run a lockstep session of
-the firmware through a `hil.faults.FaultTransport`, switch the fault on at tick S for a window
+the firmware through a `hil.controller.faults.FaultTransport`, switch the fault on at tick S for a window
 of W ticks (plant-side faults through the server's `--fault NAME@S-(S+W)`; wire faults through
 the wrapper; the killed plant by SIGKILL to the pid this command started), and measure
 
@@ -25,24 +25,22 @@ fault under --logs (default: OUT's directory / faults).
 
 from __future__ import annotations
 
-import argparse
 import os
 import signal
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
 from firmware_py.controller import FAULT_NAMES, Controller
-from hil.codec import FrameCodec
-from hil.faults import FaultTransport, PlantFaultSpec, WireFault
-from hil.log import FrameLog, read_log, versions
-from hil.session import LockstepSession
-from hil.spawn import PlantProcess
+from hil.controller.faults import FaultTransport, WireFault
+from hil.controller.session import LockstepSession
+from hil.controller.spawn import PlantProcess
 from hil.transport import TransportConfig, open_transport
-from plant_sim.errors import InputError
-from plant_sim.fileio import write_json_atomic
+from hil.wire.codec import FrameCodec
+from hil.wire.log import FrameLog, read_log, versions
+from hil.wire.protocol import PlantFaultSpec
 
 TARGET_SAFE_TICKS = 3
 
@@ -223,32 +221,3 @@ def table(matrix: dict) -> str:
     return "\n".join(rows)
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 10 or v % 10:
-        raise argparse.ArgumentTypeError(f"expected a multiple of 10 >= 10, got {v}")
-    return v
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", required=True, help="where to write the matrix (JSON)")
-    parser.add_argument("--logs", default=None, help="directory of the per-fault BLF logs (default: beside --json, faults/)")
-    parser.add_argument("--pre", type=_count, default=300, help="clean ticks before the fault (multiple of 10)")
-    parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (multiple of 10)")
-    parser.add_argument("--post", type=_count, default=200, help="ticks after the fault (recovery)")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
-
-
-def run(args: argparse.Namespace) -> int:
-    out = Path(args.json)
-    logs = Path(args.logs) if args.logs else out.parent / "faults"
-    cfg = MatrixConfig(logs_dir=logs, pre_ticks=args.pre, window_ticks=args.window, post_ticks=args.post, seed=args.seed)
-    matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    write_json_atomic(out, matrix)
-    print(table(matrix))
-    print(f"matrix written to {out}")
-    return 0

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_sim.errors import InputError
-from plant_sim.fileio import write_text_atomic
+from eha_common.errors import InputError
+from eha_common.fileio import write_text_atomic
 
 REQUIRED = ("time_s", "displacement_m", "force_N")
 OPTIONAL = ("velocity_m_s", "current_A")
@@ -205,5 +205,5 @@ def format_forcetest(test: ForceTest, metadata: dict[str, str] | None = None) ->
 
 
 def write_forcetest(path: str | Path, test: ForceTest, metadata: dict[str, str] | None = None) -> Path:
-    """Write a force test atomically (plant_sim.fileio)."""
+    """Write a force test atomically (eha_common.fileio)."""
     return write_text_atomic(path, format_forcetest(test, metadata))

@@ -12,7 +12,6 @@ Nothing in the generated module is typed in by hand.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import math
@@ -23,12 +22,11 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 import firmware_py
+from eha_common.errors import InputError
+from eha_common.tomlfields import check_known, read_toml, typed_field
 from firmware_py import hal
-from plant_sim.errors import InputError
-from plant_sim.fileio import write_text_atomic
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
-from plant_sim.tomlfields import check_known, read_toml, typed_field
 from tools.constcheck import Preimage, compare_constants, read_module_constants
 from tools.design import LqrWeights, lqg_gain_table
 
@@ -311,33 +309,3 @@ def stale_constants(path: str | Path, fresh: Generated) -> list[str]:
     return compare_constants(read_module_constants(p), fresh.constants, fresh.preimages)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--params", default=None,
-                        help="parameter set name or TOML path (default: the one named in firmware_py/firmware.toml)")
-    parser.add_argument("--calibration", default=None, help="calibration TOML (default plant_sim/data/calibration.toml)")
-    parser.add_argument("--design", default=None, help="firmware design TOML (default firmware_py/firmware.toml)")
-    parser.add_argument("--out", default=str(CONSTANTS_FILE), help="generated module path (default firmware_py/constants.py)")
-    parser.add_argument("--check", action="store_true",
-                        help="do not write; exit 1 if the module at --out differs from a fresh generation "
-                             "(hashes and integers exactly, floats beyond 2 float32 ulps), naming each constant")
-
-
-def run(args: argparse.Namespace) -> int:
-    fresh = generate(args.params, args.calibration, args.design)
-    text, c = fresh.text, fresh.constants
-    out = Path(args.out)
-    if args.check:
-        diffs = stale_constants(out, fresh)
-        if diffs:
-            print(f"{out}: out of date with its sources (run `eha gains`):")
-            for line in diffs:
-                print(f"  {line}")
-            return 1
-        print(f"{out}: up to date (params {c['PARAM_HASH']}, calibration {c['CALIBRATION_HASH']}, "
-              f"design {c['DESIGN_HASH']})")
-        return 0
-    write_text_atomic(out, text)
-    print(f"wrote {out}: {c['GT_BINS']} speed bins {c['GT_SPEEDS_M_S'][0]}..{c['GT_SPEEDS_M_S'][-1]} m/s, "
-          f"params {c['PARAM_SET_NAME']} {c['PARAM_HASH']}, calibration {c['CALIBRATION_HASH']}, "
-          f"max |pole| LQR {c['GT_LQR_POLE_MAX_ABS']:.6f} Kalman {c['GT_KALMAN_POLE_MAX_ABS']:.6f}")
-    return 0

@@ -15,8 +15,6 @@ optimum is then simulated on the paper's single 10 s road and reported next to T
 
 from __future__ import annotations
 
-import argparse
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -27,11 +25,9 @@ import numpy as np
 from pymoo.core.callback import Callback
 from pymoo.core.problem import Problem
 
-from plant_sim.errors import InputError
-from plant_sim.fileio import write_json_atomic
-from plant_sim.params import ParamSet, load_params
-from tools.executor import (POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments,
-                            check_executor_args, executor_from_args)
+from eha_common.errors import InputError
+from plant_sim.params import ParamSet
+from tools.executor import Evaluation, Executor, RoadSpec
 
 # Table 1 of the paper (the optimum it reports), in the parameter files' units.
 PAPER_TABLE1 = {"piston_area_m2": 7.66e-4, "motor_displacement_ml_per_rev": 4.25, "ke_v_min_per_rev": 8.28e-3}
@@ -253,7 +249,9 @@ def compare_table1(reference: EhaProblem, ga: dict[str, Any]) -> dict[str, Any]:
         out["relative_difference_pct"] = {v: 100.0 * (ga["optimum"][v] / PAPER_TABLE1[v] - 1.0) for v in VARIABLES}
         # The electrical damping depends on ke^2 A^2 / q^2 only (eq 18 with kt = ke_SI); a GA
         # that rides the xi bound can trade A, q and ke against each other along that group.
-        grp = lambda d: (d["ke_v_min_per_rev"] * d["piston_area_m2"] / d["motor_displacement_ml_per_rev"]) ** 2
+        def grp(d: dict) -> float:
+            return (d["ke_v_min_per_rev"] * d["piston_area_m2"] / d["motor_displacement_ml_per_rev"]) ** 2
+
         out["ke2_a2_over_q2_ratio_to_table1"] = grp(ga["optimum"]) / grp(PAPER_TABLE1)
         out["sigma_preg_gain_over_table1_pct"] = 100.0 * (ga_row["sigma_preg"] / t1_row["sigma_preg"] - 1.0)
     return out
@@ -296,123 +294,3 @@ def plot_front(path: Path, nsga: dict[str, Any], ga: dict[str, Any] | None, t1: 
     save_png(fig, path)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v
-
-
-def add_simulation_arguments(p: argparse.ArgumentParser, *, duration_s: float = 10.0) -> None:
-    """Flags shared by the tools that run Table 2's scenario (C road, 20 m/s)."""
-    p.add_argument("--duration", type=_positive_float, default=duration_s, metavar="S",
-                   help=f"simulated time per evaluation (default {duration_s:g} s, the paper's)")
-    p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S", help="time step (default 1e-3 s)")
-    p.add_argument("--road-seed", type=int, default=1, help="seed of the ISO 8608 road (default 1)")
-    p.add_argument("--policy", choices=POLICIES, default="paper_rule_literal",
-                   help="control policy (default: the paper's literal switching rule)")
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", default="calibrated",
-                   help="base parameter set (name in plant_sim/data or a TOML path); A, q, ke are optimised "
-                        "(default: calibrated)")
-    p.add_argument("--algorithm", choices=("ga", "nsga2", "both"), default="both")
-    p.add_argument("--pop-size", type=_positive_int, default=50)
-    p.add_argument("--generations", type=_positive_int, default=40)
-    p.add_argument("--seed", type=int, default=1, help="GA/NSGA-II seed (default 1)")
-    p.add_argument("--segments", type=_positive_int, default=2,
-                   help="road realisations the objective is pooled over, each duration/K long (default 2)")
-    add_simulation_arguments(p)
-    p.add_argument("--json", metavar="OUT", help="write the results as JSON")
-    p.add_argument("--plots", metavar="DIR", help="write ga_convergence.png and pareto_front.png here")
-    add_executor_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    if args.pop_size < 4:
-        raise InputError(f"--pop-size {args.pop_size}: expected >= 4 (the paper's GA uses >= 50)")
-    check_executor_args(args)
-    evs = segment_evaluations(args.duration, args.dt, args.road_seed, args.policy, args.segments)
-    base = load_params(args.params)
-    reference_ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=args.duration, dt_s=args.dt, road_class="C",
-                                            speed_m_s=20.0, seed=args.road_seed), policy=args.policy, dt_s=args.dt)
-    settings = OptimizeSettings(args.pop_size, args.generations, args.seed, args.segments)
-    report: dict[str, Any] = {"params": base.source, "params_hash": base.hash, "policy": args.policy,
-                              "objective_roads": [ev.road.describe() for ev in evs],
-                              "road": reference_ev.road.describe(),
-                              "bounds": {k: list(v) for k, v in DEFAULT_BOUNDS.items()}}
-    t0 = time.perf_counter()
-    with executor_from_args(args) as ex:
-        report["executor"] = ex.describe()
-        print(f"[optimize] {ex.describe()}; objective pooled over {len(evs)} x {evs[0].road.duration_s:g} s of "
-              f"C road; policy {args.policy}", file=sys.stderr)
-        reference = EhaProblem(base, reference_ev, ex, objectives="ga")
-        ga = None
-        if args.algorithm in ("ga", "both"):
-            ga_problem = EhaProblem(base, evs, ex, objectives="ga")
-            ga = run_ga(ga_problem, settings)
-            report["ga"] = ga
-            report["table1"] = compare_table1(reference, ga)
-            t1 = np.array([[PAPER_TABLE1[v] for v in VARIABLES]])
-            report["table1"]["table1_objective_metrics"] = _metrics_row(ga_problem.evaluate_designs(t1), 0)
-        if args.algorithm in ("nsga2", "both"):
-            report["nsga2"] = run_nsga2(EhaProblem(base, evs, ex, objectives="nsga2"), settings)
-    report["elapsed_s"] = time.perf_counter() - t0
-    _print_report(report)
-    if args.plots:
-        out = Path(args.plots)
-        if ga is not None and ga["history"]:
-            plot_ga(out / "ga_convergence.png", ga)
-        if "nsga2" in report and report["nsga2"]["front"]:
-            plot_front(out / "pareto_front.png", report["nsga2"], ga, report.get("table1"))
-    if args.json:
-        write_json_atomic(args.json, report)
-    return 0
-
-
-def _print_report(r: dict[str, Any]) -> None:
-    print(f"base set {r['params']} (hash {r['params_hash']}), policy {r['policy']}, {r['road']}")
-    ga = r.get("ga")
-    if ga is not None:
-        if not ga.get("feasible"):
-            print("GA: no feasible design found under eq (30)")
-        else:
-            t1 = r["table1"]
-            print(f"GA optimum (pop {ga['pop_size']}, {ga['generations']} generations, seed {ga['seed']}, "
-                  f"{ga['n_sims']} simulations):")
-            print(f"  {'variable':32s} {'GA':>12s} {'Table 1':>12s} {'diff %':>8s}")
-            for v in VARIABLES:
-                print(f"  {v:32s} {ga['optimum'][v]:12.4g} {PAPER_TABLE1[v]:12.4g} "
-                      f"{t1['relative_difference_pct'][v]:+8.1f}")
-            m, tm = t1["ga_metrics"], t1["table1_metrics"]
-            print(f"  metrics on {t1['reference_road']}:")
-            print(f"  {'metric':32s} {'GA':>12s} {'Table 1':>12s}")
-            for k in ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n"):
-                print(f"  {k:32s} {m[k]:12.4g} {tm[k]:12.4g}")
-            print(f"  active constraints at the GA optimum: {', '.join(ga['active_constraints']) or 'none'}; "
-                  f"GA optimum feasible on the reference road: {t1['ga_feasible']}; Table 1 feasible in our "
-                  f"model: {t1['table1_feasible']} ({', '.join(t1['table1_active_constraints']) or 'inside'})")
-            print(f"  (ke A / q)^2 of the GA optimum / Table 1's: {t1['ke2_a2_over_q2_ratio_to_table1']:.3f}; "
-                  f"sigma_Preg {t1['sigma_preg_gain_over_table1_pct']:+.1f} % over Table 1")
-    nsga = r.get("nsga2")
-    if nsga is not None:
-        front = nsga["front"]
-        print(f"NSGA-II front: {len(front)} non-dominated feasible designs")
-        if front:
-            print(f"  sigma_a {front[0]['sigma_a']:.4g} .. {front[-1]['sigma_a']:.4g} m/s^2, "
-                  f"sigma_Preg {front[0]['sigma_preg']:.4g} .. {front[-1]['sigma_preg']:.4g} W")
-    print(f"elapsed {r['elapsed_s']:.1f} s on {r['executor']}")

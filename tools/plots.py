@@ -13,7 +13,7 @@ matplotlib.use("Agg")  # headless: CI and the bench machine have no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from plant_sim.fileio import atomic_path  # noqa: E402
+from eha_common.fileio import atomic_path  # noqa: E402
 
 BEFORE_STYLE = {"color": "tab:blue", "lw": 0.9, "label": "before optimisation"}
 AFTER_STYLE = {"color": "tab:red", "lw": 0.9, "label": "after optimisation"}

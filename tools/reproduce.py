@@ -12,43 +12,26 @@ eta is reported in percent here, as the paper prints it (simulate_batch gives th
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from plant_sim.fileio import write_json_atomic
-from plant_sim.params import ParamSet, load_params
-from tools.executor import (POLICIES, Evaluation, Executor, RoadSpec, add_executor_arguments,
-                            check_executor_args, executor_from_args, require_converged)
-
-KEYS = ("sigma_a", "sigma_fd", "sigma_preg", "eta")
-BENCH_KEYS = ("sigma_a", "sigma_preg")  # the bench test measured only these (section 5.4)
-UNITS = {"sigma_a": "m/s^2", "sigma_fd": "N", "sigma_preg": "W", "eta": "%"}
-
-# Paper, Table 2 (eta in percent) and section 5.4 (bench test, changes only).
-PAPER_TABLE2 = {
-    "before": {"sigma_a": 2.1585, "sigma_fd": 802.7, "sigma_preg": 59.82, "eta": 18.68},
-    "after": {"sigma_a": 1.7571, "sigma_fd": 701.5, "sigma_preg": 89.53, "eta": 27.26},
-    "change_pct": {"sigma_a": -18.60, "sigma_fd": -12.61, "sigma_preg": 49.67, "eta": 45.93},
-}
-PAPER_BENCH = {"change_pct": {"sigma_a": -22.23, "sigma_preg": 40.51}}
-
-# paper-notes section 4: the reproduction targets.
-ABS_TOLERANCE_PCT = 25.0
-CHANGE_TOLERANCE_PCT = 30.0
+from plant_sim.params import ParamSet
+from tools.executor import POLICIES, Evaluation, Executor, RoadSpec, require_converged
+from tools.paper import (
+    ABS_TOLERANCE_PCT,
+    BENCH_KEYS,
+    CHANGE_TOLERANCE_PCT,
+    KEYS,
+    PAPER_BENCH,
+    PAPER_TABLE2,
+    UNITS,
+    bench_road,
+    table2_road,
+)
 
 HEADLINE_POLICY = "paper_rule_literal"
-
-
-def table2_road(duration_s: float = 10.0, dt_s: float = 1e-3, seed: int = 1) -> RoadSpec:
-    return RoadSpec(kind="iso8608", duration_s=duration_s, dt_s=dt_s, road_class="C", speed_m_s=20.0, seed=seed)
-
-
-def bench_road(duration_s: float = 10.0, dt_s: float = 1e-3) -> RoadSpec:
-    return RoadSpec(kind="sine", duration_s=duration_s, dt_s=dt_s, amplitude_m=0.03, frequency_hz=2.0)
 
 
 def _row(m: dict[str, np.ndarray], i: int) -> dict[str, float]:
@@ -164,59 +147,3 @@ def write_figures(out: Path, series: dict[str, dict[str, np.ndarray]], t2_road: 
     return written
 
 
-def print_report(r: dict[str, Any], stream=sys.stdout) -> None:
-    p = PAPER_TABLE2
-    print(f"before: {r['params']['before']['source']}   after: {r['params']['after']['source']}", file=stream)
-    print(f"Table 2 ({r['roads']['table2']}), headline policy {r['headline_policy']}:", file=stream)
-    print(f"  {'':11s} {'before':>9s} {'paper':>9s} {'diff%':>7s} | {'after':>9s} {'paper':>9s} {'diff%':>7s} | "
-          f"{'change%':>8s} {'paper':>8s} {'vs%':>7s}", file=stream)
-    c = r["comparison"]
-    for k in KEYS:
-        t = r["table2"]
-        print(f"  {k + ' ' + UNITS[k]:11s} {t['before'][k]:9.4g} {p['before'][k]:9.4g} "
-              f"{c['table2_absolute_diff_pct']['before'][k]:+7.1f} | {t['after'][k]:9.4g} {p['after'][k]:9.4g} "
-              f"{c['table2_absolute_diff_pct']['after'][k]:+7.1f} | {t['change_pct'][k]:+8.2f} "
-              f"{p['change_pct'][k]:+8.2f} {c['table2_change_vs_paper_pct'][k]:+7.1f}", file=stream)
-    b = r["bench"]
-    print(f"Bench ({r['roads']['bench']}):", file=stream)
-    for k in BENCH_KEYS:
-        print(f"  {k + ' ' + UNITS[k]:11s} {b['before'][k]:9.4g} -> {b['after'][k]:9.4g}  change "
-              f"{b['change_pct'][k]:+7.2f} %  paper {PAPER_BENCH['change_pct'][k]:+7.2f} %  "
-              f"vs {c['bench_change_vs_paper_pct'][k]:+7.1f} %", file=stream)
-    print(f"  targets met: {', '.join(f'{k}={v}' for k, v in c['targets_met'].items())}", file=stream)
-    print("All policies (change % before -> after; Table 2 | bench):", file=stream)
-    for pol, blk in r["policies"].items():
-        t, bb = blk["table2"], blk["bench"]
-        print(f"  {pol:20s} " + " ".join(f"{k} {t['change_pct'][k]:+6.1f}" for k in KEYS)
-              + " | " + " ".join(f"{k} {bb['change_pct'][k]:+6.1f}" for k in BENCH_KEYS)
-              + f"   (Preg {t['before']['sigma_preg']:.1f} -> {t['after']['sigma_preg']:.1f} W)", file=stream)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--before", default="calibrated_before",
-                   help="parameter set before optimisation (name or TOML path; default calibrated_before)")
-    p.add_argument("--after", default="calibrated",
-                   help="parameter set after optimisation, the Table 1 optimum (default calibrated)")
-    p.add_argument("--policy", action="append", choices=POLICIES, dest="policies",
-                   help="policy to run (repeatable; default all; the paper's literal rule is always run)")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated time (default 10 s)")
-    p.add_argument("--dt", type=float, default=1e-3, metavar="S", help="time step (default 1e-3 s)")
-    p.add_argument("--road-seed", type=int, default=1)
-    p.add_argument("--json", metavar="OUT", required=True, help="write the report as JSON")
-    p.add_argument("--plots", metavar="DIR", help="write the Figure 9-11 and 13-14 analogues here")
-    add_executor_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    check_executor_args(args)
-    t2 = table2_road(args.duration, args.dt, args.road_seed)
-    bb = bench_road(args.duration, args.dt)
-    before = load_params(args.before)
-    after = load_params(args.after)
-    with executor_from_args(args) as ex:
-        r = reproduce(ex, before, after, policies=tuple(args.policies or POLICIES), t2_road=t2, b_road=bb,
-                      plots_dir=Path(args.plots) if args.plots else None,
-                      progress=lambda m: print(f"[reproduce] {m}", file=sys.stderr, flush=True))
-    print_report(r)
-    write_json_atomic(args.json, r)
-    return 0

@@ -8,19 +8,14 @@ All 3 x N sweep points are ONE batch through the executor."""
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from plant_sim.errors import InputError
-from plant_sim.fileio import write_json_atomic
-from plant_sim.params import ParamSet, load_params
-from tools.executor import (Evaluation, Executor, RoadSpec, add_executor_arguments, check_executor_args,
-                            executor_from_args, require_converged)
-from tools.optimize import add_simulation_arguments
+from plant_sim.params import ParamSet
+from tools.executor import Evaluation, Executor, require_converged
 
 # (figure, key, section, field, label, what the paper reports: factor of the damping optimum,
 # direction of regenerated power with the parameter)
@@ -40,7 +35,8 @@ def trend(factors: np.ndarray, y: np.ndarray) -> dict[str, Any]:
             "monotonic": bool((d > 0).all() or (d < 0).all())}
 
 
-def sweep(ex: Executor, base: ParamSet, ev: Evaluation, factors: np.ndarray, progress=lambda _m: None) -> dict[str, Any]:
+def sweep(ex: Executor, base: ParamSet, ev: Evaluation, factors: np.ndarray,
+          progress=lambda _m: None) -> dict[str, Any]:
     sets: list[ParamSet] = []
     for _fig, _key, section, field, _label, _opt, _dir in SWEEPS:
         v0 = getattr(getattr(base, section), field)
@@ -80,7 +76,7 @@ def write_figures(out_dir: Path, r: dict[str, Any]) -> list[str]:
 
     written = []
     x = np.array(r["factors"])
-    for key, s in r["sweeps"].items():
+    for s in r["sweeps"].values():
         c = s["curves"]
         path = out_dir / f"{s['figure']}.png"
         sweep_panels(path, x, xlabel=f"{s['label']} / initial value ({s['base_value']:.4g})",
@@ -99,38 +95,11 @@ def print_report(r: dict[str, Any], stream=sys.stdout) -> None:
         c = s["curves"]
         opt = s["damping_optimum_factor"]
         print(f"  {key:3s} ({s['figure']}): sigma_a {min(c['sigma_a']):.4g}..{max(c['sigma_a']):.4g} m/s^2, min at "
-              f"{opt['sigma_a']:.2f}x; sigma_Fd min at {opt['sigma_fd']:.2f}x (paper ~{s['paper']['damping_optimum_factor']}x); "
+              f"{opt['sigma_a']:.2f}x; sigma_Fd min at {opt['sigma_fd']:.2f}x (paper "
+              f""
+              f""
+              f"~{s['paper']['damping_optimum_factor']}x); "
               f"sigma_Preg {c['sigma_preg'][0]:.4g} -> {c['sigma_preg'][-1]:.4g} W ({s['power']['direction']}, paper "
               f"{s['paper']['power']})", file=stream)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", default="calibrated_before",
-                   help="the initial set swept around (default calibrated_before, the paper's 'initial values')")
-    p.add_argument("--span", type=float, default=0.2, help="relative half-range of each sweep (default 0.2)")
-    p.add_argument("--points", type=int, default=9, help="points per sweep, odd so 1.0 is one (default 9)")
-    add_simulation_arguments(p)
-    p.add_argument("--json", metavar="OUT", help="write the curves and their shape as JSON")
-    p.add_argument("--plots", metavar="DIR", help="write one PNG per figure (6, 7, 8) here")
-    add_executor_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    if not 0 < args.span < 1:
-        raise InputError(f"--span {args.span}: expected 0 < span < 1")
-    if args.points < 3:
-        raise InputError(f"--points {args.points}: expected an integer >= 3")
-    check_executor_args(args)
-    ev = Evaluation(road=RoadSpec(kind="iso8608", duration_s=args.duration, dt_s=args.dt, road_class="C",
-                                  speed_m_s=20.0, seed=args.road_seed), policy=args.policy, dt_s=args.dt)
-    base = load_params(args.params)
-    factors = np.linspace(1.0 - args.span, 1.0 + args.span, args.points)
-    log = lambda m: print(f"[sensitivity] {m}", file=sys.stderr, flush=True)
-    with executor_from_args(args) as ex:
-        r = sweep(ex, base, ev, factors, progress=log)
-    if args.plots:
-        r["figures"] = write_figures(Path(args.plots), r)
-    print_report(r)
-    if args.json:
-        write_json_atomic(args.json, r)
-    return 0

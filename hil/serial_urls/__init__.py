@@ -35,5 +35,15 @@ def unregister() -> None:
         handlers.remove(PACKAGE)
 
 
+def use_buffered(buffered: bool) -> None:
+    """Which pyserial handler the next `socket://` open gets: this package's buffered one
+    (python-can's slcan reads byte by byte, and pyserial's own handler pays a select() + recv()
+    per byte) or pyserial's own (`buffered=False`, for comparison)."""
+    if buffered:
+        register()
+    else:
+        unregister()
+
+
 def registered() -> bool:
     return bool(serial.protocol_handler_packages) and serial.protocol_handler_packages[0] == PACKAGE

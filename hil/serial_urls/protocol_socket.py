@@ -29,12 +29,12 @@ from __future__ import annotations
 
 import io
 import select
-
-from hil.pollwait import DEFAULT_SPIN_S, wait_readable
 import socket
 import urllib.parse
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException, SerialTimeoutException, Timeout
+
+from hil.host.pollwait import DEFAULT_SPIN_S, wait_readable
 
 CHUNK = 65536
 CONNECT_TIMEOUT_S = 5.0
@@ -69,7 +69,7 @@ class Serial(SerialBase):
         self._peeking = False
         self._open_reader()
         # python-can's slcan waits for each answer through read(); polling briefly before
-        # blocking saves a wake-up per lockstep round trip (hil.pollwait)
+        # blocking saves a wake-up per lockstep round trip (hil.host.pollwait)
         self.spin_s = DEFAULT_SPIN_S
         self.is_open = True
         self.reset_input_buffer()
@@ -240,7 +240,7 @@ class Serial(SerialBase):
 
 class _SocketRaw(io.RawIOBase):
     """The socket as the raw stream under Serial's BufferedReader: one recv_into() of whatever
-    the kernel holds per call, waiting (hil.pollwait: the port's spin window, then select)
+    the kernel holds per call, waiting (hil.host.pollwait: the port's spin window, then select)
     for up to the port's timeout when nothing is there, except while the port only peeks.
     Returns 0 for "nothing within the timeout" (the BufferedReader keeps no end-of-file
     state, so that is a short read, as pyserial's) and once at the peer's close, after which

@@ -11,8 +11,9 @@ from pathlib import Path
 from firmware_py import constants, hal
 from plant_sim.params import load_params
 from plant_sim.sensors import load_calibration
+from tools.commands.gains import CONSTANTS_FILE, generate, stale_constants
 from tools.constcheck import FLOAT32_ULPS, Preimage, compare_constants, read_module_constants, ulp32
-from tools.gains import CONSTANTS_FILE, generate, load_design, stale_constants
+from tools.gains import load_design
 
 DATA = Path(load_params("paper_table1").source).parent
 

@@ -7,8 +7,7 @@ import pytest
 from firmware_py import constants as C
 from plant_sim.params import load_params
 from plant_sim.quarter_car import state_space
-from tools.design import (c2d_zoh, discretise_cost, lqg_bin, lqr_cost_matrices, lqr_gain,
-                          road_augmented_model)
+from tools.design import c2d_zoh, discretise_cost, lqg_bin, lqr_cost_matrices, lqr_gain, road_augmented_model
 
 MEAS_VAR = np.array([0.05 ** 2, 0.3 ** 2, 2e-4 ** 2])
 

@@ -7,8 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_py import constants as C
-from firmware_py.controller import (EM_CHARGE, EM_DISCHARGE, FAULT_INTERNAL, FAULT_OVERVOLTAGE,
-                                    Controller)
+from firmware_py.controller import EM_DISCHARGE, FAULT_INTERNAL, FAULT_OVERVOLTAGE, Controller
 from firmware_py.hal import ADC_SUPERCAP_V, HAL_ERROR, HAL_OK, HAL_STALE
 
 _F = array("f", [0.0, 0.0])
@@ -107,7 +106,7 @@ def test_tick_properties_over_arbitrary_inputs(rows):
     prev = (False, False)
     both_off_run = 10 ** 9
     hist: list[tuple[int, int]] = []   # (fresh supercap count, ok) of fresh samples
-    for k, (v, c0, c1, c2, c4, status, speed) in enumerate(rows):
+    for v, c0, c1, c2, c4, status, speed in rows:
         sc = count_for(v)
         counts = array("H", [c0, c1, c2, sc, c4])
         fault = ctl.step(status, counts, HAL_OK, speed)   # never raises
@@ -175,7 +174,7 @@ def _check_sequence(rows):
     both_off_run = 10 ** 9
     hist: list[int] = []
     edges = 0
-    for k, (sc, d0, d1, d2, status) in enumerate(rows):
+    for sc, d0, d1, d2, status in rows:
         counts = array("H", [2048 + d0, 2048 + d1, 2048 + d2, sc, 2048 + abs(d0)])
         fault = ctl.step(status, counts, HAL_OK, 2000)
         a, b = ctl.gate_a, ctl.gate_b

@@ -7,9 +7,19 @@ import pytest
 
 from firmware_py import constants as C
 from firmware_py import hal as H
-from firmware_py.controller import (FAULT_ADC_RANGE, FAULT_ADC_STALE, FAULT_ADC_STUCK, FAULT_ESTIMATOR,
-                                    FAULT_INTERNAL, FAULT_OVERVOLTAGE, FAULT_SPEED_INVALID,
-                                    FAULT_SPEED_STALE, POLICY_LQG, POLICY_PAPER_RULE, Controller)
+from firmware_py.controller import (
+    FAULT_ADC_RANGE,
+    FAULT_ADC_STALE,
+    FAULT_ADC_STUCK,
+    FAULT_ESTIMATOR,
+    FAULT_INTERNAL,
+    FAULT_OVERVOLTAGE,
+    FAULT_SPEED_INVALID,
+    FAULT_SPEED_STALE,
+    POLICY_LQG,
+    POLICY_PAPER_RULE,
+    Controller,
+)
 
 SC_7V = int(round(7.0 / C.ADC_UNIT_PER_COUNT[H.ADC_SUPERCAP_V]))
 

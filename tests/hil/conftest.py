@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.slcan_server import SlcanEndpoint
-from hil.spawn import PlantProcess
+from hil.controller.spawn import PlantProcess
+from hil.plant.slcan import SlcanEndpoint
 from hil.transport import (
     CanTransport,
     FdStream,
@@ -56,7 +56,7 @@ def _slcan_pty_pair():
 
 
 def _socketcand_pair():
-    from hil.throughput import loopback_pair
+    from tools.perf.throughput import loopback_pair
     return loopback_pair("socketcand")
 
 

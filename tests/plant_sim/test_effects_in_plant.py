@@ -3,9 +3,9 @@ rectifier drop; rotor inertia is tested with the EHA)."""
 import numpy as np
 import pytest
 
+from eha_common.errors import InputError
 from plant_sim.batch import BatchInputError, simulate_batch
 from plant_sim.eha import PlantCoefficients, generator_current, rod_force
-from plant_sim.errors import InputError
 from plant_sim.params import load_params
 from plant_sim.plant import ScalarPlant
 from plant_sim.road import iso8608_road, sine_road

@@ -2,8 +2,15 @@ import math
 
 import pytest
 
-from plant_sim.eha import (PlantCoefficients, electrical_damping, generator_current, generator_emf,
-                           passive_rod_force, resistance_for_damping, rod_force)
+from plant_sim.eha import (
+    PlantCoefficients,
+    electrical_damping,
+    generator_current,
+    generator_emf,
+    passive_rod_force,
+    resistance_for_damping,
+    rod_force,
+)
 from plant_sim.params import load_params
 
 

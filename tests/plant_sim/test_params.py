@@ -4,9 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant_sim.errors import ParameterError
-from plant_sim.params import (SECTIONS, dumps_params, load_params, params_from_dict,
-                              resolve_params_path)
+from eha_common.errors import ParameterError
+from plant_sim.params import SECTIONS, dumps_params, load_params, params_from_dict, resolve_params_path
 
 
 def test_shipped_sets_load_and_differ():
@@ -100,7 +99,8 @@ def test_calibration_file_is_not_listed_as_a_parameter_set():
 
 def test_atomic_output_has_ordinary_mode_and_leaves_nothing_on_failure(tmp_path):
     import os
-    from plant_sim.fileio import atomic_path, write_json_atomic
+
+    from eha_common.fileio import atomic_path, write_json_atomic
     out = write_json_atomic(tmp_path / "a.json", {"x": 1})
     umask = os.umask(0)
     os.umask(umask)

@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from plant_sim.errors import InputError
+from eha_common.errors import InputError
 from plant_sim.params import load_params
 from plant_sim.plant import PlantOutputs, ScalarPlant
 from plant_sim.road import iso8608_road, sine_road

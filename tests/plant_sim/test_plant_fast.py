@@ -18,11 +18,11 @@ import pytest
 
 from plant_sim.eha import PlantCoefficients, SimulationDiverged, max_stable_step_s
 from plant_sim.params import load_params
-from plant_sim.plant import (OUTPUT_FIELDS, PlantInputError, PlantOutputs, ScalarPlant, output_index,
-                             outputs_from_values, plant_us_per_period)
+from plant_sim.plant import OUTPUT_FIELDS, PlantInputError, PlantOutputs, ScalarPlant, output_index, outputs_from_values
 from plant_sim.road import bump_road, iso8608_road, sine_road
 from plant_sim.sensors import NOISE_BLOCK, CalibrationError, SensorModel, calibration_from_dict, load_calibration
 from plant_sim.storage import ScalarStorage, StorageCoefficients, storage_step
+from tools.perf.plant import plant_us_per_period
 
 PERIODS = 3000
 SHIPPED = ("paper_table1", "before", "calibrated", "calibrated_before")
@@ -143,7 +143,7 @@ def test_divergence_and_bad_resistance_raise_the_same_on_both_paths():
                 plant.step(bad, True, False)
         assert plant.output_values[0] == 0.0 and plant.state == (0.0, 0.0, 0.0, 0.0)
         with pytest.raises(SimulationDiverged, match="ran away") as info:
-            for k in range(2000):
+            for k in range(2000):  # noqa: B007 (k is read after the raise)
                 plant.advance(plant.co.r_max, False, False)
         raised_at.append((k, str(info.value), plant.state))
     assert raised_at[0] == raised_at[1]

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from plant_sim.errors import InputError
-from plant_sim.road import (N00_PER_M, ROAD_CLASSES_G0_M3, RoadError, bump_road, iso8608_psd_m3,
-                            iso8608_road, sine_road)
+from eha_common.errors import InputError
+from plant_sim.road import N00_PER_M, ROAD_CLASSES_G0_M3, RoadError, bump_road, iso8608_psd_m3, iso8608_road, sine_road
 
 
 def test_class_table_is_iso8608():

@@ -44,7 +44,8 @@ def test_boost2_delivers_its_rated_power_into_the_battery(t1):
     st = t1.storage
     sc = StorageCoefficients.from_params(st)
     s = storage_step(9.0, 0.6, 0.0, 0.0, 1.0, 1e-3, sc)
-    v_batt_side = battery_ocv(0.6, sc) + st.series_diode_drop_v + s.battery_current_a * st.battery_internal_resistance_ohm
+    v_batt_side = (battery_ocv(0.6, sc) + st.series_diode_drop_v
+                   + s.battery_current_a * st.battery_internal_resistance_ohm)
     assert s.battery_current_a * v_batt_side == pytest.approx(st.boost2_efficiency * st.boost2_max_power_w, rel=1e-9)
     # the bank gives boost 2's input power plus its own ESR loss
     e_drop = 0.5 * st.supercap_capacitance_f * (9.0 ** 2 - s.supercap_v ** 2)

@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 
+from tools.commands.identify import identify
 from tools.forcetest import ForceTest, write_forcetest
-from tools.identify import identify
 
 KS, CS, C2 = 13000.0, 500.0, 250.0
 

@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from tools.reproduce import PAPER_TABLE2
+from tools.paper import PAPER_TABLE2
 
 KEYS = {"sigma_a", "sigma_fd", "sigma_preg", "eta"}
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from plant_sim.params import load_params
+from tools.commands.sensitivity import sweep
 from tools.executor import Evaluation, InProcessExecutor, RoadSpec
-from tools.sensitivity import sweep
 
 
 @pytest.fixture(scope="module")

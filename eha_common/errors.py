@@ -1,0 +1,55 @@
+"""The one exception tree of the project (firmware_py raises nothing: a fault is a fault code).
+
+    EhaError                          root: every error the project raises on purpose
+    +-- InputError                    bad input from outside (file, field, frame, flag): exit 2
+    |   +-- ParameterError            plant_sim.params: a parameter file or value
+    |   +-- RoadError                 plant_sim.road
+    |   +-- CalibrationError          plant_sim.sensors
+    |   +-- PlantInputError           plant_sim.plant
+    |   +-- BatchInputError           plant_sim.batch
+    |   +-- SimulationDivergedError   a simulation whose motion ran away (old name SimulationDiverged)
+    |   +-- FrameError                hil.wire.codec: UnknownFrameError, FrameLengthError,
+    |   |                             FrameCrcError, SignalRangeError
+    |   +-- LogFormatError            hil.wire.log
+    |   +-- FaultSpecError            hil.wire.protocol
+    |   +-- BenchArgumentError        hil.wire.protocol
+    |   +-- TransportConfigError      hil.transport.base
+    |   +-- RtConfigError             hil.host.rtsched
+    |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
+    |       ForceTestFormatError, LogConversionError, ExecutorError   (tools)
+    +-- TransportError                a link failed (device, peer, plant process)
+        +-- TransportClosedError      the peer closed the link
+        +-- PlantProcessError         hil.controller.spawn
+        +-- SessionError              hil.controller.session
+        +-- BenchSessionError         hil.controller.bench_session
+
+The `eha` command line turns any InputError into a one-line message and exit code 2. Bugs are
+not EhaError and still surface as tracebacks. tests/test_errors.py checks that this drawing
+and the classes agree.
+"""
+
+
+class EhaError(Exception):
+    """Root of every error the project raises on purpose."""
+
+
+class InputError(EhaError):
+    """Bad input from outside the program. The message names the file/field/frame and what
+    was expected."""
+
+
+class ParameterError(InputError):
+    """A parameter file or parameter value is invalid."""
+
+
+class SimulationDivergedError(InputError):
+    """A simulation's motion ran away (the parameters or the step make it unstable). An input
+    error: the parameters that were given cannot be simulated."""
+
+
+class TransportError(EhaError):
+    """Root of transport failures (link down, device error, plant process gone)."""
+
+
+class TransportClosedError(TransportError):
+    """The peer closed the link."""

@@ -1,0 +1,88 @@
+"""One closed-loop lockstep run, end to end: spawn the plant process, open the transport,
+run the firmware for N ticks over the wire, stop, and write the outputs.
+
+    outcome = run_lockstep(LockstepRun(out_dir="out/run", ticks=10_000, seed=1))
+    outcome.record      # the session record (also at out_dir/session.json)
+    outcome.log_path    # out_dir/frames.blf: every frame both directions (controller side)
+    outcome.truth_path  # out_dir/plant_truth.csv: the plant's physical outputs per step
+
+The building block for `make demo`, benches and tests: nothing here is specific to one of them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+from firmware_py.controller import Controller
+from hil.controller.session import LockstepSession, SessionRun, firmware_identity
+from hil.controller.spawn import PlantProcess
+from hil.transport import TransportConfig, open_transport
+from hil.wire.busload import bus_load
+from hil.wire.codec import FrameCodec
+from hil.wire.log import FrameLog, write_session_record
+from plant_sim.params import load_params
+
+
+@dataclass(frozen=True, kw_only=True)
+class LockstepRun(SessionRun):
+    """A lockstep run against a plant process this run spawns (out_dir, ticks, seed, policy,
+    log_name: hil.controller.session.SessionRun)."""
+
+    transport: str = "slcan"  # "slcan", "socketcand" or "serial"
+    params: str = "paper_table1"
+    road: str = "C"
+    speed_m_s: float = 20.0
+    supercap_initial_v: float | None = None
+    truth: bool = True
+
+
+@dataclass(frozen=True)
+class LockstepOutcome:
+    record: dict
+    log_path: Path
+    record_path: Path
+    truth_path: Path | None
+    plant_log_lines: list[str]
+
+
+def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None) -> LockstepOutcome:
+    out = Path(run.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    params = load_params(run.params)
+    truth_path = out / "plant_truth.csv" if run.truth else None
+    args = ["--transport", run.transport, "--port", "0", "--params", run.params, "--road", run.road,
+            "--speed", repr(run.speed_m_s), "--seed", str(run.seed), "--duration", f"{run.ticks * 1e-3 + 1.0:g}"]
+    if run.supercap_initial_v is not None:
+        args += ["--supercap-initial-v", repr(run.supercap_initial_v)]
+    if truth_path is not None:
+        args += ["--truth", str(truth_path)]
+    codec = FrameCodec()
+    proc = PlantProcess(args)
+    cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
+    link = open_transport(cfg)
+    log = FrameLog(out / run.log_name)
+    t0 = time.time()
+    try:
+        session = LockstepSession(link, Controller(policy=run.policy), codec=codec, log=log)
+        session.start(seed=run.seed)
+        session.run(run.ticks, progress=progress)
+        session.stop()
+    finally:
+        link.close()
+        log.close()
+        proc.stop(10.0)
+    record = {
+        "configuration": {**asdict(run), "transport_config": cfg.to_dict(), "dbc": codec.dbc_path.name},
+        "params_hash": params.hash,  # the plant's set (the firmware's is under "firmware")
+        "firmware": firmware_identity(),
+        "started_unix_s": t0,
+        "bus_load_pct": bus_load(codec).load_pct,
+        **session.record(),
+        "plant": proc.summary,
+        "log": str(log.path),
+    }
+    record_path = write_session_record(out / "session.json", record)
+    return LockstepOutcome(record, log.path, record_path, truth_path, list(proc.lines))

@@ -1,0 +1,130 @@
+"""Spawn and stop the plant process (`python -m hil.plant_server`) from the controller side.
+
+`PlantProcess` starts the server as a real subprocess, waits (with a timeout, never a sleep)
+for its `PORT`/`PTY` line, gives the channel to open, and on `stop()` waits for the process
+to exit by itself, then SIGTERMs and finally kills *its own pid* if it does not. The
+`STOPPED <json>` line is parsed into `summary`. stderr goes to a temporary file (`stderr_text`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from hil.transport import LOOPBACK, TransportError
+
+
+class PlantProcessError(TransportError):
+    pass
+
+
+class PlantProcess:
+    def __init__(self, args: list[str], *, startup_timeout_s: float = 30.0) -> None:
+        self.argv = [sys.executable, "-m", "hil.plant.server", *args]
+        self._stderr = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=self._stderr, stdin=subprocess.DEVNULL)
+        self._buf = b""
+        self.lines: list[str] = []
+        self.summary: dict | None = None
+        self.port: int | None = None
+        self.pty: str | None = None
+        try:
+            first = self.wait_line(("PORT ", "PTY "), startup_timeout_s)
+        except PlantProcessError:
+            self._finish(0.0 if self.proc.poll() is not None else 2.0)  # our own child, by pid
+            self._stderr.close()
+            self.proc.stdout.close()
+            raise
+        if first.startswith("PORT "):
+            self.port = int(first.split()[1])
+        else:
+            self.pty = first.split(maxsplit=1)[1]
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    @property
+    def url(self) -> str:
+        """The pyserial URL / python-can slcan channel of the server."""
+        return f"socket://{LOOPBACK}:{self.port}" if self.port is not None else str(self.pty)
+
+    @property
+    def address(self) -> str:
+        """HOST:PORT (the socketcand transport's channel)."""
+        return f"{LOOPBACK}:{self.port}"
+
+    def channel_for(self, kind: str) -> str:
+        """The TransportConfig channel of this server for transport `kind`."""
+        return self.address if kind == "socketcand" else self.url
+
+    def wait_line(self, prefixes: tuple[str, ...], timeout_s: float) -> str:
+        """The next stdout line starting with one of `prefixes` (earlier lines are kept)."""
+        deadline = time.monotonic() + timeout_s
+        fd = self.proc.stdout.fileno()
+        while True:
+            while b"\n" in self._buf:
+                raw, self._buf = self._buf.split(b"\n", 1)
+                line = raw.decode("utf-8", "replace").rstrip("\r")
+                self.lines.append(line)
+                if line.startswith("STOPPED "):
+                    self.summary = json.loads(line[len("STOPPED "):])
+                if line.startswith(prefixes):
+                    return line
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise PlantProcessError(f"plant process: no {prefixes} line within {timeout_s} s; "
+                                        f"stdout {self.lines}, stderr {self.stderr_text()[-400:]!r}")
+            ready, _, _ = select.select([fd], [], [], left)
+            if ready:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    raise PlantProcessError(f"plant process exited ({self.proc.wait()}) before a {prefixes} line; "
+                                            f"stderr {self.stderr_text()[-400:]!r}")
+                self._buf += chunk
+
+    def stderr_text(self) -> str:
+        self._stderr.seek(0)
+        return self._stderr.read().decode("utf-8", "replace")
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """Wait for exit (the session sent stop or closed the link); SIGTERM, then kill, this pid."""
+        if self.summary is None and not self.proc.stdout.closed:
+            try:
+                self.wait_line(("STOPPED ",), timeout_s)
+            except PlantProcessError:
+                pass
+        try:
+            return self._finish(timeout_s)
+        finally:
+            self._stderr.close()
+            self.proc.stdout.close()
+
+    def terminate(self, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+        return self.stop(timeout_s)
+
+    def _finish(self, timeout_s: float) -> int:
+        try:
+            return self.proc.wait(max(timeout_s, 0.01))
+        except subprocess.TimeoutExpired:
+            os.kill(self.proc.pid, signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.kill(self.proc.pid, signal.SIGKILL)
+            return self.proc.wait(timeout_s)
+
+    def __enter__(self) -> "PlantProcess":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.returncode is None:
+            self.stop(2.0)

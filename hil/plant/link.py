@@ -1,0 +1,131 @@
+"""The plant process's side of the link, shared by its modes (hil.plant.server's road modes
+and hil.plant.bench_mode's force test): the common flags, the listener on 127.0.0.1 or a pty pair,
+the stdout protocol (`PORT` / `PTY`, `CONNECTED`, `STOPPED {json}`), the endpoint for a
+transport kind and the serve loop with its log, and the exit-2 line of a failed start."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import sys
+import tty
+
+from eha_common.errors import InputError
+from hil.plant.slcan import SlcanEndpoint
+from hil.plant.socketcand import SocketcandEndpoint
+from hil.transport import (
+    LOOPBACK,
+    ByteStream,
+    FdStream,
+    FramedStreamEndpoint,
+    StreamEndpoint,
+    TransportError,
+    accept_one,
+    listen_loopback,
+)
+from hil.wire.log import FrameLog
+
+
+def positive_number(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def add_link_arguments(ap: argparse.ArgumentParser) -> None:
+    """The flags every mode of the plant process takes (check them with check_link_arguments)."""
+    ap.add_argument("--transport", choices=("slcan", "socketcand", "serial"), required=True)
+    ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
+    ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
+    ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
+    ap.add_argument("--accept-timeout", type=positive_number, default=30.0, help="s to wait for the client")
+    ap.add_argument("--no-slcan-ack", action="store_true",
+                    help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
+
+
+def check_link_arguments(args: argparse.Namespace) -> None:
+    """InputError naming the flag for a port or seed out of range."""
+    if not 0 <= args.port <= 65535:
+        raise InputError(f"--port: 0..65535 expected, got {args.port}")
+    if not 0 <= args.seed <= 0xFFFF_FFFF:
+        raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
+
+
+def out(line: str) -> None:
+    """One line of the stdout protocol, flushed at once (the spawner waits on it)."""
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def open_endpoint(kind: str, stream: ByteStream, *, ack_transmit: bool) -> StreamEndpoint:
+    """The plant side of a transport kind on an accepted stream (the road and bench modes share it)."""
+    if kind == "slcan":
+        return SlcanEndpoint(stream, ack_transmit=ack_transmit)
+    if kind == "socketcand":
+        return SocketcandEndpoint(stream)
+    return FramedStreamEndpoint(stream)
+
+
+def serve(server, endpoint: StreamEndpoint, log_path: str | None, *, log_container_bytes: int | None = None) -> dict:
+    """Announce CONNECTED, run `server` (a PlantServer or a bench_mode.BenchServer) on `endpoint`
+    with every frame to `log_path`, and return its summary, with the log's path, however the run
+    ends; the endpoint is closed and the log kept."""
+    out("CONNECTED")
+    log = FrameLog(log_path, container_bytes=log_container_bytes) if log_path else None
+    server.attach(endpoint, log)
+    try:
+        server.run()
+    finally:
+        summary = server.summary()
+        if log is not None:
+            summary["log"] = str(log.close())
+        endpoint.close()
+    return summary
+
+
+class LinkListener:
+    """Where the controller connects: a TCP listener on 127.0.0.1 (`PORT <n>` on stdout) or a
+    pty pair (`PTY <slave path>`). Shared by every mode of the plant process."""
+
+    def __init__(self, port: int, *, pty: bool = False) -> None:
+        self.listener = None
+        if pty:
+            self.master, self.slave = os.openpty()
+            tty.setraw(self.slave)
+            out(f"PTY {os.ttyname(self.slave)}")
+        else:
+            self.listener = listen_loopback(port)
+            out(f"PORT {self.listener.getsockname()[1]}")
+
+    def accept(self, timeout_s: float) -> ByteStream | None:
+        """The connected stream, or None after `STOPPED {"reason": "accept_timeout"}`."""
+        if self.listener is not None:
+            try:
+                return accept_one(self.listener, timeout_s)
+            except TransportError as exc:
+                print(f"plant_server: {exc}", file=sys.stderr)
+                out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+                return None
+            finally:
+                self.listener.close()
+        # our slave fd keeps the pty alive until the client has it open; once its first bytes
+        # arrive it is closed, so the client closing the slave reads as EIO: peer disconnected
+        ready, _, _ = select.select([self.master], [], [], timeout_s)
+        os.close(self.slave)
+        if not ready:
+            out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
+            return None
+        return FdStream(self.master)
+
+
+def startup_failed(exc: Exception, port: int | None = None) -> int:
+    """Exit code 2 with one line on stderr: bad input, or (`port` given) a failed bind."""
+    if port is None:
+        print(f"plant_server: {exc}", file=sys.stderr)
+    else:
+        print(f"plant_server: cannot bind {LOOPBACK}:{port}: {exc}", file=sys.stderr)
+    return 2

@@ -1,0 +1,164 @@
+"""Logs of a HIL session: every frame in both directions, and the session record.
+
+* `FrameLog`: a BLF (default) or ASC log through python-can's writers (`can.BLFWriter`,
+  `can.ASCWriter`). Transmitted frames are logged with `is_rx=False` (the BLF direction flag),
+  received ones with `is_rx=True`; the timestamp is the wall clock at send/receive. The log
+  is written beside its target as `.<name>.*.part` and renamed onto the target by `close()`,
+  also when the session ended with an error: the frames up to that point are whole and kept
+  (only a killed process leaves the `.part` behind, never a half file under the target name).
+  A real-time loop cannot afford the writer's own pauses: python-can's BLF writer deflates a
+  whole container (128 KiB by default, 2-3 ms here) inside the `on_message_received` that
+  fills it. `hold()` keeps the frames in memory, in order, until `drain()` writes them, which
+  the loop calls where its period has slack; with `container_bytes` (BLF) each container is
+  small enough (8 KiB: ~0.2 ms) to be written in that slack. `close()` drains first.
+* `read_log(path)`: the frames back (`can.BLFReader` / `can.ASCReader`).
+* `write_session_record(path, record)`: the session record JSON (configuration, parameter
+  hash, versions, metrics, fault events), written atomically with eha_common.fileio.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Mapping
+
+import can
+
+from eha_common.errors import InputError
+from eha_common.fileio import atomic_path, write_json_atomic
+
+LOG_FORMATS = ("blf", "asc")
+# BLF container size for real-time loops (FrameLog.hold): deflating one takes ~0.2 ms here,
+# which fits in a period's slack; python-can's default 128 KiB takes 2-3 ms
+REALTIME_CONTAINER_BYTES = 8192
+# a real-time loop that found no slack for this many held frames (~1.3 s at 1 kHz) writes them
+# anyway: one late period rather than a log that grows without bound in memory
+HOLD_MAX_FRAMES = 4096
+SESSION_RECORD_SCHEMA = "eha-hil-session"
+SESSION_RECORD_VERSION = 1
+
+
+class LogFormatError(InputError):
+    pass
+
+
+def log_format_of(path: str | os.PathLike[str]) -> str:
+    fmt = Path(path).suffix.lower().lstrip(".")
+    if fmt not in LOG_FORMATS:
+        raise LogFormatError(f"{path}: log format from the suffix must be one of .blf, .asc (got "
+                             f""
+                             f""
+                             f"{Path(path).suffix!r})")
+    return fmt
+
+
+class FrameLog:
+    """Every frame of a session, in order, to a BLF or ASC file."""
+
+    def __init__(self, path: str | os.PathLike[str], *, channel: int = 1, container_bytes: int | None = None) -> None:
+        self.path = Path(path)
+        self.format = log_format_of(self.path)
+        if container_bytes is not None and not (isinstance(container_bytes, int) and container_bytes >= 1024):
+            raise LogFormatError(f"{path}: container_bytes = {container_bytes!r}: expected an integer >= 1024")
+        self._atomic = atomic_path(self.path)
+        self._tmp = self._atomic.__enter__()
+        if self.format == "blf":
+            extra = {} if container_bytes is None else {"max_container_size": container_bytes}
+            self._writer: can.io.generic.MessageWriter = can.BLFWriter(self._tmp, channel=channel, **extra)
+        else:
+            self._writer = can.ASCWriter(self._tmp, channel=channel)
+        self._write = self._writer.on_message_received
+        self._held: list[can.Message] | None = None
+        self.frames_logged = 0
+        self._closed = False
+
+    def tx(self, msg: can.Message) -> None:
+        msg.is_rx = False
+        msg.timestamp = time.time()
+        if self._held is None:
+            self._write(msg)
+        else:
+            self._held.append(msg)
+        self.frames_logged += 1
+
+    def rx(self, msg: can.Message) -> None:
+        msg.is_rx = True
+        if self._held is None:
+            self._write(msg)
+        else:
+            self._held.append(msg)
+        self.frames_logged += 1
+
+    # -- holding frames for a real-time loop ----------------------------------------------
+    def hold(self) -> None:
+        """From now on keep frames in memory until `drain()` (or `release()` / `close()`)."""
+        if self._held is None:
+            self._held = []
+
+    @property
+    def held(self) -> int:
+        return len(self._held) if self._held else 0
+
+    @property
+    def must_drain(self) -> bool:
+        """Held frames reached HOLD_MAX_FRAMES: drain now, slack or not."""
+        return self._held is not None and len(self._held) >= HOLD_MAX_FRAMES
+
+    def drain(self) -> None:
+        """Write the held frames (in order); holding goes on."""
+        held = self._held
+        if held:
+            write = self._write
+            for msg in held:
+                write(msg)
+            held.clear()
+
+    def release(self) -> None:
+        """Drain and write every later frame at once again."""
+        self.drain()
+        self._held = None
+
+    def close(self) -> Path:
+        if not self._closed:
+            self._closed = True
+            try:
+                self.release()
+            finally:
+                self._writer.stop()
+                self._atomic.__exit__(None, None, None)
+        return self.path
+
+    def __enter__(self) -> "FrameLog":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_log(path: str | os.PathLike[str]) -> list[can.Message]:
+    fmt = log_format_of(path)
+    reader = can.BLFReader(str(path)) if fmt == "blf" else can.ASCReader(str(path))
+    try:
+        return list(reader)
+    finally:
+        reader.stop()
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in ("eha-hil", "python-can", "cantools", "pyserial", "numpy", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def write_session_record(path: str | os.PathLike[str], record: Mapping[str, Any]) -> Path:
+    body = {"schema": SESSION_RECORD_SCHEMA, "version": SESSION_RECORD_VERSION, "versions": versions(),
+            "argv": list(sys.argv), **record}
+    return write_json_atomic(path, body)

@@ -1,0 +1,135 @@
+"""What the two ends of the wire agree on besides the frame layout (which is hil/eha.dbc's).
+
+* The HIL_CTRL command and mode values and the HIL_ACK result values. The DBC carries them as
+  value tables (`VAL_ 16 Command ...`); they are named here once, and a test holds the two
+  together.
+* The plant process's command-line syntax that the controller side writes: plant-side faults
+  `--fault NAME@START[-END]` (plant steps, END exclusive) and, for the vibration-table mode,
+  `--segments F:A:D[,F:A:D...]` and `--effect NAME=VALUE`.
+* The vibration-table mode's DAQ frame names, which `eha log2csv` reads by default.
+
+Both hil.controller and hil.plant import this module; neither imports the other.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+from eha_common.errors import InputError
+from plant_sim.bench import SineSegment, check_segments
+from plant_sim.params import EffectsParams, ParamSet
+
+# HIL_CTRL.Command, HIL_CTRL.Mode, HIL_ACK.AckResult (the DBC's value tables)
+CMD_NONE, CMD_RESET, CMD_START, CMD_STOP = 0, 1, 2, 3
+MODE_LOCKSTEP, MODE_REALTIME = 0, 1
+ACK_DONE, ACK_REFUSED = 0, 1
+
+# The vibration-table mode: one EHA_DAQ sample per EHA_CMD, this period apart in plant time;
+# a command older than this many samples is stale on either end.
+DAQ_PERIOD_S = 1e-3
+DAQ_CMD_TIMEOUT_SAMPLES = 3
+
+
+PLANT_FAULTS = ("frozen_sensor", "adc_range", "invalid_speed", "overvoltage", "serial_garbage")
+
+
+class FaultSpecError(InputError):
+    """A --fault argument that does not name a known fault or a valid step window."""
+
+
+@dataclass(frozen=True)
+class PlantFaultSpec:
+    name: str
+    start: int
+    end: int | None  # exclusive; None = to the end of the run
+
+    def active(self, step: int) -> bool:
+        return step >= self.start and (self.end is None or step < self.end)
+
+    def to_arg(self) -> str:
+        return f"{self.name}@{self.start}" + (f"-{self.end}" if self.end is not None else "")
+
+
+def parse_plant_fault(text: str) -> PlantFaultSpec:
+    """NAME@START or NAME@START-END (plant steps)."""
+    name, sep, window = text.partition("@")
+    if name not in PLANT_FAULTS or not sep:
+        raise FaultSpecError(f"--fault {text!r}: expected NAME@START[-END] with NAME one of {', '.join(PLANT_FAULTS)}")
+    start_txt, dash, end_txt = window.partition("-")
+    try:
+        start = int(start_txt)
+        end = int(end_txt) if dash else None
+    except ValueError:
+        raise FaultSpecError(f"--fault {text!r}: START and END must be integer plant steps") from None
+    if start < 0 or (end is not None and end <= start):
+        raise FaultSpecError(f"--fault {text!r}: expected 0 <= START < END")
+    return PlantFaultSpec(name, start, end)
+
+
+DAQ = "EHA_DAQ"
+DAQ_SIGNALS = ("DaqDisplacement", "DaqForce", "DaqCurrent")
+
+
+#: the defaults of `eha log2csv` (tools/log2csv.py) for a bench log of this wire
+LOG2CSV_DEFAULTS = {"message": DAQ, "displacement": "DaqDisplacement", "force": "DaqForce",
+                    "current": "DaqCurrent", "step": "DaqStep", "sample_period_s": DAQ_PERIOD_S}
+
+
+class BenchArgumentError(InputError):
+    """A bad bench-mode flag; the message names the flag and the value."""
+
+
+def parse_segments(text: str) -> tuple[SineSegment, ...]:
+    """`F:A:D,F:A:D` (Hz, m, s) -> sine segments; D must be a whole number of periods."""
+    segments = []
+    for i, part in enumerate(p.strip() for p in text.split(",")):
+        fields = part.split(":")
+        if len(fields) != 3:
+            raise BenchArgumentError(f"--segments: segment {i} {part!r}: expected frequency_hz:amplitude_m:duration_s")
+        try:
+            f, a, d = (float(x) for x in fields)
+        except ValueError:
+            raise BenchArgumentError(f"--segments: segment {i} {part!r}: expected three numbers") from None
+        if not all(math.isfinite(v) for v in (f, a, d)) or f <= 0 or d <= 0:
+            raise BenchArgumentError(f"--segments: segment {i} {part!r}: expected finite frequency and duration > 0")
+        cycles = f * d
+        if abs(cycles - round(cycles)) > 1e-6 or round(cycles) < 1:
+            raise BenchArgumentError(f"--segments: segment {i} {part!r}: duration {d:g} s is {cycles:g} periods of "
+                                     f"{f:g} Hz; expected a whole number >= 1")
+        segments.append(SineSegment(f, a, int(round(cycles))))
+    try:
+        check_segments(segments)
+    except InputError as exc:
+        raise BenchArgumentError(f"--segments {text!r}: {exc}") from None
+    return tuple(segments)
+
+
+def parse_effects(items: Sequence[str]) -> dict[str, float]:
+    """`NAME=VALUE` items -> {name: value} (validated later by ParamSet.with_values)."""
+    known = tuple(EffectsParams.__dataclass_fields__)
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep:
+            raise BenchArgumentError(f"--effect {item!r}: expected NAME=VALUE with NAME one of {', '.join(known)}")
+        if name not in known:
+            raise BenchArgumentError(f"--effect {item!r}: unknown effect {name!r}; expected one of {', '.join(known)}")
+        if name in out:
+            raise BenchArgumentError(f"--effect {item!r}: {name} given twice")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise BenchArgumentError(f"--effect {item!r}: value {value!r} is not a number") from None
+    return out
+
+
+def with_effects(params: ParamSet, effects: dict[str, float]) -> ParamSet:
+    if not effects:
+        return params
+    try:
+        return params.with_values(effects=effects)
+    except InputError as exc:
+        raise BenchArgumentError(f"--effect: {exc}") from None

@@ -1,0 +1,65 @@
+"""`eha demo` (what `make demo` runs), shortened: both sessions over the wire, the report, the
+files in the output directory; and the firmware's passive policy it compares against."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from firmware_py import constants
+from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE, Controller
+from hil.wire.log import read_log
+from plant_sim.params import load_params
+from plant_sim.road import iso8608_road
+from tools.fwsim import run_closed_loop
+
+
+def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snapshot):
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--out", str(out), "--duration", "0.5",
+                        "--supercap-initial-v", "8.9"], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    text = r.stdout
+    for needle in ("sigma_a (m/s^2)", "sigma_Fd (N)", "sigma_Preg (W)", "eta (paper eq 22, %)",
+                   "supercap energy gained (J)", "MOSFET switches, controlled", "bus load at 1 Mbit/s",
+                   "[demo] controlled: done", "[demo] passive: done"):
+        assert needle in text, needle
+    for name in ("controlled", "passive"):
+        rec = json.loads((out / name / "session.json").read_text())
+        json_keys_snapshot("demo_session", rec)
+        assert rec["metrics"]["ticks"] == 500 and rec["metrics"]["reply_timeouts"] == 0
+        assert len(read_log(out / name / "frames.blf")) == rec["metrics"]["frames_logged"] > 1000
+    for png in ("sprung_acceleration.png", "tyre_load.png", "regen_power.png", "supercap_mosfets.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rep = json.loads((out / "demo_report.json").read_text())
+    json_keys_snapshot("demo_report", rep)
+    # started at 8.9 V the bank crosses 9 V: the energy manager turns A off and B on
+    assert rep["mosfet_b_switched_on"]
+    sw = rep["controlled"]["mosfet_switches"]
+    assert {"mosfet": "A", "on": True} in [{k: s[k] for k in ("mosfet", "on")} for s in sw]
+    assert rep["passive"]["sigma_a_m_s2"] > 0 and rep["controlled"]["sigma_preg_w"] >= 0
+    # the passive run really held the passive code: the plant applied it at every step
+    codes = np.loadtxt(out / "passive" / "plant_truth.csv", delimiter=",", skiprows=1, usecols=1)
+    assert set(codes[1:].astype(int)) == {constants.DIGIPOT_PASSIVE_CODE}
+
+
+def test_passive_policy_holds_the_passive_code_and_reports_its_force():
+    p = load_params("paper_table1")
+    road = iso8608_road("C", 20.0, 1.0, 1e-3, 3)
+    passive = run_closed_loop(p, road, ticks=600, policy=POLICY_PASSIVE, seed=3, supercap_initial_v=6.0)
+    lqg = run_closed_loop(p, road, ticks=600, policy=POLICY_LQG, seed=3, supercap_initial_v=6.0)
+    ok = np.asarray(passive.fault) == 0
+    assert ok.sum() > 500
+    assert set(np.asarray(passive.code)[ok]) == {constants.DIGIPOT_PASSIVE_CODE}
+    assert len(set(np.asarray(lqg.code)[np.asarray(lqg.fault) == 0])) > 5
+    # the reported force opposes the estimated relative velocity (a damper), and is not zero
+    est = np.asarray(passive.estimate)
+    f = np.asarray(passive.force_cmd_n)
+    v = est[:, 1] - est[:, 3]
+    assert np.all(f[ok] * v[ok] <= 0) and np.abs(f[ok]).max() > 0
+    # the energy manager still runs under the passive policy
+    assert any(passive.gate_a)
+    assert Controller(policy=POLICY_PASSIVE).policy == POLICY_PASSIVE

@@ -1,0 +1,83 @@
+"""`eha faults`: all 12 faults over the real wire (spawned plant processes, lockstep), with a
+reduced tick count per fault: detection, ticks to the safe state, recovery, no frame lost
+from the logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from firmware_py import constants
+from hil.wire.log import read_log
+from tools.commands.faults import MatrixConfig, run_matrix, table
+
+EXPECTED = ["frame_drop", "frame_delay", "frame_duplicate", "bad_crc", "stale_alive_counter", "frozen_sensor",
+            "adc_out_of_range", "invalid_speed", "supercap_overvoltage", "plant_process_killed",
+            "transport_disconnect", "serial_garbage_bytes"]
+LINK_GONE = {"plant_process_killed", "transport_disconnect"}
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("faults")
+    return run_matrix(MatrixConfig(logs_dir=logs, pre_ticks=150, window_ticks=10, post_ticks=130),
+                      progress=lambda m: None)
+
+
+def test_every_fault_is_detected_and_reaches_the_safe_state(matrix):
+    rows = {r["fault"]: r for r in matrix["faults"]}
+    assert list(rows) == EXPECTED
+    for name, r in rows.items():
+        assert r["clean_before_fault"], name  # no fault word before the injection
+        assert r["detected"] and r["firmware_fault_bits"], name
+        limit = 3
+        assert r["ticks_to_safe"] is not None and 0 <= r["ticks_to_safe"] <= limit, (name, r["ticks_to_safe"])
+    assert rows["frozen_sensor"]["firmware_fault_bits"] == ["adc_stuck"]
+    assert rows["adc_out_of_range"]["firmware_fault_bits"] == ["adc_range"]
+    assert rows["invalid_speed"]["firmware_fault_bits"] == ["speed_invalid"]
+    assert rows["supercap_overvoltage"]["firmware_fault_bits"] == ["overvoltage"]
+    assert "session:e2e_crc_errors" in rows["bad_crc"]["detected_by"]
+    assert "session:alive_counter_errors" in rows["stale_alive_counter"]["detected_by"]
+    assert "session:link_errors" in rows["serial_garbage_bytes"]["detected_by"]
+    assert rows["serial_garbage_bytes"]["plant_summary"]["link_errors"] == {} and \
+        rows["serial_garbage_bytes"]["session_metrics"]["link_errors"] == {}  # the wrapper's own counters
+    assert rows["plant_process_killed"]["plant_exit_code"] == -9
+    for name in LINK_GONE:  # the failed sends are fault events of the session record, not exceptions
+        assert "session:session_link_events" in rows[name]["detected_by"], name
+
+
+def test_recovery_after_the_fault_clears(matrix):
+    for r in matrix["faults"]:
+        if r["fault"] in LINK_GONE:
+            assert not r["recovered"], r["fault"]  # the link is gone: a new session is needed
+        else:
+            assert r["recovered"], r["fault"]
+            # the firmware clears a bit after FAULT_RECOVER_TICKS clean ticks (plus the slow
+            # supercap/speed frame's 10-tick cycle and the delayed frames still in flight)
+            assert constants.FAULT_RECOVER_TICKS - 5 <= r["recovery_ticks"] <= constants.FAULT_RECOVER_TICKS + 25, r
+
+
+def test_no_frame_is_lost_from_the_logs(matrix):
+    for r in matrix["faults"]:
+        assert r["frames_lost_from_log"] == 0, r["fault"]
+        assert len(read_log(r["log"])) == r["frames_logged"] == r["frames_session"] > 2 * r["injected_at_tick"]
+    assert matrix["summary"]["detected"] == 12 and matrix["summary"]["frames_lost_from_log"] == 0
+    assert "detected 12/12" in table(matrix)
+
+
+def test_cli_writes_the_matrix_and_refuses_an_unknown_fault(tmp_path, json_keys_snapshot):
+    out = tmp_path / "m.json"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(out), "--only", "adc_out_of_range",
+                        "--pre", "100", "--window", "10", "--post", "110"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(out.read_text())
+    json_keys_snapshot("faults", m)
+    assert m["schema"] == "eha-faults" and [f["fault"] for f in m["faults"]] == ["adc_out_of_range"]
+    assert (tmp_path / "faults" / "adc_out_of_range.blf").exists() and "adc_out_of_range" in r.stdout
+    bad = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(tmp_path / "x.json"), "--only",
+                          "meteor"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "meteor" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.json").exists()

@@ -1,0 +1,84 @@
+"""`eha rig` driven against the plant process in real-time mode through
+`--interface slcan --channel socket://127.0.0.1:PORT`, as it would drive a bench adapter."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import can
+import cantools
+import pytest
+
+from hil.controller.spawn import PlantProcess
+from hil.transport import LOCAL_INTERFACES
+from hil.wire.codec import DBC_PATH, FrameCodec
+from hil.wire.log import read_log
+
+CODEC = FrameCodec()
+
+
+def _eha(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path, json_keys_snapshot):
+    proc = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+    try:
+        r = _eha("rig", "--interface", "slcan", "--channel", proc.url, "--bitrate", "1000000", "--duration", "0.5",
+                 "--out", str(tmp_path))
+        assert r.returncode == 0, r.stderr
+        assert proc.stop(10.0) == 0
+    finally:
+        if proc.proc.returncode is None:
+            proc.terminate(5.0)
+    assert proc.summary["reason"] == "stop_frame" and proc.summary["e2e_errors"] == 0
+    rec = json.loads((tmp_path / "session.json").read_text())
+    json_keys_snapshot("rig_session", rec)
+    assert rec["schema"] == "eha-hil-session" and rec["mode"] == "realtime"
+    assert rec["configuration"]["transport"]["interface"] == "slcan" and rec["params_hash"]
+    assert rec["firmware"]["design_hash"] == rec["design_hash"] and rec["scheduling"]["policy"] == "SCHED_OTHER"
+    t = rec["timing"]
+    assert t["ticks"] == 500 and set(t["period_jitter_us"]) == {"p50", "p99", "max"} and "overrun_pct" in t
+    frames = read_log(tmp_path / "frames.blf")
+    assert len(frames) == rec["metrics"]["frames_logged"] == rec["metrics"]["frames_tx"] + rec["metrics"]["frames_rx"]
+    db = cantools.database.load_file(str(DBC_PATH))
+    names = {}
+    for f in frames:
+        CODEC.check_frame(f)
+        name = db.get_message_by_frame_id(f.arbitration_id).name
+        names[(name, f.is_rx)] = names.get((name, f.is_rx), 0) + 1
+    assert names[("EHA_CMD", False)] == 500 and names[("EHA_SENSOR_A", True)] > 0
+    assert names[("HIL_CTRL", False)] == 3 and "jitter p50" in r.stdout
+
+
+# python-can's interfaces that are not local adapters (hil.transport.LOCAL_INTERFACES): each is refused
+NOT_LOCAL = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
+
+
+def test_python_can_has_interfaces_the_harness_refuses():
+    assert NOT_LOCAL, "the refusal below would test nothing"
+
+
+@pytest.mark.parametrize("interface,expect", [("carrier_pigeon", "not a python-can interface")]
+                         + [(name, "refused") for name in NOT_LOCAL])
+def test_unknown_or_refused_interface_exits_2_naming_it(tmp_path, interface, expect):
+    r = _eha("rig", "--interface", interface, "--channel", "x", "--out", str(tmp_path / "o"), timeout=60)
+    assert r.returncode == 2 and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and interface in lines[0] and expect in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_bitrate_exits_2(tmp_path):
+    r = _eha("rig", "--interface", "slcan", "--channel", "socket://127.0.0.1:9", "--bitrate", "5", timeout=60)
+    assert r.returncode == 2 and "--bitrate" in r.stderr
+
+
+@pytest.mark.parametrize("flags,named", [(["--rt-priority", "0"], "--rt-priority"), (["--cpu", "4096"], "--cpu")])
+def test_bad_scheduling_flags_exit_2_before_anything_is_written(tmp_path, flags, named):
+    r = _eha("rig", "--interface", "slcan", "--channel", "socket://127.0.0.1:9", *flags, "--out", str(tmp_path / "o"),
+             timeout=60)
+    assert r.returncode == 2 and named in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()

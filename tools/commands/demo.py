@@ -1,0 +1,278 @@
+"""`eha demo --out out/demo` (what `make demo` runs): the main job end to end, over the wire.
+
+Two closed-loop lockstep sessions, each with its own plant process (`python -m
+hil.plant.server`, SLCAN adapter emulation on 127.0.0.1) and the firmware in this process
+talking to it through `can.Bus(interface="slcan", channel="socket://127.0.0.1:PORT")`:
+
+* controlled: the firmware's passivity-clipped LQG (POLICY_LQG);
+* passive: the same firmware holding the passive digipot code (POLICY_PASSIVE): same wire,
+  same road (C class, 20 m/s, same seed), same energy manager.
+
+The plant runs the bypass discharge topology by default (paper-notes item 10): in the paper's
+literal circuit the generator has no load while MOSFET B discharges the bank, and a bank that
+crosses 9 V early leaves both sessions an open-circuit damper for the rest of the run, which
+makes the passive-vs-controlled comparison say nothing (`--discharge-topology literal` runs it
+and the report says how long the generator was loaded).
+
+The supercap starts at 8.9 V (default), so within the run it crosses 9 V and the energy
+manager switches MOSFET A off and B on (dead time between). Printed: a Table-2 style report
+(sigma_a, sigma_Fd, sigma_Preg, eta (paper eq 22), supercap energy gained, regenerated
+energy, MOSFET switch times; passive vs controlled and the change), and the bus load from the
+DBC. Written to --out:
+
+    controlled/frames.blf, controlled/session.json, controlled/plant_truth.csv
+    passive/frames.blf,    passive/session.json,    passive/plant_truth.csv
+    sprung_acceleration.png, tyre_load.png, regen_power.png, supercap_mosfets.png
+    demo_report.json       (the figures of the printed report)
+
+The performance figures come from the plant's physical outputs per step (the truth CSV the
+plant process writes: tyre load and regen power are not on the wire), sampled at the end of
+every control period like the batch simulator's metrics (plant_sim.metrics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from eha_common.errors import InputError
+from eha_common.fileio import write_json_atomic, write_text_atomic
+from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
+from hil.controller.runner import LockstepRun, run_lockstep
+from hil.wire.busload import bus_load
+from plant_sim.eha import PlantCoefficients
+from plant_sim.metrics import metrics_from_series
+from plant_sim.params import dumps_params, load_params
+from plant_sim.storage import load_path
+from tools.plots import new_figure, save_png
+
+PASSIVE_STYLE = {"color": "tab:blue", "lw": 0.8, "label": "passive"}
+CONTROLLED_STYLE = {"color": "tab:red", "lw": 0.8, "label": "controlled (LQG)"}
+
+
+class DemoInputError(InputError):
+    pass
+
+
+def read_truth(path: Path) -> dict[str, np.ndarray]:
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if len(rows) < 2:
+        raise DemoInputError(f"{path}: the plant wrote {len(rows)} rows, at least 2 expected")
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def switch_times(truth: dict[str, np.ndarray]) -> list[dict]:
+    """Every change of the gate levels the plant applied: time (s) and which MOSFET did what."""
+    a, b, t = truth["gate_a"].astype(int), truth["gate_b"].astype(int), truth["time_s"]
+    out = []
+    for i in range(1, len(t)):
+        if a[i] != a[i - 1]:
+            out.append({"time_s": round(float(t[i]), 3), "mosfet": "A", "on": bool(a[i])})
+        if b[i] != b[i - 1]:
+            out.append({"time_s": round(float(t[i]), 3), "mosfet": "B", "on": bool(b[i])})
+    return out
+
+
+def figures(truth: dict[str, np.ndarray], co: PlantCoefficients, capacitance_f: float, dt_s: float,
+            bypass: bool) -> dict:
+    # row 0 is the state before the first period; the metrics take the end of every period
+    s = slice(1, None)
+    m = metrics_from_series(co, truth["sprung_acc_m_s2"][s], truth["tyre_dynamic_force_n"][s],
+                            truth["regen_power_w"][s], truth["suspension_velocity_m_s"][s]).as_dict()
+    v = truth["supercap_voltage_v"]
+    return {
+        "sigma_a_m_s2": m["sigma_a"], "sigma_fd_n": m["sigma_fd"], "sigma_preg_w": m["sigma_preg"],
+        "eta_paper_eq22_pct": 100.0 * m["eta"], "xi": m["xi"],
+        "supercap_v_start": float(v[0]), "supercap_v_end": float(v[-1]), "supercap_v_max": float(v.max()),
+        "supercap_energy_gained_j": 0.5 * capacitance_f * (float(v[-1]) ** 2 - float(v[0]) ** 2),
+        "regenerated_energy_j": float(truth["regen_power_w"][s].sum() * dt_s),
+        "mosfet_switches": switch_times(truth),
+        # MOSFET A on, or the bypass topology: the generator has a load path (paper-notes item 10)
+        "loaded_pct": 100.0 * float(load_path(truth["gate_a"][s], truth["gate_b"][s], 1.0 if bypass else 0.0).mean()),
+    }
+
+
+def _change(before: float, after: float) -> str:
+    if before == 0 or not math.isfinite(before) or not math.isfinite(after):
+        return "-"
+    return f"{100.0 * (after - before) / abs(before):+.2f} %"
+
+
+def report(passive: dict, controlled: dict, duration_s: float, road: str, speed: float, topology: str) -> str:
+    rows = [f"Table 2 style: ISO 8608 class {road} road, {speed:g} m/s, {duration_s:g} s, lockstep over the SLCAN "
+            f""
+            f""
+            f"socket, "
+            f"discharge topology {topology}",
+            f"{'':<34} {'passive':>12} {'controlled':>12} {'change':>10}"]
+    for key, label, fmt in (("sigma_a_m_s2", "sigma_a (m/s^2)", "{:.4f}"), ("sigma_fd_n", "sigma_Fd (N)", "{:.1f}"),
+                            ("sigma_preg_w", "sigma_Preg (W)", "{:.2f}"),
+                            ("eta_paper_eq22_pct", "eta (paper eq 22, %)", "{:.2f}"),
+                            ("supercap_energy_gained_j", "supercap energy gained (J)", "{:.2f}"),
+                            ("regenerated_energy_j", "regenerated energy I^2 R0 (J)", "{:.2f}"),
+                            ("supercap_v_end", "supercap voltage at the end (V)", "{:.3f}"),
+                            ("loaded_pct", "time the generator had a load (%)", "{:.1f}")):
+        p, c = passive[key], controlled[key]
+        rows.append(f"{label:<34} {fmt.format(p):>12} {fmt.format(c):>12} {_change(p, c):>10}")
+    for name, fig in (("passive", passive), ("controlled", controlled)):
+        sw = fig["mosfet_switches"]
+        text = ", ".join(f"{s['mosfet']} {'on' if s['on'] else 'off'} {s['time_s']:.3f}" for s in sw[:8])
+        more = f" (+{len(sw) - 8} more)" if len(sw) > 8 else ""
+        rows.append(f"MOSFET switches, {name} (s): {text or 'none'}{more}")
+    return "\n".join(rows)
+
+
+def _plot_pair(path: Path, t: np.ndarray, passive: np.ndarray, controlled: np.ndarray, *, title: str, ylabel: str,
+               unit: str) -> Path:
+    fig, ax = new_figure()
+    a = ax[0][0]
+    rms = lambda x: float(np.sqrt(np.mean(x * x)))  # noqa: E731
+    a.plot(t, passive, **{**PASSIVE_STYLE, "label": f"passive (RMS {rms(passive):.3g} {unit})"})
+    a.plot(t, controlled, **{**CONTROLLED_STYLE, "label": f"controlled (RMS {rms(controlled):.3g} {unit})"})
+    a.set_title(title)
+    a.set_xlabel("time (s)")
+    a.set_ylabel(ylabel)
+    a.grid(True, alpha=0.3)
+    a.legend(loc="upper right", fontsize=8)
+    return save_png(fig, path)
+
+
+def plots(out: Path, passive: dict[str, np.ndarray], controlled: dict[str, np.ndarray]) -> list[Path]:
+    n = min(len(passive["time_s"]), len(controlled["time_s"]))
+    t = controlled["time_s"][1:n]
+    p = {k: v[1:n] for k, v in passive.items()}
+    c = {k: v[1:n] for k, v in controlled.items()}
+    paths = [
+        _plot_pair(out / "sprung_acceleration.png", t, p["sprung_acc_m_s2"], c["sprung_acc_m_s2"],
+                   title="Sprung-mass acceleration", ylabel="x2'' (m/s^2)", unit="m/s^2"),
+        _plot_pair(out / "tyre_load.png", t, p["tyre_dynamic_force_n"], c["tyre_dynamic_force_n"],
+                   title="Tyre dynamic load kt (x1 - z)", ylabel="F_d (N)", unit="N"),
+        _plot_pair(out / "regen_power.png", t, p["regen_power_w"], c["regen_power_w"],
+                   title="Regenerated power I^2 R0", ylabel="P_reg (W)", unit="W"),
+    ]
+    fig, ax = new_figure(2, 1, height_in=2.8)
+    top, bottom = ax[0][0], ax[1][0]
+    top.plot(t, p["supercap_voltage_v"], **PASSIVE_STYLE)
+    top.plot(t, c["supercap_voltage_v"], **CONTROLLED_STYLE)
+    top.axhline(9.0, color="grey", lw=0.6, ls="--", label="9 V: discharge threshold")
+    top.set_ylabel("supercap (V)")
+    top.set_title("Supercap bank voltage and MOSFET states")
+    top.grid(True, alpha=0.3)
+    top.legend(loc="lower right", fontsize=8)
+    bottom.step(t, c["gate_a"] + 2.2, where="post", color="tab:green", lw=0.9, label="controlled: A (charge)")
+    bottom.step(t, c["gate_b"] + 2.2, where="post", color="tab:purple", lw=0.9, label="controlled: B (discharge)")
+    bottom.step(t, p["gate_a"], where="post", color="tab:green", lw=0.9, ls="--", label="passive: A")
+    bottom.step(t, p["gate_b"], where="post", color="tab:purple", lw=0.9, ls="--", label="passive: B")
+    bottom.set_yticks([0, 1, 2.2, 3.2], ["off", "on", "off", "on"])
+    bottom.set_xlabel("time (s)")
+    bottom.set_ylabel("gate")
+    bottom.grid(True, alpha=0.3)
+    bottom.legend(loc="center right", fontsize=7)
+    paths.append(save_png(fig, out / "supercap_mosfets.png"))
+    return paths
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per session (default 10, as "
+                                                                     ""
+                                                                     ""
+                                                                     "Table 2)")
+    parser.add_argument("--supercap-initial-v", type=float, default=8.9,
+                        help="initial supercap voltage, V (default 8.9: it crosses 9 V during the run)")
+    parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
+    parser.add_argument("--params", default="paper_table1", help="parameter set of the plant process")
+    parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
+                        help="storage discharge topology: the bypass fix of paper-notes item 10 (default: the "
+                             "generator keeps its load while B discharges, so passive and controlled are compared "
+                             "loaded), the paper's literal circuit (no generator load while B discharges: from the "
+                             "9 V crossing on both runs are an open-circuit damper), or the parameter set's own")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not math.isfinite(args.duration) or not 0.05 <= args.duration <= 600:
+        raise DemoInputError(f"--duration {args.duration}: expected 0.05..600 s")
+    params = load_params(args.params)
+    vmax = params.storage.supercap_max_v
+    if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
+        raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    params_arg = args.params
+    if args.discharge_topology != "set" and args.discharge_topology != params.storage.discharge_topology:
+        params = params.with_values(storage={"discharge_topology": args.discharge_topology})
+        path = out / f"params_{args.discharge_topology}.toml"
+        write_text_atomic(path, dumps_params(params, {"derived from": args.params,
+                                                      "changed": f"storage.discharge_topology = "
+                                                                 f""
+                                                                 f""
+                                                                 f"{args.discharge_topology}"}))
+        params_arg = str(path)
+    topology = params.storage.discharge_topology
+    ticks = int(round(args.duration * 1000))
+    road, speed = "C", 20.0
+    t_start = time.perf_counter()
+    truths, records = {}, {}
+    for name, policy in (("controlled", POLICY_LQG), ("passive", POLICY_PASSIVE)):
+        t0 = time.perf_counter()
+        print(f"[demo] {name}: spawning the plant process, {args.duration:g} s of C road at {speed:g} m/s "
+              f"over the SLCAN socket", flush=True)
+
+        def progress(k: int, name: str = name, t0: float = t0) -> None:
+            print(f"[demo] {name}: {k / 1000:.1f} / {ticks / 1000:.1f} s simulated "
+                  f"({time.perf_counter() - t0:.1f} s wall)", flush=True)
+
+        outcome = run_lockstep(LockstepRun(out_dir=str(out / name), ticks=ticks, seed=args.seed, transport="slcan",
+                                           params=params_arg, road=road, speed_m_s=speed,
+                                           supercap_initial_v=args.supercap_initial_v, policy=policy),
+                               progress=progress)
+        m = outcome.record["metrics"]
+        print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
+              f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
+              f"E2E errors {m['e2e_errors']}, frames logged {m['frames_logged']}", flush=True)
+        truths[name] = read_truth(outcome.truth_path)
+        records[name] = outcome
+    co = PlantCoefficients.from_params(params)
+    cap = params.storage.supercap_capacitance_f
+    figs = {name: figures(truths[name], co, cap, 1e-3, topology == "bypass") for name in truths}
+    text = report(figs["passive"], figs["controlled"], args.duration, road, speed, topology)
+    load = bus_load()
+    print()
+    print(text)
+    print()
+    print(load.table())
+    pngs = plots(out, truths["passive"], truths["controlled"])
+    switched = any(s["mosfet"] == "B" and s["on"] for s in figs["controlled"]["mosfet_switches"])
+    if not switched:
+        print(f"[demo] note: the supercap did not reach 9 V within {args.duration:g} s: MOSFET B never switched on")
+    gap = min(figs["passive"]["loaded_pct"], figs["controlled"]["loaded_pct"])
+    if topology == "literal" and gap < 50.0:
+        print(f"[demo] note: in the paper's literal circuit the generator has no load path while MOSFET B "
+              f"discharges the bank (paper-notes item 10): loaded only {figs['passive']['loaded_pct']:.1f} % "
+              f"(passive) / {figs['controlled']['loaded_pct']:.1f} % (controlled) of this run, so both runs are "
+              f"mostly an open-circuit damper; --discharge-topology bypass runs the documented fix")
+    wall = time.perf_counter() - t_start
+    write_json_atomic(out / "demo_report.json", {
+        "schema": "eha-demo", "version": 1, "duration_s": args.duration, "road_class": road, "speed_m_s": speed,
+        "seed": args.seed, "params": params_arg, "params_hash": params.hash, "discharge_topology": topology,
+        "supercap_initial_v": args.supercap_initial_v, "passive": figs["passive"], "controlled": figs["controlled"],
+        "bus_load_pct": load.load_pct, "mosfet_b_switched_on": switched, "wall_time_s": wall,
+        "sessions": {name: {"log": str(o.log_path), "record": str(o.record_path), "truth": str(o.truth_path),
+                            "metrics": o.record["metrics"]} for name, o in records.items()},
+        "plots": [str(p) for p in pngs],
+    })
+    print(f"[demo] wrote {out}/: controlled/ and passive/ (frames.blf, session.json, plant_truth.csv), "
+          f"{', '.join(p.name for p in pngs)}, demo_report.json ({wall:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    from tools.cli import main
+    sys.exit(main(["demo", *sys.argv[1:]]))

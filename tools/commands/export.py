@@ -1,0 +1,31 @@
+"""`eha export --out DIR`: the C header and the golden vectors for the firmware (tools.export)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from eha_common.errors import InputError
+from eha_common.fileio import write_text_atomic
+from tools.export import HEADER_NAME, SCENARIOS, render_header, render_vectors
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--only", action="append", choices=[s.name for s in SCENARIOS],
+                        help="write only this scenario's vectors (repeatable); the header is always written")
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    write_text_atomic(out / HEADER_NAME, render_header())
+    names = set(args.only or [s.name for s in SCENARIOS])
+    for sc in SCENARIOS:
+        if sc.name in names:
+            text = render_vectors(sc)
+            write_text_atomic(out / "vectors" / f"{sc.name}.csv", text)
+            print(f"wrote {out / 'vectors' / (sc.name + '.csv')}: {text.count(chr(10)) - 8} ticks")
+    print(f"wrote {out / HEADER_NAME}")
+    return 0

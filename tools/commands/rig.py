@@ -1,0 +1,108 @@
+"""`eha rig --interface I --channel C --bitrate B [--duration S] [--out DIR]`: the real-time
+session against a bench rig through any python-can interface.
+
+The firmware ticks on its own 1 kHz clock (hil.controller.realtime.RealtimeSession) and talks to the rig
+over `can.Bus(interface=I, channel=C, bitrate=B)`: `pcan`/`PCAN_USBBUS1`, `socketcan`/`can0`,
+`kvaser`/`0`, `slcan`/`/dev/ttyACM0`, ... The rig speaks the frames of hil/eha.dbc (it is
+started and stopped by HIL_CTRL in real-time mode, like the plant process), so the same
+command drives `python -m hil.plant_server --mode realtime` through
+`--interface slcan --channel socket://127.0.0.1:PORT`.
+
+Writes DIR/frames.blf (every frame both directions; `--log-format asc` for ASC) and
+DIR/session.json (configuration, firmware constants' hashes, versions, metrics, timing:
+jitter and overruns, fault events), which feed `eha log2csv` / `eha identify` /
+`eha discrepancy`.
+
+Exit 0 after the run; 2 on bad input (an interface python-can does not have, named in the
+message; a python-can interface that is not a local adapter, socketcan, slcan, socketcand or
+virtual, which could send onto the machine's network: hil.transport.LOCAL_INTERFACES; a bad
+number); 1 when
+the interface cannot be opened or the rig does not answer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+import can
+
+from eha_common.errors import InputError
+from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
+from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
+from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
+
+POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
+
+
+class RigConfigError(InputError):
+    pass
+
+
+def check_interface(name: str) -> str:
+    known = sorted(set(can.interfaces.VALID_INTERFACES) & LOCAL_INTERFACES)
+    if name not in can.interfaces.VALID_INTERFACES:
+        raise RigConfigError(f"--interface {name!r}: not a python-can interface; known: {', '.join(known)}")
+    if refused_interface(name):
+        raise RigConfigError(f"--interface {name!r} is refused: {REFUSAL}; use one of {', '.join(known)}")
+    return name
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--interface", required=True, help="python-can interface (pcan, socketcan, slcan, kvaser, ...)")
+    parser.add_argument("--channel", required=True, help="python-can channel (PCAN_USBBUS1, can0, "
+                                                         ""
+                                                         ""
+                                                         "socket://127.0.0.1:PORT, ...)")
+    parser.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate, bit/s (default 1000000)")
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds of real-time control (default 10)")
+    parser.add_argument("--out", default="out/rig", help="output directory (frames log + session.json)")
+    parser.add_argument("--seed", type=int, default=1, help="road seed sent with the reset (the plant process uses it)")
+    parser.add_argument("--policy", choices=sorted(POLICIES), default="lqg")
+    parser.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    parser.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
+                        help="busy-wait before each release, us (the rest of the period sleeps in receive)")
+    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="run the loop at SCHED_FIFO priority N (1..99), as on a real-time HIL host; "
+                             "without the privilege the run goes on under SCHED_OTHER and the record says so")
+    parser.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the loop to CPU K")
+
+
+def run(args: argparse.Namespace) -> int:
+    interface = check_interface(args.interface)
+    if not 10_000 <= args.bitrate <= 1_000_000:
+        raise RigConfigError(f"--bitrate {args.bitrate}: expected 10000..1000000 bit/s (classic CAN)")
+    if not math.isfinite(args.duration) or not 0 < args.duration <= 3600:
+        raise RigConfigError(f"--duration {args.duration}: expected 0 < S <= 3600 s")
+    if not 0 <= args.spin_us < 1000:
+        raise RigConfigError(f"--spin-us {args.spin_us}: expected 0..999 us (below the 1 ms period)")
+    if not 0 <= args.seed <= 0xFFFF_FFFF:
+        raise RigConfigError(f"--seed {args.seed}: expected 0..4294967295")
+    ticks = int(round(args.duration * 1000))
+    cfg = TransportConfig(kind="can", channel=args.channel, interface=interface, bitrate=args.bitrate)
+    run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed, policy=POLICIES[args.policy],
+                          log_name=f"frames.{args.log_format}", spin_us=args.spin_us,
+                          rt_priority=args.rt_priority, cpu=args.cpu)
+
+    def progress(k: int) -> None:
+        print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
+
+    try:
+        outcome = run_realtime(run_cfg, progress=progress)
+    except TransportError as exc:
+        print(f"eha rig: {exc}", file=sys.stderr)
+        return 1
+    t = outcome.record["timing"]
+    m = outcome.record["metrics"]
+    faults = [e for e in outcome.record["fault_events"] if e["source"] != "firmware" or e["fault"]]
+    print(f"rig session: {m['ticks']} ticks over {interface} {args.channel}; "
+          f"jitter p50 {t['period_jitter_us']['p50']:.0f} us, p99 {t['period_jitter_us']['p99']:.0f} us, "
+          f"max {t['period_jitter_us']['max']:.0f} us; overruns {t['overrun_pct']:.2f} %; "
+          f"fault events {len(faults)}; frames logged {m['frames_logged']}")
+    sched = outcome.record.get("scheduling") or {}
+    if sched:
+        print(f"scheduling {sched['policy']} priority {sched['priority']} cpu {sched['cpu']}"
+              + (f" (refused: {sched['refused']})" if sched["refused"] else ""))
+    print(f"log {outcome.log_path}, record {outcome.record_path}")
+    return 0

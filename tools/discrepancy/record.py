@@ -1,0 +1,118 @@
+"""The record the workflow works on: the force test on the parameter set's nominal model, cut into
+segments at the displacement's zero crossings (step 1 of tools.discrepancy)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant_sim.params import ParamSet
+from tools.forcetest import ForceTest
+
+MIN_SEGMENTS = 4
+
+
+@dataclass(frozen=True)
+class Segment:
+    index: int
+    group: int          # which constant-frequency run it belongs to
+    start: int
+    stop: int
+    frequency_hz: float
+    amplitude_m: float
+
+
+@dataclass
+class Record:
+    source: str
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    f: np.ndarray
+    current: np.ndarray | None
+    segments: list[Segment]
+    params: ParamSet
+    #: columns that cost a simulation (backlash play, oil column), keyed by their shape
+    cache: dict = field(default_factory=dict)
+
+    def cached(self, key: tuple, make):
+        if key not in self.cache:
+            if len(self.cache) > 64:
+                self.cache.pop(next(iter(self.cache)))
+            self.cache[key] = make()
+        return self.cache[key]
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+
+def find_segments(t: np.ndarray, x: np.ndarray, min_segments: int = MIN_SEGMENTS) -> list[Segment]:
+    """Constant-frequency runs of the imposed sine (from upward zero crossings with
+    hysteresis), split by whole cycles until there are `min_segments` to hold out."""
+    centre = float(np.median(x))
+    xs = x - centre
+    h = 0.05 * float(np.max(np.abs(xs)))
+    crossings = []
+    armed = False
+    for i, val in enumerate(xs.tolist()):
+        if val < -h:
+            armed = True
+        elif armed and val >= 0.0:
+            crossings.append(i)
+            armed = False
+    n = len(t)
+    # runs of cycles with one period: (start crossing idx, end crossing idx)
+    runs: list[list[int]] = []
+    if len(crossings) >= 2:
+        periods = np.diff(t[crossings])
+        run = [0]
+        for j in range(1, len(periods)):
+            ref = float(np.median(periods[run]))
+            if abs(periods[j] / ref - 1.0) > 0.1:
+                runs.append(run)
+                run = []
+            run.append(j)
+        runs.append(run)
+    pieces: list[tuple[int, int, int, float]] = []  # (start, stop, group, freq)
+    if not runs:
+        pieces = [(0, n, 0, 0.0)]
+    else:
+        for g, run in enumerate(runs):
+            start = 0 if g == 0 else crossings[run[0]]
+            stop = n if g == len(runs) - 1 else crossings[run[-1] + 1]
+            freq = 1.0 / float(np.median(np.diff(t[crossings])[run]))
+            pieces.append((start, stop, g, freq))
+    # split the piece with most whole cycles (by a crossing near its middle) until enough
+    while len(pieces) < min_segments:
+        best, best_cycles = None, 1
+        for k, (s, e, _g, _fr) in enumerate(pieces):
+            inner = [c for c in crossings if s < c < e]
+            if len(inner) > best_cycles:
+                best, best_cycles = k, len(inner)
+        if best is None:
+            s, e, g, fr = max(pieces, key=lambda p: p[1] - p[0])
+            k = pieces.index((s, e, g, fr))
+            mid = (s + e) // 2
+            if e - s < 2 * 50:
+                break
+        else:
+            k = best
+            s, e, g, fr = pieces[k]
+            inner = [c for c in crossings if s < c < e]
+            mid = inner[len(inner) // 2]
+        pieces[k:k + 1] = [(s, mid, g, fr), (mid, e, g, fr)]
+    segs = []
+    for i, (s, e, g, fr) in enumerate(pieces):
+        seg_x = x[s:e]
+        segs.append(Segment(i, g, s, e, fr, 0.5 * float(seg_x.max() - seg_x.min())))
+    return segs
+
+
+def prepare(test: ForceTest, params: ParamSet) -> Record:
+    v, a = test.kinematics()
+    segs = find_segments(test.time_s, test.displacement_m)
+    return Record(test.source, test.time_s, test.displacement_m, v, a, test.force_n, test.current_a,
+                  segs, params)

@@ -1,0 +1,153 @@
+"""`make bench` figures of the HIL wire (tools.perf imports this module).
+
+* `lockstep_realtime_factor`: simulated seconds per wall second of a lockstep session over
+  the SLCAN socket against the plant in its own process (tools.perf.throughput.measure_lockstep;
+  target >= 5), the best of LOCKSTEP_RUNS runs (timeit's rule: the slower runs are the
+  machine's other work), with `_median` and `_worst` of the runs and the per-tick split of
+  the best beside it;
+* `realtime_p99_jitter_us`, `realtime_overrun_pct` (targets <= 200 us, <= 0.1 %): a 10 s
+  RealtimeSession against `python -m hil.plant_server --mode realtime` over the SLCAN socket
+  (the rig's code path), with p50 / max and the controller's CPU per tick beside them, both
+  processes at SCHED_FIFO priority RT_PRIORITY on a CPU each (how a HIL host runs them;
+  `realtime_sched_fifo` is 1 when the kernel granted it, 0 when it refused and the run was
+  time-shared); beside it the same under the default policy as `realtime_sched_other_*`,
+  over a pty pair as `realtime_slcan_pty_*` (python-can's slcan on pyserial's own serial
+  port: the code path of a USB-serial SLCAN adapter on the rig), over python-can's
+  socketcand client (bulk reads, much less CPU per frame) as `realtime_socketcand_*` and
+  over the serial COBS link as `realtime_serial_*`;
+* `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.wire.busload).
+
+A real-time run during which the hypervisor stole more than STEAL_RERUN_PCT of the CPU
+time is run again (up to REALTIME_MAX_RUNS, `<prefix>_runs` says how many) and the run with
+the least steal is reported: the choice is made on the steal alone, not on the jitter.
+
+`host_load_avg_1min` and `host_steal_pct` are recorded with the real-time figures (and the
+steal with the lockstep factor): the load says how busy this machine was; the steal is the
+share of its CPU time the hypervisor gave to other guests during the run (/proc/stat). With
+SCHED_FIFO no process inside the machine can delay the loop, so what tails remain at a steal
+of more than a few percent are the host's: on this VM the same code measured p99 jitter
+0.5-1.6 us and 0-0.01 % overruns at ~0 % steal, and 0.8-1.3 ms / 1.4-4.3 % at 10-19 % steal.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from typing import Callable
+
+from hil.controller.realtime import RealtimeRun, run_realtime
+from hil.controller.spawn import PlantProcess
+from hil.host.rtsched import host_cpu_ticks, steal_pct
+from hil.transport import TransportConfig
+from hil.wire.busload import bus_load
+from tools.perf.throughput import measure_lockstep
+
+LOCKSTEP_TICKS = 5000
+LOCKSTEP_RUNS = 5
+# a real-time run is repeated while the hypervisor took more than this share of the CPU time
+STEAL_RERUN_PCT = 1.0
+REALTIME_MAX_RUNS = 3
+REALTIME_TICKS = 5000
+REALTIME_SLCAN_TICKS = 10000  # the headline figures: 10 s, so 0.1 % is 10 overruns, not 5
+RT_PRIORITY = 50
+
+
+def _cpus() -> tuple[int | None, int | None]:
+    """(plant CPU, controller CPU): one each when the process may use two, else no pinning."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (None, None)
+
+
+def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False) -> dict:
+    """One real-time run; `rt`: both processes at SCHED_FIFO RT_PRIORITY, each on its own CPU
+    (what a HIL host does; hil.host.rtsched), else the default time-sharing policy. The timing dict
+    gets "sched_fifo" 1.0 / 0.0: what the controller loop actually ran under."""
+    plant_cpu, ctrl_cpu = _cpus() if rt else (None, None)
+    extra = ["--rt-priority", str(RT_PRIORITY)] if rt else []
+    if plant_cpu is not None:
+        extra += ["--cpu", str(plant_cpu)]
+    where = ["--pty"] if pty else ["--port", "0"]
+    proc = PlantProcess(["--transport", kind, *where, "--mode", "realtime", "--seed", "1",
+                         "--duration", f"{ticks * 1e-3 + 30:g}", *extra])
+    try:
+        cfg = TransportConfig(kind=kind, channel=proc.channel_for(kind))
+        outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1,
+                                           rt_priority=RT_PRIORITY if rt else None, cpu=ctrl_cpu))
+    finally:
+        proc.stop(10.0)
+    timing = dict(outcome.record["timing"])
+    timing["plant_step_lateness_us"] = (proc.summary or {}).get("step_lateness_us", {"p99": -1.0, "max": -1.0})
+    sched = outcome.record.get("scheduling") or {}
+    timing["sched_fifo"] = 1.0 if sched.get("policy") == "SCHED_FIFO" else 0.0
+    return timing
+
+
+def _lockstep_best(progress: Callable[[str], None]) -> tuple[dict, list[float], list[float]]:
+    """LOCKSTEP_RUNS lockstep runs; the fastest one's figures (the run least disturbed by the
+    rest of the machine, as timeit keeps its best), with every run's factor and host steal."""
+    runs = []
+    for i in range(LOCKSTEP_RUNS):
+        progress(f"lockstep over the SLCAN socket, {LOCKSTEP_TICKS} ticks (run {i + 1} of {LOCKSTEP_RUNS})")
+        host0 = host_cpu_ticks()
+        lock = measure_lockstep("slcan", ticks=LOCKSTEP_TICKS, seed=1)
+        runs.append((lock, steal_pct(host0, host_cpu_ticks())))
+    best = max(runs, key=lambda r: r[0]["lockstep_realtime_factor"])[0]
+    return best, [r[0]["lockstep_realtime_factor"] for r in runs], [r[1] for r in runs]
+
+
+def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool,
+                          progress: Callable[[str], None]) -> tuple[dict, int]:
+    """One real-time run, repeated (up to REALTIME_MAX_RUNS) while the hypervisor stole more
+    than STEAL_RERUN_PCT of the machine's CPU time during it; the run with the least steal is
+    kept. The choice looks only at the steal, never at the jitter. Returns (timing, runs)."""
+    kept = None
+    for i in range(REALTIME_MAX_RUNS):
+        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt, pty)
+        if kept is None or 0 <= t["host_steal_pct"] < kept["host_steal_pct"]:
+            kept = t
+        if t["host_steal_pct"] <= STEAL_RERUN_PCT:  # also -1: no steal figure on this host
+            return kept, i + 1
+        progress(f"  host steal {t['host_steal_pct']:.1f} % during that run: again")
+    return kept, REALTIME_MAX_RUNS
+
+
+def run(progress: Callable[[str], None]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    lock, factors, steals = _lockstep_best(progress)
+    out["lockstep_realtime_factor"] = lock["lockstep_realtime_factor"]
+    out["lockstep_realtime_factor_median"] = sorted(factors)[len(factors) // 2]
+    out["lockstep_realtime_factor_worst"] = min(factors)
+    out["lockstep_host_steal_pct"] = max(steals)
+    for key in ("lockstep_us_per_tick", "lockstep_firmware_us_per_tick", "lockstep_controller_cpu_us_per_tick",
+                "lockstep_plant_cpu_us_per_tick", "lockstep_cpu_bound_realtime_factor"):
+        if key in lock:
+            out[key] = lock[key]
+    with tempfile.TemporaryDirectory(prefix="bench_hil_") as tmp:
+        for kind, prefix, ticks, rt, pty in (("slcan", "realtime", REALTIME_SLCAN_TICKS, True, False),
+                                             ("slcan", "realtime_sched_other", REALTIME_TICKS, False, False),
+                                             ("slcan", "realtime_slcan_pty", REALTIME_TICKS, True, True),
+                                             ("socketcand", "realtime_socketcand", REALTIME_TICKS, True, False),
+                                             ("serial", "realtime_serial", REALTIME_TICKS, True, False)):
+            progress(f"real time over {kind}{' (pty)' if pty else ''}, {ticks} ticks, "
+                     f"{'SCHED_FIFO' if rt else 'SCHED_OTHER'}")
+            t, n_runs = _realtime_least_steal(kind, ticks, os.path.join(tmp, prefix), rt, pty, progress)
+            out[f"{prefix}_runs"] = float(n_runs)
+            out[f"{prefix}_sched_fifo"] = t["sched_fifo"]
+            out[f"{prefix}_p50_jitter_us"] = t["period_jitter_us"]["p50"]
+            out[f"{prefix}_p99_jitter_us"] = t["period_jitter_us"]["p99"]
+            out[f"{prefix}_max_jitter_us"] = t["period_jitter_us"]["max"]
+            out[f"{prefix}_overrun_pct"] = t["overrun_pct"]
+            out[f"{prefix}_controller_cpu_us_per_tick"] = t["controller_cpu_us_per_tick"]
+            out[f"{prefix}_host_load_avg_1min"] = t["host_load_avg_1min"]
+            out[f"{prefix}_host_steal_pct"] = t["host_steal_pct"]
+            # the plant process's own 1 kHz clock: how late its steps started
+            out[f"{prefix}_plant_p99_step_lateness_us"] = t["plant_step_lateness_us"]["p99"]
+            out[f"{prefix}_plant_max_step_lateness_us"] = t["plant_step_lateness_us"]["max"]
+    out["can_bus_load_pct"] = bus_load().load_pct
+    progress(f"lockstep x{out['lockstep_realtime_factor']:.2f} (host steal {out['lockstep_host_steal_pct']:.1f} %), "
+             f"real time p99 jitter {out['realtime_p99_jitter_us']:.0f} us, overruns {out['realtime_overrun_pct']:.2f} "
+             f""
+             f""
+             f"% "
+             f"(host steal {out['realtime_host_steal_pct']:.1f} %), bus load {out['can_bus_load_pct']:.1f} %")
+    return out
