@@ -1,17 +1,40 @@
-# Every target builds .venv from pyproject.toml when it is missing or older than pyproject.toml.
+# .venv is built from the lock: requirements/pip.txt pins the installer, requirements/venv.txt
+# every package the project and its dev extra need (transitive ones and the build backend
+# included), each with its hashes. It is built anew whenever a lock changes; the project itself
+# is reinstalled (without dependencies) whenever pyproject.toml changes.
+# `make lock` refreshes both locks from pyproject.toml.
+SHELL  := /bin/bash
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
+LOCKED := $(VENV)/.locked
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test lint bench clean
+LOCK     := requirements/venv.txt
+PIP_LOCK := requirements/pip.txt
+
+# Only `make lock` uses pip-tools, from a throw-away venv (its own click and packaging would
+# otherwise shift the pins in .venv). LOCK_ARGS= keeps the current pins where they still fit;
+# LOCK_ARGS='--upgrade-package numpy' moves one package.
+PIP_TOOLS := pip-tools==7.7.0
+LOCK_ARGS ?= --upgrade
+COMPILE   := --quiet --generate-hashes --allow-unsafe --no-emit-index-url --no-emit-find-links \
+             --no-emit-trusted-host --strip-extras
+
+.PHONY: venv demo test lint lock bench clean
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
-	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+$(LOCKED): $(LOCK) $(PIP_LOCK)
+	rm -rf $(VENV)
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --require-hashes --no-deps -r $(PIP_LOCK)
+	$(PY) -m pip install --quiet --require-hashes -r $(LOCK)
+	@touch $(LOCKED)
+
+$(STAMP): $(LOCKED) pyproject.toml
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(PY) -m pip check
 	@touch $(STAMP)
 
 demo: $(STAMP)
@@ -22,6 +45,14 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q
+
+lock:
+	set -e; tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT; \
+	$(PYTHON) -m venv "$$tmp"; \
+	"$$tmp/bin/python" -m pip install --quiet '$(PIP_TOOLS)'; \
+	"$$tmp/bin/pip-compile" $(COMPILE) $(LOCK_ARGS) --output-file $(PIP_LOCK) requirements/pip.in; \
+	"$$tmp/bin/pip-compile" $(COMPILE) $(LOCK_ARGS) --all-build-deps --extra dev \
+	    --output-file $(LOCK) pyproject.toml
 
 bench: $(STAMP)
 	$(PY) -m tools.bench --out out/bench.json
