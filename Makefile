@@ -21,6 +21,11 @@ LOCK_ARGS ?= --upgrade
 COMPILE   := --quiet --generate-hashes --allow-unsafe --no-emit-index-url --no-emit-find-links \
              --no-emit-trusted-host --strip-extras
 
+# What `make test` leaves beside pytest's own output in directory $(1): the JUnit file, the log
+# and the 25 slowest test phases.
+PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
+DURATIONS      = sed -n '/slowest .* durations/,/^$$/p' $(1)/test-log.txt > $(1)/test-durations.txt
+
 .PHONY: venv demo test lint lock bench clean
 
 venv: $(STAMP)
@@ -44,7 +49,9 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 
 test: $(STAMP) lint
-	$(PY) -m pytest -q
+	@mkdir -p out
+	set -o pipefail; $(PY) -m pytest -q $(call PYTEST_REPORTS,out) 2>&1 | tee out/test-log.txt; \
+	rc=$$?; $(call DURATIONS,out); exit $$rc
 
 lock:
 	set -e; tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT; \
