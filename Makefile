@@ -2,7 +2,8 @@
 # every package the project and its dev extra need (transitive ones and the build backend
 # included), each with its hashes. It is built anew whenever a lock changes; the project itself
 # is reinstalled (without dependencies) whenever pyproject.toml changes.
-# `make lock` refreshes both locks from pyproject.toml.
+# `make lock` refreshes both locks from pyproject.toml; `make test-latest` runs the suite on the
+# newest releases pyproject.toml allows, in a throw-away venv.
 SHELL  := /bin/bash
 PYTHON ?= python3
 VENV   := .venv
@@ -21,12 +22,11 @@ LOCK_ARGS ?= --upgrade
 COMPILE   := --quiet --generate-hashes --allow-unsafe --no-emit-index-url --no-emit-find-links \
              --no-emit-trusted-host --strip-extras
 
-# What `make test` leaves beside pytest's own output in directory $(1): the JUnit file, the log
-# and the 25 slowest test phases.
+# What `make test` and `make test-latest` leave beside pytest's own output: $(1) is the directory.
 PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
 DURATIONS      = sed -n '/slowest .* durations/,/^$$/p' $(1)/test-log.txt > $(1)/test-durations.txt
 
-.PHONY: venv demo test lint lock bench clean
+.PHONY: venv demo test test-latest lint lock bench clean
 
 venv: $(STAMP)
 
@@ -52,6 +52,18 @@ test: $(STAMP) lint
 	@mkdir -p out
 	set -o pipefail; $(PY) -m pytest -q $(call PYTEST_REPORTS,out) 2>&1 | tee out/test-log.txt; \
 	rc=$$?; $(call DURATIONS,out); exit $$rc
+
+test-latest:
+	@rm -rf out/latest && mkdir -p out/latest
+	set -o pipefail; tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	$(PYTHON) -m venv "$$tmp/venv" && \
+	"$$tmp/venv/bin/python" -m pip install --quiet --upgrade pip && \
+	"$$tmp/venv/bin/python" -m pip install --quiet -e '.[dev]' && \
+	"$$tmp/venv/bin/python" -m pip freeze --exclude-editable > out/latest/pip-freeze.txt && \
+	echo "test-latest resolved (out/latest/pip-freeze.txt):" && cat out/latest/pip-freeze.txt && \
+	"$$tmp/venv/bin/lint-imports" && \
+	"$$tmp/venv/bin/python" -m pytest -q $(call PYTEST_REPORTS,out/latest) 2>&1 | tee out/latest/test-log.txt; \
+	rc=$$?; $(call DURATIONS,out/latest); exit $$rc
 
 lock:
 	set -e; tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT; \
