@@ -24,7 +24,8 @@ COMPILE   := --quiet --generate-hashes --allow-unsafe --no-emit-index-url --no-e
 
 # What `make test` and `make test-latest` leave beside pytest's own output: $(1) is the directory.
 PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
-DURATIONS      = sed -n '/slowest .* durations/,/^$$/p' $(1)/test-log.txt > $(1)/test-durations.txt
+DURATIONS      = awk '/slowest .* durations/ {p = 1; print; next} p && /^[0-9.]+s +(setup|call|teardown) / {print; next} p {exit}' \
+                 $(1)/test-log.txt > $(1)/test-durations.txt
 
 .PHONY: venv demo test test-latest lint lock bench clean
 
