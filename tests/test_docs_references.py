@@ -144,6 +144,9 @@ def reference_problems(files: list[Path]) -> list[str]:
             name = m.group(1)
             if name in local_names or name in root_names:
                 continue
+            if in_docs:  # a page naming a sibling page that is not there (yet)
+                _check_target(DOCS / name, None, where(m.start()), problems)
+                continue
             hint = f"write docs/{name}" if (DOCS / name).is_file() else "no such document in the repository"
             problems.append(f"{where(m.start())}: bare document name {name!r} ({hint})")
         for m in NOTES_RE.finditer(text):
@@ -154,7 +157,7 @@ def reference_problems(files: list[Path]) -> list[str]:
             window = text[m.end():m.end() + ERRATUM_WINDOW]
             if f"docs/physics.md#item-{n}" not in window and f"physics.md#item-{n}" not in window:
                 problems.append(f"{where(m.start())}: {m.group(0)!r} without its docs/physics.md#item-{n}")
-    return problems
+    return list(dict.fromkeys(problems))  # one line per problem and place
 
 
 def test_scan_finds_files() -> None:
