@@ -14,8 +14,8 @@ where git or the repository metadata is missing). What counts as a citation:
   not part of the repository; the corrections they number are docs/physics.md#item-1 .. 11;
 * "erratum N" / "errata N": must carry its `docs/physics.md#item-N` next to it.
 
-And no tracked file may point outside the repository at the background material it was built
-from (the two strings in OUTSIDE below).
+And no tracked file may point at documents outside the repository (the two strings in OUTSIDE
+below).
 """
 
 from __future__ import annotations
