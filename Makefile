@@ -63,7 +63,7 @@ test-latest:
 	"$$tmp/venv/bin/python" -m pip install --quiet -e '.[dev]' && \
 	"$$tmp/venv/bin/python" -m pip freeze --exclude-editable > out/latest/pip-freeze.txt && \
 	echo "test-latest resolved (out/latest/pip-freeze.txt):" && cat out/latest/pip-freeze.txt && \
-	"$$tmp/venv/bin/lint-imports" && \
+	"$$tmp/venv/bin/lint-imports" && "$$tmp/venv/bin/ruff" check . && \
 	"$$tmp/venv/bin/python" -m pytest -q $(call PYTEST_REPORTS,out/latest) 2>&1 | tee out/latest/test-log.txt; \
 	rc=$$?; $(call DURATIONS,out/latest); exit $$rc
 

@@ -1,8 +1,8 @@
 """Atomic output files: an output either appears whole or not at all.
 
-Every command writes through here (architecture.md: "never leaves a half-written output
-file"). It sits in plant_sim, the lowest package that may do I/O helpers, so hil and tools
-share it."""
+Every command writes through here (docs/architecture.md#output-files: "never leaves a
+half-written output file"). It sits in eha_common, below every package that writes files, so
+plant_sim, hil and tools share it."""
 
 from __future__ import annotations
 

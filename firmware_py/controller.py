@@ -32,7 +32,7 @@ The tick, in hardware order:
     gains are smooth in speed; the grid is fine enough that the step between bins is small).
  4. Semi-active law: F_lqg = -K X_hat, then POLICY_LQG keeps it when it is dissipative
     (F v < 0) and POLICY_PAPER_RULE when the paper's test x2' (x2' - x1') > 0 holds as well;
-    otherwise R_max (the least force; paper-notes item 6). The magnitude is limited to
+    otherwise R_max (the least force; docs/physics.md#item-6). The magnitude is limited to
     [F(R_max), F(R_min)] at the estimated relative velocity. POLICY_PASSIVE holds the
     passive digipot code whatever the estimate says: the fixed damper the controlled runs
     are compared against (same firmware, same energy manager and fault manager).
@@ -70,7 +70,7 @@ from firmware_py.hal import (
 )
 
 # Semi-active law policies.
-POLICY_LQG = 0          # passivity-clipped LQG (paper-notes item 9)
+POLICY_LQG = 0          # passivity-clipped LQG (docs/physics.md#item-9)
 POLICY_PAPER_RULE = 1   # the paper's switching test x2' (x2' - x1') > 0, R_max when it fails
 POLICY_PASSIVE = 2      # fixed R at the passive code: the baseline of the comparison
 
@@ -383,7 +383,7 @@ class Controller:
             elif code > DIGIPOT_CODE_MAX:
                 code = DIGIPOT_CODE_MAX
         else:
-            # Not dissipative (or the paper's test fails): the least force, R_max (erratum 6).
+            # Not dissipative (or the paper's test fails): the least force, R_max (erratum 6 (docs/physics.md#item-6)).
             fmag = f_least
             code = self._code_rmax
         f32[1] = -fmag if v >= 0.0 else fmag

@@ -1,7 +1,7 @@
 """Physics of the EHA semi-active energy-regenerative suspension: parameters, road, quarter car,
 EHA, generator loop, storage, extra effects; a scalar step and a vectorised batch simulator.
 
-Imports numpy and scipy only (architecture.md).
+Imports numpy and scipy only (docs/architecture.md).
 
 Where things are (one law each, shared by the scalar plant and the batch simulator):
 * road.py: iso8608_road, bump_road, sine_road -> Road (t_s, z_m, zdot_m_s, .at(t)).

@@ -10,17 +10,17 @@ Controllers (ideal: full state, no sensors, decided at the start of each period)
 * "passive": fixed R = resistance_ohm, or each set's generator.passive_resistance_ohm.
 * "paper_rule_literal": the paper's switching test x2' (x2' - x1') > 0 -> track the LQR
   force F* = -K X (clipped to what R can give); otherwise R = R_min, "the motor load
-  resistance is zero" as printed (erratum 6: that is the *largest* force). R_min is the
+  resistance is zero" as printed (erratum 6 (docs/physics.md#item-6): that is the *largest* force). R_min is the
   digipot's code 0 (its wiper resistance).
 * "paper_rule_rmax": the same test, otherwise R = R_max (least force; the erratum's fix).
-* "lqr_clipped": F* clipped by passivity (erratum 9): the damper makes only F (x2'-x1') <= 0,
+* "lqr_clipped": F* clipped by passivity (erratum 9 (docs/physics.md#item-9)): the damper makes only F (x2'-x1') <= 0,
   with magnitude between the force at R_max and at R_min for the current velocity; when F*
   is not dissipative, R = R_max.
 
 Storage gates follow the paper's section 2 cycle: charge (A on, B off) until the bank reaches
 the upper threshold, then discharge (A off, B on) down to the lower one (`hysteresis_v`,
 paper: 4 V and 9 V). With the literal topology the discharge half-cycle leaves the generator
-open circuit (paper-notes item 10).
+open circuit (docs/physics.md#item-10).
 
 Samples for the metrics are the plant outputs at the end of every period (as ScalarPlant
 reports them), so a batch run and a scalar-plant run of the same case give the same numbers.

@@ -1,6 +1,6 @@
 """The extra physical effects beyond the paper's EHA model, as small composable terms.
 
-One implementation serves two callers (architecture.md, shared interface 3):
+One implementation serves two callers (docs/architecture.md):
 * the plant (`plant_sim.plant`), which calls the per-step functions on Python floats once per
   RK4 substep, keeping any state (backlash position, oil-column force, delay line) itself;
 * the discrepancy workflow (`tools.discrepancy`), which calls the same functions on numpy
@@ -23,7 +23,7 @@ The effects and what their sizes mean on the rig:
   says it neglects exactly this. Real EHA seals: 20-150 N.
 * rotor_inertia (reflected mass, kg), `inertia_force`: the motor and generator rotor must be
   spun up and down with the rod; through the shaft ratio 2 pi A / q its inertia J appears at
-  the rod as m_J = J (2 pi A / q)^2 eta_v / eta_m (paper-notes item 5; ~26 kg for J = 2e-5
+  the rod as m_J = J (2 pi A / q)^2 eta_v / eta_m (docs/physics.md#item-5; ~26 kg for J = 2e-5
   kg m^2 at Table 1). On a single-frequency sine it only lowers the apparent spring by
   m_J w^2; several frequencies separate it.
 * oil_compressibility (series stiffness, N/m), `DamperLaw`, `oil_column_force_rate`: the oil
@@ -150,7 +150,7 @@ class DamperLaw:
 
     dz is the rectifier dead band (dz(u, 0) = u), c_electric the generator loop's damping
     (paper eq (17) first term; depends on the load R), c_quad the pipeline term C2 (eq (17),
-    with the sign of u, paper-notes item 3). g is strictly increasing, so it has an inverse,
+    with the sign of u, docs/physics.md#item-3). g is strictly increasing, so it has an inverse,
     which the oil column (a series spring) needs."""
     c_inherent_n_s_per_m: float
     c_electric_n_s_per_m: float

@@ -6,10 +6,10 @@ same function runs on Python floats (fast for one plant) and on numpy arrays (a 
 Symbols (SI): G = 2 pi A / q (shaft rad per m of rod travel), omega = G eta_v v,
 E = ke_si omega, Rt = r + R + R0 (r winding, R the digipot, R0 the regen circuit).
 
-* "consistent" (paper-notes errata 2-5): electrical damping c_e(R) = G^2 ke_si kt eta_v /
-  (eta_m Rt) (this is eq (15) x A with ke in SI), pipeline force C2 v|v| (erratum 3),
-  current I = 60 ke eta_v A v / (q Rt) = ke_si omega / Rt (erratum 4), P_reg = I^2 R0,
-  rotor inertia reflected to the rod as m_J = J G^2 eta_v / eta_m (erratum 5).
+* "consistent" (docs/physics.md#item-2 to #item-5): electrical damping c_e(R) = G^2 ke_si kt eta_v /
+  (eta_m Rt) (this is eq (15) x A with ke in SI), pipeline force C2 v|v| (erratum 3 (docs/physics.md#item-3)),
+  current I = 60 ke eta_v A v / (q Rt) = ke_si omega / Rt (erratum 4 (docs/physics.md#item-4)), P_reg = I^2 R0,
+  rotor inertia reflected to the rod as m_J = J G^2 eta_v / eta_m (erratum 5 (docs/physics.md#item-5)).
 * "paper_literal": eq (17) and (19) as printed: the same c_lit(R) = c_e(R), the pipeline
   term C2 v^2 (no sign: it pushes the wrong way on rebound), the current of eq (19) with its
   extra pipeline term, and no rotor inertia.
@@ -41,7 +41,7 @@ DIVERGENCE_BOUND = 1e3
 
 # The simulated motion ran away (non-finite or beyond DIVERGENCE_BOUND): the parameter set
 # cannot be simulated on this road. The paper_literal form does this at large rebound
-# velocities: its C2 v^2 term pushes *with* the motion there (erratum 3). The old name stays
+# velocities: its C2 v^2 term pushes *with* the motion there (erratum 3 (docs/physics.md#item-3)). The old name stays
 # importable for code that catches it.
 SimulationDiverged = SimulationDivergedError
 
@@ -261,7 +261,7 @@ def rod_force(v, c_e, co: PlantCoefficients, *, passive=None, out=None):
 
 
 def generator_current(v, resistance_ohm, load, co: PlantCoefficients):
-    """Loop current, A (signed with v). Consistent: ke_si omega / Rt (erratum 4), with a
+    """Loop current, A (signed with v). Consistent: ke_si omega / Rt (erratum 4 (docs/physics.md#item-4)), with a
     rectifier drop (E - drop) / Rt beyond the dead band. Literal: eq (19) with its pipeline
     term."""
     rt = co.r_winding + resistance_ohm + co.r0

@@ -6,7 +6,7 @@ simulator, no series kept) or by recorded series (a scalar-plant or HIL record).
 * sigma_fd: RMS tyre dynamic load kt (x1 - z), N.
 * sigma_preg: RMS regenerated power P_reg = I^2 R0 over the samples, W (eq 29).
 * eta: the PAPER's energy-regeneration efficiency, eq (22): sum P_reg / sum cs (x2'-x1')^2
-  with the identified cs only (erratum 11: it is not an efficiency of any real energy
+  with the identified cs only (erratum 11 (docs/physics.md#item-11): it is not an efficiency of any real energy
   flow; it can exceed 1). Kept as printed for reproduction.
 * xi: damping ratio of eq (30), (cs + c_eq) / (2 sqrt(ks ms)), c_eq = c_e(R_passive) plus the
   pipeline. The pipeline force C2 v|v| has no constant coefficient; it enters as its

@@ -71,7 +71,7 @@ class EhaParams:
 
     form: "paper_literal" keeps eq (15)-(22) as printed (v^2 pipeline term, eq (19) current,
     no rotor inertia); "consistent" uses v|v|, the corrected current and the reflected rotor
-    inertia (paper-notes section 2)."""
+    inertia (docs/physics.md#corrections-of-the-paper)."""
     form: str = _choice("paper_literal", "consistent")
     piston_area_m2: float = _num(0, 1e-2, lo_open=True, unit="m^2")
     motor_displacement_ml_per_rev: float = _num(0, 100, lo_open=True, unit="mL/r")
@@ -102,7 +102,7 @@ class EhaParams:
 
     @property
     def reflected_mass_kg(self) -> float:
-        """Rotor inertia seen at the rod: m_J = J (2 pi A / q)^2 eta_v / eta_m (paper-notes item 5)."""
+        """Rotor inertia seen at the rod: m_J = J (2 pi A / q)^2 eta_v / eta_m (docs/physics.md#item-5)."""
         return (self.rotor_inertia_kg_m2 * self.shaft_ratio_rad_per_m ** 2
                 * self.volumetric_efficiency / self.mechanical_efficiency)
 
@@ -126,7 +126,7 @@ class GeneratorParams:
 
     @property
     def kt_n_m_per_a(self) -> float:
-        """Ideal BLDC: kt = ke_si (paper-notes item 2)."""
+        """Ideal BLDC: kt = ke_si (docs/physics.md#item-2)."""
         return self.ke_si_v_s_per_rad
 
     def digipot_resistance_ohm(self, code: int) -> float:
@@ -140,7 +140,7 @@ class StorageParams:
 
     discharge_topology: "literal" is the paper's Figure 2: with MOSFET A off (bank
     discharging) the generator has no load path (open circuit: no current, no regeneration,
-    no controllable damping, paper-notes item 10). "bypass" is the documented alternative:
+    no controllable damping, docs/physics.md#item-10). "bypass" is the documented alternative:
     while A is off and B on, boost 1's output feeds boost 2 directly, so the generator keeps
     its load. Both gates off is open circuit in either topology (the firmware's safe state)."""
     supercap_capacitance_f: float = _num(0, lo_open=True, unit="F")

@@ -46,7 +46,7 @@ def state_space(qc: QuarterCarParams) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 def accelerations(d, v2, e, v1, f_rod, co):
     """(x2'', x1'') of eq (1) with the actuator force f_rod on the sprung mass (-f_rod on the
-    unsprung) plus the reflected rotor inertia m_J between the two masses (erratum 5):
+    unsprung) plus the reflected rotor inertia m_J between the two masses (erratum 5 (docs/physics.md#item-5)):
         ms x2'' = -ks d - cs v + f_rod - m_J (x2'' - x1'')
         mu x1'' =  ks d + cs v - kt e - f_rod + m_J (x2'' - x1'')
     solved with the pre-inverted 2x2 mass matrix folded into co.acc_* (m_J = 0 gives eq (1)

@@ -1,4 +1,4 @@
-"""Road excitation at the tyre: the ISO 8608 random road (paper eq (3) with erratum 1), a
+"""Road excitation at the tyre: the ISO 8608 random road (paper eq (3) with erratum 1 (docs/physics.md#item-1)), a
 single bump, and the bench sine.
 
 Every road is a sampled displacement z[k] at t[k] = k dt together with a piecewise-constant
@@ -6,14 +6,14 @@ velocity zdot[k] = (z[k+1] - z[k]) / dt held over [t[k], t[k+1]). The plant inte
 tyre deflection with that zdot, so the road it drives over is exactly the z samples: nothing
 is lost between the road record and the simulated tyre.
 
-ISO 8608 road (erratum 1):  z' = -2 pi n00 u z + 2 pi n0 sqrt(G0 u) w(t),
+ISO 8608 road (erratum 1 (docs/physics.md#item-1)):  z' = -2 pi n00 u z + 2 pi n0 sqrt(G0 u) w(t),
 n0 = 0.1 1/m, n00 = 0.011 1/m, G0 by class, integrated with Euler-Maruyama at dt.
 
 White-noise convention (the two readings of "unit white noise" differ by a factor 2 in power;
-pick with `convention`, the default is the project's erratum 1):
+pick with `convention`, the default is the project's erratum 1 (docs/physics.md#item-1)):
 * "erratum1" (default): w has E[w(t) w(s)] = delta(t - s), i.e. discrete samples of variance
-  1/dt (what Simulink's band-limited white noise of power 1 gives, and what paper-notes
-  erratum 1 prescribes). The *two-sided* PSD of z then equals ISO's Gd; the usual one-sided
+  1/dt (what Simulink's band-limited white noise of power 1 gives, and what docs/physics.md#item-1
+  prescribes). The *two-sided* PSD of z then equals ISO's Gd; the usual one-sided
   PSD is 2 Gd(n) (RMS sqrt(2) above an ISO road of the same class).
 * "iso": w samples of variance 1/(2 dt); the one-sided PSD of z equals ISO 8608's
   Gd(n) = G0 (n/n0)^-2 (above the n00 cut-off).

@@ -129,7 +129,7 @@ def reference_problems(files: list[Path]) -> list[str]:
         in_docs = path.parent == DOCS
 
         def where(pos: int) -> str:
-            return f"{rel}:{_line_of(text, pos)}"
+            return f"{rel}:{_line_of(text, pos)}"  # noqa: B023 (called in this iteration only)
 
         for m in DOC_PATH_RE.finditer(text):
             _check_target(DOCS / m.group(1), m.group(2), where(m.start()), problems)

@@ -1,10 +1,10 @@
-"""`eha calibrate`: fit the values the paper does not print (paper-notes section 3: ms, mu, the
+"""`eha calibrate`: fit the values the paper does not print (docs/physics.md#baseline-parameters: ms, mu, the
 tyre stiffness, the R range, the pipeline loss, the "before optimisation" A, q, ke) to its
 Table 2 and bench test, by bounded least squares (scipy.optimize.least_squares, trust-region
 reflective), and write the calibrated "after" (Table 1) and "before" parameter sets with
 their provenance.
 
-Residuals are each target's error divided by its tolerance (paper-notes section 4): Table 2's
+Residuals are each target's error divided by its tolerance (docs/physics.md#reproduction-targets): Table 2's
 eight absolute values (25 %), its four relative changes and the bench test's two (30 % of the
 paper's change), plus hinge terms that keep both sets' damping ratio inside eq (30)'s
 0.2..0.4. So |r| <= 1 means "that target met" and the cost says how far from all of them.
@@ -26,6 +26,7 @@ from __future__ import annotations
 import datetime as _dt
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -153,7 +154,7 @@ class Calibration:
         self.n_sims = 0
 
     def initial_u(self) -> np.ndarray:
-        """Where the baseline sets (paper-notes section 3) sit in normalised coordinates."""
+        """Where the baseline sets (docs/physics.md#baseline-parameters) sit in normalised coordinates."""
         u = []
         for p in self.params:
             base = self.before_base if p.scope == "before" else self.after_base
@@ -234,6 +235,18 @@ def run_calibration(cal: Calibration, max_nfev: int) -> dict[str, Any]:
     }
 
 
+def _shown(ps: ParamSet) -> str:
+    """A parameter set's source as the file header shows it: a shipped set by its repository
+    path (plant_sim/data/NAME.toml), another file as given. No machine's absolute path goes
+    into a committed file."""
+    src = Path(ps.source)
+    data = Path(__file__).resolve().parents[1] / "plant_sim" / "data"
+    try:
+        return str(src.resolve().relative_to(data.parents[1]))
+    except ValueError:
+        return ps.source
+
+
 def describe(after_base: ParamSet, before_base: ParamSet, result: dict[str, Any], policy: str,
               roads: tuple[RoadSpec, RoadSpec]) -> dict[str, Any]:
     return {
@@ -242,7 +255,7 @@ def describe(after_base: ParamSet, before_base: ParamSet, result: dict[str, Any]
         "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "policy": policy,
         "roads": f"{roads[0].describe()}; {roads[1].describe()}",
-        "baseline sets": f"{before_base.source} (hash {before_base.hash}), {after_base.source} (hash "
+        "baseline sets": f"{_shown(before_base)} (hash {before_base.hash}), {_shown(after_base)} (hash "
                          f""
                          f""
                          f"{after_base.hash})",

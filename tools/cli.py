@@ -2,7 +2,7 @@
 
 Each command module exposes `add_arguments(parser)` and `run(args) -> int`. Any
 eha_common.errors.InputError (bad file, field, frame, flag) becomes a one-line message on
-stderr and exit code 2; success is 0 (architecture.md, command-line contracts)."""
+stderr and exit code 2; success is 0 (docs/architecture.md#commands-and-exit-codes)."""
 
 from __future__ import annotations
 

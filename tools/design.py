@@ -1,7 +1,7 @@
 """Controller design with python-control: the paper's LQR (eq 23-28) and, for the firmware,
 its discrete LQG gain table.
 
-Erratum 7 (paper-notes): q3 weights the tyre deflection x1 - z, while Y holds kt (x1 - z).
+Erratum 7 (docs/physics.md#item-7): q3 weights the tyre deflection x1 - z, while Y holds kt (x1 - z).
 `tyre_weight_on="deflection"` (default) weights x1 - z as the text of eq (23) says;
 "load" weights kt (x1 - z) as Y would."""
 
@@ -66,20 +66,20 @@ def lqr_gain(qc: QuarterCarParams, w: LqrWeights = PAPER_WEIGHTS) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# Discrete LQG gain table for the firmware (issue 3).
+# Discrete LQG gain table for the firmware (docs/firmware.md).
 #
 # Design model: the quarter car of eq (2) plus two things the firmware has to live with:
-#  * the road state. ISO 8608 filtered white noise (paper-notes erratum 1)
+#  * the road state. ISO 8608 filtered white noise (docs/physics.md#item-1)
 #        z' = -2 pi n00 u z + 2 pi n0 sqrt(G0 u) w(t)
 #    is appended as a fifth state X5 = z, so X = [x2-x1, x2', x1-z, x1', z] and the only
 #    disturbance is w (unit white noise); both the corner 2 pi n00 u and the intensity scale
 #    with the vehicle speed u, which is why the gains are tabulated by speed.
-#  * the rotor inertia reflected to the rod (paper-notes item 5), m_J between the two masses,
+#  * the rotor inertia reflected to the rod (docs/physics.md#item-5), m_J between the two masses,
 #    when the parameter set's EHA form is "consistent" (0 in paper_literal mode).
 # The force input F is the EHA force on the sprung mass without the inertia term (what the
 # generator current and the pipeline term give the firmware).
 #
-# Cost: the paper's eq (23)-(25) weights on [x2'', x2-x1, tyre term] (erratum 7 as in
+# Cost: the paper's eq (23)-(25) weights on [x2'', x2-x1, tyre term] (erratum 7 (docs/physics.md#item-7) as in
 # LqrWeights), discretised *exactly* for a zero-order-held force over one control period by Van
 # Loan's method (the sampled-data LQR: the discrete cost equals the integral of the continuous
 # one over each period), then solved with control.dlqr(Ad, Bd, Qd, Rd, Nd).

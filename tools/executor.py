@@ -30,7 +30,7 @@ import numpy as np
 from eha_common.errors import InputError, SimulationDivergedError
 from plant_sim.params import ParamSet, QuarterCarParams, params_from_dict
 
-# The scalar metrics every evaluation returns, shape (P,) each (shared interface 2).
+# The scalar metrics every evaluation returns, shape (P,) each (the evaluation contract of this module).
 METRICS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
 POLICIES = ("passive", "paper_rule_literal", "paper_rule_rmax", "lqr_clipped")
 ROAD_KINDS = ("iso8608", "sine")
@@ -60,7 +60,7 @@ def _no_progress(_msg: str) -> None:
 class RoadSpec:
     """A road described by numbers, so it can travel to a worker and be rebuilt there.
 
-    kind "iso8608": paper-notes erratum 1 filtered white noise (road_class, speed_m_s, seed);
+    kind "iso8608": docs/physics.md#item-1 filtered white noise (road_class, speed_m_s, seed);
     kind "sine": the bench test's displacement input z = amplitude sin(2 pi f t)."""
     kind: str = "iso8608"
     duration_s: float = 10.0

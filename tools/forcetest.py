@@ -1,5 +1,5 @@
-"""The force-characteristic test file (shared interface 6): reader, writer, and the rod
-kinematics derived from it. Read by `eha identify` and `eha discrepancy`, written by
+"""The force-characteristic test file (docs/workflows.md describes its format): reader,
+writer, and the rod kinematics derived from it. Read by `eha identify` and `eha discrepancy`, written by
 `eha log2csv` and by anything that records a displacement-controlled test.
 
 Format (UTF-8 text):

@@ -22,7 +22,7 @@ PAPER_TABLE2 = {
 PAPER_BENCH = {"change_pct": {"sigma_a": -22.23, "sigma_preg": 40.51}}
 
 
-# paper-notes section 4: the reproduction targets.
+# docs/physics.md#reproduction-targets: the reproduction targets.
 ABS_TOLERANCE_PCT = 25.0
 
 

@@ -20,7 +20,7 @@ def t1():
 
 
 def test_magnitude_check_of_paper_notes(t1):
-    """paper-notes sec 3: Table 1, R = 4 ohm, v = 0.5 m/s -> omega ~ 520 rad/s, E ~ 41 V,
+    """docs/physics.md#baseline-parameters: Table 1, R = 4 ohm, v = 0.5 m/s -> omega ~ 520 rad/s, E ~ 41 V,
     I ~ 5.0 A, I^2 R0 ~ 76 W, electrical damping ~ 1000 N s/m (5 %)."""
     co = PlantCoefficients.from_params(t1)
     v, r = 0.5, 4.0
@@ -49,7 +49,7 @@ def test_eq15_and_corrected_current_agree_on_units(t1):
 
 
 def test_consistent_force_opposes_motion_both_ways_literal_does_not(t1):
-    """Erratum 3: v|v| keeps the pipeline force dissipative on rebound; the printed v^2 pushes
+    """Erratum 3 (docs/physics.md#item-3): v|v| keeps the pipeline force dissipative on rebound; the printed v^2 pushes
     the wrong way there."""
     cons = PlantCoefficients.from_params(t1)
     lit = PlantCoefficients.from_params(t1.with_values(eha={"form": "paper_literal"}))

@@ -18,7 +18,7 @@ def test_shipped_sets_load_and_differ():
 
 def test_derived_quantities_match_paper_notes():
     p = load_params("paper_table1")
-    # C2 ~ 250 N s^2/m^2 at Table 1 (paper-notes sec 3), m_J ~ 26 kg (item 5)
+    # C2 ~ 250 N s^2/m^2 at Table 1 (docs/physics.md#baseline-parameters), m_J ~ 26 kg (item 5)
     assert p.eha.pipeline_coefficient_n_s2_per_m2 == pytest.approx(253, rel=0.02)
     assert p.eha.reflected_mass_kg == pytest.approx(26, rel=0.05)
     assert p.generator.ke_si_v_s_per_rad == pytest.approx(8.28e-3 * 60 / (2 * math.pi))

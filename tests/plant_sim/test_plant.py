@@ -31,7 +31,7 @@ def test_outputs_carry_the_shared_interface_fields(t1):
 
 @pytest.mark.parametrize("topology, expect_regen", [("literal", False), ("bypass", True)])
 def test_discharge_gap(t1, topology, expect_regen):
-    """paper-notes item 10: MOSFET A off + B on (bank discharging). Literal topology: the
+    """docs/physics.md#item-10: MOSFET A off + B on (bank discharging). Literal topology: the
     generator is open circuit, current and regen are exactly 0 and only cs + pipeline damp.
     "bypass": the generator keeps its load path."""
     p = t1.with_values(storage={"discharge_topology": topology})

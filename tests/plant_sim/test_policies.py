@@ -15,7 +15,7 @@ CO_FX = PlantCoefficients.from_params(load_params("paper_table1").with_values(
 @settings(max_examples=300, deadline=None)
 @given(v=st.floats(-2.0, 2.0), f=st.floats(-5000.0, 5000.0), with_effects=st.booleans())
 def test_clipped_resistance_is_in_range_passive_and_tracks_what_it_can(v, f, with_effects):
-    """Erratum 9: the commanded R stays in the digipot's range, the resulting force never
+    """Erratum 9 (docs/physics.md#item-9): the commanded R stays in the digipot's range, the resulting force never
     pushes (F v <= 0 for the electrical part), and a force inside [F(R_max), F(R_min)] at this
     velocity is met exactly through the same force law."""
     co = CO_FX if with_effects else CO

@@ -8,7 +8,7 @@ talking to it through `can.Bus(interface="slcan", channel="socket://127.0.0.1:PO
 * passive: the same firmware holding the passive digipot code (POLICY_PASSIVE): same wire,
   same road (C class, 20 m/s, same seed), same energy manager.
 
-The plant runs the bypass discharge topology by default (paper-notes item 10): in the paper's
+The plant runs the bypass discharge topology by default (docs/physics.md#item-10): in the paper's
 literal circuit the generator has no load while MOSFET B discharges the bank, and a bank that
 crosses 9 V early leaves both sessions an open-circuit damper for the rest of the run, which
 makes the passive-vs-controlled comparison say nothing (`--discharge-topology literal` runs it
@@ -94,7 +94,7 @@ def figures(truth: dict[str, np.ndarray], co: PlantCoefficients, capacitance_f: 
         "supercap_energy_gained_j": 0.5 * capacitance_f * (float(v[-1]) ** 2 - float(v[0]) ** 2),
         "regenerated_energy_j": float(truth["regen_power_w"][s].sum() * dt_s),
         "mosfet_switches": switch_times(truth),
-        # MOSFET A on, or the bypass topology: the generator has a load path (paper-notes item 10)
+        # MOSFET A on, or the bypass topology: the generator has a load path (docs/physics.md#item-10)
         "loaded_pct": 100.0 * float(load_path(truth["gate_a"][s], truth["gate_b"][s], 1.0 if bypass else 0.0).mean()),
     }
 
@@ -190,7 +190,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
     parser.add_argument("--params", default="paper_table1", help="parameter set of the plant process")
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
-                        help="storage discharge topology: the bypass fix of paper-notes item 10 (default: the "
+                        help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "
                              "generator keeps its load while B discharges, so passive and controlled are compared "
                              "loaded), the paper's literal circuit (no generator load while B discharges: from the "
                              "9 V crossing on both runs are an open-circuit damper), or the parameter set's own")
@@ -255,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
     gap = min(figs["passive"]["loaded_pct"], figs["controlled"]["loaded_pct"])
     if topology == "literal" and gap < 50.0:
         print(f"[demo] note: in the paper's literal circuit the generator has no load path while MOSFET B "
-              f"discharges the bank (paper-notes item 10): loaded only {figs['passive']['loaded_pct']:.1f} % "
+              f"discharges the bank (docs/physics.md#item-10): loaded only {figs['passive']['loaded_pct']:.1f} % "
               f"(passive) / {figs['controlled']['loaded_pct']:.1f} % (controlled) of this run, so both runs are "
               f"mostly an open-circuit damper; --discharge-topology bypass runs the documented fix")
     wall = time.perf_counter() - t_start

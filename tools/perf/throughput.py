@@ -160,7 +160,7 @@ def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1,
         "link_us_per_tick": wire_and_plant - plant_us,
         "lockstep_reply_timeouts": float(timeouts),
         # CPU time of both processes per tick (warm-up included): what the loop costs without
-        # the waiting for the other helpers' processes on a shared machine
+        # the waiting for other processes on a shared machine
         "lockstep_controller_cpu_us_per_tick": 1e6 * ctrl_cpu / (n + warmup),
         "lockstep_plant_cpu_us_per_tick": 1e6 * plant_cpu / (n + warmup),
         "lockstep_cpu_bound_realtime_factor": (n + warmup) * CONTROL_PERIOD_S / (ctrl_cpu + plant_cpu)

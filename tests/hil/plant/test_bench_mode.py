@@ -23,7 +23,7 @@ from tools.forcetest import read_forcetest
 
 #: 5 s at 1 kHz: two groups of segments (the workflow holds each out in turn), peak 0.39 m/s
 SEGMENTS = "1.0:0.03:3,2.5:0.025:2"
-FRICTION_N = 50.0  # a realistic seal friction (paper-notes: tens of N against ~1 kN peaks)
+FRICTION_N = 50.0  # a realistic seal friction (docs/physics.md: tens of N against ~1 kN peaks)
 NOISE_N = 2.0  # load-cell noise RMS, about the 0.5 N class of the rig's cell plus DAQ noise
 CODE = 128
 CODEC = FrameCodec()

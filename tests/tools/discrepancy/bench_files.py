@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-# paper Table 1 and paper-notes section 3 (typed from the paper, not read from plant_sim)
+# paper Table 1 and docs/physics.md#baseline-parameters (typed from the paper, not read from plant_sim)
 PISTON_AREA_M2 = 7.66e-4
 MOTOR_Q_M3 = 4.25e-6
 ETA_V, ETA_M = 0.92, 0.90

@@ -25,7 +25,7 @@ def test_clean_force_is_the_paper_law():
     g = P.generator
     c_e = (fx.emf_per_velocity_v_s_per_m(P.eha, g) * fx.force_per_current_n_per_a(P.eha, g)
            / (g.winding_resistance_ohm + 4.0 + g.regen_circuit_resistance_ohm))
-    assert c_e == pytest.approx(1000, rel=0.05)  # paper-notes magnitude check at R = 4 ohm
+    assert c_e == pytest.approx(1000, rel=0.05)  # docs/physics.md#magnitude-check at R = 4 ohm
     expected = 13000 * x + (500 + c_e) * v + P.eha.pipeline_coefficient_n_s2_per_m2 * v * np.abs(v)
     assert np.max(np.abs(f - expected)) < 1e-9 * np.max(np.abs(f))
     assert np.allclose(run["current_A"], fx.emf_per_velocity_v_s_per_m(P.eha, g) * v / 8.2)

@@ -55,7 +55,7 @@ def test_machine_constants_match_paper_notes():
     p = load_params("paper_table1")
     k_e = fx.emf_per_velocity_v_s_per_m(p.eha, p.generator)
     k_f = fx.force_per_current_n_per_a(p.eha, p.generator)
-    # paper-notes magnitude check: v = 0.5 m/s -> E ~ 41 V; c_e(R = 4) ~ 1000 N s/m
+    # docs/physics.md#magnitude-check: v = 0.5 m/s -> E ~ 41 V; c_e(R = 4) ~ 1000 N s/m
     assert 0.5 * k_e == pytest.approx(41, rel=0.03)
     r_loop = p.generator.winding_resistance_ohm + 4.0 + p.generator.regen_circuit_resistance_ohm
     assert k_e * k_f / r_loop == pytest.approx(1000, rel=0.05)

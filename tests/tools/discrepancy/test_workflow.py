@@ -29,7 +29,7 @@ SIZE_KEY = {
 PARAMS = load_params("paper_table1")
 
 
-def test_suite_covers_the_brief():
+def test_suite_covers_every_effect_at_two_sizes_and_the_null_cases():
     cases = bench_files.CASES
     singles = [c for c in cases if len(c.hidden) == 1]
     for name in SIZE_KEY:
