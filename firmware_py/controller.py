@@ -18,36 +18,48 @@ After each tick the outputs are the attributes `digipot_code` (int 0..255), `gat
 (float32: the force the law asked the EHA for, on the sprung mass, + up), `speed_bin` (int)
 and `estimate` (array('f') of the 5 estimated states).
 
-The tick, in hardware order:
- 1. ADC counts -> engineering units (generated calibration constants), range / stuck / stale
-    checks; vehicle speed -> m/s with validity checks.
- 2. Steady-state discrete Kalman filter (current-estimator form) on the augmented state
-    X = [x2-x1, x2', x1-z, x1', z] (z: road displacement, ISO 8608 first-order filtered white
-    noise whose intensity and corner scale with speed), measurements y = [x2'', x1'', x2-x1];
-    the force input is the one measured through the generator current.
- 3. Gain-table lookup by measured speed: nearest bin of a uniform grid (the Kalman and LQR
-    gains are smooth in speed; the grid is fine enough that the step between bins is small).
- 4. Semi-active law: F_lqg = -K X_hat, then POLICY_LQG keeps it when it is dissipative
-    (F v < 0) and POLICY_PAPER_RULE when the paper's test x2' (x2' - x1') > 0 holds as well;
-    otherwise R_max (the least force; paper-notes item 6). The magnitude is limited to
-    [F(R_max), F(R_min)] at the estimated relative velocity. POLICY_PASSIVE holds the
-    passive digipot code whatever the estimate says: the fixed damper the controlled runs
+The tick, in hardware order, one method per step; firmware_c/eha_controller.c has one C
+function per step under the same name, so each step reads beside its C twin:
+ 1. adc_checks: ADC counts -> engineering units (generated calibration constants), range /
+    stuck / stale / hung-converter checks, the supercap over-voltage latch.
+ 2. speed_checks: vehicle speed -> m/s with freshness and validity checks.
+ 3. gain_lookup: gain-table bin by measured speed, nearest bin of a uniform grid (the Kalman and
+    LQR gains are smooth in speed; the grid is fine enough that the step between bins is
+    small); select_bin copies the bin's gains in when it changes.
+ 4. kalman_update: steady-state discrete Kalman filter (current-estimator form) on the
+    augmented state X = [x2-x1, x2', x1-z, x1', z] (z: road displacement, ISO 8608 first-order
+    filtered white noise whose intensity and corner scale with speed), measurements
+    y = [x2'', x1'', x2-x1]; the force input is the one measured through the generator
+    current. Prediction only when the sample failed a check; bounds and residual checks.
+ 5. semi_active_law: F_lqg = -K X_hat (in _tick), then POLICY_LQG keeps it when it is
+    dissipative (F v < 0) and POLICY_PAPER_RULE when the paper's test x2' (x2' - x1') > 0
+    holds as well; otherwise R_max (the least force; paper-notes item 6). The magnitude is
+    limited to [F(R_max), F(R_min)] at the estimated relative velocity. POLICY_PASSIVE holds
+    the passive digipot code whatever the estimate says: the fixed damper the controlled runs
     are compared against (same firmware, same energy manager and fault manager).
- 5. Force -> R by inverting F = c_e(R) v + C2 v|v|, c_e(R) = KC / (r + R0 + R), clamp to the
-    digipot range, quantise to the 8-bit code; below V_GUARD the velocity used is V_GUARD so
-    a tiny velocity never asks for R -> 0.
- 6. Energy manager: MOSFET A/B with the 4 V / 9 V thresholds (debounced), interlock, dead time.
- 7. Fault manager: every FAULT_* condition sets its bit; any bit set puts out the safe state
+ 6. force_to_code: force -> R by inverting F = c_e(R) v + C2 v|v|, c_e(R) = KC / (r + R0 + R),
+    clamp to the digipot range, quantise to the 8-bit code; below V_GUARD the velocity used is
+    V_GUARD so a tiny velocity never asks for R -> 0.
+ 7. energy_manager: MOSFET A/B with the 4 V / 9 V thresholds (debounced), interlock, dead time.
+ 8. fault_manager: every FAULT_* condition sets its bit; any bit set puts out the safe state
     (both gates off, digipot at the passive code). Recovery: a bit clears after
     FAULT_RECOVER_TICKS consecutive ticks without its condition (over-voltage: the condition
     holds until the bank is below EM_OV_RECOVER_V); FAULT_INTERNAL is latched until reset().
     The energy manager restarts from EM_OFF (dead time first) after the safe state.
 
-Arithmetic: state, gains and the force command live in array('f') buffers (rounded to float32
-on store, as the DSP stores them); integers stay integers (counts, codes, counters).
-Intermediates are evaluated in double and rounded at the stores, so a C float32 build
-reproduces the integer outputs except where a value sits within float32 rounding of a
-quantisation boundary (the golden vectors carry the float32 state for that check).
+Arithmetic contract (the same text heads firmware_c/eha_controller.c; docs/firmware-arithmetic.md
+says why it makes the two builds bit-identical):
+ - Stores are float32: state, active gains, calibration, scalar constants, the measurements,
+   the measured and commanded force, speed and bank voltage live in array('f') buffers or are
+   float32-rounded at construction (C: float variables, float32 literals of eha_firmware.h).
+ - Intermediates are binary64: every expression is evaluated in Python floats (C: double, each
+   float operand cast to double explicitly), in the order written, and rounded to float32 only
+   where it is stored into an array('f') (C: an explicit (float) cast at the same place).
+ - Integers stay integers (counts, codes, counters, bits) and never leave the range of their C
+   type: the stale and frozen counters saturate at their limit + 1.
+ - Float -> int is int() (truncation) followed by a clamp. int() of NaN or inf and a division
+   by zero raise; the top-level catch answers with FAULT_INTERNAL. The C tests the same values
+   at the same two conversions and two divisions and answers the same way.
 """
 
 from __future__ import annotations
@@ -168,6 +180,9 @@ class Controller:
         # c_e at the passive code's resistance (the wiper plus code steps), for POLICY_PASSIVE's
         # force report
         self._ce_passive = r32(self._kc / (self._r_series + self._wiper + self._passive_code / self._code_per_ohm))
+        # the code the law holds when it does not track a force: the passive code for
+        # POLICY_PASSIVE, R_max (the least force) for the other two
+        self._hold_code = self._passive_code if self.policy == POLICY_PASSIVE else self._code_rmax
         self._v_guard = r32(g.V_GUARD_M_S)
         self._em_charge_v = r32(g.EM_CHARGE_AT_V)
         self._em_discharge_v = r32(g.EM_DISCHARGE_AT_V)
@@ -200,6 +215,7 @@ class Controller:
             self.estimate[i] = 0.0
         for i in range(4):
             self._f32[i] = 0.0
+            self._y[i] = 0.0
         for i in range(ADC_CHANNELS):
             self._adc_last[i] = -1
             self._adc_same[i] = 0
@@ -207,6 +223,8 @@ class Controller:
             self._fault_clear[i] = 0
         self._adc_stale = 0
         self._adc_frozen = 0
+        self._adc_fresh = 0         # this tick's ADC sample is new (HAL_OK)
+        self._meas_ok = 0           # ... and passed every check: the estimator may use it
         self._speed_stale = 0
         self._speed_have = 0
         self._speed_last_raw = 0
@@ -220,13 +238,10 @@ class Controller:
         self.gate_a = False
         self.gate_b = False
         self.force_cmd_n = 0.0
-        self.speed_bin = -1
-        self._select_bin(0)
+        self.select_bin(0)
 
-    def _select_bin(self, b: int) -> None:
-        """Copy bin b's gains into the active buffers (runs only when the bin changes)."""
-        if b == self.speed_bin:
-            return
+    def select_bin(self, b: int) -> None:
+        """Copy bin b's gains into the active buffers (the tick calls it only on a bin change)."""
         m, nf, lg, ad, bd, k = self._m, self._nf, self._l, self._ad, self._bd, self._k
         gm, gnf, gl, gad, gbd, gk = self._gt_m, self._gt_nf, self._gt_l, self._gt_ad, self._gt_bd, self._gt_k
         o = b * _NX * _NX
@@ -254,7 +269,7 @@ class Controller:
         except Exception:  # noqa: BLE001 - the one top-level catch: a tick must never raise
             # (issue 3); any error here is a firmware or driver bug, and the answer a DSP gives
             # to it is the latched internal fault and the safe state, not a crash of the loop.
-            self._internal_fault()
+            self.internal_fault()
         hal.write_digipot(self.digipot_code)
         hal.set_gates(self.gate_a, self.gate_b)
         return self.fault
@@ -265,14 +280,15 @@ class Controller:
         try:
             self._tick(adc_status, counts, speed_status, speed_raw)
         except Exception:  # noqa: BLE001 - same top-level catch as tick(), same reason
-            self._internal_fault()
+            self.internal_fault()
         return self.fault
 
-    def _internal_fault(self) -> None:
+    def internal_fault(self) -> None:
+        """FAULT_INTERNAL, latched until reset(), and the safe state (C: eha_internal_fault)."""
         self.fault |= FAULT_INTERNAL
-        self._safe_state()
+        self.safe_state()
 
-    def _safe_state(self) -> None:
+    def safe_state(self) -> None:
         self.digipot_code = self._passive_code
         self.gate_a = False
         self.gate_b = False
@@ -280,78 +296,58 @@ class Controller:
         self._em_dead = self._em_dead_ticks
         self._em_count = 0
 
-
     def law(self, f_des: float, v_rel: float, x2_dot: float) -> int:
-        """Steps 4 and 5 of the tick: the selected policy on the desired force f_des (N, on the
+        """Steps 5 and 6 of the tick: the selected policy on the desired force f_des (N, on the
         sprung mass, + up) at relative velocity v_rel = x2' - x1' and body velocity x2_dot;
         returns the digipot code and leaves the commanded force in force_cmd_n."""
-        v = v_rel
-        av = v if v >= 0.0 else -v
-        vg = av if av > self._v_guard else self._v_guard
-        c2vg = self._c2 * vg
-        f32 = self._f32
-        if self.policy == POLICY_PASSIVE:
-            # the fixed damper: its force at this velocity, whatever f_des asks
-            fmag = (self._ce_passive + c2vg) * vg
-            f32[1] = -fmag if v >= 0.0 else fmag
-            self.force_cmd_n = f32[1]
-            return self._passive_code
-        f_least = (self._ce_rmax + c2vg) * vg
-        f_most = (self._ce_rmin + c2vg) * vg
-        if self.policy == POLICY_LQG:
-            track = f_des * v < 0.0
-        else:
-            track = x2_dot * v > 0.0 and f_des * v < 0.0
-        if track:
-            fmag = f_des if f_des >= 0.0 else -f_des
-            if fmag < f_least:
-                fmag = f_least
-            elif fmag > f_most:
-                fmag = f_most
-            # Invert |F| = (c_e(R) + C2 |v|) |v| for R.
-            ce = fmag / vg - c2vg
-            r = self._kc / ce - self._r_series
-            if r < self._r_min:
-                r = self._r_min
-            elif r > self._r_max:
-                r = self._r_max
-            code = int((r - self._wiper) * self._code_per_ohm + 0.5)
-            if code < DIGIPOT_CODE_MIN:
-                code = DIGIPOT_CODE_MIN
-            elif code > DIGIPOT_CODE_MAX:
-                code = DIGIPOT_CODE_MAX
-        else:
-            # Not dissipative (or the paper's test fails): the least force, R_max (erratum 6).
-            fmag = f_least
-            code = self._code_rmax
-        f32[1] = -fmag if v >= 0.0 else fmag
-        self.force_cmd_n = f32[1]
-        return code
+        fmag = self.semi_active_law(f_des, v_rel, x2_dot)
+        if fmag >= 0.0:
+            return self.force_to_code(fmag, v_rel)
+        return self._hold_code
 
     # ------------------------------------------------------------------ the tick
     def _tick(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> None:
+        """The steps in hardware order (C: eha_step). Each step returns the FAULT_* conditions
+        it found this tick; the fault manager turns them into the fault word and the outputs."""
+        cond = self.adc_checks(adc_status, counts)
+        cond |= self.speed_checks(speed_status, speed_raw)
+        self.gain_lookup()
+        cond |= self.kalman_update()
+        x = self.estimate
+        k = self._k
+        f_lqg = -(k[0] * x[0] + k[1] * x[1] + k[2] * x[2] + k[3] * x[3] + k[4] * x[4])
+        v_rel = x[1] - x[3]
+        fmag = self.semi_active_law(f_lqg, v_rel, x[1])
+        code = self.force_to_code(fmag, v_rel) if fmag >= 0.0 else self._hold_code
+        gates = self.energy_manager()
+        self.fault_manager(cond, code, gates)
+
+    # 1. ----------------------------------------------------------------
+    def adc_checks(self, adc_status: int, counts) -> int:
+        """ADC freshness, range, stuck and hung-converter checks, the conversion to engineering
+        units, and the supercap over-voltage latch. Leaves the measurements in _y (zero when the
+        buffer is unusable) and the bank voltage in _f32[3] (kept from the last usable sample);
+        sets _adc_fresh and _meas_ok. Returns the FAULT_ADC_* and FAULT_OVERVOLTAGE conditions."""
         cond = 0
         f32 = self._f32
-        x = self.estimate
-
-        # 1a. ADC freshness.
+        y = self._y
+        # Freshness.
         adc_status = int(adc_status)
         if adc_status == HAL_OK:
             self._adc_stale = 0
-            fresh = True
+            fresh = 1
         elif adc_status == HAL_STALE:
-            self._adc_stale += 1
-            fresh = False
+            if self._adc_stale <= self._stale_ticks:   # saturates at the limit + 1
+                self._adc_stale += 1
+            fresh = 0
         else:  # HAL_ERROR or an unknown status: the buffer is undefined
             self._adc_stale = self._stale_ticks + 1
-            fresh = False
+            fresh = 0
         if self._adc_stale > self._stale_ticks:
             cond |= FAULT_ADC_STALE
-        usable = adc_status == HAL_OK or adc_status == HAL_STALE
-
-        # 1b. ADC range, stuck, conversion (unrolled over the 5 channels).
-        meas_ok = False
-        if usable:
+        meas_ok = 0
+        if adc_status == HAL_OK or adc_status == HAL_STALE:
+            # Range, stuck, conversion (unrolled over the 5 channels).
             n0 = int(counts[0])
             n1 = int(counts[1])
             n2 = int(counts[2])
@@ -403,7 +399,7 @@ class Controller:
                 if (same[0] >= sl[0] or same[1] >= sl[1] or same[2] >= sl[2] or same[3] >= sl[3]
                         or same[4] >= sl[4]):
                     cond |= FAULT_ADC_STUCK
-                    meas_ok = False
+                    meas_ok = 0
                 # A hung converter: every noise-checked channel repeats its count in the same
                 # sample. One channel does that by chance often (hence its long stuck_ticks);
                 # all of them together for more than FAULT_STALE_TICKS samples practically
@@ -413,35 +409,50 @@ class Controller:
                 if (self._adc_noisy_any and (not nz[0] or same[0] > 0) and (not nz[1] or same[1] > 0)
                         and (not nz[2] or same[2] > 0) and (not nz[3] or same[3] > 0)
                         and (not nz[4] or same[4] > 0)):
-                    self._adc_frozen += 1
+                    if self._adc_frozen <= self._stale_ticks:   # saturates at the limit + 1
+                        self._adc_frozen += 1
                 else:
                     self._adc_frozen = 0
                 if self._adc_frozen > self._stale_ticks:
                     cond |= FAULT_ADC_STUCK
-                    meas_ok = False
+                    meas_ok = 0
             z = self._adc_zero
             gn = self._adc_gain
             # Engineering units, stored as the DSP's float variables (rounded to float32).
-            y = self._y
             y[0] = (n0 - z[0]) * gn[0]
             y[1] = (n1 - z[1]) * gn[1]
             y[2] = (n2 - z[2]) * gn[2]
             f32[3] = (n3 - z[3]) * gn[3]
             y[3] = (n4 - z[4]) * gn[4]
-            acc_s = y[0]
-            acc_u = y[1]
-            defl = y[2]
-            cur = y[3]
         else:
-            acc_s = acc_u = defl = cur = 0.0
-        usc = f32[3]
+            y[0] = 0.0
+            y[1] = 0.0
+            y[2] = 0.0
+            y[3] = 0.0
+        self._adc_fresh = fresh
+        self._meas_ok = meas_ok
+        # Over-voltage: set at the cut, held until the bank is below the recover level.
+        if fresh:
+            usc = f32[3]
+            if usc >= self._em_ov_cut_v:
+                self._ov_latched = 1
+            elif usc < self._em_ov_recover_v:
+                self._ov_latched = 0
+        if self._ov_latched:
+            cond |= FAULT_OVERVOLTAGE
+        return cond
 
-        # 1c. Vehicle speed.
+    # 2. ----------------------------------------------------------------
+    def speed_checks(self, speed_status: int, speed_raw: int) -> int:
+        """Vehicle speed: freshness, range and step checks, the conversion to m/s in _f32[2]
+        (kept from the last valid sample). Returns the FAULT_SPEED_* conditions."""
+        cond = 0
         speed_status = int(speed_status)
         if speed_status == HAL_OK:
             self._speed_stale = 0
         elif speed_status == HAL_STALE:
-            self._speed_stale += 1
+            if self._speed_stale <= self._stale_ticks:   # saturates at the limit + 1
+                self._speed_stale += 1
         else:
             self._speed_stale = self._stale_ticks + 1
         if self._speed_stale > self._stale_ticks:
@@ -453,31 +464,35 @@ class Controller:
                     or (self._speed_have and (step > self._speed_max_step or -step > self._speed_max_step))):
                 cond |= FAULT_SPEED_INVALID
             else:
-                f32[2] = raw * self._speed_per_count
+                self._f32[2] = raw * self._speed_per_count
             self._speed_last_raw = raw
             self._speed_have = 1
+        return cond
 
-        # 1d. Over-voltage: set at the cut, held until the bank is below the recover level.
-        if usable and fresh:
-            if usc >= self._em_ov_cut_v:
-                self._ov_latched = 1
-            elif usc < self._em_ov_recover_v:
-                self._ov_latched = 0
-        if self._ov_latched:
-            cond |= FAULT_OVERVOLTAGE
-
-        # 3. Gain-table bin: nearest on the uniform speed grid.
-        b = int((f32[2] - self._gt_u0) * self._gt_inv_du + 0.5)
+    # 3. ----------------------------------------------------------------
+    def gain_lookup(self) -> None:
+        """Gain-table bin: nearest on the uniform speed grid; the bin's gains are copied in
+        when it changes."""
+        b = int((self._f32[2] - self._gt_u0) * self._gt_inv_du + 0.5)
         if b < 0:
             b = 0
         elif b >= self._bins:
             b = self._bins - 1
         if b != self.speed_bin:
-            self._select_bin(b)
+            self.select_bin(b)
 
-        # 2. Estimator. Force input: the EHA force measured through the generator current
-        # (|I| with the sign of the last relative velocity estimate, plus the pipeline term),
-        # so the discharge gap (no load path, I = 0) is seen as it is.
+    # 4. ----------------------------------------------------------------
+    def kalman_update(self) -> int:
+        """Estimator: the measurement update when the sample passed its checks, otherwise a
+        prediction through the model; the residual and bounds checks. Returns FAULT_ESTIMATOR
+        when the estimate diverged (it is then reset to rest)."""
+        f32 = self._f32
+        y = self._y
+        x = self.estimate
+        # Force input: the EHA force measured through the generator current (|I| with the sign
+        # of the last relative velocity estimate, plus the pipeline term), so the discharge gap
+        # (no load path, I = 0) is seen as it is.
+        cur = y[3]
         x0 = x[0]
         x1 = x[1]
         x2 = x[2]
@@ -488,7 +503,10 @@ class Controller:
             vp if vp >= 0.0 else -vp)
         f32[0] = -fe if vp >= 0.0 else fe
         fm = f32[0]
-        if meas_ok:
+        if self._meas_ok:
+            acc_s = y[0]
+            acc_u = y[1]
+            defl = y[2]
             m = self._m
             nf = self._nf
             lg = self._l
@@ -516,31 +534,82 @@ class Controller:
             x[2] = a[10] * x0 + a[11] * x1 + a[12] * x2 + a[13] * x3 + a[14] * x4 + bd[2] * fm
             x[3] = a[15] * x0 + a[16] * x1 + a[17] * x2 + a[18] * x3 + a[19] * x4 + bd[3] * fm
             x[4] = a[20] * x0 + a[21] * x1 + a[22] * x2 + a[23] * x3 + a[24] * x4 + bd[4] * fm
-        x0 = x[0]
-        x1 = x[1]
-        x2 = x[2]
-        x3 = x[3]
-        x4 = x[4]
         lim = self._est_lim
         # `not (a <= b)` is also true for NaN, so a NaN estimate counts as diverged.
-        if (not (-lim[0] <= x0 <= lim[0]) or not (-lim[1] <= x1 <= lim[1]) or not (-lim[2] <= x2 <= lim[2])
-                or not (-lim[3] <= x3 <= lim[3]) or not (-lim[4] <= x4 <= lim[4])
+        if (not (-lim[0] <= x[0] <= lim[0]) or not (-lim[1] <= x[1] <= lim[1]) or not (-lim[2] <= x[2] <= lim[2])
+                or not (-lim[3] <= x[3] <= lim[3]) or not (-lim[4] <= x[4] <= lim[4])
                 or self._resid_count >= self._est_resid_ticks):
-            cond |= FAULT_ESTIMATOR
             for i in range(_NX):
                 x[i] = 0.0
-            x0 = x1 = x2 = x3 = x4 = 0.0
             self._resid_count = 0
+            return FAULT_ESTIMATOR
+        return 0
 
-        # 4.-5. Semi-active law and force -> R -> code.
-        k = self._k
-        f_lqg = -(k[0] * x0 + k[1] * x1 + k[2] * x2 + k[3] * x3 + k[4] * x4)
-        code = self.law(f_lqg, x1 - x3, x1)
+    # 5. ----------------------------------------------------------------
+    def semi_active_law(self, f_des: float, v_rel: float, x2_dot: float) -> float:
+        """The selected policy on the desired force: stores the force it asks of the EHA in
+        force_cmd_n and returns its magnitude when the digipot is to track it, or -1.0 when it
+        holds the policy's fixed code (_hold_code: R_max, or the passive code)."""
+        v = v_rel
+        av = v if v >= 0.0 else -v
+        vg = av if av > self._v_guard else self._v_guard
+        c2vg = self._c2 * vg
+        f32 = self._f32
+        if self.policy == POLICY_PASSIVE:
+            # the fixed damper: its force at this velocity, whatever f_des asks
+            fmag = (self._ce_passive + c2vg) * vg
+            f32[1] = -fmag if v >= 0.0 else fmag
+            self.force_cmd_n = f32[1]
+            return -1.0
+        f_least = (self._ce_rmax + c2vg) * vg
+        if self.policy == POLICY_LQG:
+            track = f_des * v < 0.0
+        else:
+            track = x2_dot * v > 0.0 and f_des * v < 0.0
+        if track:
+            f_most = (self._ce_rmin + c2vg) * vg
+            fmag = f_des if f_des >= 0.0 else -f_des
+            if fmag < f_least:
+                fmag = f_least
+            elif fmag > f_most:
+                fmag = f_most
+            f32[1] = -fmag if v >= 0.0 else fmag
+            self.force_cmd_n = f32[1]
+            return fmag
+        # Not dissipative (or the paper's test fails): the least force, R_max (erratum 6).
+        f32[1] = -f_least if v >= 0.0 else f_least
+        self.force_cmd_n = f32[1]
+        return -1.0
 
-        # 6. Energy manager (acts on fresh supercap samples only).
+    # 6. ----------------------------------------------------------------
+    def force_to_code(self, fmag: float, v_rel: float) -> int:
+        """Force -> R -> code: invert |F| = (c_e(R) + C2 |v|) |v| for R (below V_GUARD the
+        velocity used is V_GUARD), clamp to the digipot's range, quantise to the 8-bit code."""
+        av = v_rel if v_rel >= 0.0 else -v_rel
+        vg = av if av > self._v_guard else self._v_guard
+        ce = fmag / vg - self._c2 * vg
+        r = self._kc / ce - self._r_series
+        if r < self._r_min:
+            r = self._r_min
+        elif r > self._r_max:
+            r = self._r_max
+        code = int((r - self._wiper) * self._code_per_ohm + 0.5)
+        if code < DIGIPOT_CODE_MIN:
+            code = DIGIPOT_CODE_MIN
+        elif code > DIGIPOT_CODE_MAX:
+            code = DIGIPOT_CODE_MAX
+        return code
+
+    # 7. ----------------------------------------------------------------
+    def energy_manager(self) -> int:
+        """MOSFET A/B state machine on fresh supercap samples: 4 V / 9 V thresholds (debounced),
+        dead time between the two, never charging at or above the over-voltage cut. Returns the
+        gates it asks for: bit 0 gate A, bit 1 gate B."""
+        fresh = self._adc_fresh
+        usc = self._f32[3]
         st = self.em_state
         if st == EM_CHARGE or st == EM_DISCHARGE:
-            if fresh and usable:
+            if fresh:
                 beyond = usc >= self._em_discharge_v if st == EM_CHARGE else usc <= self._em_charge_v
                 self._em_count = self._em_count + 1 if beyond else 0
                 if self._em_count >= self._em_debounce:
@@ -559,12 +628,16 @@ class Controller:
                 st = EM_DISCHARGE if usc >= self._em_discharge_v else EM_CHARGE
             self._em_count = 0
         self.em_state = st
-        gate_a = st == EM_CHARGE
-        gate_b = st == EM_DISCHARGE
-        if gate_a and usc >= self._em_ov_cut_v:
-            gate_a = False   # never charge at or above the cut, whatever the state says
+        if st == EM_CHARGE:
+            # never charge at or above the cut, whatever the state says
+            return 1 if usc < self._em_ov_cut_v else 0
+        return 2 if st == EM_DISCHARGE else 0
 
-        # 7. Fault manager.
+    # 8. ----------------------------------------------------------------
+    def fault_manager(self, cond: int, code: int, gates: int) -> None:
+        """Every condition sets its bit; a bit clears after FAULT_RECOVER_TICKS ticks without its
+        condition (FAULT_INTERNAL never does). Any bit set: the safe state; none: the law's
+        code and the energy manager's gates go out."""
         fault = self.fault
         if cond or fault:
             clear = self._fault_clear
@@ -582,9 +655,9 @@ class Controller:
                 bit <<= 1
             self.fault = fault
         if fault:
-            self._safe_state()
+            self.safe_state()
             return
         self.digipot_code = code
         # Interlock: the state machine gives at most one of them; the last word is here.
-        self.gate_a = gate_a and not gate_b
-        self.gate_b = gate_b
+        self.gate_a = (gates & 1) != 0 and (gates & 2) == 0
+        self.gate_b = (gates & 2) != 0
