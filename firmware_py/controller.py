@@ -630,7 +630,7 @@ class Controller:
         self.em_state = st
         if st == EM_CHARGE:
             # never charge at or above the cut, whatever the state says
-            return 1 if usc < self._em_ov_cut_v else 0
+            return 0 if usc >= self._em_ov_cut_v else 1
         return 2 if st == EM_DISCHARGE else 0
 
     # 8. ----------------------------------------------------------------
