@@ -14,8 +14,14 @@ Writes
                            and one per input-reachable fault (FAULT_INTERNAL needs a firmware
                            bug, so it has no input vector; tests/firmware covers it).
 
-A C build replaying the inputs must reproduce the integer outputs exactly; the float columns
-are the Python model's float32 stores (see firmware_py/controller.py on rounding).
+and the same header into the C build's directory (--c-dir, default firmware_c/ of this
+checkout), where it is committed: the C build includes that copy and never reads a test
+fixture. That copy is rewritten only when its text changes, so a current header keeps its
+time stamp and make does not rebuild the library for nothing.
+
+firmware_c replays the inputs with every output identical, the float columns included: they
+are the Python model's float32 stores, and both builds follow the arithmetic contract of
+docs/firmware-arithmetic.md.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import firmware_c
 from firmware_py import constants as C
 from firmware_py import controller as ctl_mod
 from firmware_py import hal as H
@@ -39,6 +46,7 @@ from plant_sim.road import bump_road, iso8608_road
 from tools.fwsim import Injection, run_closed_loop
 
 HEADER_NAME = "eha_firmware.h"
+FIRMWARE_C_DIR = Path(firmware_c.__file__).parent
 VECTOR_COLUMNS = (
     ["tick", "adc_status"] + [f"adc_{n}" for n in H.ADC_CHANNEL_NAMES] + ["speed_status", "speed_raw"]
     + ["digipot_code", "gate_a", "gate_b", "fault", "em_state", "force_cmd_n"]
@@ -314,13 +322,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--only", action="append", choices=[s.name for s in SCENARIOS],
                         help="write only this scenario's vectors (repeatable); the header is always written")
+    parser.add_argument("--c-dir", default=str(FIRMWARE_C_DIR),
+                        help="the C build's copy of the header goes here (default firmware_c/ of this checkout)")
 
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
-    write_text_atomic(out / HEADER_NAME, render_header())
+    header = render_header()
+    c_dir = Path(args.c_dir)
+    if not c_dir.is_dir():
+        raise InputError(f"--c-dir {c_dir}: not a directory")
+    write_text_atomic(out / HEADER_NAME, header)
     names = set(args.only or [s.name for s in SCENARIOS])
     for sc in SCENARIOS:
         if sc.name in names:
@@ -328,4 +342,10 @@ def run(args: argparse.Namespace) -> int:
             write_text_atomic(out / "vectors" / f"{sc.name}.csv", text)
             print(f"wrote {out / 'vectors' / (sc.name + '.csv')}: {text.count(chr(10)) - 8} ticks")
     print(f"wrote {out / HEADER_NAME}")
+    c_header = c_dir / HEADER_NAME
+    if c_header.is_file() and c_header.read_text(encoding="utf-8") == header:
+        print(f"{c_header} is current")
+    else:
+        write_text_atomic(c_header, header)
+        print(f"wrote {c_header}")
     return 0

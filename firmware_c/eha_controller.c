@@ -1,0 +1,661 @@
+/* eha_controller.c - one tick of the DSP control loop in C99: the C build of
+ * firmware_py/controller.py, step for step (one function per step, the same names).
+ *
+ * Arithmetic contract (the same text heads firmware_py/controller.py;
+ * docs/firmware-arithmetic.md says why it makes the two builds bit-identical):
+ *  - Stores are float32: state, active gains, calibration, scalar constants, the measurements,
+ *    the measured and commanded force, speed and bank voltage are float variables or the
+ *    float32 literals of the generated eha_firmware.h (Python: array('f') buffers and
+ *    float32-rounded constants).
+ *  - Intermediates are binary64: every expression is evaluated in double, each float operand
+ *    cast to double explicitly, in the order the Python writes it (the same parenthesisation,
+ *    left to right), and rounded to float32 only where Python stores into an array('f'): an
+ *    explicit (float) cast at the same place. Build with -ffp-contract=off (no fused
+ *    multiply-add) and never with -ffast-math or any other reassociation; FLT_EVAL_METHOD must
+ *    be 0 or 1 (checked below), so a double is evaluated as a double.
+ *  - Integers stay integers (counts, codes, counters, bits), fixed-width, and never overflow:
+ *    the stale and frozen counters saturate at their limit + 1, as in Python.
+ *  - Float -> int is Python's int() (truncation) followed by a clamp: to_index() clamps in
+ *    double first, then truncates, which gives the same integer for every finite value.
+ *    Python raises on int() of NaN or inf and on a division by zero, and its top-level catch
+ *    answers with FAULT_INTERNAL; the C tests the same values at the same two conversions
+ *    and two divisions (where the C operation would be undefined or silently non-finite) and
+ *    answers the same way, at the same point of the tick.
+ *
+ * No dynamic allocation, no recursion, no library call: only <stdint.h>, <stddef.h> and
+ * <float.h>, so the same file builds for a bare-metal target.
+ */
+#include <float.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "eha_controller.h"
+#include "eha_firmware.h"
+
+#if !defined(FLT_EVAL_METHOD) || (FLT_EVAL_METHOD != 0 && FLT_EVAL_METHOD != 1)
+#error "the arithmetic contract needs double evaluated as double (FLT_EVAL_METHOD 0 or 1)"
+#endif
+
+/* Compile-time checks of the generated constants (Python checks them in __init__). */
+#define EHA_STATIC_ASSERT(name, cond) typedef char eha_static_assert_##name[(cond) ? 1 : -1]
+EHA_STATIC_ASSERT(channels, EHA_ADC_CHANNELS == EHA_NCH);
+EHA_STATIC_ASSERT(nx, EHA_GT_NX == EHA_NX);
+EHA_STATIC_ASSERT(ny, EHA_GT_NY == EHA_NY);
+EHA_STATIC_ASSERT(bins, EHA_GT_BINS >= 1 && EHA_GT_BINS <= 65535);
+EHA_STATIC_ASSERT(dead_ticks, EHA_EM_DEAD_TICKS >= 1);
+EHA_STATIC_ASSERT(passive_code, EHA_DIGIPOT_PASSIVE_CODE >= EHA_DIGIPOT_CODE_MIN
+                  && EHA_DIGIPOT_PASSIVE_CODE <= EHA_DIGIPOT_CODE_MAX);
+EHA_STATIC_ASSERT(rmax_code, EHA_DIGIPOT_CODE_RMAX >= EHA_DIGIPOT_CODE_MIN
+                  && EHA_DIGIPOT_CODE_RMAX <= EHA_DIGIPOT_CODE_MAX);
+EHA_STATIC_ASSERT(code_min, EHA_DIGIPOT_CODE_MIN == 0);
+EHA_STATIC_ASSERT(fault_bits, EHA_FAULT_INTERNAL == (1u << (EHA_NFAULT - 1)));
+
+/* Where the Python tick raises (see the contract above). */
+#define EHA_RAISES (-1)
+
+/* f32[] slots (Controller._f32) */
+#define F32_FORCE_MEAS 0
+#define F32_FORCE_CMD 1
+#define F32_SPEED 2
+#define F32_SUPERCAP_V 3
+
+static const char build_id[] = EHA_PARAM_SET_NAME " " EHA_PARAM_HASH " " EHA_CALIBRATION_HASH
+                               " " EHA_DESIGN_HASH;
+
+/* ------------------------------------------------------------------ helpers */
+
+/* A finite double (no <math.h> on a bare-metal build): NaN fails both tests. */
+static int32_t is_finite(double d)
+{
+    return (d >= -DBL_MAX && d <= DBL_MAX) ? 1 : 0;
+}
+
+/* Python's int(d) clamped to [0, hi], for 0 <= hi; EHA_RAISES where int() raises. int()
+ * truncates toward zero, so every d < 0 ends at 0 and every d >= hi at hi. */
+static int32_t to_index(double d, int32_t hi)
+{
+    if (is_finite(d) == 0) {
+        return EHA_RAISES;
+    }
+    if (d < 0.0) {
+        return 0;
+    }
+    if (d >= (double)hi) {
+        return hi;
+    }
+    return (int32_t)d;
+}
+
+/* The stuck limit of channel i: its stuck_ticks, or INT32_MAX for an unchecked channel. */
+static int32_t adc_stuck_limit(int32_t i)
+{
+    return (EHA_ADC_STUCK_TICKS[i] > 0u) ? (int32_t)EHA_ADC_STUCK_TICKS[i] : INT32_MAX;
+}
+
+/* ------------------------------------------------------------------ state */
+
+/* Copy bin b's gains into the active buffers (the tick calls it only on a bin change). */
+static void select_bin(eha_controller_t *c, int32_t b)
+{
+    int32_t i;
+    int32_t j;
+    for (i = 0; i < EHA_NX; i++) {
+        for (j = 0; j < EHA_NX; j++) {
+            c->m[i * EHA_NX + j] = EHA_GT_M[b][i][j];
+            c->ad[i * EHA_NX + j] = EHA_GT_AD[b][i][j];
+        }
+        for (j = 0; j < EHA_NY; j++) {
+            c->l[i * EHA_NY + j] = EHA_GT_L[b][i][j];
+        }
+        c->nf[i] = EHA_GT_NF[b][i];
+        c->bd[i] = EHA_GT_BD[b][i];
+        c->k[i] = EHA_GT_K[b][i];
+    }
+    c->speed_bin = (uint16_t)b;
+}
+
+int32_t eha_init(eha_controller_t *c, int32_t policy)
+{
+    if (policy != EHA_POLICY_LQG && policy != EHA_POLICY_PAPER_RULE && policy != EHA_POLICY_PASSIVE) {
+        return -1;
+    }
+    c->policy = policy;
+    c->hold_code = (policy == EHA_POLICY_PASSIVE) ? EHA_DIGIPOT_PASSIVE_CODE : EHA_DIGIPOT_CODE_RMAX;
+    c->ce_passive = (float)((double)EHA_KC / ((double)EHA_R_SERIES_OHM + (double)EHA_DIGIPOT_WIPER_OHM
+                                              + (double)EHA_DIGIPOT_PASSIVE_CODE
+                                                / (double)EHA_DIGIPOT_CODE_PER_OHM));
+    eha_reset(c);
+    return 0;
+}
+
+void eha_reset(eha_controller_t *c)
+{
+    int32_t i;
+    for (i = 0; i < EHA_NX; i++) {
+        c->estimate[i] = 0.0f;
+    }
+    for (i = 0; i < 4; i++) {
+        c->f32[i] = 0.0f;
+        c->y[i] = 0.0f;
+    }
+    for (i = 0; i < EHA_NCH; i++) {
+        c->adc_last[i] = -1;
+        c->adc_same[i] = 0;
+    }
+    for (i = 0; i < EHA_NFAULT; i++) {
+        c->fault_clear[i] = 0;
+    }
+    c->adc_stale = 0;
+    c->adc_frozen = 0;
+    c->adc_fresh = 0;
+    c->meas_ok = 0;
+    c->speed_stale = 0;
+    c->speed_have = 0;
+    c->speed_last_raw = 0;
+    c->ov_latched = 0;
+    c->resid_count = 0;
+    c->em_count = 0;
+    c->em_dead = EHA_EM_DEAD_TICKS;
+    c->em_state = EHA_EM_OFF;
+    c->fault = EHA_FAULT_NONE;
+    c->digipot_code = EHA_DIGIPOT_PASSIVE_CODE;
+    c->gate_a = 0u;
+    c->gate_b = 0u;
+    c->force_cmd_n = 0.0f;
+    select_bin(c, 0);
+}
+
+static void safe_state(eha_controller_t *c)
+{
+    c->digipot_code = EHA_DIGIPOT_PASSIVE_CODE;
+    c->gate_a = 0u;
+    c->gate_b = 0u;
+    c->em_state = EHA_EM_OFF;
+    c->em_dead = EHA_EM_DEAD_TICKS;
+    c->em_count = 0;
+}
+
+void eha_internal_fault(eha_controller_t *c)
+{
+    c->fault = (uint16_t)(c->fault | EHA_FAULT_INTERNAL);
+    safe_state(c);
+}
+
+/* ------------------------------------------------------------------ 1. adc_checks */
+
+/* ADC freshness, range, stuck and hung-converter checks, the conversion to engineering units,
+ * and the supercap over-voltage latch. Leaves the measurements in y (zero when the buffer is
+ * unusable) and the bank voltage in f32[F32_SUPERCAP_V] (kept from the last usable sample);
+ * sets adc_fresh and meas_ok. Returns the FAULT_ADC_* and FAULT_OVERVOLTAGE conditions. */
+static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16_t counts[EHA_NCH])
+{
+    uint16_t cond = 0u;
+    int32_t fresh;
+    int32_t meas_ok = 0;
+    int32_t n[EHA_NCH];
+    int32_t i;
+
+    /* Freshness. */
+    if (adc_status == EHA_HAL_OK) {
+        c->adc_stale = 0;
+        fresh = 1;
+    } else if (adc_status == EHA_HAL_STALE) {
+        if (c->adc_stale <= EHA_FAULT_STALE_TICKS) { /* saturates at the limit + 1 */
+            c->adc_stale++;
+        }
+        fresh = 0;
+    } else { /* HAL_ERROR or an unknown status: the buffer is undefined */
+        c->adc_stale = EHA_FAULT_STALE_TICKS + 1;
+        fresh = 0;
+    }
+    if (c->adc_stale > EHA_FAULT_STALE_TICKS) {
+        cond |= EHA_FAULT_ADC_STALE;
+    }
+    if (adc_status == EHA_HAL_OK || adc_status == EHA_HAL_STALE) {
+        int32_t in_range = 1;
+        for (i = 0; i < EHA_NCH; i++) {
+            n[i] = (int32_t)counts[i];
+            if (n[i] < (int32_t)EHA_ADC_VALID_MIN[i] || n[i] > (int32_t)EHA_ADC_VALID_MAX[i]) {
+                in_range = 0;
+            }
+        }
+        if (in_range == 0) {
+            cond |= EHA_FAULT_ADC_RANGE;
+        } else {
+            meas_ok = fresh;
+        }
+        if (fresh != 0) {
+            int32_t stuck = 0;
+            int32_t noisy_any = 0;
+            int32_t all_repeat = 1;
+            /* Stuck: the same count as last time, counted up to the channel's limit (the limit
+             * is INT32_MAX for unchecked channels, so they never trip). */
+            for (i = 0; i < EHA_NCH; i++) {
+                int32_t lim = adc_stuck_limit(i);
+                if (n[i] == c->adc_last[i]) {
+                    if (c->adc_same[i] < lim) {
+                        c->adc_same[i]++;
+                    }
+                } else {
+                    c->adc_last[i] = n[i];
+                    c->adc_same[i] = 0;
+                }
+                if (c->adc_same[i] >= lim) {
+                    stuck = 1;
+                }
+            }
+            if (stuck != 0) {
+                cond |= EHA_FAULT_ADC_STUCK;
+                meas_ok = 0;
+            }
+            /* A hung converter: every noise-checked channel (stuck_ticks > 0) repeats its count
+             * in the same sample; for more than FAULT_STALE_TICKS samples that is stale data. */
+            for (i = 0; i < EHA_NCH; i++) {
+                if (EHA_ADC_STUCK_TICKS[i] > 0u) {
+                    noisy_any = 1;
+                    if (c->adc_same[i] == 0) {
+                        all_repeat = 0;
+                    }
+                }
+            }
+            if (noisy_any != 0 && all_repeat != 0) {
+                if (c->adc_frozen <= EHA_FAULT_STALE_TICKS) { /* saturates at the limit + 1 */
+                    c->adc_frozen++;
+                }
+            } else {
+                c->adc_frozen = 0;
+            }
+            if (c->adc_frozen > EHA_FAULT_STALE_TICKS) {
+                cond |= EHA_FAULT_ADC_STUCK;
+                meas_ok = 0;
+            }
+        }
+        /* Engineering units, stored as float variables (rounded to float32). */
+        c->y[0] = (float)(((double)n[0] - (double)EHA_ADC_ZERO_COUNT[0]) * (double)EHA_ADC_UNIT_PER_COUNT[0]);
+        c->y[1] = (float)(((double)n[1] - (double)EHA_ADC_ZERO_COUNT[1]) * (double)EHA_ADC_UNIT_PER_COUNT[1]);
+        c->y[2] = (float)(((double)n[2] - (double)EHA_ADC_ZERO_COUNT[2]) * (double)EHA_ADC_UNIT_PER_COUNT[2]);
+        c->f32[F32_SUPERCAP_V] = (float)(((double)n[3] - (double)EHA_ADC_ZERO_COUNT[3])
+                                         * (double)EHA_ADC_UNIT_PER_COUNT[3]);
+        c->y[3] = (float)(((double)n[4] - (double)EHA_ADC_ZERO_COUNT[4]) * (double)EHA_ADC_UNIT_PER_COUNT[4]);
+    } else {
+        c->y[0] = 0.0f;
+        c->y[1] = 0.0f;
+        c->y[2] = 0.0f;
+        c->y[3] = 0.0f;
+    }
+    c->adc_fresh = fresh;
+    c->meas_ok = meas_ok;
+    /* Over-voltage: set at the cut, held until the bank is below the recover level. */
+    if (fresh != 0) {
+        double usc = (double)c->f32[F32_SUPERCAP_V];
+        if (usc >= (double)EHA_EM_OV_CUT_V) {
+            c->ov_latched = 1;
+        } else if (usc < (double)EHA_EM_OV_RECOVER_V) {
+            c->ov_latched = 0;
+        } else {
+            /* between recover and cut: the latch holds */
+        }
+    }
+    if (c->ov_latched != 0) {
+        cond |= EHA_FAULT_OVERVOLTAGE;
+    }
+    return cond;
+}
+
+/* ------------------------------------------------------------------ 2. speed_checks */
+
+/* Vehicle speed: freshness, range and step checks, the conversion to m/s in f32[F32_SPEED]
+ * (kept from the last valid sample). Returns the FAULT_SPEED_* conditions. */
+static uint16_t speed_checks(eha_controller_t *c, int32_t speed_status, uint16_t speed_raw)
+{
+    uint16_t cond = 0u;
+    if (speed_status == EHA_HAL_OK) {
+        c->speed_stale = 0;
+    } else if (speed_status == EHA_HAL_STALE) {
+        if (c->speed_stale <= EHA_FAULT_STALE_TICKS) { /* saturates at the limit + 1 */
+            c->speed_stale++;
+        }
+    } else {
+        c->speed_stale = EHA_FAULT_STALE_TICKS + 1;
+    }
+    if (c->speed_stale > EHA_FAULT_STALE_TICKS) {
+        cond |= EHA_FAULT_SPEED_STALE;
+    }
+    if (speed_status == EHA_HAL_OK || speed_status == EHA_HAL_STALE) {
+        int32_t raw = (int32_t)speed_raw;
+        int32_t step = raw - c->speed_last_raw;
+        /* (raw < 0 cannot happen for a uint16_t: the Python test of it has no C twin) */
+        if (raw > EHA_SPEED_VALID_MAX_COUNT
+            || (c->speed_have != 0 && (step > EHA_SPEED_MAX_STEP_COUNT || -step > EHA_SPEED_MAX_STEP_COUNT))) {
+            cond |= EHA_FAULT_SPEED_INVALID;
+        } else {
+            c->f32[F32_SPEED] = (float)((double)raw * (double)EHA_SPEED_M_S_PER_COUNT);
+        }
+        c->speed_last_raw = raw;
+        c->speed_have = 1;
+    }
+    return cond;
+}
+
+/* ------------------------------------------------------------------ 3. gain_lookup */
+
+/* Gain-table bin: nearest on the uniform speed grid; the bin's gains are copied in when it
+ * changes. Returns 0, or EHA_RAISES where the Python int() raises. */
+static int32_t gain_lookup(eha_controller_t *c)
+{
+    int32_t b = to_index(((double)c->f32[F32_SPEED] - (double)EHA_GT_SPEED0_M_S) * (double)EHA_GT_INV_SPEED_STEP_S_PER_M
+                         + 0.5, EHA_GT_BINS - 1);
+    if (b == EHA_RAISES) {
+        return EHA_RAISES;
+    }
+    if (b != (int32_t)c->speed_bin) {
+        select_bin(c, b);
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ 4. kalman_update */
+
+/* Estimator: the measurement update when the sample passed its checks, otherwise a
+ * prediction through the model; the residual and bounds checks. Returns FAULT_ESTIMATOR when
+ * the estimate diverged (it is then reset to rest). */
+static uint16_t kalman_update(eha_controller_t *c)
+{
+    double xo[EHA_NX];
+    double cur = (double)c->y[3];
+    double vp;
+    double avp;
+    double fe;
+    double fm;
+    double acc;
+    int32_t diverged = 0;
+    int32_t i;
+    int32_t j;
+    for (i = 0; i < EHA_NX; i++) {
+        xo[i] = (double)c->estimate[i];
+    }
+    /* Force input: the EHA force measured through the generator current (|I| with the sign of
+     * the last relative velocity estimate, plus the pipeline term). */
+    vp = xo[1] - xo[3];
+    avp = (vp >= 0.0) ? vp : -vp;
+    fe = ((cur >= 0.0) ? cur : -cur) * (double)EHA_N_PER_A + (double)EHA_C2_N_S2_PER_M2 * avp * avp;
+    c->f32[F32_FORCE_MEAS] = (float)((vp >= 0.0) ? -fe : fe);
+    fm = (double)c->f32[F32_FORCE_MEAS];
+    if (c->meas_ok != 0) {
+        double resid;
+        for (i = 0; i < EHA_NX; i++) {
+            /* left to right as Python's sum: m x, then nf F, then L y */
+            acc = (double)c->m[i * EHA_NX] * xo[0];
+            for (j = 1; j < EHA_NX; j++) {
+                acc = acc + (double)c->m[i * EHA_NX + j] * xo[j];
+            }
+            acc = acc + (double)c->nf[i] * fm;
+            for (j = 0; j < EHA_NY; j++) {
+                acc = acc + (double)c->l[i * EHA_NY + j] * (double)c->y[j];
+            }
+            c->estimate[i] = (float)acc;
+        }
+        resid = (double)c->y[2] - (double)c->estimate[0];
+        if (resid > (double)EHA_EST_MAX_RESIDUAL_M || -resid > (double)EHA_EST_MAX_RESIDUAL_M) {
+            c->resid_count++;
+        } else {
+            c->resid_count = 0;
+        }
+    } else {
+        /* No usable measurement: predict only (open loop through the model). */
+        for (i = 0; i < EHA_NX; i++) {
+            acc = (double)c->ad[i * EHA_NX] * xo[0];
+            for (j = 1; j < EHA_NX; j++) {
+                acc = acc + (double)c->ad[i * EHA_NX + j] * xo[j];
+            }
+            acc = acc + (double)c->bd[i] * fm;
+            c->estimate[i] = (float)acc;
+        }
+    }
+    /* !(a <= b) is also true for NaN, so a NaN estimate counts as diverged. */
+    for (i = 0; i < EHA_NX; i++) {
+        double x = (double)c->estimate[i];
+        double lim = (double)EHA_EST_LIMITS[i];
+        if (!(-lim <= x && x <= lim)) {
+            diverged = 1;
+        }
+    }
+    if (diverged != 0 || c->resid_count >= EHA_EST_RESIDUAL_TICKS) {
+        for (i = 0; i < EHA_NX; i++) {
+            c->estimate[i] = 0.0f;
+        }
+        c->resid_count = 0;
+        return EHA_FAULT_ESTIMATOR;
+    }
+    return 0u;
+}
+
+/* ------------------------------------------------------------------ 5. semi_active_law */
+
+/* The selected policy on the desired force: stores the force it asks of the EHA in
+ * force_cmd_n and returns its magnitude when the digipot is to track it, or -1.0 when it
+ * holds the policy's fixed code (hold_code: R_max, or the passive code). */
+static double semi_active_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot)
+{
+    double v = v_rel;
+    double av = (v >= 0.0) ? v : -v;
+    double vg = (av > (double)EHA_V_GUARD_M_S) ? av : (double)EHA_V_GUARD_M_S;
+    double c2vg = (double)EHA_C2_N_S2_PER_M2 * vg;
+    double fmag;
+    double f_least;
+    int32_t track;
+    if (c->policy == EHA_POLICY_PASSIVE) {
+        /* the fixed damper: its force at this velocity, whatever f_des asks */
+        fmag = ((double)c->ce_passive + c2vg) * vg;
+        c->f32[F32_FORCE_CMD] = (float)((v >= 0.0) ? -fmag : fmag);
+        c->force_cmd_n = c->f32[F32_FORCE_CMD];
+        return -1.0;
+    }
+    f_least = ((double)EHA_CE_RMAX_N_S_PER_M + c2vg) * vg;
+    if (c->policy == EHA_POLICY_LQG) {
+        track = (f_des * v < 0.0) ? 1 : 0;
+    } else {
+        track = (x2_dot * v > 0.0 && f_des * v < 0.0) ? 1 : 0;
+    }
+    if (track != 0) {
+        double f_most = ((double)EHA_CE_RMIN_N_S_PER_M + c2vg) * vg;
+        fmag = (f_des >= 0.0) ? f_des : -f_des;
+        if (fmag < f_least) {
+            fmag = f_least;
+        } else if (fmag > f_most) {
+            fmag = f_most;
+        } else {
+            /* within the EHA's range: as asked */
+        }
+        c->f32[F32_FORCE_CMD] = (float)((v >= 0.0) ? -fmag : fmag);
+        c->force_cmd_n = c->f32[F32_FORCE_CMD];
+        return fmag;
+    }
+    /* Not dissipative (or the paper's test fails): the least force, R_max (erratum 6). */
+    c->f32[F32_FORCE_CMD] = (float)((v >= 0.0) ? -f_least : f_least);
+    c->force_cmd_n = c->f32[F32_FORCE_CMD];
+    return -1.0;
+}
+
+/* ------------------------------------------------------------------ 6. force_to_code */
+
+/* Force -> R -> code: invert |F| = (c_e(R) + C2 |v|) |v| for R (below V_GUARD the velocity
+ * used is V_GUARD), clamp to the digipot's range, quantise to the 8-bit code. Returns the
+ * code, or EHA_RAISES where Python raises (a zero divisor, a non-finite code). */
+static int32_t force_to_code(const eha_controller_t *c, double fmag, double v_rel)
+{
+    double av = (v_rel >= 0.0) ? v_rel : -v_rel;
+    double vg = (av > (double)EHA_V_GUARD_M_S) ? av : (double)EHA_V_GUARD_M_S;
+    double ce;
+    double r;
+    (void)c;
+    if (vg == 0.0) {
+        return EHA_RAISES;
+    }
+    ce = fmag / vg - (double)EHA_C2_N_S2_PER_M2 * vg;
+    if (ce == 0.0) {
+        return EHA_RAISES;
+    }
+    r = (double)EHA_KC / ce - (double)EHA_R_SERIES_OHM;
+    if (r < (double)EHA_R_MIN_OHM) {
+        r = (double)EHA_R_MIN_OHM;
+    } else if (r > (double)EHA_R_MAX_OHM) {
+        r = (double)EHA_R_MAX_OHM;
+    } else {
+        /* within the digipot's range */
+    }
+    return to_index((r - (double)EHA_DIGIPOT_WIPER_OHM) * (double)EHA_DIGIPOT_CODE_PER_OHM + 0.5,
+                    EHA_DIGIPOT_CODE_MAX);
+}
+
+int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot)
+{
+    double fmag = semi_active_law(c, f_des, v_rel, x2_dot);
+    if (fmag >= 0.0) {
+        return force_to_code(c, fmag, v_rel);
+    }
+    return c->hold_code;
+}
+
+/* ------------------------------------------------------------------ 7. energy_manager */
+
+#define GATE_A ((uint8_t)1u)
+#define GATE_B ((uint8_t)2u)
+
+/* MOSFET A/B state machine on fresh supercap samples: 4 V / 9 V thresholds (debounced), dead
+ * time between the two, never charging at or above the over-voltage cut. Returns the gates it
+ * asks for: GATE_A, GATE_B or 0. */
+static uint8_t energy_manager(eha_controller_t *c)
+{
+    double usc = (double)c->f32[F32_SUPERCAP_V];
+    uint8_t st = c->em_state;
+    if (st == EHA_EM_CHARGE || st == EHA_EM_DISCHARGE) {
+        if (c->adc_fresh != 0) {
+            int32_t beyond;
+            if (st == EHA_EM_CHARGE) {
+                beyond = (usc >= (double)EHA_EM_DISCHARGE_AT_V) ? 1 : 0;
+            } else {
+                beyond = (usc <= (double)EHA_EM_CHARGE_AT_V) ? 1 : 0;
+            }
+            c->em_count = (beyond != 0) ? c->em_count + 1 : 0;
+            if (c->em_count >= EHA_EM_DEBOUNCE_TICKS) {
+                c->em_count = 0;
+                /* This tick is already off: EM_DEAD_TICKS - 1 more to go. */
+                c->em_dead = EHA_EM_DEAD_TICKS - 1;
+                st = (st == EHA_EM_CHARGE) ? EHA_EM_DEAD_TO_DISCHARGE : EHA_EM_DEAD_TO_CHARGE;
+            }
+        }
+    } else if (c->em_dead > 0) {
+        c->em_dead--; /* both off: this tick is one of the dead time */
+    } else {
+        if (st == EHA_EM_DEAD_TO_DISCHARGE) {
+            st = EHA_EM_DISCHARGE;
+        } else if (st == EHA_EM_DEAD_TO_CHARGE) {
+            st = EHA_EM_CHARGE;
+        } else { /* EM_OFF: pick the side the bank's voltage calls for */
+            st = (usc >= (double)EHA_EM_DISCHARGE_AT_V) ? EHA_EM_DISCHARGE : EHA_EM_CHARGE;
+        }
+        c->em_count = 0;
+    }
+    c->em_state = st;
+    if (st == EHA_EM_CHARGE) {
+        /* never charge at or above the cut, whatever the state says */
+        return (usc >= (double)EHA_EM_OV_CUT_V) ? (uint8_t)0u : GATE_A;
+    }
+    return (st == EHA_EM_DISCHARGE) ? GATE_B : (uint8_t)0u;
+}
+
+/* ------------------------------------------------------------------ 8. fault_manager */
+
+/* Every condition sets its bit; a bit clears after FAULT_RECOVER_TICKS ticks without its
+ * condition (FAULT_INTERNAL never does). Any bit set: the safe state; none: the law's code and
+ * the energy manager's gates go out. */
+static void fault_manager(eha_controller_t *c, uint16_t cond, int32_t code, uint8_t gates)
+{
+    uint16_t fault = c->fault;
+    if (cond != 0u || fault != 0u) {
+        uint16_t bit = 1u;
+        int32_t i;
+        for (i = 0; i < EHA_NFAULT; i++) {
+            if ((cond & bit) != 0u) {
+                fault = (uint16_t)(fault | bit);
+                c->fault_clear[i] = 0;
+            } else if ((fault & bit) != 0u && bit != EHA_FAULT_INTERNAL) {
+                c->fault_clear[i]++;
+                if (c->fault_clear[i] >= EHA_FAULT_RECOVER_TICKS) {
+                    c->fault_clear[i] = 0;
+                    fault = (uint16_t)(fault & (uint16_t)~bit);
+                }
+            } else {
+                /* neither set nor clearing */
+            }
+            bit = (uint16_t)(bit << 1);
+        }
+        c->fault = fault;
+    }
+    if (fault != 0u) {
+        safe_state(c);
+        return;
+    }
+    c->digipot_code = (uint8_t)code;
+    /* Interlock: the state machine gives at most one of them; the last word is here. */
+    c->gate_a = ((gates & GATE_A) != 0u && (gates & GATE_B) == 0u) ? 1u : 0u;
+    c->gate_b = ((gates & GATE_B) != 0u) ? 1u : 0u;
+}
+
+/* ------------------------------------------------------------------ the tick */
+
+uint16_t eha_step(eha_controller_t *c, int32_t adc_status, const uint16_t counts[EHA_NCH],
+                  int32_t speed_status, uint16_t speed_raw)
+{
+    uint16_t cond;
+    double x[EHA_NX];
+    double f_lqg;
+    double v_rel;
+    double fmag;
+    int32_t code;
+    uint8_t gates;
+    int32_t i;
+    cond = adc_checks(c, adc_status, counts);
+    cond = (uint16_t)(cond | speed_checks(c, speed_status, speed_raw));
+    if (gain_lookup(c) == EHA_RAISES) {
+        eha_internal_fault(c);
+        return c->fault;
+    }
+    cond = (uint16_t)(cond | kalman_update(c));
+    for (i = 0; i < EHA_NX; i++) {
+        x[i] = (double)c->estimate[i];
+    }
+    f_lqg = -((double)c->k[0] * x[0] + (double)c->k[1] * x[1] + (double)c->k[2] * x[2]
+              + (double)c->k[3] * x[3] + (double)c->k[4] * x[4]);
+    v_rel = x[1] - x[3];
+    fmag = semi_active_law(c, f_lqg, v_rel, x[1]);
+    code = (fmag >= 0.0) ? force_to_code(c, fmag, v_rel) : c->hold_code;
+    if (code == EHA_RAISES) {
+        eha_internal_fault(c);
+        return c->fault;
+    }
+    gates = energy_manager(c);
+    fault_manager(c, cond, code, gates);
+    return c->fault;
+}
+
+/* ------------------------------------------------------------------ for bindings */
+
+void eha_layout(uint32_t out[EHA_LAYOUT_N])
+{
+    out[0] = (uint32_t)sizeof(eha_controller_t);
+    out[1] = (uint32_t)offsetof(eha_controller_t, digipot_code);
+    out[2] = (uint32_t)offsetof(eha_controller_t, gate_a);
+    out[3] = (uint32_t)offsetof(eha_controller_t, gate_b);
+    out[4] = (uint32_t)offsetof(eha_controller_t, em_state);
+    out[5] = (uint32_t)offsetof(eha_controller_t, fault);
+    out[6] = (uint32_t)offsetof(eha_controller_t, speed_bin);
+    out[7] = (uint32_t)offsetof(eha_controller_t, force_cmd_n);
+    out[8] = (uint32_t)offsetof(eha_controller_t, estimate);
+}
+
+const char *eha_build_id(void)
+{
+    return build_id;
+}

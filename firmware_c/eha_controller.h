@@ -1,0 +1,102 @@
+/* eha_controller.h - the firmware tick in C99: the public API.
+ *
+ * It mirrors firmware_py.controller.Controller: one eha_controller_t holds the whole state
+ * (the caller owns it: a static object on the target, a buffer in the Python binding; the
+ * firmware allocates nothing), eha_init() is the constructor, eha_reset() the cold start and
+ * eha_step() one control period from the HAL's inputs to the outputs in the first block of
+ * the struct. The arithmetic contract is at the top of eha_controller.c and in
+ * docs/firmware-arithmetic.md.
+ *
+ *   eha_controller_t ctl;
+ *   if (eha_init(&ctl, EHA_POLICY_LQG) != 0) { ... bad policy ... }
+ *   every period:
+ *       status_adc = hal_read_adc(counts); status_speed = hal_read_speed(&speed);
+ *       eha_step(&ctl, status_adc, counts, status_speed, speed);
+ *       hal_write_digipot(ctl.digipot_code); hal_set_gates(ctl.gate_a, ctl.gate_b);
+ */
+#ifndef EHA_CONTROLLER_H
+#define EHA_CONTROLLER_H
+
+#include <stdint.h>
+
+#define EHA_NX 5        /* estimator states */
+#define EHA_NY 3        /* measurements of the update */
+#define EHA_NCH 5       /* ADC channels */
+#define EHA_NFAULT 8    /* bits of the fault word */
+
+/* eha_layout(): how many values it writes, in this order */
+#define EHA_LAYOUT_N 9
+
+typedef struct eha_controller {
+    /* Outputs after each step: firmware_py's Controller attributes of the same names. This
+     * block comes first; its layout is part of the API (eha_layout). */
+    uint8_t digipot_code;       /* 0..255 */
+    uint8_t gate_a;             /* 0 / 1: MOSFET A (charge) */
+    uint8_t gate_b;             /* 0 / 1: MOSFET B (discharge) */
+    uint8_t em_state;           /* EHA_EM_* */
+    uint16_t fault;             /* EHA_FAULT_* bit word */
+    uint16_t speed_bin;         /* active gain-table bin */
+    float force_cmd_n;          /* the force the law asked the EHA for, on the sprung mass, + up */
+    float estimate[EHA_NX];     /* [x2-x1, x2', x1-z, x1', z] */
+
+    /* State: Controller's private attributes of the same names (without the underscore). */
+    int32_t policy;
+    int32_t hold_code;          /* the code the law holds when it does not track a force */
+    float ce_passive;           /* c_e at the passive code's resistance */
+    float m[EHA_NX * EHA_NX];   /* the active bin's gains, row-major */
+    float nf[EHA_NX];
+    float l[EHA_NX * EHA_NY];
+    float ad[EHA_NX * EHA_NX];
+    float bd[EHA_NX];
+    float k[EHA_NX];
+    float f32[4];               /* [force_meas, force_cmd, speed, supercap_v] */
+    float y[4];                 /* [x2'', x1'', x2-x1, I] this tick */
+    int32_t adc_last[EHA_NCH];
+    int32_t adc_same[EHA_NCH];
+    int32_t fault_clear[EHA_NFAULT];
+    int32_t adc_stale;
+    int32_t adc_frozen;
+    int32_t adc_fresh;          /* this tick's ADC sample is new (HAL_OK) */
+    int32_t meas_ok;            /* ... and passed every check: the estimator may use it */
+    int32_t speed_stale;
+    int32_t speed_have;
+    int32_t speed_last_raw;
+    int32_t ov_latched;
+    int32_t resid_count;
+    int32_t em_count;
+    int32_t em_dead;
+} eha_controller_t;
+
+/* Constructor: policy EHA_POLICY_LQG, EHA_POLICY_PAPER_RULE or EHA_POLICY_PASSIVE. Returns 0,
+ * or -1 (and leaves *c untouched) for any other policy. */
+int32_t eha_init(eha_controller_t *c, int32_t policy);
+
+/* Cold start: estimator at rest, energy manager off, no faults, lowest speed bin. The only way
+ * out of EHA_FAULT_INTERNAL. */
+void eha_reset(eha_controller_t *c);
+
+/* One control period: the HAL's ADC status and 5 counts (EHA_ADC_* order), its speed status
+ * and speed (0.01 m/s). Returns the fault word; the outputs are in the struct's first block. */
+uint16_t eha_step(eha_controller_t *c, int32_t adc_status, const uint16_t counts[EHA_NCH],
+                  int32_t speed_status, uint16_t speed_raw);
+
+/* EHA_FAULT_INTERNAL (latched until eha_reset) and the safe state. eha_step calls it where the
+ * Python tick would raise; a platform calls it from its fault handlers (a driver that cannot
+ * deliver a status, a failed plausibility check of its own), as Controller.tick does for an
+ * exception out of the HAL. */
+void eha_internal_fault(eha_controller_t *c);
+
+/* Steps 5 and 6 alone (Controller.law): the policy on f_des at v_rel and x2_dot; returns the
+ * code and leaves the force in force_cmd_n, or -1 where the Python law raises (a non-finite
+ * intermediate). */
+int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot);
+
+/* For bindings: sizeof(eha_controller_t) and the offsets of the output block, in this order:
+ * size, digipot_code, gate_a, gate_b, em_state, fault, speed_bin, force_cmd_n, estimate. */
+void eha_layout(uint32_t out[EHA_LAYOUT_N]);
+
+/* The generated constants this build was compiled from:
+ * "<param set> <param hash> <calibration hash> <design hash>". */
+const char *eha_build_id(void);
+
+#endif /* EHA_CONTROLLER_H */
