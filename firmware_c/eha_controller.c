@@ -120,7 +120,11 @@ int32_t eha_init(eha_controller_t *c, int32_t policy)
         return -1;
     }
     c->policy = policy;
-    c->hold_code = (policy == EHA_POLICY_PASSIVE) ? EHA_DIGIPOT_PASSIVE_CODE : EHA_DIGIPOT_CODE_RMAX;
+    if (policy == EHA_POLICY_PASSIVE) {
+        c->hold_code = EHA_DIGIPOT_PASSIVE_CODE;
+    } else {
+        c->hold_code = EHA_DIGIPOT_CODE_RMAX;
+    }
     c->ce_passive = (float)((double)EHA_KC / ((double)EHA_R_SERIES_OHM + (double)EHA_DIGIPOT_WIPER_OHM
                                               + (double)EHA_DIGIPOT_PASSIVE_CODE
                                                 / (double)EHA_DIGIPOT_CODE_PER_OHM));
@@ -192,8 +196,6 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
     uint16_t cond = 0u;
     int32_t fresh;
     int32_t meas_ok = 0;
-    int32_t n[EHA_NCH];
-    int32_t i;
 
     /* Freshness. */
     if (adc_status == EHA_HAL_OK) {
@@ -212,7 +214,9 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
         cond |= EHA_FAULT_ADC_STALE;
     }
     if (adc_status == EHA_HAL_OK || adc_status == EHA_HAL_STALE) {
+        int32_t n[EHA_NCH];
         int32_t in_range = 1;
+        int32_t i;
         for (i = 0; i < EHA_NCH; i++) {
             n[i] = (int32_t)counts[i];
             if (n[i] < (int32_t)EHA_ADC_VALID_MIN[i] || n[i] > (int32_t)EHA_ADC_VALID_MAX[i]) {
@@ -443,7 +447,7 @@ static double semi_active_law(eha_controller_t *c, double f_des, double v_rel, d
     double c2vg = (double)EHA_C2_N_S2_PER_M2 * vg;
     double fmag;
     double f_least;
-    int32_t track;
+    int32_t track = 0;
     if (c->policy == EHA_POLICY_PASSIVE) {
         /* the fixed damper: its force at this velocity, whatever f_des asks */
         fmag = ((double)c->ce_passive + c2vg) * vg;
@@ -453,9 +457,13 @@ static double semi_active_law(eha_controller_t *c, double f_des, double v_rel, d
     }
     f_least = ((double)EHA_CE_RMAX_N_S_PER_M + c2vg) * vg;
     if (c->policy == EHA_POLICY_LQG) {
-        track = (f_des * v < 0.0) ? 1 : 0;
+        if (f_des * v < 0.0) {
+            track = 1;
+        }
     } else {
-        track = (x2_dot * v > 0.0 && f_des * v < 0.0) ? 1 : 0;
+        if (x2_dot * v > 0.0 && f_des * v < 0.0) {
+            track = 1;
+        }
     }
     if (track != 0) {
         double f_most = ((double)EHA_CE_RMIN_N_S_PER_M + c2vg) * vg;
@@ -528,21 +536,29 @@ int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot)
 static uint8_t energy_manager(eha_controller_t *c)
 {
     double usc = (double)c->f32[F32_SUPERCAP_V];
-    uint8_t st = c->em_state;
+    int32_t st = (int32_t)c->em_state;
     if (st == EHA_EM_CHARGE || st == EHA_EM_DISCHARGE) {
         if (c->adc_fresh != 0) {
-            int32_t beyond;
+            int32_t beyond = 0;
             if (st == EHA_EM_CHARGE) {
-                beyond = (usc >= (double)EHA_EM_DISCHARGE_AT_V) ? 1 : 0;
+                if (usc >= (double)EHA_EM_DISCHARGE_AT_V) {
+                    beyond = 1;
+                }
             } else {
-                beyond = (usc <= (double)EHA_EM_CHARGE_AT_V) ? 1 : 0;
+                if (usc <= (double)EHA_EM_CHARGE_AT_V) {
+                    beyond = 1;
+                }
             }
             c->em_count = (beyond != 0) ? c->em_count + 1 : 0;
             if (c->em_count >= EHA_EM_DEBOUNCE_TICKS) {
                 c->em_count = 0;
                 /* This tick is already off: EM_DEAD_TICKS - 1 more to go. */
                 c->em_dead = EHA_EM_DEAD_TICKS - 1;
-                st = (st == EHA_EM_CHARGE) ? EHA_EM_DEAD_TO_DISCHARGE : EHA_EM_DEAD_TO_CHARGE;
+                if (st == EHA_EM_CHARGE) {
+                    st = EHA_EM_DEAD_TO_DISCHARGE;
+                } else {
+                    st = EHA_EM_DEAD_TO_CHARGE;
+                }
             }
         }
     } else if (c->em_dead > 0) {
@@ -553,11 +569,15 @@ static uint8_t energy_manager(eha_controller_t *c)
         } else if (st == EHA_EM_DEAD_TO_CHARGE) {
             st = EHA_EM_CHARGE;
         } else { /* EM_OFF: pick the side the bank's voltage calls for */
-            st = (usc >= (double)EHA_EM_DISCHARGE_AT_V) ? EHA_EM_DISCHARGE : EHA_EM_CHARGE;
+            if (usc >= (double)EHA_EM_DISCHARGE_AT_V) {
+                st = EHA_EM_DISCHARGE;
+            } else {
+                st = EHA_EM_CHARGE;
+            }
         }
         c->em_count = 0;
     }
-    c->em_state = st;
+    c->em_state = (uint8_t)st;
     if (st == EHA_EM_CHARGE) {
         /* never charge at or above the cut, whatever the state says */
         return (usc >= (double)EHA_EM_OV_CUT_V) ? (uint8_t)0u : GATE_A;
