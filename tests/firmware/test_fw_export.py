@@ -77,10 +77,21 @@ def test_header_compiles_with_gcc_c99_wall_werror(tmp_path):
 
 def test_eha_export_cli_writes_replayable_vectors(tmp_path):
     out = tmp_path / "exp"
+    c_dir = tmp_path / "c"
+    c_dir.mkdir()
     r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(out), "--only", "fault_speed_invalid",
-                        "--only", "bump"], capture_output=True, text=True)
+                        "--only", "bump", "--c-dir", str(c_dir)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (out / HEADER_NAME).read_text(encoding="utf-8") == render_header()
+    assert (c_dir / HEADER_NAME).read_text(encoding="utf-8") == render_header()
+    # a current C header is left as it is (its time stamp drives the make rebuild)
+    stamp = (c_dir / HEADER_NAME).stat().st_mtime_ns
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(out), "--only", "bump",
+                        "--c-dir", str(c_dir)], capture_output=True, text=True)
+    assert r.returncode == 0 and "is current" in r.stdout and (c_dir / HEADER_NAME).stat().st_mtime_ns == stamp
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(out), "--c-dir", str(tmp_path / "no")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--c-dir" in r.stderr
     for name in ("fault_speed_invalid", "bump"):
         assert replay(out / "vectors" / f"{name}.csv") > 0
     # bad --out: a file in the way
