@@ -14,8 +14,14 @@ Writes
                            and one per input-reachable fault (FAULT_INTERNAL needs a firmware
                            bug, so it has no input vector; tests/firmware covers it).
 
-A C build replaying the inputs must reproduce the integer outputs exactly; the float columns
-are the Python model's float32 stores (see firmware_py/controller.py on rounding).
+and the same header into the C build's directory (--c-dir, default firmware_c/ of this
+checkout), where it is committed: the C build includes that copy and never reads a test
+fixture. That copy is rewritten only when its text changes, so a current header keeps its
+time stamp and make does not rebuild the library for nothing.
+
+firmware_c replays the inputs with every output identical, the float columns included: they
+are the Python model's float32 stores, and both builds follow the arithmetic contract of
+docs/firmware-arithmetic.md.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import firmware_c
 from eha_common.errors import InputError
 from firmware_py import constants as C
 from firmware_py import controller as ctl_mod
@@ -37,6 +44,7 @@ from plant_sim.road import bump_road, iso8608_road
 from tools.fwsim import Injection, run_closed_loop
 
 HEADER_NAME = "eha_firmware.h"
+FIRMWARE_C_DIR = Path(firmware_c.__file__).parent
 VECTOR_COLUMNS = (
     ["tick", "adc_status"] + [f"adc_{n}" for n in H.ADC_CHANNEL_NAMES] + ["speed_status", "speed_raw"]
     + ["digipot_code", "gate_a", "gate_b", "fault", "em_state", "force_cmd_n"]
@@ -312,5 +320,3 @@ def read_vectors(path: str | Path) -> tuple[dict[str, str], list[list]]:
     if "policy" not in meta:
         raise VectorFormatError(f"{p}: missing '# policy:' line")
     return meta, rows
-
-
