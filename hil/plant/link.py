@@ -14,6 +14,7 @@ import sys
 import tty
 
 from eha_common.errors import InputError
+from hil.host.pollwait import HOST, WAIT_MODES
 from hil.plant.slcan import SlcanEndpoint
 from hil.plant.socketcand import SocketcandEndpoint
 from hil.transport import (
@@ -43,6 +44,8 @@ def add_link_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
     ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
     ap.add_argument("--accept-timeout", type=positive_number, default=30.0, help="s to wait for the client")
+    ap.add_argument("--wait", choices=WAIT_MODES, default="adaptive",
+                    help="waiting for a command: poll while a core is spare (adaptive), always poll, or block")
     ap.add_argument("--no-slcan-ack", action="store_true",
                     help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
 
@@ -53,6 +56,7 @@ def check_link_arguments(args: argparse.Namespace) -> None:
         raise InputError(f"--port: 0..65535 expected, got {args.port}")
     if not 0 <= args.seed <= 0xFFFF_FFFF:
         raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
+    HOST.mode = args.wait
 
 
 def out(line: str) -> None:

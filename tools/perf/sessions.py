@@ -5,6 +5,11 @@
   target >= 5), the best of LOCKSTEP_RUNS runs (timeit's rule: the slower runs are the
   machine's other work), with `_median` and `_worst` of the runs and the per-tick split of
   the best beside it;
+* `lockstep_loaded_realtime_factor_median` (target >= 3; `_best`, `_worst` beside it): the same
+  runs while the bench keeps one CPU-bound process of its own busy beside them (a 2-core host
+  then has three runnable processes); and `lockstep_wait_<mode>_<idle|loaded>_median` for
+  each way of waiting of hil.host.pollwait (adaptive, the default; poll; block), side by side
+  in one run: the figures the default was chosen from;
 * `realtime_p99_jitter_us`, `realtime_overrun_pct` (targets <= 200 us, <= 0.1 %): a 10 s
   RealtimeSession against `python -m hil.plant_server --mode realtime` over the SLCAN socket
   (the rig's code path), with p50 / max and the controller's CPU per tick beside them, both
@@ -32,11 +37,14 @@ of more than a few percent are the host's: on this VM the same code measured p99
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tempfile
 from typing import Callable
 
 from hil.controller.realtime import RealtimeRun, run_realtime
 from hil.controller.spawn import PlantProcess
+from hil.host.pollwait import WAIT_MODES
 from hil.host.rtsched import host_cpu_ticks, steal_pct
 from hil.transport import TransportConfig
 from hil.wire.busload import bus_load
@@ -44,6 +52,7 @@ from tools.perf.throughput import measure_lockstep
 
 LOCKSTEP_TICKS = 5000
 LOCKSTEP_RUNS = 5
+WAIT_RUNS = 3  # per way of waiting, idle and loaded
 # a real-time run is repeated while the hypervisor took more than this share of the CPU time
 STEAL_RERUN_PCT = 1.0
 REALTIME_MAX_RUNS = 3
@@ -82,15 +91,39 @@ def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False) 
     return timing
 
 
+class CompetingLoad:
+    """One CPU-bound process of the bench's own for the length of a `with` block, stopped by
+    its pid at the end (nothing else is touched)."""
+
+    def __enter__(self) -> "CompetingLoad":
+        self.proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.proc.kill()
+        self.proc.wait(10.0)
+
+
+def _lockstep_runs(progress: Callable[[str], None], runs_n: int, wait: str = "adaptive",
+                   label: str = "") -> list[tuple[dict, float]]:
+    runs = []
+    for i in range(runs_n):
+        progress(f"lockstep over the SLCAN socket{label}, wait {wait}, {LOCKSTEP_TICKS} ticks "
+                 f"(run {i + 1} of {runs_n})")
+        host0 = host_cpu_ticks()
+        lock = measure_lockstep("slcan", ticks=LOCKSTEP_TICKS, seed=1, wait=wait)
+        runs.append((lock, steal_pct(host0, host_cpu_ticks())))
+    return runs
+
+
+def _median(values: list[float]) -> float:
+    return sorted(values)[len(values) // 2]
+
+
 def _lockstep_best(progress: Callable[[str], None]) -> tuple[dict, list[float], list[float]]:
     """LOCKSTEP_RUNS lockstep runs; the fastest one's figures (the run least disturbed by the
     rest of the machine, as timeit keeps its best), with every run's factor and host steal."""
-    runs = []
-    for i in range(LOCKSTEP_RUNS):
-        progress(f"lockstep over the SLCAN socket, {LOCKSTEP_TICKS} ticks (run {i + 1} of {LOCKSTEP_RUNS})")
-        host0 = host_cpu_ticks()
-        lock = measure_lockstep("slcan", ticks=LOCKSTEP_TICKS, seed=1)
-        runs.append((lock, steal_pct(host0, host_cpu_ticks())))
+    runs = _lockstep_runs(progress, LOCKSTEP_RUNS)
     best = max(runs, key=lambda r: r[0]["lockstep_realtime_factor"])[0]
     return best, [r[0]["lockstep_realtime_factor"] for r in runs], [r[1] for r in runs]
 
@@ -118,6 +151,18 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
     out["lockstep_realtime_factor_median"] = sorted(factors)[len(factors) // 2]
     out["lockstep_realtime_factor_worst"] = min(factors)
     out["lockstep_host_steal_pct"] = max(steals)
+    with CompetingLoad():
+        runs = _lockstep_runs(progress, LOCKSTEP_RUNS, label=" under load")
+    loaded = [r[0]["lockstep_realtime_factor"] for r in runs]
+    out["lockstep_loaded_realtime_factor_median"] = _median(loaded)
+    out["lockstep_loaded_realtime_factor_best"] = max(loaded)
+    out["lockstep_loaded_realtime_factor_worst"] = min(loaded)
+    for mode in WAIT_MODES:
+        idle = [r[0]["lockstep_realtime_factor"] for r in _lockstep_runs(progress, WAIT_RUNS, mode)]
+        with CompetingLoad():
+            busy = [r[0]["lockstep_realtime_factor"] for r in _lockstep_runs(progress, WAIT_RUNS, mode, " under load")]
+        out[f"lockstep_wait_{mode}_idle_median"] = _median(idle)
+        out[f"lockstep_wait_{mode}_loaded_median"] = _median(busy)
     for key in ("lockstep_us_per_tick", "lockstep_firmware_us_per_tick", "lockstep_controller_cpu_us_per_tick",
                 "lockstep_plant_cpu_us_per_tick", "lockstep_cpu_bound_realtime_factor"):
         if key in lock:
@@ -145,9 +190,7 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
             out[f"{prefix}_plant_max_step_lateness_us"] = t["plant_step_lateness_us"]["max"]
     out["can_bus_load_pct"] = bus_load().load_pct
     progress(f"lockstep x{out['lockstep_realtime_factor']:.2f} (host steal {out['lockstep_host_steal_pct']:.1f} %), "
-             f"real time p99 jitter {out['realtime_p99_jitter_us']:.0f} us, overruns {out['realtime_overrun_pct']:.2f} "
-             f""
-             f""
-             f"% "
+             f"real time p99 jitter {out['realtime_p99_jitter_us']:.0f} us, "
+             f"overruns {out['realtime_overrun_pct']:.2f} % "
              f"(host steal {out['realtime_host_steal_pct']:.1f} %), bus load {out['can_bus_load_pct']:.1f} %")
     return out

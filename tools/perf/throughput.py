@@ -37,6 +37,7 @@ from firmware_py.controller import Controller
 from hil import serial_urls
 from hil.controller.session import LockstepSession
 from hil.controller.spawn import PlantProcess
+from hil.host.pollwait import HOST
 from hil.host.rtsched import host_cpu_ticks, steal_pct
 from hil.plant.slcan import SlcanEndpoint
 from hil.plant.socketcand import SocketcandEndpoint
@@ -123,10 +124,22 @@ def receive_cpu_us_per_frame(kind: str, frames: int = 2000, burst: int = 20, buf
 
 
 def measure_lockstep(transport: str = "slcan", ticks: int = 5000, seed: int = 1, warmup: int = 200,
-                     pty: bool = False, buffered_socket: bool = True, substeps: int | None = None) -> dict[str, float]:
+                     pty: bool = False, buffered_socket: bool = True, substeps: int | None = None,
+                     wait: str = "adaptive") -> dict[str, float]:
+    """One lockstep run against a spawned plant process; `wait` is how both ends wait for the
+    other (hil.host.pollwait.WAIT_MODES), set in this process and passed to the plant."""
     duration = (ticks + warmup) * CONTROL_PERIOD_S + 1.0
     where = ["--pty"] if pty else ["--port", "0"]
     extra = ["--substeps", str(substeps)] if substeps is not None else []
+    extra += ["--wait", wait]
+    mode_before, HOST.mode = HOST.mode, wait
+    try:
+        return _measure(transport, ticks, seed, warmup, pty, buffered_socket, duration, where, extra)
+    finally:
+        HOST.mode = mode_before
+
+
+def _measure(transport, ticks, seed, warmup, pty, buffered_socket, duration, where, extra) -> dict[str, float]:
     proc = PlantProcess(["--transport", transport, *where, "--seed", str(seed), "--duration", f"{duration:g}", *extra])
     link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport),
                                           buffered_socket=buffered_socket))
