@@ -27,8 +27,11 @@ def json_keys_snapshot():
         path = SNAPSHOTS / "json" / f"{name}.keys"
         have = key_paths(data)
         if os.environ.get("EHA_UPDATE_SNAPSHOTS") == "1":
+            # recording adds the keys this run has; it never drops one (a key users rely on
+            # goes only by editing the snapshot on purpose)
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text("\n".join(sorted(have)) + "\n", encoding="utf-8")
+            old = set(path.read_text(encoding="utf-8").split()) if path.exists() else set()
+            path.write_text("\n".join(sorted(old | have)) + "\n", encoding="utf-8")
         recorded = set(path.read_text(encoding="utf-8").split())
         missing = sorted(required(recorded, have) - have)
         assert not missing, f"{path}: keys users rely on are gone: {missing}"

@@ -303,8 +303,6 @@ def main(argv: list[str] | None = None) -> int:
     if "flash_bytes" in report["arm"]:
         print(f"arm flash_bytes: {report['arm']['flash_bytes']}, controller_state_bytes: "
               f"{report['arm']['controller_state_bytes']}, with libgcc: "
-              f""
-              f""
               f"{report['arm']['flash_bytes_linked_with_libgcc']}")
     print(f"wrote {out}")
     for f in failures:

@@ -67,15 +67,11 @@ FIT_PARAMETERS: dict[str, FitParameter] = {p.key: p for p in (
     FitParameter("rotor_j", "eha", "rotor_inertia_kg_m2", "both", 0.0, 8.0e-5, "rotor + coupling inertia"),
     FitParameter("rotor_j_before", "eha", "rotor_inertia_kg_m2", "before", 0.0, 8.0e-5,
                  "the earlier prototype's generator (Figure 4) is another machine"),
-    FitParameter("a_before", "eha", "piston_area_m2", "before", 5.0e-4, 1.5e-3, "before-optimisation piston (25-44 mm "
-                                                                                ""
-                                                                                ""
-                                                                                "bore)"),
+    FitParameter("a_before", "eha", "piston_area_m2", "before", 5.0e-4, 1.5e-3,
+                 "before-optimisation piston (25-44 mm bore)"),
     FitParameter("q_before", "eha", "motor_displacement_ml_per_rev", "before", 2.0, 8.0, "before-optimisation motor"),
-    FitParameter("ke_before", "generator", "ke_v_min_per_rev", "before", 3.0e-3, 1.2e-2, "before-optimisation "
-                                                                                         ""
-                                                                                         ""
-                                                                                         "generator"),
+    FitParameter("ke_before", "generator", "ke_v_min_per_rev", "before", 3.0e-3, 1.2e-2,
+                 "before-optimisation generator"),
 )}
 # r_passive is left out by default: with the switching policies it only sets the R at which
 # eq (30)'s xi is evaluated, so fitting it would just move xi into range by definition.
@@ -256,8 +252,6 @@ def describe(after_base: ParamSet, before_base: ParamSet, result: dict[str, Any]
         "policy": policy,
         "roads": f"{roads[0].describe()}; {roads[1].describe()}",
         "baseline sets": f"{_shown(before_base)} (hash {before_base.hash}), {_shown(after_base)} (hash "
-                         f""
-                         f""
                          f"{after_base.hash})",
         "fitted": ", ".join(f"{k} = {v:.6g}" for k, v in result["calibrated"].items()),
         "bounds": ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in result["bounds"].items()),

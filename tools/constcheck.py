@@ -27,7 +27,11 @@ import ast
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Mapping
+
+from eha_common.errors import InputError
+from firmware_py import constants as committed
 
 FLOAT32_ULPS = 2
 
@@ -143,3 +147,20 @@ def _compare_scalar(name: str, old: Any, new: Any, scale: float, pre: Preimage |
         rel = abs(old - new) / max(abs(new), abs(scale), 1e-300)
         return f"{name}: committed {old!r}, generated {new!r} ({rel:.3g} relative)"
     return f"{name}: committed {old!r} ({type(old).__name__}), generated {new!r} ({type(new).__name__})"
+
+
+def load_constants(path: str | Path):
+    """A generated constants module read as data (ast.literal_eval, never executed), for a
+    firmware run on other constants than the committed ones. It must define every name the
+    committed firmware_py/constants.py defines; the message names the file and what is missing."""
+    p = Path(path)
+    try:
+        values = read_module_constants(p)
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise InputError(f"{p}: not a generated constants module ({type(exc).__name__}: {exc})") from exc
+    expected = [n for n in vars(committed) if n.isupper()]
+    missing = [n for n in expected if n not in values]
+    if missing:
+        raise InputError(f"{p}: missing constant(s) {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''} "
+                         f"(expected the layout of firmware_py/constants.py)")
+    return SimpleNamespace(**values)

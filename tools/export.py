@@ -249,15 +249,11 @@ SCENARIOS = (
              _fault_case(400, 100, 111, lambda k, c, st, sp, sst: (c, H.HAL_ERROR if k == 110 else H.HAL_STALE,
                                                                     sp, sst))),
     Scenario("fault_speed_stale", "speed input stale for 10 "
-                                  ""
-                                  ""
                                   "ticks", _fault_case(400, 100, 110, _status(speed=H.HAL_STALE))),
     Scenario("fault_speed_invalid", "speed reads 70 m/s for 20 ticks", _fault_case(400, 100, 120, _speed_value(7000))),
     Scenario("fault_overvoltage", "supercap divider reads 10.6 V for 30 ticks",
              _fault_case(400, 100, 130, _set_channel(H.ADC_SUPERCAP_V, _sc_count(10.6)))),
     Scenario("fault_estimator", "both accelerometers read +30 m/s^2 more than the truth (in range) from tick 100 to "
-                                ""
-                                ""
                                 "300",
              _fault_case(600, 100, 300, _accel_offset)),
 )

@@ -30,6 +30,7 @@ import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
@@ -37,6 +38,7 @@ from firmware_py.controller import FAULT_NAMES, Controller
 from hil.controller.faults import FaultTransport, WireFault
 from hil.controller.session import LockstepSession
 from hil.controller.spawn import PlantProcess
+from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
 from hil.wire.codec import FrameCodec
 from hil.wire.log import FrameLog, read_log, versions
@@ -81,6 +83,10 @@ class MatrixConfig:
     reply_timeout_s: float = 0.1
     delay_s: float = 0.25
     supercap_initial_v: float = 6.0
+    # the firmware's generated constants (firmware_py.constants, or another module of the same
+    # layout read by tools.constcheck.load_constants: a mismatch study, or a firmware made
+    # deaf to a fault on purpose to see the matrix fail)
+    constants: Any = fw_constants
 
 
 def _bits(word: int) -> list[str]:
@@ -96,7 +102,7 @@ def _wire_evidence(session: LockstepSession, ft: FaultTransport) -> dict[str, in
             "session_link_events": sum(1 for e in session.fault_events if e.source != "firmware")}
 
 
-def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
+def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopRequest | None = None) -> dict:
     s = cfg.pre_ticks
     w = cfg.window_ticks
     if s % 10 or w % 10:
@@ -116,13 +122,16 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
         link = open_transport(TransportConfig(kind=case.transport, channel=proc.url))
         ft = FaultTransport(link, codec)
         log = FrameLog(log_path)
-        ctl = Controller()
+        ctl = Controller(constants=cfg.constants)
         session = LockstepSession(ft, ctl, codec=codec, log=log, reply_timeout_s=cfg.reply_timeout_s)
         trace: list[tuple[int, bool, bool, int]] = []
         evidence_before = evidence_after = None
         try:
             session.start(seed=cfg.seed)
             for k in range(total):
+                if stop is not None and stop.requested:
+                    session.stop_info = {"reason": stop.reason, "at_tick": k}
+                    break
                 # a wire fault switched on before tick k reaches the frames tick k waits for,
                 # which tick k + 1 reads: switch at s - 1 so tick s is the first one reached
                 if k == s - 1:
@@ -138,6 +147,8 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
                     evidence_after = _wire_evidence(session, ft)
                 session.tick()
                 trace.append((ctl.fault, session.hal.gate_a, session.hal.gate_b, session.hal.digipot_code))
+            if evidence_before is not None and evidence_after is None:   # stopped inside the window
+                evidence_after = _wire_evidence(session, ft)
             session.stop()
         finally:
             ft.close()
@@ -146,7 +157,9 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
         proc.stop(10.0)
     wall = time.perf_counter() - t0
     logged = len(read_log(log_path))
-    passive = int(fw_constants.DIGIPOT_PASSIVE_CODE)
+    passive = int(cfg.constants.DIGIPOT_PASSIVE_CODE)
+    completed = session.stop_info is None
+    total = len(trace)
 
     def safe(i: int) -> bool:
         f, a, b, code = trace[i]
@@ -159,16 +172,16 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
     safe_tick = next((i for i in range(s, total) if safe(i)), None)
     last_bad = max((i for i in range(total) if trace[i][0] != 0), default=None)
     recovered_at = None
-    if trace[-1][0] == 0:
+    if trace and trace[-1][0] == 0:
         recovered_at = end if last_bad is None else max(end, last_bad + 1)
-    rose = {k: evidence_after[k] - evidence_before[k] for k in evidence_before
-            if evidence_after[k] > evidence_before[k]}
+    rose = {} if evidence_before is None else {k: evidence_after[k] - evidence_before[k] for k in evidence_before
+                                               if evidence_after[k] > evidence_before[k]}
     detected_by = ([f"firmware:{'+'.join(_bits(fault_word))}"] if fault_word else []) + \
                   [f"session:{k}" for k in sorted(rose)]
     stats = ft.stats
     frames_session = stats.tx_frames + stats.rx_frames
     result = {
-        "fault": case.name, "side": case.side, "transport": case.transport,
+        "fault": case.name, "side": case.side, "transport": case.transport, "completed": completed,
         "injected_at_tick": s, "window_ticks": w, "cleared_at_tick": end, "ticks": total,
         "detected": bool(fault_word or rose), "detected_by": detected_by, "firmware_fault_bits": _bits(fault_word),
         "clean_before_fault": clean_before,
@@ -184,16 +197,39 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
     return result
 
 
-def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print) -> dict:
+def passed(result: dict) -> bool:
+    """A fault case passes when it ran to its end, its fault was detected and the safe state
+    came within TARGET_SAFE_TICKS ticks of the injection."""
+    return bool(result["completed"] and result["detected"] and result["ticks_to_safe"] is not None
+                and result["ticks_to_safe"] <= TARGET_SAFE_TICKS)
+
+
+def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print,
+               stop: StopRequest | None = None) -> dict:
+    """Every fault case (or those named by `only`), one plant process each. A `stop` request
+    ends the case under way at its next tick and runs no further case; `"stop"` in the matrix
+    says why and where, and the summary counts what ran."""
     cases = fault_cases(cfg.delay_s)
     names = [c.name for c in cases]
     for n in only or ():
         if n not in names:
             raise InputError(f"--only {n!r}: expected one of {', '.join(names)}")
     cfg.logs_dir.mkdir(parents=True, exist_ok=True)
-    results = [run_case(c, cfg, progress) for c in cases if not only or c.name in only]
+    results = []
+    stop_info = None
+    for c in cases:
+        if only and c.name not in only:
+            continue
+        if stop is not None and stop.requested:
+            break
+        r = run_case(c, cfg, progress, stop)
+        results.append(r)
+        if not r["completed"]:
+            stop_info = {"reason": stop.reason, "at_fault": c.name, "at_tick": r["ticks"]}
     n_det = sum(r["detected"] for r in results)
     n_safe = sum(r["ticks_to_safe"] is not None and r["ticks_to_safe"] <= TARGET_SAFE_TICKS for r in results)
+    if stop is not None and stop.requested and stop_info is None:
+        stop_info = {"reason": stop.reason, "at_fault": None, "at_tick": 0}
     return {
         "schema": "eha-faults", "version": 1, "versions": versions(),
         "configuration": {"pre_ticks": cfg.pre_ticks, "window_ticks": cfg.window_ticks, "post_ticks": cfg.post_ticks,
@@ -202,7 +238,10 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print)
                           "target_safe_ticks": TARGET_SAFE_TICKS},
         "summary": {"faults": len(results), "detected": n_det, "safe_within_target": n_safe,
                     "recovered": sum(r["recovered"] for r in results),
-                    "frames_lost_from_log": sum(r["frames_lost_from_log"] for r in results)},
+                    "frames_lost_from_log": sum(r["frames_lost_from_log"] for r in results),
+                    "passed": sum(passed(r) for r in results),
+                    "failed": [r["fault"] for r in results if not passed(r)]},
+        "stop": stop_info or {"reason": "completed"},
         "faults": results,
     }
 

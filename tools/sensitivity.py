@@ -96,8 +96,6 @@ def print_report(r: dict[str, Any], stream=sys.stdout) -> None:
         opt = s["damping_optimum_factor"]
         print(f"  {key:3s} ({s['figure']}): sigma_a {min(c['sigma_a']):.4g}..{max(c['sigma_a']):.4g} m/s^2, min at "
               f"{opt['sigma_a']:.2f}x; sigma_Fd min at {opt['sigma_fd']:.2f}x (paper "
-              f""
-              f""
               f"~{s['paper']['damping_optimum_factor']}x); "
               f"sigma_Preg {c['sigma_preg'][0]:.4g} -> {c['sigma_preg'][-1]:.4g} W ({s['power']['direction']}, paper "
               f"{s['paper']['power']})", file=stream)

@@ -57,6 +57,7 @@ from firmware_py import constants as fw_constants
 from firmware_py.controller import Controller
 from hil.controller.session import FaultEvent, LockstepSession, SessionRun, firmware_identity
 from hil.host.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, percentile, restore, steal_pct
+from hil.host.stopping import StopRequest
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
 from hil.wire.busload import bus_load
 from hil.wire.codec import FrameCodec
@@ -167,9 +168,10 @@ class RealtimeSession(LockstepSession):
         self.stats.error(kind, detail)
 
     def run(self, n_ticks: int, progress: Callable[[int], None] | None = None, progress_every: int = 1000,
-            before_tick: Callable[[int], None] | None = None) -> None:
-        """`n_ticks` periods on the clock. `before_tick(k)` (fault drivers, tests) runs before
-        the work of tick k, inside its period."""
+            before_tick: Callable[[int], None] | None = None, stop: StopRequest | None = None) -> None:
+        """`n_ticks` periods on the clock, or fewer when `stop` is requested (looked at once a
+        period, before its release). `before_tick(k)` (fault drivers, tests) runs before the
+        work of tick k, inside its period."""
         period = self.period_ns
         clock = time.perf_counter_ns
         gc_was_enabled = gc.isenabled()
@@ -184,6 +186,9 @@ class RealtimeSession(LockstepSession):
             release = clock() + period
             prev_start: int | None = None
             for _ in range(n_ticks):
+                if stop is not None and stop.requested:
+                    self.stop_info = {"reason": stop.reason, "at_tick": self.tick_index}
+                    break
                 if not self.hal.link_down:
                     try:
                         n = self._receive_until(release)
@@ -287,9 +292,15 @@ class RealtimeOutcome:
 
 
 def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None,
-                 extra_record: dict | None = None) -> RealtimeOutcome:
-    """Open the transport, run the session with its BLF/ASC log, stop the peer, and write the
-    session record (out_dir/session.json), also when the run ended with an error."""
+                 extra_record: dict | None = None, stop: StopRequest | None = None) -> RealtimeOutcome:
+    """Open the transport, run the session with its BLF/ASC log, command the safe state, stop
+    the peer, and write the session record (out_dir/session.json).
+
+    The record is written when the run starts (`"status": "running"`) and again when it ends,
+    however it ends: "complete", "stopped" (by `stop`, a signal: `"stop"` says which and at
+    which tick) or "failed" (an error, which still propagates). A record that still says
+    "running" belongs to a process that was killed; its frame log is readable up to its last
+    drain (hil.wire.log)."""
     sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is made or opened
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -298,31 +309,36 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     log = FrameLog(out / run.log_name, container_bytes=REALTIME_CONTAINER_BYTES)
     t0 = time.time()
     session = RealtimeSession(link, Controller(policy=run.policy), codec=codec, log=log, spin_us=run.spin_us)
+    identity = {
+        "configuration": {**asdict(run), "transport": run.transport.to_dict(), "dbc": codec.dbc_path.name},
+        "params_hash": fw_constants.PARAM_HASH,
+        "calibration_hash": fw_constants.CALIBRATION_HASH,
+        "design_hash": fw_constants.DESIGN_HASH,
+        "firmware": firmware_identity(),
+        "started_unix_s": t0,
+        "bus_load_pct": bus_load(codec).load_pct,
+        "log": str(log.path),
+        **(extra_record or {}),
+    }
+    record_path = write_session_record(out / "session.json", {**identity, "status": "running"})
     applied = None
+    status = "failed"
     try:
-        session.start(seed=run.seed)
-        applied = apply_realtime(sched)
         try:
-            session.run(run.ticks, progress=progress)
+            session.start(seed=run.seed)
+            applied = apply_realtime(sched)
+            try:
+                session.run(run.ticks, progress=progress, stop=stop)
+            finally:
+                restore(applied)
         finally:
-            restore(applied)
+            session.send_safe_state()   # the rig's last command, however the loop ended
         session.stop()
+        status = "stopped" if session.stop_info else "complete"
     finally:
         link.close()
         log.close()
-        record = {
-            "configuration": {**asdict(run), "transport": run.transport.to_dict(), "dbc": codec.dbc_path.name},
-            "params_hash": fw_constants.PARAM_HASH,
-            "calibration_hash": fw_constants.CALIBRATION_HASH,
-            "design_hash": fw_constants.DESIGN_HASH,
-            "firmware": firmware_identity(),
-            "started_unix_s": t0,
-            "bus_load_pct": bus_load(codec).load_pct,
-            **session.record(),
-            "acks": session.acks,
-            "scheduling": applied.to_dict() if applied is not None else None,
-            "log": str(log.path),
-            **(extra_record or {}),
-        }
-        record_path = write_session_record(out / "session.json", record)
+        record = {**identity, "status": status, **session.record(), "acks": session.acks,
+                  "scheduling": applied.to_dict() if applied is not None else None}
+        write_session_record(record_path, record)
     return RealtimeOutcome(record, log.path, record_path, session)

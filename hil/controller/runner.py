@@ -19,6 +19,7 @@ from typing import Callable
 from firmware_py.controller import Controller
 from hil.controller.session import LockstepSession, SessionRun, firmware_identity
 from hil.controller.spawn import PlantProcess
+from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
 from hil.wire.busload import bus_load
 from hil.wire.codec import FrameCodec
@@ -48,7 +49,11 @@ class LockstepOutcome:
     plant_log_lines: list[str]
 
 
-def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None) -> LockstepOutcome:
+def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None,
+                 stop: StopRequest | None = None) -> LockstepOutcome:
+    """Spawn the plant process, run the lockstep session with its frame log, stop the plant and
+    write the session record, at the start ("running") and at the end ("complete", "stopped"
+    when `stop` ended it early, "failed" on an error), as hil.controller.realtime.run_realtime."""
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = load_params(run.params)
@@ -65,24 +70,26 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     link = open_transport(cfg)
     log = FrameLog(out / run.log_name)
     t0 = time.time()
-    try:
-        session = LockstepSession(link, Controller(policy=run.policy), codec=codec, log=log)
-        session.start(seed=run.seed)
-        session.run(run.ticks, progress=progress)
-        session.stop()
-    finally:
-        link.close()
-        log.close()
-        proc.stop(10.0)
-    record = {
+    identity = {
         "configuration": {**asdict(run), "transport_config": cfg.to_dict(), "dbc": codec.dbc_path.name},
         "params_hash": params.hash,  # the plant's set (the firmware's is under "firmware")
         "firmware": firmware_identity(),
         "started_unix_s": t0,
         "bus_load_pct": bus_load(codec).load_pct,
-        **session.record(),
-        "plant": proc.summary,
         "log": str(log.path),
     }
-    record_path = write_session_record(out / "session.json", record)
+    record_path = write_session_record(out / "session.json", {**identity, "status": "running"})
+    session = LockstepSession(link, Controller(policy=run.policy), codec=codec, log=log)
+    status = "failed"
+    try:
+        session.start(seed=run.seed)
+        session.run(run.ticks, progress=progress, stop=stop)
+        session.stop()
+        status = "stopped" if session.stop_info else "complete"
+    finally:
+        link.close()
+        log.close()
+        proc.stop(10.0)
+        record = {**identity, "status": status, **session.record(), "plant": proc.summary}
+        write_session_record(record_path, record)
     return LockstepOutcome(record, log.path, record_path, truth_path, list(proc.lines))

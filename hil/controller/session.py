@@ -51,6 +51,7 @@ from firmware_py.hal import (
     HAL_OK,
     HAL_STALE,
 )
+from hil.host.stopping import StopRequest
 from hil.transport import Transport, TransportClosedError, TransportError
 from hil.wire.codec import FrameCodec, FrameCrcError, FrameError
 from hil.wire.e2e import COUNTER_NONE, AliveCounters, E2EChecker, accepted
@@ -246,6 +247,8 @@ class LockstepSession:
         self.acks: list[dict] = []
         self.wall_s = 0.0
         self.firmware_s = 0.0  # wall time inside controller.tick (the rest is wire + plant)
+        # set when a stop request ended the run early: {"reason": "sigterm"|..., "at_tick": k}
+        self.stop_info: dict | None = None
         self._last_fault = 0
         self._link_reported = False
         c = self.codec
@@ -412,13 +415,29 @@ class LockstepSession:
         values["EstSaturated"] = flags
         self._send("EHA_ESTIMATE", values, scaling=True)
 
-    def run(self, n_ticks: int, progress: Callable[[int], None] | None = None, progress_every: int = 1000) -> None:
+    def run(self, n_ticks: int, progress: Callable[[int], None] | None = None, progress_every: int = 1000,
+            stop: StopRequest | None = None) -> None:
+        """`n_ticks` periods, or fewer when `stop` is requested (checked at each period
+        boundary; `stop_info` then says why and where)."""
         t0 = time.perf_counter()
         for _ in range(n_ticks):
+            if stop is not None and stop.requested:
+                self.stop_info = {"reason": stop.reason, "at_tick": self.tick_index}
+                break
             self.tick()
             if progress is not None and self.tick_index % progress_every == 0:
                 progress(self.tick_index)
         self.wall_s += time.perf_counter() - t0
+
+    def send_safe_state(self) -> None:
+        """One EHA_CMD with the firmware's safe outputs (both gates off, the digipot at the
+        passive code): the last command a rig gets from a session that ends, however it ends.
+        A link that is gone already is not an error here."""
+        try:
+            self._send("EHA_CMD", {"DigipotCode": int(self.controller.constants.DIGIPOT_PASSIVE_CODE),
+                                   "GateA": 0, "GateB": 0, "EmState": 0, "TickIndex": self.tick_index & 0xFFFF})
+        except TransportError:
+            pass
 
     def stop(self) -> None:
         """Ask the plant to stop (it answers and exits); a gone plant is not an error here."""
@@ -450,6 +469,7 @@ class LockstepSession:
         }
 
     def record(self) -> dict:
-        return {"mode": "lockstep", "metrics": self.metrics(),
+        stop = self.stop_info or {"reason": "completed", "at_tick": self.tick_index}
+        return {"mode": "lockstep", "metrics": self.metrics(), "stop": stop,
                 "fault_events": [e.to_dict() for e in self.fault_events],
                 "last_errors": list(self.stats.last_errors)}

@@ -28,6 +28,7 @@ class PlantProcess:
     def __init__(self, args: list[str], *, startup_timeout_s: float = 30.0) -> None:
         self.argv = [sys.executable, "-m", "hil.plant.server", *args]
         self._stderr = tempfile.TemporaryFile()
+        self._stderr_kept = ""
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=self._stderr, stdin=subprocess.DEVNULL)
         self._buf = b""
         self.lines: list[str] = []
@@ -90,6 +91,9 @@ class PlantProcess:
                 self._buf += chunk
 
     def stderr_text(self) -> str:
+        """What the process wrote on stderr (kept after stop())."""
+        if self._stderr.closed:
+            return self._stderr_kept
         self._stderr.seek(0)
         return self._stderr.read().decode("utf-8", "replace")
 
@@ -103,6 +107,8 @@ class PlantProcess:
         try:
             return self._finish(timeout_s)
         finally:
+            if not self._stderr.closed:
+                self._stderr_kept = self.stderr_text()
             self._stderr.close()
             self.proc.stdout.close()
 

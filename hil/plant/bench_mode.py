@@ -43,6 +43,7 @@ import can
 import numpy as np
 
 from eha_common.errors import InputError
+from hil.host.stopping import STOP_SIGNALS
 from hil.plant.link import (
     LinkListener,
     add_link_arguments,
@@ -313,13 +314,21 @@ def plant_main(argv: list[str]) -> int:
         link = LinkListener(args.port)
     except OSError as exc:
         return startup_failed(exc, args.port)
-    signal.signal(signal.SIGTERM, lambda signum, frame: server.request_stop("sigterm"))
+    stopped_by: list[int] = []
+
+    def on_signal(signum: int, frame) -> None:
+        stopped_by.append(signum)
+        server.request_stop(STOP_SIGNALS[signum])
+
+    for s in STOP_SIGNALS:   # SIGINT, SIGTERM, SIGHUP: the run ends at the next step, log closed
+        signal.signal(s, on_signal)
     stream = link.accept(args.accept_timeout)
     if stream is None:
         return 1
     summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
     out("STOPPED " + json.dumps(summary))
-    return 0
+    # a run ended by a signal exits as the shell expects (128 + N) once its log and summary are out
+    return 128 + stopped_by[0] if stopped_by else 0
 
 
 def wants_bench(argv: Sequence[str]) -> bool:

@@ -82,6 +82,7 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_text_atomic
 from hil.host.pollwait import DEFAULT_SPIN_S
 from hil.host.rtsched import RealtimeSched, apply_realtime, percentile
+from hil.host.stopping import STOP_SIGNALS
 from hil.plant.faults import PlantFaults
 from hil.plant.link import (
     LinkListener,
@@ -422,8 +423,6 @@ def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL "
-                                                                                ""
-                                                                                ""
                                                                                 "wire.")
     add_link_arguments(ap)
     ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")
@@ -436,8 +435,6 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--truth", default=None, help="CSV of the plant's physical outputs per step, written at exit")
     ap.add_argument("--substeps", type=int, default=None,
                     help=f"RK4 substeps per 1 ms period (default {DEFAULT_SUBSTEPS}, more if the set needs them to be "
-                         f""
-                         f""
                          f"stable)")
     ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                     help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
@@ -480,7 +477,14 @@ def main(argv: list[str] | None = None) -> int:
         link = LinkListener(args.port, pty=args.pty)
     except OSError as exc:
         return startup_failed(exc, args.port)
-    signal.signal(signal.SIGTERM, lambda signum, frame: server.request_stop("sigterm"))
+    stopped_by: list[int] = []
+
+    def on_signal(signum: int, frame) -> None:
+        stopped_by.append(signum)
+        server.request_stop(STOP_SIGNALS[signum])
+
+    for s in STOP_SIGNALS:   # SIGINT, SIGTERM, SIGHUP: the run ends at the next step, log closed
+        signal.signal(s, on_signal)
     stream = link.accept(args.accept_timeout)
     if stream is None:
         return 1
@@ -496,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
         summary["faults"] = [spec.to_arg() for spec in faults.specs]
         summary["fault_steps"] = faults.applied_steps
     out("STOPPED " + json.dumps(summary))
-    return 0
+    # a run ended by a signal exits as the shell expects (128 + N) once its log and summary are out
+    return 128 + stopped_by[0] if stopped_by else 0
 
 
 if __name__ == "__main__":

@@ -146,8 +146,6 @@ class SlcanEndpoint(StreamEndpoint):
                 data = None
         if data is None or len(data) * 2 != len(data_txt):
             self._malformed(cmd, f"DLC {dlc} needs {0 if remote else 2 * dlc} hex digits, got "
-                                 f""
-                                 f""
                                  f"{data_txt[:20]!r}", replies)
             return
         ident = int(id_txt, 16)

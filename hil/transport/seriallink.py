@@ -112,8 +112,6 @@ class SerialDecoder:
             return
         if len(body) < _HEADER.size + 2:
             self.stats.count_error("serial_truncated", f"frame of {len(body)} bytes, at least {_HEADER.size + 2} "
-                                                       f""
-                                                       f""
                                                        f"expected")
             return
         payload, crc = body[:-2], int.from_bytes(body[-2:], "big")

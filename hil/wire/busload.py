@@ -71,8 +71,6 @@ class BusLoad:
         for r in self.rows:
             cycle = str(r.cycle_time_ms) if r.cycle_time_ms else ("event" if r.in_set else "not sent")
             lines.append(f"{r.name:<14} 0x{r.frame_id:03X} {r.dlc:>3} {cycle:>8} {r.bits:>5} "
-                         f""
-                         f""
                          f"{r.bits_per_s / 1e3:>8.2f}")
         lines.append(f"bus load at {self.bitrate / 1e6:g} Mbit/s (worst-case stuffing): {self.load_pct:.2f} % "
                      f"(target <= {BUS_LOAD_TARGET_PCT:g} %)")

@@ -202,8 +202,6 @@ class FrameCodec:
             return self._by_name[name]
         except KeyError:
             raise UnknownFrameError(f"unknown message {name!r} (DBC {self.dbc_path.name} has "
-                                    f""
-                                    f""
                                     f"{sorted(self._by_name)})") from None
 
     def spec_by_id(self, frame_id: int) -> MessageSpec:
@@ -290,15 +288,11 @@ class FrameCodec:
         spec = self.spec(name)
         if not isinstance(counter, int) or not 0 <= counter < COUNTER_MODULO:
             raise SignalRangeError(f"message {name}: alive counter must be an int 0..{COUNTER_MODULO - 1}, got "
-                                   f""
-                                   f""
                                    f"{counter!r}")
         if signals.keys() != spec.signal_names:
             expected = spec.signal_names
             missing, extra = expected - set(signals), set(signals) - expected
             raise SignalRangeError(f"message {name}: missing signals {sorted(missing)}, unknown signals "
-                                   f""
-                                   f""
                                    f"{sorted(extra)}")
         msg = self._messages[name]
         data = {spec.crc_signal: 0, spec.counter_signal: counter}
@@ -338,8 +332,6 @@ class FrameCodec:
         """The spec of a received frame after the stateless checks (id, DLC, CRC)."""
         if frame.is_extended_id or frame.is_remote_frame or frame.is_fd:
             raise UnknownFrameError(f"frame id 0x{frame.arbitration_id:X}: only classic 11-bit data frames are in the "
-                                    f""
-                                    f""
                                     f"DBC")
         spec = self.spec_by_id(frame.arbitration_id)
         data = frame.data

@@ -2,10 +2,12 @@
 
 * `FrameLog`: a BLF (default) or ASC log through python-can's writers (`can.BLFWriter`,
   `can.ASCWriter`). Transmitted frames are logged with `is_rx=False` (the BLF direction flag),
-  received ones with `is_rx=True`; the timestamp is the wall clock at send/receive. The log
-  is written beside its target as `.<name>.*.part` and renamed onto the target by `close()`,
-  also when the session ended with an error: the frames up to that point are whole and kept
-  (only a killed process leaves the `.part` behind, never a half file under the target name).
+  received ones with `is_rx=True`; the timestamp is the wall clock at send/receive.
+  The frame log is the one output that is not written atomically: it grows in place under its
+  own name, where the user looks for it, and is made durable (python-can's current container
+  written out, the file flushed) at least every SYNC_EVERY_S of wall time and at every
+  `drain()`, so a session that is killed (SIGKILL, power loss) leaves a log that python-can's
+  readers read up to its last sync; `eha log-recover` writes a clean copy of what is there.
   A real-time loop cannot afford the writer's own pauses: python-can's BLF writer deflates a
   whole container (128 KiB by default, 2-3 ms here) inside the `on_message_received` that
   fills it. `hold()` keeps the frames in memory, in order, until `drain()` writes them, which
@@ -38,6 +40,8 @@ REALTIME_CONTAINER_BYTES = 8192
 # a real-time loop that found no slack for this many held frames (~1.3 s at 1 kHz) writes them
 # anyway: one late period rather than a log that grows without bound in memory
 HOLD_MAX_FRAMES = 4096
+# a log is made durable at least this often (wall time): what a killed session can lose at most
+SYNC_EVERY_S = 0.25
 SESSION_RECORD_SCHEMA = "eha-hil-session"
 SESSION_RECORD_VERSION = 1
 
@@ -50,8 +54,6 @@ def log_format_of(path: str | os.PathLike[str]) -> str:
     fmt = Path(path).suffix.lower().lstrip(".")
     if fmt not in LOG_FORMATS:
         raise LogFormatError(f"{path}: log format from the suffix must be one of .blf, .asc (got "
-                             f""
-                             f""
                              f"{Path(path).suffix!r})")
     return fmt
 
@@ -64,16 +66,17 @@ class FrameLog:
         self.format = log_format_of(self.path)
         if container_bytes is not None and not (isinstance(container_bytes, int) and container_bytes >= 1024):
             raise LogFormatError(f"{path}: container_bytes = {container_bytes!r}: expected an integer >= 1024")
-        self._atomic = atomic_path(self.path)
-        self._tmp = self._atomic.__enter__()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.format == "blf":
             extra = {} if container_bytes is None else {"max_container_size": container_bytes}
-            self._writer: can.io.generic.MessageWriter = can.BLFWriter(self._tmp, channel=channel, **extra)
+            self._writer: can.io.generic.MessageWriter = can.BLFWriter(self.path, channel=channel, **extra)
         else:
-            self._writer = can.ASCWriter(self._tmp, channel=channel)
+            self._writer = can.ASCWriter(self.path, channel=channel)
         self._write = self._writer.on_message_received
         self._held: list[can.Message] | None = None
         self.frames_logged = 0
+        self.frames_synced = 0
+        self._sync_due = time.monotonic() + SYNC_EVERY_S
         self._closed = False
 
     def tx(self, msg: can.Message) -> None:
@@ -81,17 +84,35 @@ class FrameLog:
         msg.timestamp = time.time()
         if self._held is None:
             self._write(msg)
+            self.frames_logged += 1
+            if time.monotonic() >= self._sync_due:
+                self.sync()
         else:
             self._held.append(msg)
-        self.frames_logged += 1
+            self.frames_logged += 1
 
     def rx(self, msg: can.Message) -> None:
         msg.is_rx = True
         if self._held is None:
             self._write(msg)
+            self.frames_logged += 1
+            if time.monotonic() >= self._sync_due:
+                self.sync()
         else:
             self._held.append(msg)
-        self.frames_logged += 1
+            self.frames_logged += 1
+
+    def sync(self) -> None:
+        """Every frame written so far onto the disk, readable by python-can's readers."""
+        w = self._writer
+        # python-can's BLF writer keeps the current container in memory until it is full; its
+        # _flush() writes it out (deflated) and starts the next one
+        flush_container = getattr(w, "_flush", None)
+        if flush_container is not None:
+            flush_container()
+        w.file.flush()
+        self.frames_synced = self.frames_logged - self.held
+        self._sync_due = time.monotonic() + SYNC_EVERY_S
 
     # -- holding frames for a real-time loop ----------------------------------------------
     def hold(self) -> None:
@@ -109,13 +130,16 @@ class FrameLog:
         return self._held is not None and len(self._held) >= HOLD_MAX_FRAMES
 
     def drain(self) -> None:
-        """Write the held frames (in order); holding goes on."""
+        """Write the held frames (in order), and make them durable when a sync is due; holding
+        goes on."""
         held = self._held
         if held:
             write = self._write
             for msg in held:
                 write(msg)
             held.clear()
+        if time.monotonic() >= self._sync_due:
+            self.sync()
 
     def release(self) -> None:
         """Drain and write every later frame at once again."""
@@ -128,8 +152,8 @@ class FrameLog:
             try:
                 self.release()
             finally:
-                self._writer.stop()
-                self._atomic.__exit__(None, None, None)
+                self._writer.stop()   # BLF: the header gets its object count and file size
+                self.frames_synced = self.frames_logged
         return self.path
 
     def __enter__(self) -> "FrameLog":
@@ -162,3 +186,41 @@ def write_session_record(path: str | os.PathLike[str], record: Mapping[str, Any]
     body = {"schema": SESSION_RECORD_SCHEMA, "version": SESSION_RECORD_VERSION, "versions": versions(),
             "argv": list(sys.argv), **record}
     return write_json_atomic(path, body)
+
+
+def recover_frames(path: str | os.PathLike[str]) -> tuple[list[can.Message], str]:
+    """The frames of a log that may have been cut off (a killed session), and how it ended:
+    "clean" (read to its end) or a one-line description of where reading stopped. Everything
+    before the cut is returned; a file that is not a BLF/ASC log at all is a LogFormatError."""
+    p = Path(path)
+    fmt = log_format_of(p)
+    if not p.is_file():
+        raise LogFormatError(f"{p}: no such log file")
+    frames: list[can.Message] = []
+    try:
+        reader = can.BLFReader(str(p)) if fmt == "blf" else can.ASCReader(str(p))
+    except Exception as exc:  # noqa: BLE001 - python-can raises several kinds for a bad header
+        raise LogFormatError(f"{p}: not a readable {fmt.upper()} log ({type(exc).__name__}: {exc})") from exc
+    ended = "clean"
+    try:
+        for msg in reader:
+            frames.append(msg)
+    except Exception as exc:  # noqa: BLE001 - a cut-off file ends in whatever the reader trips on
+        ended = f"cut off after frame {len(frames)} ({type(exc).__name__})"
+    finally:
+        reader.stop()
+    return frames, ended
+
+
+def write_frames(path: str | os.PathLike[str], frames: list[can.Message]) -> Path:
+    """A complete log of `frames` (directions and timestamps as read), written atomically."""
+    p = Path(path)
+    fmt = log_format_of(p)
+    with atomic_path(p) as tmp:
+        writer = can.BLFWriter(tmp) if fmt == "blf" else can.ASCWriter(tmp)
+        try:
+            for msg in frames:
+                writer.on_message_received(msg)
+        finally:
+            writer.stop()
+    return p

@@ -41,8 +41,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--after-base", default="paper_table1", help="baseline Table 1 set (default: paper_table1)")
     p.add_argument("--fit", type=_fit_list, default=list(DEFAULT_FIT),
                    help=f"comma list of values to fit, of {', '.join(FIT_PARAMETERS)} (default "
-                        f""
-                        f""
                         f"{','.join(DEFAULT_FIT)})")
     p.add_argument("--policy", choices=POLICIES, default="paper_rule_literal",
                    help="policy the paper's numbers are matched with (default: its literal rule)")

@@ -44,7 +44,8 @@ import numpy as np
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
-from hil.controller.runner import LockstepRun, run_lockstep
+from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
+from hil.host.stopping import StopRequest, stop_on_signals
 from hil.wire.busload import bus_load
 from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
@@ -107,8 +108,6 @@ def _change(before: float, after: float) -> str:
 
 def report(passive: dict, controlled: dict, duration_s: float, road: str, speed: float, topology: str) -> str:
     rows = [f"Table 2 style: ISO 8608 class {road} road, {speed:g} m/s, {duration_s:g} s, lockstep over the SLCAN "
-            f""
-            f""
             f"socket, "
             f"discharge topology {topology}",
             f"{'':<34} {'passive':>12} {'controlled':>12} {'change':>10}"]
@@ -182,8 +181,6 @@ def plots(out: Path, passive: dict[str, np.ndarray], controlled: dict[str, np.nd
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per session (default 10, as "
-                                                                     ""
-                                                                     ""
                                                                      "Table 2)")
     parser.add_argument("--supercap-initial-v", type=float, default=8.9,
                         help="initial supercap voltage, V (default 8.9: it crosses 9 V during the run)")
@@ -194,6 +191,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "generator keeps its load while B discharges, so passive and controlled are compared "
                              "loaded), the paper's literal circuit (no generator load while B discharges: from the "
                              "9 V crossing on both runs are an open-circuit damper), or the parameter set's own")
+
+
+def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks: int, params_arg: str, road: str,
+             speed: float, stop: StopRequest) -> LockstepOutcome:
+    """One of the demo's two lockstep sessions, with its progress lines."""
+    t0 = time.perf_counter()
+    print(f"[demo] {name}: spawning the plant process, {args.duration:g} s of C road at {speed:g} m/s "
+          f"over the SLCAN socket", flush=True)
+
+    def progress(k: int) -> None:
+        print(f"[demo] {name}: {k / 1000:.1f} / {ticks / 1000:.1f} s simulated "
+              f"({time.perf_counter() - t0:.1f} s wall)", flush=True)
+
+    outcome = run_lockstep(LockstepRun(out_dir=str(out / name), ticks=ticks, seed=args.seed, transport="slcan",
+                                       params=params_arg, road=road, speed_m_s=speed,
+                                       supercap_initial_v=args.supercap_initial_v, policy=policy),
+                           progress=progress, stop=stop)
+    m = outcome.record["metrics"]
+    print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
+          f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
+          f"E2E errors {m['e2e_errors']}, frames logged {m['frames_logged']}", flush=True)
+    return outcome
 
 
 def run(args: argparse.Namespace) -> int:
@@ -211,8 +230,6 @@ def run(args: argparse.Namespace) -> int:
         path = out / f"params_{args.discharge_topology}.toml"
         write_text_atomic(path, dumps_params(params, {"derived from": args.params,
                                                       "changed": f"storage.discharge_topology = "
-                                                                 f""
-                                                                 f""
                                                                  f"{args.discharge_topology}"}))
         params_arg = str(path)
     topology = params.storage.discharge_topology
@@ -220,25 +237,19 @@ def run(args: argparse.Namespace) -> int:
     road, speed = "C", 20.0
     t_start = time.perf_counter()
     truths, records = {}, {}
-    for name, policy in (("controlled", POLICY_LQG), ("passive", POLICY_PASSIVE)):
-        t0 = time.perf_counter()
-        print(f"[demo] {name}: spawning the plant process, {args.duration:g} s of C road at {speed:g} m/s "
-              f"over the SLCAN socket", flush=True)
-
-        def progress(k: int, name: str = name, t0: float = t0) -> None:
-            print(f"[demo] {name}: {k / 1000:.1f} / {ticks / 1000:.1f} s simulated "
-                  f"({time.perf_counter() - t0:.1f} s wall)", flush=True)
-
-        outcome = run_lockstep(LockstepRun(out_dir=str(out / name), ticks=ticks, seed=args.seed, transport="slcan",
-                                           params=params_arg, road=road, speed_m_s=speed,
-                                           supercap_initial_v=args.supercap_initial_v, policy=policy),
-                               progress=progress)
-        m = outcome.record["metrics"]
-        print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
-              f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
-              f"E2E errors {m['e2e_errors']}, frames logged {m['frames_logged']}", flush=True)
-        truths[name] = read_truth(outcome.truth_path)
-        records[name] = outcome
+    with stop_on_signals() as stop:
+        for name, policy in (("controlled", POLICY_LQG), ("passive", POLICY_PASSIVE)):
+            if stop.requested:
+                break
+            outcome = _session(name, policy, args, out, ticks, params_arg, road, speed, stop)
+            records[name] = outcome
+            if not stop.requested:
+                truths[name] = read_truth(outcome.truth_path)
+    if stop.requested:
+        where = ", ".join(f"{n} at tick {o.record['stop']['at_tick']}" for n, o in records.items())
+        print(f"eha demo: stopped by {stop.reason.upper()} ({where or 'before the first session'}); "
+              f"logs and records in {out}/ (no report)", file=sys.stderr)
+        return stop.exit_code()
     co = PlantCoefficients.from_params(params)
     cap = params.storage.supercap_capacitance_f
     figs = {name: figures(truths[name], co, cap, 1e-3, topology == "bypass") for name in truths}

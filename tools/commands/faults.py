@@ -1,4 +1,8 @@
-"""`eha faults --json OUT`: the fault-injection matrix over the wire (tools.faults)."""
+"""`eha faults --json OUT`: the fault-injection matrix over the wire (tools.faults).
+
+Exit 0 when every fault was detected and the safe state came within the target; 1 when one was
+not (the matrix names it); 2 on bad input; 128 + N when signal N stopped the run (the matrix
+is written with what ran, and says where it stopped)."""
 
 from __future__ import annotations
 
@@ -7,6 +11,8 @@ import sys
 from pathlib import Path
 
 from eha_common.fileio import write_json_atomic
+from hil.host.stopping import stop_on_signals
+from tools.constcheck import load_constants
 from tools.faults import MatrixConfig, run_matrix, table
 
 
@@ -23,23 +29,36 @@ def _count(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", required=True, help="where to write the matrix (JSON)")
     parser.add_argument("--logs", default=None, help="directory of the per-fault BLF logs (default: beside --json, "
-                                                     ""
-                                                     ""
                                                      "faults/)")
     parser.add_argument("--pre", type=_count, default=300, help="clean ticks before the fault (multiple of 10)")
     parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (multiple of 10)")
     parser.add_argument("--post", type=_count, default=200, help="ticks after the fault (recovery)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
+    parser.add_argument("--firmware-constants", metavar="FILE", default=None,
+                        help="run the firmware on this generated constants module instead of the committed one "
+                             "(the layout of firmware_py/constants.py; read as data, never executed)")
 
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.json)
     logs = Path(args.logs) if args.logs else out.parent / "faults"
+    extra = {"constants": load_constants(args.firmware_constants)} if args.firmware_constants else {}
     cfg = MatrixConfig(logs_dir=logs, pre_ticks=args.pre, window_ticks=args.window, post_ticks=args.post,
-                       seed=args.seed)
-    matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    write_json_atomic(out, matrix)
+                       seed=args.seed, **extra)
+    with stop_on_signals() as stop:
+        matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True), stop=stop)
+        write_json_atomic(out, matrix)
+    if stop.requested:
+        s = matrix["stop"]
+        print(f"eha faults: stopped by {s['reason'].upper()} in {s['at_fault']} at tick {s['at_tick']}; "
+              f"matrix of what ran in {out}, logs in {logs}", file=sys.stderr)
+        return stop.exit_code()
     print(table(matrix))
     print(f"matrix written to {out}")
+    failed = matrix["summary"]["failed"]
+    if failed:
+        print(f"eha faults: {len(failed)} fault(s) not detected or not safe within "
+              f"{matrix['configuration']['target_safe_ticks']} ticks: {', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0

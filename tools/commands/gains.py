@@ -14,13 +14,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", default=None,
                         help="parameter set name or TOML path (default: the one named in firmware_py/firmware.toml)")
     parser.add_argument("--calibration", default=None, help="calibration TOML (default "
-                                                            ""
-                                                            ""
                                                             "plant_sim/data/calibration.toml)")
     parser.add_argument("--design", default=None, help="firmware design TOML (default firmware_py/firmware.toml)")
     parser.add_argument("--out", default=str(CONSTANTS_FILE), help="generated module path (default "
-                                                                   ""
-                                                                   ""
                                                                    "firmware_py/constants.py)")
     parser.add_argument("--check", action="store_true",
                         help="do not write; exit 1 if the module at --out differs from a fresh generation "

@@ -89,8 +89,6 @@ def convert(log_path: str | Path, *, message: str, displacement: str, force: str
         raise
     except Exception as exc:  # python-can raises bare exceptions of many kinds on a corrupt log
         raise LogConversionError(f"{log_path}: not a readable {log_path.suffix} log: {type(exc).__name__}: "
-                                 f""
-                                 f""
                                  f"{exc}") from None
     # a 1-bit signal named ...Saturated flags a sample sent at its range limit (EHA_DAQ's
     # DaqSaturated): such a sample is not a measurement, and the converter does not pass it on
@@ -155,17 +153,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="CSV", help="force-test CSV to write")
     parser.add_argument("--dbc", help="DBC with the DAQ message (default: the HIL wire's, with its bench DAQ frame)")
     parser.add_argument("--message", help=f"the DBC message that carries one DAQ sample (default without --dbc: "
-                                          f""
-                                          f""
                                           f"{d['message']})")
     parser.add_argument("--displacement", metavar="SIGNAL", help=f"its rod displacement signal, m "
-                                                                 f""
-                                                                 f""
                                                                  f"({d['displacement']})")
     parser.add_argument("--force", metavar="SIGNAL", help=f"its load-cell force signal, N ({d['force']})")
     parser.add_argument("--current", metavar="SIGNAL", help=f"its generator current signal, A, if logged "
-                                                            f""
-                                                            f""
                                                             f"({d['current']})")
     parser.add_argument("--step", metavar="SIGNAL",
                         help=f"its sample counter (then --sample-period-s is needed) ({d['step']})")

@@ -31,6 +31,7 @@ import can
 from eha_common.errors import InputError
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
+from hil.host.stopping import stop_on_signals
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
 
 POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
@@ -52,8 +53,6 @@ def check_interface(name: str) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--interface", required=True, help="python-can interface (pcan, socketcan, slcan, kvaser, ...)")
     parser.add_argument("--channel", required=True, help="python-can channel (PCAN_USBBUS1, can0, "
-                                                         ""
-                                                         ""
                                                          "socket://127.0.0.1:PORT, ...)")
     parser.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate, bit/s (default 1000000)")
     parser.add_argument("--duration", type=float, default=10.0, help="seconds of real-time control (default 10)")
@@ -88,11 +87,17 @@ def run(args: argparse.Namespace) -> int:
     def progress(k: int) -> None:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
 
-    try:
-        outcome = run_realtime(run_cfg, progress=progress)
-    except TransportError as exc:
-        print(f"eha rig: {exc}", file=sys.stderr)
-        return 1
+    with stop_on_signals() as stop:
+        try:
+            outcome = run_realtime(run_cfg, progress=progress, stop=stop)
+        except TransportError as exc:
+            print(f"eha rig: {exc}", file=sys.stderr)
+            return 1
+    if stop.requested:
+        s = outcome.record["stop"]
+        print(f"eha rig: stopped by {s['reason'].upper()} at tick {s['at_tick']}; the rig was commanded to the "
+              f"safe state; log {outcome.log_path}, record {outcome.record_path}", file=sys.stderr)
+        return stop.exit_code()
     t = outcome.record["timing"]
     m = outcome.record["metrics"]
     faults = [e for e in outcome.record["fault_events"] if e["source"] != "firmware" or e["fault"]]

@@ -199,8 +199,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pty", action="store_true", help="over a pty pair instead of socket://127.0.0.1")
     ap.add_argument("--pyserial-socket", action="store_true",
                     help="the lockstep run with pyserial's own socket:// handler instead of hil.serial_urls' buffered "
-                         ""
-                         ""
                          "one")
     ap.add_argument("--substeps", type=int, default=None, help="the plant process's --substeps (default: its own)")
     ap.add_argument("--no-rx", action="store_true", help="skip the receive-path figures")

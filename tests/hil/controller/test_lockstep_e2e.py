@@ -135,15 +135,20 @@ def test_peer_disconnect_and_sigterm_stop_cleanly(plants, tmp_path):
     assert proc.summary["steps"] == 20
     assert len(read_log(tmp_path / "p.blf")) > 40
 
-    proc = plants("--transport", "serial", "--port", "0", "--duration", "5", "--log", str(tmp_path / "q.blf"))
-    link = SerialTransport(proc.url)
-    session = LockstepSession(link, Controller())
-    session.start(seed=1)
-    session.run(10)
-    os.kill(proc.pid, signal.SIGTERM)
-    assert proc.stop(10.0) == 0 and proc.summary["reason"] == "sigterm"
-    link.close()
-    assert len(read_log(tmp_path / "q.blf")) >= 20
+    # SIGINT, SIGTERM, SIGHUP: the plant ends at its next step, closes its log, says why in its
+    # STOPPED summary and exits 128 + N, the shell's convention, with no traceback
+    for sig, reason in ((signal.SIGTERM, "sigterm"), (signal.SIGINT, "sigint"), (signal.SIGHUP, "sighup")):
+        log = tmp_path / f"q-{reason}.blf"
+        proc = plants("--transport", "serial", "--port", "0", "--duration", "5", "--log", str(log))
+        link = SerialTransport(proc.url)
+        session = LockstepSession(link, Controller())
+        session.start(seed=1)
+        session.run(10)
+        os.kill(proc.pid, sig)
+        assert proc.stop(10.0) == 128 + sig and proc.summary["reason"] == reason
+        assert "Traceback" not in proc.stderr_text()
+        link.close()
+        assert len(read_log(log)) >= 20
 
 
 def test_bad_flags_exit_2_with_one_line(tmp_path):

@@ -81,3 +81,39 @@ def test_cli_writes_the_matrix_and_refuses_an_unknown_fault(tmp_path, json_keys_
                           "meteor"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "meteor" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.json").exists()
+
+
+def test_a_fault_the_firmware_cannot_see_makes_eha_faults_exit_1(tmp_path):
+    """A test-only constants module (the committed one with the sprung accelerometer's valid
+    band widened to the whole converter range): the open input reads 4095 counts, inside the
+    band, so adc_out_of_range goes undetected and the matrix must fail, naming it."""
+    from tools.commands.gains import CONSTANTS_FILE
+    src = CONSTANTS_FILE.read_text(encoding="utf-8")
+    line = next(ln for ln in src.splitlines() if ln.startswith("ADC_VALID_MAX = "))
+    deaf = line.replace("(" + line.split("(")[1].split(",")[0], "(4095", 1)
+    assert deaf != line and constants.ADC_VALID_MAX[0] < 4095
+    module = tmp_path / "deaf_constants.py"
+    module.write_text(src.replace(line, deaf), encoding="utf-8")
+    out = tmp_path / "m.json"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(out), "--only", "adc_out_of_range",
+                        "--pre", "100", "--window", "10", "--post", "110", "--firmware-constants", str(module)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "adc_out_of_range" in r.stderr.splitlines()[-1] and "Traceback" not in r.stderr
+    m = json.loads(out.read_text())
+    assert m["summary"]["failed"] == ["adc_out_of_range"] and m["summary"]["passed"] == 0
+    assert not m["faults"][0]["detected"]
+    # the same run on the committed constants passes
+    ok = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(tmp_path / "ok.json"), "--only",
+                         "adc_out_of_range", "--pre", "100", "--window", "10", "--post", "110"],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and json.loads((tmp_path / "ok.json").read_text())["summary"]["failed"] == []
+
+
+def test_a_constants_file_of_another_layout_is_exit_2(tmp_path):
+    bad = tmp_path / "c.py"
+    bad.write_text("PARAM_HASH = 'x'\n", encoding="utf-8")
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(tmp_path / "m.json"),
+                        "--firmware-constants", str(bad)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and str(bad) in r.stderr and "missing constant" in r.stderr
+    assert not (tmp_path / "m.json").exists()

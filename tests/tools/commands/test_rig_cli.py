@@ -11,6 +11,7 @@ import can
 import cantools
 import pytest
 
+from firmware_py import constants as C
 from hil.controller.spawn import PlantProcess
 from hil.transport import LOCAL_INTERFACES
 from hil.wire.codec import DBC_PATH, FrameCodec
@@ -49,7 +50,12 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path, json_
         CODEC.check_frame(f)
         name = db.get_message_by_frame_id(f.arbitration_id).name
         names[(name, f.is_rx)] = names.get((name, f.is_rx), 0) + 1
-    assert names[("EHA_CMD", False)] == 500 and names[("EHA_SENSOR_A", True)] > 0
+    # one command a tick, then the safe state: the last command a rig gets, however the run ends
+    assert names[("EHA_CMD", False)] == 500 + 1 and names[("EHA_SENSOR_A", True)] > 0
+    last = [f for f in frames if not f.is_rx and f.arbitration_id == CODEC.spec("EHA_CMD").frame_id][-1]
+    s = CODEC.decode(last, scaling=False).signals
+    assert (s["GateA"], s["GateB"], s["DigipotCode"]) == (0, 0, C.DIGIPOT_PASSIVE_CODE)
+    assert rec["status"] == "complete" and rec["stop"] == {"reason": "completed", "at_tick": 500}
     assert names[("HIL_CTRL", False)] == 3 and "jitter p50" in r.stdout
 
 

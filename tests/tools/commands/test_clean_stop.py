@@ -1,0 +1,174 @@
+"""Nothing lost: `eha rig`, `eha demo` and `eha faults` stopped by SIGINT or SIGTERM mid-run end at
+a period boundary with a complete, readable log, a record that says why and where, one line on
+stderr, the shell's exit code and no traceback; a SIGKILLed session leaves a log readable up to
+its last sync and a record that says it never finished."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from firmware_py import constants as C
+from hil.controller.spawn import PlantProcess
+from hil.wire.codec import FrameCodec
+from hil.wire.log import SYNC_EVERY_S, read_log
+
+CODEC = FrameCodec()
+CMD_ID = CODEC.spec("EHA_CMD").frame_id
+
+
+class Lines:
+    """The lines a child writes on one pipe, readable with a timeout (a reader thread)."""
+
+    def __init__(self, pipe) -> None:
+        self.q: queue.Queue[str | None] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._pump, args=(pipe,), daemon=True).start()
+
+    def _pump(self, pipe) -> None:
+        for line in pipe:
+            self.q.put(line)
+        self.q.put(None)
+
+    def wait_for(self, text: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self.q.get(timeout=left)
+            except queue.Empty:
+                break
+            if line is None:
+                break
+            self.seen.append(line)
+            if text in line:
+                return line
+        raise AssertionError(f"no line with {text!r} within {timeout_s} s; saw: {self.seen[-5:]}")
+
+    def rest(self, timeout_s: float = 10.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self.q.get(timeout=left)
+            except queue.Empty:
+                break
+            if line is None:
+                break
+            self.seen.append(line)
+        return "".join(self.seen)
+
+
+def eha(*args: str) -> tuple[subprocess.Popen, Lines, Lines]:
+    p = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    return p, Lines(p.stdout), Lines(p.stderr)
+
+
+def cmd_frames(frames):
+    return [CODEC.decode(f, scaling=False).signals for f in frames if not f.is_rx and f.arbitration_id == CMD_ID]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_rig_stopped_by_a_signal_keeps_everything_and_leaves_the_rig_safe(tmp_path, sig):
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+    try:
+        p, out, err = eha("rig", "--interface", "slcan", "--channel", plant.url, "--duration", "20",
+                          "--out", str(tmp_path))
+        err.wait_for("[rig] 1.0 / 20.0 s", 30.0)
+        os.kill(p.pid, sig)
+        assert p.wait(30.0) == 128 + sig
+        stderr = err.rest()
+        assert plant.stop(10.0) == 0 and plant.summary["reason"] == "stop_frame"
+    finally:
+        if plant.proc.returncode is None:
+            plant.terminate(5.0)
+    assert "Traceback" not in stderr
+    stop_lines = [ln for ln in stderr.splitlines() if ln.startswith("eha rig: stopped by")]
+    assert len(stop_lines) == 1 and str(tmp_path / "frames.blf") in stop_lines[0]
+    rec = json.loads((tmp_path / "session.json").read_text())
+    reason = {signal.SIGINT: "sigint", signal.SIGTERM: "sigterm"}[sig]
+    assert rec["status"] == "stopped" and rec["stop"]["reason"] == reason
+    k = rec["stop"]["at_tick"]
+    assert 1000 <= k < 20000 and rec["metrics"]["ticks"] == k
+    frames = read_log(tmp_path / "frames.blf")   # closed and complete
+    assert len(frames) == rec["metrics"]["frames_logged"]
+    for f in frames:
+        CODEC.check_frame(f)
+    cmds = cmd_frames(frames)
+    assert len(cmds) == k + 1      # one a tick, then the safe state
+    assert (cmds[-1]["GateA"], cmds[-1]["GateB"], cmds[-1]["DigipotCode"]) == (0, 0, C.DIGIPOT_PASSIVE_CODE)
+
+
+def test_a_killed_rig_session_leaves_a_log_readable_to_its_last_sync(tmp_path):
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+    try:
+        p, out, err = eha("rig", "--interface", "slcan", "--channel", plant.url, "--duration", "20",
+                          "--out", str(tmp_path))
+        err.wait_for("[rig] 2.0 / 20.0 s", 30.0)
+        os.kill(p.pid, signal.SIGKILL)
+        assert p.wait(30.0) == -signal.SIGKILL
+    finally:
+        plant.terminate(5.0)
+    rec = json.loads((tmp_path / "session.json").read_text())
+    assert rec["status"] == "running" and "metrics" not in rec     # the record says it never finished
+    log = tmp_path / "frames.blf"
+    assert log.exists() and not list(tmp_path.glob(".*.part"))      # in place, under its own name
+    fixed = tmp_path / "recovered.blf"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "log-recover", str(log), "--out", str(fixed)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    frames = read_log(fixed)
+    n = int(r.stdout.split()[1])
+    assert r.stdout.startswith("recovered ") and n == len(frames)
+    for f in frames:
+        CODEC.check_frame(f)
+    # 2 s had run when the kill came; the loop syncs its log at least every SYNC_EVERY_S
+    ticks_on_disk = len(cmd_frames(frames))
+    assert ticks_on_disk >= 2000 - 1000 * SYNC_EVERY_S - 100, ticks_on_disk
+    # python-can's own reader reads the killed log as far as it goes, too
+    assert len(read_log(log)) >= n - 1
+
+
+def test_log_recover_refuses_what_is_not_a_log(tmp_path):
+    bad = tmp_path / "x.blf"
+    bad.write_bytes(b"not a log at all")
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "log-recover", str(bad), "--out", str(tmp_path / "y.blf")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and str(bad) in r.stderr and not (tmp_path / "y.blf").exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_demo_stopped_by_a_signal(tmp_path, sig):
+    p, out, err = eha("demo", "--duration", "30", "--out", str(tmp_path))
+    out.wait_for("[demo] controlled: 1.0 / 30.0 s", 60.0)
+    os.kill(p.pid, sig)
+    assert p.wait(30.0) == 128 + sig
+    stderr = err.rest()
+    assert "Traceback" not in stderr and "eha demo: stopped by" in stderr
+    rec = json.loads((tmp_path / "controlled" / "session.json").read_text())
+    assert rec["status"] == "stopped" and rec["stop"]["at_tick"] >= 1000
+    frames = read_log(tmp_path / "controlled" / "frames.blf")
+    assert len(frames) == rec["metrics"]["frames_logged"] and len(cmd_frames(frames)) == rec["stop"]["at_tick"]
+    assert not (tmp_path / "passive").exists() and not (tmp_path / "demo_report.json").exists()
+
+
+def test_faults_stopped_by_sigterm_writes_what_ran(tmp_path):
+    out_json = tmp_path / "m.json"
+    p, out, err = eha("faults", "--json", str(out_json), "--pre", "200", "--window", "10", "--post", "100")
+    err.wait_for("[faults] ", 120.0)       # the first case is done
+    os.kill(p.pid, signal.SIGTERM)
+    assert p.wait(60.0) == 128 + signal.SIGTERM
+    stderr = err.rest()
+    assert "Traceback" not in stderr and "eha faults: stopped by SIGTERM" in stderr
+    m = json.loads(out_json.read_text())
+    assert m["stop"]["reason"] == "sigterm" and 1 <= len(m["faults"]) < 12
+    assert m["faults"][0]["completed"] and m["faults"][0]["detected"]
+    for r in m["faults"]:
+        assert len(read_log(r["log"])) == r["frames_logged"]
