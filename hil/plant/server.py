@@ -117,7 +117,11 @@ from plant_sim.sensors import SensorModel
 
 CONTROL_PERIOD_S = 1e-3
 DEFAULT_SUBSTEPS = 2
-CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD (reported only: the plant holds the last)
+CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD, for the E2E check
+# the actuator's watchdog: a plant (or rig) that has had no valid EHA_CMD for this many steps
+# falls back to the passive load with both gates off, as a real actuator's watchdog would,
+# and leaves that state on the next valid command
+WATCHDOG_STEPS = 20
 POLL_S = 0.05  # longest wait between checks of the stop flag
 LOG_DRAIN_SLACK_S = 4e-4  # real time: the log is written in waits with this much left (hil.controller.realtime)
 WAIT_SLICE_S = 1e-4  # real time: the longest blocking receive (hil.controller.realtime.WAIT_SLICE_NS says why)
@@ -167,6 +171,9 @@ class PlantServer:
         self.stop_reason: str | None = None
         self.e2e_errors = 0
         self.missed_commands = 0
+        self.watchdog_trips = 0     # times the watchdog took over
+        self.watchdog_steps = 0     # steps run in its passive state
+        self.shoot_through = 0      # commands with both gates on, refused (both opened)
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
         self.cpu_at_start: float | None = None
         self.late_steps = 0  # real time: steps started more than one period late
@@ -180,6 +187,7 @@ class PlantServer:
         self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
         gen = config.params.generator
         self._r_of_code = tuple(gen.digipot_resistance_ohm(code) for code in range(256))  # the 8-bit digipot
+        self._passive_code = min(range(256), key=lambda c: abs(self._r_of_code[c] - gen.passive_resistance_ohm))
         self._reset(config.seed)
 
     # -- plant ---------------------------------------------------------------------------
@@ -194,6 +202,8 @@ class PlantServer:
         self.started = False
         self.held = (self._r_of_code[255], False, False)
         self.held_code = 255
+        self.last_cmd_step = 0      # the step of the last valid EHA_CMD (the watchdog's reference)
+        self.in_watchdog = False
         self.cmd_echo = COUNTER_NONE
         self.last_tick: int | None = None
         self.cmd_checker = E2EChecker("EHA_CMD", timeout=CMD_TIMEOUT_TICKS, max_delta_counter=2)
@@ -281,8 +291,15 @@ class PlantServer:
             if accepted(status):
                 s = frame.signals
                 code = s["DigipotCode"]
-                self.held = (self._r_of_code[code], bool(s["GateA"]), bool(s["GateB"]))
+                gate_a, gate_b = bool(s["GateA"]), bool(s["GateB"])
+                if gate_a and gate_b:
+                    # shoot-through: both MOSFETs on would short the bank; the power stage opens both
+                    self.shoot_through += 1
+                    gate_a = gate_b = False
+                self.held = (self._r_of_code[code], gate_a, gate_b)
                 self.held_code = code
+                self.last_cmd_step = self.step_index
+                self.in_watchdog = False
                 tick = s["TickIndex"]
                 if self.last_tick is not None and tick != (self.last_tick + 1) & 0xFFFF:
                     self.missed_commands += (tick - self.last_tick - 1) & 0xFFFF
@@ -293,6 +310,14 @@ class PlantServer:
             self._advance()
 
     def _advance(self) -> None:
+        if self.step_index - self.last_cmd_step >= WATCHDOG_STEPS:
+            if not self.in_watchdog:
+                self.in_watchdog = True
+                self.watchdog_trips += 1
+            self.held = (self._r_of_code[self._passive_code], False, False)
+            self.held_code = self._passive_code
+        if self.in_watchdog:
+            self.watchdog_steps += 1
         r, a, b = self.held
         self.plant.advance(r, a, b)
         self.step_index += 1
@@ -397,6 +422,8 @@ class PlantServer:
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "watchdog_trips": self.watchdog_trips, "watchdog_steps": self.watchdog_steps,
+                "watchdog_after_steps": WATCHDOG_STEPS, "shoot_through": self.shoot_through,
                 "step_lateness_us": self._lateness_us(),
                 "substeps": self.cfg.substeps,
                 "last_errors": list(st.last_errors),

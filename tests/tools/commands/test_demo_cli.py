@@ -11,10 +11,13 @@ import numpy as np
 
 from firmware_py import constants
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE, Controller
+from hil.wire.codec import FrameCodec
 from hil.wire.log import read_log
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
 from tools.fwsim import run_closed_loop
+
+CODEC = FrameCodec()
 
 
 def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snapshot):
@@ -31,7 +34,17 @@ def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snap
         rec = json.loads((out / name / "session.json").read_text())
         json_keys_snapshot("demo_session", rec)
         assert rec["metrics"]["ticks"] == 500 and rec["metrics"]["reply_timeouts"] == 0
-        assert len(read_log(out / name / "frames.blf")) == rec["metrics"]["frames_logged"] > 1000
+        frames = read_log(out / name / "frames.blf")
+        assert len(frames) == rec["metrics"]["frames_logged"] > 1000
+        # the firmware never asks for both MOSFETs at once (the plant would count shoot-through),
+        # and it did switch them: MOSFET A on in some command of the controlled run
+        cmd_id = CODEC.spec("EHA_CMD").frame_id
+        gates = [(d.signals["GateA"], d.signals["GateB"]) for d in
+                 (CODEC.decode(f, scaling=False) for f in frames if not f.is_rx and f.arbitration_id == cmd_id)]
+        assert len(gates) == 500 and (1, 1) not in gates
+        assert rec["plant"]["shoot_through"] == 0 and rec["plant"]["watchdog_trips"] == 0
+        if name == "controlled":
+            assert (1, 0) in gates and (0, 1) in gates
     for png in ("sprung_acceleration.png", "tyre_load.png", "regen_power.png", "supercap_mosfets.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rep = json.loads((out / "demo_report.json").read_text())
