@@ -38,8 +38,30 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _Version(argparse.Action):
+    """`eha --version`: the package, the DBC and the firmware build, computed only when asked
+    (the DBC and the firmware are not loaded for any other command's start-up)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from importlib.metadata import version
+
+        from hil.controller.session import firmware_identity
+        from hil.wire.codec import FrameCodec
+
+        codec, fw = FrameCodec(), firmware_identity()
+        print(f"eha-hil {version('eha-hil')}\n"
+              f"DBC {codec.dbc_path.name} {codec.dbc_hash}\n"
+              f"firmware {fw['build']} build {fw['build_id']} (params {fw['params_hash']}, "
+              f"calibration {fw['calibration_hash']}, design {fw['design_hash']})")
+        parser.exit(0)
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = _Parser(prog="eha", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action=_Version, help="the package version, DBC hash and firmware build")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         # argparse %-formats help strings; "+-20 %" must not be read as a directive

@@ -32,13 +32,16 @@ Every frame in both directions goes to the FrameLog; `record()` gives the sessio
 
 from __future__ import annotations
 
+import hashlib
 import time
 from array import array
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import can
 
+from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
 from firmware_py.hal import (
     ADC_CHANNELS,
@@ -56,11 +59,13 @@ from hil.transport import Transport, TransportClosedError, TransportError
 from hil.wire.codec import FrameCodec, FrameCrcError, FrameError
 from hil.wire.e2e import COUNTER_NONE, AliveCounters, E2EChecker, accepted
 from hil.wire.log import FrameLog
-from hil.wire.protocol import ACK_DONE, CMD_RESET, CMD_START, CMD_STOP, MODE_LOCKSTEP
+from hil.wire.protocol import ACK_DONE, CMD_RESET, CMD_START, CMD_STOP, HELLO_MATCH, MODE_LOCKSTEP
 
 SENSOR_A_TIMEOUT_TICKS = 3
 SENSOR_B_TIMEOUT_TICKS = 30
 STATUS_EVERY_TICKS = 10
+# how long a session waits for HIL_HELLO_ACK before it records the peer as unchecked
+HELLO_TIMEOUT_S = 1.0
 MAX_DELTA_COUNTER = 2
 
 EST_SIGNALS = ("EstDeflection", "EstSprungVel", "EstTyreDeflection", "EstUnsprungVel")
@@ -217,11 +222,26 @@ class SessionRun:
     log_name: str = "frames.blf"  # .blf or .asc
 
 
+class DbcMismatchError(InputError):
+    """The plant (or rig) at the other end uses another DBC than this controller: refused,
+    both hashes named (exit 2)."""
+
+
+def firmware_build_id() -> str:
+    """The firmware_py build: 16 hex digits of the SHA-256 over its sources and its generated
+    constants (what a flashed image's build id stands for)."""
+    root = Path(fw_constants.__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in ("controller.py", "hal.py", "constants.py"):
+        h.update(name.encode() + b"\0" + (root / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
 def firmware_identity() -> dict:
-    """Which firmware build ran: the hashes of the parameter set, calibration and design file
-    its constants were generated from (firmware_py.constants, tools/gains.py)."""
-    return {"params_hash": fw_constants.PARAM_HASH, "calibration_hash": fw_constants.CALIBRATION_HASH,
-            "design_hash": fw_constants.DESIGN_HASH}
+    """Which firmware build ran: its build id and the hashes of the parameter set, calibration
+    and design file its constants were generated from (firmware_py.constants, tools/gains.py)."""
+    return {"build": "py", "build_id": firmware_build_id(), "params_hash": fw_constants.PARAM_HASH,
+            "calibration_hash": fw_constants.CALIBRATION_HASH, "design_hash": fw_constants.DESIGN_HASH}
 
 
 class LockstepSession:
@@ -249,6 +269,8 @@ class LockstepSession:
         self.firmware_s = 0.0  # wall time inside controller.tick (the rest is wire + plant)
         # set when a stop request ended the run early: {"reason": "sigterm"|..., "at_tick": k}
         self.stop_info: dict | None = None
+        self.hello_ack: dict | None = None
+        self.peer_identity: dict = {"checked": False, "dbc_hash": None, "controller_dbc_hash": self.codec.dbc_hash}
         self._last_fault = 0
         self._link_reported = False
         c = self.codec
@@ -258,6 +280,7 @@ class LockstepSession:
             "EHA_SENSOR_B": self.hal.sensor_b,
             "HIL_DIAG": self._diag,
             "HIL_ACK": self._ack,
+            "HIL_HELLO_ACK": self._hello_ack,
         }
 
     # -- frames ----------------------------------------------------------------------------
@@ -293,6 +316,28 @@ class LockstepSession:
 
     def _ack(self, frame) -> None:
         self.acks.append(dict(frame.signals))
+
+    def _hello_ack(self, frame) -> None:
+        self.hello_ack = dict(frame.signals)
+
+    def hello(self, timeout_s: float = HELLO_TIMEOUT_S) -> dict:
+        """Tell the plant this side's DBC hash and firmware build, and check its DBC: a plant
+        with another DBC is refused (DbcMismatchError, both hashes). A peer that does not
+        answer within `timeout_s` (a rig whose software predates HIL_HELLO) is recorded as
+        unchecked; the session goes on. Returns what `peer_identity` records."""
+        own = self.codec.dbc_hash
+        self._send("HIL_HELLO", {"CtrlDbcHash": int(own, 16), "CtrlFirmwareBuild": int(firmware_build_id()[:4], 16)})
+        self.hello_ack = None
+        self._wait_for("HIL_HELLO_ACK", timeout_s)
+        if self.hello_ack is None:
+            self.peer_identity = {"checked": False, "dbc_hash": None, "controller_dbc_hash": own}
+            return self.peer_identity
+        theirs = f"{self.hello_ack['PlantDbcHash']:08x}"
+        self.peer_identity = {"checked": True, "dbc_hash": theirs, "controller_dbc_hash": own}
+        if theirs != own or self.hello_ack["HelloResult"] != HELLO_MATCH:
+            raise DbcMismatchError(f"DBC mismatch: this controller's {self.codec.dbc_path} has hash {own}, the plant's "
+                                   f"DBC has hash {theirs}; both ends must use the same DBC")
+        return self.peer_identity
 
     def _wait_for(self, name: str, timeout_s: float) -> bool:
         """Receive until a valid frame `name` arrived (True) or the timeout passed (False).
@@ -331,7 +376,9 @@ class LockstepSession:
 
     # -- the loop -------------------------------------------------------------------------
     def start(self, seed: int | None = None) -> None:
-        """Reset the plant (with `seed`, if given) and start it; waits for the step-0 frames."""
+        """Check the plant's DBC (hello), reset the plant (with `seed`, if given) and start it;
+        waits for the step-0 frames."""
+        self.hello()
         if seed is not None:
             self._control(CMD_RESET, seed)
         self.hal.expected_echo = COUNTER_NONE  # the step-0 frames answer no command yet
@@ -429,6 +476,11 @@ class LockstepSession:
                 progress(self.tick_index)
         self.wall_s += time.perf_counter() - t0
 
+    def peer_answering(self) -> bool:
+        """Whether the plant (or rig) still answered at the end: the link is up and its fast
+        sensor frame was fresh at the last tick."""
+        return not self.hal.link_down and self.hal.check_a.fresh(self.hal.now)
+
     def send_safe_state(self) -> None:
         """One EHA_CMD with the firmware's safe outputs (both gates off, the digipot at the
         passive code): the last command a rig gets from a session that ends, however it ends.
@@ -470,6 +522,7 @@ class LockstepSession:
 
     def record(self) -> dict:
         stop = self.stop_info or {"reason": "completed", "at_tick": self.tick_index}
-        return {"mode": "lockstep", "metrics": self.metrics(), "stop": stop,
+        return {"mode": "lockstep", "metrics": self.metrics(), "stop": stop, "peer_identity": self.peer_identity,
+                "peer_answering_at_end": self.peer_answering(),
                 "fault_events": [e.to_dict() for e in self.fault_events],
                 "last_errors": list(self.stats.last_errors)}

@@ -305,7 +305,8 @@ def plant_main(argv: list[str]) -> int:
         check_link_arguments(args)
         segments = parse_segments(args.segments) if args.segments is not None else SWEEP_16S
         params = with_effects(load_params(args.params), parse_effects(args.effect))
-        server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n))
+        server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n),
+                             codec=FrameCodec(args.dbc) if args.dbc else None)
         if args.log:
             log_format_of(args.log)
     except InputError as exc:

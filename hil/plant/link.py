@@ -43,6 +43,8 @@ def add_link_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
     ap.add_argument("--params", default="paper_table1", help="parameter set name or TOML path")
     ap.add_argument("--log", default=None, help="plant-side frame log (.blf or .asc)")
+    ap.add_argument("--dbc", default=None,
+                    help="the DBC this plant speaks (default hil/eha.dbc): a rig of another DBC revision")
     ap.add_argument("--accept-timeout", type=positive_number, default=30.0, help="s to wait for the client")
     ap.add_argument("--wait", choices=WAIT_MODES, default="adaptive",
                     help="waiting for a command: poll while a core is spare (adaptive), always poll, or block")

@@ -104,6 +104,8 @@ from hil.wire.protocol import (
     CMD_RESET,
     CMD_START,
     CMD_STOP,
+    HELLO_MATCH,
+    HELLO_MISMATCH,
     MODE_LOCKSTEP,
     MODE_REALTIME,
     PLANT_FAULTS,
@@ -182,6 +184,8 @@ class PlantServer:
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
         self._id_ctrl = c.spec("HIL_CTRL").frame_id
+        self._id_hello = c.spec("HIL_HELLO").frame_id
+        self.controller_identity: dict | None = None   # what the controller's HIL_HELLO said
         self._b_every = c.spec("EHA_SENSOR_B").cycle_time_ms
         self._diag_every = c.spec("HIL_DIAG").cycle_time_ms
         self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
@@ -263,6 +267,8 @@ class PlantServer:
             self._command(msg)
         elif fid == self._id_ctrl and not msg.is_extended_id:
             self._control(msg)
+        elif fid == self._id_hello and not msg.is_extended_id:
+            self._hello(msg)
         else:
             try:
                 self.codec.check_frame(msg)  # status / estimate: checked, logged, not used
@@ -326,6 +332,21 @@ class PlantServer:
             if self.step_index >= self._steps_limit:
                 self._ack(CMD_STOP, ACK_DONE)
                 self.stop_reason = "duration"
+
+    def _hello(self, msg: can.Message) -> None:
+        """The controller's identity: answer with this plant's DBC hash and whether they match
+        (the controller refuses to run on a mismatch; the plant records it either way)."""
+        try:
+            frame = self.codec.decode(msg, scaling=False)
+        except FrameError as exc:
+            self._e2e_error(str(exc))
+            return
+        theirs = f"{frame.signals['CtrlDbcHash']:08x}"
+        match = theirs == self.codec.dbc_hash
+        self.controller_identity = {"dbc_hash": theirs, "firmware_build": f"{frame.signals['CtrlFirmwareBuild']:04x}",
+                                    "dbc_match": match}
+        self._send_named("HIL_HELLO_ACK", {"HelloResult": HELLO_MATCH if match else HELLO_MISMATCH,
+                                           "PlantDbcHash": int(self.codec.dbc_hash, 16)})
 
     def _control(self, msg: can.Message) -> None:
         try:
@@ -422,6 +443,7 @@ class PlantServer:
                 "sim_time_s": round(self.step_index * CONTROL_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "late_steps": self.late_steps,
+                "dbc_hash": self.codec.dbc_hash, "controller": self.controller_identity,
                 "watchdog_trips": self.watchdog_trips, "watchdog_steps": self.watchdog_steps,
                 "watchdog_after_steps": WATCHDOG_STEPS, "shoot_through": self.shoot_through,
                 "step_lateness_us": self._lateness_us(),
@@ -489,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
                              substeps=args.substeps if args.substeps is not None else default_substeps(params))
         faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
-        server = PlantServer(config, record_truth=bool(args.truth),
+        server = PlantServer(config, codec=FrameCodec(args.dbc) if args.dbc else None, record_truth=bool(args.truth),
                              sensor_filter=faults.sensor_filter if faults else None,
                              line_noise=faults.line_noise if faults else None)
         if args.log:

@@ -27,6 +27,7 @@ The frame set (ids, rates, directions) is documented in the DBC comments.
 from __future__ import annotations
 
 import functools
+import hashlib
 import inspect
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,6 +134,11 @@ class FrameCodec:
 
     def __init__(self, dbc_path: str | Path = DBC_PATH, *, compiled: bool = True) -> None:
         self.dbc_path = Path(dbc_path)
+        # the identity of the layout both ends must share: HIL_HELLO carries it at start
+        try:
+            self.dbc_hash = hashlib.sha256(self.dbc_path.read_bytes()).hexdigest()[:8]
+        except OSError as exc:
+            raise InputError(f"{self.dbc_path}: cannot load the DBC: {exc}") from exc
         try:
             self.db = cantools.database.load_file(str(self.dbc_path), strict=True)
         except (OSError, CantoolsError) as exc:

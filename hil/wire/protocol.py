@@ -1,6 +1,6 @@
 """What the two ends of the wire agree on besides the frame layout (which is hil/eha.dbc's).
 
-* The HIL_CTRL command and mode values and the HIL_ACK result values. The DBC carries them as
+* The HIL_CTRL command and mode values, the HIL_ACK and HIL_HELLO_ACK result values. The DBC carries them as
   value tables (`VAL_ 16 Command ...`); they are named here once, and a test holds the two
   together.
 * The plant process's command-line syntax that the controller side writes: plant-side faults
@@ -25,6 +25,7 @@ from plant_sim.params import EffectsParams, ParamSet
 CMD_NONE, CMD_RESET, CMD_START, CMD_STOP = 0, 1, 2, 3
 MODE_LOCKSTEP, MODE_REALTIME = 0, 1
 ACK_DONE, ACK_REFUSED = 0, 1
+HELLO_MATCH, HELLO_MISMATCH = 0, 1   # HIL_HELLO_ACK.HelloResult
 
 # The vibration-table mode: one EHA_DAQ sample per EHA_CMD, this period apart in plant time;
 # a command older than this many samples is stale on either end.

@@ -93,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
         except TransportError as exc:
             print(f"eha rig: {exc}", file=sys.stderr)
             return 1
+    if not stop.requested and not outcome.record["peer_answering_at_end"]:
+        print(f"eha rig: the rig stopped answering (no fresh EHA_SENSOR_A at the end of the run); "
+              f"log {outcome.log_path}, record {outcome.record_path}", file=sys.stderr)
+        return 1
     if stop.requested:
         s = outcome.record["stop"]
         print(f"eha rig: stopped by {s['reason'].upper()} at tick {s['at_tick']}; the rig was commanded to the "

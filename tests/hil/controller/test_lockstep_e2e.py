@@ -13,7 +13,7 @@ import cantools
 import pytest
 
 from firmware_py.controller import FAULT_ADC_STALE, FAULT_SPEED_STALE, Controller
-from hil.controller.session import LockstepSession
+from hil.controller.session import LockstepSession, firmware_build_id
 from hil.controller.spawn import PlantProcess
 from hil.transport import CanTransport, SerialTransport, TransportConfig, open_transport
 from hil.wire.codec import DBC_PATH, FrameCodec
@@ -77,13 +77,18 @@ def frames_sha256(frames) -> str:
 
 # The controller's log of seed 11, 300 ticks, as recorded: a change of the physics, the
 # firmware, the frame layout or the session that moves one bit of one frame changes it.
-# Regenerate only on purpose, and say in the commit which change moved it.
-SEED11_LOG_SHA256 = "acfc8c5f53098a7850117167d52c9430dfaece60c572640feae9530121ed931e"
+# Regenerate only on purpose, and say in the commit which change moved it. The HIL_HELLO
+# exchange moved it: without its two frames the log hashes to the value it had before,
+# SEED11_LOG_WITHOUT_HELLO_SHA256.
+SEED11_LOG_SHA256 = "25361b567a0a5b790184fe4386dc0a08d5b2589f7a719c518f91935734606f45"
+SEED11_LOG_WITHOUT_HELLO_SHA256 = "acfc8c5f53098a7850117167d52c9430dfaece60c572640feae9530121ed931e"
+HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
 
 def test_same_seed_gives_bit_identical_logs(plants, tmp_path):
     _, _, a, pa = _run_session(plants, tmp_path, "s1", seed=11, ticks=300)
     assert frames_sha256(_frames(a)) == SEED11_LOG_SHA256
+    assert frames_sha256([f for f in _frames(a) if f[0] not in HELLO_IDS]) == SEED11_LOG_WITHOUT_HELLO_SHA256
     _, _, b, pb = _run_session(plants, tmp_path, "s2", seed=11, ticks=300)
     _, _, c, _ = _run_session(plants, tmp_path, "s3", seed=12, ticks=300)
     fa, fb = _frames(a), _frames(b)
@@ -173,8 +178,8 @@ def test_run_lockstep_writes_log_record_and_truth(tmp_path):
     assert rec["configuration"]["transport_config"]["kind"] == "serial"
     from firmware_py import constants
 
-    assert rec["firmware"] == {"params_hash": constants.PARAM_HASH, "calibration_hash": constants.CALIBRATION_HASH,
-                               "design_hash": constants.DESIGN_HASH}
+    assert rec["firmware"] == {"build": "py", "build_id": firmware_build_id(), "params_hash": constants.PARAM_HASH,
+                               "calibration_hash": constants.CALIBRATION_HASH, "design_hash": constants.DESIGN_HASH}
     assert 0 < rec["bus_load_pct"] <= 40
     rows = list(csv.DictReader(out.truth_path.open()))
     assert [int(r["step"]) for r in rows] == list(range(251))

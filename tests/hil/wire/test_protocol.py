@@ -16,13 +16,14 @@ def test_command_mode_and_ack_values_are_the_dbc_value_tables():
                                                P.CMD_STOP: "stop"}
     assert _choices("HIL_CTRL", "Mode") == {P.MODE_LOCKSTEP: "lockstep", P.MODE_REALTIME: "realtime"}
     assert _choices("HIL_ACK", "AckResult") == {P.ACK_DONE: "done", P.ACK_REFUSED: "refused"}
+    assert _choices("HIL_HELLO_ACK", "HelloResult") == {P.HELLO_MATCH: "match", P.HELLO_MISMATCH: "mismatch"}
 
 
 def test_no_other_module_types_the_values_in():
     import re
     from pathlib import Path
     hil = Path(P.__file__).resolve().parents[1]
-    pattern = re.compile(r"^[ \t]*(CMD_[A-Z]+|MODE_[A-Z]+|ACK_[A-Z]+)([ \t]*,[ \t]*\w+)*[ \t]*=", re.M)
+    pattern = re.compile(r"^[ \t]*(CMD_[A-Z]+|MODE_[A-Z]+|ACK_[A-Z]+|HELLO_[A-Z]+)([ \t]*,[ \t]*\w+)*[ \t]*=", re.M)
     typed = [f"{p.relative_to(hil)}" for p in hil.rglob("*.py")
              if p.name != "protocol.py" and pattern.search(p.read_text(encoding="utf-8"))]
     assert typed == []

@@ -172,3 +172,20 @@ def test_faults_stopped_by_sigterm_writes_what_ran(tmp_path):
     assert m["faults"][0]["completed"] and m["faults"][0]["detected"]
     for r in m["faults"]:
         assert len(read_log(r["log"])) == r["frames_logged"]
+
+
+def test_rig_that_stops_answering_is_exit_1_with_its_files(tmp_path):
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+    try:
+        p, out, err = eha("rig", "--interface", "slcan", "--channel", plant.url, "--duration", "3",
+                          "--out", str(tmp_path))
+        err.wait_for("[rig] 1.0 / 3.0 s", 30.0)
+        os.kill(plant.pid, signal.SIGKILL)      # the rig's power goes: the process this test started
+        assert p.wait(60.0) == 1
+        stderr = err.rest()
+    finally:
+        plant.terminate(5.0)
+    assert "Traceback" not in stderr and "stopped answering" in stderr
+    rec = json.loads((tmp_path / "session.json").read_text())
+    assert rec["status"] == "complete" and rec["peer_answering_at_end"] is False
+    assert len(read_log(tmp_path / "frames.blf")) == rec["metrics"]["frames_logged"]
