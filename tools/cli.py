@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "rig": ("tools.commands.rig", "real-time session against a bench rig through any python-can interface"),
     "log2csv": ("tools.commands.log2csv", "convert a BLF/ASC session log to the force-test CSV format"),
     "log-recover": ("tools.commands.log_recover", "a complete log from one a killed session left behind"),
+    "replay": ("tools.commands.replay", "a logged session's sensor frames through a firmware build, commands compared"),
     "identify": ("tools.commands.identify", "RLS identification from a force-test file"),
     "calibrate": ("tools.commands.calibrate", "fit the paper's undocumented values to Table 2"),
     "reproduce": ("tools.commands.reproduce", "the paper's Table 2 and bench test side by side with ours"),

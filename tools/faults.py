@@ -36,7 +36,7 @@ from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
 from firmware_py.controller import FAULT_NAMES, Controller
 from hil.controller.faults import FaultTransport, WireFault
-from hil.controller.session import LockstepSession
+from hil.controller.session import LockstepSession, firmware_identity, new_controller
 from hil.controller.spawn import PlantProcess
 from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
@@ -87,6 +87,7 @@ class MatrixConfig:
     # layout read by tools.constcheck.load_constants: a mismatch study, or a firmware made
     # deaf to a fault on purpose to see the matrix fail)
     constants: Any = fw_constants
+    firmware: str = "py"   # hil.controller.session.FIRMWARE_BUILDS
 
 
 def _bits(word: int) -> list[str]:
@@ -122,7 +123,7 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopReque
         link = open_transport(TransportConfig(kind=case.transport, channel=proc.url))
         ft = FaultTransport(link, codec)
         log = FrameLog(log_path)
-        ctl = Controller(constants=cfg.constants)
+        ctl = Controller(constants=cfg.constants) if cfg.firmware == "py" else new_controller(cfg.firmware)
         session = LockstepSession(ft, ctl, codec=codec, log=log, reply_timeout_s=cfg.reply_timeout_s)
         trace: list[tuple[int, bool, bool, int]] = []
         evidence_before = evidence_after = None
@@ -214,6 +215,9 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print,
     for n in only or ():
         if n not in names:
             raise InputError(f"--only {n!r}: expected one of {', '.join(names)}")
+    firmware = firmware_identity(new_controller(cfg.firmware))   # a missing C build fails here, before any case
+    if cfg.constants is not fw_constants:
+        firmware["constants"] = "given (--firmware-constants)"
     cfg.logs_dir.mkdir(parents=True, exist_ok=True)
     results = []
     stop_info = None
@@ -231,7 +235,7 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print,
     if stop is not None and stop.requested and stop_info is None:
         stop_info = {"reason": stop.reason, "at_fault": None, "at_tick": 0}
     return {
-        "schema": "eha-faults", "version": 1, "versions": versions(),
+        "schema": "eha-faults", "version": 1, "versions": versions(), "firmware": firmware,
         "configuration": {"pre_ticks": cfg.pre_ticks, "window_ticks": cfg.window_ticks, "post_ticks": cfg.post_ticks,
                           "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.delay_s,
                           "supercap_initial_v": cfg.supercap_initial_v,

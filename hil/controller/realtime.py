@@ -54,8 +54,7 @@ from pathlib import Path
 from typing import Callable
 
 from firmware_py import constants as fw_constants
-from firmware_py.controller import Controller
-from hil.controller.session import FaultEvent, LockstepSession, SessionRun, firmware_identity
+from hil.controller.session import FaultEvent, LockstepSession, SessionRun, firmware_identity, new_controller
 from hil.host.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, percentile, restore, steal_pct
 from hil.host.stopping import StopRequest
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
@@ -302,19 +301,20 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     "running" belongs to a process that was killed; its frame log is readable up to its last
     drain (hil.wire.log)."""
     sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is made or opened
+    controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     codec = FrameCodec()
     link = open_transport(run.transport)
     log = FrameLog(out / run.log_name, container_bytes=REALTIME_CONTAINER_BYTES)
     t0 = time.time()
-    session = RealtimeSession(link, Controller(policy=run.policy), codec=codec, log=log, spin_us=run.spin_us)
+    session = RealtimeSession(link, controller, codec=codec, log=log, spin_us=run.spin_us)
     identity = {
         "configuration": {**asdict(run), "transport": run.transport.to_dict(), "dbc": codec.dbc_path.name},
         "params_hash": fw_constants.PARAM_HASH,
         "calibration_hash": fw_constants.CALIBRATION_HASH,
         "design_hash": fw_constants.DESIGN_HASH,
-        "firmware": firmware_identity(),
+        "firmware": firmware_identity(controller),
         "started_unix_s": t0,
         "bus_load_pct": bus_load(codec).load_pct,
         "log": str(log.path),

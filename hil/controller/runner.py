@@ -16,8 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
-from firmware_py.controller import Controller
-from hil.controller.session import LockstepSession, SessionRun, firmware_identity
+from hil.controller.session import LockstepSession, SessionRun, firmware_identity, new_controller
 from hil.controller.spawn import PlantProcess
 from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
@@ -54,6 +53,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     """Spawn the plant process, run the lockstep session with its frame log, stop the plant and
     write the session record, at the start ("running") and at the end ("complete", "stopped"
     when `stop` ended it early, "failed" on an error), as hil.controller.realtime.run_realtime."""
+    controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = load_params(run.params)
@@ -73,13 +73,13 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     identity = {
         "configuration": {**asdict(run), "transport_config": cfg.to_dict(), "dbc": codec.dbc_path.name},
         "params_hash": params.hash,  # the plant's set (the firmware's is under "firmware")
-        "firmware": firmware_identity(),
+        "firmware": firmware_identity(controller),
         "started_unix_s": t0,
         "bus_load_pct": bus_load(codec).load_pct,
         "log": str(log.path),
     }
     record_path = write_session_record(out / "session.json", {**identity, "status": "running"})
-    session = LockstepSession(link, Controller(policy=run.policy), codec=codec, log=log)
+    session = LockstepSession(link, controller, codec=codec, log=log)
     status = "failed"
     try:
         session.start(seed=run.seed)

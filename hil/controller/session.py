@@ -43,6 +43,7 @@ import can
 
 from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
+from firmware_py.controller import Controller
 from firmware_py.hal import (
     ADC_CHANNELS,
     ADC_DEFLECTION,
@@ -220,6 +221,7 @@ class SessionRun:
     seed: int = 1
     policy: int = 0  # firmware_py.controller POLICY_*
     log_name: str = "frames.blf"  # .blf or .asc
+    firmware: str = "py"  # FIRMWARE_BUILDS: the Python model or the C build
 
 
 class DbcMismatchError(InputError):
@@ -237,11 +239,38 @@ def firmware_build_id() -> str:
     return h.hexdigest()[:16]
 
 
-def firmware_identity() -> dict:
-    """Which firmware build ran: its build id and the hashes of the parameter set, calibration
-    and design file its constants were generated from (firmware_py.constants, tools/gains.py)."""
-    return {"build": "py", "build_id": firmware_build_id(), "params_hash": fw_constants.PARAM_HASH,
-            "calibration_hash": fw_constants.CALIBRATION_HASH, "design_hash": fw_constants.DESIGN_HASH}
+FIRMWARE_BUILDS = ("py", "c")
+
+
+class FirmwareBuildError(InputError):
+    """A firmware build that cannot run here (unknown, or the C library not built)."""
+
+
+def new_controller(build: str = "py", policy: int = 0):
+    """The firmware of `build`: "py" (firmware_py, the model) or "c" (firmware_c, the C99
+    build through its ctypes binding); both have the same surface behind the same HAL."""
+    if build == "py":
+        return Controller(policy=policy)
+    if build == "c":
+        import firmware_c  # loads the shared library: only when the C build is asked for
+
+        try:
+            return firmware_c.Controller(policy=policy)
+        except firmware_c.LibraryMissing as exc:
+            raise FirmwareBuildError(f"--firmware c: {exc}") from None
+    raise FirmwareBuildError(f"--firmware {build!r}: expected one of {', '.join(FIRMWARE_BUILDS)}")
+
+
+def firmware_identity(controller=None) -> dict:
+    """Which firmware build ran: "py" or "c", its build id (firmware_py: the sources and
+    constants, firmware_c: the shared library's SHA-256), and the hashes of the parameter set,
+    calibration and design file its constants were generated from."""
+    out = {"build": "py", "build_id": firmware_build_id(), "params_hash": fw_constants.PARAM_HASH,
+           "calibration_hash": fw_constants.CALIBRATION_HASH, "design_hash": fw_constants.DESIGN_HASH}
+    library = getattr(controller, "library", None)
+    if library is not None and hasattr(library, "sha256"):
+        out.update(build="c", build_id=library.sha256[:16], library=str(library.path), c_build=library.build_id)
+    return out
 
 
 class LockstepSession:
@@ -486,7 +515,8 @@ class LockstepSession:
         passive code): the last command a rig gets from a session that ends, however it ends.
         A link that is gone already is not an error here."""
         try:
-            self._send("EHA_CMD", {"DigipotCode": int(self.controller.constants.DIGIPOT_PASSIVE_CODE),
+            constants = getattr(self.controller, "constants", fw_constants)
+            self._send("EHA_CMD", {"DigipotCode": int(constants.DIGIPOT_PASSIVE_CODE),
                                    "GateA": 0, "GateB": 0, "EmState": 0, "TickIndex": self.tick_index & 0xFFFF})
         except TransportError:
             pass

@@ -45,6 +45,7 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
 from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
+from hil.controller.session import FIRMWARE_BUILDS
 from hil.host.stopping import StopRequest, stop_on_signals
 from hil.wire.busload import bus_load
 from plant_sim.eha import PlantCoefficients
@@ -185,6 +186,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--supercap-initial-v", type=float, default=8.9,
                         help="initial supercap voltage, V (default 8.9: it crosses 9 V during the run)")
     parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
+    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
+                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
+                             "the C99 build; `make c-lib`)")
     parser.add_argument("--params", default="paper_table1", help="parameter set of the plant process")
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
                         help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "
@@ -206,7 +210,8 @@ def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks:
 
     outcome = run_lockstep(LockstepRun(out_dir=str(out / name), ticks=ticks, seed=args.seed, transport="slcan",
                                        params=params_arg, road=road, speed_m_s=speed,
-                                       supercap_initial_v=args.supercap_initial_v, policy=policy),
+                                       supercap_initial_v=args.supercap_initial_v, policy=policy,
+                                       firmware=args.firmware),
                            progress=progress, stop=stop)
     m = outcome.record["metrics"]
     print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "

@@ -10,7 +10,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
+from hil.controller.session import FIRMWARE_BUILDS
 from hil.host.stopping import stop_on_signals
 from tools.constcheck import load_constants
 from tools.faults import MatrixConfig, run_matrix, table
@@ -34,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (multiple of 10)")
     parser.add_argument("--post", type=_count, default=200, help="ticks after the fault (recovery)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
+                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
+                             "the C99 build; `make c-lib`)")
     parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
     parser.add_argument("--firmware-constants", metavar="FILE", default=None,
                         help="run the firmware on this generated constants module instead of the committed one "
@@ -44,8 +49,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.json)
     logs = Path(args.logs) if args.logs else out.parent / "faults"
     extra = {"constants": load_constants(args.firmware_constants)} if args.firmware_constants else {}
+    if extra and args.firmware == "c":
+        raise InputError("--firmware-constants: the C build has its constants compiled in; use --firmware py")
     cfg = MatrixConfig(logs_dir=logs, pre_ticks=args.pre, window_ticks=args.window, post_ticks=args.post,
-                       seed=args.seed, **extra)
+                       seed=args.seed, firmware=args.firmware, **extra)
     with stop_on_signals() as stop:
         matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True), stop=stop)
         write_json_atomic(out, matrix)

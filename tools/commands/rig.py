@@ -31,6 +31,7 @@ import can
 from eha_common.errors import InputError
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
+from hil.controller.session import FIRMWARE_BUILDS
 from hil.host.stopping import stop_on_signals
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
 
@@ -59,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/rig", help="output directory (frames log + session.json)")
     parser.add_argument("--seed", type=int, default=1, help="road seed sent with the reset (the plant process uses it)")
     parser.add_argument("--policy", choices=sorted(POLICIES), default="lqg")
+    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
+                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
+                             "the C99 build; `make c-lib`)")
     parser.add_argument("--log-format", choices=("blf", "asc"), default="blf")
     parser.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
                         help="busy-wait before each release, us (the rest of the period sleeps in receive)")
@@ -81,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     ticks = int(round(args.duration * 1000))
     cfg = TransportConfig(kind="can", channel=args.channel, interface=interface, bitrate=args.bitrate)
     run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed, policy=POLICIES[args.policy],
+                          firmware=args.firmware,
                           log_name=f"frames.{args.log_format}", spin_us=args.spin_us,
                           rt_priority=args.rt_priority, cpu=args.cpu)
 
