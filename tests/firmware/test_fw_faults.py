@@ -1,6 +1,7 @@
 """Fault manager: each fault sets its bit and the safe state; recovery rules; the HAL call
 pattern of tick(); the tick never raises."""
 
+import math
 from array import array
 
 import pytest
@@ -106,23 +107,51 @@ def test_speed_stale_and_invalid():
         ctl.step(H.HAL_OK, rest(1), H.HAL_STALE, 2000)
     assert ctl.fault & FAULT_SPEED_STALE
     assert_safe(ctl)
-    recover_ticks(ctl, FAULT_SPEED_STALE)
+    assert recover_ticks(ctl, FAULT_SPEED_STALE) == C.FAULT_RECOVER_TICKS
     ctl.step(H.HAL_OK, rest(2), H.HAL_OK, C.SPEED_VALID_MAX_COUNT + 1)
     assert ctl.fault & FAULT_SPEED_INVALID
     assert_safe(ctl)
     n = recover_ticks(ctl, FAULT_SPEED_INVALID)
     assert n == C.FAULT_RECOVER_TICKS + 1     # the jump back down is itself one more invalid tick
-    ctl.step(H.HAL_OK, rest(3), H.HAL_OK, 2000 + C.SPEED_MAX_STEP_COUNT + 1)
+
+
+def _nearest_bin(speed_m_s: float) -> int:
+    return min(range(C.GT_BINS), key=lambda i: abs(C.GT_SPEEDS_M_S[i] - speed_m_s))
+
+
+def test_a_speed_jump_is_invalid_and_the_last_valid_speed_stays_in_use():
+    """Ramp at the largest allowed step to just below the midpoint between two gain-table
+    speeds, then jump one count further than allowed: the jump would move the bin, so the bin
+    staying put shows the invalid sample was not used."""
+    ctl = Controller()
+    settle(ctl)
+    per = C.SPEED_M_S_PER_COUNT
+    mid = 0.5 * (C.GT_SPEEDS_M_S[7] + C.GT_SPEEDS_M_S[8])
+    target = int(mid / per) - 1                     # the last count below the midpoint
+    raw = 2000
+    assert _nearest_bin(target * per) == 7 and _nearest_bin((target + C.SPEED_MAX_STEP_COUNT + 1) * per) == 8
+    for k in range(10 * C.FAULT_RECOVER_TICKS):     # bounded: the ramp takes (target - 2000) / step ticks
+        if raw == target:
+            break
+        raw = min(target, raw + C.SPEED_MAX_STEP_COUNT)
+        ctl.step(H.HAL_OK, rest(k), H.HAL_OK, raw)
+        assert ctl.fault == 0, raw                  # a step of exactly SPEED_MAX_STEP_COUNT is valid
+    assert raw == target and ctl.speed_bin == 7
+    ctl.step(H.HAL_OK, rest(3), H.HAL_OK, target + C.SPEED_MAX_STEP_COUNT + 1)
     assert ctl.fault & FAULT_SPEED_INVALID
-    # the speed used stays the last valid one
-    assert ctl.speed_bin == int((20.0 - C.GT_SPEED0_M_S) / C.GT_SPEED_STEP_M_S + 0.5)
+    assert_safe(ctl)
+    assert ctl.speed_bin == _nearest_bin(target * per) == 7
 
 
 def test_over_voltage_sets_safe_state():
     ctl = Controller()
     settle(ctl)
     c = rest(0)
-    c[H.ADC_SUPERCAP_V] = int(round(10.5 / C.ADC_UNIT_PER_COUNT[H.ADC_SUPERCAP_V])) + 1
+    cut = math.ceil(C.EM_OV_CUT_V / C.ADC_UNIT_PER_COUNT[H.ADC_SUPERCAP_V])  # the first count at or above the cut
+    c[H.ADC_SUPERCAP_V] = cut - 1
+    ctl.step(H.HAL_OK, c, H.HAL_OK, 2000)
+    assert not ctl.fault & FAULT_OVERVOLTAGE
+    c[H.ADC_SUPERCAP_V] = cut
     ctl.step(H.HAL_OK, c, H.HAL_OK, 2000)
     assert ctl.fault & FAULT_OVERVOLTAGE
     assert_safe(ctl)
@@ -210,3 +239,55 @@ def test_policy_is_checked():
     with pytest.raises(ValueError, match="policy"):
         Controller(policy=7)
     assert Controller(POLICY_PAPER_RULE).policy == POLICY_PAPER_RULE != POLICY_LQG
+
+
+def _range_fault_counts(k: int) -> list[int]:
+    c = rest(k)
+    c[H.ADC_SPRUNG_ACC] = C.ADC_VALID_MAX[H.ADC_SPRUNG_ACC] + 1
+    return c
+
+
+def test_a_fault_that_recurs_during_recovery_starts_its_recovery_again():
+    ctl = Controller()
+    settle(ctl)
+    ctl.step(H.HAL_OK, _range_fault_counts(0), H.HAL_OK, 2000)
+    assert ctl.fault & FAULT_ADC_RANGE
+    half = C.FAULT_RECOVER_TICKS // 2
+    for k in range(half):                      # half way through the recovery ...
+        ctl.step(H.HAL_OK, rest(k), H.HAL_OK, 2000)
+        assert ctl.fault & FAULT_ADC_RANGE
+        assert_safe(ctl)
+    ctl.step(H.HAL_OK, _range_fault_counts(1), H.HAL_OK, 2000)  # ... the condition comes back
+    assert ctl.fault & FAULT_ADC_RANGE
+    # the count starts again: a full FAULT_RECOVER_TICKS from the recurrence, not the half left
+    assert recover_ticks(ctl, FAULT_ADC_RANGE) == C.FAULT_RECOVER_TICKS
+    assert ctl.fault == 0
+
+
+def test_two_overlapping_faults_clear_independently():
+    """An ADC range fault at tick 0 and a speed-stale fault starting 30 ticks later: each bit
+    clears FAULT_RECOVER_TICKS after its own last condition; the safe state holds while either
+    is set, and the law's outputs come back only when both are gone."""
+    ctl = Controller()
+    settle(ctl)
+    lag = 30
+    stale_from = lag
+    stale_until = lag + C.FAULT_STALE_TICKS + 5           # stale speed samples in [stale_from, stale_until)
+    stale_cond_last = stale_until - 1                     # the last tick with the speed-stale condition
+    history = []
+    for k in range(stale_cond_last + C.FAULT_RECOVER_TICKS + 5):
+        counts = _range_fault_counts(k) if k == 0 else rest(k)
+        speed_status = H.HAL_STALE if stale_from <= k < stale_until else H.HAL_OK
+        ctl.step(H.HAL_OK, counts, speed_status, 2000)
+        history.append((ctl.fault, ctl.gate_a, ctl.gate_b, ctl.digipot_code))
+    range_clear = next(k for k, h in enumerate(history) if not h[0] & FAULT_ADC_RANGE)
+    stale_set = next(k for k, h in enumerate(history) if h[0] & FAULT_SPEED_STALE)
+    stale_clear = next(k for k in range(stale_set, len(history)) if not history[k][0] & FAULT_SPEED_STALE)
+    assert range_clear == C.FAULT_RECOVER_TICKS             # its own count, not restarted by the other fault
+    assert stale_set == stale_from + C.FAULT_STALE_TICKS
+    assert stale_clear == stale_cond_last + C.FAULT_RECOVER_TICKS
+    assert stale_set < range_clear < stale_clear              # they overlapped
+    assert history[range_clear][0] == FAULT_SPEED_STALE      # one bit gone, the other still there
+    for fault, a, b, code in history[:stale_clear]:
+        assert fault and not a and not b and code == C.DIGIPOT_PASSIVE_CODE
+    assert all(h[0] == 0 for h in history[stale_clear:]) and history[-1][1]  # MOSFET A back on (charging)
