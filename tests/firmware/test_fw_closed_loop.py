@@ -8,6 +8,7 @@ from firmware_py.controller import EM_DISCHARGE, POLICY_LQG, POLICY_PAPER_RULE
 from plant_sim.batch import simulate_batch
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
+from plant_sim.sensors import load_calibration
 from tools.design import lqr_gain
 from tools.fwsim import run_closed_loop
 
@@ -62,7 +63,12 @@ def test_energy_manager_cycles_the_supercap_4_9_4():
         assert np.all(v_meas[k - C.EM_DEBOUNCE_TICKS + 1:k + 1] >= C.EM_DISCHARGE_AT_V - 1e-6)
     for k in to_chg:
         assert np.all(v_meas[k - C.EM_DEBOUNCE_TICKS + 1:k + 1] <= C.EM_CHARGE_AT_V + 1e-6)
-    # the bank really went there (terminal voltage; ESR lifts it once the load stops)
+    # the bank really went there (terminal voltage; ESR lifts it once the load stops), within
+    # what the sensor can be off by: 4 sigma of its noise plus one ADC count
     v = rec.array("supercap_voltage_v")
-    assert v.max() >= 8.95 and v[to_dis[0]:to_chg[1]].min() <= 4.05
+    tol = 4.0 * load_calibration().channel("supercap_v").noise_sigma + C.ADC_UNIT_PER_COUNT[3]
+    for k in to_dis:  # the samples the debounce counted (the switch itself moves the terminal by the ESR drop)
+        assert np.all(v[k - C.EM_DEBOUNCE_TICKS:k] >= C.EM_DISCHARGE_AT_V - tol), (k, v[k - C.EM_DEBOUNCE_TICKS:k])
+    for k in to_chg:
+        assert np.all(v[k - C.EM_DEBOUNCE_TICKS:k] <= C.EM_CHARGE_AT_V + tol), (k, v[k - C.EM_DEBOUNCE_TICKS:k])
     assert rec.em_state[to_dis[0] + C.EM_DEAD_TICKS] == EM_DISCHARGE

@@ -76,18 +76,34 @@ def test_noise_at_a_threshold_switches_once():
     assert changes == 3   # off->A at start-up, A->off, off->B
 
 
-def test_over_voltage_cuts_charging_and_recovers_below_10_v():
+def first_count_at_or_above(volts: float) -> int:
+    """The smallest ADC count the firmware reads as >= volts (its own float32 arithmetic)."""
+    c = count_for(volts)
+    while fw_volts(c) >= volts:
+        c -= 1
+    while fw_volts(c) < volts:
+        c += 1
+    return c
+
+
+def test_over_voltage_cuts_charging_and_recovers_below_the_recover_level():
+    cut = first_count_at_or_above(C.EM_OV_CUT_V)
+    recover = first_count_at_or_above(C.EM_OV_RECOVER_V)   # the first count no longer below it
     ctl = Controller()
-    run_levels(ctl, [count_for(7.0)] * 10)
+    run_levels(ctl, [count_for(0.5 * (C.EM_CHARGE_AT_V + C.EM_DISCHARGE_AT_V))] * 10)
     assert ctl.gate_a
-    ctl.step(HAL_OK, rest_counts(0, count_for(10.6)), HAL_OK, 2000)
+    ctl.step(HAL_OK, rest_counts(0, cut - 1), HAL_OK, 2000)
+    assert not ctl.fault & FAULT_OVERVOLTAGE and ctl.gate_a      # just below the cut: still charging
+    ctl.step(HAL_OK, rest_counts(1, cut), HAL_OK, 2000)
     assert ctl.fault & FAULT_OVERVOLTAGE and not ctl.gate_a and not ctl.gate_b
     assert ctl.digipot_code == C.DIGIPOT_PASSIVE_CODE
-    # 10.2 V: still held (hysteresis to EM_OV_RECOVER_V), however long
-    run_levels(ctl, [count_for(10.2)] * (3 * C.FAULT_RECOVER_TICKS))
+    # at the recover level and up to the cut: still held (hysteresis), however long
+    run_levels(ctl, [recover, cut - 1] * (3 * C.FAULT_RECOVER_TICKS // 2))
     assert ctl.fault & FAULT_OVERVOLTAGE
-    # below 10 V: clears after exactly FAULT_RECOVER_TICKS ticks, then dead time, then B (>= 9 V)
-    lv = run_levels(ctl, [count_for(9.8)] * (C.FAULT_RECOVER_TICKS + C.EM_DEAD_TICKS + 1))
+    # one count below the recover level: clears after exactly FAULT_RECOVER_TICKS ticks, then
+    # dead time, then B (the bank is above EM_DISCHARGE_AT_V)
+    assert fw_volts(recover - 1) > C.EM_DISCHARGE_AT_V
+    lv = run_levels(ctl, [recover - 1] * (C.FAULT_RECOVER_TICKS + C.EM_DEAD_TICKS + 1))
     first_clear = next(i for i, l in enumerate(lv) if l[3] == 0)
     assert first_clear == C.FAULT_RECOVER_TICKS - 1
     assert lv[-1][1] and not lv[-1][0] and lv[-1][2] == EM_DISCHARGE
