@@ -55,8 +55,9 @@ def test_lockstep_over_slcan_runs_end_to_end(plants, tmp_path):
     ctrl = read_log(ctrl_log)
     assert len(ctrl) == m["frames_logged"] == m["frames_tx"] + m["frames_rx"]
     ids = [f.arbitration_id for f in ctrl]
-    assert ids.count(0x100) == ticks and ids.count(0x110) == ticks + 1
-    assert ids.count(0x111) == ticks // 10 + 1
+    frame_id = {name: CODEC.spec(name).frame_id for name in ("EHA_CMD", "EHA_SENSOR_A", "EHA_SENSOR_B")}
+    assert ids.count(frame_id["EHA_CMD"]) == ticks and ids.count(frame_id["EHA_SENSOR_A"]) == ticks + 1
+    assert ids.count(frame_id["EHA_SENSOR_B"]) == ticks // CODEC.spec("EHA_SENSOR_B").cycle_time_ms + 1
     assert len(read_log(plant_log)) == len(ctrl)
     rec = tmp_path / "a-session.json"
     write_session_record(rec, {**session.record(), "plant": s})
@@ -107,7 +108,8 @@ def test_blf_reads_back_and_every_frame_decodes_with_cantools(plants, tmp_path):
     finally:
         reader.stop()
     assert names[("EHA_CMD", False)] == 200 and names[("EHA_SENSOR_A", True)] == 201
-    assert names[("EHA_STATUS", False)] == names[("EHA_ESTIMATE", False)] == 20
+    for name in ("EHA_STATUS", "EHA_ESTIMATE"):  # sent on the ticks that are multiples of their cycle
+        assert names[(name, False)] == 200 // CODEC.spec(name).cycle_time_ms, name
     assert names[("HIL_CTRL", False)] == 3 and names[("HIL_ACK", True)] == 3
 
 
