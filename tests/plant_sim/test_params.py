@@ -72,12 +72,42 @@ def test_any_value_outside_its_range_is_rejected_naming_the_field(section, data)
         params_from_dict(d)
 
 
-@settings(max_examples=100, deadline=None)
-@given(scale=st.floats(min_value=0.5, max_value=2.0))
-def test_in_range_values_are_accepted(scale):
+# fields with a relation to another field of the set, checked after the ranges
+RELATED = {"supercap_initial_v", "supercap_max_v", "battery_ocv_full_v", "battery_ocv_empty_v",
+           "passive_resistance_ohm", "digipot_max_ohm", "digipot_wiper_ohm"}
+
+
+@settings(max_examples=200, deadline=None)
+@given(section=st.sampled_from(["quarter_car", "eha", "generator", "storage"]), data=st.data())
+def test_any_value_inside_its_range_is_accepted_and_survives_a_file(section, data, tmp_path_factory):
+    """Any value inside a field's declared range, its closed ends included, is accepted, lands
+    in that field only, and comes back from the written file unchanged."""
+    cls = SECTIONS[section]
+    numeric = [f for f in cls.__dataclass_fields__.values()
+               if "choices" not in f.metadata and f.metadata.get("lo") is not None and f.name not in RELATED]
+    f = data.draw(st.sampled_from(numeric))
+    m = f.metadata
+    lo, hi = m["lo"], m.get("hi")
+    top = hi if hi is not None else max(10.0 * abs(lo), 1.0) + lo
+    if m.get("integer"):
+        value = data.draw(st.integers(min_value=math.floor(lo) + (1 if m.get("lo_open") or lo % 1 else 0),
+                                      max_value=math.ceil(top) - (1 if m.get("hi_open") or top % 1 else 0)))
+    else:
+        ends = [v for v, is_open in ((lo, m.get("lo_open")), (hi, m.get("hi_open"))) if v is not None and not is_open]
+        inside = st.floats(min_value=lo, max_value=top, allow_nan=False, exclude_min=bool(m.get("lo_open")),
+                           exclude_max=bool(m.get("hi_open")) or hi is None)
+        value = data.draw(st.sampled_from(ends) | inside if ends else inside)
     p = load_params("paper_table1")
-    q = p.with_values(quarter_car={"sprung_mass_kg": 320 * scale}, eha={"piston_area_m2": 7.66e-4 * scale})
-    assert q.quarter_car.sprung_mass_kg == pytest.approx(320 * scale)
+    q = p.with_values(**{section: {f.name: value}})
+    assert getattr(getattr(q, section), f.name) == value
+    before, after = p.to_dict(), q.to_dict()
+    after[section][f.name] = before[section][f.name]
+    assert after == before                                   # nothing else moved
+    assert getattr(getattr(p, section), f.name) == getattr(getattr(load_params("paper_table1"), section), f.name)
+    path = tmp_path_factory.mktemp("in_range") / "q.toml"
+    path.write_text(dumps_params(q, {"made_by": "test"}))
+    back = load_params(path)
+    assert getattr(getattr(back, section), f.name) == value and back.hash == q.hash
 
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), "heavy", True])
