@@ -83,8 +83,14 @@ def test_eha_export_cli_writes_replayable_vectors(tmp_path):
     r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(out), "--only", "fault_speed_invalid",
                         "--only", "bump", "--c-dir", str(c_dir)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert (out / HEADER_NAME).read_text(encoding="utf-8") == render_header()
-    assert (c_dir / HEADER_NAME).read_text(encoding="utf-8") == render_header()
+    # what the command writes is what is committed: the header and each vector file, byte for byte
+    committed_header = (GOLDEN / HEADER_NAME).read_text(encoding="utf-8")
+    assert (out / HEADER_NAME).read_text(encoding="utf-8") == committed_header
+    assert (c_dir / HEADER_NAME).read_text(encoding="utf-8") == committed_header
+    written = sorted(p.name for p in (out / "vectors").iterdir())
+    assert written == ["bump.csv", "fault_speed_invalid.csv"]
+    for name in written:
+        assert (out / "vectors" / name).read_bytes() == (GOLDEN / "vectors" / name).read_bytes(), name
     # a current C header is left as it is (its time stamp drives the make rebuild)
     stamp = (c_dir / HEADER_NAME).stat().st_mtime_ns
     r = subprocess.run([sys.executable, "-m", "tools.cli", "export", "--out", str(out), "--only", "bump",
