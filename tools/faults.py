@@ -42,7 +42,14 @@ from hil.wire.codec import FrameCodec
 from hil.wire.log import FrameLog, read_log, versions
 from hil.wire.protocol import PlantFaultSpec
 
-TARGET_SAFE_TICKS = 3
+# The slowest detection the firmware has for a fault of this matrix is its stale rule: a sample
+# may be missing FAULT_STALE_TICKS times before the next miss sets the fault, so the safe state
+# comes at most FAULT_STALE_TICKS ticks after the first tick the fault reaches.
+TARGET_SAFE_TICKS = fw_constants.FAULT_STALE_TICKS
+# A delayed frame must miss the tick that waits for it, whatever the wall clock does: the delay
+# is this many reply timeouts (the wait of one tick is bounded by the reply timeout and starts
+# before the frame arrives, so no stall of either process lets a delayed frame into its own tick).
+DELAY_PER_REPLY_TIMEOUT = 2.5
 
 
 @dataclass(frozen=True)
@@ -78,9 +85,22 @@ class MatrixConfig:
     window_ticks: int = 20
     post_ticks: int = 200
     seed: int = 1
-    reply_timeout_s: float = 0.1
-    delay_s: float = 0.25
+    # How long a tick waits for its reply. A plant process stalled by the host (a shared machine,
+    # a CI runner) looks like a lost reply; the firmware turns that into a fault only after
+    # FAULT_STALE_TICKS + 1 misses in a row, i.e. a stall of 2 s here. Only the ticks of the drop
+    # and delay windows wait this long.
+    reply_timeout_s: float = 0.5
+    delay_s: float | None = None  # None: DELAY_PER_REPLY_TIMEOUT x reply_timeout_s
     supercap_initial_v: float = 6.0
+
+    def __post_init__(self) -> None:
+        if self.delay_s is not None and not self.delay_s > self.reply_timeout_s:
+            raise InputError(f"delay_s {self.delay_s!r}: expected more than the reply timeout "
+                             f"{self.reply_timeout_s!r} s (a shorter delay hides inside the wait)")
+
+    @property
+    def frame_delay_s(self) -> float:
+        return DELAY_PER_REPLY_TIMEOUT * self.reply_timeout_s if self.delay_s is None else self.delay_s
 
 
 def _bits(word: int) -> list[str]:
@@ -185,7 +205,7 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print) -> dict:
 
 
 def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print) -> dict:
-    cases = fault_cases(cfg.delay_s)
+    cases = fault_cases(cfg.frame_delay_s)
     names = [c.name for c in cases]
     for n in only or ():
         if n not in names:
@@ -197,7 +217,7 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print)
     return {
         "schema": "eha-faults", "version": 1, "versions": versions(),
         "configuration": {"pre_ticks": cfg.pre_ticks, "window_ticks": cfg.window_ticks, "post_ticks": cfg.post_ticks,
-                          "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.delay_s,
+                          "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.frame_delay_s,
                           "supercap_initial_v": cfg.supercap_initial_v,
                           "target_safe_ticks": TARGET_SAFE_TICKS},
         "summary": {"faults": len(results), "detected": n_det, "safe_within_target": n_safe,

@@ -10,6 +10,7 @@ import sys
 
 import pytest
 
+from eha_common.errors import InputError
 from firmware_py import constants
 from hil.wire.log import read_log
 from tools.commands.faults import MatrixConfig, run_matrix, table
@@ -33,7 +34,8 @@ def test_every_fault_is_detected_and_reaches_the_safe_state(matrix):
     for name, r in rows.items():
         assert r["clean_before_fault"], name  # no fault word before the injection
         assert r["detected"] and r["firmware_fault_bits"], name
-        limit = 3
+        # the slowest rule, the stale one, lets FAULT_STALE_TICKS samples go missing before the fault
+        limit = constants.FAULT_STALE_TICKS
         assert r["ticks_to_safe"] is not None and 0 <= r["ticks_to_safe"] <= limit, (name, r["ticks_to_safe"])
     assert rows["frozen_sensor"]["firmware_fault_bits"] == ["adc_stuck"]
     assert rows["adc_out_of_range"]["firmware_fault_bits"] == ["adc_range"]
@@ -45,6 +47,10 @@ def test_every_fault_is_detected_and_reaches_the_safe_state(matrix):
     assert rows["serial_garbage_bytes"]["plant_summary"]["link_errors"] == {} and \
         rows["serial_garbage_bytes"]["session_metrics"]["link_errors"] == {}  # the wrapper's own counters
     assert rows["plant_process_killed"]["plant_exit_code"] == -9
+    # every delayed frame missed the tick that waited for it and came later
+    delay = rows["frame_delay"]
+    assert delay["injector"]["delayed"] >= delay["window_ticks"] and delay["wire_evidence"]["reply_timeouts"] > 0
+    assert matrix["configuration"]["delay_s"] > matrix["configuration"]["reply_timeout_s"]
     for name in LINK_GONE:  # the failed sends are fault events of the session record, not exceptions
         assert "session:session_link_events" in rows[name]["detected_by"], name
 
@@ -66,6 +72,11 @@ def test_no_frame_is_lost_from_the_logs(matrix):
         assert len(read_log(r["log"])) == r["frames_logged"] == r["frames_session"] > 2 * r["injected_at_tick"]
     assert matrix["summary"]["detected"] == 12 and matrix["summary"]["frames_lost_from_log"] == 0
     assert "detected 12/12" in table(matrix)
+
+
+def test_a_delay_that_would_hide_inside_the_reply_wait_is_refused(tmp_path):
+    with pytest.raises(InputError, match="delay_s"):
+        MatrixConfig(logs_dir=tmp_path, reply_timeout_s=0.5, delay_s=0.5)
 
 
 def test_cli_writes_the_matrix_and_refuses_an_unknown_fault(tmp_path, json_keys_snapshot):
