@@ -83,12 +83,20 @@ def test_delay_holds_frames_for_the_wall_clock_delay(slcan_pair):
     ctrl, peer = slcan_pair
     ft = FaultTransport(ctrl, CODEC)
     ctr = AliveCounters()
-    ft.inject(WireFault("delay", delay_s=0.3))
+    delay = WireFault("delay").delay_s
+    ft.inject(WireFault("delay", delay_s=delay))
     t0 = time.monotonic()
     peer.send(_sensor_a(ctr, 1))
-    assert ft.recv(0.1) is None  # not yet
-    (msg,) = _collect(ft, 1)
-    assert time.monotonic() - t0 >= 0.3 and ft.delayed == 1
+    # no wait of fixed length for "not yet": every return of recv before the frame comes is
+    # timed, and the frame itself must not come before the delay (measured from before the send,
+    # so a stall of this process anywhere can only make it later, never make the check fail)
+    got, deadline = [], t0 + delay + 5.0
+    while not got and time.monotonic() < deadline:
+        m = ft.recv(0.05)
+        if m is not None:
+            got.append((time.monotonic(), m))
+    ((t_got, msg),) = got
+    assert t_got - t0 >= delay and ft.delayed == 1
     assert CODEC.decode(msg, scaling=False).signals["AdcSprungAcc"] == 2001
     # frames still held when the fault clears are delivered at once, in order
     ft.inject(WireFault("delay", delay_s=30.0))
