@@ -147,6 +147,29 @@ def test_checker_sequence_and_timeout():
     assert chk.crc_failed(now=11) == E2EStatus.WRONG_CRC and chk.errors == 3
 
 
+@pytest.mark.parametrize("max_delta", [1, 2])
+def test_a_loss_across_the_counter_wrap_is_seen_as_the_loss_it_is(max_delta):
+    """The sender's own counters (AliveCounters), one frame at every position of the cycle
+    lost in turn, and runs of losses ending just past the wrap 14 -> 0: the receiver sees the
+    same loss as away from the wrap (OK_SOME_LOST within max_delta - 1 lost frames, counted;
+    WRONG_SEQUENCE beyond), never a repeat and never a clean OK."""
+    for lost_run in range(1, 4):
+        for first_lost in range(COUNTER_MODULO + 1):  # every counter value once, and past the wrap
+            tx = AliveCounters()
+            sent = [tx.next("EHA_SENSOR_A") for _ in range(2 * COUNTER_MODULO + 2)]
+            kept = sent[:first_lost + 1] + sent[first_lost + 1 + lost_run:]
+            chk = E2EChecker("EHA_SENSOR_A", timeout=100, max_delta_counter=max_delta)
+            statuses = [chk.check(c, now=i) for i, c in enumerate(kept)]
+            gap = statuses[first_lost + 1]
+            expect = E2EStatus.OK_SOME_LOST if lost_run + 1 <= max_delta else E2EStatus.WRONG_SEQUENCE
+            wraps = sent[first_lost] > sent[first_lost + 1 + lost_run]
+            assert gap == expect, (lost_run, first_lost, wraps, sent[first_lost], sent[first_lost + 1 + lost_run])
+            assert statuses[0] == E2EStatus.INITIAL
+            assert all(st == E2EStatus.OK for i, st in enumerate(statuses[1:], 1) if i != first_lost + 1)
+            assert chk.lost == (lost_run if expect == E2EStatus.OK_SOME_LOST else 0)
+            assert chk.errors == (expect == E2EStatus.WRONG_SEQUENCE)
+
+
 def _pack_le(fields):
     """Independent little-endian (Intel) bit packer: [(start_bit, length, raw)] -> 8 bytes."""
     word = 0
