@@ -27,7 +27,7 @@ from hil.transport import (
     accept_one,
     listen_loopback,
 )
-from hil.wire.log import FrameLog
+from hil.wire.log import FrameLog, LogFormatError, log_format_of
 
 
 def positive_number(text: str) -> float:
@@ -51,11 +51,16 @@ def add_link_arguments(ap: argparse.ArgumentParser) -> None:
 
 
 def check_link_arguments(args: argparse.Namespace) -> None:
-    """InputError naming the flag for a port or seed out of range."""
+    """InputError naming the flag for a port or seed out of range, or a log file of no known format."""
     if not 0 <= args.port <= 65535:
         raise InputError(f"--port: 0..65535 expected, got {args.port}")
     if not 0 <= args.seed <= 0xFFFF_FFFF:
         raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
+    if args.log is not None:
+        try:
+            log_format_of(args.log)
+        except LogFormatError as exc:
+            raise LogFormatError(f"--log {exc}") from None
     HOST.mode = args.wait
 
 

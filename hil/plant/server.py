@@ -457,6 +457,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check_link_arguments(args)
         params = load_params(args.params)
+        vmax = params.storage.supercap_max_v
+        if args.supercap_initial_v is not None and not 0.0 <= args.supercap_initial_v <= vmax:
+            raise InputError(f"--supercap-initial-v {args.supercap_initial_v!r}: expected 0 <= V <= {vmax:g} V "
+                             f"(the bank's supercap_max_v)")
         if args.substeps is not None and args.substeps < 1:
             raise InputError(f"--substeps: an integer >= 1 expected, got {args.substeps}")
         config = PlantConfig(params=params, road_class=args.road, speed_m_s=args.speed,
