@@ -141,3 +141,26 @@ def test_no_client_within_the_accept_timeout_is_exit_1_with_its_stopped_line(whe
     lines = r.stdout.splitlines()
     assert r.returncode == 1 and lines[0].split()[0] in ("PORT", "PTY")
     assert lines[-1].startswith("STOPPED ") and json.loads(lines[-1][8:]) == {"reason": "accept_timeout"}
+
+
+@pytest.mark.parametrize("flags,named", [
+    (["--log", "x.txt"], "--log"),
+    (["--supercap-initial-v", "-1"], "--supercap-initial-v"),
+    (["--supercap-initial-v", "99"], "--supercap-initial-v"),
+    (["--speed", "-5"], "--speed"),
+    (["--speed", "0"], "--speed"),
+    (["--speed", "nan"], "--speed"),
+    (["--speed", "fast"], "--speed"),
+    (["--cpu", "4096"], "--cpu"),
+    (["--cpu", "-1"], "--cpu"),
+])
+def test_a_bad_flag_is_exit_2_naming_it_before_any_port_is_opened(flags, named, tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "hil.plant_server", "--transport", "slcan", "--port", "0",
+                        "--accept-timeout", "1", *flags], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    last = r.stderr.strip().splitlines()[-1]
+    assert named in last and flags[1] in last, last
+    assert list(tmp_path.iterdir()) == []  # nothing written
