@@ -112,15 +112,14 @@ def test_registry_opens_by_name_and_refuses_what_it_must():
     assert set(BACKENDS) == {"can", "slcan", "socketcand", "serial"}
     with pytest.raises(TransportConfigError, match="unknown transport kind 'usb'"):
         open_transport(TransportConfig(kind="usb", channel="x"))
-    import can
-
-    from hil.transport import LOCAL_INTERFACES
-
-    not_local = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
-    assert not_local  # python-can has interfaces that are not local adapters: each is refused before any bus opens
-    for name in not_local:
-        with pytest.raises(TransportConfigError, match=f"{name} is refused: not a local CAN adapter"):
-            open_transport(TransportConfig(kind="can", interface=name, channel="x"))
+    # udp_multicast puts frames onto the machine's network: refused before any bus opens
+    with pytest.raises(TransportConfigError, match="udp_multicast is refused: not a local CAN adapter"):
+        open_transport(TransportConfig(kind="can", interface="udp_multicast", channel="239.74.163.2"))
+    # the in-process virtual bus is local: opened, and a frame goes from one end to the other
+    with open_transport(TransportConfig(kind="can", interface="virtual", channel="eha-contract")) as a, \
+            open_transport(TransportConfig(kind="can", interface="virtual", channel="eha-contract")) as b:
+        a.send(_frames(3)[2])
+        assert _same(b.recv(TIMEOUT), _frames(3)[2])
     with pytest.raises(TransportConfigError, match="needs an interface"):
         open_transport(TransportConfig(kind="can", channel="vcan0"))
     with pytest.raises(TransportError, match="serial_for_url"):

@@ -12,7 +12,6 @@ import cantools
 import pytest
 
 from hil.controller.spawn import PlantProcess
-from hil.transport import LOCAL_INTERFACES
 from hil.wire.codec import DBC_PATH, FrameCodec
 from hil.wire.log import read_log
 
@@ -53,22 +52,30 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path, json_
     assert names[("HIL_CTRL", False)] == 3 and "jitter p50" in r.stdout
 
 
-# python-can's interfaces that are not local adapters (hil.transport.LOCAL_INTERFACES): each is refused
-NOT_LOCAL = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
-
-
-def test_python_can_has_interfaces_the_harness_refuses():
-    assert NOT_LOCAL, "the refusal below would test nothing"
+# python-can's udp_multicast interface sends every frame as a UDP datagram to a multicast group
+# on the machine's network: the harness must refuse it by name, whatever the allow-list says
+NETWORK_INTERFACES = ["udp_multicast"]
 
 
 @pytest.mark.parametrize("interface,expect", [("carrier_pigeon", "not a python-can interface")]
-                         + [(name, "refused") for name in NOT_LOCAL])
-def test_unknown_or_refused_interface_exits_2_naming_it(tmp_path, interface, expect):
-    r = _eha("rig", "--interface", interface, "--channel", "x", "--out", str(tmp_path / "o"), timeout=60)
+                         + [(name, "refused") for name in NETWORK_INTERFACES])
+def test_unknown_or_network_interface_exits_2_naming_it(tmp_path, interface, expect):
+    if interface != "carrier_pigeon":
+        assert interface in can.interfaces.VALID_INTERFACES  # python-can has it: the refusal is ours
+    r = _eha("rig", "--interface", interface, "--channel", "239.74.163.2", "--out", str(tmp_path / "o"), timeout=60)
     assert r.returncode == 2 and r.stdout == ""
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and interface in lines[0] and expect in lines[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_a_local_interface_is_accepted_and_a_silent_rig_is_exit_1(tmp_path):
+    """python-can's in-process virtual bus is local: the command opens it (not exit 2) and,
+    with no rig on the bus to answer, ends with exit 1 (could not complete)."""
+    r = _eha("rig", "--interface", "virtual", "--channel", "eha-rig-test", "--duration", "0.1",
+             "--out", str(tmp_path / "o"), timeout=120)
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    assert "refused" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
 def test_bad_bitrate_exits_2(tmp_path):
