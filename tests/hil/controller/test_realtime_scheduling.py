@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import can
 import pytest
@@ -67,21 +68,57 @@ def test_bad_scheduling_requests_name_the_flag(kwargs, flag):
         RealtimeSched(**kwargs)
 
 
-def test_fifo_is_granted_or_the_refusal_is_said_and_the_old_policy_comes_back():
+def _kernel_grants_fifo() -> bool:
+    """Asked of the kernel directly in a child process, not through hil.host.rtsched: whether
+    this user may run at SCHED_FIFO (CAP_SYS_NICE or a non-zero RLIMIT_RTPRIO)."""
+    probe = ("import os, sys\n"
+             "try:\n    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))\nexcept OSError:\n    sys.exit(3)\n")
+    return subprocess.run([sys.executable, "-c", probe], timeout=60).returncode == 0
+
+
+GRANTED = _kernel_grants_fifo()
+
+# In a child: drop every privilege to real-time scheduling (RLIMIT_RTPRIO 0 and, when root, to
+# an unprivileged uid, which clears CAP_SYS_NICE), then ask through apply_realtime.
+_REFUSED_CHILD = """
+import json, os, resource, sys
+from hil.host.rtsched import RealtimeSched, apply_realtime  # imported first: the files stay the owner's
+resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+if os.geteuid() == 0:
+    os.setgid(65534)
+    os.setuid(65534)
+applied = apply_realtime(RealtimeSched(priority=10))
+print(json.dumps({**applied.to_dict(), "now": os.sched_getscheduler(0) == os.SCHED_FIFO}))
+"""
+
+
+@pytest.mark.skipif(not GRANTED, reason="the kernel refuses SCHED_FIFO to this user (no CAP_SYS_NICE, "
+                                        "RLIMIT_RTPRIO 0): the refusal is tested below")
+def test_fifo_granted_by_the_kernel_is_applied_and_the_old_policy_comes_back():
     before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
     cpu = min(os.sched_getaffinity(0))
     applied = apply_realtime(RealtimeSched(priority=10, cpu=cpu))
     try:
-        now = os.sched_getscheduler(0)
-        if applied.refused:
-            assert "sched_setscheduler" in applied.refused and applied.policy == "SCHED_OTHER"
-        else:
-            assert now == os.SCHED_FIFO and applied.policy == "SCHED_FIFO" and applied.priority == 10
-            assert os.sched_getaffinity(0) == {cpu} and applied.cpu == cpu
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 10
+        assert applied.policy == "SCHED_FIFO" and applied.priority == 10 and applied.refused == ""
+        assert os.sched_getaffinity(0) == {cpu} and applied.cpu == cpu
     finally:
         restore(applied)
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)) == before
     assert set(applied.to_dict()) == {"policy", "priority", "cpu", "refused"}
+
+
+def test_fifo_refused_by_the_kernel_is_said_and_the_run_stays_time_shared():
+    status = open("/proc/self/status", encoding="ascii").read()
+    cap_eff = int(next(line.split()[1] for line in status.splitlines() if line.startswith("CapEff:")), 16)
+    if os.geteuid() != 0 and cap_eff & (1 << 23):  # CAP_SYS_NICE without root: setuid cannot drop it here
+        pytest.skip("this non-root process holds CAP_SYS_NICE: no refusal can be forced")
+    r = subprocess.run([sys.executable, "-c", _REFUSED_CHILD], capture_output=True, text=True, timeout=60,
+                       cwd=Path(__file__).resolve().parents[3])
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got["now"] is False and got["policy"] == "SCHED_OTHER" and got["priority"] == 0
+    assert "sched_setscheduler(SCHED_FIFO, 10)" in got["refused"] and "not permitted" in got["refused"]
 
 
 def test_rt_priority_is_refused_for_a_lockstep_plant_with_exit_2():
@@ -90,6 +127,8 @@ def test_rt_priority_is_refused_for_a_lockstep_plant_with_exit_2():
     assert r.returncode == 2 and "--rt-priority" in r.stderr and "PORT" not in r.stdout
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2,
+                    reason="each end needs a CPU of its own: two SCHED_FIFO loops pinned to one CPU starve each other")
 def test_rig_at_fifo_against_a_fifo_plant_records_the_policy_and_logs_every_frame(tmp_path):
     cpus = sorted(os.sched_getaffinity(0))
     proc = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60",
@@ -105,10 +144,11 @@ def test_rig_at_fifo_against_a_fifo_plant_records_the_policy_and_logs_every_fram
             proc.terminate(5.0)
     rec = json.loads((tmp_path / "rig" / "session.json").read_text())
     sched = rec["scheduling"]
-    assert sched["policy"] in ("SCHED_FIFO", "SCHED_OTHER")
-    assert (sched["policy"] == "SCHED_FIFO") == (not sched["refused"])
+    expected = "SCHED_FIFO" if GRANTED else "SCHED_OTHER"  # what the kernel told the probe
+    assert sched["policy"] == expected and (sched["policy"] == "SCHED_FIFO") == (not sched["refused"])
+    assert sched["cpu"] == cpus[-1] and (sched["priority"] == 20) == GRANTED
     assert "scheduling " + sched["policy"] in r.stdout
-    assert proc.summary["scheduling"]["policy"] in ("SCHED_FIFO", "SCHED_OTHER")
+    assert proc.summary["scheduling"]["policy"] == expected and proc.summary["scheduling"]["cpu"] == cpus[0]
     # both logs were held and drained in the loops' slack: every frame is in the files
     assert len(read_log(tmp_path / "rig" / "frames.blf")) == rec["metrics"]["frames_logged"]
     plant_frames = read_log(tmp_path / "plant.blf")
