@@ -75,8 +75,8 @@ lock:
 	"$$tmp/bin/pip-compile" $(COMPILE) $(LOCK_ARGS) --all-build-deps --extra dev \
 	    --output-file $(LOCK) pyproject.toml
 
-bench: $(STAMP)
-	$(PY) -m tools.perf --out out/bench.json
+bench: $(STAMP) c-lib
+	EHA_FW_CC="$(CC_FW)" EHA_FW_CFLAGS="$(FW_CFLAGS)" $(PY) -m tools.perf --out out/bench.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -44,7 +44,14 @@ from hil.wire.codec import FrameCodec
 from hil.wire.log import FrameLog, read_log, versions
 from hil.wire.protocol import PlantFaultSpec
 
-TARGET_SAFE_TICKS = 3
+# The slowest detection the firmware has for a fault of this matrix is its stale rule: a sample
+# may be missing FAULT_STALE_TICKS times before the next miss sets the fault, so the safe state
+# comes at most FAULT_STALE_TICKS ticks after the first tick the fault reaches.
+TARGET_SAFE_TICKS = fw_constants.FAULT_STALE_TICKS
+# A delayed frame must miss the tick that waits for it, whatever the wall clock does: the delay
+# is this many reply timeouts (the wait of one tick is bounded by the reply timeout and starts
+# before the frame arrives, so no stall of either process lets a delayed frame into its own tick).
+DELAY_PER_REPLY_TIMEOUT = 2.5
 
 
 @dataclass(frozen=True)
@@ -80,14 +87,27 @@ class MatrixConfig:
     window_ticks: int = 20
     post_ticks: int = 200
     seed: int = 1
-    reply_timeout_s: float = 0.1
-    delay_s: float = 0.25
+    # How long a tick waits for its reply. A plant process stalled by the host (a shared machine,
+    # a CI runner) looks like a lost reply; the firmware turns that into a fault only after
+    # FAULT_STALE_TICKS + 1 misses in a row, i.e. a stall of 2 s here. Only the ticks of the drop
+    # and delay windows wait this long.
+    reply_timeout_s: float = 0.5
+    delay_s: float | None = None  # None: DELAY_PER_REPLY_TIMEOUT x reply_timeout_s
     supercap_initial_v: float = 6.0
     # the firmware's generated constants (firmware_py.constants, or another module of the same
     # layout read by tools.constcheck.load_constants: a mismatch study, or a firmware made
     # deaf to a fault on purpose to see the matrix fail)
     constants: Any = fw_constants
     firmware: str = "py"   # hil.controller.session.FIRMWARE_BUILDS
+
+    def __post_init__(self) -> None:
+        if self.delay_s is not None and not self.delay_s > self.reply_timeout_s:
+            raise InputError(f"delay_s {self.delay_s!r}: expected more than the reply timeout "
+                             f"{self.reply_timeout_s!r} s (a shorter delay hides inside the wait)")
+
+    @property
+    def frame_delay_s(self) -> float:
+        return DELAY_PER_REPLY_TIMEOUT * self.reply_timeout_s if self.delay_s is None else self.delay_s
 
 
 def _bits(word: int) -> list[str]:
@@ -210,7 +230,7 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print,
     """Every fault case (or those named by `only`), one plant process each. A `stop` request
     ends the case under way at its next tick and runs no further case; `"stop"` in the matrix
     says why and where, and the summary counts what ran."""
-    cases = fault_cases(cfg.delay_s)
+    cases = fault_cases(cfg.frame_delay_s)
     names = [c.name for c in cases]
     for n in only or ():
         if n not in names:
@@ -237,7 +257,7 @@ def run_matrix(cfg: MatrixConfig, only: list[str] | None = None, progress=print,
     return {
         "schema": "eha-faults", "version": 1, "versions": versions(), "firmware": firmware,
         "configuration": {"pre_ticks": cfg.pre_ticks, "window_ticks": cfg.window_ticks, "post_ticks": cfg.post_ticks,
-                          "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.delay_s,
+                          "seed": cfg.seed, "reply_timeout_s": cfg.reply_timeout_s, "delay_s": cfg.frame_delay_s,
                           "supercap_initial_v": cfg.supercap_initial_v,
                           "target_safe_ticks": TARGET_SAFE_TICKS},
         "summary": {"faults": len(results), "detected": n_det, "safe_within_target": n_safe,

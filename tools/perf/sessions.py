@@ -42,6 +42,7 @@ import sys
 import tempfile
 from typing import Callable
 
+import firmware_c
 from hil.controller.realtime import RealtimeRun, run_realtime
 from hil.controller.spawn import PlantProcess
 from hil.host.pollwait import WAIT_MODES
@@ -155,6 +156,14 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         runs = _lockstep_runs(progress, LOCKSTEP_RUNS, label=" under load")
     loaded = [r[0]["lockstep_realtime_factor"] for r in runs]
     out["lockstep_loaded_realtime_factor_median"] = _median(loaded)
+    if firmware_c.library_path().exists():   # the C build through its binding, alternating with the model
+        c_runs, py_runs = [], []
+        for _ in range(3):
+            for runs, build in ((c_runs, "c"), (py_runs, "py")):
+                runs.append(measure_lockstep("slcan", ticks=LOCKSTEP_TICKS, seed=1, firmware=build)
+                            ["lockstep_realtime_factor"])
+        out["lockstep_realtime_factor_c"] = _median(c_runs)
+        out["lockstep_realtime_factor_py_beside_c"] = _median(py_runs)
     out["lockstep_loaded_realtime_factor_best"] = max(loaded)
     out["lockstep_loaded_realtime_factor_worst"] = min(loaded)
     for mode in WAIT_MODES:
