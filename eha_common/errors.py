@@ -1,4 +1,6 @@
-"""The one exception tree of the project (firmware_py raises nothing: a fault is a fault code).
+"""The one exception tree of the project (firmware_py raises nothing: a fault is a fault code;
+firmware_c's binding, standard library only, raises LibraryMissingError, which the sessions turn
+into FirmwareBuildError).
 
     EhaError                          root: every error the project raises on purpose
     +-- InputError                    bad input from outside (file, field, frame, flag): exit 2
@@ -15,6 +17,8 @@
     |   +-- BenchArgumentError        hil.wire.protocol
     |   +-- TransportConfigError      hil.transport.base
     |   +-- RtConfigError             hil.host.rtsched
+    |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
+    |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError   (tools)
     +-- TransportError                a link failed (device, peer, plant process)
@@ -24,7 +28,7 @@
         +-- BenchSessionError         hil.controller.bench_session
 
 The `eha` command line turns any InputError into a one-line message and exit code 2. Bugs are
-not EhaError and still surface as tracebacks. tests/test_errors.py checks that this drawing
+not EhaError and still surface as tracebacks. tests/test_structure.py checks that this drawing
 and the classes agree.
 """
 

@@ -21,7 +21,7 @@ from the controller struct (its output block is declared below and checked again
 library's eha_layout() at load), so no copy is made per tick.
 
 The library is looked up at $EHA_FIRMWARE_C_LIB, else firmware_c/build/libeha_fw.so; when it is
-missing, LibraryMissing says to run `make c-lib`.
+missing, LibraryMissingError says to run `make c-lib`.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ _INT32_MAX = (1 << 31) - 1
 _UNKNOWN_STATUS = -1     # any status other than HAL_OK / HAL_STALE reads as HAL_ERROR in both builds
 
 
-class LibraryMissing(RuntimeError):
+class LibraryMissingError(RuntimeError):
     """The shared library of the C build is not there (or is not loadable)."""
 
 
@@ -78,12 +78,12 @@ class _Library:
 
     def __init__(self, path: Path) -> None:
         if not path.is_file():
-            raise LibraryMissing(f"{path}: the C build of the firmware is not there; run `{MAKE_TARGET}` "
+            raise LibraryMissingError(f"{path}: the C build of the firmware is not there; run `{MAKE_TARGET}` "
                                  f"(needs gcc) or point {LIBRARY_ENV} at a build")
         try:
             lib = ctypes.CDLL(str(path))
         except OSError as exc:
-            raise LibraryMissing(f"{path}: cannot load it ({exc}); rebuild it with `{MAKE_TARGET}`") from None
+            raise LibraryMissingError(f"{path}: cannot load it ({exc}); rebuild it with `{MAKE_TARGET}`") from None
         vp, i32, u16 = ctypes.c_void_p, ctypes.c_int32, ctypes.c_uint16
         lib.eha_init.argtypes = [vp, i32]
         lib.eha_init.restype = i32
@@ -104,7 +104,7 @@ class _Library:
         want = [ctypes.sizeof(_Outputs)] + [getattr(_Outputs, f).offset for f in _LAYOUT_FIELDS]
         got = list(layout)
         if got[1:] != want[1:] or got[0] < want[0]:
-            raise LibraryMissing(f"{path}: its output layout {got} is not the binding's {want}; "
+            raise LibraryMissingError(f"{path}: its output layout {got} is not the binding's {want}; "
                                  f"rebuild it with `{MAKE_TARGET}`")
         self.lib = lib
         self.path = path

@@ -256,7 +256,7 @@ def new_controller(build: str = "py", policy: int = 0):
 
         try:
             return firmware_c.Controller(policy=policy)
-        except firmware_c.LibraryMissing as exc:
+        except firmware_c.LibraryMissingError as exc:
             raise FirmwareBuildError(f"--firmware c: {exc}") from None
     raise FirmwareBuildError(f"--firmware {build!r}: expected one of {', '.join(FIRMWARE_BUILDS)}")
 

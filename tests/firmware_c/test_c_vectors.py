@@ -85,11 +85,11 @@ def test_library_build_id_names_the_constants_it_was_built_from(c_library):
 
 
 def test_a_missing_library_names_the_make_target(tmp_path):
-    with pytest.raises(firmware_c.LibraryMissing, match="make c-lib"):
+    with pytest.raises(firmware_c.LibraryMissingError, match="make c-lib"):
         firmware_c.Controller(library=tmp_path / "libeha_fw.so")
     junk = tmp_path / "junk.so"
     junk.write_bytes(b"not a shared object")
-    with pytest.raises(firmware_c.LibraryMissing, match="make c-lib"):
+    with pytest.raises(firmware_c.LibraryMissingError, match="make c-lib"):
         firmware_c.Controller(library=junk)
 
 

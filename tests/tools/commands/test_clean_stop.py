@@ -159,16 +159,18 @@ def test_demo_stopped_by_a_signal(tmp_path, sig):
     assert not (tmp_path / "passive").exists() and not (tmp_path / "demo_report.json").exists()
 
 
-def test_faults_stopped_by_sigterm_writes_what_ran(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_faults_stopped_by_a_signal_writes_what_ran(tmp_path, sig):
     out_json = tmp_path / "m.json"
     p, out, err = eha("faults", "--json", str(out_json), "--pre", "200", "--window", "10", "--post", "100")
     err.wait_for("[faults] ", 120.0)       # the first case is done
-    os.kill(p.pid, signal.SIGTERM)
-    assert p.wait(60.0) == 128 + signal.SIGTERM
+    os.kill(p.pid, sig)
+    assert p.wait(60.0) == 128 + sig
     stderr = err.rest()
-    assert "Traceback" not in stderr and "eha faults: stopped by SIGTERM" in stderr
+    reason = {signal.SIGINT: "sigint", signal.SIGTERM: "sigterm"}[sig]
+    assert "Traceback" not in stderr and f"eha faults: stopped by {reason.upper()}" in stderr
     m = json.loads(out_json.read_text())
-    assert m["stop"]["reason"] == "sigterm" and 1 <= len(m["faults"]) < 12
+    assert m["stop"]["reason"] == reason and 1 <= len(m["faults"]) < 12
     assert m["faults"][0]["completed"] and m["faults"][0]["detected"]
     for r in m["faults"]:
         assert len(read_log(r["log"])) == r["frames_logged"]
