@@ -250,8 +250,13 @@ def test_adc_counts_of_names_a_bad_plant_output_and_checks_the_value_count():
 
 
 def test_plant_us_per_period_times_every_mode():
+    import time
     for mode in ("advance", "step", "reference"):
+        t0 = time.perf_counter()
         us = plant_us_per_period(mode=mode, periods=50, repeats=1)
-        assert 0.0 < us < 1e5
+        call_s = time.perf_counter() - t0
+        # the figure is the timed loop's per-period time: 50 of them fit in the call's own wall
+        # time, whatever the host did meanwhile (a scale slip of us vs s fails here)
+        assert 0.0 < us * 50 * 1e-6 <= call_s, (mode, us, call_s)
     with pytest.raises(ValueError, match="mode"):
         plant_us_per_period(mode="nope")

@@ -78,9 +78,14 @@ def test_seeded_ga_same_on_dask_and_serial(cluster):
     a = run_ga(EhaProblem(base, evs, InProcessExecutor()), settings, stream=io.StringIO())
     b = run_ga(EhaProblem(base, evs, cluster), settings, stream=io.StringIO())
     assert a["feasible"] == b["feasible"]
-    assert [h.get("best_sigma_preg_w") for h in a["history"]] == [h.get("best_sigma_preg_w") for h in b["history"]]
-    if a["feasible"]:
-        assert a["optimum"] == b["optimum"]
+    # every generation's figures (feasible count, best sigma_Preg or the least constraint
+    # violation), not only what exists when a design is feasible: the same seed on Dask and in
+    # this process must be the same search, feasible or not
+    def searched(r):
+        return [{k: v for k, v in h.items() if k != "elapsed_s"} for h in r["history"]]
+    assert searched(a) == searched(b) and len(searched(a)) == 2
+    assert all(("best_sigma_preg_w" in h) or ("min_cv" in h and h["min_cv"] > 0) for h in searched(a))
+    assert a.get("optimum") == b.get("optimum")
 
 
 def test_pooled_segments_equal_the_rms_of_the_joined_records():
