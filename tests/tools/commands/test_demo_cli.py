@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from firmware_py import constants
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE, Controller
@@ -53,7 +54,19 @@ def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snap
     assert rep["mosfet_b_switched_on"]
     sw = rep["controlled"]["mosfet_switches"]
     assert {"mosfet": "A", "on": True} in [{k: s[k] for k in ("mosfet", "on")} for s in sw]
-    assert rep["passive"]["sigma_a_m_s2"] > 0 and rep["controlled"]["sigma_preg_w"] >= 0
+    # the report's figures are the RMS of what the plant did, recomputed here from its own truth
+    # files (row 0 is the state before the first period), and the energy the bank gained
+    for name in ("passive", "controlled"):
+        cols = np.genfromtxt(out / name / "plant_truth.csv", delimiter=",", names=True)
+        rms = {k: float(np.sqrt(np.mean(cols[c][1:] ** 2))) for k, c in
+               (("sigma_a_m_s2", "sprung_acc_m_s2"), ("sigma_fd_n", "tyre_dynamic_force_n"),
+                ("sigma_preg_w", "regen_power_w"))}
+        for k, v in rms.items():
+            assert rep[name][k] == pytest.approx(v, rel=1e-9), (name, k)
+        assert rep[name]["sigma_a_m_s2"] > 0.1          # a C road at 20 m/s moves the body
+        cap = load_params("paper_table1").storage.supercap_capacitance_f
+        v0, v1 = cols["supercap_voltage_v"][0], cols["supercap_voltage_v"][-1]
+        assert rep[name]["supercap_energy_gained_j"] == pytest.approx(0.5 * cap * (v1 ** 2 - v0 ** 2), rel=1e-9)
     # the passive run really held the passive code: the plant applied it at every step
     codes = np.loadtxt(out / "passive" / "plant_truth.csv", delimiter=",", skiprows=1, usecols=1)
     assert set(codes[1:].astype(int)) == {constants.DIGIPOT_PASSIVE_CODE}
