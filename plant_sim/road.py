@@ -104,9 +104,15 @@ def _from_profile(z: np.ndarray, dt_s: float, **meta) -> Road:
 
 
 def iso8608_road(road_class: str, speed_m_s: float, duration_s: float, dt_s: float, seed: int,
-                 *, convention: str = "erratum1") -> Road:
+                 *, convention: str = "erratum1", n0_per_m: float = N0_PER_M, n00_per_m: float = N00_PER_M,
+                 g0_scale: float = 1.0) -> Road:
     """ISO 8608 filtered-white-noise road of class A..H driven at speed_m_s (module docstring).
-    Seeded with numpy's default Generator; z(0) = 0 as in the paper's Simulink start."""
+    Seeded with numpy's default Generator; z(0) = 0 as in the paper's Simulink start.
+
+    The keywords are the readings of eq (3) that the paper leaves open (docs/table2.md#readings):
+    n0_per_m the reference spatial frequency (1.0 is eq (3) as printed, without n0), n00_per_m
+    the lower cut-off (0 is ISO's pure n^-2 spectrum, a random walk), g0_scale a factor on the
+    class's geometric-mean G0 (0.5 and 2 are the class's lower and upper bounds)."""
     cls = road_class.upper() if isinstance(road_class, str) else road_class
     if cls not in ROAD_CLASSES_G0_M3:
         raise RoadError(f"road class {road_class!r}: expected one of {', '.join(ROAD_CLASSES_G0_M3)}")
@@ -114,14 +120,17 @@ def iso8608_road(road_class: str, speed_m_s: float, duration_s: float, dt_s: flo
         raise RoadError(f"road convention {convention!r}: expected one of {', '.join(CONVENTIONS)}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise RoadError(f"road seed = {seed!r}: expected an integer >= 0")
+    for name, v, lo in (("n0_per_m", n0_per_m, 0.0), ("n00_per_m", n00_per_m, None), ("g0_scale", g0_scale, 0.0)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > lo if lo is not None else v >= 0)):
+            raise RoadError(f"road {name} = {v!r}: expected a finite number {'> 0' if lo is not None else '>= 0'}")
     u = _check_speed(speed_m_s)
     n = _check_timing(duration_s, dt_s)
-    g0 = ROAD_CLASSES_G0_M3[cls]
+    g0 = ROAD_CLASSES_G0_M3[cls] * g0_scale
     rng = np.random.default_rng(int(seed))
     w_var = 1.0 / dt_s if convention == "erratum1" else 0.5 / dt_s
     w = rng.standard_normal(n) * math.sqrt(w_var)
-    a = 2.0 * math.pi * N00_PER_M * u
-    b = 2.0 * math.pi * N0_PER_M * math.sqrt(g0 * u)
+    a = 2.0 * math.pi * n00_per_m * u
+    b = 2.0 * math.pi * n0_per_m * math.sqrt(g0 * u)
     # Euler-Maruyama: z[k+1] = (1 - a dt) z[k] + b dt w[k], a first-order recursion done by
     # scipy's lfilter (the loop in C); a dt << 1 for any road speed of interest.
     from scipy.signal import lfilter

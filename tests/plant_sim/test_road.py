@@ -95,3 +95,31 @@ def test_bump_and_sine():
     assert s.z_m[k] == pytest.approx(0.03 * math.sin(2 * math.pi * 2.0 * 0.125))
     with pytest.raises(RoadError, match="length_m"):
         bump_road(0.05, 0.0, 10.0, 2.0, 1e-3)
+
+
+def test_readings_of_eq3_scale_the_same_noise():
+    """n0 and G0 only scale the filter's input (same seed, same noise): z scales by n0 and by
+    sqrt(G0); n00 = 0 drops the cut-off, so the road drifts further than with it."""
+    kw = dict(road_class="C", speed_m_s=20.0, duration_s=5.0, dt_s=1e-3, seed=4)
+    base = iso8608_road(**kw)
+    printed = iso8608_road(**kw, n0_per_m=1.0)
+    np.testing.assert_allclose(printed.z_m, 10.0 * base.z_m, rtol=1e-12, atol=1e-15)
+    upper = iso8608_road(**kw, g0_scale=2.0)
+    np.testing.assert_allclose(upper.z_m, math.sqrt(2.0) * base.z_m, rtol=1e-12, atol=1e-15)
+    iso = iso8608_road(**kw, convention="iso")
+    np.testing.assert_allclose(iso.z_m, base.z_m / math.sqrt(2.0), rtol=1e-12, atol=1e-15)
+    pure = iso8608_road(**kw, n00_per_m=0.0)
+    # without the cut-off each step adds the noise term only; with it the road also forgets a dt of itself
+    a_dt = 2 * math.pi * N00_PER_M * 20.0 * 1e-3
+    np.testing.assert_allclose(base.z_m[1:] - (1 - a_dt) * base.z_m[:-1], np.diff(pure.z_m), rtol=1e-9, atol=1e-15)
+    assert np.std(pure.z_m) > np.std(base.z_m)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(n0_per_m=0.0), r"n0_per_m = 0.0"),
+    (dict(g0_scale=-1.0), r"g0_scale = -1.0"),
+    (dict(n00_per_m=-0.1), r"n00_per_m = -0.1"),
+])
+def test_bad_eq3_reading_names_the_value(kwargs, match):
+    with pytest.raises(RoadError, match=match):
+        iso8608_road("C", 20.0, 1.0, 1e-3, 0, **kwargs)
