@@ -98,6 +98,8 @@ class BatchResult:
     # time at which a set's motion ran away (plant_sim.eha.SimulationDiverged), NaN where it
     # did not; a diverged set's metrics are NaN and its simulation stopped there
     diverged_at_s: np.ndarray | None = None
+    # eta under each reading of plant_sim.metrics.ETA_READINGS, ratios (P,) each
+    eta_readings: dict[str, np.ndarray] = field(default_factory=dict)
 
     def metrics(self, index: int) -> dict[str, float]:
         return Metrics(self.sigma_a, self.sigma_fd, self.sigma_preg, self.eta, self.xi,
@@ -503,7 +505,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                     ld = np.repeat(load_rec[:kb], STORAGE_PERIODS, axis=0)[:kc]
                     a2, a1, f_rod, vr = samples(slice(0, kc), zr, c_rec[:kc], ld)
                     fd = co.kt * zr[:, 1]
-                    sums.add_series(a2.T, fd.T, p_rec[:kc].T, vr.T)
+                    sums.add_series(a2.T, fd.T, p_rec[:kc].T, vr.T, f_rod.T)
                     if series is not None:
                         rr = np.broadcast_to(resistance_of(c_rec[:kc]), (kc, p))
                         i = generator_current(vr, rr, ld, co)
@@ -520,12 +522,14 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                     store_rec[:, kb] = v_term, soc, gate_a, gate_b
 
     m = sums.metrics(co)
+    etas = sums.eta_readings(co)
     if not np.all(np.isnan(diverged_at)):
         m = Metrics(*(np.where(np.isnan(diverged_at), getattr(m, f), np.nan) for f in METRIC_NAMES))
+        etas = {k: np.where(np.isnan(diverged_at), v, np.nan) for k, v in etas.items()}
     out_series: dict[str, np.ndarray] = {}
     if series is not None:
         out_series = {name: np.ascontiguousarray(a.T) for name, a in series.items()}
         out_series["time_s"] = (np.arange(n) + 1) * dt_s
     return BatchResult(sigma_a=m.sigma_a, sigma_fd=m.sigma_fd, sigma_preg=m.sigma_preg, eta=m.eta,
                        xi=m.xi, g3_margin_n=m.g3_margin_n, policy=policy, dt_s=float(dt_s), n_steps=n,
-                       series=out_series, diverged_at_s=diverged_at)
+                       series=out_series, diverged_at_s=diverged_at, eta_readings=etas)

@@ -14,6 +14,17 @@ simulator, no series kept) or by recorded series (a scalar-plant or HIL record).
   dissipate the same energy at the same velocities). The open-circuit (MOSFET) state does not
   enter: xi is a property of the design at its passive resistance.
 * g3_margin_n: G/3 - sigma_fd, N, G = (ms + mu) g (eq 30's wheel-lift constraint; >= 0 is met).
+
+The paper's prose calls eta "the ratio between the feedback energy and the dissipated energy
+of the passive suspension", which eq (22) writes with cs alone. `MetricSums.eta_readings` gives
+eq (22) and three other readings of that sentence side by side (docs/table2.md#readings),
+each a ratio, from the same samples:
+* "eq22": eq (22) as printed (the same number as `eta`).
+* "eq22_rms": sigma_Preg over the RMS of cs (x2'-x1')^2 (Table 2 prints the row as "eta sigma").
+* "passive_damper": sum P_reg over what the passive suspension's whole damper would dissipate
+  on the same motion, (cs + c_e(R_passive)) v^2 + C2 |v|^3.
+* "actual_damper": sum P_reg over what the damper dissipated, sum (cs v^2 - F_rod v) with F_rod
+  the EHA's rod force (a real efficiency, <= 1).
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ from plant_sim.eha import PlantCoefficients, electrical_damping
 from plant_sim.params import GRAVITY_M_S2
 
 METRIC_NAMES = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
+ETA_READINGS = ("eq22", "eq22_rms", "passive_damper", "actual_damper")
 
 
 @dataclass(frozen=True)
@@ -54,6 +66,8 @@ class MetricSums:
         self.n = 0
         self.acc2, self.fd2, self.preg2, self.preg = z(), z(), z(), z()
         self.v2, self.v3 = z(), z()
+        self.v4, self.pdiss = z(), z()
+        self.rod_force_given = True   # every sample so far came with its rod force
 
     def add(self, sprung_acc, tyre_force, regen_power, susp_velocity) -> None:
         self.n += 1
@@ -64,9 +78,12 @@ class MetricSums:
         v2 = susp_velocity * susp_velocity
         self.v2 += v2
         self.v3 += v2 * abs(susp_velocity)
+        self.v4 += v2 * v2
+        self.rod_force_given = False
 
-    def add_series(self, sprung_acc, tyre_force, regen_power, susp_velocity) -> None:
-        """Whole series at once, samples along the last axis."""
+    def add_series(self, sprung_acc, tyre_force, regen_power, susp_velocity, rod_force=None) -> None:
+        """Whole series at once, samples along the last axis; rod_force (the EHA's rod force on
+        the sprung mass, cs excluded) feeds the "actual_damper" reading of eta only."""
         a, f, p, v = (np.asarray(x, dtype=float) for x in (sprung_acc, tyre_force, regen_power, susp_velocity))
         self.n += a.shape[-1]
         self.acc2 = self.acc2 + (a * a).sum(-1)
@@ -75,6 +92,27 @@ class MetricSums:
         self.preg = self.preg + p.sum(-1)
         self.v2 = self.v2 + (v * v).sum(-1)
         self.v3 = self.v3 + (np.abs(v) ** 3).sum(-1)
+        self.v4 = self.v4 + ((v * v) ** 2).sum(-1)
+        if rod_force is not None:
+            self.pdiss = self.pdiss - (np.asarray(rod_force, dtype=float) * v).sum(-1)
+        else:
+            self.rod_force_given = False
+
+    def eta_readings(self, co: PlantCoefficients) -> dict[str, np.ndarray]:
+        """eta under each reading of ETA_READINGS (module docstring), ratios; NaN where the
+        denominator is 0 ("actual_damper" needs the rod force given to add_series)."""
+        n = max(self.n, 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            def ratio(num, den):
+                return np.where(den > 0, num / den, np.nan)
+            c_pass = co.cs + electrical_damping(co.r_passive, 1.0, co)
+            return {
+                "eq22": ratio(self.preg, co.cs * self.v2),
+                "eq22_rms": ratio(np.sqrt(self.preg2 / n), co.cs * np.sqrt(self.v4 / n)),
+                "passive_damper": ratio(self.preg, c_pass * self.v2 + co.c2 * self.v3),
+                "actual_damper": (ratio(self.preg, self.pdiss + co.cs * self.v2) if self.rod_force_given
+                                  else np.full(np.shape(self.preg), np.nan)),
+            }
 
     def metrics(self, co: PlantCoefficients) -> Metrics:
         if self.n == 0:

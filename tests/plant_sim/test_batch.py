@@ -176,3 +176,23 @@ def test_expanded_rk4_step_is_the_scalar_plants_rk4_step(t1):
             one = PlantCoefficients.from_params(s)
             d, v2, e, v1, _ = rk4_step(*x[:, j], zd, float(r[j]), 1.0, h, one)
             assert z_new[:, j] == pytest.approx([d, e, v2 - v1, v1], rel=1e-9, abs=1e-15)
+
+
+def test_eta_readings_beside_eq22():
+    """The readings of eta come from the same samples: eq22 is `eta` itself; the passive and the
+    actual damper dissipate more than cs alone, and the actual damper's ratio is an efficiency."""
+    from plant_sim.batch import simulate_batch
+    from plant_sim.metrics import ETA_READINGS
+    from plant_sim.params import load_params
+    from plant_sim.road import iso8608_road
+
+    sets = [load_params("paper_table1"), load_params("before")]
+    res = simulate_batch(sets, iso8608_road("C", 20.0, 2.0, 1e-3, 3), policy="passive")
+    assert set(res.eta_readings) == set(ETA_READINGS)
+    np.testing.assert_array_equal(res.eta_readings["eq22"], res.eta)
+    assert np.all(res.eta_readings["passive_damper"] < res.eta)
+    assert np.all(res.eta_readings["actual_damper"] < res.eta)
+    assert np.all((res.eta_readings["actual_damper"] > 0) & (res.eta_readings["actual_damper"] < 1))
+    # with the fixed passive R the passive suspension is this one: the two readings agree
+    np.testing.assert_allclose(res.eta_readings["passive_damper"], res.eta_readings["actual_damper"], rtol=1e-9)
+    assert np.all(np.isfinite(res.eta_readings["eq22_rms"]))
