@@ -131,13 +131,20 @@ class Calibration:
 
     def __init__(self, before_base: ParamSet, after_base: ParamSet, fit: Sequence[str], executor: Executor,
                  policy: str, t2_road: RoadSpec, b_road: RoadSpec, *, fd_step: float = 0.01,
-                 eta_level_weight: float = 0.1, progress=lambda _m: None) -> None:
+                 eta_level_weight: float = 0.1, eta_definition: str = "eq22", progress=lambda _m: None) -> None:
         unknown = [k for k in fit if k not in FIT_PARAMETERS]
         if unknown or not fit:
             raise InputError(f"--fit {','.join(fit)}: unknown parameter(s) {', '.join(unknown) or '(none given)'}; "
                              f"expected a comma list of {', '.join(FIT_PARAMETERS)}")
         if len(set(fit)) != len(fit):
             raise InputError(f"--fit {','.join(fit)}: a parameter is named twice")
+        from plant_sim.metrics import ETA_READINGS
+
+        if eta_definition not in ETA_READINGS:
+            raise InputError(f"eta definition {eta_definition!r}: expected one of {', '.join(ETA_READINGS)}")
+        # the Table 2 eta the residuals compare: eq (22) as printed, or another reading of it
+        # (plant_sim.metrics.ETA_READINGS, docs/table2.md#readings)
+        self.eta_key = f"eta.{eta_definition}"
         self.params = [FIT_PARAMETERS[k] for k in fit]
         self.before_base, self.after_base = before_base, after_base
         self.ex, self.policy = executor, policy
@@ -184,6 +191,7 @@ class Calibration:
     def _simulate(self, pairs: list[tuple[ParamSet, ParamSet]]) -> np.ndarray:
         flat = [ps for pair in pairs for ps in pair]
         t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
+        t2 = {**t2, "eta": t2[self.eta_key]}
         self.n_sims += 2 * len(flat)
         r = np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])
         # a diverged set (NaN metrics) counts as 100 tolerances off on every target: far, but finite

@@ -70,10 +70,25 @@ class RoadSpec:
     seed: int = 1
     amplitude_m: float = 0.03
     frequency_hz: float = 2.0
+    # the readings of eq (3) the paper leaves open (plant_sim.road.iso8608_road, docs/table2.md#readings)
+    convention: str = "erratum1"
+    n0_per_m: float = 0.1
+    n00_per_m: float = 0.011
+    g0_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in ROAD_KINDS:
             raise InputError(f"road kind {self.kind!r}: expected one of {', '.join(ROAD_KINDS)}")
+        from plant_sim.road import CONVENTIONS
+
+        if self.convention not in CONVENTIONS:
+            raise InputError(f"road convention {self.convention!r}: expected one of {', '.join(CONVENTIONS)}")
+        for name in ("n0_per_m", "g0_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InputError(f"road {name} = {v!r}: expected a finite number > 0")
+        if not (isinstance(self.n00_per_m, (int, float)) and math.isfinite(self.n00_per_m) and self.n00_per_m >= 0):
+            raise InputError(f"road n00_per_m = {self.n00_per_m!r}: expected a finite number >= 0")
         for name in ("duration_s", "dt_s", "speed_m_s", "amplitude_m", "frequency_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -86,8 +101,11 @@ class RoadSpec:
 
     def describe(self) -> str:
         if self.kind == "iso8608":
+            extra = "".join(f", {label} {getattr(self, name)!s}" for name, label, default in (
+                ("convention", "white noise", "erratum1"), ("n0_per_m", "n0", 0.1), ("n00_per_m", "n00", 0.011),
+                ("g0_scale", "G0 x", 1.0)) if getattr(self, name) != default)
             return (f"ISO 8608 class {self.road_class}, {self.speed_m_s:g} m/s, {self.duration_s:g} s, "
-                    f"seed {self.seed}")
+                    f"seed {self.seed}{extra}")
         return f"sine {self.frequency_hz:g} Hz / {self.amplitude_m * 1e3:g} mm, {self.duration_s:g} s"
 
 
@@ -97,7 +115,9 @@ def _build_road(spec: RoadSpec):
     from plant_sim import road as road_mod
 
     if spec.kind == "iso8608":
-        return road_mod.iso8608_road(spec.road_class, spec.speed_m_s, spec.duration_s, spec.dt_s, spec.seed)
+        return road_mod.iso8608_road(spec.road_class, spec.speed_m_s, spec.duration_s, spec.dt_s, spec.seed,
+                                     convention=spec.convention, n0_per_m=spec.n0_per_m, n00_per_m=spec.n00_per_m,
+                                     g0_scale=spec.g0_scale)
     return road_mod.sine_road(spec.amplitude_m, spec.frequency_hz, spec.duration_s, spec.dt_s)
 
 
@@ -143,6 +163,8 @@ def evaluate_dicts(param_dicts: Sequence[Mapping[str, Any]], ev: Evaluation) -> 
     # a set whose motion ran away has NaN metrics and the time it diverged (NaN otherwise)
     diverged = getattr(result, "diverged_at_s", None)
     out["diverged_at_s"] = np.full(len(sets), np.nan) if diverged is None else np.asarray(diverged, dtype=float)
+    for key, arr in (getattr(result, "eta_readings", None) or {}).items():
+        out[f"eta.{key}"] = np.asarray(arr, dtype=float)   # eta under each reading (plant_sim.metrics)
     if ev.keep_series:
         for key, arr in (result.series or {}).items():
             out[f"series.{key}"] = np.asarray(arr)
@@ -189,6 +211,15 @@ class Executor(ABC):
                 for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         parts = self._run_jobs([(c, ev) for _j, c, ev in jobs], progress)
         return [_concat([part for (j, _c, _e), part in zip(jobs, parts) if j == k]) for k in range(len(evs))]
+
+    def map_calls(self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress = _no_progress) -> list:
+        """fn(item) for every item, in order; an executor with workers runs them concurrently
+        (fn must be a module-level function and items plain data)."""
+        out = []
+        for i, item in enumerate(items):
+            out.append(fn(item))
+            progress(f"call {i + 1}/{len(items)} done")
+        return out
 
     @property
     @abstractmethod
@@ -286,6 +317,17 @@ class DaskExecutor(Executor):
             done += 1
             progress(f"chunk {done}/{len(jobs)} done ({len(jobs[i][0])} sets, {jobs[i][1].road.describe()})")
         return results  # type: ignore[return-value]
+
+    def map_calls(self, fn, items, progress=_no_progress):
+        from distributed import as_completed
+
+        futures = [self._client.submit(fn, item, pure=False) for item in items]
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: list[Any] = [None] * len(items)
+        for done, fut in enumerate(as_completed(futures), 1):
+            results[index[fut.key]] = fut.result()
+            progress(f"call {done}/{len(items)} done")
+        return results
 
     def close(self) -> None:
         self._client.close()
