@@ -27,7 +27,7 @@ PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
 DURATIONS      = awk '/slowest .* durations/ {p = 1; print; next} p && /^[0-9.]+s +(setup|call|teardown) / {print; next} p {exit}' \
                  $(1)/test-log.txt > $(1)/test-durations.txt
 
-.PHONY: venv demo test test-latest lint lock bench clean
+.PHONY: venv demo test test-latest lint lock bench clean table2-search
 
 venv: $(STAMP)
 
@@ -77,6 +77,15 @@ lock:
 
 bench: $(STAMP)
 	$(PY) -m tools.perf --out out/bench.json
+
+# The search over the paper's readings of Table 2 (docs/table2.md): calibrations under every
+# reading, one factor at a time and the pairs, then an optimiser for any figure no reading
+# reaches. Tens of minutes on 2 cores; writes the committed tools/data/table2_search.json and
+# the docs/table2/*.png plots. `make test` only recomputes a few rows of that file.
+TABLE2_WORKERS ?= 2
+table2-search: $(STAMP)
+	$(PY) -m tools.table2_search --workers $(TABLE2_WORKERS) --max-nfev 15 --popsize 8 --maxiter 30 \
+	    --out tools/data/table2_search.json --plots docs/table2
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
