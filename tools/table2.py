@@ -59,7 +59,7 @@ class ReadingError(InputError):
 @dataclass(frozen=True)
 class Reading:
     """One value for each unstated choice; the defaults are today's reading."""
-    road_convention: str = "erratum1"     # white-noise variance: 1/dt (erratum 1) or 1/(2 dt) (ISO one-sided PSD)
+    road_convention: str = "erratum1"     # white-noise variance: 1/dt (docs/physics.md#item-1) or 1/(2 dt) (ISO)
     road_n0: float = 0.1                  # n0 in eq (3), 1/m; 1.0 is eq (3) as printed
     road_intensity: str = "geometric_mean"  # class C's G0: its geometric mean or a class bound
     road_spectrum: str = "iso_cutoff"     # the n00 cut-off of the filter, or ISO's pure n^-2 law
@@ -243,13 +243,29 @@ def ofat_readings() -> list[Reading]:
     return out
 
 
+# A reading is consistent with the paper when its calibration gets about as near Table 2's
+# absolute values and the bench test as today's does: cost at most this many times today's.
+# (A reading the paper's own levels rule out, such as eq (3) without n0, moves every change a
+# lot only because nothing can be calibrated under it.)
+CONSISTENT_COST_FACTOR = 3.0
+
+
+def mark_consistent(rows: Sequence[dict[str, Any]]) -> float:
+    """Set each row's "consistent" flag (CONSISTENT_COST_FACTOR); returns the cost bound."""
+    bound = CONSISTENT_COST_FACTOR * next(r for r in rows if r["id"] == "today")["calibration"]["cost"]
+    for r in rows:
+        r["consistent"] = bool(r["calibration"]["cost"] <= bound)
+    return bound
+
+
 def movement(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Per figure and factor: the largest |change - today's change| over the factor's levels,
-    in % of the paper's change (rows: today's and the one-factor ones)."""
+    """Per figure and factor: the largest |change - today's change| over the factor's
+    consistent levels, in % of the paper's change (rows: today's and the one-factor ones)."""
     today = next(r for r in rows if r["id"] == "today")
     out: dict[str, dict[str, float]] = {k: {} for k in KEYS}
     for name in FACTORS:
-        mine = [r for r in rows if list(reading_from_dict(r["reading"]).changed()) == [name]]
+        mine = [r for r in rows if list(reading_from_dict(r["reading"]).changed()) == [name]
+                and r.get("consistent", True)]
         for k in KEYS:
             d = [abs(r["change_pct"][k] - today["change_pct"][k]) / abs(PAPER_TABLE2["change_pct"][k]) * 100.0
                  for r in mine if math.isfinite(r["change_pct"][k])]
@@ -278,11 +294,19 @@ def pair_readings(move: dict[str, dict[str, float]], top: int = 2) -> tuple[list
 # ---------------------------------------------------------------- per figure, the answer
 
 def reached_by(rows: Sequence[dict[str, Any]], key: str) -> list[str]:
-    return [r["id"] for r in rows if r["within_band"][key]]
+    """The consistent readings that put `key` within the band with all four signs right."""
+    return [r["id"] for r in rows if r["within_band"][key] and r["consistent"]]
+
+
+def all_four(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The consistent readings that put all four figures within their bands at once."""
+    return [r["id"] for r in rows if r["consistent"] and all(r["within_band"].values())]
 
 
 def closest_row(rows: Sequence[dict[str, Any]], key: str) -> dict[str, Any]:
-    """The row that brings `key` nearest the paper, among those with all four signs right if any."""
+    """The consistent row that brings `key` nearest the paper, among those with all four signs
+    right if any."""
+    rows = [r for r in rows if r["consistent"]]
     pool = [r for r in rows if r["all_signs"]] or list(rows)
     return min(pool, key=lambda r: r["distance_pct"][key])
 
@@ -350,7 +374,15 @@ def optimise_figure(ex: Executor, row: dict[str, Any], key: str, *, popsize: int
     }
 
 
-def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, Any]]) -> dict[str, Any]:
+BEST_KEYS = ("reading", "best_change_pct", "best_distance_pct", "change_pct", "all_signs", "xi", "within_band",
+             "fitted", "convergence")
+
+
+def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, Any]],
+                under_today: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Per figure: `reached_by` (consistent readings within the band, all four signs right) or,
+    when none, the optimiser's `best` and its `box`; `under_today` is the optimiser's best under
+    today's reading for a figure today's calibration leaves outside the band."""
     out: dict[str, Any] = {}
     for k in KEYS:
         by = reached_by(rows, k)
@@ -361,9 +393,10 @@ def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, A
             entry["reached_by"] = by
         else:
             opt = optimised[k]
-            entry["best"] = {kk: opt[kk] for kk in ("reading", "best_change_pct", "best_distance_pct", "change_pct",
-                                                    "all_signs", "xi", "within_band", "fitted", "convergence")}
+            entry["best"] = {kk: opt[kk] for kk in BEST_KEYS}
             entry["box"] = opt["box"]
+        if under_today and k in under_today:
+            entry["under_today"] = {**{kk: under_today[k][kk] for kk in BEST_KEYS}, "box": under_today[k]["box"]}
         out[k] = entry
     return out
 

@@ -18,13 +18,16 @@ from eha_common.fileio import write_json_atomic
 from tools.executor import add_executor_arguments, check_executor_args, executor_from_args, positive_int
 from tools.paper import CHANGE_TOLERANCE_PCT, KEYS, PAPER_TABLE2, UNITS
 from tools.table2 import (
+    CONSISTENT_COST_FACTOR,
     FACTORS,
     SCHEMA,
     SEARCH_FILE,
     VERSION,
+    all_four,
     closest_row,
     feasibility,
     load_search,
+    mark_consistent,
     movement,
     ofat_readings,
     optimise_figure,
@@ -63,10 +66,12 @@ def search(ex, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
     for r in rows:
         if r["id"] == "today":
             r["stage"] = "today"
+    cost_bound = mark_consistent(rows)
     move = movement(rows)
     pairs, pair_rs = pair_readings(move)
     log(f"pairs {pairs}: {len(pair_rs)} readings")
     rows += run_stage(ex, pair_rs, "pair", max_nfev)
+    mark_consistent(rows)
     t_readings = time.perf_counter() - t0
     optimised: dict[str, Any] = {}
     for k in KEYS:
@@ -74,6 +79,14 @@ def search(ex, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
             near = closest_row(rows, k)
             log(f"{k}: no reading within {CHANGE_TOLERANCE_PCT:g} %; optimising under {near['id']}")
             optimised[k] = optimise_figure(ex, near, k, popsize=popsize, maxiter=maxiter, progress=log)
+    # and how far today's reading itself gets, with its parameters free in the box, for every
+    # figure today's calibration leaves outside the band
+    today = next(r for r in rows if r["id"] == "today")
+    under_today: dict[str, Any] = {}
+    for k in KEYS:
+        if not today["within_band"][k]:
+            log(f"{k}: outside the band under today's reading; optimising under it")
+            under_today[k] = optimise_figure(ex, today, k, popsize=popsize, maxiter=maxiter, progress=log)
     wall = time.perf_counter() - t0
     return {
         "schema": SCHEMA, "version": VERSION,
@@ -81,18 +94,23 @@ def search(ex, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
         "design": {
             "factors": {k: list(v) for k, v in FACTORS.items()},
             "stages": ["today and one factor at a time (ofat)",
-                       "for each figure its two most moving factors, every combination of their other levels (pair)",
-                       "differential evolution over the calibration box for each figure no reading reaches"],
+                       "for each figure its two most moving factors over the consistent readings, every combination "
+                       "of their other levels (pair)",
+                       "differential evolution over the calibration box for each figure no consistent reading "
+                       "reaches, and under today's reading for each figure today's calibration misses"],
             "movement_pct_of_paper_change": move, "pairs": pairs,
             "calibration": {"max_nfev": max_nfev, "as": "eha calibrate (tools/calibrate.py), default fit and weights"},
             "band_pct": CHANGE_TOLERANCE_PCT,
+            "consistent": f"calibration cost <= {CONSISTENT_COST_FACTOR:g} x today's ({cost_bound:.3f})",
         },
         "rows": rows,
         "optimised": optimised,
-        "feasibility": feasibility(rows, optimised),
+        "optimised_under_today": under_today,
+        "feasibility": feasibility(rows, optimised, under_today),
+        "all_four_within_band": all_four(rows),
         "n_readings": len(rows),
         "n_simulations": sum(r["calibration"]["n_sims"] + 2 for r in rows)
-        + sum(o["convergence"]["n_sims"] for o in optimised.values()),
+        + sum(o["convergence"]["n_sims"] for o in (*optimised.values(), *under_today.values())),
         "wall_time_s": {"readings": t_readings, "total": wall},
         "executor": ex.describe(),
     }
@@ -106,12 +124,12 @@ def plot(d: dict[str, Any], out: Path) -> list[str]:
     rows = d["rows"]
     for k in KEYS:
         paper = PAPER_TABLE2["change_pct"][k]
-        fig, ax = new_figure(width_in=7.0, height_in=max(3.0, 0.16 * len(rows) + 1.2))
+        fig, ax = new_figure(width_in=7.5, height_in=max(3.0, 0.16 * len(rows) + 1.2))
         a = ax[0][0]
         ys = list(range(len(rows)))
         vals = [r["change_pct"][k] for r in rows]
-        colours = ["tab:green" if r["within_band"][k] else ("tab:orange" if r["all_signs"] else "tab:gray")
-                   for r in rows]
+        colours = ["tab:gray" if not r["consistent"] else "tab:green" if r["within_band"][k]
+                   else ("tab:orange" if r["all_signs"] else "tab:blue") for r in rows]
         a.barh(ys, vals, color=colours, height=0.7)
         band = abs(paper) * CHANGE_TOLERANCE_PCT / 100.0
         a.axvspan(paper - band, paper + band, color="tab:red", alpha=0.12, label=f"paper {paper:+.2f} % +-30 %")
@@ -121,12 +139,16 @@ def plot(d: dict[str, Any], out: Path) -> list[str]:
         if "best" in f:
             a.axvline(f["best"]["best_change_pct"], color="tab:purple", ls="--", lw=1.0,
                       label=f"optimiser best {f['best']['best_change_pct']:+.2f} %")
+        if "under_today" in f:
+            a.axvline(f["under_today"]["best_change_pct"], color="tab:brown", ls=":", lw=1.2,
+                      label=f"best under today's reading {f['under_today']['best_change_pct']:+.2f} %")
         a.set_yticks(ys)
         a.set_yticklabels([r["id"] for r in rows], fontsize=5.5)
         a.invert_yaxis()
         a.set_xlabel(f"change before -> after, % ({UNITS[k]})")
-        a.set_title(f"Table 2 {TITLES[k]}: green within the band with all four signs, orange signs right", fontsize=8)
-        a.legend(fontsize=7, loc="lower right")
+        a.set_title(f"Table 2 {TITLES[k]}\ngreen: in the band, four signs right; orange: signs right; "
+                    f"blue: a sign wrong; grey: not consistent", fontsize=7)
+        a.legend(fontsize=6, loc="best")
         written.append(str(save_png(fig, out / f"table2_{k}.png", dpi=80)))
     return written
 
@@ -151,6 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log(f"{d['n_readings']} readings, {d['n_simulations']} simulations, {d['wall_time_s']['total']:.0f} s; "
             f"wrote {out}")
     d = load_search(out)
+    log(f"all four within the band under: {', '.join(d['all_four_within_band']) or 'no reading'}")
     for k, f in d["feasibility"].items():
         log(f"{k}: " + (f"reached by {', '.join(f['reached_by'])}" if "reached_by" in f else
                         f"best {f['best']['best_change_pct']:+.2f} % (paper {f['paper_change_pct']:+.2f} %) "
