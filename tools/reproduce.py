@@ -6,7 +6,10 @@ headline) and for our corrected policies; plus PNG analogues of Figures 9-11 and
 JSON layout (kept stable): {"table2": {"before": {...}, "after": {...}, "change_pct": {"sigma_a",
 "sigma_fd", "sigma_preg", "eta"}}, "bench": {"before", "after", "change_pct"}} for the
 headline policy, and beside them "paper", "comparison" (differences, targets met), "policies"
-(the same blocks for every policy) and the parameter sets used.
+(the same blocks for every policy) and the parameter sets used. "table2" also carries
+"reading" (this run's reading of the paper's unstated choices, tools.table2), "readings" (every
+reading of the committed search with its four changes) and "feasibility" (per figure the
+readings that reach it, or the optimiser's best and its box); docs/table2.md explains them.
 
 eta is reported in percent here, as the paper prints it (simulate_batch gives the ratio)."""
 
@@ -34,9 +37,9 @@ from tools.paper import (
 HEADLINE_POLICY = "paper_rule_literal"
 
 
-def _row(m: dict[str, np.ndarray], i: int) -> dict[str, float]:
+def _row(m: dict[str, np.ndarray], i: int, eta_definition: str = "eq22") -> dict[str, float]:
     row = {k: float(m[k][i]) for k in KEYS}
-    row["eta"] *= 100.0
+    row["eta"] = 100.0 * float(m[f"eta.{eta_definition}"][i])
     return row
 
 
@@ -45,11 +48,12 @@ def change_pct(before: dict[str, float], after: dict[str, float], keys=KEYS) -> 
 
 
 def simulate_pair(ex: Executor, before: ParamSet, after: ParamSet, road: RoadSpec, policy: str,
-                  keep_series: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+                  keep_series: bool = False,
+                  eta_definition: str = "eq22") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Before and after in ONE batch on one road: their block, and the raw arrays."""
     m = ex.evaluate([before, after], Evaluation(road=road, policy=policy, dt_s=road.dt_s, keep_series=keep_series))
     require_converged(m, [before.source, after.source], f"{road.describe()}, policy {policy}")
-    b, a = _row(m, 0), _row(m, 1)
+    b, a = _row(m, 0, eta_definition), _row(m, 1, eta_definition)
     block = {"before": b, "after": a, "change_pct": change_pct(b, a)}
     return block, m
 
@@ -77,27 +81,41 @@ def compare(table2: dict[str, Any], bench: dict[str, Any]) -> dict[str, Any]:
 
 def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLICIES,
               t2_road: RoadSpec | None = None, b_road: RoadSpec | None = None,
-              plots_dir: Path | None = None, progress=lambda _m: None) -> dict[str, Any]:
+              plots_dir: Path | None = None, progress=lambda _m: None, headline_policy: str = HEADLINE_POLICY,
+              eta_definition: str = "eq22", reading: dict[str, Any] | None = None,
+              search: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Table 2 and the bench test for every policy; `headline_policy` (the reading of the control
+    law) and `eta_definition` (plant_sim.metrics.ETA_READINGS) are the headline's readings,
+    `reading` describes the whole reading of this run and `search` is the committed Table 2
+    search (tools.table2.load_search) whose readings and feasibility the report carries."""
     t2_road = t2_road or table2_road()
     b_road = b_road or bench_road()
-    if HEADLINE_POLICY not in policies:
-        policies = (HEADLINE_POLICY, *policies)
+    if headline_policy not in policies:
+        policies = (headline_policy, *policies)
     per_policy: dict[str, Any] = {}
     series: dict[str, dict[str, np.ndarray]] = {}
     for policy in policies:
-        keep = plots_dir is not None and policy == HEADLINE_POLICY
+        keep = plots_dir is not None and policy == headline_policy
         progress(f"policy {policy}: Table 2 road")
-        t2, t2_m = simulate_pair(ex, before, after, t2_road, policy, keep)
+        t2, t2_m = simulate_pair(ex, before, after, t2_road, policy, keep, eta_definition)
         progress(f"policy {policy}: bench sine")
-        bench, b_m = simulate_pair(ex, before, after, b_road, policy, keep)
+        bench, b_m = simulate_pair(ex, before, after, b_road, policy, keep, eta_definition)
         per_policy[policy] = {"table2": t2, "bench": bench, "comparison": compare(t2, bench)}
         if keep:
             series = {"table2": t2_m, "bench": b_m}
-    head = per_policy[HEADLINE_POLICY]
+    head = per_policy[headline_policy]
+    table2 = dict(head["table2"])
+    if reading is not None:
+        table2["reading"] = reading
+    if search is not None:
+        from tools.table2 import readings_summary
+
+        table2["readings"] = readings_summary(search)
+        table2["feasibility"] = search["feasibility"]
     report: dict[str, Any] = {
-        "table2": head["table2"],
+        "table2": table2,
         "bench": head["bench"],
-        "headline_policy": HEADLINE_POLICY,
+        "headline_policy": headline_policy,
         "paper": {"table2": PAPER_TABLE2, "bench": PAPER_BENCH},
         "comparison": head["comparison"],
         "policies": per_policy,

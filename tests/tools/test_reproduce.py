@@ -30,7 +30,7 @@ def report(tmp_path_factory):
 def test_required_layout(report, json_keys_snapshot):
     json_keys_snapshot("reproduce", report[0])
     r, _ = report
-    assert set(r["table2"]) == {"before", "after", "change_pct"}
+    assert set(r["table2"]) == {"before", "after", "change_pct", "reading", "readings", "feasibility"}
     assert set(r["table2"]["change_pct"]) == KEYS
     assert KEYS <= set(r["table2"]["before"]) and KEYS <= set(r["table2"]["after"])
     assert {"before", "after", "change_pct"} <= set(r["bench"])
@@ -58,3 +58,40 @@ def test_figures_written(report):
     names = sorted(p.name for p in (d / "png").iterdir())
     assert names == ["fig09_sprung_acceleration.png", "fig10_tyre_dynamic_load.png", "fig11_regen_power.png",
                      "fig13_bench_sprung_acceleration.png", "fig14_bench_regen_power.png"]
+
+
+def test_table2_carries_the_search_and_this_runs_reading(report):
+    r, _ = report
+    from tools.table2 import load_search
+
+    search = load_search()
+    assert [x["id"] for x in r["table2"]["readings"]] == [x["id"] for x in search["rows"]]
+    assert r["table2"]["feasibility"] == search["feasibility"]
+    for k in KEYS:
+        f = r["table2"]["feasibility"][k]
+        assert f.get("reached_by") or ("best" in f and f["box"]), k
+    assert r["table2"]["reading"]["control_law"] == "paper_rule_literal"
+    assert r["table2"]["reading"]["eta_definition"] == "eq22"
+
+
+def test_reading_flags_change_the_headline(tmp_path):
+    """Another control law and eta reading: the headline follows them, and the headline's eta is
+    the chosen reading's (the same run's policies block holds the same numbers)."""
+    out = tmp_path / "r.json"
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "reproduce", "--duration", "2", "--json", str(out),
+                           "--policy", "lqr_clipped", "--headline-policy", "lqr_clipped",
+                           "--eta-definition", "actual_damper", "--discharge-topology", "bypass"],
+                          capture_output=True, text=True, timeout=170)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(out.read_text())
+    assert r["headline_policy"] == "lqr_clipped" and set(r["policies"]) == {"lqr_clipped"}
+    assert r["table2"]["reading"]["eta_definition"] == "actual_damper"
+    assert r["table2"]["reading"]["discharge_topology"] == "bypass"
+    assert r["table2"]["change_pct"] == r["policies"]["lqr_clipped"]["table2"]["change_pct"]
+    assert 0 < r["table2"]["before"]["eta"] < 100 and 0 < r["table2"]["after"]["eta"] < 100
+
+
+def test_bad_reading_flag_is_exit_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "reproduce", "--json", str(tmp_path / "r.json"),
+                           "--eta-definition", "eq23"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--eta-definition" in proc.stderr

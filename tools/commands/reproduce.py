@@ -4,15 +4,19 @@ paper's (tools.reproduce does the work, tools.paper holds the published figures)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
 
+from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
+from plant_sim.metrics import ETA_READINGS
 from plant_sim.params import load_params
-from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args
+from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args, positive_float
 from tools.paper import BENCH_KEYS, KEYS, PAPER_BENCH, PAPER_TABLE2, UNITS, bench_road, table2_road
-from tools.reproduce import reproduce
+from tools.reproduce import HEADLINE_POLICY, reproduce
+from tools.table2 import CONTROL_LAWS, ROAD_INTENSITY, ROAD_SPECTRUM, SEARCH_FILE, load_search
 
 
 def print_report(r: dict[str, Any], stream=sys.stdout) -> None:
@@ -35,6 +39,18 @@ def print_report(r: dict[str, Any], stream=sys.stdout) -> None:
               f"{b['change_pct'][k]:+7.2f} %  paper {PAPER_BENCH['change_pct'][k]:+7.2f} %  "
               f"vs {c['bench_change_vs_paper_pct'][k]:+7.1f} %", file=stream)
     print(f"  targets met: {', '.join(f'{k}={v}' for k, v in c['targets_met'].items())}", file=stream)
+    if "feasibility" in r["table2"]:
+        print(f"Table 2 under the paper's readings ({len(r['table2']['readings'])} searched, docs/table2.md):",
+              file=stream)
+        for k, f in r["table2"]["feasibility"].items():
+            if "reached_by" in f:
+                print(f"  {k:11s} within 30 % of {f['paper_change_pct']:+.2f} % under {len(f['reached_by'])} "
+                      f"reading(s), e.g. {f['reached_by'][0]}", file=stream)
+            else:
+                b = f["best"]
+                print(f"  {k:11s} no reading within 30 %; best {b['best_change_pct']:+.2f} % (paper "
+                      f"{f['paper_change_pct']:+.2f} %) under {b['reading']}, optimised over {len(f['box'])} "
+                      f"parameters", file=stream)
     print("All policies (change % before -> after; Table 2 | bench):", file=stream)
     for pol, blk in r["policies"].items():
         t, bb = blk["table2"], blk["bench"]
@@ -55,19 +71,54 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road-seed", type=int, default=1)
     p.add_argument("--json", metavar="OUT", required=True, help="write the report as JSON")
     p.add_argument("--plots", metavar="DIR", help="write the Figure 9-11 and 13-14 analogues here")
+    g = p.add_argument_group("readings of the paper's unstated choices (docs/table2.md#readings; defaults: today's)")
+    g.add_argument("--road-convention", choices=("erratum1", "iso"), default="erratum1",
+                   help="white-noise variance of eq (3): 1/dt (erratum1, default) or 1/(2 dt) (iso)")
+    g.add_argument("--road-n0", type=positive_float, default=0.1, metavar="N",
+                   help="reference spatial frequency n0 of eq (3), 1/m (default 0.1; 1 is eq (3) as printed)")
+    g.add_argument("--road-intensity", choices=tuple(ROAD_INTENSITY), default="geometric_mean",
+                   help="class C's G0: its geometric mean 256e-6 m^3 (default) or a class bound")
+    g.add_argument("--road-spectrum", choices=tuple(ROAD_SPECTRUM), default="iso_cutoff",
+                   help="low-frequency end of the road spectrum: the n00 = 0.011 1/m cut-off (default) or none")
+    g.add_argument("--eta-definition", choices=ETA_READINGS, default="eq22",
+                   help="the eta reported: eq (22) as printed (default) or another reading of it")
+    g.add_argument("--headline-policy", choices=CONTROL_LAWS, default=HEADLINE_POLICY,
+                   help=f"the control law of the headline (always run; default {HEADLINE_POLICY})")
+    g.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="set",
+                   help="storage discharge topology of both sets (default: as the sets say)")
+    g.add_argument("--table2-search", metavar="JSON", default=str(SEARCH_FILE),
+                   help="the Table 2 search whose readings and feasibility the report carries "
+                        "(default the committed tools/data/table2_search.json)")
     add_executor_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     check_executor_args(args)
-    t2 = table2_road(args.duration, args.dt, args.road_seed)
+    t2 = dataclasses.replace(table2_road(args.duration, args.dt, args.road_seed), convention=args.road_convention,
+                             n0_per_m=args.road_n0, n00_per_m=ROAD_SPECTRUM[args.road_spectrum],
+                             g0_scale=ROAD_INTENSITY[args.road_intensity])
     bb = bench_road(args.duration, args.dt)
+    search = load_search(Path(args.table2_search))
     before = load_params(args.before)
     after = load_params(args.after)
+    if args.discharge_topology != "set":
+        before = before.with_values(storage={"discharge_topology": args.discharge_topology})
+        after = after.with_values(storage={"discharge_topology": args.discharge_topology})
+    if before.storage.discharge_topology != after.storage.discharge_topology:
+        raise InputError(f"--before {args.before} and --after {args.after}: discharge topologies "
+                         f"{before.storage.discharge_topology} and {after.storage.discharge_topology} differ; "
+                         f"expected one (--discharge-topology literal|bypass sets both)")
+    reading = {"road_convention": args.road_convention, "road_n0": args.road_n0,
+               "road_intensity": args.road_intensity, "road_spectrum": args.road_spectrum,
+               "eta_definition": args.eta_definition, "control_law": args.headline_policy,
+               "discharge_topology": after.storage.discharge_topology, "before": args.before,
+               "duration_s": args.duration, "road_seed": args.road_seed}
     with executor_from_args(args) as ex:
         r = reproduce(ex, before, after, policies=tuple(args.policies or POLICIES), t2_road=t2, b_road=bb,
                       plots_dir=Path(args.plots) if args.plots else None,
-                      progress=lambda m: print(f"[reproduce] {m}", file=sys.stderr, flush=True))
+                      progress=lambda m: print(f"[reproduce] {m}", file=sys.stderr, flush=True),
+                      headline_policy=args.headline_policy, eta_definition=args.eta_definition,
+                      reading=reading, search=search)
     print_report(r)
     write_json_atomic(args.json, r)
     return 0
