@@ -15,6 +15,8 @@ cs = 500 N s/m and P_reg ~ v^2 (RMS/mean of about sqrt(3) to 2 for a Gaussian-li
 v_rms ~ 0.6 m/s, twice what a quarter car with Table 2's sigma_a shows (~0.3 m/s). So by
 default the two absolute eta levels weigh a tenth (`--eta-level-weight 0.1`): the fit favours
 sigma_Preg (the GA's objective) and the eta *change*, and reports how far the eta levels are.
+Read as the regenerated energy over the passive suspension's whole damper
+(docs/table2.md#answer), eta's levels come within reach.
 Reported residuals are always the unweighted error / tolerance.
 
 The fit works in coordinates normalised to the bounds; its Jacobian is a forward difference
