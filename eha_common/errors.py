@@ -20,7 +20,8 @@ into FirmwareBuildError).
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
     |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
-    |       ForceTestFormatError, LogConversionError, ExecutorError   (tools)
+    |       ForceTestFormatError, LogConversionError, ExecutorError,
+    |       ReadingError                                             (tools)
     +-- TransportError                a link failed (device, peer, plant process)
         +-- TransportClosedError      the peer closed the link
         +-- PlantProcessError         hil.controller.spawn

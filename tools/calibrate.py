@@ -15,6 +15,8 @@ cs = 500 N s/m and P_reg ~ v^2 (RMS/mean of about sqrt(3) to 2 for a Gaussian-li
 v_rms ~ 0.6 m/s, twice what a quarter car with Table 2's sigma_a shows (~0.3 m/s). So by
 default the two absolute eta levels weigh a tenth (`--eta-level-weight 0.1`): the fit favours
 sigma_Preg (the GA's objective) and the eta *change*, and reports how far the eta levels are.
+Read as the regenerated energy over the passive suspension's whole damper
+(docs/table2.md#answer), eta's levels come within reach.
 Reported residuals are always the unweighted error / tolerance.
 
 The fit works in coordinates normalised to the bounds; its Jacobian is a forward difference
@@ -127,13 +129,20 @@ class Calibration:
 
     def __init__(self, before_base: ParamSet, after_base: ParamSet, fit: Sequence[str], executor: Executor,
                  policy: str, t2_road: RoadSpec, b_road: RoadSpec, *, fd_step: float = 0.01,
-                 eta_level_weight: float = 0.1, progress=lambda _m: None) -> None:
+                 eta_level_weight: float = 0.1, eta_definition: str = "eq22", progress=lambda _m: None) -> None:
         unknown = [k for k in fit if k not in FIT_PARAMETERS]
         if unknown or not fit:
             raise InputError(f"--fit {','.join(fit)}: unknown parameter(s) {', '.join(unknown) or '(none given)'}; "
                              f"expected a comma list of {', '.join(FIT_PARAMETERS)}")
         if len(set(fit)) != len(fit):
             raise InputError(f"--fit {','.join(fit)}: a parameter is named twice")
+        from plant_sim.metrics import ETA_READINGS
+
+        if eta_definition not in ETA_READINGS:
+            raise InputError(f"eta definition {eta_definition!r}: expected one of {', '.join(ETA_READINGS)}")
+        # the Table 2 eta the residuals compare: eq (22) as printed, or another reading of it
+        # (plant_sim.metrics.ETA_READINGS, docs/table2.md#readings)
+        self.eta_key = f"eta.{eta_definition}"
         self.params = [FIT_PARAMETERS[k] for k in fit]
         self.before_base, self.after_base = before_base, after_base
         self.ex, self.policy = executor, policy
@@ -180,6 +189,7 @@ class Calibration:
     def _simulate(self, pairs: list[tuple[ParamSet, ParamSet]]) -> np.ndarray:
         flat = [ps for pair in pairs for ps in pair]
         t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
+        t2 = {**t2, "eta": t2[self.eta_key]}
         self.n_sims += 2 * len(flat)
         r = np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])
         # a diverged set (NaN metrics) counts as 100 tolerances off on every target: far, but finite
