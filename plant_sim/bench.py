@@ -11,7 +11,11 @@ Physics, per sample, from the same pieces as the rest of plant_sim:
 * the extra effects of plant_sim.effects with the sizes of `params.effects`, stepped on
   scalars exactly as the effects module documents: the backlash play operator, the oil column
   as a state (RK4 substeps of oil_column_force_rate), seal friction, offset, the rectifier
-  dead band (through DamperLaw and rectified_current), and the force channel's DelayLine.
+  dead band (through DamperLaw and rectified_current), and the force channel's DelayLine;
+* the force-test effects of `bench` (plant_sim.effects.BenchEffects): the bypass leak between
+  the piston and the motor (bypass_velocity; behind an oil column the column's inverse law is
+  bypass_piston_velocity), the progressive gas spring, and the inherent damping drifting with
+  the energy dissipated so far (a state, summed per sample).
 
 Sign: `force_n` is the load-cell force, positive when it resists a positive displacement or
 velocity (F = ks x + c v + C2 v|v| + ...), the convention of the force-test file; the quarter
@@ -51,6 +55,36 @@ class SineSegment:
 PAPER_IDENTIFICATION_TEST = (SineSegment(1.0, 0.030, 12),)
 SWEEP_16S = (SineSegment(0.5, 0.030, 3), SineSegment(1.0, 0.030, 4), SineSegment(2.0, 0.025, 6),
              SineSegment(3.0, 0.020, 9))
+
+
+@dataclass(frozen=True)
+class TableLimits:
+    """What the bench-mode plant's table and DAQ can do (docs/wire.md#the-plant-process states
+    them; the discrepancy workflow designs its next experiment inside them):
+    * stroke: +-40 mm amplitude, inside the DAQ displacement range of +-40.96 mm (EHA_DAQ
+      DaqDisplacement, 10 um steps), where a larger motion would be sent saturated;
+    * velocity: 1.0 m/s peak, where the nominal damping force at Table 1 with the digipot at
+      its lowest resistance (~1.75 kN) stays inside the force range with room for the spring;
+    * force: 3.0 kN peak predicted, 8 % inside the DAQ force range of +-3276.7 N (DaqForce);
+    * frequency: 0.05..25 Hz, at least 40 DAQ samples (1 ms) per period;
+    * length: at most 60 s of one segment (the DaqStep counter and the log stay small)."""
+    stroke_m: float = 0.040
+    velocity_m_s: float = 1.0
+    force_n: float = 3000.0
+    frequency_min_hz: float = 0.05
+    frequency_max_hz: float = 25.0
+    duration_max_s: float = 60.0
+    sample_period_s: float = 1e-3
+
+
+TABLE_LIMITS = TableLimits()
+NO_BENCH_EFFECTS = fx.BenchEffects()
+
+
+def motion_record(segments: Sequence[SineSegment], time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """imposed_motion over an array of times (x, v, a arrays)."""
+    rows = np.array([imposed_motion(segments, float(t)) for t in time_s])
+    return rows[:, 0], rows[:, 1], rows[:, 2]
 
 
 def check_segments(segments: Sequence[SineSegment]) -> None:
@@ -106,7 +140,7 @@ class BenchPlant:
 
     def __init__(self, params: ParamSet, segments: Sequence[SineSegment] = SWEEP_16S, *,
                  sample_period_s: float = 1e-3, load_resistance_ohm: float | None = None,
-                 substeps: int = 10) -> None:
+                 substeps: int = 10, bench: fx.BenchEffects = NO_BENCH_EFFECTS) -> None:
         check_segments(segments)
         if not (0.0 < sample_period_s <= 0.01):
             raise ParameterError(f"bench test: sample_period_s = {sample_period_s}: expected 0 < dt <= 0.01 s")
@@ -121,6 +155,8 @@ class BenchPlant:
         self._co = co
         eff = params.effects
         self.effects = eff
+        self.bench = bench
+        self.energy_j = 0.0
         self.spring = float(co.ks)
         self.reflected_mass_kg = float(co.reflected_mass)
         self.set_load_resistance(gen.passive_resistance_ohm if load_resistance_ohm is None else load_resistance_ohm)
@@ -143,27 +179,41 @@ class BenchPlant:
             raise ParameterError(f"bench test: load_resistance_ohm = {r_load}: expected >= 0")
         gen = self.params.generator
         self.load_resistance_ohm = r_load
-        self.law = fx.DamperLaw(float(self._co.cs), float(electrical_damping(r_load, 1.0, self._co)),
+        self.base_law = fx.DamperLaw(float(self._co.cs), float(electrical_damping(r_load, 1.0, self._co)),
                                 float(self._co.c2),
-                                fx.rectifier_dead_band_m_s(self.effects.rectifier_drop_v, self.params.eha, gen))
+                                     fx.rectifier_dead_band_m_s(self.effects.rectifier_drop_v, self.params.eha, gen))
+        self._drift_law()
         self.loop_resistance_ohm = gen.winding_resistance_ohm + r_load + gen.regen_circuit_resistance_ohm
+
+    def _drift_law(self) -> None:
+        """The damping law at the energy dissipated so far (the base law without a drift)."""
+        b = self.base_law
+        drift = self.bench.damping_drift_n_s_per_m_per_kj
+        if drift == 0.0:
+            self.law = b
+            return
+        cs = fx.drifted_inherent_damping(b.c_inherent_n_s_per_m, getattr(self, "energy_j", 0.0), drift)
+        self.law = fx.DamperLaw(cs, b.c_electric_n_s_per_m, b.c_quad_n_s2_per_m2, b.dead_band_m_s)
 
     @property
     def done(self) -> bool:
         return self._k >= self.n_samples
 
     def _damping_path(self, t: float) -> tuple[float, float]:
-        """(hydraulic force, damper-path velocity) at sample time t, advancing the states."""
+        """(hydraulic force, motor-path velocity, piston velocity) at sample time t, advancing
+        the states."""
         eff = self.effects
         x, v, _ = imposed_motion(self.segments, t)
         self._engaged = fx.backlash_update(x, self._engaged, eff.backlash_m) if eff.backlash_m else x
         u = fx.backlash_velocity(v, x, self._engaged, eff.backlash_m)
         k_oil = eff.oil_compressibility_n_per_m
+        leak = self.bench.leakage_m_s_at_1kn
         if k_oil <= 0.0 or self._k == 0:
             self._u_prev = u
             if k_oil <= 0.0:
-                return float(self.law.force(u)), u
-            return self._column, float(self.law.velocity(self._column))
+                w = float(fx.bypass_velocity(u, self.law, leak))
+                return float(self.law.force(w)), w, u
+            return self._column, float(self.law.velocity(self._column)), u
         # RK4 on the column force over the sample, rod-side velocity linear in between
         h = self.dt / self.substeps
         f = self._column
@@ -172,22 +222,34 @@ class BenchPlant:
             ua = u0 + (u1 - u0) * j / self.substeps
             ub = u0 + (u1 - u0) * (j + 1) / self.substeps
             um = 0.5 * (ua + ub)
-            k1 = fx.oil_column_force_rate(f, ua, k_oil, self.law)
-            k2 = fx.oil_column_force_rate(f + 0.5 * h * k1, um, k_oil, self.law)
-            k3 = fx.oil_column_force_rate(f + 0.5 * h * k2, um, k_oil, self.law)
-            k4 = fx.oil_column_force_rate(f + h * k3, ub, k_oil, self.law)
+            if leak:  # the column drives a leaking path: its inverse law has the bypass in it
+                def rate(ff: float, vv: float) -> float:
+                    return k_oil * (vv - fx.bypass_piston_velocity(ff, self.law, leak))
+                k1 = rate(f, ua)
+                k2 = rate(f + 0.5 * h * k1, um)
+                k3 = rate(f + 0.5 * h * k2, um)
+                k4 = rate(f + h * k3, ub)
+            else:
+                k1 = fx.oil_column_force_rate(f, ua, k_oil, self.law)
+                k2 = fx.oil_column_force_rate(f + 0.5 * h * k1, um, k_oil, self.law)
+                k3 = fx.oil_column_force_rate(f + 0.5 * h * k2, um, k_oil, self.law)
+                k4 = fx.oil_column_force_rate(f + h * k3, ub, k_oil, self.law)
             f += h * (k1 + 2 * k2 + 2 * k3 + k4) / 6.0
         self._column = f
         self._u_prev = u
-        return f, float(self.law.velocity(f))
+        return f, float(self.law.velocity(f)), u
 
     def step(self) -> BenchSample:
         """The DAQ sample at t = k dt, then k += 1."""
         t = self._k * self.dt
         eff = self.effects
         x, v, a = imposed_motion(self.segments, t)
-        hydraulic, w = self._damping_path(t)
-        force = (self.spring * x + hydraulic
+        hydraulic, w, u = self._damping_path(t)
+        if self.bench.damping_drift_n_s_per_m_per_kj:
+            # the oil warms by what the damping path absorbs over this sample
+            self.energy_j += hydraulic * u * self.dt
+            self._drift_law()
+        force = (self.spring * x + fx.progressive_spring_force(x, self.bench.progressive_spring_n_per_m3) + hydraulic
                  + fx.coulomb_friction_force(v, eff.coulomb_friction_n)
                  + fx.inertia_force(a, self.reflected_mass_kg)
                  + fx.force_offset(x, eff.force_offset_n))

@@ -45,6 +45,28 @@ The effects and what their sizes mean on the rig:
 * sensor_delay (s), `DelayLine`, `delay_record`: the force (and current) channel lags the
   displacement channel: anti-alias filter group delay, DAQ channel skew, a slow load-cell
   amplifier. 1-10 ms is typical of an unmatched filter.
+
+Three more that a real EHA force test shows, sized by `BenchEffects` (the vibration-table
+mode of the plant, plant_sim.bench, and the workflow; the road plant does not model them):
+
+* leakage (m/s at 1 kN), `bypass_velocity`, `bypass_piston_velocity`: internal leakage across
+  the piston or the motor's gear flanks, a bypass through a fixed clearance in parallel with
+  the motor. The bypass flow grows with the square root of the pressure (an orifice), which
+  the damping force measures: as a rod velocity, u_bypass = L sign(F) sqrt(|F| / 1 kN). The
+  motor only sees what is left, w with w + u_bypass(g(w)) = u, so the damping is weakest at
+  low velocity (there the bypass takes a large share of the flow) and F -> g(u) at high
+  velocity. L is the bypass velocity at 1 kN of damping force: 0.01-0.1 m/s for a worn pump
+  (a volumetric efficiency of 0.9 at 0.3 m/s leaks ~0.03 m/s).
+* progressive_spring (N/m^3), `progressive_spring_force`: the gas spring of a through-rod
+  EHA with an accumulator on each side stiffens with stroke (polytropic compression): F =
+  ks x + k3 x^3, the quadratic terms of the two sides cancelling. k3 = 1e6 N/m^3 adds 27 N at
+  30 mm, a stiffness rise of 3 k3 x^2 = 2.7e3 N/m there.
+* damping_drift (N s/m per kJ), `drifted_inherent_damping`, `dissipated_energy_record`: the
+  oil warms with the energy the damping path dissipates, its viscosity falls, and the
+  inherent (viscous) damping cs falls with it, by `drift` N s/m for every kJ dissipated since
+  the start of the test (the electrical damping does not drift). A 0.2 L oil volume heats by
+  ~3 K per kJ; mineral oil loses 2-3 % of its viscosity per K, so 10-40 N s/m per kJ on cs =
+  500 N s/m.
 """
 
 from __future__ import annotations
@@ -68,7 +90,33 @@ Num = TypeVar("Num", float, np.ndarray)
 COULOMB_SMOOTHING_M_S = 2e-4
 
 EFFECT_NAMES = ("coulomb_friction", "rotor_inertia", "oil_compressibility", "force_offset",
-                "backlash", "rectifier_drop", "sensor_delay")
+                "backlash", "rectifier_drop", "sensor_delay", "leakage", "progressive_spring", "damping_drift")
+
+#: the force at which BenchEffects.leakage_m_s_at_1kn is stated
+LEAKAGE_REFERENCE_N = 1000.0
+
+
+@dataclass(frozen=True)
+class BenchEffects:
+    """Sizes of the force-test effects beyond EffectsParams (0 = off), see the module docstring."""
+    leakage_m_s_at_1kn: float = 0.0
+    progressive_spring_n_per_m3: float = 0.0
+    damping_drift_n_s_per_m_per_kj: float = 0.0
+
+    #: allowed range of each field (lo, hi), for the error messages
+    RANGES = {"leakage_m_s_at_1kn": (0.0, 1.0), "progressive_spring_n_per_m3": (0.0, 1e9),
+              "damping_drift_n_s_per_m_per_kj": (0.0, 1e4)}
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in self.RANGES.items():
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and lo <= val <= hi):
+                raise ValueError(f"{name} = {val!r}: expected {lo:g}..{hi:g}")
+
+    def active(self) -> list[str]:
+        sizes = {"leakage": self.leakage_m_s_at_1kn, "progressive_spring": self.progressive_spring_n_per_m3,
+                 "damping_drift": self.damping_drift_n_s_per_m_per_kj}
+        return [name for name, size in sizes.items() if size != 0.0]
 
 
 # --- machine constants used by more than one effect -------------------------------------------
@@ -215,6 +263,67 @@ def oil_column_step(force_n: float, piston_velocity_m_s: float, v_start_m_s: flo
     u1 = _solve_damper_plus_spring(rhs, damper.c_quad_n_s2_per_m2, damper.c_inherent_n_s_per_m,
                                    damper.c_electric_n_s_per_m, damper.dead_band_m_s, kh)
     return rhs - kh * u1, u1
+
+
+def bypass_piston_velocity(force_n: Num, damper: "DamperLaw", leakage_m_s_at_1kn: float) -> Num:
+    """The piston velocity that makes damping force `force_n` with a leaking path: what the
+    motor passes (damper.velocity) plus the bypass L sign(F) sqrt(|F| / 1 kN). Explicit: the
+    oil column's inverse of a leaking damping path."""
+    w = damper.velocity(force_n)
+    if leakage_m_s_at_1kn == 0.0:
+        return w
+    if isinstance(force_n, np.ndarray):
+        return w + leakage_m_s_at_1kn * np.sign(force_n) * np.sqrt(np.abs(force_n) / LEAKAGE_REFERENCE_N)
+    return w + math.copysign(leakage_m_s_at_1kn * math.sqrt(abs(force_n) / LEAKAGE_REFERENCE_N), force_n)
+
+
+def bypass_velocity(piston_velocity_m_s: Num, damper: "DamperLaw", leakage_m_s_at_1kn: float,
+                    iterations: int = 48) -> Num:
+    """The velocity w the motor path sees when the piston moves at u and the bypass leaks:
+    w + L sign(g(w)) sqrt(|g(w)| / 1 kN) = u (g = damper.force, strictly increasing, so w has
+    the sign of u and |w| <= |u|). Bisection on [0, |u|], the same steps on scalars and arrays;
+    48 halvings leave |u| 2^-48. The damping force is then damper.force(w)."""
+    if leakage_m_s_at_1kn == 0.0:
+        return piston_velocity_m_s * 1.0
+    arr = isinstance(piston_velocity_m_s, np.ndarray)
+    mag = np.abs(piston_velocity_m_s) if arr else abs(piston_velocity_m_s)
+    lo, hi = mag * 0.0, mag * 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        g = damper.force(mid)
+        h = mid + leakage_m_s_at_1kn * (np.sqrt(g / LEAKAGE_REFERENCE_N) if arr else math.sqrt(g / LEAKAGE_REFERENCE_N))
+        if arr:
+            above = h > mag
+            hi = np.where(above, mid, hi)
+            lo = np.where(above, lo, mid)
+        elif h > mag:
+            hi = mid
+        else:
+            lo = mid
+    w = 0.5 * (lo + hi)
+    if arr:
+        return np.sign(piston_velocity_m_s) * w
+    return math.copysign(w, piston_velocity_m_s)
+
+
+def progressive_spring_force(position_m: Num, k3_n_per_m3: float) -> Num:
+    """The progressive part of the gas spring, k3 x^3 (stiffness ks + 3 k3 x^2 in all)."""
+    return k3_n_per_m3 * position_m * position_m * position_m
+
+
+def drifted_inherent_damping(c_inherent_n_s_per_m: float, energy_j: float, drift_n_s_per_m_per_kj: float) -> float:
+    """The inherent damping after `energy_j` has been dissipated in the oil (never below 0)."""
+    return max(c_inherent_n_s_per_m - drift_n_s_per_m_per_kj * energy_j / 1000.0, 0.0)
+
+
+def dissipated_energy_record(time_s: np.ndarray, damping_force_n: np.ndarray, velocity_m_s: np.ndarray) -> np.ndarray:
+    """Energy (J) dissipated in the damping path since the record's start: the running
+    trapezoidal integral of the damping power F u (>= 0 for a passive path)."""
+    p = np.asarray(damping_force_n, dtype=float) * np.asarray(velocity_m_s, dtype=float)
+    out = np.zeros_like(p)
+    if len(p) > 1:
+        out[1:] = np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(np.asarray(time_s, dtype=float)))
+    return out
 
 
 class SampleDelay:
@@ -378,7 +487,8 @@ def active(effects: EffectsParams) -> list[str]:
 def rod_force_record(time_s: np.ndarray, position_m: np.ndarray, velocity_m_s: np.ndarray,
                      acceleration_m_s2: np.ndarray, *, spring_n_per_m: float, damper: DamperLaw,
                      effects: EffectsParams, reflected_mass_kg: float = 0.0,
-                     friction_smoothing_m_s: float = COULOMB_SMOOTHING_M_S) -> np.ndarray:
+                     friction_smoothing_m_s: float = COULOMB_SMOOTHING_M_S,
+                     bench: BenchEffects | None = None) -> np.ndarray:
     """The load-cell force of a displacement-controlled force test with every effect of
     `effects` composed in the order the hardware has them:
 
@@ -388,13 +498,28 @@ def rod_force_record(time_s: np.ndarray, position_m: np.ndarray, velocity_m_s: n
 
     The rectifier drop enters through `damper.dead_band_m_s` (see rectifier_dead_band_m_s).
     The rotor mass is driven by the rod acceleration: exact on its own, a first-order
-    approximation when combined with backlash or a soft oil column."""
+    approximation when combined with backlash or a soft oil column.
+
+    The BenchEffects: the leakage sits between the piston and the damping law (bypass_velocity;
+    with a soft oil column too, the column is not composed with a leak here: ValueError), the
+    progressive spring beside ks, and the damping drift lowers the inherent damping by the
+    energy the path has dissipated so far (to first order: the energy of the undrifted path)."""
+    bench = bench or BenchEffects()
     u = backlash_record(position_m, velocity_m_s, effects.backlash_m)
+    if bench.leakage_m_s_at_1kn and effects.oil_compressibility_n_per_m > 0.0:
+        raise ValueError("rod_force_record: a leaking path behind a soft oil column is not composed")
     if effects.oil_compressibility_n_per_m > 0.0:
         hydraulic = oil_column_record(time_s, u, effects.oil_compressibility_n_per_m, damper)
+        w = u
     else:
-        hydraulic = damper.force(u)
-    force = (spring_n_per_m * np.asarray(position_m, dtype=float) + hydraulic
+        w = bypass_velocity(u, damper, bench.leakage_m_s_at_1kn)
+        hydraulic = damper.force(w)
+    if bench.damping_drift_n_s_per_m_per_kj:
+        energy = dissipated_energy_record(time_s, hydraulic, u)
+        drop = np.minimum(bench.damping_drift_n_s_per_m_per_kj * energy / 1000.0, damper.c_inherent_n_s_per_m)
+        hydraulic = hydraulic - drop * w
+    x_arr = np.asarray(position_m, dtype=float)
+    force = (spring_n_per_m * x_arr + progressive_spring_force(x_arr, bench.progressive_spring_n_per_m3) + hydraulic
              + coulomb_friction_force(np.asarray(velocity_m_s, dtype=float), effects.coulomb_friction_n,
                                       friction_smoothing_m_s)
              + inertia_force(np.asarray(acceleration_m_s2, dtype=float), reflected_mass_kg)

@@ -22,6 +22,13 @@ def noise_floor(resid: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d2 ** 2) / 6.0))
 
 
+def robust_noise_floor(resid: np.ndarray) -> float:
+    """The same from the median absolute second difference (0.6745 sigma for Gaussian noise):
+    the few sharp steps of a structured residual (a reversal through a gap) do not inflate it."""
+    d2 = resid[2:] - 2 * resid[1:-1] + resid[:-2]
+    return float(np.median(np.abs(d2)) / 0.6745 / np.sqrt(6.0))
+
+
 def _binned(key: np.ndarray, resid: np.ndarray, bins: int = 12) -> tuple[list[float], list[float | None]]:
     edges = np.linspace(float(key.min()), float(key.max()), bins + 1)
     idx = np.clip(np.digitize(key, edges) - 1, 0, bins - 1)

@@ -26,6 +26,7 @@ DELAY_RANGE_S = (0.0, 0.025)
 GAP_RANGE_M = (0.0, 0.008)
 DEAD_BAND_RANGE_M_S = (0.0, 0.08)
 OIL_TAU_RANGE_S = (3e-4, 0.03)
+LEAK_RANGE_M_S = (0.0, 0.3)
 
 
 @dataclass(frozen=True)
@@ -36,10 +37,25 @@ class Shapes:
     oil_tau_s: float = 0.0        # c / k of the oil column
     oil_quad_ratio: float = 0.0   # C2 / c inside the column (s/m)
     inherent_share: float = 1.0   # cs / (cs + ce) inside the column, with a rectifier drop
+    leak_m_s: float = 0.0         # bypass velocity at 1 kN (plant_sim.effects.BenchEffects)
 
 
 SHAPE_OF = {"sensor_delay": ("delay_s",), "backlash": ("gap_m",),
-            "rectifier_drop": ("dead_band_m_s",), "oil_compressibility": ("oil_tau_s", "oil_quad_ratio")}
+            "rectifier_drop": ("dead_band_m_s",), "oil_compressibility": ("oil_tau_s", "oil_quad_ratio"),
+            "leakage": ("leak_m_s",)}
+
+#: pairs the model does not compose (plant_sim.effects.rod_force_record: a leak behind a soft column)
+NOT_COMPOSED = (frozenset({"oil_compressibility", "leakage"}),)
+
+
+def composable(effects) -> bool:
+    return not any(pair <= set(effects) for pair in NOT_COMPOSED)
+
+
+def nominal_law(rec: Record) -> fx.DamperLaw:
+    """The nominal fit's damping law (c, C2; what the bypass and the drift columns are built on)."""
+    coef = rec.nominal_coef or {"c": 1.0, "C2": 0.0}
+    return fx.DamperLaw(max(coef["c"], 1.0), 0.0, max(coef["C2"], 0.0))
 
 
 @dataclass
@@ -68,7 +84,18 @@ def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[st
     inf = np.inf
     gap = sh.gap_m if "backlash" in effects else 0.0
     u = rec.cached(("play", gap), lambda: fx.backlash_record(rec.x, rec.v, gap)) if gap else rec.v
+    if "leakage" in effects and sh.leak_m_s > 0:
+        piston = u
+        u = rec.cached(("leak", gap, sh.leak_m_s), lambda: fx.bypass_velocity(piston, nominal_law(rec), sh.leak_m_s))
     cols: list[tuple[str, np.ndarray, float, float]] = [("ks", rec.x, -inf, inf)]
+    if "progressive_spring" in effects:
+        cols.append(("k3", fx.progressive_spring_force(rec.x, 1.0), 0.0, inf))
+    if "damping_drift" in effects:
+        law0 = nominal_law(rec)
+        w = u
+        energy = rec.cached(("energy", gap, sh.leak_m_s if "leakage" in effects else 0.0),
+                            lambda: fx.dissipated_energy_record(rec.t, law0.force(w), rec.v) / 1000.0)
+        cols.append(("drift", -energy * u, 0.0, inf))
     rect = "rectifier_drop" in effects
     if "oil_compressibility" in effects:
         share = sh.inherent_share if rect else 1.0
@@ -220,6 +247,8 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
                 val = _search(cost, *GAP_RANGE_M, 17, screen_rss=screen)
             elif p == "dead_band_m_s":
                 val = _search(cost, *DEAD_BAND_RANGE_M_S, 17, screen_rss=screen)
+            elif p == "leak_m_s":
+                val = _search(cost, *LEAK_RANGE_M_S, 17, screen_rss=screen)
             elif p == "oil_tau_s":
                 lo, hi = OIL_TAU_RANGE_S
                 if refine_all:

@@ -42,11 +42,27 @@ def physical(rec: Record, fit: Fit, without: str | None = None
     return c["ks"], law, eff, mass
 
 
+def bench_effects(fit: Fit, without: str | None = None) -> fx.BenchEffects:
+    """The force-test effects of a fit (plant_sim.effects.BenchEffects)."""
+    on = [e for e in fit.effects if e != without]
+    c = fit.coef
+    return fx.BenchEffects(
+        leakage_m_s_at_1kn=fit.shapes.leak_m_s if "leakage" in on else 0.0,
+        progressive_spring_n_per_m3=c.get("k3", 0.0) if "progressive_spring" in on else 0.0,
+        damping_drift_n_s_per_m_per_kj=c.get("drift", 0.0) if "damping_drift" in on else 0.0)
+
+
 def plant_prediction(rec: Record, fit: Fit, without: str | None = None) -> np.ndarray:
     """The model's force through the plant's own code, plant_sim.effects.rod_force_record."""
+    return predict_motion(fit, rec, rec.t, rec.x, rec.v, rec.a, without)
+
+
+def predict_motion(fit: Fit, rec: Record, t: np.ndarray, x: np.ndarray, v: np.ndarray, a: np.ndarray,
+                   without: str | None = None) -> np.ndarray:
+    """The fitted model's force for any imposed motion (the next experiment's design uses it)."""
     ks, law, eff, mass = physical(rec, fit, without)
-    return fx.rod_force_record(rec.t, rec.x, rec.v, rec.a, spring_n_per_m=ks, damper=law,
-                               effects=eff, reflected_mass_kg=mass)
+    return fx.rod_force_record(t, x, v, a, spring_n_per_m=ks, damper=law, effects=eff,
+                               reflected_mass_kg=mass, bench=bench_effects(fit, without))
 
 
 def effect_parameters(rec: Record, fit: Fit, name: str) -> dict[str, float]:
@@ -76,4 +92,19 @@ def effect_parameters(rec: Record, fit: Fit, name: str) -> dict[str, float]:
         return out
     if name == "sensor_delay":
         return {"delay_s": eff.sensor_delay_s}
+    be = bench_effects(fit)
+    if name == "leakage":
+        w = fx.bypass_velocity(np.array([float(np.max(np.abs(rec.v)))]), law, be.leakage_m_s_at_1kn)
+        vmax = float(np.max(np.abs(rec.v)))
+        return {"leakage_m_s_at_1kn": be.leakage_m_s_at_1kn,
+                "bypass_share_at_peak_velocity": float(1.0 - w[0] / vmax) if vmax > 0 else 0.0}
+    if name == "progressive_spring":
+        xmax = float(np.max(np.abs(rec.x)))
+        return {"k3_n_per_m3": be.progressive_spring_n_per_m3,
+                "stiffness_rise_at_peak_stroke_n_per_m": 3.0 * be.progressive_spring_n_per_m3 * xmax * xmax}
+    if name == "damping_drift":
+        u = fx.backlash_record(rec.x, rec.v, eff.backlash_m)
+        energy = float(fx.dissipated_energy_record(rec.t, law.force(u), u)[-1])
+        return {"drift_n_s_per_m_per_kj": be.damping_drift_n_s_per_m_per_kj, "energy_dissipated_kj": energy / 1000.0,
+                "inherent_damping_drop_n_s_per_m": be.damping_drift_n_s_per_m_per_kj * energy / 1000.0}
     raise ValueError(name)

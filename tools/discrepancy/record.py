@@ -34,6 +34,10 @@ class Record:
     current: np.ndarray | None
     segments: list[Segment]
     params: ParamSet
+    #: the nominal fit's coefficients (ks, c, C2), set once it is made
+    nominal_coef: dict | None = None
+    #: (start, stop, sample period) of each part: one for a file, more with a follow-up appended
+    parts: list = field(default_factory=list)
     #: columns that cost a simulation (backlash play, oil column), keyed by their shape
     cache: dict = field(default_factory=dict)
 
@@ -47,6 +51,13 @@ class Record:
     @property
     def n(self) -> int:
         return len(self.t)
+
+    @property
+    def sample_period_s(self) -> float:
+        """The coarsest sample period of the record (of its parts, when a follow-up was appended)."""
+        if self.parts:
+            return max(p[2] for p in self.parts)
+        return float(np.median(np.diff(self.t)))
 
 
 def find_segments(t: np.ndarray, x: np.ndarray, min_segments: int = MIN_SEGMENTS) -> list[Segment]:
@@ -115,4 +126,33 @@ def prepare(test: ForceTest, params: ParamSet) -> Record:
     v, a = test.kinematics()
     segs = find_segments(test.time_s, test.displacement_m)
     return Record(test.source, test.time_s, test.displacement_m, v, a, test.force_n, test.current_a,
-                  segs, params)
+                  segs, params, parts=[(0, len(test), float(np.median(np.diff(test.time_s))))])
+
+
+#: the pause put between appended parts of a record (the table at rest)
+PART_GAP_S = 1.0
+
+
+def prepare_parts(tests: list[ForceTest], params: ParamSet) -> Record:
+    """One record of several tests one after the other (a test and its follow-up segments):
+    each part differentiated and cut into segments on its own (every part into at least
+    MIN_SEGMENTS, so that a follow-up's evidence is held out segment by segment), its time
+    shifted to start PART_GAP_S after the previous one ended. The current channel is kept only
+    when every part has it."""
+    ts, xs, vs, as_, fs, cs, segs, parts = [], [], [], [], [], [], [], []
+    offset_t, offset_n, group0 = 0.0, 0, 0
+    for test in tests:
+        v, a = test.kinematics()
+        t = test.time_s - test.time_s[0] + offset_t
+        for s in find_segments(test.time_s, test.displacement_m):
+            segs.append(Segment(len(segs), s.group + group0, s.start + offset_n, s.stop + offset_n,
+                                s.frequency_hz, s.amplitude_m))
+        group0 = max(s.group for s in segs) + 1
+        parts.append((offset_n, offset_n + len(test), float(np.median(np.diff(test.time_s)))))
+        ts.append(t), xs.append(test.displacement_m), vs.append(v), as_.append(a), fs.append(test.force_n)
+        cs.append(test.current_a)
+        offset_t = float(t[-1]) + PART_GAP_S
+        offset_n += len(test)
+    current = np.concatenate(cs) if all(c is not None for c in cs) else None
+    return Record(" + ".join(t.source for t in tests), np.concatenate(ts), np.concatenate(xs), np.concatenate(vs),
+                  np.concatenate(as_), np.concatenate(fs), current, segs, params, parts=parts)

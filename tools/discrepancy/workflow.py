@@ -10,7 +10,15 @@ import numpy as np
 
 from eha_common.errors import InputError
 from plant_sim.params import ParamSet
-from tools.discrepancy.diagnostics import nominal_ci, nrmse, residual_diagnostics, segment_harmonics, signature
+from tools.discrepancy.diagnostics import (
+    nominal_ci,
+    nrmse,
+    residual_diagnostics,
+    robust_noise_floor,
+    segment_harmonics,
+    signature,
+)
+from tools.discrepancy.experiment import design_next_experiment
 from tools.discrepancy.model import (
     CANDIDATES,
     MIN_CV_GAIN,
@@ -22,8 +30,9 @@ from tools.discrepancy.model import (
     fit_model,
 )
 from tools.discrepancy.physical import effect_parameters, physical, plant_prediction
-from tools.discrepancy.record import Record, prepare
-from tools.discrepancy.selection import select_effects
+from tools.discrepancy.record import Record, prepare, prepare_parts
+from tools.discrepancy.resolution import check, resolution_of, shape_sizes
+from tools.discrepancy.selection import AMBIGUITY_FLOOR, AMBIGUITY_SIGMAS, Verdict, select_effects
 from tools.forcetest import ForceTest
 from tools.identify import identify
 
@@ -39,13 +48,14 @@ class Result:
     lines: list[str] = field(default_factory=list)
 
 
-def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Result:
+def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda msg: None) -> Result:
     """The whole workflow on one force test (steps 1 to 5 of tools.discrepancy).
 
     Parameters
     ----------
-    test : ForceTest
-        The force test (tools.forcetest.read_forcetest).
+    test : ForceTest or list of ForceTest
+        The force test (tools.forcetest.read_forcetest); a list is one record of several parts
+        (a test and the follow-up segments appended to it), each differentiated on its own.
     params : ParamSet
         The machine constants that turn fitted shapes into rig units.
     progress : callable
@@ -62,32 +72,54 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
     InputError
         A record too short to hold out segments, naming the file.
     """
-    rec = prepare(test, params)
+    tests = test if isinstance(test, list) else [test]
+    rec = prepare_parts(tests, params) if len(tests) > 1 else prepare(tests[0], params)
     if len(rec.segments) < 2:
-        raise InputError(f"{test.source}: too short to hold out segments ({rec.n} samples); "
+        raise InputError(f"{tests[0].source}: too short to hold out segments ({rec.n} samples); "
                          "expected several cycles of the imposed sine")
     nominal = _evaluate(rec, (), Shapes(), 0)
+    rec.nominal_coef = dict(nominal.coef)
     resid0 = rec.f - nominal.pred
-    final, chosen, steps = select_effects(rec, nominal, progress)
+    res = resolution_of(rec, robust_noise_floor(resid0))
+    final, chosen, steps = select_effects(rec, nominal, res, progress)
     if any(e in SHAPE_OF for e in final.effects) and not final.refined:
         final = fit_model(rec, final.effects, final.shapes, nominal, refine_all=True)
     pred_after = plant_prediction(rec, final) if final.effects else nominal.pred
     gap_before, gap_after = nrmse(rec.f, nominal.pred), nrmse(rec.f, pred_after)
     effects_out = []
+    groups = []
     for v in sorted(chosen, key=lambda c: CANDIDATES.index(c.name)):
         step = next((st for st in steps if any(x is v for x in st)), [])
         contribution = pred_after - plant_prediction(rec, final, without=v.name)
+        contribution_rms = float(np.sqrt(np.mean(contribution ** 2)))
+        alternatives = []
+        for alt, stats in v.alternatives:
+            rival = _rival_model(rec, final, v.name, alt, nominal)
+            rival_pred = plant_prediction(rec, rival)
+            alternatives.append({
+                "name": alt.name,
+                "parameters": effect_parameters(rec, rival, alt.name),
+                "residual_ratio": rival.rss / final.rss,
+                "held_out_rss_reduction": alt.cv_reduction,
+                "gap_after": nrmse(rec.f, rival_pred),
+                "mean_held_out_gain_difference": stats["mean_gain_difference"],
+                "standard_error": stats["standard_error"],
+                "tie_limit": stats["limit"],
+            })
+            groups.append((v.name, alt.name, final, rival))
         effects_out.append({
             "name": v.name,
             "parameters": effect_parameters(rec, final, v.name),
+            "alternatives": alternatives,
             "evidence": {
+                "resolvability": check(v.name, shape_sizes(final), contribution_rms, res),
                 "bic_drop": v.bic_drop,
                 "rss_reduction": v.rss_reduction,
                 "held_out_rss_reduction": v.cv_reduction,
                 "segments_improved": v.segments_improved,
                 "segments_total": len(rec.segments),
                 "held_out_gain_per_segment": v.segment_cv_gain,
-                "contribution_rms_n": float(np.sqrt(np.mean(contribution ** 2))),
+                "contribution_rms_n": contribution_rms,
                 "signature": signature(rec, v.name, resid0),
                 # a rival near 1.0 means the data barely tell the two apart (a short sensor
                 # delay and a stiff oil column both lag the damping force)
@@ -133,12 +165,54 @@ def analyse(test: ForceTest, params: ParamSet, progress=lambda msg: None) -> Res
         "selection": {"criterion": "BIC drop > 0, held-out RSS reduction >= %.2f, >= %.0f %% of held-out "
                                    "segments improved" % (MIN_CV_GAIN, 100 * MIN_SEGMENT_SHARE),
                       "steps": [[{"name": x.name, "bic_drop": x.bic_drop, "held_out_rss_reduction": x.cv_reduction,
-                                  "segments_improved": x.segments_improved, "accepted": x.accepted}
+                                  "segments_improved": x.segments_improved, "accepted": x.accepted,
+                                  "resolvable": x.resolvable, "contribution_rms_n": x.contribution_rms,
+                                  "resolvability_reason": x.resolution.get("reason")}
                                  for x in step] for step in steps]},
     }
+    named = {v.name for v in chosen}
+    candidates, notes = [], []
+    for st in steps:
+        for x in st:
+            if x.name in named and any(x is c for c in chosen):
+                continue
+            if not x.accepted:
+                continue
+            why = x.resolution.get("reason") if not x.resolvable else None
+            if why is None:
+                tied = [c.name for c in chosen if any(a is x for a, _ in c.alternatives)]
+                winner = next((c.name for c in chosen if c.step == x.step), None)
+                why = (f"ties with {tied[0]} (listed as its alternative)" if tied
+                       else f"passes, but {winner} explains the record better" if winner else "not needed")
+            candidates.append({"name": x.name, "step": x.step, "parameters": effect_parameters(rec, x.fit, x.name),
+                               "held_out_rss_reduction": x.cv_reduction, "bic_drop": x.bic_drop,
+                               "resolvable": x.resolvable, "resolvability": x.resolution, "reason": why})
+            if x.name == "sensor_delay" and not x.resolvable and x.fit.shapes.delay_s < res.sample_period_s:
+                notes.append({"kind": "timing", "delay_s": x.fit.shapes.delay_s,
+                              "sample_period_s": res.sample_period_s,
+                              "text": f"the force channel fits {1e3 * x.fit.shapes.delay_s:.3g} ms behind the "
+                                      f"displacement, less than the {1e3 * res.sample_period_s:.3g} ms sample period: "
+                                      "a property of how the record was sampled and differentiated, not named"})
+    next_experiment = None
+    if groups:
+        progress("  designing the test that tells the group apart")
+        next_experiment = design_next_experiment(rec, groups, res)
+    nominal_out["resolution"] = res.to_dict()
+    nominal_out["selection"]["ambiguity"] = (
+        "a rival ties when the mean difference of held-out gains over segments is within %.0f standard errors "
+        "(from its spread across segments) or below %.2f" % (AMBIGUITY_SIGMAS, AMBIGUITY_FLOOR))
     report = _finite({"effects": effects_out, "gap_before": gap_before, "gap_after": gap_after,
-                      "nominal": nominal_out, "segments": segments_out})
+                      "nominal": nominal_out, "segments": segments_out, "candidates": candidates,
+                      "notes": notes, "next_experiment": next_experiment})
     return Result(report, rec, nominal, final, nominal.pred, pred_after)
+
+
+def _rival_model(rec: Record, final: Fit, chosen: str, alt: Verdict, nominal: Fit) -> Fit:
+    """The final model with the chosen effect of a group replaced by its rival, refined."""
+    effects = tuple(e for e in final.effects if e != chosen) + (alt.name,)
+    if effects == alt.fit.effects and alt.fit.refined:
+        return alt.fit
+    return fit_model(rec, effects, alt.fit.shapes, nominal, refine_all=True)
 
 
 def _finite(obj):

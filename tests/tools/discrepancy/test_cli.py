@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-KEYS = {"effects", "gap_before", "gap_after", "nominal", "segments"}
+KEYS = {"effects", "gap_before", "gap_after", "nominal", "segments", "candidates", "notes", "next_experiment"}
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
@@ -35,7 +35,8 @@ def test_both_entry_points_give_the_same_report(tmp_path, friction_file, json_ke
     assert [e["name"] for e in r1["effects"]] == ["coulomb_friction"]
     assert r1["gap_after"] < 0.6 * r1["gap_before"]
     for e in r1["effects"]:
-        assert set(e) == {"name", "parameters", "evidence"}
+        assert set(e) == {"name", "parameters", "evidence", "alternatives"}
+        assert e["evidence"]["resolvability"]["resolvable"] is True
     png = tmp_path / "a" / "eha.loops.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "b" / "module.loops.png").exists()
