@@ -16,7 +16,8 @@
     |   +-- TransportConfigError      hil.transport.base
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
-    |       ForceTestFormatError, LogConversionError, ExecutorError   (tools)
+    |       ForceTestFormatError, LogConversionError, ExecutorError,
+    |       DiscrepancyInputError                                     (tools)
     +-- TransportError                a link failed (device, peer, plant process)
         +-- TransportClosedError      the peer closed the link
         +-- PlantProcessError         hil.controller.spawn

@@ -191,6 +191,34 @@ def plant_args(run: BenchRun) -> list[str]:
     return args
 
 
+def run_bench_on(transport_config: TransportConfig, out_dir: str, *, seed: int = 1, digipot_code: int = 128,
+                 log_name: str = "frames.blf", reply_timeout_s: float = 5.0,
+                 max_samples: int = 200_000) -> BenchOutcome:
+    """One bench test over an already running rig (a table whose segment the operator has
+    set, or a plant process started separately), reached through `transport_config` (for a
+    rig: kind "can" with a python-can interface and channel). Writes the log and the record."""
+    if not 0 <= digipot_code <= 255:
+        raise BenchArgumentError(f"digipot_code: 0..255 expected, got {digipot_code}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    codec = FrameCodec()
+    t0 = time.time()
+    link = open_transport(transport_config)
+    log = FrameLog(out / log_name)
+    try:
+        session = BenchSession(link, codec=codec, log=log, digipot_code=digipot_code, reply_timeout_s=reply_timeout_s)
+        session.run(seed, max_samples)
+    finally:
+        link.close()
+        log.close()
+    record = {"configuration": {"transport_config": transport_config.to_dict(), "dbc": codec.dbc_path.name,
+                                "digipot_code": digipot_code, "seed": seed},
+              "started_unix_s": t0, "bus_load_pct": bus_load(codec, mode="bench").load_pct,
+              **session.record(), "log": str(log.path)}
+    record_path = write_session_record(out / "session.json", record)
+    return BenchOutcome(record, log.path, record_path, [])
+
+
 def run_bench(run: BenchRun) -> BenchOutcome:
     """Spawn the bench plant, run its whole profile over the wire, write the BLF and record."""
     if not 0 <= run.digipot_code <= 255:

@@ -69,9 +69,11 @@ from hil.wire.protocol import (
     MODE_LOCKSTEP,
     parse_effects,
     parse_segments,
+    split_bench_effects,
     with_effects,
 )
-from plant_sim.bench import SWEEP_16S, BenchPlant, SineSegment
+from plant_sim.bench import NO_BENCH_EFFECTS, SWEEP_16S, BenchPlant, SineSegment
+from plant_sim.effects import BenchEffects
 from plant_sim.params import EffectsParams, ParamSet, load_params
 
 POLL_S = 0.05
@@ -84,6 +86,7 @@ class BenchConfig:
     segments: tuple[SineSegment, ...] = SWEEP_16S
     seed: int = 0
     force_noise_n: float = 0.0
+    bench: BenchEffects = NO_BENCH_EFFECTS
 
 
 class BenchServer:
@@ -117,7 +120,7 @@ class BenchServer:
         gen = self.cfg.params.generator
         self.held_code = 255
         self.plant = BenchPlant(self.cfg.params, self.cfg.segments, sample_period_s=DAQ_PERIOD_S,
-                                load_resistance_ohm=gen.digipot_resistance_ohm(self.held_code))
+                                load_resistance_ohm=gen.digipot_resistance_ohm(self.held_code), bench=self.cfg.bench)
         self.rng = np.random.default_rng(seed)
         self.samples_sent = 0
         self.started = False
@@ -271,7 +274,8 @@ class BenchServer:
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "commands_after_end": self.commands_after_end,
                 "daq_saturated": self.daq_saturated, "load_resistances_ohm": sorted(self.resistances),
-                "effects": {k: v for k, v in asdict(self.cfg.params.effects).items() if v},
+                "effects": {k: v for k, v in {**asdict(self.cfg.params.effects),
+                                              **asdict(self.cfg.bench)}.items() if v},
                 "segments": [asdict(s) for s in self.cfg.segments], "last_errors": list(st.last_errors),
                 "last_e2e_errors": list(self.last_e2e_errors)}
 
@@ -292,7 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--segments", default=None, metavar="F:A:D[,F:A:D...]",
                     help="sine segments frequency_hz:amplitude_m:duration_s (default: the 16 s sweep)")
     ap.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
-                    help=f"plant-side effect size (repeatable): {', '.join(EffectsParams.__dataclass_fields__)}")
+                    help="plant-side effect size (repeatable): "
+                         f"{', '.join((*EffectsParams.__dataclass_fields__, *BenchEffects.__dataclass_fields__))}")
     ap.add_argument("--force-noise-n", type=_nonneg, default=0.0, help="load-cell noise, N RMS")
     return ap
 
@@ -303,8 +308,10 @@ def plant_main(argv: list[str]) -> int:
     try:
         check_link_arguments(args)
         segments = parse_segments(args.segments) if args.segments is not None else SWEEP_16S
-        params = with_effects(load_params(args.params), parse_effects(args.effect))
-        server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n))
+        effects = parse_effects(args.effect)
+        params = with_effects(load_params(args.params), effects)
+        _, bench = split_bench_effects(effects)
+        server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n, bench))
         if args.log:
             log_format_of(args.log)
     except InputError as exc:

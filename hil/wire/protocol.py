@@ -19,6 +19,7 @@ from typing import Sequence
 
 from eha_common.errors import InputError
 from plant_sim.bench import SineSegment, check_segments
+from plant_sim.effects import BenchEffects
 from plant_sim.params import EffectsParams, ParamSet
 
 # HIL_CTRL.Command, HIL_CTRL.Mode, HIL_ACK.AckResult (the DBC's value tables)
@@ -108,7 +109,7 @@ def parse_segments(text: str) -> tuple[SineSegment, ...]:
 
 def parse_effects(items: Sequence[str]) -> dict[str, float]:
     """`NAME=VALUE` items -> {name: value} (validated later by ParamSet.with_values)."""
-    known = tuple(EffectsParams.__dataclass_fields__)
+    known = tuple(EffectsParams.__dataclass_fields__) + tuple(BenchEffects.__dataclass_fields__)
     out: dict[str, float] = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -126,7 +127,18 @@ def parse_effects(items: Sequence[str]) -> dict[str, float]:
     return out
 
 
+def split_bench_effects(effects: dict[str, float]) -> tuple[dict[str, float], BenchEffects]:
+    """--effect items -> (EffectsParams fields, the force-test BenchEffects of the bench mode)."""
+    bench_names = set(BenchEffects.__dataclass_fields__)
+    try:
+        bench = BenchEffects(**{k: v for k, v in effects.items() if k in bench_names})
+    except ValueError as exc:
+        raise BenchArgumentError(f"--effect: {exc}") from None
+    return {k: v for k, v in effects.items() if k not in bench_names}, bench
+
+
 def with_effects(params: ParamSet, effects: dict[str, float]) -> ParamSet:
+    effects = {k: v for k, v in effects.items() if k not in BenchEffects.__dataclass_fields__}
     if not effects:
         return params
     try:

@@ -9,8 +9,8 @@ predict the force of the segment the table would run (faded in and out as plant_
 does) at the DAQ's sample period; a pair whose predicted peak force exceeds the force limit is
 skipped. The score is the RMS difference of the two predictions over the noise floor. The
 length is the number of whole cycles that makes the summed squared difference EVIDENCE_Z^2
-times the noise variance, at least MIN_CYCLES (so the appended segment is held out in four
-pieces of two cycles) and within the length limit.
+times the noise variance, at least MIN_CYCLES and MIN_DURATION_S (the appended segment is held
+out in four pieces) and within the length limit.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ from tools.discrepancy.resolution import Resolution
 
 EVIDENCE_Z = 30.0
 MIN_CYCLES = 8
+#: and at least this long: four held-out pieces of a second each, whatever the frequency
+MIN_DURATION_S = 4.0
 N_FREQUENCIES = 18
 DESIGN_CYCLES = 3
 
@@ -62,7 +64,8 @@ def design_next_experiment(rec: Record, groups: list, res: Resolution) -> dict:
                 "reason": "every segment within the table's limits exceeds its force limit"}
     score, f, amp, peak = best
     per_cycle = (1.0 / f) / lim.sample_period_s * score * score
-    cycles = max(MIN_CYCLES, int(math.ceil(EVIDENCE_Z ** 2 / max(per_cycle, 1e-300))) + 2)
+    cycles = max(MIN_CYCLES, int(math.ceil(MIN_DURATION_S * f)),
+                 int(math.ceil(EVIDENCE_Z ** 2 / max(per_cycle, 1e-300))) + 2)
     cycles = min(cycles, int(lim.duration_max_s * f))
     duration = cycles / f
     return {"group": [chosen, rival], "possible": True,

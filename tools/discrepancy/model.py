@@ -26,7 +26,7 @@ DELAY_RANGE_S = (0.0, 0.025)
 GAP_RANGE_M = (0.0, 0.008)
 DEAD_BAND_RANGE_M_S = (0.0, 0.08)
 OIL_TAU_RANGE_S = (3e-4, 0.03)
-LEAK_RANGE_M_S = (0.0, 0.3)
+LEAK_RANGE_M_S = (0.0, 0.5)   # beta, m^0.5 s^-0.5 (L = 0.3 m/s at c = 1.5 kN s/m is 0.37)
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class Shapes:
     oil_tau_s: float = 0.0        # c / k of the oil column
     oil_quad_ratio: float = 0.0   # C2 / c inside the column (s/m)
     inherent_share: float = 1.0   # cs / (cs + ce) inside the column, with a rectifier drop
-    leak_m_s: float = 0.0         # bypass velocity at 1 kN (plant_sim.effects.BenchEffects)
+    leak_m_s: float = 0.0         # beta = L sqrt(c / 1 kN) of the bypass (m^0.5/s^0.5), see leak_motor_velocity
 
 
 SHAPE_OF = {"sensor_delay": ("delay_s",), "backlash": ("gap_m",),
@@ -46,6 +46,15 @@ SHAPE_OF = {"sensor_delay": ("delay_s",), "backlash": ("gap_m",),
 
 #: pairs the model does not compose (plant_sim.effects.rod_force_record: a leak behind a soft column)
 NOT_COMPOSED = (frozenset({"oil_compressibility", "leakage"}),)
+
+
+def leak_motor_velocity(u: np.ndarray, beta: float) -> np.ndarray:
+    """The motor velocity of a leaking path whose law is taken as its linear part c w:
+    w + L sqrt(c |w| / 1 kN) = |u|, i.e. w + beta sqrt(|w|) = |u| with the one shape parameter
+    beta = L sqrt(c / 1 kN), in closed form. physical() turns beta into L with the fitted c;
+    the named model is then evaluated with the whole law by plant_sim.effects.bypass_velocity."""
+    root = 0.5 * (np.sqrt(beta * beta + 4.0 * np.abs(u)) - beta)
+    return np.sign(u) * root * root
 
 
 def composable(effects) -> bool:
@@ -86,7 +95,7 @@ def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[st
     u = rec.cached(("play", gap), lambda: fx.backlash_record(rec.x, rec.v, gap)) if gap else rec.v
     if "leakage" in effects and sh.leak_m_s > 0:
         piston = u
-        u = rec.cached(("leak", gap, sh.leak_m_s), lambda: fx.bypass_velocity(piston, nominal_law(rec), sh.leak_m_s))
+        u = rec.cached(("leak", gap, sh.leak_m_s), lambda: leak_motor_velocity(piston, sh.leak_m_s))
     cols: list[tuple[str, np.ndarray, float, float]] = [("ks", rec.x, -inf, inf)]
     if "progressive_spring" in effects:
         cols.append(("k3", fx.progressive_spring_force(rec.x, 1.0), 0.0, inf))
@@ -145,6 +154,10 @@ def _solve_gram(gram: np.ndarray, rhs: np.ndarray, lower: np.ndarray, upper: np.
 
 
 def _evaluate(rec: Record, effects: tuple[str, ...], sh: Shapes, n_shape: int) -> Fit:
+    return _evaluate_once(rec, effects, sh, n_shape)
+
+
+def _evaluate_once(rec: Record, effects: tuple[str, ...], sh: Shapes, n_shape: int) -> Fit:
     names, mat, lo, hi = _columns(rec, effects, sh)
     coef = _solve(mat, rec.f, lo, hi)
     pred = mat @ coef

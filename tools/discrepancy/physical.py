@@ -42,12 +42,18 @@ def physical(rec: Record, fit: Fit, without: str | None = None
     return c["ks"], law, eff, mass
 
 
+def leakage_of(fit: Fit) -> float:
+    """L (m/s at 1 kN) from the fitted beta = L sqrt(c / 1 kN) and the fitted motor-path c."""
+    c = fit.coef.get("c", fit.coef.get("cs", 0.0) + fit.coef.get("ce", 0.0))
+    return fit.shapes.leak_m_s * float(np.sqrt(fx.LEAKAGE_REFERENCE_N / c)) if c > 0 else 0.0
+
+
 def bench_effects(fit: Fit, without: str | None = None) -> fx.BenchEffects:
     """The force-test effects of a fit (plant_sim.effects.BenchEffects)."""
     on = [e for e in fit.effects if e != without]
     c = fit.coef
     return fx.BenchEffects(
-        leakage_m_s_at_1kn=fit.shapes.leak_m_s if "leakage" in on else 0.0,
+        leakage_m_s_at_1kn=leakage_of(fit) if "leakage" in on else 0.0,
         progressive_spring_n_per_m3=c.get("k3", 0.0) if "progressive_spring" in on else 0.0,
         damping_drift_n_s_per_m_per_kj=c.get("drift", 0.0) if "damping_drift" in on else 0.0)
 

@@ -70,6 +70,28 @@ def report_lines(res: Result, png: Path | None) -> list[str]:
         ev = e["evidence"]
         lines.append(f"  named effect: {e['name']} ({ps}); held-out error -{ev['held_out_rss_reduction']:.1%}, "
                      f"{ev['segments_improved']}/{ev['segments_total']} segments better, BIC drop {ev['bic_drop']:.0f}")
+        for a in e.get("alternatives", []):
+            ps = ", ".join(f"{k} {v:.4g}" for k, v in a["parameters"].items())
+            lines.append(f"    cannot be told from: {a['name']} ({ps}); residual ratio {a['residual_ratio']:.4f}, "
+                         f"extra held-out error {a['mean_held_out_excess_error']:+.3g} noise variances "
+                         f"(tie limit {a['tie_limit']:.4f})")
+    for c in r.get("candidates", []):
+        if not c["resolvable"]:
+            lines.append(f"  not named: {c['name']}: {c['reason']}")
+    for n in r.get("notes", []):
+        lines.append(f"  note ({n['kind']}): {n['text']}")
+    nx = r.get("next_experiment")
+    if nx and nx.get("possible"):
+        lines.append(f"  next experiment to tell {' / '.join(nx['group'])} apart: {nx['frequency_hz']:.4g} Hz, "
+                     f"{1e3 * nx['amplitude_m']:.3g} mm, {nx['cycles']} cycles ({nx['duration_s']:.3g} s), predicted "
+                     f"forces differ by {nx['separation_rms_n']:.3g} N RMS ({nx['separation_over_noise']:.3g} x noise);"
+                     f" --segments {nx['segments_flag']}")
+    fu = r.get("follow_up")
+    if fu and fu.get("ran"):
+        lines.append(f"  follow-up on the {fu['source']}: {fu['samples']} samples appended; decided "
+                     f"{', '.join(fu['decided']) or 'nothing'} ({'resolved' if fu['resolved'] else 'still ambiguous'})")
+    elif fu:
+        lines.append(f"  follow-up not run: {fu['reason']}")
     lines.append(f"  gap (NRMSE) before {r['gap_before']:.4f} -> after {r['gap_after']:.4f}")
     if png is not None:
         lines.append(f"  force loops before/after: {png}")

@@ -3,11 +3,12 @@ segments, each accepted candidate checked against what the record can resolve
 (tools.discrepancy.resolution), rivals the data cannot tell apart kept as an ambiguity group,
 then a check that each named effect still passes given the others (step 3).
 
-"Equally well": a rival R ties the chosen candidate C when the mean over held-out segments of
-the difference of their held-out gains, d_i = gain_C,i - gain_R,i (gain_i = 1 - held-out RSS /
-that of the model without either, on segment i), is within AMBIGUITY_SIGMAS standard errors of
-zero (the standard error from the spread of d_i across segments) or below AMBIGUITY_FLOOR (a
-difference smaller than the model's own error between two discretisations of one rig).
+"Equally well": a rival R ties the chosen candidate C when the rival's extra held-out error,
+per sample and in units of the force noise variance, d_i = (RSS_R,i - RSS_C,i) / (n_i sigma^2)
+on held-out segment i, has a mean over the segments within AMBIGUITY_SIGMAS standard errors of
+zero (the standard error from the spread of d_i across segments) or below AMBIGUITY_FLOOR = 1
+(the two predictions differ on held-out data by less than the noise itself: what a model error
+of a fraction of a sample, two discretisations of one rig, already does).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from tools.discrepancy.record import Record
 from tools.discrepancy.resolution import Resolution, check, shape_sizes
 
 AMBIGUITY_SIGMAS = 2.0
-AMBIGUITY_FLOOR = 0.02
+AMBIGUITY_FLOOR = 1.0
 
 
 @dataclass
@@ -46,6 +47,7 @@ class Verdict:
     cv_reduction: float
     segments_improved: int
     segment_cv_gain: list[float]
+    segment_cv: list[float] = field(default_factory=list)
     accepted: bool = False          # passes the held-out test (and the BIC)
     resolution: dict = field(default_factory=dict)
     contribution_rms: float = 0.0
@@ -69,7 +71,7 @@ def judge(rec: Record, base: Fit, base_cv: np.ndarray, cand: Fit, name: str, res
     gains = 1.0 - cv / np.maximum(base_cv, 1e-300)
     v = Verdict(name, cand, base.bic(rec.n) - cand.bic(rec.n), 1.0 - cand.rss / base.rss,
                 1.0 - float(cv.sum() / base_cv.sum()), int(np.sum(cv < base_cv)),
-                [float(g) for g in gains])
+                [float(g) for g in gains], [float(c) for c in cv])
     v.accepted = (v.bic_drop > 0 and v.cv_reduction >= MIN_CV_GAIN
                   and v.segments_improved >= math.ceil(MIN_SEGMENT_SHARE * len(rec.segments)))
     v.contribution_rms = float(np.sqrt(np.mean((cand.pred - base.pred) ** 2)))
@@ -77,13 +79,14 @@ def judge(rec: Record, base: Fit, base_cv: np.ndarray, cand: Fit, name: str, res
     return v
 
 
-def tie(chosen: Verdict, rival: Verdict) -> dict:
+def tie(rec: Record, res: Resolution, chosen: Verdict, rival: Verdict) -> dict:
     """The ambiguity statistics of a rival against the chosen candidate (module docstring)."""
-    d = np.array(chosen.segment_cv_gain) - np.array(rival.segment_cv_gain)
+    n = np.array([s.stop - s.start for s in rec.segments], dtype=float)
+    d = (np.array(rival.segment_cv) - np.array(chosen.segment_cv)) / (n * max(res.force_noise_n, 1e-9) ** 2)
     mean = float(d.mean())
     se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
     limit = max(AMBIGUITY_SIGMAS * se, AMBIGUITY_FLOOR)
-    return {"mean_gain_difference": mean, "standard_error": se, "limit": limit, "tied": abs(mean) <= limit}
+    return {"mean_excess_error": mean, "standard_error": se, "limit": limit, "tied": abs(mean) <= limit}
 
 
 def select_effects(rec: Record, nominal: Fit, res: Resolution,
@@ -131,7 +134,7 @@ def select_effects(rec: Record, nominal: Fit, res: Resolution,
             best.rivals = [(v.name, v.fit.rss / best.fit.rss) for v in rivals if v is not best]
         for v in ok:
             if v is not best:
-                stats = tie(best, v)
+                stats = tie(rec, res, best, v)
                 if stats["tied"]:
                     best.alternatives.append((v, stats))
         if best.alternatives:

@@ -102,7 +102,7 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
                 "residual_ratio": rival.rss / final.rss,
                 "held_out_rss_reduction": alt.cv_reduction,
                 "gap_after": nrmse(rec.f, rival_pred),
-                "mean_held_out_gain_difference": stats["mean_gain_difference"],
+                "mean_held_out_excess_error": stats["mean_excess_error"],
                 "standard_error": stats["standard_error"],
                 "tie_limit": stats["limit"],
             })
@@ -146,7 +146,7 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
             "residual_harmonics_after_n": segment_harmonics(rec, s, resid1),
         })
     ks, law, _, _ = physical(rec, final)
-    rls = identify(test).to_dict()
+    rls = identify(tests[0]).to_dict()  # the paper's recursive estimate of the first part
     rls.pop("trajectory")
     nominal_out = {
         "model": "F = ks x + c v + C2 v|v|",
@@ -199,8 +199,9 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
         next_experiment = design_next_experiment(rec, groups, res)
     nominal_out["resolution"] = res.to_dict()
     nominal_out["selection"]["ambiguity"] = (
-        "a rival ties when the mean difference of held-out gains over segments is within %.0f standard errors "
-        "(from its spread across segments) or below %.2f" % (AMBIGUITY_SIGMAS, AMBIGUITY_FLOOR))
+        "a rival ties when its extra held-out error per sample, in noise variances, averaged over segments, is "
+        "within %.0f standard errors of 0 (from its spread across segments) or below %.2f"
+        % (AMBIGUITY_SIGMAS, AMBIGUITY_FLOOR))
     report = _finite({"effects": effects_out, "gap_before": gap_before, "gap_after": gap_after,
                       "nominal": nominal_out, "segments": segments_out, "candidates": candidates,
                       "notes": notes, "next_experiment": next_experiment})

@@ -15,11 +15,25 @@ pipeline loss C2 v|v|, spring ks in parallel. Hidden effects, as the hardware ha
 * force_offset: a constant;
 * backlash: free play b between rod and piston, tracked on a 10 kHz grid;
 * rectifier_drop: the generator current is sign(E) max(|E| - V_d, 0) / R_loop;
-* sensor_delay: the force channel samples F(t - tau).
+* sensor_delay: the force channel samples F(t - tau);
+* leakage: a bypass orifice beside the motor, u_bypass = L sign(F) sqrt(|F| / 1 kN); the motor
+  velocity solved from the piston's by Newton's method on the whole array;
+* progressive_spring: k3 x^3 beside ks;
+* damping_drift: the inherent damping falls by `drift` N s/m per kJ the damping path has
+  absorbed, the energy found by fixed-point iteration (three passes) of the drifted force.
 
 Measurement chain: force noise (Gaussian) then quantisation to the ADC step; displacement noise
-2 um quantised to 1 um; current noise 10 mA quantised to 5 mA; velocity (when logged) with
-0.5 mm/s noise.
+2 um quantised to `lsb_x_m` (1 um); current noise 10 mA quantised to 5 mA; velocity (when
+logged) with 0.5 mm/s noise; with `drift`, a slow zero drift of the load cell (1.5 N over the
+test, a ramp plus a slow wave) and of the displacement sensor (15 um).
+
+Two discretisations (BenchCase.generator), deliberately different:
+* "A": the motion and its analytic derivatives on a 10 kHz grid, the oil column by LSODA,
+  every channel sampled at grid instants (the sample rate must divide 10 kHz);
+* "B": the displacement only, on a grid 8 (4 at >= 2 kHz) times finer than the sample rate;
+  the rod velocity from central differences of it; the oil column by backward Euler on that
+  grid; the force channel an integrating ADC (the mean over each sample interval, as a
+  sigma-delta converter reports it), displacement latched at the sample instant.
 """
 
 from __future__ import annotations
@@ -66,6 +80,9 @@ class BenchCase:
     current: bool = False
     velocity: bool = False
     seed: int = 0
+    generator: str = "A"
+    lsb_x_m: float = 1e-6
+    drift: bool = False
 
 
 def imposed_motion(t: np.ndarray, segments) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -134,6 +151,38 @@ def _invert_damper(force: float, case: BenchCase, guess: float) -> float:
     return w
 
 
+def motor_velocity(u: np.ndarray, case: BenchCase) -> np.ndarray:
+    """What passes the motor when a bypass orifice leaks beside it: w + L sqrt(F(w) / 1 kN) = |u|
+    by Newton's method (from w = |u|, monotone), signs restored."""
+    leak = case.hidden.get("leakage", 0.0)
+    if leak == 0:
+        return u.copy()
+    mag = np.abs(u)
+    w = mag.copy()
+    h = 1e-7
+    for _ in range(40):
+        g = np.maximum(damper_force(w, case), 0.0)
+        res = w + leak * np.sqrt(g / 1000.0) - mag
+        gp = np.maximum(damper_force(w + h, case), 0.0)
+        slope = 1.0 + leak * (np.sqrt(gp / 1000.0) - np.sqrt(g / 1000.0)) / h
+        w = np.clip(w - res / slope, 0.0, mag)
+    return np.sign(u) * w
+
+
+def drifted_force(t: np.ndarray, w: np.ndarray, u: np.ndarray, force: np.ndarray, case: BenchCase) -> np.ndarray:
+    """The damping force with the inherent damping drifting by the energy absorbed so far."""
+    drift = case.hidden.get("damping_drift", 0.0)
+    if drift == 0:
+        return force
+    out = force
+    for _ in range(3):
+        p = out * u
+        energy = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
+        drop = np.minimum(drift * energy / 1000.0, CS_N_S_PER_M)
+        out = force - drop * w
+    return out
+
+
 def piston_velocity(x: np.ndarray, v: np.ndarray, gap: float) -> np.ndarray:
     """Free play of total width `gap`: the piston moves only while the rod pushes it."""
     if gap == 0:
@@ -176,29 +225,90 @@ def hydraulic_force(t: np.ndarray, w: np.ndarray, case: BenchCase) -> np.ndarray
     return sol.y[0]
 
 
+def rod_force(t: np.ndarray, x: np.ndarray, v: np.ndarray, a: np.ndarray, case: BenchCase,
+              column=None) -> tuple[np.ndarray, np.ndarray]:
+    """(load-cell force before the sensor, motor velocity) on a fine grid."""
+    u = piston_velocity(x, v, case.hidden.get("backlash", 0.0))
+    w = motor_velocity(u, case)
+    hyd = (column or hydraulic_force)(t, w, case)
+    hyd = drifted_force(t, w, u, hyd, case)
+    force = (KS_N_PER_M * x + case.hidden.get("progressive_spring", 0.0) * x ** 3 + hyd
+             + case.hidden.get("coulomb_friction", 0.0) * np.sign(v)
+             + case.hidden.get("rotor_inertia", 0.0) * a
+             + case.hidden.get("force_offset", 0.0))
+    return force, w
+
+
+def column_backward_euler(t: np.ndarray, w: np.ndarray, case: BenchCase) -> np.ndarray:
+    """Generator B's oil column: backward Euler, F1 = F0 + k h (w1 - u1), F1 = damper(u1),
+    i.e. damper(u1) + k h u1 = F0 + k h w1, solved by Newton from the previous u."""
+    k = case.hidden.get("oil_compressibility", 0.0)
+    if k == 0:
+        return damper_force(w, case)
+    out = np.empty_like(w)
+    f = float(damper_force(w[0], case))
+    u = float(w[0])
+    out[0] = f
+    for i in range(1, len(w)):
+        kh = k * (t[i] - t[i - 1])
+        rhs = f + kh * w[i]
+        for _ in range(30):
+            g = _damper_scalar(u, case) + kh * u - rhs
+            slope = (_damper_scalar(u + 1e-7, case) - _damper_scalar(u - 1e-7, case)) / 2e-7 + kh
+            step = g / slope
+            u -= step
+            if abs(step) < 1e-12:
+                break
+        f = rhs - kh * u
+        out[i] = f
+    return out
+
+
+def sensor_drift(ts: np.ndarray, size: float, end: float, phase: float) -> np.ndarray:
+    """A slow zero drift: a ramp to `size` plus a wave of a third of it over the test."""
+    return size * (ts / end + (1.0 / 3.0) * np.sin(2 * math.pi * ts / end + phase))
+
+
 def simulate(case: BenchCase) -> dict[str, np.ndarray]:
     """The case's channels at its sample rate."""
     rng = np.random.default_rng(case.seed)
     end = duration(case.segments)
-    tf = np.arange(0.0, end + 0.05, FINE_DT)
-    x, v, a = imposed_motion(tf, case.segments)
-    w = piston_velocity(x, v, case.hidden.get("backlash", 0.0))
-    force = (KS_N_PER_M * x + hydraulic_force(tf, w, case)
-             + case.hidden.get("coulomb_friction", 0.0) * np.sign(v)
-             + case.hidden.get("rotor_inertia", 0.0) * a
-             + case.hidden.get("force_offset", 0.0))
     dt = 1.0 / case.sample_rate_hz
     ts = np.arange(0.0, end, dt)
-    k = np.rint(ts / FINE_DT).astype(int)   # sample instants lie on the fine grid
     delay = case.hidden.get("sensor_delay", 0.0)
-    f_s = np.interp(ts - delay, tf, force) if delay else force[k]
+    if case.generator == "A":
+        tf = np.arange(0.0, end + 0.05, FINE_DT)
+        x, v, a = imposed_motion(tf, case.segments)
+        force, w = rod_force(tf, x, v, a, case)
+        k = np.rint(ts / FINE_DT).astype(int)   # sample instants lie on the fine grid
+        assert np.allclose(k * FINE_DT, ts, atol=1e-9), "generator A: the sample rate must divide 10 kHz"
+        f_s = np.interp(ts - delay, tf, force) if delay else force[k]
+        x_true, v_true, w_s = x[k], v[k], w[k]
+    else:
+        sub = 8 if case.sample_rate_hz < 2000 else 4
+        h = dt / sub
+        tf = np.arange(-dt, end + 0.05, h)
+        x, _, _ = imposed_motion(np.maximum(tf, 0.0), case.segments)
+        v = np.gradient(x, h)
+        a = np.gradient(v, h)
+        force, w = rod_force(tf, x, v, a, case, column=column_backward_euler)
+        # the integrating ADC: the mean of the force over the interval ending at each sample
+        # (of the delayed force, shifted on the fine grid)
+        shifted = np.interp(tf - delay, tf, force) if delay else force
+        csum = np.concatenate([[0.0], np.cumsum(shifted)])
+        idx = np.rint((ts + dt) / h).astype(int)      # fine index of each sample instant (tf[0] = -dt)
+        f_s = (csum[idx + 1] - csum[idx + 1 - sub]) / sub
+        x_true, v_true, w_s = x[idx], v[idx], w[idx]
+    if case.drift:
+        f_s = f_s + sensor_drift(ts, 1.5, end, 0.3)
+        x_true = x_true + sensor_drift(ts, 15e-6, end, 1.1)
     f_s = np.round((f_s + rng.normal(0.0, case.noise_n, len(ts))) / case.lsb_n) * case.lsb_n
-    x_s = np.round((x[k] + rng.normal(0.0, 2e-6, len(ts))) / 1e-6) * 1e-6
+    x_s = np.round((x_true + rng.normal(0.0, 2e-6, len(ts))) / case.lsb_x_m) * case.lsb_x_m
     out = {"time_s": ts, "displacement_m": x_s, "force_N": f_s}
     if case.velocity:
-        out["velocity_m_s"] = v[k] + rng.normal(0.0, 5e-4, len(ts))
+        out["velocity_m_s"] = v_true + rng.normal(0.0, 5e-4, len(ts))
     if case.current:
-        cur = current_of(w, case)[k] + rng.normal(0.0, 0.01, len(ts))
+        cur = current_of(w_s, case) + rng.normal(0.0, 0.01, len(ts))
         out["current_A"] = np.round(cur / 0.005) * 0.005
     return out
 
@@ -240,3 +350,97 @@ CASES: tuple[BenchCase, ...] = (
     BenchCase("clean", {}, 1000, noise_n=2, current=True, velocity=True, seed=17),
     BenchCase("clean_noisy_500Hz", {}, 500, PAPER_1HZ, noise_n=10, lsb_n=2, seed=18),
 )
+
+
+# --- the whole case set (make discrepancy-cases) and its representative subset (CI) -----------
+
+#: each effect at two sizes (the smaller about the smallest a 40 % gap shrink allows at the
+#: case's noise), in SI units of the effect's own size
+SIZES = {
+    "coulomb_friction": (30.0, 80.0),
+    "rotor_inertia": (12.0, 26.0),
+    "oil_compressibility": (1.0e6, 3.0e5),
+    "force_offset": (15.0, 50.0),
+    "backlash": (0.5e-3, 2.0e-3),
+    "rectifier_drop": (1.0, 2.0),
+    "sensor_delay": (2e-3, 6e-3),
+    "leakage": (0.25, 0.5),
+    "progressive_spring": (3.0e6, 8.0e6),
+    "damping_drift": (150.0, 300.0),
+}
+RATES = (250.0, 500.0, 1000.0, 2000.0, 5000.0)
+PAIRS = ({"coulomb_friction": 50.0, "rotor_inertia": 20.0}, {"force_offset": 30.0, "backlash": 1.5e-3},
+         {"progressive_spring": 5.0e6, "coulomb_friction": 40.0}, {"leakage": 0.12, "force_offset": 25.0})
+
+
+def _case_for(name: str, hidden: dict, gen: str, k: int) -> BenchCase:
+    """One case of the set: the sample rate cycles through RATES, the delay needs a rate whose
+    sample period it exceeds, 5 kHz files run the short sweep (the file stays small)."""
+    rate = RATES[k % len(RATES)]
+    if "sensor_delay" in hidden:
+        rate = max(rate, 1000.0)
+    if ("rectifier_drop" in hidden or "leakage" in hidden) and rate < 500:
+        rate = 500.0
+    segs = SHORT_SWEEP if rate >= 5000 else SWEEP
+    current = "rectifier_drop" in hidden
+    load = 0.5 if "rectifier_drop" in hidden else (1.0 if "oil_compressibility" in hidden else 4.0)
+    noise = (2.0, 3.0, 4.0)[k % 3]
+    return BenchCase(f"{gen}_{name}", hidden, rate, segs, noise_n=noise, lsb_n=0.5 if k % 2 else 0.1,
+                     load_ohm=load, current=current, seed=100 + k, generator=gen,
+                     lsb_x_m=(1e-6, 5e-6, 1e-5)[k % 3], drift=k % 2 == 0)
+
+
+def case_set(generator: str) -> tuple[BenchCase, ...]:
+    cases, k = [], 0
+    for name, sizes in SIZES.items():
+        for size in sizes:
+            cases.append(_case_for(f"{name}_{size:g}", {name: size}, generator, k))
+            k += 1
+    for pair in PAIRS:
+        cases.append(_case_for("pair_" + "_".join(sorted(pair)), dict(pair), generator, k))
+        k += 1
+    for j, (noise, drift) in enumerate(((2.0, False), (10.0, False), (3.0, True))):
+        c = _case_for(f"null_{j}", {}, generator, k)
+        cases.append(BenchCase(c.name, {}, RATES[j * 2], SWEEP, noise_n=noise, lsb_n=2.0 if noise >= 10 else 0.5,
+                               current=j == 0, velocity=j == 0, seed=200 + j, generator=generator,
+                               lsb_x_m=1e-5, drift=drift))
+        k += 1
+    return tuple(cases)
+
+
+ALL_CASES = case_set("A") + case_set("B")
+
+#: CI's representative subset: every effect once, both generators, 250 Hz to 5 kHz, quantised
+#: and drifting sensors, an ambiguous pair and a null file
+CI_CASES = tuple(c for c in ALL_CASES if c.name in {
+    "B_coulomb_friction_30", "A_rotor_inertia_26", "B_oil_compressibility_300000", "B_backlash_0.0005",
+    "A_sensor_delay_0.006", "B_leakage_0.5", "A_progressive_spring_8e+06", "B_damping_drift_300",
+    "B_rectifier_drop_2", "A_force_offset_15", "B_null_1", "A_null_2"})
+
+
+def classify(case: BenchCase, report: dict) -> tuple[str, str]:
+    """(outcome, detail) of one file: "exact" (the named set is the hidden set), "group" (an
+    ambiguity group names it: one member of each named effect's group, chosen or alternative,
+    makes the hidden set), "null" (nothing hidden, nothing named), or "fail"."""
+    named = [e["name"] for e in report["effects"]]
+    groups = [{e["name"], *(a["name"] for a in e.get("alternatives", []))} for e in report["effects"]]
+    hidden = set(case.hidden)
+    for e in report["effects"]:
+        rz = e["evidence"]["resolvability"]
+        if not rz["resolvable"] or rz["margin"] < 1.0:
+            return "fail", f"{e['name']} named below its resolvability limit ({rz['reason']})"
+    if hidden and not report["gap_after"] <= 0.6 * report["gap_before"]:
+        return "fail", f"gap {report['gap_before']:.4f} -> {report['gap_after']:.4f}: less than 40 % shrink"
+    if not hidden:
+        return ("null", "") if not named else ("fail", f"null file names {named}")
+    if set(named) == hidden:
+        return "exact", ""
+    if len(groups) == len(hidden) and _covers(groups, hidden):
+        return "group", f"groups {[sorted(g) for g in groups]}"
+    return "fail", f"hidden {sorted(hidden)}, named {named}, groups {[sorted(g) for g in groups]}"
+
+
+def _covers(groups: list[set], hidden: set) -> bool:
+    if not groups:
+        return not hidden
+    return any(_covers(groups[1:], hidden - {m}) for m in groups[0] if m in hidden)
