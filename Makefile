@@ -27,7 +27,7 @@ PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
 DURATIONS      = awk '/slowest .* durations/ {p = 1; print; next} p && /^[0-9.]+s +(setup|call|teardown) / {print; next} p {exit}' \
                  $(1)/test-log.txt > $(1)/test-durations.txt
 
-.PHONY: venv demo test test-latest lint lock bench clean
+.PHONY: venv demo test test-latest lint lock bench clean discrepancy-cases
 
 venv: $(STAMP)
 
@@ -45,6 +45,12 @@ $(STAMP): $(LOCKED) pyproject.toml
 
 demo: $(STAMP)
 	$(PY) -m tools.cli demo --out out/demo
+
+# the whole discrepancy case set on both test generators (tests/tools/discrepancy/case_set.py);
+# CI runs its representative subset (tests/tools/discrepancy/test_case_set.py)
+discrepancy-cases: $(STAMP)
+	@mkdir -p out
+	$(PY) tests/tools/discrepancy/case_set.py --out out/discrepancy-cases.json
 
 lint: $(STAMP)
 	$(VENV)/bin/lint-imports

@@ -120,7 +120,16 @@ def _named(report: dict) -> list[dict]:
     return [{"name": e["name"], "alternatives": [a["name"] for a in e["alternatives"]]} for e in report["effects"]]
 
 
+#: the follow-up flags' defaults, for callers that build the namespace of the original flags
+FOLLOW_UP_DEFAULTS = {"follow_up": False, "follow_up_out": None, "interface": None, "channel": None,
+                      "bitrate": 1_000_000, "effect": [], "plant_params": "paper_table1", "force_noise_n": 0.0,
+                      "seed": 1, "digipot_code": 128}
+
+
 def run(args: argparse.Namespace) -> int:
+    for key, value in FOLLOW_UP_DEFAULTS.items():
+        if not hasattr(args, key):
+            setattr(args, key, value)
     _check_follow_up_flags(args)
     params = load_params(args.params)
     test = read_input(args.csv)

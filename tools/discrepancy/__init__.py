@@ -19,23 +19,41 @@ with it.
    held-out segments with at least MIN_CV_GAIN less squared error, and (c) at least half the
    held-out segments improve. Of the accepted ones the lowest BIC wins; forward selection
    repeats up to MAX_EFFECTS, then each named effect must still pass given the others.
-   A clean file (also a noisy one) passes nothing and gets an empty list.
+   A clean file (also a noisy one) passes nothing and gets an empty list. An accepted
+   candidate must also clear its resolvability limit (tools.discrepancy.resolution); rivals
+   that tie with the chosen one (tools.discrepancy.selection: extra held-out error within
+   2 standard errors or below one noise variance per sample) become its alternatives, and
+   for such a group tools.discrepancy.experiment designs the segment that tells them apart.
 4. The named effects are evaluated through plant_sim.effects.rod_force_record (the plant's
    own code) with the fitted sizes; the gap (NRMSE = RMS(measured - model) / std(measured))
    is reported before and after, overall and per segment, and a PNG of the force loops before
    and after is written beside the JSON as `<OUT without .json>.loops.png`.
-5. The JSON has exactly the keys effects, gap_before, gap_after, nominal, segments:
+5. The JSON has the keys effects, gap_before, gap_after, nominal, segments (and, added
+   since: candidates, notes, next_experiment, follow_up):
    effects[i] = {name, parameters (sizes in rig units, see effect_parameters), evidence
    (bic_drop, rss_reduction, held_out_rss_reduction, segments_improved/total,
    held_out_gain_per_segment, contribution_rms_n, signature, refined_rivals_rss_ratio,
    runners_up)}; gap_* = NRMSE overall; nominal = {model, parameters, ci95, rls (the paper's
    recursive estimate), refit_with_effects, samples, sample_rate_hz, residual and
-   residual_after (diagnostics of step 2), selection (every candidate at every step)};
+   residual_after (diagnostics of step 2), selection (every candidate at every step, with
+   resolvable, contribution_rms_n, resolvability_reason; ambiguity: the tie rule), resolution
+   (sample period, force noise floor, displacement LSB and noise, excitation band)};
+   effects[i] also has alternatives [{name, parameters, residual_ratio,
+   held_out_rss_reduction, gap_after, mean_held_out_excess_error, standard_error, tie_limit}]
+   and evidence.resolvability {rules [{rule, value, limit, margin}], resolvable, margin,
+   reason}; candidates[i] = {name, step, parameters, held_out_rss_reduction, bic_drop,
+   resolvable, resolvability, reason}: fits that passed the held-out test but are not named;
+   notes[i] = {kind ("timing"), text, delay_s, sample_period_s}; next_experiment = null or
+   {group, possible, frequency_hz, amplitude_m, cycles, duration_s, peak_velocity_m_s,
+   predicted_peak_force_n, separation_rms_n, separation_over_noise, expected_evidence_z,
+   noise_floor_n, segments_flag, limits}; follow_up = null (no --follow-up) or {ran, reason}
+   or {ran, source, log, record, samples, segment, before, decided, resolved};
    segments[i] = {index, group, start_s, end_s, samples, frequency_hz, amplitude_m,
    peak_velocity_m_s, gap_before, gap_after, rms_residual_*_n, residual_harmonics_*_n}.
 
-The steps live in their own modules: record (segments), diagnostics (step 2), model and
-selection (step 3), physical (step 4), workflow (`analyse`, the whole), report (PNG, lines).
+The steps live in their own modules: record (segments), diagnostics (step 2), model,
+resolution, selection and experiment (step 3), physical (step 4), workflow (`analyse`, the
+whole), report (PNG, lines).
 """
 
 from tools.discrepancy.workflow import Result, analyse

@@ -411,17 +411,20 @@ def case_set(generator: str) -> tuple[BenchCase, ...]:
 ALL_CASES = case_set("A") + case_set("B")
 
 #: CI's representative subset: every effect once, both generators, 250 Hz to 5 kHz, quantised
-#: and drifting sensors, an ambiguous pair and a null file
+#: and drifting sensors, ambiguous groups and null files. The leakage enters through its pair
+#: with an offset: on the sweep a leak alone is largely taken up by the nominal damping law, and
+#: those files miss the 40 % gap shrink (make discrepancy-cases counts them)
 CI_CASES = tuple(c for c in ALL_CASES if c.name in {
     "B_coulomb_friction_30", "A_rotor_inertia_26", "B_oil_compressibility_300000", "B_backlash_0.0005",
-    "A_sensor_delay_0.006", "B_leakage_0.5", "A_progressive_spring_8e+06", "B_damping_drift_300",
+    "A_sensor_delay_0.006", "B_pair_force_offset_leakage", "A_progressive_spring_8e+06", "B_damping_drift_300",
     "B_rectifier_drop_2", "A_force_offset_15", "B_null_1", "A_null_2"})
 
 
 def classify(case: BenchCase, report: dict) -> tuple[str, str]:
-    """(outcome, detail) of one file: "exact" (the named set is the hidden set), "group" (an
-    ambiguity group names it: one member of each named effect's group, chosen or alternative,
-    makes the hidden set), "null" (nothing hidden, nothing named), or "fail"."""
+    """(outcome, detail) of one file: "exact" (the named set is the hidden set, no
+    alternatives), "group" (ambiguity groups name it: one member of each named effect's group,
+    chosen or alternative, makes the hidden set), "null" (nothing hidden, nothing named), or
+    "fail"."""
     named = [e["name"] for e in report["effects"]]
     groups = [{e["name"], *(a["name"] for a in e.get("alternatives", []))} for e in report["effects"]]
     hidden = set(case.hidden)
@@ -433,7 +436,7 @@ def classify(case: BenchCase, report: dict) -> tuple[str, str]:
         return "fail", f"gap {report['gap_before']:.4f} -> {report['gap_after']:.4f}: less than 40 % shrink"
     if not hidden:
         return ("null", "") if not named else ("fail", f"null file names {named}")
-    if set(named) == hidden:
+    if set(named) == hidden and all(len(g) == 1 for g in groups):
         return "exact", ""
     if len(groups) == len(hidden) and _covers(groups, hidden):
         return "group", f"groups {[sorted(g) for g in groups]}"

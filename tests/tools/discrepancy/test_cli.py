@@ -10,7 +10,8 @@ import sys
 
 import pytest
 
-KEYS = {"effects", "gap_before", "gap_after", "nominal", "segments", "candidates", "notes", "next_experiment"}
+KEYS = {"effects", "gap_before", "gap_after", "nominal", "segments", "candidates", "notes", "next_experiment",
+        "follow_up"}
 
 
 def run(*args: str) -> subprocess.CompletedProcess:

@@ -170,3 +170,39 @@ def test_play_operator_stays_within_the_gap(xs, gap):
         # it moves only when the rod pushes it at an end of the gap
         assert e_new == e or abs(abs(x - e_new) - gap / 2) < 1e-12
         e = e_new
+
+
+@pytest.mark.parametrize("bench, tol", [(fx.BenchEffects(leakage_m_s_at_1kn=0.2), 1e-9),
+                                        (fx.BenchEffects(progressive_spring_n_per_m3=5e6), 1e-9),
+                                        (fx.BenchEffects(damping_drift_n_s_per_m_per_kj=200.0), 0.2)],
+                         ids=["leakage", "progressive_spring", "damping_drift"])
+def test_force_test_effects_the_plant_and_the_record_agree(bench, tol):
+    """BenchPlant steps the BenchEffects per sample (the plant process's bench mode); the
+    workflow's rod_force_record computes them over the record: the same force, exactly for the
+    leak and the spring. The drift's record integrates the undrifted power (first order): it
+    overstates the energy by the drift's share of the damping, ~9 % here, so its peak error is
+    that share of the drift force's peak (about twice its RMS): tol 0.2 of the RMS."""
+    from plant_sim.bench import SWEEP_16S, BenchPlant, motion_record
+
+    params = load_params("paper_table1")
+    plant = BenchPlant(params, SWEEP_16S, bench=bench)
+    run = plant.run()
+    plain = BenchPlant(params, SWEEP_16S).run()
+    _, _, a = motion_record(SWEEP_16S, run["time_s"])
+    f = fx.rod_force_record(run["time_s"], run["displacement_m"], run["velocity_m_s"], a,
+                            spring_n_per_m=plant.spring, damper=plant.base_law, effects=params.effects,
+                            reflected_mass_kg=plant.reflected_mass_kg, bench=bench)
+    effect_rms = float(np.sqrt(np.mean((run["force_N"] - plain["force_N"]) ** 2)))
+    assert effect_rms > 10.0
+    assert float(np.max(np.abs(f - run["force_N"]))) <= tol * effect_rms
+    assert bench.active() and len(bench.active()) == 1
+
+
+def test_bypass_velocity_solves_its_equation_on_scalars_and_arrays():
+    law = fx.DamperLaw(500.0, 1000.0, 250.0)
+    u = np.linspace(-0.4, 0.4, 81)
+    w = fx.bypass_velocity(u, law, 0.2)
+    assert np.allclose(fx.bypass_piston_velocity(law.force(w), law, 0.2), u, atol=1e-12)
+    assert [fx.bypass_velocity(float(x), law, 0.2) for x in u] == pytest.approx(list(w), abs=1e-14)
+    with pytest.raises(ValueError, match="leakage_m_s_at_1kn"):
+        fx.BenchEffects(leakage_m_s_at_1kn=-1.0)

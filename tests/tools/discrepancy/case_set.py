@@ -1,0 +1,61 @@
+"""The whole discrepancy case set on both generators (bench_files.ALL_CASES), `make
+discrepancy-cases`: every file analysed, classified (bench_files.classify) and counted per
+generator; the table is printed and written to out/discrepancy-cases.json. Exit 1 when a file
+fails. Run from the repository root: `.venv/bin/python tests/tools/discrepancy/case_set.py`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import bench_files  # noqa: E402  (the generator lives beside the tests)
+
+from plant_sim.params import load_params  # noqa: E402
+from tools.discrepancy import analyse  # noqa: E402
+from tools.forcetest import read_forcetest  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="out/discrepancy-cases.json")
+    ap.add_argument("--only", nargs="*", default=None, help="case names (default: all)")
+    args = ap.parse_args(argv)
+    params = load_params("paper_table1")
+    cases = [c for c in bench_files.ALL_CASES if not args.only or c.name in args.only]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            path = bench_files.write_bench_file(case, Path(tmp) / f"{case.name}.csv")
+            t0 = time.perf_counter()
+            report = analyse(read_forcetest(path), params).report
+            seconds = time.perf_counter() - t0
+            outcome, detail = bench_files.classify(case, report)
+            named = [{"name": e["name"], "alternatives": [a["name"] for a in e["alternatives"]]}
+                     for e in report["effects"]]
+            rows.append({"case": case.name, "generator": case.generator, "sample_rate_hz": case.sample_rate_hz,
+                         "hidden": case.hidden, "named": named, "outcome": outcome, "detail": detail,
+                         "gap_before": report["gap_before"], "gap_after": report["gap_after"], "seconds": seconds})
+            print(f"{case.name:44s} {case.sample_rate_hz:6.0f} Hz  {outcome:5s} {seconds:5.1f} s  {detail}", flush=True)
+    counts = {}
+    for gen in sorted({r["generator"] for r in rows}):
+        mine = [r for r in rows if r["generator"] == gen]
+        counts[gen] = {"files": len(mine), **{k: sum(r["outcome"] == k for r in mine)
+                                              for k in ("exact", "group", "null", "fail")},
+                       "slowest_s": max(r["seconds"] for r in mine)}
+    for gen, c in counts.items():
+        print(f"generator {gen}: {c['files']} files, {c['exact']} exact, {c['group']} group-containing, "
+              f"{c['null']} null-correct, {c['fail']} failures; slowest {c['slowest_s']:.1f} s")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"counts": counts, "files": rows}, indent=1) + "\n", encoding="utf-8")
+    return 1 if any(r["outcome"] == "fail" for r in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
