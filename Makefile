@@ -61,7 +61,7 @@ test: $(STAMP) lint
 	set -o pipefail; $(PY) -m pytest -q $(call PYTEST_REPORTS,out) 2>&1 | tee out/test-log.txt; \
 	rc=$$?; $(call DURATIONS,out); exit $$rc
 
-test-latest:
+test-latest: c-lib
 	@rm -rf out/latest && mkdir -p out/latest
 	set -o pipefail; tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
 	$(PYTHON) -m venv "$$tmp/venv" && \
