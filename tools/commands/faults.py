@@ -11,11 +11,11 @@ import sys
 from pathlib import Path
 
 from eha_common.errors import InputError
-from eha_common.fileio import write_json_atomic
+from eha_common.fileio import write_json_atomic, write_text_atomic
 from hil.controller.session import FIRMWARE_BUILDS
 from hil.host.stopping import stop_on_signals
 from tools.constcheck import load_constants
-from tools.faults import MatrixConfig, run_matrix, table
+from tools.faults import MatrixConfig, junit_xml, run_matrix, table
 
 
 def _count(text: str) -> int:
@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
                         help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
                              "the C99 build; `make c-lib`)")
+    parser.add_argument("--junit", metavar="FILE", default=None,
+                        help="also write the matrix as a JUnit XML report: one test case per fault, failed when the "
+                             "fault was not detected or the safe state came later than the target")
     parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
     parser.add_argument("--firmware-constants", metavar="FILE", default=None,
                         help="run the firmware on this generated constants module instead of the committed one "
@@ -56,13 +59,15 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop:
         matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True), stop=stop)
         write_json_atomic(out, matrix)
+        if args.junit:
+            write_text_atomic(args.junit, junit_xml(matrix, args.only))
     if stop.requested:
         s = matrix["stop"]
         print(f"eha faults: stopped by {s['reason'].upper()} in {s['at_fault']} at tick {s['at_tick']}; "
               f"matrix of what ran in {out}, logs in {logs}", file=sys.stderr)
         return stop.exit_code()
     print(table(matrix))
-    print(f"matrix written to {out}")
+    print(f"matrix written to {out}" + (f", JUnit report to {args.junit}" if args.junit else ""))
     failed = matrix["summary"]["failed"]
     if failed:
         print(f"eha faults: {len(failed)} fault(s) not detected or not safe within "
