@@ -232,6 +232,12 @@ class RealtimeSession(LockstepSession):
             self.host_steal_pct = steal_pct(host0, host_cpu_ticks())
 
     # -- record -------------------------------------------------------------------------------
+    def period_deviation_us(self) -> list[float]:
+        """Every measured period minus the nominal one, us, in tick order (the samples behind
+        the record's period jitter, which is their absolute value)."""
+        period = self.period_ns
+        return [(d - period) / 1e3 for d in self._starts]
+
     def timing(self) -> dict:
         period = self.period_ns
         jitter = sorted(abs(d - period) for d in self._starts)

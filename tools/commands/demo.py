@@ -24,6 +24,7 @@ DBC. Written to --out:
     passive/frames.blf,    passive/session.json,    passive/plant_truth.csv
     sprung_acceleration.png, tyre_load.png, regen_power.png, supercap_mosfets.png
     demo_report.json       (the figures of the printed report)
+    report.html            (self-contained session report: identity, metrics, plots, faults, counters)
 
 The performance figures come from the plant's physical outputs per step (the truth CSV the
 plant process writes: tyre load and regen power are not on the wire), sampled at the end of
@@ -53,6 +54,7 @@ from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
 from plant_sim.storage import load_path
 from tools.plots import new_figure, save_png
+from tools.report import demo_report
 
 PASSIVE_STYLE = {"color": "tab:blue", "lw": 0.8, "label": "passive"}
 CONTROLLED_STYLE = {"color": "tab:red", "lw": 0.8, "label": "controlled (LQG)"}
@@ -107,20 +109,28 @@ def _change(before: float, after: float) -> str:
     return f"{100.0 * (after - before) / abs(before):+.2f} %"
 
 
+REPORT_ROWS = (("sigma_a_m_s2", "sigma_a (m/s^2)", "{:.4f}"), ("sigma_fd_n", "sigma_Fd (N)", "{:.1f}"),
+               ("sigma_preg_w", "sigma_Preg (W)", "{:.2f}"),
+               ("eta_paper_eq22_pct", "eta (paper eq 22, %)", "{:.2f}"),
+               ("supercap_energy_gained_j", "supercap energy gained (J)", "{:.2f}"),
+               ("regenerated_energy_j", "regenerated energy I^2 R0 (J)", "{:.2f}"),
+               ("supercap_v_end", "supercap voltage at the end (V)", "{:.3f}"),
+               ("loaded_pct", "time the generator had a load (%)", "{:.1f}"))
+
+
+def report_rows(passive: dict, controlled: dict) -> list[list[str]]:
+    """The Table-2 rows: label, passive, controlled, change (formatted)."""
+    return [[label, fmt.format(passive[key]), fmt.format(controlled[key]), _change(passive[key], controlled[key])]
+            for key, label, fmt in REPORT_ROWS]
+
+
 def report(passive: dict, controlled: dict, duration_s: float, road: str, speed: float, topology: str) -> str:
     rows = [f"Table 2 style: ISO 8608 class {road} road, {speed:g} m/s, {duration_s:g} s, lockstep over the SLCAN "
             f"socket, "
             f"discharge topology {topology}",
             f"{'':<34} {'passive':>12} {'controlled':>12} {'change':>10}"]
-    for key, label, fmt in (("sigma_a_m_s2", "sigma_a (m/s^2)", "{:.4f}"), ("sigma_fd_n", "sigma_Fd (N)", "{:.1f}"),
-                            ("sigma_preg_w", "sigma_Preg (W)", "{:.2f}"),
-                            ("eta_paper_eq22_pct", "eta (paper eq 22, %)", "{:.2f}"),
-                            ("supercap_energy_gained_j", "supercap energy gained (J)", "{:.2f}"),
-                            ("regenerated_energy_j", "regenerated energy I^2 R0 (J)", "{:.2f}"),
-                            ("supercap_v_end", "supercap voltage at the end (V)", "{:.3f}"),
-                            ("loaded_pct", "time the generator had a load (%)", "{:.1f}")):
-        p, c = passive[key], controlled[key]
-        rows.append(f"{label:<34} {fmt.format(p):>12} {fmt.format(c):>12} {_change(p, c):>10}")
+    for label, p, c, change in report_rows(passive, controlled):
+        rows.append(f"{label:<34} {p:>12} {c:>12} {change:>10}")
     for name, fig in (("passive", passive), ("controlled", controlled)):
         sw = fig["mosfet_switches"]
         text = ", ".join(f"{s['mosfet']} {'on' if s['on'] else 'off'} {s['time_s']:.3f}" for s in sw[:8])
@@ -274,6 +284,8 @@ def run(args: argparse.Namespace) -> int:
               f"discharges the bank (docs/physics.md#item-10): loaded only {figs['passive']['loaded_pct']:.1f} % "
               f"(passive) / {figs['controlled']['loaded_pct']:.1f} % (controlled) of this run, so both runs are "
               f"mostly an open-circuit damper; --discharge-topology bypass runs the documented fix")
+    html = demo_report(out, {n: o.record for n, o in records.items()}, truths,
+                       report_rows(figs["passive"], figs["controlled"]), pngs)
     wall = time.perf_counter() - t_start
     write_json_atomic(out / "demo_report.json", {
         "schema": "eha-demo", "version": 1, "duration_s": args.duration, "road_class": road, "speed_m_s": speed,
@@ -282,10 +294,10 @@ def run(args: argparse.Namespace) -> int:
         "bus_load_pct": load.load_pct, "mosfet_b_switched_on": switched, "wall_time_s": wall,
         "sessions": {name: {"log": str(o.log_path), "record": str(o.record_path), "truth": str(o.truth_path),
                             "metrics": o.record["metrics"]} for name, o in records.items()},
-        "plots": [str(p) for p in pngs],
+        "plots": [str(p) for p in pngs], "report_html": str(html),
     })
     print(f"[demo] wrote {out}/: controlled/ and passive/ (frames.blf, session.json, plant_truth.csv), "
-          f"{', '.join(p.name for p in pngs)}, demo_report.json ({wall:.1f} s)")
+          f"{', '.join(p.name for p in pngs)}, demo_report.json, report.html ({wall:.1f} s)")
     return 0
 
 

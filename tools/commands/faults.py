@@ -16,6 +16,7 @@ from hil.controller.session import FIRMWARE_BUILDS
 from hil.host.stopping import stop_on_signals
 from tools.constcheck import load_constants
 from tools.faults import MatrixConfig, junit_xml, run_matrix, table
+from tools.report import faults_report
 
 
 def _count(text: str) -> int:
@@ -66,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"eha faults: stopped by {s['reason'].upper()} in {s['at_fault']} at tick {s['at_tick']}; "
               f"matrix of what ran in {out}, logs in {logs}", file=sys.stderr)
         return stop.exit_code()
+    html = faults_report(out, matrix)
     print(table(matrix))
-    print(f"matrix written to {out}" + (f", JUnit report to {args.junit}" if args.junit else ""))
+    print(f"matrix written to {out}, report {html}" + (f", JUnit report to {args.junit}" if args.junit else ""))
     failed = matrix["summary"]["failed"]
     if failed:
         print(f"eha faults: {len(failed)} fault(s) not detected or not safe within "

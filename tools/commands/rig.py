@@ -10,7 +10,8 @@ command drives `python -m hil.plant_server --mode realtime` through
 
 Writes DIR/frames.blf (every frame both directions; `--log-format asc` for ASC) and
 DIR/session.json (configuration, firmware constants' hashes, versions, metrics, timing:
-jitter and overruns, fault events), which feed `eha log2csv` / `eha identify` /
+jitter and overruns, fault events) and DIR/report.html (tools.report: the session report with
+its traces and jitter histogram, self-contained), which feed `eha log2csv` / `eha identify` /
 `eha discrepancy`.
 
 Exit 0 after the run; 2 on bad input (an interface python-can does not have, named in the
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 import can
 
@@ -34,6 +36,7 @@ from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
 from hil.controller.session import FIRMWARE_BUILDS
 from hil.host.stopping import stop_on_signals
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
+from tools.report import session_report
 
 POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
 
@@ -107,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"eha rig: stopped by {s['reason'].upper()} at tick {s['at_tick']}; the rig was commanded to the "
               f"safe state; log {outcome.log_path}, record {outcome.record_path}", file=sys.stderr)
         return stop.exit_code()
+    html = session_report(Path(args.out), outcome.record, outcome.session.period_deviation_us())
     t = outcome.record["timing"]
     m = outcome.record["metrics"]
     faults = [e for e in outcome.record["fault_events"] if e["source"] != "firmware" or e["fault"]]
@@ -118,5 +122,5 @@ def run(args: argparse.Namespace) -> int:
     if sched:
         print(f"scheduling {sched['policy']} priority {sched['priority']} cpu {sched['cpu']}"
               + (f" (refused: {sched['refused']})" if sched["refused"] else ""))
-    print(f"log {outcome.log_path}, record {outcome.record_path}")
+    print(f"log {outcome.log_path}, record {outcome.record_path}, report {html}")
     return 0

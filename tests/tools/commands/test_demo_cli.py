@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from report_checks import check_self_contained_report
 
 from firmware_py import constants
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE, Controller
@@ -70,6 +71,18 @@ def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snap
     # the passive run really held the passive code: the plant applied it at every step
     codes = np.loadtxt(out / "passive" / "plant_truth.csv", delimiter=",", skiprows=1, usecols=1)
     assert set(codes[1:].astype(int)) == {constants.DIGIPOT_PASSIVE_CODE}
+    # the session report: identity, Table-2 rows, the PSD against passive, the four PNGs and
+    # each session's traces from its log, all inside the one file
+    text, alts = check_self_contained_report(out / "report.html",
+                                             ("identity", "metrics", "plots", "faults", "counters"), 1 + 4 + 2 * 2)
+    assert rep["report_html"] == str(out / "report.html")
+    assert any(a.startswith("PSD of the sprung acceleration") for a in alts)
+    assert any(a.startswith("controlled: supercap voltage and MOSFET") for a in alts)
+    for name in ("controlled", "passive"):
+        rec = json.loads((out / name / "session.json").read_text())
+        assert rec["firmware"]["build_id"] in text and rec["params_hash"] in text
+    metrics = text.split('<section id="metrics">')[1].split("</section>")[0]
+    assert f"<td>{rep['controlled']['sigma_a_m_s2']:.4f}</td>" in metrics
 
 
 def test_passive_policy_holds_the_passive_code_and_reports_its_force():

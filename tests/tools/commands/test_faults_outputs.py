@@ -14,6 +14,7 @@ import sys
 import xml.etree.ElementTree as ET
 
 import pytest
+from report_checks import check_self_contained_report
 
 from firmware_py import constants
 from tools.faults import TARGET_SAFE_TICKS, passed
@@ -67,3 +68,17 @@ def test_junit_report_has_one_case_per_fault_and_fails_the_undetected_one(faults
     props = {p.get("name"): p.get("value") for p in suite.find("properties")}
     assert props["firmware.build"] == matrix["firmware"]["build"]
     assert props["configuration.target_safe_ticks"] == str(TARGET_SAFE_TICKS)
+
+
+def test_faults_report_beside_the_matrix_holds_each_faults_ticks(faults_run):
+    _, matrix, _, out_dir = faults_run
+    text, alts = check_self_contained_report(out_dir / "report.html",
+                                             ("identity", "metrics", "matrix", "plots", "faults", "counters"), 1)
+    assert any("fault timeline" in a for a in alts)
+    matrix_html = text.split('<section id="matrix">')[1].split("</section>")[0]
+    for r in matrix["faults"]:
+        row = matrix_html.split(f"<td>{r['fault']}</td>")[1].split("</tr>")[0]
+        assert f">{r['ticks_to_safe'] if r['ticks_to_safe'] is not None else '-'}</td>" in row, r["fault"]
+        assert f">{r['recovery_ticks'] if r['recovery_ticks'] is not None else '-'}</td>" in row, r["fault"]
+        assert ("FAIL" in row) == (not passed(r)), r["fault"]
+    assert matrix["firmware"]["build_id"] in text.split('<section id="identity">')[1].split("</section>")[0]

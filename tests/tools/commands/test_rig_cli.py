@@ -10,6 +10,7 @@ import sys
 import can
 import cantools
 import pytest
+from report_checks import check_self_contained_report
 
 from firmware_py import constants as C
 from hil.controller.spawn import PlantProcess
@@ -56,6 +57,10 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path, json_
     assert (s["GateA"], s["GateB"], s["DigipotCode"]) == (0, 0, C.DIGIPOT_PASSIVE_CODE)
     assert rec["status"] == "complete" and rec["stop"] == {"reason": "completed", "at_tick": 500}
     assert names[("HIL_CTRL", False)] == 3 and "jitter p50" in r.stdout
+    text, alts = check_self_contained_report(tmp_path / "report.html",
+                                             ("identity", "metrics", "plots", "faults", "counters"), 3)
+    assert "period jitter histogram of the real-time loop" in alts and rec["firmware"]["build_id"] in text
+    assert "SCHED_OTHER" in text.split('<section id="identity">')[1].split("</section>")[0]
 
 
 # python-can's udp_multicast interface sends every frame as a UDP datagram to a multicast group
