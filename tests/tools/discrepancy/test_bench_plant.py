@@ -20,15 +20,19 @@ SHORT = (SineSegment(1.0, 0.03, 2), SineSegment(2.5, 0.02, 4))
 
 
 def test_clean_force_is_the_paper_law():
-    run = BenchPlant(NO_J, SHORT, load_resistance_ohm=4.0).run()
+    r_load = 4.0     # the load of the magnitude check
+    run = BenchPlant(NO_J, SHORT, load_resistance_ohm=r_load).run()
     x, v, f = run["displacement_m"], run["velocity_m_s"], run["force_N"]
-    g = P.generator
-    c_e = (fx.emf_per_velocity_v_s_per_m(P.eha, g) * fx.force_per_current_n_per_a(P.eha, g)
-           / (g.winding_resistance_ohm + 4.0 + g.regen_circuit_resistance_ohm))
+    g, qc = P.generator, P.quarter_car
+    loop_ohm = g.winding_resistance_ohm + r_load + g.regen_circuit_resistance_ohm
+    c_e = fx.emf_per_velocity_v_s_per_m(P.eha, g) * fx.force_per_current_n_per_a(P.eha, g) / loop_ohm
     assert c_e == pytest.approx(1000, rel=0.05)  # docs/physics.md#magnitude-check at R = 4 ohm
-    expected = 13000 * x + (500 + c_e) * v + P.eha.pipeline_coefficient_n_s2_per_m2 * v * np.abs(v)
+    # the paper's identified ks and cs (13 000 N/m, 500 N s/m) are the set's own values
+    assert (qc.spring_stiffness_n_per_m, qc.inherent_damping_n_s_per_m) == (13000.0, 500.0)
+    expected = (qc.spring_stiffness_n_per_m * x + (qc.inherent_damping_n_s_per_m + c_e) * v
+                + P.eha.pipeline_coefficient_n_s2_per_m2 * v * np.abs(v))
     assert np.max(np.abs(f - expected)) < 1e-9 * np.max(np.abs(f))
-    assert np.allclose(run["current_A"], fx.emf_per_velocity_v_s_per_m(P.eha, g) * v / 8.2)
+    assert np.allclose(run["current_A"], fx.emf_per_velocity_v_s_per_m(P.eha, g) * v / loop_ohm)
     # the motion is continuous across the segment boundary and fades in from rest
     assert imposed_motion(SHORT, 0.0) == (0.0, 0.0, 0.0)
     xb = [imposed_motion(SHORT, 2.0 + d)[0] for d in (-1e-6, 1e-6)]
