@@ -46,6 +46,7 @@ from eha_common.errors import InputError
 from hil.host.stopping import STOP_SIGNALS
 from hil.plant.link import (
     LinkListener,
+    OneLineParser,
     add_link_arguments,
     check_link_arguments,
     open_endpoint,
@@ -289,7 +290,7 @@ def _nonneg(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m hil.plant_server --mode bench",
+    ap = OneLineParser(prog="python -m hil.plant_server --mode bench",
                                  description="Simulated force-characteristic bench test behind the HIL wire.")
     ap.add_argument("--mode", choices=("bench",), required=True)
     add_link_arguments(ap)

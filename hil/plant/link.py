@@ -30,6 +30,14 @@ from hil.transport import (
 from hil.wire.log import FrameLog, LogFormatError, log_format_of
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse exits 2 on a bad flag already; this keeps its message to the one line that
+    names the flag (the plant process's start-up errors are read by its spawner)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def positive_number(text: str) -> float:
     v = float(text)
     if not math.isfinite(v) or v <= 0:

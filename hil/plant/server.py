@@ -86,6 +86,7 @@ from hil.host.stopping import STOP_SIGNALS
 from hil.plant.faults import PlantFaults
 from hil.plant.link import (
     LinkListener,
+    OneLineParser,
     add_link_arguments,
     check_link_arguments,
     open_endpoint,
@@ -471,7 +472,7 @@ def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL "
+    ap = OneLineParser(prog="python -m hil.plant_server", description="Simulated EHA plant behind the HIL "
                                                                                 "wire.")
     add_link_arguments(ap)
     ap.add_argument("--pty", action="store_true", help="open a pty pair instead of a TCP port and print its slave path")

@@ -161,8 +161,9 @@ def test_a_bad_flag_is_exit_2_naming_it_before_any_port_is_opened(flags, named, 
     r = subprocess.run([sys.executable, "-m", "hil.plant_server", "--transport", "slcan", "--port", "0",
                         "--accept-timeout", "1", *flags], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
-    last = r.stderr.strip().splitlines()[-1]
-    assert named in last and flags[1] in last, last
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, lines        # one line naming the flag, no usage text, no traceback
+    assert named in lines[0] and flags[1] in lines[0], lines[0]
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
