@@ -510,6 +510,10 @@ def main(argv: list[str] | None = None) -> int:
                              f"(the bank's supercap_max_v)")
         if args.substeps is not None and args.substeps < 1:
             raise InputError(f"--substeps: an integer >= 1 expected, got {args.substeps}")
+        speed_max = next(s.maximum for s in FrameCodec().spec("EHA_SENSOR_B").signals if s.name == "VehicleSpeed")
+        if args.speed > speed_max:
+            raise InputError(f"--speed {args.speed!r}: expected at most {speed_max:g} m/s (EHA_SENSOR_B's "
+                             f"VehicleSpeed range in the DBC)")
         config = PlantConfig(params=params, road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
                              mode=MODES[args.mode],

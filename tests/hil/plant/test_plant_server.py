@@ -151,6 +151,7 @@ def test_no_client_within_the_accept_timeout_is_exit_1_with_its_stopped_line(whe
     (["--speed", "0"], "--speed"),
     (["--speed", "nan"], "--speed"),
     (["--speed", "fast"], "--speed"),
+    (["--speed", "1000"], "--speed"),  # beyond what the VehicleSpeed signal of EHA_SENSOR_B carries
     (["--cpu", "4096"], "--cpu"),
     (["--cpu", "-1"], "--cpu"),
 ])
