@@ -246,6 +246,13 @@ class FirmwareBuildError(InputError):
     """A firmware build that cannot run here (unknown, or the C library not built)."""
 
 
+def add_firmware_argument(parser) -> None:
+    """`--firmware py|c`, as every command that runs a session takes it."""
+    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
+                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
+                             "the C99 build; `make c-lib`)")
+
+
 def new_controller(build: str = "py", policy: int = 0):
     """The firmware of `build`: "py" (firmware_py, the model) or "c" (firmware_c, the C99
     build through its ctypes binding); both have the same surface behind the same HAL."""

@@ -46,7 +46,7 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
 from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
-from hil.controller.session import FIRMWARE_BUILDS
+from hil.controller.session import add_firmware_argument
 from hil.host.stopping import StopRequest, stop_on_signals
 from hil.wire.busload import bus_load
 from plant_sim.eha import PlantCoefficients
@@ -196,9 +196,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--supercap-initial-v", type=float, default=8.9,
                         help="initial supercap voltage, V (default 8.9: it crosses 9 V during the run)")
     parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
-    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
-                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
-                             "the C99 build; `make c-lib`)")
+    add_firmware_argument(parser)
     parser.add_argument("--params", default="paper_table1", help="parameter set of the plant process")
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
                         help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
-from hil.controller.session import FIRMWARE_BUILDS
+from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
 from tools.constcheck import load_constants
 from tools.faults import MatrixConfig, junit_xml, run_matrix, table
@@ -37,9 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=_count, default=20, help="ticks the fault lasts (multiple of 10)")
     parser.add_argument("--post", type=_count, default=200, help="ticks after the fault (recovery)")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
-                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
-                             "the C99 build; `make c-lib`)")
+    add_firmware_argument(parser)
     parser.add_argument("--junit", metavar="FILE", default=None,
                         help="also write the matrix as a JUnit XML report: one test case per fault, failed when the "
                              "fault was not detected or the safe state came later than the target")

@@ -33,7 +33,7 @@ import can
 from eha_common.errors import InputError
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
-from hil.controller.session import FIRMWARE_BUILDS
+from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
 from tools.report import session_report
@@ -63,9 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/rig", help="output directory (frames log + session.json)")
     parser.add_argument("--seed", type=int, default=1, help="road seed sent with the reset (the plant process uses it)")
     parser.add_argument("--policy", choices=sorted(POLICIES), default="lqg")
-    parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
-                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
-                             "the C99 build; `make c-lib`)")
+    add_firmware_argument(parser)
     parser.add_argument("--log-format", choices=("blf", "asc"), default="blf")
     parser.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
                         help="busy-wait before each release, us (the rest of the period sleeps in receive)")
