@@ -112,9 +112,11 @@ def test_registry_opens_by_name_and_refuses_what_it_must():
     assert set(BACKENDS) == {"can", "slcan", "socketcand", "serial"}
     with pytest.raises(TransportConfigError, match="unknown transport kind 'usb'"):
         open_transport(TransportConfig(kind="usb", channel="x"))
-    # udp_multicast puts frames onto the machine's network: refused before any bus opens
+    # udp_multicast puts frames onto the machine's network: refused before any bus opens. The
+    # channel is the loopback address, which no multicast group can be: were the refusal ever to
+    # break, python-can's bus would fail to join it instead of sending anywhere
     with pytest.raises(TransportConfigError, match="udp_multicast is refused: not a local CAN adapter"):
-        open_transport(TransportConfig(kind="can", interface="udp_multicast", channel="239.74.163.2"))
+        open_transport(TransportConfig(kind="can", interface="udp_multicast", channel="127.0.0.1"))
     # the in-process virtual bus is local: opened, and a frame goes from one end to the other
     with open_transport(TransportConfig(kind="can", interface="virtual", channel="eha-contract")) as a, \
             open_transport(TransportConfig(kind="can", interface="virtual", channel="eha-contract")) as b:

@@ -73,7 +73,8 @@ NETWORK_INTERFACES = ["udp_multicast"]
 def test_unknown_or_network_interface_exits_2_naming_it(tmp_path, interface, expect):
     if interface != "carrier_pigeon":
         assert interface in can.interfaces.VALID_INTERFACES  # python-can has it: the refusal is ours
-    r = _eha("rig", "--interface", interface, "--channel", "239.74.163.2", "--out", str(tmp_path / "o"), timeout=60)
+    # a loopback channel: no multicast group, so even a broken refusal could not send anywhere
+    r = _eha("rig", "--interface", interface, "--channel", "127.0.0.1", "--out", str(tmp_path / "o"), timeout=60)
     assert r.returncode == 2 and r.stdout == ""
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and interface in lines[0] and expect in lines[0]

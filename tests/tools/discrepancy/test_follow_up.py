@@ -93,7 +93,7 @@ def test_follow_up_flags_are_checked(tmp_path, bench_file):
     for extra, word in ((["--follow-up", "--interface", "slcan"], "--channel"),
                         (["--interface", "slcan", "--channel", "x"], "--follow-up"),
                         (["--follow-up", "--digipot-code", "300"], "--digipot-code"),
-                        (["--follow-up", "--interface", "udp_multicast", "--channel", "x"], "refused")):
+                        (["--follow-up", "--interface", "udp_multicast", "--channel", "127.0.0.1"], "refused")):
         proc = subprocess.run([*base, *extra], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2, (extra, proc.stderr)
         assert word in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
