@@ -82,25 +82,21 @@ class FrameLog:
     def tx(self, msg: can.Message) -> None:
         msg.is_rx = False
         msg.timestamp = time.time()
-        if self._held is None:
-            self._write(msg)
-            self.frames_logged += 1
-            if time.monotonic() >= self._sync_due:
-                self.sync()
-        else:
-            self._held.append(msg)
-            self.frames_logged += 1
+        self._add(msg)
 
     def rx(self, msg: can.Message) -> None:
         msg.is_rx = True
-        if self._held is None:
-            self._write(msg)
-            self.frames_logged += 1
-            if time.monotonic() >= self._sync_due:
-                self.sync()
-        else:
+        self._add(msg)
+
+    def _add(self, msg: can.Message) -> None:
+        """Write the frame now (synced when due), or hold it for the next drain."""
+        self.frames_logged += 1
+        if self._held is not None:
             self._held.append(msg)
-            self.frames_logged += 1
+            return
+        self._write(msg)
+        if time.monotonic() >= self._sync_due:
+            self.sync()
 
     def sync(self) -> None:
         """Every frame written so far onto the disk, readable by python-can's readers."""

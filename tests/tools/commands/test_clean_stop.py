@@ -38,7 +38,8 @@ class Lines:
             self.q.put(line)
         self.q.put(None)
 
-    def wait_for(self, text: str, timeout_s: float) -> str:
+    def _read(self, timeout_s: float, until: str | None = None) -> str | None:
+        """Lines into `seen` until one holds `until` (returned), the pipe ends or the time is up."""
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
             try:
@@ -48,20 +49,18 @@ class Lines:
             if line is None:
                 break
             self.seen.append(line)
-            if text in line:
+            if until is not None and until in line:
                 return line
-        raise AssertionError(f"no line with {text!r} within {timeout_s} s; saw: {self.seen[-5:]}")
+        return None
+
+    def wait_for(self, text: str, timeout_s: float) -> str:
+        line = self._read(timeout_s, text)
+        if line is None:
+            raise AssertionError(f"no line with {text!r} within {timeout_s} s; saw: {self.seen[-5:]}")
+        return line
 
     def rest(self, timeout_s: float = 10.0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self.q.get(timeout=left)
-            except queue.Empty:
-                break
-            if line is None:
-                break
-            self.seen.append(line)
+        self._read(timeout_s)
         return "".join(self.seen)
 
 
