@@ -21,7 +21,7 @@ into FirmwareBuildError).
     |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
-    |       ReadingError, DiscrepancyInputError                     (tools)
+    |       ReadingError, DiscrepancyInputError, Mf4FormatError      (tools)
     +-- TransportError                a link failed (device, peer, plant process)
         +-- TransportClosedError      the peer closed the link
         +-- PlantProcessError         hil.controller.spawn

@@ -43,3 +43,7 @@ Frame set (classic CAN, 11-bit ids, 8 bytes, 1 Mbit/s; CTRL = controller, PLANT 
 
 Bus load 31.2 % at 1 Mbit/s with worst-case stuffing (`python -m hil.busload`).
 """
+
+from eha_common import deferred_asammdf
+
+deferred_asammdf.install()

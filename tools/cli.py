@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "faults": ("tools.commands.faults", "the fault-injection matrix over the wire"),
     "rig": ("tools.commands.rig", "real-time session against a bench rig through any python-can interface"),
     "log2csv": ("tools.commands.log2csv", "convert a BLF/ASC session log to the force-test CSV format"),
+    "log2mf4": ("tools.commands.log2mf4", "convert a BLF/ASC log to MF4 with the decoded signals as channels"),
     "log-recover": ("tools.commands.log_recover", "a complete log from one a killed session left behind"),
     "replay": ("tools.commands.replay", "a logged session's sensor frames through a firmware build, commands compared"),
     "identify": ("tools.commands.identify", "RLS identification from a force-test file"),

@@ -53,6 +53,7 @@ from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
 from plant_sim.storage import load_path
+from tools.mf4 import log_to_mf4
 from tools.plots import new_figure, save_png
 from tools.report import demo_report
 
@@ -198,6 +199,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
     add_firmware_argument(parser)
     parser.add_argument("--params", default="paper_table1", help="parameter set of the plant process")
+    parser.add_argument("--log-format", choices=("blf", "asc", "mf4"), default="blf",
+                        help="frame log format: blf (default), asc, or mf4 (logged as BLF while the sessions "
+                             "run, the crash-safe log, and written as frames.mf4 beside it at a clean stop)")
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
                         help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "
                              "generator keeps its load while B discharges, so passive and controlled are compared "
@@ -219,7 +223,8 @@ def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks:
     outcome = run_lockstep(LockstepRun(out_dir=str(out / name), ticks=ticks, seed=args.seed, transport="slcan",
                                        params=params_arg, road=road, speed_m_s=speed,
                                        supercap_initial_v=args.supercap_initial_v, policy=policy,
-                                       firmware=args.firmware),
+                                       firmware=args.firmware,
+                                       log_name="frames.asc" if args.log_format == "asc" else "frames.blf"),
                            progress=progress, stop=stop)
     m = outcome.record["metrics"]
     print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
@@ -258,6 +263,10 @@ def run(args: argparse.Namespace) -> int:
             records[name] = outcome
             if not stop.requested:
                 truths[name] = read_truth(outcome.truth_path)
+    if args.log_format == "mf4":
+        for name, o in records.items():
+            mf4, counts = log_to_mf4(o.log_path)
+            print(f"[demo] {name}: {counts['frames']} frames -> {mf4}", flush=True)
     if stop.requested:
         where = ", ".join(f"{n} at tick {o.record['stop']['at_tick']}" for n, o in records.items())
         print(f"eha demo: stopped by {stop.reason.upper()} ({where or 'before the first session'}); "

@@ -16,6 +16,7 @@ from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
 from tools.constcheck import load_constants
 from tools.faults import MatrixConfig, junit_xml, run_matrix, table
+from tools.mf4 import log_to_mf4
 from tools.report import faults_report
 
 
@@ -41,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--junit", metavar="FILE", default=None,
                         help="also write the matrix as a JUnit XML report: one test case per fault, failed when the "
                              "fault was not detected or the safe state came later than the target")
+    parser.add_argument("--log-format", choices=("blf", "mf4"), default="blf",
+                        help="per-fault log format: blf (default) or mf4 (logged as BLF while the case runs, the "
+                             "crash-safe log, and written as <fault>.mf4 beside it at a clean stop)")
     parser.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
     parser.add_argument("--firmware-constants", metavar="FILE", default=None,
                         help="run the firmware on this generated constants module instead of the committed one "
@@ -60,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
         write_json_atomic(out, matrix)
         if args.junit:
             write_text_atomic(args.junit, junit_xml(matrix, args.only))
+        if args.log_format == "mf4":
+            for r in matrix["faults"]:
+                mf4, counts = log_to_mf4(r["log"])
+                print(f"[faults] {r['fault']}: {counts['frames']} frames -> {mf4}", file=sys.stderr, flush=True)
     if stop.requested:
         s = matrix["stop"]
         print(f"eha faults: stopped by {s['reason'].upper()} in {s['at_fault']} at tick {s['at_tick']}; "

@@ -36,6 +36,7 @@ from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
+from tools.mf4 import log_to_mf4
 from tools.report import session_report
 
 POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
@@ -64,7 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="road seed sent with the reset (the plant process uses it)")
     parser.add_argument("--policy", choices=sorted(POLICIES), default="lqg")
     add_firmware_argument(parser)
-    parser.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    parser.add_argument("--log-format", choices=("blf", "asc", "mf4"), default="blf",
+                        help="frame log format; mf4 logs BLF while the session runs (the crash-safe log) and "
+                             "writes frames.mf4 beside it at a clean stop")
     parser.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
                         help="busy-wait before each release, us (the rest of the period sleeps in receive)")
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
@@ -87,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = TransportConfig(kind="can", channel=args.channel, interface=interface, bitrate=args.bitrate)
     run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed, policy=POLICIES[args.policy],
                           firmware=args.firmware,
-                          log_name=f"frames.{args.log_format}", spin_us=args.spin_us,
+                          log_name="frames.asc" if args.log_format == "asc" else "frames.blf", spin_us=args.spin_us,
                           rt_priority=args.rt_priority, cpu=args.cpu)
 
     def progress(k: int) -> None:
@@ -99,6 +102,9 @@ def run(args: argparse.Namespace) -> int:
         except TransportError as exc:
             print(f"eha rig: {exc}", file=sys.stderr)
             return 1
+    if args.log_format == "mf4":
+        mf4, counts = log_to_mf4(outcome.log_path)
+        print(f"[rig] {counts['frames']} frames -> {mf4}", file=sys.stderr, flush=True)
     if not stop.requested and not outcome.record["peer_answering_at_end"]:
         print(f"eha rig: the rig stopped answering (no fresh EHA_SENSOR_A at the end of the run); "
               f"log {outcome.log_path}, record {outcome.record_path}", file=sys.stderr)
