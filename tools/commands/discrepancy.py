@@ -2,9 +2,9 @@
 the model and a force test disagree, which effect is missing, and the gap before and after.
 The command only: the steps and the JSON layout are tools.discrepancy's.
 
-The input is a force-test CSV (tools/forcetest.py) or a BLF/ASC bench-mode log, read as
+The input is a force-test CSV (tools/forcetest.py) or a BLF/ASC/MF4 bench-mode log, read as
 `eha log2csv` reads it with its defaults (the HIL wire's EHA_DAQ) and passed through the same
-CSV text, so the result is the one the two steps give. MF4 logs have no reader yet.
+CSV text, so the result is the one the two steps give.
 
 `--follow-up`: when the result names an ambiguity group, run its next experiment over the
 wire, append it to the record and decide. By default on a bench-mode plant process spawned
@@ -30,7 +30,7 @@ from tools.discrepancy.report import png_path_for, report_lines, write_loops_png
 from tools.discrepancy.workflow import analyse
 from tools.forcetest import ForceTest, format_forcetest, parse_forcetest, read_forcetest
 
-LOG_SUFFIXES = (".blf", ".asc")
+LOG_SUFFIXES = (".blf", ".asc", ".mf4")
 
 
 class DiscrepancyInputError(InputError):
@@ -38,12 +38,10 @@ class DiscrepancyInputError(InputError):
 
 
 def read_input(path: str | Path) -> ForceTest:
-    """A force-test CSV, or a BLF/ASC bench-mode log through `eha log2csv`'s conversion and its
+    """A force-test CSV, or a BLF/ASC/MF4 bench-mode log through `eha log2csv`'s conversion and its
     CSV text (the same numbers the two-step route reads)."""
     p = Path(path)
     suffix = p.suffix.lower()
-    if suffix == ".mf4":
-        raise DiscrepancyInputError(f"{p}: MF4 logs have no reader yet; expected a CSV, .blf or .asc")
     if suffix not in LOG_SUFFIXES:
         return read_forcetest(p)
     from hil.wire.codec import DBC_PATH
@@ -55,7 +53,7 @@ def read_input(path: str | Path) -> ForceTest:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("csv", help="force-test file (tools/forcetest.py format) or a BLF/ASC bench-mode log")
+    parser.add_argument("csv", help="force-test file (tools/forcetest.py format) or a BLF/ASC/MF4 bench-mode log")
     parser.add_argument("--json", metavar="OUT", required=True, help="write the result JSON here "
                         "(the loop plot goes beside it as OUT-stem.loops.png)")
     parser.add_argument("--params", default="paper_table1",

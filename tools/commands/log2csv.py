@@ -1,4 +1,4 @@
-"""`eha log2csv LOG --out CSV`: a BLF/ASC session log of a displacement-controlled force test
+"""`eha log2csv LOG --out CSV`: a BLF/ASC/MF4 session log of a displacement-controlled force test
 (the rig's data acquisition, or the plant's bench-test mode) -> the force-test CSV that
 `eha identify` and `eha discrepancy` read (tools/forcetest.py).
 
@@ -84,7 +84,12 @@ def convert(log_path: str | Path, *, message: str, displacement: str, force: str
     if not log_path.exists():
         raise LogConversionError(f"{log_path}: no such log file")
     try:
-        frames = read_log(log_path)
+        if log_path.suffix.lower() == ".mf4":
+            from tools.mf4 import read_mf4  # asammdf only where MF4 is read
+
+            frames = read_mf4(log_path)
+        else:
+            frames = read_log(log_path)
     except InputError:
         raise
     except Exception as exc:  # python-can raises bare exceptions of many kinds on a corrupt log
