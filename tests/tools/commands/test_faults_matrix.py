@@ -1,6 +1,6 @@
 """`eha faults`: all 12 faults over the real wire (spawned plant processes, lockstep), with a
 reduced tick count per fault: detection, ticks to the safe state, recovery, no frame lost
-from the logs."""
+from the logs, and the JUnit report a CI server reads (parsed with junitparser)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,12 @@ import subprocess
 import sys
 
 import pytest
+from junitparser import Failure, JUnitXml
 
 from eha_common.errors import InputError
 from firmware_py import constants
 from hil.wire.log import read_log
-from tools.commands.faults import MatrixConfig, run_matrix, table
+from tools.commands.faults import MatrixConfig, table
 
 EXPECTED = ["frame_drop", "frame_delay", "frame_duplicate", "bad_crc", "stale_alive_counter", "frozen_sensor",
             "adc_out_of_range", "invalid_speed", "supercap_overvoltage", "plant_process_killed",
@@ -22,10 +23,29 @@ LINK_GONE = {"plant_process_killed", "transport_disconnect"}
 
 
 @pytest.fixture(scope="module")
-def matrix(tmp_path_factory):
-    logs = tmp_path_factory.mktemp("faults")
-    return run_matrix(MatrixConfig(logs_dir=logs, pre_ticks=150, window_ticks=10, post_ticks=130),
-                      progress=lambda m: None)
+def cli_run(tmp_path_factory):
+    """The whole matrix as a user runs it: `eha faults --json OUT --junit J.xml`."""
+    tmp = tmp_path_factory.mktemp("faults")
+    out, junit = tmp / "matrix.json", tmp / "junit" / "faults.xml"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(out), "--junit", str(junit),
+                        "--pre", "150", "--window", "10", "--post", "130"], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads(out.read_text()), junit
+
+
+@pytest.fixture(scope="module")
+def matrix(cli_run):
+    return cli_run[0]
+
+
+def test_the_junit_report_has_the_twelve_faults_as_passing_cases(cli_run):
+    matrix, junit = cli_run
+    suites = list(JUnitXml.fromfile(str(junit)))
+    cases = [c for suite in suites for c in suite]
+    assert [c.name for c in cases] == EXPECTED == [r["fault"] for r in matrix["faults"]]
+    assert sum(s.tests for s in suites) == 12 and sum(s.failures for s in suites) == 0
+    assert sum(s.errors for s in suites) == 0 and sum(s.skipped for s in suites) == 0
+    assert all(c.is_passed for c in cases) and not any(isinstance(x, Failure) for c in cases for x in c.result)
 
 
 def test_every_fault_is_detected_and_reaches_the_safe_state(matrix):
