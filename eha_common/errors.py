@@ -19,6 +19,7 @@ into FirmwareBuildError).
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
     |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
+    |   +-- LiveAddressError          hil.live.address: a --live address refused or that cannot be served
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
     |       ReadingError, DiscrepancyInputError, Mf4FormatError      (tools)
@@ -27,6 +28,7 @@ into FirmwareBuildError).
         +-- PlantProcessError         hil.controller.spawn
         +-- SessionError              hil.controller.session
         +-- BenchSessionError         hil.controller.bench_session
+        +-- LiveServerError           hil.live.server: the live-view server process did not come up
 
 The `eha` command line turns any InputError into a one-line message and exit code 2. Bugs are
 not EhaError and still surface as tracebacks. tests/test_structure.py checks that this drawing
