@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Callable
 
 from firmware_py import constants as fw_constants
+from hil.controller.livefeed import LiveFeed
 from hil.controller.session import FaultEvent, LockstepSession, SessionRun, firmware_identity, new_controller
 from hil.host.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, percentile, restore, steal_pct
 from hil.host.stopping import StopRequest
@@ -297,7 +298,7 @@ class RealtimeOutcome:
 
 
 def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None,
-                 extra_record: dict | None = None, stop: StopRequest | None = None) -> RealtimeOutcome:
+                 extra_record: dict | None = None, stop: StopRequest | None = None, live=None) -> RealtimeOutcome:
     """Open the transport, run the session with its BLF/ASC log, command the safe state, stop
     the peer, and write the session record (out_dir/session.json).
 
@@ -305,7 +306,9 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     however it ends: "complete", "stopped" (by `stop`, a signal: `"stop"` says which and at
     which tick) or "failed" (an error, which still propagates). A record that still says
     "running" belongs to a process that was killed; its frame log is readable up to its last
-    drain (hil.wire.log)."""
+    drain (hil.wire.log).
+
+    `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md)."""
     sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is made or opened
     controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
@@ -327,6 +330,8 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
         **(extra_record or {}),
     }
     record_path = write_session_record(out / "session.json", {**identity, "status": "running"})
+    feed = LiveFeed(live, session) if live is not None else None
+    session.live = feed
     applied = None
     status = "failed"
     try:
@@ -342,6 +347,8 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
         session.stop()
         status = "stopped" if session.stop_info else "complete"
     finally:
+        if feed is not None:
+            feed.finish()
         link.close()
         log.close()
         record = {**identity, "status": status, **session.record(), "acks": session.acks,

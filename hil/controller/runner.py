@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
+from hil.controller.livefeed import LiveFeed
 from hil.controller.session import LockstepSession, SessionRun, firmware_identity, new_controller
 from hil.controller.spawn import PlantProcess
 from hil.host.stopping import StopRequest
@@ -37,6 +38,8 @@ class LockstepRun(SessionRun):
     speed_m_s: float = 20.0
     supercap_initial_v: float | None = None
     truth: bool = True
+    # plant-side faults, each NAME@START[-END] in plant steps (hil.wire.protocol.parse_plant_fault)
+    plant_faults: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -49,10 +52,11 @@ class LockstepOutcome:
 
 
 def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None,
-                 stop: StopRequest | None = None) -> LockstepOutcome:
+                 stop: StopRequest | None = None, live=None) -> LockstepOutcome:
     """Spawn the plant process, run the lockstep session with its frame log, stop the plant and
     write the session record, at the start ("running") and at the end ("complete", "stopped"
-    when `stop` ended it early, "failed" on an error), as hil.controller.realtime.run_realtime."""
+    when `stop` ended it early, "failed" on an error), as hil.controller.realtime.run_realtime.
+    `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md)."""
     controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -64,6 +68,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
         args += ["--supercap-initial-v", repr(run.supercap_initial_v)]
     if truth_path is not None:
         args += ["--truth", str(truth_path)]
+    for fault in run.plant_faults:
+        args += ["--fault", fault]
     codec = FrameCodec()
     proc = PlantProcess(args)
     cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
@@ -80,6 +86,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     }
     record_path = write_session_record(out / "session.json", {**identity, "status": "running"})
     session = LockstepSession(link, controller, codec=codec, log=log)
+    feed = LiveFeed(live, session) if live is not None else None
+    session.live = feed
     status = "failed"
     try:
         session.start(seed=run.seed)
@@ -87,6 +95,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
         session.stop()
         status = "stopped" if session.stop_info else "complete"
     finally:
+        if feed is not None:
+            feed.finish()
         link.close()
         log.close()
         proc.stop(10.0)

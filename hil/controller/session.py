@@ -309,6 +309,8 @@ class LockstepSession:
         self.peer_identity: dict = {"checked": False, "dbc_hash": None, "controller_dbc_hash": self.codec.dbc_hash}
         self._last_fault = 0
         self._link_reported = False
+        # hil.controller.livefeed.LiveFeed: display samples for the live view (docs/live.md), or None
+        self.live = None
         c = self.codec
         self._ids = {s.frame_id: s.name for s in c.specs}
         self._handlers: dict[str, Callable] = {
@@ -431,6 +433,9 @@ class LockstepSession:
         if fault != self._last_fault:
             self.fault_events.append(FaultEvent(self.tick_index, fault, self._last_fault))
             self._last_fault = fault
+        live = self.live
+        if live is not None:
+            live.tick(self.tick_index, fault)
         return fault
 
     def _send_commands(self, k: int) -> int:
