@@ -61,7 +61,7 @@ from firmware_py.controller import (
     FAULT_BITS,
     FAULT_NAMES,
 )
-from hil.live.address import LiveAddress, LiveAddressError
+from hil.live.address import LiveAddress, LiveAddressError, live_address_from_args
 from hil.live.ring import DEFAULT_CAPACITY, SampleRing, label_bytes
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -449,6 +449,17 @@ class LiveServer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def live_from_args(args) -> LiveServer | None:
+    """The live view a command's --live flags ask for (hil.live.address.add_live_arguments),
+    started, with its one `LIVE <url>` line on stdout; None without --live."""
+    address = live_address_from_args(args)
+    if address is None:
+        return None
+    live = LiveServer(address)
+    print(f"LIVE {live.url}", flush=True)
+    return live
 
 
 if __name__ == "__main__":

@@ -48,7 +48,10 @@ from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
 from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import StopRequest, stop_on_signals
+from hil.live.address import add_live_arguments
+from hil.live.server import live_from_args
 from hil.wire.busload import bus_load
+from hil.wire.protocol import PLANT_FAULTS, parse_plant_fault
 from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
@@ -202,6 +205,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-format", choices=("blf", "asc", "mf4"), default="blf",
                         help="frame log format: blf (default), asc, or mf4 (logged as BLF while the sessions "
                              "run, the crash-safe log, and written as frames.mf4 beside it at a clean stop)")
+    parser.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
+                        help=f"plant-side fault in both sessions over plant steps START..END-1 (1 ms each; no END: "
+                             f"to the end), repeatable: {', '.join(PLANT_FAULTS)} (docs/wire.md#the-plant-process)")
+    add_live_arguments(parser)
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
                         help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "
                              "generator keeps its load while B discharges, so passive and controlled are compared "
@@ -210,7 +217,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks: int, params_arg: str, road: str,
-             speed: float, stop: StopRequest) -> LockstepOutcome:
+             speed: float, stop: StopRequest, faults: tuple[str, ...] = (), live=None) -> LockstepOutcome:
     """One of the demo's two lockstep sessions, with its progress lines."""
     t0 = time.perf_counter()
     print(f"[demo] {name}: spawning the plant process, {args.duration:g} s of C road at {speed:g} m/s "
@@ -224,13 +231,27 @@ def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks:
                                        params=params_arg, road=road, speed_m_s=speed,
                                        supercap_initial_v=args.supercap_initial_v, policy=policy,
                                        firmware=args.firmware,
-                                       log_name="frames.asc" if args.log_format == "asc" else "frames.blf"),
-                           progress=progress, stop=stop)
+                                       log_name="frames.asc" if args.log_format == "asc" else "frames.blf",
+                                       plant_faults=faults),
+                           progress=progress, stop=stop, live=live)
     m = outcome.record["metrics"]
     print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
           f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
           f"E2E errors {m['e2e_errors']}, frames logged {m['frames_logged']}", flush=True)
     return outcome
+
+
+def plant_faults(specs: list[str], ticks: int) -> tuple[str, ...]:
+    """The --fault arguments, checked here (exit 2 naming the flag) before they go to the plant
+    process in its own syntax; a window must start within the run's plant steps."""
+    out = []
+    for text in specs:
+        spec = parse_plant_fault(text)
+        if spec.start >= ticks:
+            raise DemoInputError(f"--fault {text!r}: START {spec.start} is not within the {ticks} plant steps "
+                                 f"(1 ms each) of a session of --duration {ticks / 1000:g} s")
+        out.append(spec.to_arg())
+    return tuple(out)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -240,6 +261,20 @@ def run(args: argparse.Namespace) -> int:
     vmax = params.storage.supercap_max_v
     if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
         raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
+    faults = plant_faults(args.fault, int(round(args.duration * 1000)))
+    live = live_from_args(args)  # the flags are checked before the server starts
+    try:
+        code = _run(args, params, faults, live)
+        if live is not None and code == 0:
+            with stop_on_signals() as stop:
+                live.hold(args.live_hold, stop)  # a signal ends the hold; the run is complete
+        return code
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     params_arg = args.params
@@ -259,7 +294,8 @@ def run(args: argparse.Namespace) -> int:
         for name, policy in (("controlled", POLICY_LQG), ("passive", POLICY_PASSIVE)):
             if stop.requested:
                 break
-            outcome = _session(name, policy, args, out, ticks, params_arg, road, speed, stop)
+            outcome = _session(name, policy, args, out, ticks, params_arg, road, speed, stop, faults,
+                               live.session(name) if live is not None else None)
             records[name] = outcome
             if not stop.requested:
                 truths[name] = read_truth(outcome.truth_path)

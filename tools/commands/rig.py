@@ -34,7 +34,10 @@ from eha_common.errors import InputError
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
 from hil.controller.session import add_firmware_argument
+from hil.host.rtsched import RealtimeSched
 from hil.host.stopping import stop_on_signals
+from hil.live.address import add_live_arguments
+from hil.live.server import live_from_args
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
 from tools.mf4 import log_to_mf4
 from tools.report import session_report
@@ -74,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run the loop at SCHED_FIFO priority N (1..99), as on a real-time HIL host; "
                              "without the privilege the run goes on under SCHED_OTHER and the record says so")
     parser.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the loop to CPU K")
+    add_live_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -96,9 +100,24 @@ def run(args: argparse.Namespace) -> int:
     def progress(k: int) -> None:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
 
+    RealtimeSched(args.rt_priority, args.cpu)  # checks the scheduling flags, as run_realtime does, before any start
+    live = live_from_args(args)  # the flags are checked before the server starts
+    try:
+        code = _run(args, run_cfg, interface, progress, live)
+        if live is not None and code == 0:
+            with stop_on_signals() as stop:
+                live.hold(args.live_hold, stop)  # a signal ends the hold; the run is complete
+        return code
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _run(args: argparse.Namespace, run_cfg: RealtimeRun, interface: str, progress, live) -> int:
     with stop_on_signals() as stop:
         try:
-            outcome = run_realtime(run_cfg, progress=progress, stop=stop)
+            outcome = run_realtime(run_cfg, progress=progress, stop=stop,
+                                   live=live.session("rig") if live is not None else None)
         except TransportError as exc:
             print(f"eha rig: {exc}", file=sys.stderr)
             return 1

@@ -7,16 +7,13 @@ from __future__ import annotations
 import http.client
 import re
 import socket
-from pathlib import Path
 
 import pytest
-from live_checks import read_events
+from live_checks import documented_fields, read_events
 
 from firmware_py.controller import FAULT_NAMES
 from hil.live.address import LiveAddressError, parse_live_address
 from hil.live.server import LiveServer
-
-DOCS = Path(__file__).resolve().parents[3] / "docs" / "live.md"
 
 
 def put(channel, k: int, *, fault: int = 0, running: int = 1, gate_b: int = 0) -> None:
@@ -24,14 +21,6 @@ def put(channel, k: int, *, fault: int = 0, running: int = 1, gate_b: int = 0) -
     channel.ring.put(k, 3 * k, 2 * k, 0.5 * k, -0.25 * k, 1e-4 * k, 10.0 * k, 8.0 + 1e-3 * k, channel.index,
                      k % 7, k % 5, k % 3, k % 2, fault, fault, k % 256, 1 - gate_b, gate_b, 3 if gate_b else 1,
                      running, channel.label_bytes)
-
-
-def documented_fields() -> list[str]:
-    text = DOCS.read_text(encoding="utf-8").split("### Stream fields", 1)[1].split("\n## ", 1)[0]
-    names = []
-    for row in re.findall(r"^\| (`[^|]+`) \|", text, re.M):
-        names += re.findall(r"`([a-z_0-9]+)`", row)
-    return names
 
 
 @pytest.fixture
