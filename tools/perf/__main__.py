@@ -27,13 +27,18 @@ BENCH_MODULES = [
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.perf")
     ap.add_argument("--out", default="out/bench.json")
-    ap.add_argument("--only", action="append", help="run only this module (repeatable)")
+    ap.add_argument("--only", action="append", metavar="MODULE[:PART,...]",
+                    help="run only this module (repeatable); tools.perf.sessions takes parts, the key prefixes of "
+                         "its real-time runs: --only tools.perf.sessions:realtime,realtime_live")
     args = ap.parse_args(argv)
     figures: dict[str, float] = {}
-    for name in args.only or BENCH_MODULES:
+    for only in args.only or BENCH_MODULES:
+        name, _, part_text = only.partition(":")
+        kwargs = {"parts": part_text.split(",")} if part_text else {}
         t0 = time.perf_counter()
-        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
-        result = importlib.import_module(name).run(lambda msg: print(f"[bench]   {msg}", file=sys.stderr, flush=True))
+        print(f"[bench] {only} ...", file=sys.stderr, flush=True)
+        result = importlib.import_module(name).run(lambda msg: print(f"[bench]   {msg}", file=sys.stderr, flush=True),
+                                                   **kwargs)
         for key, value in result.items():
             if key in figures:
                 raise RuntimeError(f"bench figure {key!r} reported twice")

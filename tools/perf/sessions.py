@@ -19,7 +19,11 @@
   over a pty pair as `realtime_slcan_pty_*` (python-can's slcan on pyserial's own serial
   port: the code path of a USB-serial SLCAN adapter on the rig), over python-can's
   socketcand client (bulk reads, much less CPU per frame) as `realtime_socketcand_*` and
-  over the serial COBS link as `realtime_serial_*`;
+  over the serial COBS link as `realtime_serial_*`; and beside `realtime_*`, the same 10 s run
+  with the live view on (hil.live: its server process fed through the shared-memory ring) and a
+  viewer process of the bench's own reading GET /stream all along as `realtime_live_*`
+  (`realtime_live_p99_jitter_us`, `realtime_live_overrun_pct` under the same targets;
+  `realtime_live_stream_events`: the samples the viewer read, 501 for the whole run);
 * `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.wire.busload).
 
 A real-time run during which the hypervisor stole more than STEAL_RERUN_PCT of the CPU
@@ -36,7 +40,9 @@ of more than a few percent are the host's: on this VM the same code measured p99
 
 from __future__ import annotations
 
+import contextlib
 import os
+import select
 import subprocess
 import sys
 import tempfile
@@ -47,6 +53,8 @@ from hil.controller.realtime import RealtimeRun, run_realtime
 from hil.controller.spawn import PlantProcess
 from hil.host.pollwait import WAIT_MODES
 from hil.host.rtsched import host_cpu_ticks, steal_pct
+from hil.live.address import parse_live_address
+from hil.live.server import LiveServer
 from hil.transport import TransportConfig
 from hil.wire.busload import bus_load
 from tools.perf.throughput import measure_lockstep
@@ -68,10 +76,44 @@ def _cpus() -> tuple[int | None, int | None]:
     return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (None, None)
 
 
-def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False) -> dict:
+class LiveViewer:
+    """For a `with` block: the live-view server (hil.live.server, its own process) and a client
+    process of the bench's own reading its stream (tools.perf.live_client), connected before
+    the block starts; both stopped by their pids at the end. `events`: what the client read."""
+
+    def __enter__(self) -> "LiveViewer":
+        self.server = LiveServer(parse_live_address("127.0.0.1:0"))
+        try:
+            self.client = subprocess.Popen([sys.executable, "-m", "tools.perf.live_client", str(self.server.port)],
+                                           stdout=subprocess.PIPE, text=True)
+            ready, _, _ = select.select([self.client.stdout], [], [], 30.0)
+            line = self.client.stdout.readline().strip() if ready else ""
+            if line != "CONNECTED":
+                raise RuntimeError(f"live-view bench client: {line or 'no answer within 30 s'}")
+        except BaseException:
+            self.__exit__()
+            raise
+        self.events = -1
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.close()  # ends the stream: the client reports and exits
+        client = getattr(self, "client", None)
+        if client is not None:
+            try:
+                out, _ = client.communicate(timeout=30.0)
+            except subprocess.TimeoutExpired:
+                client.kill()
+                out, _ = client.communicate(timeout=10.0)
+            last = out.strip().splitlines()[-1:] or [""]
+            self.events = int(last[0].split()[1]) if last[0].startswith("EVENTS ") else -1
+
+
+def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False, live: bool = False) -> dict:
     """One real-time run; `rt`: both processes at SCHED_FIFO RT_PRIORITY, each on its own CPU
-    (what a HIL host does; hil.host.rtsched), else the default time-sharing policy. The timing dict
-    gets "sched_fifo" 1.0 / 0.0: what the controller loop actually ran under."""
+    (what a HIL host does; hil.host.rtsched), else the default time-sharing policy; `live`: with
+    the live view on and a viewer reading its stream (LiveViewer). The timing dict gets
+    "sched_fifo" 1.0 / 0.0: what the controller loop actually ran under."""
     plant_cpu, ctrl_cpu = _cpus() if rt else (None, None)
     extra = ["--rt-priority", str(RT_PRIORITY)] if rt else []
     if plant_cpu is not None:
@@ -79,13 +121,18 @@ def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False) 
     where = ["--pty"] if pty else ["--port", "0"]
     proc = PlantProcess(["--transport", kind, *where, "--mode", "realtime", "--seed", "1",
                          "--duration", f"{ticks * 1e-3 + 30:g}", *extra])
+    viewer = LiveViewer() if live else contextlib.nullcontext()
     try:
         cfg = TransportConfig(kind=kind, channel=proc.channel_for(kind))
-        outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1,
-                                           rt_priority=RT_PRIORITY if rt else None, cpu=ctrl_cpu))
+        with viewer:
+            outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1,
+                                               rt_priority=RT_PRIORITY if rt else None, cpu=ctrl_cpu),
+                                   live=viewer.server.session("bench") if live else None)
     finally:
         proc.stop(10.0)
     timing = dict(outcome.record["timing"])
+    if live:
+        timing["live_stream_events"] = float(viewer.events)
     timing["plant_step_lateness_us"] = (proc.summary or {}).get("step_lateness_us", {"p99": -1.0, "max": -1.0})
     sched = outcome.record.get("scheduling") or {}
     timing["sched_fifo"] = 1.0 if sched.get("policy") == "SCHED_FIFO" else 0.0
@@ -130,13 +177,13 @@ def _lockstep_best(progress: Callable[[str], None]) -> tuple[dict, list[float], 
 
 
 def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool,
-                          progress: Callable[[str], None]) -> tuple[dict, int]:
+                          progress: Callable[[str], None], live: bool = False) -> tuple[dict, int]:
     """One real-time run, repeated (up to REALTIME_MAX_RUNS) while the hypervisor stole more
     than STEAL_RERUN_PCT of the machine's CPU time during it; the run with the least steal is
     kept. The choice looks only at the steal, never at the jitter. Returns (timing, runs)."""
     kept = None
     for i in range(REALTIME_MAX_RUNS):
-        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt, pty)
+        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt, pty, live)
         if kept is None or 0 <= t["host_steal_pct"] < kept["host_steal_pct"]:
             kept = t
         if t["host_steal_pct"] <= STEAL_RERUN_PCT:  # also -1: no steal figure on this host
@@ -145,8 +192,39 @@ def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool, pty: bo
     return kept, REALTIME_MAX_RUNS
 
 
-def run(progress: Callable[[str], None]) -> dict[str, float]:
+# (transport, key prefix, ticks, SCHED_FIFO, over a pty, with the live view and a viewer)
+REALTIME_CASES = (("slcan", "realtime", REALTIME_SLCAN_TICKS, True, False, False),
+                  ("slcan", "realtime_live", REALTIME_SLCAN_TICKS, True, False, True),
+                  ("slcan", "realtime_sched_other", REALTIME_TICKS, False, False, False),
+                  ("slcan", "realtime_slcan_pty", REALTIME_TICKS, True, True, False),
+                  ("socketcand", "realtime_socketcand", REALTIME_TICKS, True, False, False),
+                  ("serial", "realtime_serial", REALTIME_TICKS, True, False, False))
+
+
+def run(progress: Callable[[str], None], parts: list[str] | None = None) -> dict[str, float]:
+    """Every figure; with `parts` (`python -m tools.perf --only tools.perf.sessions:realtime,realtime_live`)
+    only the real-time runs of those key prefixes."""
+    known = [c[1] for c in REALTIME_CASES]
+    if parts is not None and not set(parts) <= set(known):
+        raise ValueError(f"tools.perf.sessions parts {sorted(set(parts) - set(known))}: expected some of {known}")
     out: dict[str, float] = {}
+    if parts is None:
+        _lockstep_figures(progress, out)
+    _realtime_figures(progress, out, parts)
+    if parts is None:
+        out["can_bus_load_pct"] = bus_load().load_pct
+        progress(f"lockstep x{out['lockstep_realtime_factor']:.2f} "
+                 f"(host steal {out['lockstep_host_steal_pct']:.1f} %), "
+                 f"real time p99 jitter {out['realtime_p99_jitter_us']:.0f} us, "
+                 f"overruns {out['realtime_overrun_pct']:.2f} % "
+                 f"(host steal {out['realtime_host_steal_pct']:.1f} %), bus load {out['can_bus_load_pct']:.1f} %")
+    if "realtime_live_p99_jitter_us" in out:
+        progress(f"with the live view and a viewer: p99 jitter {out['realtime_live_p99_jitter_us']:.0f} us, overruns "
+                 f"{out['realtime_live_overrun_pct']:.2f} %, {out['realtime_live_stream_events']:.0f} samples streamed")
+    return out
+
+
+def _lockstep_figures(progress: Callable[[str], None], out: dict[str, float]) -> None:
     lock, factors, steals = _lockstep_best(progress)
     out["lockstep_realtime_factor"] = lock["lockstep_realtime_factor"]
     out["lockstep_realtime_factor_median"] = sorted(factors)[len(factors) // 2]
@@ -176,15 +254,16 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
                 "lockstep_plant_cpu_us_per_tick", "lockstep_cpu_bound_realtime_factor"):
         if key in lock:
             out[key] = lock[key]
+
+
+def _realtime_figures(progress: Callable[[str], None], out: dict[str, float], parts: list[str] | None) -> None:
     with tempfile.TemporaryDirectory(prefix="bench_hil_") as tmp:
-        for kind, prefix, ticks, rt, pty in (("slcan", "realtime", REALTIME_SLCAN_TICKS, True, False),
-                                             ("slcan", "realtime_sched_other", REALTIME_TICKS, False, False),
-                                             ("slcan", "realtime_slcan_pty", REALTIME_TICKS, True, True),
-                                             ("socketcand", "realtime_socketcand", REALTIME_TICKS, True, False),
-                                             ("serial", "realtime_serial", REALTIME_TICKS, True, False)):
+        for kind, prefix, ticks, rt, pty, live in REALTIME_CASES:
+            if parts is not None and prefix not in parts:
+                continue
             progress(f"real time over {kind}{' (pty)' if pty else ''}, {ticks} ticks, "
-                     f"{'SCHED_FIFO' if rt else 'SCHED_OTHER'}")
-            t, n_runs = _realtime_least_steal(kind, ticks, os.path.join(tmp, prefix), rt, pty, progress)
+                     f"{'SCHED_FIFO' if rt else 'SCHED_OTHER'}{', live view and a viewer' if live else ''}")
+            t, n_runs = _realtime_least_steal(kind, ticks, os.path.join(tmp, prefix), rt, pty, progress, live)
             out[f"{prefix}_runs"] = float(n_runs)
             out[f"{prefix}_sched_fifo"] = t["sched_fifo"]
             out[f"{prefix}_p50_jitter_us"] = t["period_jitter_us"]["p50"]
@@ -197,9 +276,5 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
             # the plant process's own 1 kHz clock: how late its steps started
             out[f"{prefix}_plant_p99_step_lateness_us"] = t["plant_step_lateness_us"]["p99"]
             out[f"{prefix}_plant_max_step_lateness_us"] = t["plant_step_lateness_us"]["max"]
-    out["can_bus_load_pct"] = bus_load().load_pct
-    progress(f"lockstep x{out['lockstep_realtime_factor']:.2f} (host steal {out['lockstep_host_steal_pct']:.1f} %), "
-             f"real time p99 jitter {out['realtime_p99_jitter_us']:.0f} us, "
-             f"overruns {out['realtime_overrun_pct']:.2f} % "
-             f"(host steal {out['realtime_host_steal_pct']:.1f} %), bus load {out['can_bus_load_pct']:.1f} %")
-    return out
+            if live:
+                out[f"{prefix}_stream_events"] = t["live_stream_events"]
