@@ -16,7 +16,7 @@ import subprocess
 import time
 from pathlib import Path
 
-DOCS_LIVE = Path(__file__).resolve().parents[1] / "docs" / "live.md"
+DOCS_LIVE = Path(__file__).resolve().parents[1] / "docs/live.md"
 CHROMIUM = os.environ.get("EHA_CHROMIUM", "/usr/bin/chromium")
 # set in CI (.ci/run): a missing browser fails the browser tests instead of skipping them
 STDERR = None if os.environ.get("EHA_BROWSER_STDERR") else subprocess.DEVNULL

@@ -1,5 +1,6 @@
-"""The live-view server: its own process, fed through the shared-memory ring (hil.live.ring),
-serving the page and the stream with the standard library's ThreadingHTTPServer.
+"""The live-view server: its own process (`python -m hil.live.server`, started by LiveServer),
+fed through the shared-memory ring (hil.live.ring), serving the page and the stream with the
+standard library's ThreadingHTTPServer.
 
     live = LiveServer(parse_live_address("127.0.0.1:0"))   # starts the process, binds the port
     print("LIVE", live.url)
@@ -19,7 +20,8 @@ backlog (the last BACKLOG_SAMPLES samples, each encoded to JSON once), and every
 gets its own thread:
 
 * `GET /` the page (static/index.html with static/live.js, static/live.css and the vendored
-  uPlot, static/VENDOR.md), `GET /static/NAME` those files;
+  uPlot under static/vendor/, whose VENDOR.txt records where it came from), `GET /static/NAME`
+  those files;
 * `GET /stream` server-sent events: one sample per event, `id: N` (its place in the backlog,
   so a reconnecting EventSource resumes after Last-Event-ID) and one `data:` line holding one
   JSON object (fields: docs/live.md#stream-fields). A new client first gets the backlog, then
@@ -29,8 +31,9 @@ gets its own thread:
   sent. A client that falls so far behind that the backlog has moved past it skips ahead (a
   `: skipped N` comment says how many); it never holds up the reader or another client.
 
-The process ends when the command says so over its pipe, or when the pipe closes (the command
-died): a viewer never outlives its run.
+The process says `READY <port>` (or `ERROR <reason>`) on stdout, and ends when the command
+writes `stop` to its stdin or when that pipe closes (the command died): a viewer never outlives
+its run. The command removes the ring.
 """
 
 from __future__ import annotations
@@ -81,8 +84,8 @@ EM_STATE_NAMES = {EM_OFF: "off", EM_CHARGE: "charge", EM_DEAD_TO_DISCHARGE: "dea
 
 
 class LiveServerError(TransportError):
-    """The live-view server could not start (the address cannot be bound, the process did not
-    come up) or died."""
+    """The live-view server process did not come up (an address it cannot bind is a
+    LiveAddressError: bad input)."""
 
 
 def fault_names(word: int) -> list[str]:
@@ -112,7 +115,7 @@ class Stream:
             if self._session >= 0:
                 self._offset = self._last_run_t
             self._session = s.session_index
-        t = s.tick * 1e-3
+        t = round(s.tick * 1e-3, 6)
         self._last_run_t = self._offset + t
         return {
             "seq": s.seq, "session": s.label.rstrip(b"\0").decode("ascii", "replace"),

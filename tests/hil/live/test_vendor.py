@@ -1,4 +1,4 @@
-"""The vendored uPlot is the recorded release, byte for byte (hil/live/static/vendor/VENDOR.md),
+"""The vendored uPlot is the recorded release, byte for byte (hil/live/static/vendor/VENDOR.txt),
 and an installed copy of the package carries the page and its scripts."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ VENDOR = ROOT / "hil" / "live" / "static" / "vendor"
 
 
 def recorded() -> dict[str, str]:
-    text = (VENDOR / "VENDOR.md").read_text(encoding="utf-8")
+    text = (VENDOR / "VENDOR.txt").read_text(encoding="utf-8")
     return dict(re.findall(r"^\| (uplot/[\w.]+) \| [\w./]+ \| ([0-9a-f]{64}) \|$", text, re.M))
 
 
