@@ -65,7 +65,7 @@ SLOT_FIELDS = (
 SLOT = struct.Struct("<" + "".join(code for _, code in SLOT_FIELDS))
 SLOT_BYTES = (SLOT.size + 7) // 8 * 8
 FIELD_NAMES = tuple(name for name, _ in SLOT_FIELDS)
-DEFAULT_CAPACITY = 4096  # 80 s of 50 Hz samples: far more than a reader polling every 20 ms needs
+DEFAULT_CAPACITY = 4096  # 80 s of 50 Hz samples: far more than a reader polling every 50 ms needs
 
 
 #: one raw sample as the reader got it (fields: SLOT_FIELDS)

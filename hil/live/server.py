@@ -73,7 +73,7 @@ STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; ch
                 ".txt": "text/plain; charset=utf-8",
                 ".json": "application/json"}
 BACKLOG_SAMPLES = 15000  # 5 min of 50 Hz display samples for a browser that connects late
-READ_EVERY_S = 0.02
+READ_EVERY_S = 0.05  # the reader wakes 20 times a second: as often as a client gets a batch
 FLUSH_EVERY_S = 0.05
 KEEPALIVE_S = 2.0
 MAX_EVERY = 50
