@@ -25,11 +25,11 @@ gets its own thread:
 * `GET /stream` server-sent events: one sample per event, `id: N` (its place in the backlog,
   so a reconnecting EventSource resumes after Last-Event-ID) and one `data:` line holding one
   JSON object (fields: docs/live.md#stream-fields). A new client first gets the backlog, then
-  new samples as they come, written in batches every FLUSH_EVERY_S (at least 20 updates a
-  second while the loop runs). `?every=N` (1..50) thins the stream on the server side: one
-  event per N samples, the fault word OR-ed over them, the last sample of a session always
-  sent. A client that falls so far behind that the backlog has moved past it skips ahead (a
-  `: skipped N` comment says how many); it never holds up the reader or another client.
+  each batch the reader takes, in one write (20 updates a second while the loop runs).
+  `?every=N` (1..50) thins the stream on the server side: one event per N samples, the fault
+  word OR-ed over them, the last sample of a session always sent. A client that falls so far
+  behind that the backlog has moved past it skips ahead (a `: skipped N` comment says how
+  many); it never holds up the reader or another client.
 
 The process says `READY <port>` (or `ERROR <reason>`) on stdout, and ends when the command
 writes `stop` to its stdin or when that pipe closes (the command died): a viewer never outlives
@@ -74,7 +74,6 @@ STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; ch
                 ".json": "application/json"}
 BACKLOG_SAMPLES = 15000  # 5 min of 50 Hz display samples for a browser that connects late
 READ_EVERY_S = 0.05  # the reader wakes 20 times a second: as often as a client gets a batch
-FLUSH_EVERY_S = 0.05
 KEEPALIVE_S = 2.0
 MAX_EVERY = 50
 SERVER_NICE = 10
@@ -270,8 +269,6 @@ class _Handler(BaseHTTPRequestHandler):
                     last_write = now
                 if stream.closing and pos >= stream.end:
                     return
-                if items:
-                    time.sleep(FLUSH_EVERY_S)  # what arrives meanwhile goes out in one write
         except (BrokenPipeError, ConnectionResetError, TimeoutError, OSError):
             return
 

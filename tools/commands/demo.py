@@ -267,6 +267,9 @@ def run(args: argparse.Namespace) -> int:
         code = _run(args, params, faults, live)
         if live is not None and code == 0:
             with stop_on_signals() as stop:
+                if args.live_hold > 0:
+                    print(f"[demo] live view: holding {live.url} for {args.live_hold:g} s (a signal ends it)",
+                          flush=True)
                 live.hold(args.live_hold, stop)  # a signal ends the hold; the run is complete
         return code
     finally:

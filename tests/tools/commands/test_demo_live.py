@@ -146,7 +146,7 @@ def test_demo_live_streams_and_the_page_draws_it_in_a_browser(tmp_path, browser)
         assert max(c for c, _ in colors) < 0.97 * image.size[0] * image.size[1]
 
         # the run is over, the hold keeps the page up: a browser that comes now gets the backlog
-        lines.wait_for("[demo] wrote ", 120)
+        lines.wait_for("[demo] live view: holding ", 120)
         browser.navigate(url)
         late = browser.evaluate(DOM_STATE, timeout_s=60)
         assert late["points"] == [len(events)] * 6 and late["session"] == "passive (ended)"
@@ -200,7 +200,7 @@ def test_rig_live_streams_the_realtime_session(tmp_path):
             lines = Lines(proc)
             port = int(lines.wait_for("LIVE ", 60).rsplit(":", 1)[1].rstrip("/"))
             events = read_events(port, timeout_s=60, until=lambda ev: ev and not ev[-1]["running"])
-            lines.wait_for("log ", 60)  # the rig's last line: the run is over, the hold began
+            lines.wait_for("[rig] live view: holding ", 60)  # the run is over, the hold began
             os.kill(proc.pid, signal.SIGTERM)
             assert proc.wait(60) == 0
         finally:
