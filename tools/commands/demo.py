@@ -26,6 +26,11 @@ DBC. Written to --out:
     demo_report.json       (the figures of the printed report)
     report.html            (self-contained session report: identity, metrics, plots, faults, counters)
 
+`--fault NAME@START[-END]` (repeatable) switches a plant-side fault on in both sessions (the
+plant process's own syntax, checked here first); `--live HOST:PORT` shows both sessions live in
+a browser or as a server-sent event stream (hil.live, docs/live.md), `--live-hold S` keeps that
+view up S seconds after the passive session.
+
 The performance figures come from the plant's physical outputs per step (the truth CSV the
 plant process writes: tyre load and regen power are not on the wire), sampled at the end of
 every control period like the batch simulator's metrics (plant_sim.metrics).

@@ -14,6 +14,9 @@ jitter and overruns, fault events) and DIR/report.html (tools.report: the sessio
 its traces and jitter histogram, self-contained), which feed `eha log2csv` / `eha identify` /
 `eha discrepancy`.
 
+`--live HOST:PORT` shows the session live (hil.live, docs/live.md): the loop publishes display
+samples into a shared-memory ring and never waits for the viewer.
+
 Exit 0 after the run; 2 on bad input (an interface python-can does not have, named in the
 message; a python-can interface that is not a local adapter, socketcan, slcan, socketcand or
 virtual, which could send onto the machine's network: hil.transport.LOCAL_INTERFACES; a bad
