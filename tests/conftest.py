@@ -36,3 +36,19 @@ def json_keys_snapshot():
         missing = sorted(required(recorded, have) - have)
         assert not missing, f"{path}: keys users rely on are gone: {missing}"
     return check
+
+
+@pytest.fixture
+def browser(tmp_path):
+    """Headless chromium over its DevTools pipe (tests/live_checks.py); skipped where it is
+    missing, failed instead in CI (EHA_REQUIRE_BROWSER=1)."""
+    from live_checks import REQUIRE_BROWSER, Browser, chromium_missing_reason
+
+    reason = chromium_missing_reason()
+    if reason:
+        if REQUIRE_BROWSER:
+            pytest.fail(f"EHA_REQUIRE_BROWSER=1 but {reason}")
+        pytest.skip(reason)
+    b = Browser(tmp_path / "chromium-profile")
+    yield b
+    b.close()

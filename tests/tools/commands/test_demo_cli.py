@@ -1,5 +1,6 @@
-"""`eha demo` (what `make demo` runs), shortened: both sessions over the wire, the report, the
-files in the output directory; and the firmware's passive policy it compares against."""
+"""`eha demo` (what `make demo` runs), shortened: both sessions over the wire, the report (also
+opened in headless chromium: every plot drawn, nothing fetched from outside the file), the files
+in the output directory; and the firmware's passive policy it compares against."""
 
 from __future__ import annotations
 
@@ -22,11 +23,17 @@ from tools.fwsim import run_closed_loop
 CODEC = FrameCodec()
 
 
-def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snapshot):
-    out = tmp_path / "demo"
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "demo"
     r = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--out", str(out), "--duration", "0.5",
                         "--supercap-initial-v", "8.9"], capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
+    return out, r
+
+
+def test_demo_runs_both_sessions_and_writes_its_outputs(demo_run, json_keys_snapshot):
+    out, r = demo_run
     text = r.stdout
     for needle in ("sigma_a (m/s^2)", "sigma_Fd (N)", "sigma_Preg (W)", "eta (paper eq 22, %)",
                    "supercap energy gained (J)", "MOSFET switches, controlled", "bus load at 1 Mbit/s",
@@ -83,6 +90,23 @@ def test_demo_runs_both_sessions_and_writes_its_outputs(tmp_path, json_keys_snap
         assert rec["firmware"]["build_id"] in text and rec["params_hash"] in text
     metrics = text.split('<section id="metrics">')[1].split("</section>")[0]
     assert f"<td>{rep['controlled']['sigma_a_m_s2']:.4f}</td>" in metrics
+
+
+def test_the_report_opens_in_a_browser_with_every_plot_drawn(demo_run, browser):
+    out, _ = demo_run
+    report = out / "report.html"
+    n_img = report.read_text(encoding="utf-8").count("<img ")
+    browser.open("about:blank")
+    browser.call("Network.enable", {}, browser.session)
+    browser.navigate(report.as_uri())
+    images = browser.evaluate("[...document.images].map(i => [i.alt, i.complete, i.naturalWidth, i.naturalHeight])")
+    assert len(images) == n_img >= 9
+    for alt, complete, width, height in images:
+        assert complete and width > 100 and height > 100, alt   # decoded by the browser, not a broken icon
+    fetched = [ev["params"]["request"]["url"] for ev in browser.events if ev["method"] == "Network.requestWillBeSent"]
+    assert fetched and all(u.startswith(("file://", "data:")) for u in fetched), fetched
+    sections = browser.evaluate("[...document.querySelectorAll('section')].map(s => s.id)")
+    assert {"identity", "metrics", "plots", "faults", "counters"} <= set(sections)
 
 
 def test_passive_policy_holds_the_passive_code_and_reports_its_force():

@@ -17,7 +17,7 @@ import sys
 import time
 
 import pytest
-from live_checks import REQUIRE_BROWSER, Browser, chromium_missing_reason, documented_fields, read_events
+from live_checks import documented_fields, read_events
 
 DURATION_S = 1.5
 FAULT = "adc_range@300-400"
@@ -76,18 +76,6 @@ class Lines:
                 assert chunk, f"the command exited ({self.proc.wait()}) before a {prefix!r} line: {self.seen[-5:]}"
                 self.buf += chunk
         raise AssertionError("unreachable")
-
-
-@pytest.fixture
-def browser(tmp_path):
-    reason = chromium_missing_reason()
-    if reason:
-        if REQUIRE_BROWSER:
-            pytest.fail(f"EHA_REQUIRE_BROWSER=1 but {reason}")
-        pytest.skip(reason)
-    b = Browser(tmp_path / "chromium-profile")
-    yield b
-    b.close()
 
 
 def test_demo_live_streams_and_the_page_draws_it_in_a_browser(tmp_path, browser):
