@@ -23,12 +23,16 @@ into FirmwareBuildError).
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
     |       ReadingError, DiscrepancyInputError, Mf4FormatError      (tools)
+    |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
+    |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file
     +-- TransportError                a link failed (device, peer, plant process)
-        +-- TransportClosedError      the peer closed the link
-        +-- PlantProcessError         hil.controller.spawn
-        +-- SessionError              hil.controller.session
-        +-- BenchSessionError         hil.controller.bench_session
-        +-- LiveServerError           hil.live.server: the live-view server process did not come up
+    |   +-- TransportClosedError      the peer closed the link
+    |   +-- PlantProcessError         hil.controller.spawn
+    |   +-- SessionError              hil.controller.session
+    |   +-- BenchSessionError         hil.controller.bench_session
+    |   +-- LiveServerError           hil.live.server: the live-view server process did not come up
+    +-- ScenarioStoppedError          tools.campaign.scenario: a stop request ended a scenario (not an
+                                      input or a link error; the campaign records nothing for it)
 
 The `eha` command line turns any InputError into a one-line message and exit code 2. Bugs are
 not EhaError and still surface as tracebacks. tests/test_structure.py checks that this drawing

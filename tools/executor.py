@@ -23,7 +23,7 @@ import math
 import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -221,6 +221,19 @@ class Executor(ABC):
             progress(f"call {i + 1}/{len(items)} done")
         return out
 
+    def imap_calls(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any, Exception | None]]:
+        """fn(item) for every item, yielded as each call finishes: (index, result, None), or
+        (index, None, error) when the call raised (or, with workers, its worker died), so one
+        failed call never loses the others. Closing the generator early cancels what has not
+        finished (fn must be a module-level function and items plain data)."""
+        for i, item in enumerate(items):
+            try:
+                result = fn(item)
+            except Exception as exc:   # noqa: BLE001 - handed to the caller with its index
+                yield i, None, exc
+            else:
+                yield i, result, None
+
     @property
     @abstractmethod
     def parallelism(self) -> int:
@@ -328,6 +341,24 @@ class DaskExecutor(Executor):
             results[index[fut.key]] = fut.result()
             progress(f"call {done}/{len(items)} done")
         return results
+
+    def imap_calls(self, fn, items):
+        from distributed import as_completed
+
+        futures = [self._client.submit(fn, item, pure=False) for item in items]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for fut in as_completed(futures):
+                try:
+                    result = fut.result()
+                except Exception as exc:   # noqa: BLE001 - handed to the caller with its index
+                    yield index[fut.key], None, exc
+                else:
+                    yield index[fut.key], result, None
+        finally:
+            pending = [f for f in futures if not f.done()]
+            if pending:
+                self._client.cancel(pending)
 
     def close(self) -> None:
         self._client.close()

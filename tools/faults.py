@@ -291,35 +291,26 @@ def junit_xml(matrix: dict, only: list[str] | None = None) -> str:
     "eha.faults.<side>", name the fault, time its wall seconds). A case that did not pass
     (`passed`) carries one `failure` whose message says why; a case the run was stopped before
     is `skipped` (of those `only` names, when given)."""
-    import xml.etree.ElementTree as ET
+    from tools.junit import JunitCase, junit_document
 
     ran = {r["fault"]: r for r in matrix["faults"]}
-    cases = fault_cases(matrix["configuration"]["delay_s"])
     stopped = matrix["stop"]["reason"] != "completed"
-    root = ET.Element("testsuites", name="eha faults")
-    suite = ET.SubElement(root, "testsuite", name="eha-faults")
-    props = ET.SubElement(suite, "properties")
     fw = matrix.get("firmware") or {}
-    for key, value in (("firmware.build", fw.get("build")), ("firmware.build_id", fw.get("build_id")),
-                       ("firmware.params_hash", fw.get("params_hash")),
-                       *((f"configuration.{k}", v) for k, v in matrix["configuration"].items())):
-        ET.SubElement(props, "property", name=key, value=str(value))
-    n = failures = skipped = 0
-    wall = 0.0
-    for c in cases:
+    props = [("firmware.build", fw.get("build")), ("firmware.build_id", fw.get("build_id")),
+             ("firmware.params_hash", fw.get("params_hash")),
+             *((f"configuration.{k}", v) for k, v in matrix["configuration"].items())]
+    cases = []
+    for c in fault_cases(matrix["configuration"]["delay_s"]):
         r = ran.get(c.name)
         if r is None and (not stopped or (only and c.name not in only)):
             continue   # --only left it out
-        n += 1
-        tc = ET.SubElement(suite, "testcase", classname=f"eha.faults.{c.side}", name=c.name,
-                           time=f"{r['wall_s'] if r else 0.0:.3f}")
+        classname = f"eha.faults.{c.side}"
         if r is None:
-            skipped += 1
-            ET.SubElement(tc, "skipped", message=f"not run: the matrix was stopped by {matrix['stop']['reason']}")
+            cases.append(JunitCase(classname, c.name, skipped=f"not run: the matrix was stopped by "
+                                                                f"{matrix['stop']['reason']}"))
             continue
-        wall += r["wall_s"]
+        failure = None
         if not passed(r):
-            failures += 1
             if not r["completed"]:
                 why = f"stopped at tick {r['ticks']} of the case ({matrix['stop']['reason']})"
             elif not r["detected"]:
@@ -328,20 +319,13 @@ def junit_xml(matrix: dict, only: list[str] | None = None) -> str:
                 why = "safe state never reached"
             else:
                 why = f"safe state after {r['ticks_to_safe']} ticks, target {TARGET_SAFE_TICKS}"
-            f = ET.SubElement(tc, "failure", message=why, type="FaultNotHandled")
-            f.text = (f"injected at tick {r['injected_at_tick']} for {r['window_ticks']} ticks on the {r['transport']} "
-                      f"link; detected by: {', '.join(r['detected_by']) or 'nothing'}; ticks_to_safe "
-                      f"{r['ticks_to_safe']}; target {TARGET_SAFE_TICKS}")
-        out = ET.SubElement(tc, "system-out")
-        out.text = (f"detected={r['detected']} detected_by={','.join(r['detected_by'])} "
-                    f"ticks_to_safe={r['ticks_to_safe']} recovered={r['recovered']} "
-                    f"recovery_ticks={r['recovery_ticks']} frames_lost_from_log={r['frames_lost_from_log']} "
-                    f"log={r['log']}")
-    for el in (root, suite):
-        el.set("tests", str(n))
-        el.set("failures", str(failures))
-        el.set("errors", "0")
-        el.set("skipped", str(skipped))
-        el.set("time", f"{wall:.3f}")
-    ET.indent(root)
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+            failure = (why, "FaultNotHandled",
+                       f"injected at tick {r['injected_at_tick']} for {r['window_ticks']} ticks on the "
+                       f"{r['transport']} link; detected by: {', '.join(r['detected_by']) or 'nothing'}; "
+                       f"ticks_to_safe {r['ticks_to_safe']}; target {TARGET_SAFE_TICKS}")
+        out = (f"detected={r['detected']} detected_by={','.join(r['detected_by'])} "
+               f"ticks_to_safe={r['ticks_to_safe']} recovered={r['recovered']} "
+               f"recovery_ticks={r['recovery_ticks']} frames_lost_from_log={r['frames_lost_from_log']} "
+               f"log={r['log']}")
+        cases.append(JunitCase(classname, c.name, r["wall_s"], failure, None, out))
+    return junit_document("eha faults", "eha-faults", props, cases)

@@ -1,0 +1,178 @@
+"""A campaign's output directory: its identity, the results as they come, and the tables.
+
+    OUT/campaign.json    which campaign file this directory belongs to (its SHA-256), written first
+    OUT/results.jsonl    one line per finished scenario, appended and flushed (fsync) as each ends
+    OUT/results.csv      the same rows as a table, in scenario order, written at the end
+    OUT/junit.xml        one test case per scenario
+    OUT/summary.json     counts per invariant, the exit status
+
+A run that was stopped or killed is started again with the same `--out`: the rows already in
+results.jsonl are kept and only the missing scenarios run. A torn last line (the process died
+while writing it) is cut off before anything is appended; a directory of another campaign
+file is refused (exit 2)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+
+from eha_common.errors import InputError
+from eha_common.fileio import write_json_atomic, write_text_atomic
+from tools.campaign.invariants import LIMITS, NAMES
+from tools.campaign.spec import Campaign
+
+RUN_SCHEMA = "eha-campaign-run"
+AXIS_COLUMNS = ("mode", "road", "speed_m_s", "duration_s", "seed", "supercap_initial_v", "params", "policy",
+                "firmware", "fault", "fault_start_tick", "fault_window_ticks", "firmware_constants")
+METRIC_COLUMNS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "passive_sigma_a", "passive_sigma_fd",
+                  "sigma_a_vs_passive_pct", "sigma_fd_vs_passive_pct", "supercap_v_max", "supercap_v_end",
+                  "ticks_run", "fault_ticks", "ticks_to_safe", "recovery_ticks", "fault_word", "detected_by",
+                  "both_on_ticks", "min_dead_gap_ticks", "charge_at_cut_ticks", "frames_lost")
+TIMING_COLUMNS = ("wall_s", "worker")
+
+
+class CampaignResumeError(InputError):
+    """An output directory that belongs to another campaign file, or whose results cannot be read."""
+
+
+class ResultStore:
+    """OUT's campaign.json and results.jsonl."""
+
+    def __init__(self, out: Path, campaign: Campaign) -> None:
+        self.out = out
+        self.campaign = campaign
+        self.path = out / "results.jsonl"
+        ident = out / "campaign.json"
+        if ident.is_file():
+            try:
+                have = json.loads(ident.read_text(encoding="utf-8"))
+            except ValueError as exc:
+                raise CampaignResumeError(f"--out {out}: campaign.json is not readable ({exc})") from None
+            if have.get("sha256") != campaign.sha256:
+                raise CampaignResumeError(
+                    f"--out {out}: holds the results of another campaign file ({have.get('campaign')}, sha256 "
+                    f"{str(have.get('sha256'))[:12]}...), not of {campaign.path} (sha256 {campaign.sha256[:12]}...); "
+                    f"use another --out or the same file")
+        elif self.path.exists():
+            raise CampaignResumeError(f"--out {out}: has results.jsonl but no campaign.json: not a campaign "
+                                      f"directory this command wrote")
+        else:
+            out.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(ident, {"schema": RUN_SCHEMA, "version": 1, "campaign": str(campaign.path),
+                                      "name": campaign.name, "sha256": campaign.sha256,
+                                      "scenarios": len(campaign.scenarios)})
+        self.rows: dict[str, dict] = {}
+        self._load()
+
+    def _load(self) -> None:
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        ids = {sc.id for sc in self.campaign.scenarios}
+        good = 0
+        pos = 0
+        while pos < len(data):
+            nl = data.find(b"\n", pos)
+            if nl < 0:
+                break   # a torn last line: the process died while writing it
+            line = data[pos:nl]
+            try:
+                row = json.loads(line)
+            except ValueError:
+                if data.find(b"\n", nl + 1) < 0:
+                    break   # the last line, cut short: ignored too
+                lineno = data.count(b"\n", 0, pos) + 1
+                raise CampaignResumeError(f"{self.path}: line {lineno} is not JSON; "
+                                          f"the file is damaged beyond its last line") from None
+            if row.get("id") not in ids:
+                raise CampaignResumeError(f"{self.path}: row {row.get('id')!r} is not a scenario of "
+                                          f"{self.campaign.path}")
+            self.rows[row["id"]] = row
+            pos = nl + 1
+            good = pos
+        if good < len(data):
+            with self.path.open("r+b") as fh:   # cut the torn tail before anything is appended
+                fh.truncate(good)
+
+    def append(self, row: dict) -> None:
+        line = json.dumps(row, separators=(",", ":")) + "\n"
+        with self.path.open("a", encoding="utf-8") as fh:
+            fh.write(line)
+            fh.flush()
+            os.fsync(fh.fileno())
+        self.rows[row["id"]] = row
+
+    def ordered(self) -> list[dict]:
+        return sorted(self.rows.values(), key=lambda r: r["index"])
+
+
+def failed_invariants(row: dict) -> list[str]:
+    return [n for n, v in row["invariants"].items() if v["verdict"] == "fail"]
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def csv_text(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["id", "index", "name", *AXIS_COLUMNS, "firmware_label", *METRIC_COLUMNS, *NAMES, "passed",
+                "error", "logs", *TIMING_COLUMNS])
+    for r in rows:
+        m, inv, ax = r["metrics"], r["invariants"], r["axes"]
+        w.writerow([r["id"], r["index"], r["name"], *(_cell(ax.get(k)) for k in AXIS_COLUMNS), r["firmware_label"],
+                    *(_cell(m.get(k)) for k in METRIC_COLUMNS), *(inv[n]["verdict"] for n in NAMES),
+                    "no" if failed_invariants(r) else "yes", r.get("error") or "", r.get("logs") or "",
+                    *(_cell(r["timing"].get(k)) for k in TIMING_COLUMNS)])
+    return buf.getvalue()
+
+
+def summary(campaign: Campaign, rows: list[dict]) -> dict:
+    per = {}
+    for n in NAMES:
+        verdicts = [r["invariants"][n]["verdict"] for r in rows]
+        per[n] = {"limit": LIMITS[n] if not n.endswith("_vs_passive") else
+                  rows[0]["invariants"][n]["limit"] if rows else LIMITS[n],
+                  "pass": verdicts.count("pass"), "fail": verdicts.count("fail"), "n/a": verdicts.count("n/a")}
+    failed = [r["id"] for r in rows if failed_invariants(r)]
+    return {"schema": "eha-campaign-summary", "version": 1, "campaign": str(campaign.path), "name": campaign.name,
+            "sha256": campaign.sha256, "scenarios": len(campaign.scenarios), "ran": len(rows),
+            "passed": len(rows) - len(failed), "failed": failed, "invariants": per,
+            "wall_s": round(sum(r["timing"]["wall_s"] or 0.0 for r in rows), 3)}
+
+
+def junit_text(campaign: Campaign, rows: list[dict]) -> str:
+    from tools.junit import JunitCase, junit_document
+
+    cases = []
+    for r in rows:
+        ax = r["axes"]
+        bad = failed_invariants(r)
+        failure = None
+        if bad:
+            text = "; ".join(f"{n}: {r['invariants'][n]['value']!r} (limit {r['invariants'][n]['limit']})" for n in bad)
+            if r.get("error"):
+                text += f"; error: {r['error']}"
+            failure = (f"invariant(s) failed: {', '.join(bad)}", "InvariantFailed", text)
+        out = f"logs={r.get('logs') or '-'} " + " ".join(f"{n}={v['verdict']}" for n, v in r["invariants"].items())
+        cases.append(JunitCase(f"eha.campaign.{ax['mode']}.{ax['firmware']}", f"{r['id']} {r['name']}",
+                               r["timing"]["wall_s"] or 0.0, failure, None, out))
+    props = [("campaign", campaign.path), ("name", campaign.name), ("sha256", campaign.sha256),
+             *((f"bounds.{k}", v) for k, v in campaign.bounds.items())]
+    return junit_document("eha campaign", f"eha-campaign-{campaign.name}", props, cases)
+
+
+def write_tables(out: Path, campaign: Campaign, rows: list[dict]) -> dict:
+    write_text_atomic(out / "results.csv", csv_text(rows))
+    write_text_atomic(out / "junit.xml", junit_text(campaign, rows))
+    s = summary(campaign, rows)
+    write_json_atomic(out / "summary.json", s)
+    return s

@@ -1,0 +1,402 @@
+"""One scenario, end to end, in whichever process runs it (this one or a Dask worker).
+
+`run_job(job)` takes plain data (the scenario's axes, its FirmwareRef, the run settings, the
+bounds, the output directory) and returns one result row, never raises for a scenario that
+went wrong: a crash or a timeout is a row whose `completed` check fails.
+
+* `inprocess`: the firmware tick against the scalar plant in this process (tools.fwsim's
+  PlantHal over plant_sim.plant.ScalarPlant and the calibration's sensor model), with the
+  plant process's own substep count, road and sensor seeds, so it is the wire scenario
+  without the wire. Plant-side faults go through hil.plant.faults' sensor filter, the one the
+  plant process uses.
+* `wire`: a plant process of its own (`python -m hil.plant.server`, port 0), a lockstep
+  session over the campaign's transport through hil.controller.faults.FaultTransport, the
+  frame log, the plant's truth CSV and the session record in `OUT/scenarios/<id>/`; wire
+  faults are switched as tools.faults.run_case switches them.
+
+In both modes the controller sits behind a `Probe`: it applies the HAL-level faults and
+records what the firmware read and wrote each tick (tools.campaign.invariants.Trace).
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import gzip
+import math
+import os
+import shutil
+import signal
+import socket
+import time
+from pathlib import Path
+
+from eha_common.errors import EhaError
+from firmware_py.hal import ADC_CHANNELS, ADC_SUPERCAP_V, HAL_ERROR, HAL_STALE
+from tools.campaign import invariants
+from tools.campaign.firmware import FirmwareRef, constants_of, controller
+from tools.campaign.spec import PLANT_FAULTS, POLICIES, RunSettings, Scenario
+from tools.fwsim import PlantHal
+
+# set by the command when scenarios run in its own process: a signal ends the scenario under
+# way at its next tick, and that scenario is not recorded (a resume runs it again)
+_stop = None
+TIMING_KEYS = ("wall_s", "worker")
+
+
+class ScenarioStoppedError(EhaError):
+    """The scenario under way was ended by a stop request (not recorded: a resume runs it)."""
+
+
+def set_stop(request) -> None:
+    global _stop
+    _stop = request
+
+
+class _ProbeHal:
+    """The HAL the firmware sees: the real one, with the HAL-level fault applied and every read
+    and write recorded."""
+
+    def __init__(self, probe: "Probe") -> None:
+        self.p = probe
+        self.inner = None
+        self._last = [0] * ADC_CHANNELS
+        self._last_speed = 0
+
+    def read_adc(self, counts) -> int:
+        p = self.p
+        st = self.inner.read_adc(counts)
+        if p.active() and p.hal_fault in ("adc_stale", "adc_error"):
+            if p.hal_fault == "adc_error":
+                st = HAL_ERROR
+            else:
+                for i in range(ADC_CHANNELS):
+                    counts[i] = self._last[i]
+                st = HAL_STALE
+        if st != HAL_ERROR:
+            for i in range(ADC_CHANNELS):
+                self._last[i] = counts[i]
+        p.trace.adc_status.append(st)
+        p.trace.supercap_count.append(int(counts[ADC_SUPERCAP_V]))
+        return st
+
+    def read_speed(self, speed) -> int:
+        p = self.p
+        st = self.inner.read_speed(speed)
+        if p.active() and p.hal_fault == "speed_stale":
+            speed[0] = self._last_speed
+            st = HAL_STALE
+        elif st != HAL_ERROR:
+            self._last_speed = speed[0]
+        return st
+
+    def write_digipot(self, code: int) -> None:
+        self.p.trace.code.append(code)
+        self.inner.write_digipot(code)
+
+    def set_gates(self, gate_a: bool, gate_b: bool) -> None:
+        self.p.trace.gate_a.append(bool(gate_a))
+        self.p.trace.gate_b.append(bool(gate_b))
+        self.inner.set_gates(gate_a, gate_b)
+
+
+class Probe:
+    """The controller under test with its HAL wrapped; the session or loop ticks this."""
+
+    def __init__(self, ctl, hal_fault: str | None, start: int | None, window: int | None) -> None:
+        self.ctl = ctl
+        self.hal_fault = hal_fault
+        self.start = start
+        self.end = None if start is None else start + window
+        self.k = 0
+        self.trace = invariants.Trace()
+        self._hal = _ProbeHal(self)
+
+    def __getattr__(self, name: str):
+        return getattr(self.ctl, name)   # outputs, constants, library: the controller's own
+
+    def active(self) -> bool:
+        return self.start is not None and self.start <= self.k < self.end
+
+    def tick(self, hal) -> int:
+        self._hal.inner = hal
+        tr = self.trace
+        n = len(tr.fault)
+        try:
+            fault = self.ctl.tick(self._hal)
+        except Exception as exc:   # noqa: BLE001 - what the tick_clean check is for
+            tr.tick_error = f"tick {self.k}: {type(exc).__name__}: {exc}"
+            raise
+        ctl = self.ctl
+        tr.fault.append(int(fault))
+        # a tick that skipped a write is a broken tick too; keep the lists aligned
+        for lst, v in ((tr.code, -1), (tr.gate_a, False), (tr.gate_b, False), (tr.adc_status, HAL_ERROR),
+                       (tr.supercap_count, 0)):
+            while len(lst) < n + 1:
+                lst.append(v)
+                tr.bad_output_ticks += 1
+        force = float(ctl.force_cmd_n)
+        if not math.isfinite(force) or not all(math.isfinite(x) for x in ctl.estimate):
+            tr.bad_output_ticks += 1
+        self.k += 1
+        return fault
+
+
+def _check_stop(k: int, deadline: float) -> bool:
+    """Raise on a stop request; True when the scenario's wall time is up (looked at every 64 ticks)."""
+    if _stop is not None and _stop.requested:
+        raise ScenarioStoppedError()
+    return (k & 63) == 0 and time.monotonic() > deadline
+
+
+@functools.lru_cache(maxsize=16)
+def _params(ref: str):
+    from plant_sim.params import load_params
+
+    return load_params(ref)
+
+
+def _metrics(params, acc, fd, preg, vs) -> dict:
+    import numpy as np
+
+    from plant_sim.eha import PlantCoefficients
+    from plant_sim.metrics import metrics_from_series
+
+    if len(acc) < 2:
+        return {}
+    m = metrics_from_series(PlantCoefficients.from_params(params), np.asarray(acc), np.asarray(fd),
+                            np.asarray(preg), np.asarray(vs)).as_dict()
+    return {k: float(m[k]) for k in ("sigma_a", "sigma_fd", "sigma_preg", "eta")}
+
+
+def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) -> dict:
+    from hil.plant.faults import PlantFaults
+    from hil.plant.server import default_substeps
+    from hil.wire.protocol import PlantFaultSpec
+    from plant_sim.plant import ScalarPlant
+    from plant_sim.road import iso8608_road
+    from plant_sim.sensors import SensorModel
+    params = _params(sc.params)
+    ticks = sc.ticks
+    # the plant process's road, sensors and substeps (hil.plant.server.PlantServer)
+    road = iso8608_road(sc.road, sc.speed_m_s, ticks * 1e-3 + 1.0, 1e-3, sc.seed)
+    plant = ScalarPlant(params, road, control_period_s=1e-3, substeps=default_substeps(params),
+                        supercap_initial_v=sc.supercap_initial_v)
+    inject = None
+    if sc.fault in PLANT_FAULTS:
+        pf = PlantFaults([PlantFaultSpec(PLANT_FAULTS[sc.fault], sc.fault_start_tick,
+                                         sc.fault_start_tick + sc.fault_window_ticks)], seed=sc.seed)
+
+        def inject(k, counts, st, sp, sst):
+            c, s = pf.sensor_filter(k, list(counts), sp)
+            return c, st, s, sst
+
+    hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject)
+    acc, fd, preg, vs, usc = [], [], [], [], []
+    completed = True
+    for k in range(ticks):
+        if _check_stop(k, deadline):
+            completed = False
+            break
+        try:
+            probe.tick(hal)
+        except Exception:   # noqa: BLE001 - recorded in the trace, the scenario ends here
+            completed = False
+            break
+        out = hal.advance()
+        acc.append(out.sprung_acc_m_s2)
+        fd.append(out.tyre_dynamic_force_n)
+        preg.append(out.regen_power_w)
+        vs.append(out.suspension_velocity_m_s)
+        usc.append(out.supercap_voltage_v)
+    return {"completed": completed, "metrics": _metrics(params, acc, fd, preg, vs),
+            "supercap_v_max": max(usc) if usc else None, "supercap_v_end": usc[-1] if usc else None,
+            "wire_evidence": None, "frames_lost": None}
+
+
+class _PowerStageHal(PlantHal):
+    """tools.fwsim.PlantHal with the power stage's own protection instead of an assertion: a
+    command with both gates on opens both (as the plant process does); the check counts it."""
+
+    def set_gates(self, gate_a: bool, gate_b: bool) -> None:
+        both = bool(gate_a) and bool(gate_b)
+        self.gate_a = bool(gate_a) and not both
+        self.gate_b = bool(gate_b) and not both
+
+
+def _read_truth(path: Path) -> dict[str, list[float]]:
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
+
+
+def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: RunSettings, sdir: Path) -> dict:
+    from hil.controller.faults import FaultTransport
+    from hil.controller.session import LockstepSession
+    from hil.controller.spawn import PlantProcess
+    from hil.transport import TransportConfig, open_transport
+    from hil.wire.codec import FrameCodec
+    from hil.wire.log import FrameLog, read_log, write_session_record
+    from hil.wire.protocol import PlantFaultSpec
+    from tools.faults import DELAY_PER_REPLY_TIMEOUT, _wire_evidence, fault_cases
+
+    cases = {c.name: c for c in fault_cases(DELAY_PER_REPLY_TIMEOUT * run.reply_timeout_s)}
+    case = cases.get(sc.fault)
+    transport = case.transport if case is not None and case.transport != "slcan" else run.transport
+    ticks = sc.ticks
+    s = sc.fault_start_tick
+    end = None if s is None else s + sc.fault_window_ticks
+    truth_path = sdir / "plant_truth.csv"
+    args = ["--transport", transport, "--port", "0", "--params", sc.params, "--road", sc.road,
+            "--speed", repr(sc.speed_m_s), "--seed", str(sc.seed), "--duration", f"{ticks * 1e-3 + 1.0:g}",
+            "--supercap-initial-v", repr(sc.supercap_initial_v), "--truth", str(truth_path), "--accept-timeout", "30"]
+    if sc.fault in PLANT_FAULTS:
+        args += ["--fault", PlantFaultSpec(PLANT_FAULTS[sc.fault], s, end).to_arg()]
+    if sc.fault == "serial_garbage_bytes":
+        args += ["--fault", PlantFaultSpec("serial_garbage", s, end).to_arg()]
+    codec = FrameCodec()
+    log_path = sdir / "frames.blf"
+    proc = PlantProcess(args)
+    completed = True
+    evidence_before = evidence_after = None
+    try:
+        link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
+        ft = FaultTransport(link, codec)
+        log = FrameLog(log_path)
+        session = LockstepSession(ft, probe, codec=codec, log=log, reply_timeout_s=run.reply_timeout_s)
+        try:
+            session.start(seed=sc.seed)
+            for k in range(ticks):
+                if _check_stop(k, deadline):
+                    completed = False
+                    break
+                if s is not None and k == s - 1:
+                    evidence_before = _wire_evidence(session, ft)
+                    if case is not None and case.wire is not None:
+                        ft.inject(case.wire)
+                    elif sc.fault == "plant_process_killed":
+                        os.kill(proc.pid, signal.SIGKILL)   # the plant process this scenario started
+                        proc.proc.wait(10.0)
+                if (end is not None and k == end - 1 and case is not None and case.wire is not None
+                        and case.wire.kind != "disconnect"):
+                    ft.clear()
+                if end is not None and k == end:
+                    evidence_after = _wire_evidence(session, ft)
+                try:
+                    session.tick()
+                except Exception:   # noqa: BLE001 - an exception out of the tick: in the trace
+                    completed = False
+                    break
+            if evidence_before is not None and evidence_after is None:
+                evidence_after = _wire_evidence(session, ft)
+            session.stop()
+        finally:
+            ft.close()
+            log.close()
+    finally:
+        proc.stop(10.0)
+    write_session_record(sdir / "session.json", {"scenario": sc.axes(), "status": "complete" if completed else
+                                                 "failed", **session.record(), "plant": proc.summary})
+    logged = len(read_log(log_path))
+    stats = ft.stats
+    rose = {} if evidence_before is None else {k: evidence_after[k] - evidence_before[k] for k in evidence_before
+                                               if evidence_after[k] > evidence_before[k]}
+    metrics: dict = {}
+    vmax = vend = None
+    if truth_path.is_file():
+        t = _read_truth(truth_path)
+        if t:
+            metrics = _metrics(_params(sc.params), t["sprung_acc_m_s2"][1:], t["tyre_dynamic_force_n"][1:],
+                               t["regen_power_w"][1:], t["suspension_velocity_m_s"][1:])
+            vmax, vend = max(t["supercap_voltage_v"]), t["supercap_voltage_v"][-1]
+    if vmax is None and probe.trace.supercap_count:
+        # no truth (a killed plant writes none): the readings the firmware had
+        volts = [invariants.reading_v(c) for c, st in zip(probe.trace.supercap_count, probe.trace.adc_status)
+                 if st != HAL_ERROR]
+        vmax = max(volts) if volts else None
+    return {"completed": completed, "metrics": metrics, "supercap_v_max": vmax, "supercap_v_end": vend,
+            "wire_evidence": rose, "frames_lost": stats.tx_frames + stats.rx_frames - logged}
+
+
+@functools.lru_cache(maxsize=64)
+def _passive(params: str, road: str, speed: float, seed: int, duration_s: float, v0: float,
+             constants: str | None) -> dict:
+    """The passive run of the same road (in process, Python build, no fault): the reference
+    of the metric bounds."""
+    sc = Scenario(0, "inprocess", road, speed, duration_s, seed, v0, params, "passive", "py", "none", None, None,
+                  "designed")
+    ref = FirmwareRef("py", "passive", constants, None)
+    probe = Probe(controller(ref, POLICIES["passive"]), None, None, None)
+    return _inprocess(sc, ref, probe, math.inf)["metrics"]
+
+
+def _ratio(value: float | None, reference: float | None) -> float | None:
+    if value is None or reference is None or not reference > 0:
+        return None
+    return 100.0 * (value - reference) / reference
+
+
+def _write_trace(path: Path, tr: invariants.Trace) -> None:
+    with gzip.open(path, "wt", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["tick", "adc_status", "supercap_count", "digipot_code", "gate_a", "gate_b", "fault"])
+        for k, row in enumerate(zip(tr.adc_status, tr.supercap_count, tr.code, tr.gate_a, tr.gate_b, tr.fault)):
+            w.writerow([k, row[0], row[1], row[2], int(row[3]), int(row[4]), row[5]])
+
+
+def run_job(job: dict) -> dict:
+    """One scenario: `job` holds `scenario` (Scenario), `firmware` (FirmwareRef), `run`
+    (RunSettings), `bounds` and `out` (the campaign's output directory). Returns its row."""
+    sc: Scenario = job["scenario"]
+    ref: FirmwareRef = job["firmware"]
+    run: RunSettings = job["run"]
+    out = Path(job["out"])
+    sdir = out / "scenarios" / sc.id
+    t0 = time.perf_counter()
+    row = {"id": sc.id, "index": sc.index, "name": sc.name, "axes": sc.axes(), "firmware_label": ref.label}
+    timing = {"wall_s": None, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        if sdir.exists():
+            shutil.rmtree(sdir)   # what a run that was stopped or killed left of this scenario
+        if sc.mode == "wire":
+            sdir.mkdir(parents=True)
+        hal_fault = sc.fault if sc.fault in ("adc_stale", "adc_error", "speed_stale") else None
+        probe = Probe(controller(ref, POLICIES[sc.policy]), hal_fault, sc.fault_start_tick, sc.fault_window_ticks)
+        deadline = time.monotonic() + run.timeout_s
+        res = (_wire(sc, ref, probe, deadline, run, sdir) if sc.mode == "wire"
+               else _inprocess(sc, ref, probe, deadline))
+        timed_out = not res["completed"] and probe.trace.tick_error is None and len(probe.trace.fault) < sc.ticks
+        metrics = dict(res["metrics"])
+        bounds = job["bounds"]
+        ratios: dict[str, float | None] = {}
+        if bounds:
+            ref_m = _passive(sc.params, sc.road, sc.speed_m_s, sc.seed, sc.duration_s, sc.supercap_initial_v,
+                             ref.constants)
+            metrics["passive_sigma_a"] = ref_m.get("sigma_a")
+            metrics["passive_sigma_fd"] = ref_m.get("sigma_fd")
+            ratios = {"sigma_a_vs_passive": _ratio(metrics.get("sigma_a"), ref_m.get("sigma_a")),
+                      "sigma_fd_vs_passive": _ratio(metrics.get("sigma_fd"), ref_m.get("sigma_fd"))}
+            metrics.update({f"{k}_pct": v for k, v in ratios.items()})
+        inv, figs = invariants.check(
+            probe.trace, fault=sc.fault, start=sc.fault_start_tick, window=sc.fault_window_ticks,
+            passive_code=int(constants_of(ref).DIGIPOT_PASSIVE_CODE), supercap_max_v=res["supercap_v_max"],
+            wire_evidence=res["wire_evidence"], frames_lost=res["frames_lost"], completed=res["completed"],
+            ratios=ratios, bounds=bounds)
+        metrics.update(figs, supercap_v_max=res["supercap_v_max"], supercap_v_end=res["supercap_v_end"],
+                       frames_lost=res["frames_lost"], ticks_run=len(probe.trace.fault),
+                       fault_ticks=sum(1 for f in probe.trace.fault if f))
+        error = probe.trace.tick_error or (f"timed out after {run.timeout_s:g} s" if timed_out else None)
+        failed = any(v["verdict"] == "fail" for v in inv.values())
+        if sc.mode != "wire" and (failed or run.logs == "all"):
+            sdir.mkdir(parents=True, exist_ok=True)
+            _write_trace(sdir / "trace.csv.gz", probe.trace)
+        row.update(metrics=metrics, invariants=inv, error=error,
+                   logs=f"scenarios/{sc.id}/" if sdir.exists() else "")
+    except ScenarioStoppedError:
+        raise
+    except Exception as exc:   # noqa: BLE001 - a crashed scenario is a row, never lost
+        row.update(metrics={}, invariants=invariants.crashed(f"{type(exc).__name__}: {exc}"),
+                   error=f"{type(exc).__name__}: {exc}", logs=f"scenarios/{sc.id}/" if sdir.exists() else "")
+    timing["wall_s"] = round(time.perf_counter() - t0, 3)
+    row["timing"] = timing
+    return row
