@@ -27,7 +27,7 @@ PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
 DURATIONS      = awk '/slowest .* durations/ {p = 1; print; next} p && /^[0-9.]+s +(setup|call|teardown) / {print; next} p {exit}' \
                  $(1)/test-log.txt > $(1)/test-durations.txt
 
-.PHONY: venv demo test test-latest lint lock bench clean table2-search discrepancy-cases
+.PHONY: venv demo test test-latest lint lock bench clean table2-search discrepancy-cases campaign-nightly
 
 venv: $(STAMP)
 
@@ -92,6 +92,13 @@ TABLE2_WORKERS ?= 2
 table2-search: $(STAMP)
 	$(PY) -m tools.table2_search --workers $(TABLE2_WORKERS) --max-nfev 15 --popsize 8 --maxiter 30 \
 	    --out tools/data/table2_search.json --plots docs/table2
+
+# The nightly scenario campaign (campaigns/nightly.toml, docs/workflows.md#scenario-campaigns):
+# 2448 scenarios on a LocalCluster of CAMPAIGN_WORKERS processes, by hand, never in `make test`
+# (which runs campaigns/ci.toml). Started again after a stop, it runs only what is missing.
+CAMPAIGN_WORKERS ?= 2
+campaign-nightly: $(STAMP) c-lib
+	$(PY) -m tools.cli campaign campaigns/nightly.toml --out out/campaign/nightly --workers $(CAMPAIGN_WORKERS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

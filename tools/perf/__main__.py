@@ -21,6 +21,7 @@ BENCH_MODULES = [
     "tools.perf.sessions",
     "tools.perf.optimisers",
     "tools.perf.discrepancy",
+    "tools.perf.campaign",
 ]
 
 
