@@ -7,6 +7,8 @@
   the clock starts);
 * campaign_speedup_2_workers: the ratio of the two, measured side by side (target >= 1.7 on an
   idle 2-core machine);
+* campaign_bench_load_average_1min: the host's 1-minute load average at the end, beside the
+  figures (on a shared machine the speedup says as much about the neighbours as about us);
 * campaign_wire_scenarios_per_minute: wire scenarios (1 s of road each, a plant process and a
   lockstep session over SLCAN on 127.0.0.1 each) in this process.
 
@@ -15,6 +17,7 @@ the scenarios themselves (tools.campaign.scenario.run_job through the executor).
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -85,4 +88,5 @@ def run(progress: Callable[[str], None]) -> dict[str, float]:
         figures["campaign_wire_scenarios_per_minute"] = _per_minute(InProcessExecutor(), wire)
         progress(f"{len(wire)} wire scenarios in this process: "
                  f"{figures['campaign_wire_scenarios_per_minute']:.1f} per minute")
+    figures["campaign_bench_load_average_1min"] = os.getloadavg()[0]
     return figures

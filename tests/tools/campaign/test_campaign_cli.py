@@ -69,7 +69,7 @@ def ci_run(tmp_path_factory):
     return r, out, time.perf_counter() - t0
 
 
-def test_ci_campaign_holds_every_invariant(ci_run):
+def test_ci_campaign_holds_every_invariant(ci_run, json_keys_snapshot):
     r, out, wall = ci_run
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert r.stdout.splitlines()[0].startswith(f"campaign ci: {CI_SCENARIOS} scenarios")
@@ -99,6 +99,10 @@ def test_ci_campaign_holds_every_invariant(ci_run):
     for (mode, road, speed, fault, fw), m in by.items():
         if fw == "py":
             assert by[(mode, road, speed, fault, "c")]["sigma_a"] == m["sigma_a"]
+    # the key sets users' scripts read: a result row (a faulted wire one has them all), the summary
+    json_keys_snapshot("campaign_result", next(r for r in wire if r["axes"]["fault"] != "none"))
+    json_keys_snapshot("campaign_summary", summary)
+    json_keys_snapshot("campaign_dir", json.loads((out / "campaign.json").read_text()))
     junit = ET.parse(out / "junit.xml").getroot()
     assert junit.get("tests") == str(CI_SCENARIOS) and junit.get("failures") == "0"
     html = (out / "report.html").read_text()
