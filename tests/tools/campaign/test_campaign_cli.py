@@ -253,3 +253,18 @@ def test_resume_with_another_file_is_exit_2(tmp_path):
     assert r.returncode == 2
     assert f"--out {out}" in r.stderr and "another campaign file" in r.stderr
     assert len((out / "results.jsonl").read_text().splitlines()) == 1
+
+
+def test_a_scenario_out_of_time_is_recorded_and_the_campaign_goes_on(tmp_path):
+    f = _small(tmp_path / "slow.toml", extra="[run]\ntimeout_s = 0.001\n", matrix='firmware = "py"\nfaults = "none"')
+    text = f.read_text().replace("seed_range = [1, 1]", "seed_range = [1, 2]")
+    f.write_text(text)
+    out = tmp_path / "out"
+    r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert r.returncode == 1, r.stdout + r.stderr
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and len(_table(out)) == 2
+    for row in rows:
+        assert row["invariants"]["completed"]["verdict"] == "fail"
+        assert row["error"] == "timed out after 0.001 s"
+        assert 0 <= row["metrics"]["ticks_run"] < 1000   # the limit covers the set-up too

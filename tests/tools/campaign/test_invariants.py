@@ -1,0 +1,55 @@
+"""The invariant checks on hand-made traces: the dead-time gap, the fault figures, the cut."""
+
+from __future__ import annotations
+
+from firmware_py import constants
+from firmware_py.hal import HAL_OK
+from tools.campaign import invariants as inv
+
+
+def _trace(gates: str, faults=None, code=20) -> inv.Trace:
+    """gates: one letter per tick, '-' both off, 'a', 'b', 'x' both on."""
+    tr = inv.Trace()
+    for i, g in enumerate(gates):
+        tr.gate_a.append(g in "ax")
+        tr.gate_b.append(g in "bx")
+        tr.code.append(code)
+        tr.fault.append(faults[i] if faults else 0)
+        tr.adc_status.append(HAL_OK)
+        tr.supercap_count.append(0)
+    return tr
+
+
+def test_the_dead_gap_is_the_fewest_both_off_ticks_between_opposite_gates():
+    assert inv.min_dead_gap(_trace("--aaa--bbb---aa")) == 2
+    assert inv.min_dead_gap(_trace("aaa-bbb")) == 1
+    assert inv.min_dead_gap(_trace("aaab")) == 0
+    assert inv.min_dead_gap(_trace("--aa--aa")) is None   # never the other gate
+    assert inv.min_dead_gap(_trace("---")) is None
+
+
+def test_checks_of_a_trace_with_both_gates_on_and_a_short_dead_time():
+    checks, figs = inv.check(_trace("aa-bbxb"), fault="none", start=None, window=None, passive_code=20,
+                             supercap_max_v=9.0, wire_evidence=None, frames_lost=None, completed=True, ratios={},
+                             bounds={})
+    assert checks["gates_exclusive"]["verdict"] == "fail" and checks["gates_exclusive"]["value"] == 1
+    assert checks["dead_time"]["verdict"] == "fail" and checks["dead_time"]["value"] == 0   # a on again next to b
+    assert checks["fault_detected"]["verdict"] == "n/a" and checks["frames_lost"]["verdict"] == "n/a"
+    assert checks["supercap_max"]["verdict"] == "pass"
+
+
+def test_fault_figures_follow_the_fault_matrix_rule():
+    # injected at tick 2 for 2 ticks; safe from tick 4 (fault set, gates off, passive code); clear from 6
+    faults = [0, 0, 0, 0, 4, 4, 0, 0, 0]
+    tr = _trace("aaaa-----", faults)
+    ff = inv.fault_figures(tr, 2, 2, passive_code=20)
+    assert ff == {"fault_word": 4, "safe_tick": 4, "ticks_to_safe": 2, "recovery_ticks": 2}
+
+
+def test_charging_at_the_cut_counts_the_reading_of_that_tick():
+    tr = _trace("aa-")
+    cut = next(c for c in range(4096) if inv.reading_v(c) >= constants.EM_OV_CUT_V)
+    tr.supercap_count[:] = [cut - 1, cut, cut]
+    checks, figs = inv.check(tr, fault="none", start=None, window=None, passive_code=20, supercap_max_v=9.0,
+                             wire_evidence=None, frames_lost=None, completed=True, ratios={}, bounds={})
+    assert figs["charge_at_cut_ticks"] == 1 and checks["no_charge_at_cut"]["verdict"] == "fail"
