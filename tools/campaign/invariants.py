@@ -20,6 +20,7 @@ under test: a test-only build with a shorter dead time must fail `dead_time`.
 | `frames_lost` | wire mode: frames sent and received minus frames in the log = 0 |
 | `completed` | the scenario ran all its ticks (no crash, no timeout) |
 | `sigma_a_vs_passive`, `sigma_fd_vs_passive` | with a bound: no worse than the passive run of the road by more |
+| | (n/a for a killed plant or an unplugged link: the plant's truth covers only part of the road) |
 """
 
 from __future__ import annotations
@@ -170,6 +171,9 @@ def check(tr: Trace, *, fault: str, start: int | None, window: int | None, passi
         r = ratios.get(name)
         if key not in bounds:
             inv[name] = verdict(None, r, "no bound set")
+        elif fault in NO_RECOVERY:
+            # the plant stops with the link: its truth covers part of the road, no comparison
+            inv[name] = verdict(None, r, f"<= {bounds[key]:g} % (not compared: the run ends with the link)")
         else:
             inv[name] = verdict(r is not None and math.isfinite(r) and r <= bounds[key], r,
                                 f"<= {bounds[key]:g} %")

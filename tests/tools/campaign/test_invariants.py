@@ -53,3 +53,15 @@ def test_charging_at_the_cut_counts_the_reading_of_that_tick():
     checks, figs = inv.check(tr, fault="none", start=None, window=None, passive_code=20, supercap_max_v=9.0,
                              wire_evidence=None, frames_lost=None, completed=True, ratios={}, bounds={})
     assert figs["charge_at_cut_ticks"] == 1 and checks["no_charge_at_cut"]["verdict"] == "fail"
+
+
+def test_metric_bounds_are_not_compared_when_the_link_ends_the_run():
+    args = dict(start=2, window=2, passive_code=20, supercap_max_v=9.0, wire_evidence={"link_errors": 1},
+                frames_lost=0, completed=True, bounds={"sigma_a_vs_passive_max_pct": 10.0})
+    tr = _trace("aaaa-----", [0, 0, 0, 0, 4, 4, 4, 4, 4])
+    cut, _ = inv.check(tr, fault="transport_disconnect", ratios={"sigma_a_vs_passive": 16.8}, **args)
+    assert cut["sigma_a_vs_passive"]["verdict"] == "n/a" and cut["recovery"]["verdict"] == "n/a"
+    worse, _ = inv.check(tr, fault="bad_crc", ratios={"sigma_a_vs_passive": 16.8}, **args)
+    assert worse["sigma_a_vs_passive"]["verdict"] == "fail"
+    better, _ = inv.check(tr, fault="bad_crc", ratios={"sigma_a_vs_passive": -3.0}, **args)
+    assert better["sigma_a_vs_passive"]["verdict"] == "pass"
