@@ -268,3 +268,17 @@ def test_a_scenario_out_of_time_is_recorded_and_the_campaign_goes_on(tmp_path):
         assert row["invariants"]["completed"]["verdict"] == "fail"
         assert row["error"] == "timed out after 0.001 s"
         assert 0 <= row["metrics"]["ticks_run"] < 1000   # the limit covers the set-up too
+
+
+def test_two_workers_give_the_table_of_this_process(tmp_path):
+    f = _small(tmp_path / "pair.toml", extra="[faults.adc_error]\nstart_s = 0.4\n",
+               matrix='mode = ["inprocess", "wire"]\nfaults = ["none", "adc_error"]')
+    tables = {}
+    for how in ([], ["--workers", "2"]):
+        out = tmp_path / ("dask" if how else "here")
+        r = subprocess.run(_argv(str(f), "--out", str(out), *how), capture_output=True, text=True, timeout=180,
+                           cwd=REPO)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        tables[bool(how)] = _table(out)
+        assert ("LocalCluster of 2 worker processes" in r.stdout) == bool(how)
+    assert len(tables[False]) == 4 and tables[True] == tables[False]
