@@ -236,6 +236,11 @@ class ScalarPlant:
         return self._x
 
     @property
+    def supercap_bank_v(self) -> float:
+        """The bank's own (capacitance) voltage after the last period (outputs: the terminal's)."""
+        return self._vc
+
+    @property
     def outputs(self) -> PlantOutputs:
         """The latest PlantOutputs (built from output_values on first access, then cached)."""
         o = self._outputs

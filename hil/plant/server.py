@@ -247,7 +247,7 @@ class PlantServer:
         if self.record_truth:
             values = self.plant.output_values
             self.truth.append((step, self.held_code, int(self.held[1]), int(self.held[2]))
-                              + tuple(values[i] for i in _TRUTH_POS))
+                              + tuple(values[i] for i in _TRUTH_POS) + (self.plant.supercap_bank_v,))
 
     def _send_diag(self) -> None:
         sat = 0xFFFF
@@ -459,7 +459,9 @@ TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_de
                 "suspension_velocity_m_s", "sprung_velocity_m_s", "unsprung_velocity_m_s", "tyre_deflection_m",
                 "tyre_dynamic_force_n", "road_displacement_m", "actuator_force_n", "generator_current_a",
                 "generator_emf_v", "regen_power_w", "supercap_voltage_v", "battery_voltage_v", "battery_soc")
-TRUTH_HEADER = ("step", "digipot_code", "gate_a", "gate_b") + TRUTH_FIELDS
+# the bank's own (capacitance) voltage, after the PlantOutputs columns (supercap_voltage_v is the
+# terminal voltage, with the ESR drop of the step's current)
+TRUTH_HEADER = ("step", "digipot_code", "gate_a", "gate_b") + TRUTH_FIELDS + ("supercap_bank_v",)
 _TRUTH_POS = output_index(TRUTH_FIELDS)
 
 

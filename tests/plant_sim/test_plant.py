@@ -77,6 +77,23 @@ def test_charging_raises_the_bank_voltage(t1):
     assert stored + e_esr == pytest.approx(st.boost1_efficiency * e_in, rel=0.01)
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_the_bank_voltage_is_the_terminal_voltage_without_the_esr_drop(t1, fast):
+    """supercap_bank_v is the capacitance's own voltage: a period's terminal voltage is the bank
+    at the period's start plus the ESR drop of its current; the bank rises while it charges."""
+    plant = ScalarPlant(t1, sine_road(0.03, 2.0, 1.0, 1e-3), supercap_initial_v=8.95, fast=fast)
+    assert plant.supercap_bank_v == 8.95
+    esr = t1.storage.supercap_esr_ohm
+    drops = []
+    for _ in range(600):
+        before = plant.supercap_bank_v
+        o = plant.step(4.0, True, False)
+        assert o.supercap_voltage_v == pytest.approx(before + o.supercap_current_a * esr, abs=1e-12)
+        drops.append(o.supercap_voltage_v - plant.supercap_bank_v)
+    assert plant.supercap_bank_v > 8.95
+    assert max(drops) > 0.1   # the terminal voltage sits well above the bank's during a charge pulse
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(control_period_s=0.0), "control_period_s"),
     (dict(substeps=0), "substeps"),
