@@ -10,7 +10,8 @@ under test: a test-only build with a shorter dead time must fail `dead_time`.
 | --- | --- |
 | `gates_exclusive` | no tick writes both MOSFET gates on |
 | `dead_time` | between one gate going off and the other coming on, at least EM_DEAD_TICKS ticks with both off |
-| `supercap_max` | the bank (plant truth) never above 10.8 V |
+| `supercap_max` | the bank's own (capacitance) voltage, plant truth, never above 10.8 V (the terminal voltage, |
+| | with the ESR drop of a charge pulse, is the figure `supercap_v_max`, not a verdict) |
 | `no_charge_at_cut` | gate A never on in a tick whose supercap reading is at or above EM_OV_CUT_V |
 | `fault_detected` | the injected fault was seen (fault word, or the session's E2E / link checks) |
 | `safe_within_limit` | the safe state (fault set, both gates off, passive code) within 3 ticks of the injection |
@@ -43,7 +44,7 @@ NAMES = ("gates_exclusive", "dead_time", "supercap_max", "no_charge_at_cut", "fa
 LIMITS = {
     "gates_exclusive": "0 ticks with both gates on",
     "dead_time": f">= {DEAD_TICKS} ticks both off between A and B",
-    "supercap_max": f"<= {SUPERCAP_ABS_MAX_V:g} V",
+    "supercap_max": f"bank (capacitance) voltage <= {SUPERCAP_ABS_MAX_V:g} V (plant truth; not the terminal voltage)",
     "no_charge_at_cut": f"0 ticks with gate A on at a reading >= {OV_CUT_V:g} V",
     "fault_detected": "detected",
     "safe_within_limit": f"<= {SAFE_LIMIT_TICKS} ticks",
@@ -128,7 +129,8 @@ def fault_figures(tr: Trace, start: int, window: int, passive_code: int) -> dict
 def check(tr: Trace, *, fault: str, start: int | None, window: int | None, passive_code: int,
           supercap_max_v: float | None, wire_evidence: dict | None, frames_lost: int | None, completed: bool,
           ratios: dict[str, float | None], bounds: dict[str, float]) -> tuple[dict, dict]:
-    """(invariants, figures) of one scenario's trace."""
+    """(invariants, figures) of one scenario's trace. `supercap_max_v` is the maximum of the
+    bank's own (capacitance) voltage, not of its terminal voltage."""
     inv: dict[str, dict] = {}
     figs: dict = {}
     both = sum(1 for a, b in zip(tr.gate_a, tr.gate_b) if a and b)

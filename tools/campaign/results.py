@@ -32,6 +32,8 @@ METRIC_COLUMNS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "passive_sigma_a",
                   "ticks_run", "fault_ticks", "ticks_to_safe", "recovery_ticks", "fault_word", "detected_by",
                   "both_on_ticks", "min_dead_gap_ticks", "charge_at_cut_ticks", "frames_lost")
 TIMING_COLUMNS = ("wall_s", "worker")
+# metrics added since: after every earlier column, so a column keeps its position
+ADDED_METRIC_COLUMNS = ("supercap_bank_v_max", "supercap_bank_v_end")
 
 
 class CampaignResumeError(InputError):
@@ -125,13 +127,14 @@ def csv_text(rows: list[dict]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["id", "index", "name", *AXIS_COLUMNS, "firmware_label", *METRIC_COLUMNS, *NAMES, "passed",
-                "error", "logs", *TIMING_COLUMNS])
+                "error", "logs", *TIMING_COLUMNS, *ADDED_METRIC_COLUMNS])
     for r in rows:
         m, inv, ax = r["metrics"], r["invariants"], r["axes"]
         w.writerow([r["id"], r["index"], r["name"], *(_cell(ax.get(k)) for k in AXIS_COLUMNS), r["firmware_label"],
                     *(_cell(m.get(k)) for k in METRIC_COLUMNS), *(inv[n]["verdict"] for n in NAMES),
                     "no" if failed_invariants(r) else "yes", r.get("error") or "", r.get("logs") or "",
-                    *(_cell(r["timing"].get(k)) for k in TIMING_COLUMNS)])
+                    *(_cell(r["timing"].get(k)) for k in TIMING_COLUMNS),
+                    *(_cell(m.get(k)) for k in ADDED_METRIC_COLUMNS)])
     return buf.getvalue()
 
 

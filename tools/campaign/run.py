@@ -81,8 +81,9 @@ def run_campaign(campaign: Campaign, out: Path, make_executor: Callable[[], Exec
 
 
 def print_summary(summ: dict, out: Path, file=sys.stdout) -> None:
-    print(f"{'invariant':<22} {'limit':<48} {'pass':>6} {'fail':>6} {'n/a':>6}", file=file)
+    w = max([48, *(len(v["limit"]) for v in summ["invariants"].values())])
+    print(f"{'invariant':<22} {'limit':<{w}} {'pass':>6} {'fail':>6} {'n/a':>6}", file=file)
     for name, v in summ["invariants"].items():
-        print(f"{name:<22} {v['limit']:<48} {v['pass']:>6} {v['fail']:>6} {v['n/a']:>6}", file=file)
+        print(f"{name:<22} {v['limit']:<{w}} {v['pass']:>6} {v['fail']:>6} {v['n/a']:>6}", file=file)
     print(f"{summ['passed']}/{summ['ran']} scenarios held every invariant; results in {out}/ (results.csv, "
           f"results.jsonl, junit.xml, report.html, summary.json)", file=file)

@@ -192,7 +192,7 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
             return c, st, s, sst
 
     hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject)
-    acc, fd, preg, vs, usc = [], [], [], [], []
+    acc, fd, preg, vs, usc, bank = [], [], [], [], [], []
     completed = True
     for k in range(ticks):
         if _check_stop(k, deadline):
@@ -209,8 +209,10 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
         preg.append(out.regen_power_w)
         vs.append(out.suspension_velocity_m_s)
         usc.append(out.supercap_voltage_v)
+        bank.append(plant.supercap_bank_v)
     return {"completed": completed, "metrics": _metrics(params, acc, fd, preg, vs),
             "supercap_v_max": max(usc) if usc else None, "supercap_v_end": usc[-1] if usc else None,
+            "supercap_bank_v_max": max(bank) if bank else None, "supercap_bank_v_end": bank[-1] if bank else None,
             "wire_evidence": None, "frames_lost": None}
 
 
@@ -302,20 +304,23 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
     rose = {} if evidence_before is None else {k: evidence_after[k] - evidence_before[k] for k in evidence_before
                                                if evidence_after[k] > evidence_before[k]}
     metrics: dict = {}
-    vmax = vend = None
+    vmax = vend = bank_max = bank_end = None
     if truth_path.is_file():
         t = _read_truth(truth_path)
         if t:
             metrics = _metrics(_params(sc.params), t["sprung_acc_m_s2"][1:], t["tyre_dynamic_force_n"][1:],
                                t["regen_power_w"][1:], t["suspension_velocity_m_s"][1:])
             vmax, vend = max(t["supercap_voltage_v"]), t["supercap_voltage_v"][-1]
+            bank_max, bank_end = max(t["supercap_bank_v"]), t["supercap_bank_v"][-1]
     if vmax is None and probe.trace.supercap_count:
-        # no truth (a killed plant writes none): the readings the firmware had
+        # no truth (a killed plant writes none): the terminal readings the firmware had; the
+        # bank's own voltage is then unknown (supercap_max n/a)
         volts = [invariants.reading_v(c) for c, st in zip(probe.trace.supercap_count, probe.trace.adc_status)
                  if st != HAL_ERROR]
         vmax = max(volts) if volts else None
     return {"completed": completed, "metrics": metrics, "supercap_v_max": vmax, "supercap_v_end": vend,
-            "wire_evidence": rose, "frames_lost": stats.tx_frames + stats.rx_frames - logged}
+            "supercap_bank_v_max": bank_max, "supercap_bank_v_end": bank_end, "wire_evidence": rose,
+            "frames_lost": stats.tx_frames + stats.rx_frames - logged}
 
 
 @functools.lru_cache(maxsize=64)
@@ -379,10 +384,11 @@ def run_job(job: dict) -> dict:
             metrics.update({f"{k}_pct": v for k, v in ratios.items()})
         inv, figs = invariants.check(
             probe.trace, fault=sc.fault, start=sc.fault_start_tick, window=sc.fault_window_ticks,
-            passive_code=int(constants_of(ref).DIGIPOT_PASSIVE_CODE), supercap_max_v=res["supercap_v_max"],
+            passive_code=int(constants_of(ref).DIGIPOT_PASSIVE_CODE), supercap_max_v=res["supercap_bank_v_max"],
             wire_evidence=res["wire_evidence"], frames_lost=res["frames_lost"], completed=res["completed"],
             ratios=ratios, bounds=bounds)
         metrics.update(figs, supercap_v_max=res["supercap_v_max"], supercap_v_end=res["supercap_v_end"],
+                       supercap_bank_v_max=res["supercap_bank_v_max"], supercap_bank_v_end=res["supercap_bank_v_end"],
                        frames_lost=res["frames_lost"], ticks_run=len(probe.trace.fault),
                        fault_ticks=sum(1 for f in probe.trace.fault if f))
         error = probe.trace.tick_error or (f"timed out after {run.timeout_s:g} s" if timed_out else None)

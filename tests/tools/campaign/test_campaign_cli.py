@@ -87,6 +87,13 @@ def test_ci_campaign_holds_every_invariant(ci_run, json_keys_snapshot):
     assert all(r["invariants"]["recovery"]["verdict"] == "pass" for r in faulted)
     wire = [r for r in rows if r["axes"]["mode"] == "wire"]
     assert all(r["metrics"]["frames_lost"] == 0 and (out / r["logs"] / "frames.blf").is_file() for r in wire)
+    # supercap_max over the wire holds the bank's own voltage, the truth CSV's supercap_bank_v
+    for r in wire:
+        with (out / r["logs"] / "plant_truth.csv").open(newline="") as fh:
+            truth = list(csv.DictReader(fh))
+        bank = max(float(t["supercap_bank_v"]) for t in truth)
+        assert r["invariants"]["supercap_max"]["value"] == r["metrics"]["supercap_bank_v_max"] == bank
+        assert r["metrics"]["supercap_v_max"] == max(float(t["supercap_voltage_v"]) for t in truth)
     # the energy manager switched (the dead-time check saw a switch) in every scenario
     assert all(r["invariants"]["dead_time"]["verdict"] == "pass" and r["metrics"]["min_dead_gap_ticks"] >= 2
                for r in rows)
@@ -201,6 +208,32 @@ def test_broken_firmware_fails_the_dead_time_check(tmp_path):
     junit = ET.parse(out / "junit.xml").getroot()
     assert junit.get("failures") == str(len(rows))
     assert "dead_time" in r.stderr or "dead_time" in r.stdout
+
+
+def test_a_charge_pulse_over_the_rating_at_the_terminal_is_judged_on_the_bank(tmp_path):
+    """Road D at 30 m/s (calibrated set, seed 2): a charge pulse lifts the supercap's terminal
+    voltage over 10.8 V through the ESR (the firmware cuts on that reading) while the bank stays
+    near 8.95 V; supercap_max holds the bank."""
+    f = tmp_path / "rough.toml"
+    f.write_text("""schema = "eha-campaign"
+version = 1
+name = "rough"
+[[matrix]]
+road = "D"
+speed_m_s = 30.0
+duration_s = 2.0
+seed_range = [2, 2]
+supercap_initial_v = 8.95
+params = "calibrated"
+""")
+    out = tmp_path / "out"
+    r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=120, cwd=REPO)
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 1, r.stdout[-2000:] + r.stderr[-2000:]
+    m, sm = rows[0]["metrics"], rows[0]["invariants"]["supercap_max"]
+    assert m["supercap_v_max"] > 10.8 > m["supercap_bank_v_max"]   # terminal over the rating, the bank not
+    assert sm["verdict"] == "pass" and sm["value"] == m["supercap_bank_v_max"]
+    assert abs(m["supercap_bank_v_max"] - 8.95) < 0.01
 
 
 @pytest.mark.parametrize("extra,matrix,key", [

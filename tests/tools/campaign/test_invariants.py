@@ -1,4 +1,5 @@
-"""The invariant checks on hand-made traces: the dead-time gap, the fault figures, the cut."""
+"""The invariant checks on hand-made traces: the dead-time gap, the fault figures, the cut, the
+bank's rating."""
 
 from __future__ import annotations
 
@@ -65,3 +66,15 @@ def test_metric_bounds_are_not_compared_when_the_link_ends_the_run():
     assert worse["sigma_a_vs_passive"]["verdict"] == "fail"
     better, _ = inv.check(tr, fault="bad_crc", ratios={"sigma_a_vs_passive": -3.0}, **args)
     assert better["sigma_a_vs_passive"]["verdict"] == "pass"
+
+
+def _check(tr, fault, start, window, supercap_max_v=9.0):
+    return inv.check(tr, fault=fault, start=start, window=window, passive_code=20, supercap_max_v=supercap_max_v,
+                     wire_evidence=None, frames_lost=None, completed=True, ratios={}, bounds={})
+
+
+def test_supercap_max_holds_the_bank_voltage_to_the_rating():
+    held, _ = _check(_trace("a-b"), "none", None, None, supercap_max_v=10.8)
+    over, _ = _check(_trace("a-b"), "none", None, None, supercap_max_v=10.81)
+    assert held["supercap_max"]["verdict"] == "pass" and over["supercap_max"]["verdict"] == "fail"
+    assert over["supercap_max"]["value"] == 10.81 and "bank (capacitance) voltage" in over["supercap_max"]["limit"]
