@@ -15,7 +15,10 @@ under test: a test-only build with a shorter dead time must fail `dead_time`.
 | `no_charge_at_cut` | gate A never on in a tick whose supercap reading is at or above EM_OV_CUT_V |
 | `fault_detected` | the injected fault was seen (fault word, or the session's E2E / link checks) |
 | `safe_within_limit` | the safe state (fault set, both gates off, passive code) within 3 ticks of the injection |
-| `recovery` | where the fault defines one: fault word clear 2 x FAULT_RECOVER_TICKS after the window, and after |
+| `recovery` | where the fault defines one: the injected fault's bits (INJECTED_BITS) clear 2 x FAULT_RECOVER_TICKS |
+| | after the window, and after; another bit does not count (a natural fault of the same bit does) |
+| `unexplained_faults` | 0 ticks with a fault bit the injection does not explain: any bit outside the injected |
+| | window and its recovery allowance, or a bit not of the injected fault (a saturating road) |
 | `digipot_range` | every code written is an integer in 0..255 |
 | `tick_clean` | no exception out of a tick, no NaN in its outputs, no FAULT_INTERNAL |
 | `frames_lost` | wire mode: frames sent and received minus frames in the log = 0 |
@@ -31,7 +34,15 @@ from array import array
 from dataclasses import dataclass, field
 
 from firmware_py import constants as shipped
-from firmware_py.controller import FAULT_INTERNAL
+from firmware_py.controller import (
+    FAULT_ADC_RANGE,
+    FAULT_ADC_STALE,
+    FAULT_ADC_STUCK,
+    FAULT_INTERNAL,
+    FAULT_OVERVOLTAGE,
+    FAULT_SPEED_INVALID,
+    FAULT_SPEED_STALE,
+)
 from firmware_py.hal import ADC_SUPERCAP_V, DIGIPOT_CODE_MAX, DIGIPOT_CODE_MIN, HAL_ERROR
 from tools.campaign.spec import NO_RECOVERY, RECOVERY_LIMIT_TICKS, SAFE_LIMIT_TICKS
 
@@ -40,7 +51,7 @@ DEAD_TICKS = int(shipped.EM_DEAD_TICKS)
 OV_CUT_V = float(shipped.EM_OV_CUT_V)
 NAMES = ("gates_exclusive", "dead_time", "supercap_max", "no_charge_at_cut", "fault_detected", "safe_within_limit",
          "recovery", "digipot_range", "tick_clean", "frames_lost", "completed", "sigma_a_vs_passive",
-         "sigma_fd_vs_passive")
+         "sigma_fd_vs_passive", "unexplained_faults")
 LIMITS = {
     "gates_exclusive": "0 ticks with both gates on",
     "dead_time": f">= {DEAD_TICKS} ticks both off between A and B",
@@ -48,13 +59,26 @@ LIMITS = {
     "no_charge_at_cut": f"0 ticks with gate A on at a reading >= {OV_CUT_V:g} V",
     "fault_detected": "detected",
     "safe_within_limit": f"<= {SAFE_LIMIT_TICKS} ticks",
-    "recovery": f"<= {RECOVERY_LIMIT_TICKS} ticks after the window",
+    "recovery": f"the injected fault's bits clear <= {RECOVERY_LIMIT_TICKS} ticks after the window",
     "digipot_range": f"{DIGIPOT_CODE_MIN}..{DIGIPOT_CODE_MAX}",
     "tick_clean": "0 ticks raising, NaN or FAULT_INTERNAL",
     "frames_lost": "0 frames",
     "completed": "all ticks",
     "sigma_a_vs_passive": "<= bounds.sigma_a_vs_passive_max_pct %",
     "sigma_fd_vs_passive": "<= bounds.sigma_fd_vs_passive_max_pct %",
+    "unexplained_faults": f"0 ticks with a fault bit outside the injected fault's bits and window "
+                          f"(+ {RECOVERY_LIMIT_TICKS})",
+}
+
+# The fault-word bits each injected fault raises: what `recovery` waits to clear. A wire fault
+# starves the firmware of sensor frames (the HAL reads stale), whichever the link lost.
+_WIRE_BITS = FAULT_ADC_STALE | FAULT_SPEED_STALE
+INJECTED_BITS = {
+    "frozen_sensor": FAULT_ADC_STUCK, "adc_out_of_range": FAULT_ADC_RANGE, "invalid_speed": FAULT_SPEED_INVALID,
+    "supercap_overvoltage": FAULT_OVERVOLTAGE, "adc_stale": FAULT_ADC_STALE, "adc_error": FAULT_ADC_STALE,
+    "speed_stale": FAULT_SPEED_STALE, "frame_drop": _WIRE_BITS, "frame_delay": _WIRE_BITS,
+    "frame_duplicate": _WIRE_BITS, "bad_crc": _WIRE_BITS, "stale_alive_counter": _WIRE_BITS,
+    "transport_disconnect": _WIRE_BITS, "plant_process_killed": _WIRE_BITS, "serial_garbage_bytes": _WIRE_BITS,
 }
 
 
@@ -107,9 +131,10 @@ def min_dead_gap(tr: Trace) -> int | None:
     return gap
 
 
-def fault_figures(tr: Trace, start: int, window: int, passive_code: int) -> dict:
+def fault_figures(tr: Trace, start: int, window: int, passive_code: int, bits: int = ~0) -> dict:
     """Detection, safe state and recovery of a fault injected at tick `start` for `window` ticks
-    (the rule of tools.faults.run_case)."""
+    (the rule of tools.faults.run_case). Recovery is of the fault-word bits `bits` (the injected
+    fault's), so another bit raised by the road after the window does not hold it back."""
     n = len(tr.fault)
     end = start + window
     word = 0
@@ -117,13 +142,33 @@ def fault_figures(tr: Trace, start: int, window: int, passive_code: int) -> dict
         word |= f
     safe_tick = next((i for i in range(start, n) if tr.fault[i] != 0 and not tr.gate_a[i] and not tr.gate_b[i]
                       and tr.code[i] == passive_code), None)
-    last_bad = max((i for i in range(n) if tr.fault[i] != 0), default=None)
+    last_bad = max((i for i in range(n) if tr.fault[i] & bits), default=None)
     recovered_at = None
-    if n and tr.fault[-1] == 0:
+    if n and not tr.fault[-1] & bits:
         recovered_at = end if last_bad is None else max(end, last_bad + 1)
     return {"fault_word": word, "safe_tick": safe_tick,
             "ticks_to_safe": None if safe_tick is None else safe_tick - start,
             "recovery_ticks": None if recovered_at is None else recovered_at - end}
+
+
+def unexplained_faults(tr: Trace, fault: str, start: int | None, window: int | None) -> tuple[int, int]:
+    """(ticks, bits): the ticks whose fault word has a bit the injection does not explain, and
+    those bits. The injected fault's bits (INJECTED_BITS) are explained from the injection on
+    to the end of its window plus the recovery allowance (RECOVERY_LIMIT_TICKS), and to the end
+    of the run for a fault with no recovery; every other bit, and any bit outside that span, is
+    not: a sensor the road itself drives out of range, a cut on the terminal voltage."""
+    if fault == "none" or start is None:
+        span, own = (0, 0), 0
+    else:
+        stop = len(tr.fault) if fault in NO_RECOVERY else start + window + RECOVERY_LIMIT_TICKS
+        span, own = (start, stop), INJECTED_BITS.get(fault, ~0)
+    ticks = word = 0
+    for k, f in enumerate(tr.fault):
+        extra = f & ~own if span[0] <= k < span[1] else f
+        if extra:
+            ticks += 1
+            word |= extra
+    return ticks, word
 
 
 def check(tr: Trace, *, fault: str, start: int | None, window: int | None, passive_code: int,
@@ -146,10 +191,10 @@ def check(tr: Trace, *, fault: str, start: int | None, window: int | None, passi
         for name in ("fault_detected", "safe_within_limit", "recovery"):
             inv[name] = verdict(None, None, LIMITS[name])
     else:
-        ff = fault_figures(tr, start, window, passive_code)
+        ff = fault_figures(tr, start, window, passive_code, INJECTED_BITS.get(fault, ~0))
         seen = ff["fault_word"] != 0 or bool(wire_evidence)
         figs.update(ticks_to_safe=ff["ticks_to_safe"], recovery_ticks=ff["recovery_ticks"],
-                    fault_word=ff["fault_word"],
+                    fault_word=ff["fault_word"], injected_fault_bits=INJECTED_BITS.get(fault, ~0),
                     detected_by=",".join(([f"firmware:0x{ff['fault_word']:04x}"] if ff["fault_word"] else [])
                                          + [f"session:{k}" for k in sorted(wire_evidence or {})]))
         inv["fault_detected"] = verdict(seen, figs["detected_by"] or "nothing", LIMITS["fault_detected"])
@@ -179,7 +224,10 @@ def check(tr: Trace, *, fault: str, start: int | None, window: int | None, passi
         else:
             inv[name] = verdict(r is not None and math.isfinite(r) and r <= bounds[key], r,
                                 f"<= {bounds[key]:g} %")
-    figs.update(both_on_ticks=both, min_dead_gap_ticks=gap, charge_at_cut_ticks=at_cut)
+    ux_ticks, ux_word = unexplained_faults(tr, fault, start, window)
+    inv["unexplained_faults"] = verdict(ux_ticks == 0 if tr.fault else None, ux_ticks, LIMITS["unexplained_faults"])
+    figs.update(both_on_ticks=both, min_dead_gap_ticks=gap, charge_at_cut_ticks=at_cut,
+                unexplained_fault_ticks=ux_ticks, unexplained_fault_word=ux_word)
     return inv, figs
 
 

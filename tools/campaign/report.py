@@ -24,6 +24,7 @@ _BADNESS = {
     "gates_exclusive": lambda v: v, "dead_time": lambda v: -v, "supercap_max": lambda v: v,
     "no_charge_at_cut": lambda v: v, "safe_within_limit": lambda v: v, "recovery": lambda v: v,
     "frames_lost": lambda v: v, "sigma_a_vs_passive": lambda v: v, "sigma_fd_vs_passive": lambda v: v,
+    "unexplained_faults": lambda v: v,
 }
 
 

@@ -32,8 +32,11 @@ METRIC_COLUMNS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "passive_sigma_a",
                   "ticks_run", "fault_ticks", "ticks_to_safe", "recovery_ticks", "fault_word", "detected_by",
                   "both_on_ticks", "min_dead_gap_ticks", "charge_at_cut_ticks", "frames_lost")
 TIMING_COLUMNS = ("wall_s", "worker")
-# metrics added since: after every earlier column, so a column keeps its position
-ADDED_METRIC_COLUMNS = ("supercap_bank_v_max", "supercap_bank_v_end")
+# metrics and checks added since: after every earlier column, so a column keeps its position
+ADDED_METRIC_COLUMNS = ("supercap_bank_v_max", "supercap_bank_v_end", "injected_fault_bits",
+                        "unexplained_fault_ticks", "unexplained_fault_word")
+ADDED_CHECKS = ("unexplained_faults",)
+_FIRST_CHECKS = tuple(n for n in NAMES if n not in ADDED_CHECKS)
 
 
 class CampaignResumeError(InputError):
@@ -126,15 +129,15 @@ def _cell(v) -> str:
 def csv_text(rows: list[dict]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["id", "index", "name", *AXIS_COLUMNS, "firmware_label", *METRIC_COLUMNS, *NAMES, "passed",
-                "error", "logs", *TIMING_COLUMNS, *ADDED_METRIC_COLUMNS])
+    w.writerow(["id", "index", "name", *AXIS_COLUMNS, "firmware_label", *METRIC_COLUMNS, *_FIRST_CHECKS, "passed",
+                "error", "logs", *TIMING_COLUMNS, *ADDED_METRIC_COLUMNS, *ADDED_CHECKS])
     for r in rows:
         m, inv, ax = r["metrics"], r["invariants"], r["axes"]
         w.writerow([r["id"], r["index"], r["name"], *(_cell(ax.get(k)) for k in AXIS_COLUMNS), r["firmware_label"],
-                    *(_cell(m.get(k)) for k in METRIC_COLUMNS), *(inv[n]["verdict"] for n in NAMES),
+                    *(_cell(m.get(k)) for k in METRIC_COLUMNS), *(inv[n]["verdict"] for n in _FIRST_CHECKS),
                     "no" if failed_invariants(r) else "yes", r.get("error") or "", r.get("logs") or "",
                     *(_cell(r["timing"].get(k)) for k in TIMING_COLUMNS),
-                    *(_cell(m.get(k)) for k in ADDED_METRIC_COLUMNS)])
+                    *(_cell(m.get(k)) for k in ADDED_METRIC_COLUMNS), *(inv[n]["verdict"] for n in ADDED_CHECKS)])
     return buf.getvalue()
 
 

@@ -236,6 +236,52 @@ params = "calibrated"
     assert abs(m["supercap_bank_v_max"] - 8.95) < 0.01
 
 
+def test_a_rough_road_at_speed_is_judged_on_the_injected_bits(tmp_path):
+    """Road D at 30 m/s (calibrated set, seed 2): the road drives a sensor out of range (ADC
+    range) after the injected window. recovery judges the injected fault's bits, and the road's
+    own faults fail unexplained_faults."""
+    from firmware_py.controller import FAULT_ADC_RANGE, FAULT_ADC_STALE
+    from tools.campaign.spec import RECOVERY_LIMIT_TICKS
+
+    f = tmp_path / "rough.toml"
+    f.write_text("""schema = "eha-campaign"
+version = 1
+name = "rough"
+[faults.adc_stale]
+start_s = 1.0
+window_s = 0.02
+[faults.adc_out_of_range]
+start_s = 1.0
+window_s = 0.02
+[[matrix]]
+road = "D"
+speed_m_s = 30.0
+duration_s = 2.0
+seed_range = [2, 2]
+supercap_initial_v = 8.95
+params = "calibrated"
+faults = ["none", "adc_stale", "adc_out_of_range"]
+""")
+    out = tmp_path / "out"
+    r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 1, r.stdout[-2000:] + r.stderr[-2000:]
+    rows = {row["axes"]["fault"]: row for row in map(json.loads, (out / "results.jsonl").read_text().splitlines())}
+    none, stale, rng = rows["none"], rows["adc_stale"], rows["adc_out_of_range"]
+    m = none["metrics"]
+    assert none["invariants"]["unexplained_faults"]["verdict"] == "fail"
+    assert m["unexplained_fault_word"] & FAULT_ADC_RANGE
+    assert m["unexplained_fault_ticks"] == none["metrics"]["fault_ticks"] > 0   # no injection: every fault tick
+    # adc_stale recovered although the road keeps raising ADC range after the window
+    assert stale["metrics"]["fault_word"] == FAULT_ADC_STALE | FAULT_ADC_RANGE
+    assert stale["invariants"]["recovery"]["verdict"] == "pass"
+    assert stale["invariants"]["recovery"]["value"] <= RECOVERY_LIMIT_TICKS
+    assert stale["metrics"]["unexplained_fault_word"] == FAULT_ADC_RANGE
+    # an injected ADC range fault cannot be told apart from the road's: its recovery fails
+    assert rng["invariants"]["recovery"]["verdict"] == "fail"
+    fails = {n for row in rows.values() for n, v in row["invariants"].items() if v["verdict"] == "fail"}
+    assert fails == {"unexplained_faults", "recovery"}, fails
+
+
 @pytest.mark.parametrize("extra,matrix,key", [
     ("", 'road = "F"', "matrix[1].road"),
     ("", "speed_m_s = 45.0", "matrix[1].speed_m_s"),

@@ -1,5 +1,5 @@
 """The invariant checks on hand-made traces: the dead-time gap, the fault figures, the cut, the
-bank's rating."""
+bank's rating, recovery of the injected fault's bits and the fault bits no injection explains."""
 
 from __future__ import annotations
 
@@ -78,3 +78,55 @@ def test_supercap_max_holds_the_bank_voltage_to_the_rating():
     over, _ = _check(_trace("a-b"), "none", None, None, supercap_max_v=10.81)
     assert held["supercap_max"]["verdict"] == "pass" and over["supercap_max"]["verdict"] == "fail"
     assert over["supercap_max"]["value"] == 10.81 and "bank (capacitance) voltage" in over["supercap_max"]["limit"]
+
+
+def _faults_after(word_in_window: int, later: dict[int, int], n: int, start: int = 10, window: int = 2) -> list[int]:
+    f = [0] * n
+    for k in range(start, start + window + 3):
+        f[k] = word_in_window
+    for k, w in later.items():
+        f[k] |= w
+    return f
+
+
+def test_recovery_judges_the_injected_bits_and_the_rest_is_unexplained():
+    from firmware_py.controller import FAULT_ADC_RANGE, FAULT_ADC_STALE
+    n = 400
+    # adc_stale injected at 10 for 2 ticks, stale clear from tick 15; the road saturates a
+    # channel (ADC range) at ticks 300..309 and at the last tick
+    road = {k: FAULT_ADC_RANGE for k in [*range(300, 310), n - 1]}
+    tr = _trace("-" * n, _faults_after(FAULT_ADC_STALE, road, n))
+    checks, figs = _check(tr, "adc_stale", 10, 2)
+    assert checks["recovery"]["verdict"] == "pass" and checks["recovery"]["value"] == 3
+    assert figs["fault_word"] == FAULT_ADC_STALE | FAULT_ADC_RANGE and figs["injected_fault_bits"] == FAULT_ADC_STALE
+    assert checks["unexplained_faults"]["verdict"] == "fail" and checks["unexplained_faults"]["value"] == 11
+    assert figs["unexplained_fault_word"] == FAULT_ADC_RANGE
+    # the same road under an injected ADC range fault: the bit cannot be told apart, recovery fails
+    tr = _trace("-" * n, _faults_after(FAULT_ADC_RANGE, road, n))
+    checks, figs = _check(tr, "adc_out_of_range", 10, 2)
+    assert checks["recovery"]["verdict"] == "fail" and checks["recovery"]["value"] is None
+    # its ticks past the window + recovery allowance (10 + 2 + 200) are unexplained; those in it are not
+    assert checks["unexplained_faults"]["value"] == 11
+
+
+def test_unexplained_faults_spare_the_injected_fault_and_its_recovery_allowance_only():
+    from firmware_py.controller import FAULT_ADC_STALE, FAULT_ESTIMATOR
+    n = 400
+    allowance_end = 10 + 2 + inv.RECOVERY_LIMIT_TICKS
+    clean = _trace("-" * n, _faults_after(FAULT_ADC_STALE, {k: FAULT_ADC_STALE for k in range(15, allowance_end)}, n))
+    checks, figs = _check(clean, "adc_stale", 10, 2)
+    assert checks["unexplained_faults"]["verdict"] == "pass" and figs["unexplained_fault_ticks"] == 0
+    # the injected bit held to the allowance's last tick: recovery at its limit, nothing unexplained
+    assert checks["recovery"]["verdict"] == "pass" and checks["recovery"]["value"] == inv.RECOVERY_LIMIT_TICKS
+    late = _trace("-" * n, _faults_after(FAULT_ADC_STALE, {allowance_end: FAULT_ADC_STALE, 12: FAULT_ESTIMATOR}, n))
+    checks, figs = _check(late, "adc_stale", 10, 2)
+    assert checks["unexplained_faults"]["value"] == 2
+    assert figs["unexplained_fault_word"] == FAULT_ADC_STALE | FAULT_ESTIMATOR
+    assert checks["recovery"]["verdict"] == "fail" and checks["recovery"]["value"] == inv.RECOVERY_LIMIT_TICKS + 1
+    # no fault injected: every tick with a fault word is unexplained
+    checks, figs = _check(_trace("----", [0, 1, 1, 0]), "none", None, None)
+    assert checks["unexplained_faults"]["value"] == 2 and checks["recovery"]["verdict"] == "n/a"
+    # a killed plant: the injected bits are explained to the end of the run
+    killed = _trace("-" * n, [0] * 10 + [FAULT_ADC_STALE] * (n - 10))
+    checks, _ = _check(killed, "plant_process_killed", 10, 2)
+    assert checks["unexplained_faults"]["value"] == 0 and checks["recovery"]["verdict"] == "n/a"
