@@ -277,33 +277,52 @@ def bypass_piston_velocity(force_n: Num, damper: "DamperLaw", leakage_m_s_at_1kn
     return w + math.copysign(leakage_m_s_at_1kn * math.sqrt(abs(force_n) / LEAKAGE_REFERENCE_N), force_n)
 
 
-def bypass_velocity(piston_velocity_m_s: Num, damper: "DamperLaw", leakage_m_s_at_1kn: float,
-                    iterations: int = 48) -> Num:
+def bypass_velocity(piston_velocity_m_s: Num, damper: "DamperLaw", leakage_m_s_at_1kn: float) -> Num:
     """The velocity w the motor path sees when the piston moves at u and the bypass leaks:
-    w + L sign(g(w)) sqrt(|g(w)| / 1 kN) = u (g = damper.force, strictly increasing, so w has
-    the sign of u and |w| <= |u|). Bisection on [0, |u|], the same steps on scalars and arrays;
-    48 halvings leave |u| 2^-48. The damping force is then damper.force(w)."""
+    w + L sign(g(w)) sqrt(|g(w)| / 1 kN) = u, g = damper.force, the whole law (inherent and
+    electrical damping, rectifier dead band, pipeline term). g is strictly increasing, so w has
+    the sign of u and |w| <= |u|.
+
+    Exact, in closed form: with s = L^2 / 1 kN, squaring (|u| - w)^2 = s g(w) gives on each
+    piece of g (inside the dead band g = c0 w + C2 w^2, outside (c0 + ce) w + C2 w^2 - ce v_d)
+    a quadratic A w^2 - B w + C = 0 whose physical root is 2 C / (B + sqrt(B^2 - 4 A C)) (the
+    form that never subtracts nearly equal numbers, valid for either sign of A = 1 - s C2).
+    The piece is the one the piston velocity falls in: inside while |u| <= v_d + L sqrt(g(v_d)
+    / 1 kN). Scaling the law by k and L by 1 / sqrt(k) leaves w unchanged (s g is what counts),
+    which the workflow relies on. The damping force is then damper.force(w)."""
     if leakage_m_s_at_1kn == 0.0:
         return piston_velocity_m_s * 1.0
-    arr = isinstance(piston_velocity_m_s, np.ndarray)
-    mag = np.abs(piston_velocity_m_s) if arr else abs(piston_velocity_m_s)
-    lo, hi = mag * 0.0, mag * 1.0
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        g = damper.force(mid)
-        h = mid + leakage_m_s_at_1kn * (np.sqrt(g / LEAKAGE_REFERENCE_N) if arr else math.sqrt(g / LEAKAGE_REFERENCE_N))
-        if arr:
-            above = h > mag
-            hi = np.where(above, mid, hi)
-            lo = np.where(above, lo, mid)
-        elif h > mag:
-            hi = mid
-        else:
-            lo = mid
-    w = 0.5 * (lo + hi)
-    if arr:
-        return np.sign(piston_velocity_m_s) * w
-    return math.copysign(w, piston_velocity_m_s)
+    s = leakage_m_s_at_1kn * leakage_m_s_at_1kn / LEAKAGE_REFERENCE_N
+    a = damper.c_quad_n_s2_per_m2
+    c0 = damper.c_inherent_n_s_per_m
+    ce = damper.c_electric_n_s_per_m
+    c1 = c0 + ce
+    vd = damper.dead_band_m_s
+    band_edge = vd + leakage_m_s_at_1kn * math.sqrt(max(c0 * vd + a * vd * vd, 0.0) / LEAKAGE_REFERENCE_N)
+    if isinstance(piston_velocity_m_s, np.ndarray):
+        m = np.abs(piston_velocity_m_s)
+        b_in = 2.0 * m + s * c0
+        d_in = s * (4.0 * m * c0 + s * c0 * c0 + 4.0 * a * m * m)
+        den_in = b_in + np.sqrt(np.maximum(d_in, 0.0))
+        b_out = 2.0 * m + s * c1
+        c_out = m * m + s * ce * vd
+        d_out = b_out * b_out - 4.0 * (1.0 - s * a) * c_out
+        den_out = b_out + np.sqrt(np.maximum(d_out, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w_in = np.where(den_in > 0.0, 2.0 * m * m / np.where(den_in > 0.0, den_in, 1.0), 0.0)
+            w_out = np.where(den_out > 0.0, 2.0 * c_out / np.where(den_out > 0.0, den_out, 1.0), 0.0)
+        return np.sign(piston_velocity_m_s) * np.where(m <= band_edge, w_in, w_out)
+    m = abs(piston_velocity_m_s)
+    if m <= band_edge:
+        b = 2.0 * m + s * c0
+        num = 2.0 * m * m
+        den = b + math.sqrt(max(s * (4.0 * m * c0 + s * c0 * c0 + 4.0 * a * m * m), 0.0))
+    else:
+        b = 2.0 * m + s * c1
+        c = m * m + s * ce * vd
+        num = 2.0 * c
+        den = b + math.sqrt(max(b * b - 4.0 * (1.0 - s * a) * c, 0.0))
+    return math.copysign(num / den if den > 0.0 else 0.0, piston_velocity_m_s)
 
 
 def progressive_spring_force(position_m: Num, k3_n_per_m3: float) -> Num:

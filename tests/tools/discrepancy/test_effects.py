@@ -206,3 +206,22 @@ def test_bypass_velocity_solves_its_equation_on_scalars_and_arrays():
     assert [fx.bypass_velocity(float(x), law, 0.2) for x in u] == pytest.approx(list(w), abs=1e-14)
     with pytest.raises(ValueError, match="leakage_m_s_at_1kn"):
         fx.BenchEffects(leakage_m_s_at_1kn=-1.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(u=speeds, c0=st.floats(0, 2000), ce=st.floats(0, 3000), a=st.floats(0, 3000),
+       vd=st.floats(0, 0.05), leak=st.floats(0.001, 1.0), scale=st.floats(1e-3, 1e4))
+def test_bypass_velocity_is_exact_on_the_whole_law(u, c0, ce, a, vd, leak, scale):
+    """The closed form solves w + L sign(g) sqrt(|g(w)| / 1 kN) = u on every piece of the law
+    (dead band, pipeline term, a large C2 with a large leak), keeps |w| <= |u| and the sign,
+    agrees on scalars and arrays, and is unchanged when the law is scaled by k and L by
+    1 / sqrt(k) (what the workflow's unit law relies on)."""
+    law = fx.DamperLaw(c0, ce, a, vd)
+    if c0 + ce + a < 1.0:
+        return
+    w = fx.bypass_velocity(u, law, leak)
+    assert abs(w) <= abs(u) and w * u >= 0.0
+    assert fx.bypass_piston_velocity(law.force(w), law, leak) == pytest.approx(u, abs=1e-9)
+    assert fx.bypass_velocity(np.array([u]), law, leak)[0] == pytest.approx(w, abs=1e-12)
+    scaled = fx.DamperLaw(c0 * scale, ce * scale, a * scale, vd)
+    assert fx.bypass_velocity(u, scaled, leak / math.sqrt(scale)) == pytest.approx(w, abs=1e-9)
