@@ -12,8 +12,9 @@ with it.
    the excitation (segments are found from the displacement's zero crossings).
 3. Which effect: each candidate of CANDIDATES (plant_sim.effects.EFFECT_NAMES) is added to the
    current model and refitted: linear coefficients by bounded linear least squares (signs
-   physical: friction, mass, damping >= 0), the one shape parameter of a nonlinear effect
-   (delay, gap, dead band, oil-column time constant) by a grid plus bounded Brent search.
+   physical: friction, mass, damping >= 0), the shape parameter of a nonlinear effect
+   (delay, gap, dead band, oil-column time constant, the bypass of a leak with the ratio
+   C2 / c of the law behind it) by a grid plus bounded Brent search.
    A candidate is accepted when (a) the Bayesian information criterion drops, (b) with each
    segment held out in turn, the linear coefficients refitted on the rest predict the
    held-out segments with at least MIN_CV_GAIN less squared error, and (c) at least half the

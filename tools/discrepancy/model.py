@@ -1,5 +1,5 @@
 """The model of the workflow: the columns of each candidate effect (plant_sim.effects), fitted
-linearly given its one shape parameter, which a grid plus a bounded Brent search finds."""
+linearly given its shape parameters, which a grid plus a bounded Brent search finds."""
 
 from __future__ import annotations
 
@@ -26,7 +26,9 @@ DELAY_RANGE_S = (0.0, 0.025)
 GAP_RANGE_M = (0.0, 0.008)
 DEAD_BAND_RANGE_M_S = (0.0, 0.08)
 OIL_TAU_RANGE_S = (3e-4, 0.03)
-LEAK_RANGE_M_S = (0.0, 0.5)   # beta, m^0.5 s^-0.5 (L = 0.3 m/s at c = 1.5 kN s/m is 0.37)
+#: beta = L sqrt(c / 1 kN), m^0.5 s^-0.5: L = 1 m/s (BenchEffects' limit) at c = 4 kN s/m is 2, and
+#: the grid's lowest step, 0.01, is L = 8 mm/s at 1.5 kN s/m
+LEAK_RANGE_M_S = (0.0, 2.0)
 
 
 @dataclass(frozen=True)
@@ -38,23 +40,34 @@ class Shapes:
     oil_quad_ratio: float = 0.0   # C2 / c inside the column (s/m)
     inherent_share: float = 1.0   # cs / (cs + ce) inside the column, with a rectifier drop
     leak_m_s: float = 0.0         # beta = L sqrt(c / 1 kN) of the bypass (m^0.5/s^0.5), see leak_motor_velocity
+    leak_quad_ratio: float = 0.0  # C2 / c of the damping law behind the bypass (s/m)
 
 
 SHAPE_OF = {"sensor_delay": ("delay_s",), "backlash": ("gap_m",),
             "rectifier_drop": ("dead_band_m_s",), "oil_compressibility": ("oil_tau_s", "oil_quad_ratio"),
-            "leakage": ("leak_m_s",)}
+            "leakage": ("leak_m_s", "leak_quad_ratio")}
 
 #: pairs the model does not compose (plant_sim.effects.rod_force_record: a leak behind a soft column)
 NOT_COMPOSED = (frozenset({"oil_compressibility", "leakage"}),)
 
 
-def leak_motor_velocity(u: np.ndarray, beta: float) -> np.ndarray:
-    """The motor velocity of a leaking path whose law is taken as its linear part c w:
-    w + L sqrt(c |w| / 1 kN) = |u|, i.e. w + beta sqrt(|w|) = |u| with the one shape parameter
-    beta = L sqrt(c / 1 kN), in closed form. physical() turns beta into L with the fitted c;
-    the named model is then evaluated with the whole law by plant_sim.effects.bypass_velocity."""
-    root = 0.5 * (np.sqrt(beta * beta + 4.0 * np.abs(u)) - beta)
-    return np.sign(u) * root * root
+def leak_law(effects, sh: Shapes) -> fx.DamperLaw:
+    """The damping law behind the bypass scaled to c = 1 (the fit's column c_total scales it):
+    g1(w) = w + r w|w| with r = C2 / c, and with a rectifier drop in the model too the inherent
+    share and the dead band: g1(w) = share w + (1 - share) dz(w, v_d) + r w|w|."""
+    rect = "rectifier_drop" in effects
+    share = sh.inherent_share if rect else 1.0
+    return fx.DamperLaw(share, 1.0 - share, sh.leak_quad_ratio, sh.dead_band_m_s if rect else 0.0)
+
+
+def leak_motor_velocity(u: np.ndarray, law: fx.DamperLaw, beta: float) -> np.ndarray:
+    """The motor velocity of a leaking path, w + L sqrt(c g1(w) / 1 kN) = u with the whole law
+    c g1 (g1 = `law`, scaled to c = 1): plant_sim.effects.bypass_velocity on the unit law with
+    the bypass beta sqrt(1 kN) (scaling the law by c and L by 1 / sqrt(c) leaves w alone), so
+    the shape parameter beta = L sqrt(c / 1 kN) and the law's ratios fix w, and c stays a
+    linear coefficient. physical() turns beta into L with the fitted c; the named model is the
+    plant's, exactly."""
+    return fx.bypass_velocity(u, law, beta * math.sqrt(fx.LEAKAGE_REFERENCE_N))
 
 
 def composable(effects) -> bool:
@@ -93,16 +106,17 @@ def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[st
     inf = np.inf
     gap = sh.gap_m if "backlash" in effects else 0.0
     u = rec.cached(("play", gap), lambda: fx.backlash_record(rec.x, rec.v, gap)) if gap else rec.v
-    if "leakage" in effects and sh.leak_m_s > 0:
-        piston = u
-        u = rec.cached(("leak", gap, sh.leak_m_s), lambda: leak_motor_velocity(piston, sh.leak_m_s))
+    leak = "leakage" in effects
+    if leak:
+        piston, law1 = u, leak_law(effects, sh)
+        u = rec.cached(("leak", gap, sh.leak_m_s, law1), lambda: leak_motor_velocity(piston, law1, sh.leak_m_s))
     cols: list[tuple[str, np.ndarray, float, float]] = [("ks", rec.x, -inf, inf)]
     if "progressive_spring" in effects:
         cols.append(("k3", fx.progressive_spring_force(rec.x, 1.0), 0.0, inf))
     if "damping_drift" in effects:
         law0 = nominal_law(rec)
         w = u
-        energy = rec.cached(("energy", gap, sh.leak_m_s if "leakage" in effects else 0.0),
+        energy = rec.cached(("energy", gap) + ((sh.leak_m_s, law1) if leak else ()),
                             lambda: fx.dissipated_energy_record(rec.t, law0.force(w), rec.v) / 1000.0)
         cols.append(("drift", -energy * u, 0.0, inf))
     rect = "rectifier_drop" in effects
@@ -112,6 +126,10 @@ def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[st
         column = rec.cached(("oil", gap, sh.oil_tau_s, law),
                             lambda: fx.oil_column_record(rec.t, u, 1.0 / sh.oil_tau_s, law))
         cols.append(("c_total", column, 0.0, inf))
+    elif leak:
+        # the bypass acts on the whole law, so the law's shape is fixed by the shapes and the
+        # fit scales it: one column, c_total g1(w)
+        cols.append(("c_total", law1.force(u), 0.0, inf))
     elif rect:
         cols.append(("cs", u, 0.0, inf))
         cols.append(("ce", fx.rectified_current(u, sh.dead_band_m_s, 1.0), 0.0, inf))
@@ -238,7 +256,8 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
     if "rectifier_drop" in effects:
         if rec.current is not None and sh.dead_band_m_s == 0.0:
             sh = replace(sh, dead_band_m_s=_dead_band_from_current(rec))
-        if "oil_compressibility" in effects and new in ("oil_compressibility", "rectifier_drop"):
+        if ("oil_compressibility" in effects or "leakage" in effects) and new in (
+                "oil_compressibility", "leakage", "rectifier_drop"):
             sh = replace(sh, inherent_share=0.5 if sh.inherent_share == 1.0 else sh.inherent_share)
     searchable = [p for e in effects for p in SHAPE_OF.get(e, ())
                   if not (e == "rectifier_drop" and rec.current is not None)]
@@ -261,7 +280,14 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
             elif p == "dead_band_m_s":
                 val = _search(cost, *DEAD_BAND_RANGE_M_S, 17, screen_rss=screen)
             elif p == "leak_m_s":
-                val = _search(cost, *LEAK_RANGE_M_S, 17, screen_rss=screen)
+                beta, ratio = _search_leak(rec, effects, sh, n_shape, nominal, screen)
+                sh = replace(sh, leak_quad_ratio=ratio)
+                val = beta
+            elif p == "leak_quad_ratio":
+                if not refine_all:  # found with beta
+                    continue
+                r0 = sh.leak_quad_ratio
+                val = _refine(cost, 0.0, max(3.0 * r0, 0.5), False, r0, cost(r0), 1e-3 * max(r0, 0.1))
             elif p == "oil_tau_s":
                 lo, hi = OIL_TAU_RANGE_S
                 if refine_all:
@@ -280,11 +306,36 @@ def fit_model(rec: Record, effects: tuple[str, ...], start: Shapes, nominal: "Fi
             sh = replace(sh, **{p: val})
     fit = _evaluate(rec, effects, sh, n_shape)
     fit.refined = refine_all
-    if "rectifier_drop" in effects and "oil_compressibility" not in effects:
+    if "rectifier_drop" in effects and "oil_compressibility" not in effects and "leakage" not in effects:
         cs, ce = fit.coef["cs"], fit.coef["ce"]
         if cs + ce > 0:
             fit.shapes = replace(fit.shapes, inherent_share=cs / (cs + ce))
     return fit
+
+
+def _search_leak(rec: Record, effects: tuple[str, ...], sh: Shapes, n_shape: int, nominal: "Fit",
+                 screen_rss: float | None) -> tuple[float, float]:
+    """(beta, r) of the bypass: beta by _search, each trial with the law's ratio r = C2 / c that
+    fits best at that beta (bounded Brent). A leak steals most of the flow at low velocity, which
+    a nominal fit answers with a small c and a large C2, so the nominal ratio is a poor guess;
+    the bracket reaches three times it (or 0.5 s/m)."""
+    c0 = max(nominal.coef["c"], 1.0)
+    r_hi = max(3.0 * max(nominal.coef["C2"], 0.0) / c0, 0.5)
+    best_ratio: dict[float, float] = {}
+
+    def rss(beta: float, ratio: float) -> float:
+        return _evaluate(rec, effects, replace(sh, leak_m_s=beta, leak_quad_ratio=ratio), n_shape).rss
+
+    def cost(beta: float) -> float:
+        res = minimize_scalar(lambda r: rss(beta, float(r)), bounds=(0.0, r_hi), method="bounded",
+                              options={"xatol": 1e-3 * r_hi})
+        best_ratio[beta] = float(res.x)
+        return float(res.fun)
+
+    beta = _search(cost, *LEAK_RANGE_M_S, 17, screen_rss=screen_rss)
+    if beta not in best_ratio:
+        cost(beta)
+    return beta, best_ratio[beta]
 
 
 def _dead_band_from_current(rec: Record) -> float:

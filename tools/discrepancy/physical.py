@@ -24,6 +24,12 @@ def physical(rec: Record, fit: Fit, without: str | None = None
         share = sh.inherent_share if rect else 1.0
         law = fx.DamperLaw(ct * share, ct * (1 - share), ct * sh.oil_quad_ratio, dead_band)
         k_oil = ct / sh.oil_tau_s if "oil_compressibility" in on else 0.0
+    elif "leakage" in fit.effects:
+        # the fitted law behind the bypass: c_total times the unit law of the fit (leak_law)
+        ct = c["c_total"]
+        share = sh.inherent_share if rect else 1.0
+        law = fx.DamperLaw(ct * share, ct * (1 - share), ct * sh.leak_quad_ratio, dead_band)
+        k_oil = 0.0
     elif rect:
         law = fx.DamperLaw(c["cs"], c["ce"], c["C2"], dead_band)
         k_oil = 0.0
@@ -44,7 +50,7 @@ def physical(rec: Record, fit: Fit, without: str | None = None
 
 def leakage_of(fit: Fit) -> float:
     """L (m/s at 1 kN) from the fitted beta = L sqrt(c / 1 kN) and the fitted motor-path c."""
-    c = fit.coef.get("c", fit.coef.get("cs", 0.0) + fit.coef.get("ce", 0.0))
+    c = fit.coef.get("c_total", 0.0)
     return fit.shapes.leak_m_s * float(np.sqrt(fx.LEAKAGE_REFERENCE_N / c)) if c > 0 else 0.0
 
 

@@ -75,3 +75,22 @@ def test_names_the_hidden_effects(case, bench_file):
     assert sum(s["samples"] for s in segs) == len(res.rec.t)
     if case.hidden:
         assert np.mean([s["gap_after"] / s["gap_before"] for s in segs]) < 0.7
+
+
+def test_the_leak_candidate_is_the_plants_bypass_on_the_whole_law(tmp_path):
+    """A leak alone (case set A_leakage_0.5, 500 Hz): the candidate's fitted force is the
+    plant's own composition of the named model (plant_sim.effects.rod_force_record with the
+    bypass on the whole law, C2 included) to rounding, its size and the law behind it are the
+    generator's, and the gap shrinks by 40 %."""
+    from tools.discrepancy.physical import plant_prediction
+
+    case = next(c for c in bench_files.ALL_CASES if c.name == "A_leakage_0.5")
+    res = analyse(read_forcetest(bench_files.write_bench_file(case, tmp_path / "leak.csv")), PARAMS)
+    assert res.final.effects == ("leakage",)
+    assert float(np.max(np.abs(plant_prediction(res.rec, res.final) - res.final.pred))) < 1e-6
+    (leak,) = res.report["effects"]
+    assert leak["parameters"]["leakage_m_s_at_1kn"] == pytest.approx(case.hidden["leakage"], rel=0.05)
+    c_true = bench_files.CS_N_S_PER_M + (bench_files.EMF_PER_V * bench_files.FORCE_PER_A
+                                         / bench_files.loop_resistance(case))
+    assert res.report["nominal"]["refit_with_effects"]["c_n_s_per_m"] == pytest.approx(c_true, rel=0.05)
+    assert res.report["gap_after"] <= 0.6 * res.report["gap_before"]
