@@ -271,6 +271,13 @@ def sensor_drift(ts: np.ndarray, size: float, end: float, phase: float) -> np.nd
 
 def simulate(case: BenchCase) -> dict[str, np.ndarray]:
     """The case's channels at its sample rate."""
+    return simulate_with_truth(case)[0]
+
+
+def simulate_with_truth(case: BenchCase) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """(the case's channels, the force the load cell saw before its drift, noise and
+    quantisation) at its sample rate: what no model can do better than is the recorded force's
+    distance from the second (measurement_floor_gap)."""
     rng = np.random.default_rng(case.seed)
     end = duration(case.segments)
     dt = 1.0 / case.sample_rate_hz
@@ -299,6 +306,7 @@ def simulate(case: BenchCase) -> dict[str, np.ndarray]:
         idx = np.rint((ts + dt) / h).astype(int)      # fine index of each sample instant (tf[0] = -dt)
         f_s = (csum[idx + 1] - csum[idx + 1 - sub]) / sub
         x_true, v_true, w_s = x[idx], v[idx], w[idx]
+    f_clean = np.array(f_s, dtype=float)
     if case.drift:
         f_s = f_s + sensor_drift(ts, 1.5, end, 0.3)
         x_true = x_true + sensor_drift(ts, 15e-6, end, 1.1)
@@ -310,11 +318,20 @@ def simulate(case: BenchCase) -> dict[str, np.ndarray]:
     if case.current:
         cur = current_of(w_s, case) + rng.normal(0.0, 0.01, len(ts))
         out["current_A"] = np.round(cur / 0.005) * 0.005
-    return out
+    return out, f_clean
 
 
-def write_bench_file(case: BenchCase, path: Path) -> Path:
-    ch = simulate(case)
+def measurement_floor_gap(channels: dict[str, np.ndarray], clean_force_n: np.ndarray) -> float:
+    """The gap (NRMSE, RMS error over the recorded force's standard deviation) of the
+    generator's own noiseless force: the measurement chain's share of any model's gap. Where
+    0.6 x gap_before is below it, a 40 % gap shrink is out of reach of every model."""
+    f = channels["force_N"]
+    return float(np.sqrt(np.mean((f - clean_force_n) ** 2)) / np.std(f))
+
+
+def write_bench_file(case: BenchCase, path: Path, channels: dict[str, np.ndarray] | None = None) -> Path:
+    """The case's CSV (`channels`: from simulate or simulate_with_truth, made here when None)."""
+    ch = simulate(case) if channels is None else channels
     cols = list(ch)
     lines = [f"# sample_rate_hz: {case.sample_rate_hz:g}",
              f"# case: {case.name}",
@@ -412,8 +429,9 @@ ALL_CASES = case_set("A") + case_set("B")
 
 #: CI's representative subset: every effect once, both generators, 250 Hz to 5 kHz, quantised
 #: and drifting sensors, ambiguous groups and null files. The leakage enters through its pair
-#: with an offset: on the sweep a leak alone is largely taken up by the nominal damping law, and
-#: those files miss the 40 % gap shrink (make discrepancy-cases counts them)
+#: with an offset (a leak alone, A_leakage_0.5, is test_workflow's): on the sweep a leak alone is
+#: largely taken up by the nominal damping law, so at 0.25 m/s and 4 N of noise the 40 % gap
+#: shrink is out of reach of any model (make discrepancy-cases reports the measurement floor)
 CI_CASES = tuple(c for c in ALL_CASES if c.name in {
     "B_coulomb_friction_30", "A_rotor_inertia_26", "B_oil_compressibility_300000", "B_backlash_0.0005",
     "A_sensor_delay_0.006", "B_pair_force_offset_leakage", "A_progressive_spring_8e+06", "B_damping_drift_300",

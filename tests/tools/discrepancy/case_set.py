@@ -1,7 +1,10 @@
 """The whole discrepancy case set on both generators (bench_files.ALL_CASES), `make
 discrepancy-cases`: every file analysed, classified (bench_files.classify) and counted per
-generator; the table is printed and written to out/discrepancy-cases.json. Exit 1 when a file
-fails. Run from the repository root: `.venv/bin/python tests/tools/discrepancy/case_set.py`."""
+generator; the table is printed and written to out/discrepancy-cases.json. Each file's row also
+has the gap of the generator's own noiseless force (gap_measurement_floor) and whether a 40 %
+shrink is within reach of any model at all (shrink_reachable: that floor <= 0.6 gap_before; null
+for a null file). Exit 1 when a file fails. Run from the repository root:
+`.venv/bin/python tests/tools/discrepancy/case_set.py`."""
 
 from __future__ import annotations
 
@@ -31,16 +34,22 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for case in cases:
-            path = bench_files.write_bench_file(case, Path(tmp) / f"{case.name}.csv")
+            channels, clean = bench_files.simulate_with_truth(case)
+            path = bench_files.write_bench_file(case, Path(tmp) / f"{case.name}.csv", channels)
+            floor = bench_files.measurement_floor_gap(channels, clean)
             t0 = time.perf_counter()
             report = analyse(read_forcetest(path), params).report
             seconds = time.perf_counter() - t0
             outcome, detail = bench_files.classify(case, report)
+            reachable = floor <= 0.6 * report["gap_before"] if case.hidden else None
+            if outcome == "fail" and reachable is False:
+                detail += f" (out of reach: the measurement chain alone is a gap of {floor:.4f})"
             named = [{"name": e["name"], "alternatives": [a["name"] for a in e["alternatives"]]}
                      for e in report["effects"]]
             rows.append({"case": case.name, "generator": case.generator, "sample_rate_hz": case.sample_rate_hz,
                          "hidden": case.hidden, "named": named, "outcome": outcome, "detail": detail,
-                         "gap_before": report["gap_before"], "gap_after": report["gap_after"], "seconds": seconds})
+                         "gap_before": report["gap_before"], "gap_after": report["gap_after"],
+                         "gap_measurement_floor": floor, "shrink_reachable": reachable, "seconds": seconds})
             print(f"{case.name:44s} {case.sample_rate_hz:6.0f} Hz  {outcome:5s} {seconds:5.1f} s  {detail}", flush=True)
     counts = {}
     for gen in sorted({r["generator"] for r in rows}):
