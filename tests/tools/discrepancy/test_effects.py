@@ -221,7 +221,12 @@ def test_bypass_velocity_is_exact_on_the_whole_law(u, c0, ce, a, vd, leak, scale
         return
     w = fx.bypass_velocity(u, law, leak)
     assert abs(w) <= abs(u) and w * u >= 0.0
-    assert fx.bypass_piston_velocity(law.force(w), law, leak) == pytest.approx(u, abs=1e-9)
+    if c0 == 0.0 and a == 0.0 and abs(u) <= vd:
+        # a law that is flat inside its dead band makes no force there, so nothing leaks: the
+        # motor takes the whole flow (and the force does not tell w, so there is no inverse)
+        assert w == u
+    else:
+        assert fx.bypass_piston_velocity(law.force(w), law, leak) == pytest.approx(u, abs=1e-9)
     assert fx.bypass_velocity(np.array([u]), law, leak)[0] == pytest.approx(w, abs=1e-12)
     scaled = fx.DamperLaw(c0 * scale, ce * scale, a * scale, vd)
     assert fx.bypass_velocity(u, scaled, leak / math.sqrt(scale)) == pytest.approx(w, abs=1e-9)
