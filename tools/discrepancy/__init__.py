@@ -3,7 +3,11 @@ tools.discrepancy CSV --json OUT`): where does the paper's EHA force model disag
 measured force test, which physical effect is missing, and how much better is the model
 with it.
 
-1. Nominal fit, as the paper's section 3.2: F = ks x + c v + C2 v|v| by least squares (the
+1. Channel timing (tools.discrepancy.timing): a lag of the force channel behind the
+   displacement shorter than one sample period (an integrating ADC's half sample) is
+   estimated with the nominal model and the force is aligned by it; every later step works
+   on the aligned record. A lag of a sample or more is left to the sensor_delay candidate.
+   Nominal fit, as the paper's section 3.2: F = ks x + c v + C2 v|v| by least squares (the
    lambda = 1 limit of `eha identify`'s RLS); c is inherent + electrical damping at the test's
    unknown load.
 2. Where it disagrees: residual RMS against a noise floor (second differences), lag-1
@@ -38,23 +42,26 @@ with it.
    recursive estimate), refit_with_effects, samples, sample_rate_hz, residual and
    residual_after (diagnostics of step 2), selection (every candidate at every step, with
    resolvable, contribution_rms_n, resolvability_reason; ambiguity: the tie rule), resolution
-   (sample period, force noise floor, displacement LSB and noise, excitation band)};
+   (sample period, force noise floor, displacement LSB and noise, excitation band),
+   alignment (lag_s, lag_samples, lag_ms, sample_period_s, applied, bic_drop, rss_reduction,
+   limit_samples, search_samples, reason)};
    effects[i] also has alternatives [{name, parameters, residual_ratio,
    held_out_rss_reduction, gap_after, mean_held_out_excess_error, standard_error, tie_limit}]
    and evidence.resolvability {rules [{rule, value, limit, margin}], resolvable, margin,
    reason}; candidates[i] = {name, step, parameters, held_out_rss_reduction, bic_drop,
    resolvable, resolvability, reason}: fits that passed the held-out test but are not named;
-   notes[i] = {kind ("timing"), text, delay_s, sample_period_s}; next_experiment = null or
-   {group, possible, frequency_hz, amplitude_m, cycles, duration_s, peak_velocity_m_s,
-   predicted_peak_force_n, separation_rms_n, separation_over_noise, expected_evidence_z,
+   notes[i] = {kind ("timing"), text, delay_s, delay_samples, delay_ms, sample_period_s,
+   aligned (true: the record was aligned by it; false: a sub-sample sensor_delay fit)};
+   next_experiment = null or {group, possible, frequency_hz, amplitude_m, cycles,
+   duration_s, peak_velocity_m_s, predicted_peak_force_n, separation_rms_n, separation_over_noise, expected_evidence_z,
    noise_floor_n, segments_flag, limits}; follow_up = null (no --follow-up) or {ran, reason}
    or {ran, source, log, record, samples, segment, before, decided, resolved};
    segments[i] = {index, group, start_s, end_s, samples, frequency_hz, amplitude_m,
    peak_velocity_m_s, gap_before, gap_after, rms_residual_*_n, residual_harmonics_*_n}.
 
-The steps live in their own modules: record (segments), diagnostics (step 2), model,
-resolution, selection and experiment (step 3), physical (step 4), workflow (`analyse`, the
-whole), report (PNG, lines).
+The steps live in their own modules: record (segments) and timing (the channel alignment,
+step 1), diagnostics (step 2), model, resolution, selection and experiment (step 3), physical
+(step 4), workflow (`analyse`, the whole), report (PNG, lines).
 """
 
 from tools.discrepancy.workflow import Result, analyse

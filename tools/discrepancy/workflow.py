@@ -31,8 +31,9 @@ from tools.discrepancy.model import (
 )
 from tools.discrepancy.physical import effect_parameters, physical, plant_prediction
 from tools.discrepancy.record import Record, prepare, prepare_parts
-from tools.discrepancy.resolution import check, resolution_of, shape_sizes
+from tools.discrepancy.resolution import Resolution, check, resolution_of, shape_sizes
 from tools.discrepancy.selection import AMBIGUITY_FLOOR, AMBIGUITY_SIGMAS, Verdict, select_effects
+from tools.discrepancy.timing import LAG_RECHECK_SAMPLES, align
 from tools.forcetest import ForceTest
 from tools.identify import identify
 
@@ -77,13 +78,27 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
     if len(rec.segments) < 2:
         raise InputError(f"{tests[0].source}: too short to hold out segments ({rec.n} samples); "
                          "expected several cycles of the imposed sine")
-    nominal = _evaluate(rec, (), Shapes(), 0)
-    rec.nominal_coef = dict(nominal.coef)
-    resid0 = rec.f - nominal.pred
-    res = resolution_of(rec, robust_noise_floor(resid0))
-    final, chosen, steps = select_effects(rec, nominal, res, progress)
-    if any(e in SHAPE_OF for e in final.effects) and not final.refined:
-        final = fit_model(rec, final.effects, final.shapes, nominal, refine_all=True)
+    raw = rec
+    rec, alignment = align(raw)
+    progress(f"  channel timing: {alignment.reason} ({alignment.lag_samples:+.3g} samples)")
+    nominal, resid0, res, final, chosen, steps = _fit_record(rec, progress)
+    if final.effects:
+        # the nominal model's lag is checked with the selected one, its shapes refitted on the
+        # unaligned record: an effect the nominal model lacks can pull the estimate
+        # (tools.discrepancy.timing); a different answer is a new pass
+        shapes = final.shapes
+        if alignment.applied:  # the selected model's shapes refitted on the record as it came
+            nominal_raw = _evaluate(raw, (), Shapes(), 0)
+            raw.nominal_coef = dict(nominal_raw.coef)
+            shapes = fit_model(raw, final.effects, final.shapes, nominal_raw, refine_all=True).shapes
+        rec2, again = align(raw, final.effects, shapes)
+        if again.applied != alignment.applied or (
+                again.applied and abs(again.lag_samples - alignment.lag_samples) > LAG_RECHECK_SAMPLES):
+            progress(f"  channel timing with {', '.join(final.effects)}: {again.reason} "
+                     f"({again.lag_samples:+.3g} samples); selecting again")
+            rec, alignment = rec2, again
+            rec.cache.clear()  # its columns were built on the first pass's nominal law
+            nominal, resid0, res, final, chosen, steps = _fit_record(rec, progress)
     pred_after = plant_prediction(rec, final) if final.effects else nominal.pred
     gap_before, gap_after = nrmse(rec.f, nominal.pred), nrmse(rec.f, pred_after)
     effects_out = []
@@ -171,7 +186,7 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
                                  for x in step] for step in steps]},
     }
     named = {v.name for v in chosen}
-    candidates, notes = [], []
+    candidates, notes = [], ([alignment.note()] if alignment.applied else [])
     for st in steps:
         for x in st:
             if x.name in named and any(x is c for c in chosen):
@@ -188,8 +203,9 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
                                "held_out_rss_reduction": x.cv_reduction, "bic_drop": x.bic_drop,
                                "resolvable": x.resolvable, "resolvability": x.resolution, "reason": why})
             if x.name == "sensor_delay" and not x.resolvable and x.fit.shapes.delay_s < res.sample_period_s:
-                notes.append({"kind": "timing", "delay_s": x.fit.shapes.delay_s,
-                              "sample_period_s": res.sample_period_s,
+                notes.append({"kind": "timing", "aligned": False, "delay_s": x.fit.shapes.delay_s,
+                              "delay_samples": x.fit.shapes.delay_s / res.sample_period_s,
+                              "delay_ms": 1e3 * x.fit.shapes.delay_s, "sample_period_s": res.sample_period_s,
                               "text": f"the force channel fits {1e3 * x.fit.shapes.delay_s:.3g} ms behind the "
                                       f"displacement, less than the {1e3 * res.sample_period_s:.3g} ms sample period: "
                                       "a property of how the record was sampled and differentiated, not named"})
@@ -198,6 +214,7 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
         progress("  designing the test that tells the group apart")
         next_experiment = design_next_experiment(rec, groups, res)
     nominal_out["resolution"] = res.to_dict()
+    nominal_out["alignment"] = alignment.to_dict()
     nominal_out["selection"]["ambiguity"] = (
         "a rival ties when its extra held-out error per sample, in noise variances, averaged over segments, is "
         "within %.0f standard errors of 0 (from its spread across segments) or below %.2f"
@@ -206,6 +223,19 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
                       "nominal": nominal_out, "segments": segments_out, "candidates": candidates,
                       "notes": notes, "next_experiment": next_experiment})
     return Result(report, rec, nominal, final, nominal.pred, pred_after)
+
+
+def _fit_record(rec: Record, progress) -> tuple[Fit, np.ndarray, Resolution, Fit, list[Verdict], list]:
+    """Steps 1 to 3 on a record: the nominal fit, its residual, the record's resolution, and
+    the selection (the final model refined)."""
+    nominal = _evaluate(rec, (), Shapes(), 0)
+    rec.nominal_coef = dict(nominal.coef)
+    resid0 = rec.f - nominal.pred
+    res = resolution_of(rec, robust_noise_floor(resid0))
+    final, chosen, steps = select_effects(rec, nominal, res, progress)
+    if any(e in SHAPE_OF for e in final.effects) and not final.refined:
+        final = fit_model(rec, final.effects, final.shapes, nominal, refine_all=True)
+    return nominal, resid0, res, final, chosen, steps
 
 
 def _rival_model(rec: Record, final: Fit, chosen: str, alt: Verdict, nominal: Fit) -> Fit:
