@@ -345,7 +345,7 @@ def write_bench_file(case: BenchCase, path: Path, channels: dict[str, np.ndarray
 
 #: the suite: each effect alone at two sizes, two pairs, two clean files (one noisy), at
 #: 500, 1000 and 2000 Hz. Sizes are what a real rig shows and big enough to matter against
-#: the noise (the smaller one of each is about the smallest the 40 % gap shrink allows).
+#: the noise (test_workflow checks the 40 % gap shrink on every one of them).
 CASES: tuple[BenchCase, ...] = (
     BenchCase("coulomb_30N", {"coulomb_friction": 30.0}, 1000, seed=1),
     BenchCase("coulomb_80N_1hz_500Hz", {"coulomb_friction": 80.0}, 500, PAPER_1HZ, noise_n=5, lsb_n=1, seed=2),
@@ -371,8 +371,15 @@ CASES: tuple[BenchCase, ...] = (
 
 # --- the whole case set (make discrepancy-cases) and its representative subset (CI) -----------
 
-#: each effect at two sizes (the smaller about the smallest a 40 % gap shrink allows at the
-#: case's noise), in SI units of the effect's own size
+#: each effect at two sizes, in SI units of the effect's own size: sizes a real rig shows, the
+#: larger well clear of the noise. Whether the 40 % gap shrink is within reach at the smaller
+#: one is measured, not assumed: case_set.py reports each file's measurement floor, and
+#: `case_set.py --scan EFFECT=SIZE,...` rebuilds an effect's smaller-size slot at other sizes.
+#: The leak's smaller slot (5 kHz, the short sweep, 4 N of noise, a drifting load cell) admits
+#: no size: from 0.1 to 1 m/s at 1 kN the floor is 0.65 to 0.99 of gap_before on both
+#: generators (best at 0.2), above the 0.6 a 40 % shrink needs, because a larger leak makes
+#: the law more nearly quadratic, which the nominal C2 takes up, and the force smaller against
+#: the noise. The size stays 0.25; the slot's conditions, not its size, decide that file
 SIZES = {
     "coulomb_friction": (30.0, 80.0),
     "rotor_inertia": (12.0, 26.0),
