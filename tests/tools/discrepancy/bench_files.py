@@ -375,11 +375,12 @@ CASES: tuple[BenchCase, ...] = (
 #: larger well clear of the noise. Whether the 40 % gap shrink is within reach at the smaller
 #: one is measured, not assumed: case_set.py reports each file's measurement floor, and
 #: `case_set.py --scan EFFECT=SIZE,...` rebuilds an effect's smaller-size slot at other sizes.
-#: The leak's smaller slot (5 kHz, the short sweep, 4 N of noise, a drifting load cell) admits
-#: no size: from 0.1 to 1 m/s at 1 kN the floor is 0.65 to 0.99 of gap_before on both
-#: generators (best at 0.2), above the 0.6 a 40 % shrink needs, because a larger leak makes
-#: the law more nearly quadratic, which the nominal C2 takes up, and the force smaller against
-#: the noise. The size stays 0.25; the slot's conditions, not its size, decide that file
+#: The leak's smaller slot at the cycle's 4 N of noise (5 kHz, the short sweep, a drifting load
+#: cell) admits no size: from 0.1 to 1 m/s at 1 kN the floor is 0.65 to 0.99 of gap_before on
+#: both generators (best at 0.2), above the 0.6 a 40 % shrink needs, because a larger leak
+#: makes the law more nearly quadratic, which the nominal C2 takes up, and the force smaller
+#: against the noise. So a leak alone gets the cycle's lowest noise, 2 N (_case_for), as the
+#: delay gets a rate it can be seen at: there the floor is 0.43 of gap_before at 0.25 m/s
 SIZES = {
     "coulomb_friction": (30.0, 80.0),
     "rotor_inertia": (12.0, 26.0),
@@ -399,7 +400,8 @@ PAIRS = ({"coulomb_friction": 50.0, "rotor_inertia": 20.0}, {"force_offset": 30.
 
 def _case_for(name: str, hidden: dict, gen: str, k: int) -> BenchCase:
     """One case of the set: the sample rate cycles through RATES, the delay needs a rate whose
-    sample period it exceeds, 5 kHz files run the short sweep (the file stays small)."""
+    sample period it exceeds, a leak alone the lowest noise, 5 kHz files run the short sweep
+    (the file stays small)."""
     rate = RATES[k % len(RATES)]
     if "sensor_delay" in hidden:
         rate = max(rate, 1000.0)
@@ -409,6 +411,8 @@ def _case_for(name: str, hidden: dict, gen: str, k: int) -> BenchCase:
     current = "rectifier_drop" in hidden
     load = 0.5 if "rectifier_drop" in hidden else (1.0 if "oil_compressibility" in hidden else 4.0)
     noise = (2.0, 3.0, 4.0)[k % 3]
+    if set(hidden) == {"leakage"}:   # the nominal law takes up most of a leak alone (SIZES)
+        noise = 2.0
     return BenchCase(f"{gen}_{name}", hidden, rate, segs, noise_n=noise, lsb_n=0.5 if k % 2 else 0.1,
                      load_ohm=load, current=current, seed=100 + k, generator=gen,
                      lsb_x_m=(1e-6, 5e-6, 1e-5)[k % 3], drift=k % 2 == 0)
