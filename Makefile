@@ -65,7 +65,7 @@ test-latest: c-lib
 	@rm -rf out/latest && mkdir -p out/latest
 	set -o pipefail; tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
 	$(PYTHON) -m venv "$$tmp/venv" && \
-	"$$tmp/venv/bin/python" -m pip install --quiet --upgrade pip && \
+	"$$tmp/venv/bin/python" -m pip install --quiet --upgrade pip setuptools wheel && \
 	"$$tmp/venv/bin/python" -m pip install --quiet -e '.[dev]' && \
 	"$$tmp/venv/bin/python" -m pip freeze --exclude-editable > out/latest/pip-freeze.txt && \
 	echo "test-latest resolved (out/latest/pip-freeze.txt):" && cat out/latest/pip-freeze.txt && \
