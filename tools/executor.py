@@ -38,6 +38,20 @@ ROAD_KINDS = ("iso8608", "sine")
 Progress = Callable[[str], None]
 
 
+# The workers of a LocalCluster started here run long pure-Python calls (a campaign scenario, a
+# batch simulation) in a thread beside the worker's event loop, which takes the interpreter lock
+# each time it wakes: by default every 20 ms for a health check, every 10 ms to sample a profile,
+# every 100 ms for memory. With those, a campaign scenario took 15-20 % longer in a worker than
+# in this process (2 cores, make bench); these intervals give the call the lock back. A cluster
+# given by --scheduler keeps its own configuration.
+QUIET_WORKER_CONFIG = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.profile.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
+
+
 class ExecutorError(InputError):
     """A bad executor request from the user (scheduler address, worker count)."""
 
@@ -299,10 +313,13 @@ class DaskExecutor(Executor):
                 raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
             # The scheduler always serves HTTP (health, metrics); a random loopback port keeps two
             # clusters on one machine from colliding on 8787.
-            self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                         worker_dashboard_address=None)
-            self._client = Client(self._cluster)
+            import dask
+
+            with dask.config.set(QUIET_WORKER_CONFIG):   # handed on to the workers by their nannies
+                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                             worker_dashboard_address=None)
+                self._client = Client(self._cluster)
             self._where = f"LocalCluster of {workers} worker processes at {self._cluster.scheduler_address}"
         self._threads = max(1, sum(self._client.nthreads().values()))
 
