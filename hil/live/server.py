@@ -462,5 +462,26 @@ def live_from_args(args) -> LiveServer | None:
     return live
 
 
+def run_with_live(args, tag: str, body) -> int:
+    """A command's run under its --live flags: the server started first (so the flags are
+    checked before anything runs), `body(live)` (live None without --live), then on a complete
+    run (exit 0) the --live-hold, which a signal ends, and the server stopped in every case."""
+    from hil.host.stopping import stop_on_signals
+
+    live = live_from_args(args)
+    try:
+        code = body(live)
+        if live is not None and code == 0:
+            with stop_on_signals() as stop:
+                if args.live_hold > 0:
+                    print(f"[{tag}] live view: holding {live.url} for {args.live_hold:g} s (a signal ends it)",
+                          flush=True)
+                live.hold(args.live_hold, stop)  # a signal ends the hold; the run is complete
+        return code
+    finally:
+        if live is not None:
+            live.close()
+
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -54,7 +54,7 @@ from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import StopRequest, stop_on_signals
 from hil.live.address import add_live_arguments
-from hil.live.server import live_from_args
+from hil.live.server import run_with_live
 from hil.wire.busload import bus_load
 from hil.wire.protocol import PLANT_FAULTS, parse_plant_fault
 from plant_sim.eha import PlantCoefficients
@@ -267,19 +267,7 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
         raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
     faults = plant_faults(args.fault, int(round(args.duration * 1000)))
-    live = live_from_args(args)  # the flags are checked before the server starts
-    try:
-        code = _run(args, params, faults, live)
-        if live is not None and code == 0:
-            with stop_on_signals() as stop:
-                if args.live_hold > 0:
-                    print(f"[demo] live view: holding {live.url} for {args.live_hold:g} s (a signal ends it)",
-                          flush=True)
-                live.hold(args.live_hold, stop)  # a signal ends the hold; the run is complete
-        return code
-    finally:
-        if live is not None:
-            live.close()
+    return run_with_live(args, "demo", lambda live: _run(args, params, faults, live))
 
 
 def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int:

@@ -40,7 +40,7 @@ from hil.controller.session import add_firmware_argument
 from hil.host.rtsched import RealtimeSched
 from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
-from hil.live.server import live_from_args
+from hil.live.server import run_with_live
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
 from tools.mf4 import log_to_mf4
 from tools.report import session_report
@@ -104,19 +104,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
 
     RealtimeSched(args.rt_priority, args.cpu)  # checks the scheduling flags, as run_realtime does, before any start
-    live = live_from_args(args)  # the flags are checked before the server starts
-    try:
-        code = _run(args, run_cfg, interface, progress, live)
-        if live is not None and code == 0:
-            with stop_on_signals() as stop:
-                if args.live_hold > 0:
-                    print(f"[rig] live view: holding {live.url} for {args.live_hold:g} s (a signal ends it)",
-                          flush=True)
-                live.hold(args.live_hold, stop)  # a signal ends the hold; the run is complete
-        return code
-    finally:
-        if live is not None:
-            live.close()
+    return run_with_live(args, "rig", lambda live: _run(args, run_cfg, interface, progress, live))
 
 
 def _run(args: argparse.Namespace, run_cfg: RealtimeRun, interface: str, progress, live) -> int:
