@@ -101,6 +101,7 @@ def test_plant_side_close_is_seen_by_the_controller(transport_pair):
 def test_registry_opens_by_name_and_refuses_what_it_must():
     from hil.transport import (
         BACKENDS,
+        LOCAL_INTERFACES,
         TransportConfig,
         TransportConfigError,
         TransportError,
@@ -112,11 +113,14 @@ def test_registry_opens_by_name_and_refuses_what_it_must():
     assert set(BACKENDS) == {"can", "slcan", "socketcand", "serial"}
     with pytest.raises(TransportConfigError, match="unknown transport kind 'usb'"):
         open_transport(TransportConfig(kind="usb", channel="x"))
-    # udp_multicast puts frames onto the machine's network: refused before any bus opens. The
-    # channel is the loopback address, which no multicast group can be: were the refusal ever to
-    # break, python-can's bus would fail to join it instead of sending anywhere
-    with pytest.raises(TransportConfigError, match="udp_multicast is refused: not a local CAN adapter"):
-        open_transport(TransportConfig(kind="can", interface="udp_multicast", channel="127.0.0.1"))
+    # a python-can interface outside the allow-list could put frames onto the machine's network:
+    # refused before any bus opens. The channel is the loopback address, where no network group
+    # can be joined: were the refusal ever to break, the bus would fail to open, not send
+    network = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
+    assert network, "python-can has no interface outside the allow-list: the refusal is untested"
+    for name in network:
+        with pytest.raises(TransportConfigError, match=f"{name} is refused: not a local CAN adapter"):
+            open_transport(TransportConfig(kind="can", interface=name, channel="127.0.0.1"))
     # the in-process virtual bus is local: opened, and a frame goes from one end to the other
     with open_transport(TransportConfig(kind="can", interface="virtual", channel="eha-contract")) as a, \
             open_transport(TransportConfig(kind="can", interface="virtual", channel="eha-contract")) as b:

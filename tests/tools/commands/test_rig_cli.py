@@ -14,6 +14,7 @@ from report_checks import check_self_contained_report
 
 from firmware_py import constants as C
 from hil.controller.spawn import PlantProcess
+from hil.transport.base import LOCAL_INTERFACES
 from hil.wire.codec import DBC_PATH, FrameCodec
 from hil.wire.log import read_log
 
@@ -63,9 +64,10 @@ def test_rig_session_against_the_realtime_plant_logs_every_frame(tmp_path, json_
     assert "SCHED_OTHER" in text.split('<section id="identity">')[1].split("</section>")[0]
 
 
-# python-can's udp_multicast interface sends every frame as a UDP datagram to a multicast group
-# on the machine's network: the harness must refuse it by name, whatever the allow-list says
-NETWORK_INTERFACES = ["udp_multicast"]
+# every python-can interface outside the harness's allow-list (today the one that sends each
+# frame as a UDP datagram onto the machine's network): refused by name, before any bus opens
+NETWORK_INTERFACES = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)
+assert NETWORK_INTERFACES, "python-can has no interface outside the allow-list: the refusal is untested"
 
 
 @pytest.mark.parametrize("interface,expect", [("carrier_pigeon", "not a python-can interface")]
@@ -73,7 +75,7 @@ NETWORK_INTERFACES = ["udp_multicast"]
 def test_unknown_or_network_interface_exits_2_naming_it(tmp_path, interface, expect):
     if interface != "carrier_pigeon":
         assert interface in can.interfaces.VALID_INTERFACES  # python-can has it: the refusal is ours
-    # a loopback channel: no multicast group, so even a broken refusal could not send anywhere
+    # a loopback channel: no network group can be joined there, so even a broken refusal sends nothing
     r = _eha("rig", "--interface", interface, "--channel", "127.0.0.1", "--out", str(tmp_path / "o"), timeout=60)
     assert r.returncode == 2 and r.stdout == ""
     lines = r.stderr.strip().splitlines()

@@ -11,10 +11,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import can
 import pytest
 
 from hil.controller.bench_session import BenchRun, run_bench
+from hil.transport import LOCAL_INTERFACES
 
+# a python-can interface outside the allow-list (one that could send onto the machine's network)
+NETWORK_INTERFACE = sorted(set(can.interfaces.VALID_INTERFACES) - LOCAL_INTERFACES)[0]
 SWEEP = "0.5:0.03:6,1:0.03:4,2:0.025:3,3:0.02:3"
 
 
@@ -93,7 +97,7 @@ def test_follow_up_flags_are_checked(tmp_path, bench_file):
     for extra, word in ((["--follow-up", "--interface", "slcan"], "--channel"),
                         (["--interface", "slcan", "--channel", "x"], "--follow-up"),
                         (["--follow-up", "--digipot-code", "300"], "--digipot-code"),
-                        (["--follow-up", "--interface", "udp_multicast", "--channel", "127.0.0.1"], "refused")):
+                        (["--follow-up", "--interface", NETWORK_INTERFACE, "--channel", "127.0.0.1"], "refused")):
         proc = subprocess.run([*base, *extra], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2, (extra, proc.stderr)
         assert word in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
