@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 from dataclasses import asdict, dataclass
 from typing import Sequence
 
@@ -43,7 +42,6 @@ import can
 import numpy as np
 
 from eha_common.errors import InputError
-from hil.host.stopping import STOP_SIGNALS
 from hil.plant.link import (
     LinkListener,
     OneLineParser,
@@ -53,6 +51,7 @@ from hil.plant.link import (
     out,
     serve,
     startup_failed,
+    stop_server_on_signals,
 )
 from hil.transport import StreamEndpoint, TransportClosedError
 from hil.wire.codec import FrameCodec, FrameCrcError, FrameError, SignalRangeError
@@ -323,14 +322,7 @@ def plant_main(argv: list[str]) -> int:
         link = LinkListener(args.port)
     except OSError as exc:
         return startup_failed(exc, args.port)
-    stopped_by: list[int] = []
-
-    def on_signal(signum: int, frame) -> None:
-        stopped_by.append(signum)
-        server.request_stop(STOP_SIGNALS[signum])
-
-    for s in STOP_SIGNALS:   # SIGINT, SIGTERM, SIGHUP: the run ends at the next step, log closed
-        signal.signal(s, on_signal)
+    stopped_by = stop_server_on_signals(server)
     stream = link.accept(args.accept_timeout)
     if stream is None:
         return 1

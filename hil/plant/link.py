@@ -10,11 +10,13 @@ import json
 import math
 import os
 import select
+import signal
 import sys
 import tty
 
 from eha_common.errors import InputError
 from hil.host.pollwait import HOST, WAIT_MODES
+from hil.host.stopping import STOP_SIGNALS
 from hil.plant.slcan import SlcanEndpoint
 from hil.plant.socketcand import SocketcandEndpoint
 from hil.transport import (
@@ -139,6 +141,20 @@ class LinkListener:
             out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
             return None
         return FdStream(self.master)
+
+
+def stop_server_on_signals(server) -> list[int]:
+    """SIGINT, SIGTERM and SIGHUP ask `server` to stop at its next step (its log closed); the
+    list returned collects the signal numbers, for the 128 + N exit code."""
+    stopped_by: list[int] = []
+
+    def on_signal(signum: int, frame) -> None:
+        stopped_by.append(signum)
+        server.request_stop(STOP_SIGNALS[signum])
+
+    for s in STOP_SIGNALS:
+        signal.signal(s, on_signal)
+    return stopped_by
 
 
 def startup_failed(exc: Exception, port: int | None = None) -> int:

@@ -69,7 +69,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import sys
 import time
 from array import array
@@ -82,7 +81,6 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_text_atomic
 from hil.host.pollwait import DEFAULT_SPIN_S
 from hil.host.rtsched import RealtimeSched, apply_realtime, percentile
-from hil.host.stopping import STOP_SIGNALS
 from hil.plant.faults import PlantFaults
 from hil.plant.link import (
     LinkListener,
@@ -94,6 +92,7 @@ from hil.plant.link import (
     positive_number,
     serve,
     startup_failed,
+    stop_server_on_signals,
 )
 from hil.transport import StreamEndpoint, TransportClosedError
 from hil.wire.codec import FrameCodec, FrameCrcError, FrameError, SignalRangeError
@@ -537,14 +536,7 @@ def main(argv: list[str] | None = None) -> int:
         link = LinkListener(args.port, pty=args.pty)
     except OSError as exc:
         return startup_failed(exc, args.port)
-    stopped_by: list[int] = []
-
-    def on_signal(signum: int, frame) -> None:
-        stopped_by.append(signum)
-        server.request_stop(STOP_SIGNALS[signum])
-
-    for s in STOP_SIGNALS:   # SIGINT, SIGTERM, SIGHUP: the run ends at the next step, log closed
-        signal.signal(s, on_signal)
+    stopped_by = stop_server_on_signals(server)
     stream = link.accept(args.accept_timeout)
     if stream is None:
         return 1
