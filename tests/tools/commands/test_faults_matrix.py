@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from firmware_variants import deaf_constants
 from junitparser import Failure, JUnitXml
 
 from eha_common.errors import InputError
@@ -118,13 +119,7 @@ def test_a_fault_the_firmware_cannot_see_makes_eha_faults_exit_1(tmp_path):
     """A test-only constants module (the committed one with the sprung accelerometer's valid
     band widened to the whole converter range): the open input reads 4095 counts, inside the
     band, so adc_out_of_range goes undetected and the matrix must fail, naming it."""
-    from tools.commands.gains import CONSTANTS_FILE
-    src = CONSTANTS_FILE.read_text(encoding="utf-8")
-    line = next(ln for ln in src.splitlines() if ln.startswith("ADC_VALID_MAX = "))
-    deaf = line.replace("(" + line.split("(")[1].split(",")[0], "(4095", 1)
-    assert deaf != line and constants.ADC_VALID_MAX[0] < 4095
-    module = tmp_path / "deaf_constants.py"
-    module.write_text(src.replace(line, deaf), encoding="utf-8")
+    module = deaf_constants(tmp_path)
     out = tmp_path / "m.json"
     r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "--json", str(out), "--only", "adc_out_of_range",
                         "--pre", "100", "--window", "10", "--post", "110", "--firmware-constants", str(module)],

@@ -14,9 +14,9 @@ import sys
 import xml.etree.ElementTree as ET
 
 import pytest
+from firmware_variants import deaf_constants
 from report_checks import check_self_contained_report
 
-from firmware_py import constants
 from tools.faults import TARGET_SAFE_TICKS, passed
 
 ONLY = ["bad_crc", "adc_out_of_range"]
@@ -24,14 +24,8 @@ ONLY = ["bad_crc", "adc_out_of_range"]
 
 @pytest.fixture(scope="module")
 def faults_run(tmp_path_factory):
-    from tools.commands.gains import CONSTANTS_FILE
     tmp = tmp_path_factory.mktemp("faults_out")
-    src = CONSTANTS_FILE.read_text(encoding="utf-8")
-    line = next(ln for ln in src.splitlines() if ln.startswith("ADC_VALID_MAX = "))
-    deaf = line.replace("(" + line.split("(")[1].split(",")[0], "(4095", 1)
-    assert deaf != line and constants.ADC_VALID_MAX[0] < 4095
-    module = tmp / "deaf_constants.py"
-    module.write_text(src.replace(line, deaf), encoding="utf-8")
+    module = deaf_constants(tmp)
     out, junit = tmp / "m" / "matrix.json", tmp / "ci" / "faults.xml"
     argv = [sys.executable, "-m", "tools.cli", "faults", "--json", str(out), "--junit", str(junit),
             "--pre", "100", "--window", "10", "--post", "110", "--firmware-constants", str(module)]
