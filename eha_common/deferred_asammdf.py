@@ -3,12 +3,12 @@
 python-can imports its MF4 backend, asammdf (and with it pandas), at `import can` whenever
 asammdf is installed. That is about 0.45 s at the start of every process that imports can: the
 plant process, each `eha` command, each lockstep session, each worker of a campaign. Only
-`tools.mf4` uses MF4.
+`tools.outputs.mf4` uses MF4.
 
 `install()` puts a finder first on `sys.meta_path` that refuses asammdf to one importer,
 python-can's `can.io.mf4`, once, and then removes itself. python-can takes the refusal as
 "asammdf not installed" and leaves its MF4 classes inert. Any other importer of asammdf gets it
-as usual, and `tools.mf4.mf4_backend()` imports asammdf and reloads `can.io.mf4` so that the
+as usual, and `tools.outputs.mf4.mf4_backend()` imports asammdf and reloads `can.io.mf4` so that the
 MF4 classes work from then on. Nothing happens when `can` is already imported.
 """
 

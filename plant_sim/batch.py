@@ -314,7 +314,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     gain = None
     if policy != "passive":
         if lqr_gain is None:
-            raise BatchInputError(f"policy {policy!r} needs lqr_gain (tools.design.lqr_gain)")
+            raise BatchInputError(f"policy {policy!r} needs lqr_gain (tools.firmware.design.lqr_gain)")
         gain = _as_gain(lqr_gain, p)
         neg_gain = -gain
     fixed_r = None

@@ -1,4 +1,4 @@
-"""Checks of the self-contained report.html the session commands write (tools.report)."""
+"""Checks of the self-contained report.html the session commands write (tools.outputs.report)."""
 
 from __future__ import annotations
 

@@ -158,7 +158,7 @@ class Evaluation:
 
 @functools.lru_cache(maxsize=256)
 def _paper_lqr_gain(qc: QuarterCarParams) -> tuple[float, ...]:
-    from tools.design import PAPER_WEIGHTS, lqr_gain
+    from tools.firmware.design import PAPER_WEIGHTS, lqr_gain
 
     return tuple(float(k) for k in lqr_gain(qc, PAPER_WEIGHTS))
 

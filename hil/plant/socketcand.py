@@ -3,7 +3,7 @@
 A second stock python-can path to the plant process, next to SLCAN:
 `can.Bus(interface="socketcand", host="127.0.0.1", port=PORT, channel="can0", tcp_tune=True)`.
 python-can's socketcand client reads the socket in bulk, where its slcan client reads one byte
-per call, so this path costs far less CPU per frame (tools.perf.throughput measures both).
+per call, so this path costs far less CPU per frame (hil.throughput measures both).
 
 What python-can 4.6's `SocketCanDaemonBus` does, and what this emulation answers:
 

@@ -32,7 +32,7 @@ def test_mf4_written_after_the_deferral_reads_back_with_python_can(tmp_path):
     out = tmp_path / "f.mf4"
     code = f"""
 import can, hil.wire.codec
-from tools.mf4 import mf4_backend
+from tools.outputs.mf4 import mf4_backend
 b = mf4_backend()
 w = b.MF4Writer({str(out)!r})
 for i in range(5):

@@ -64,7 +64,7 @@ def test_every_toml_file_of_the_project_names_a_file_that_cannot_be_read(tmp_pat
     from eha_common.errors import ParameterError
     from plant_sim.params import load_params
     from plant_sim.sensors import CalibrationError, load_calibration
-    from tools.gains import DesignFileError, load_design
+    from tools.firmware.gains import DesignFileError, load_design
 
     bad = tmp_path / "bad.toml"
     bad.write_bytes(content)

@@ -1,4 +1,4 @@
-"""The firmware in closed loop with the scalar plant in one process (tools.fwsim): LQG within
+"""The firmware in closed loop with the scalar plant in one process (tools.firmware.fwsim): LQG within
 10 % of the batch simulator's full-state LQR on the same road, and the 4 -> 9 -> 4 V cycle."""
 
 import numpy as np
@@ -9,8 +9,8 @@ from plant_sim.batch import simulate_batch
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import load_calibration
-from tools.design import lqr_gain
-from tools.fwsim import run_closed_loop
+from tools.firmware.design import lqr_gain
+from tools.firmware.fwsim import run_closed_loop
 
 
 def test_lqg_reaches_the_full_state_lqr_sigma_a():

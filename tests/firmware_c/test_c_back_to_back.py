@@ -85,7 +85,7 @@ def test_closed_loop_over_the_plant_is_identical_tick_for_tick(road_class, speed
     global _params
     from plant_sim.params import load_params
     from plant_sim.road import iso8608_road
-    from tools.fwsim import run_closed_loop
+    from tools.firmware.fwsim import run_closed_loop
     if _params is None:
         _params = load_params(C.PARAM_SET_SOURCE)
     road = iso8608_road(road_class, speed, ticks * 1e-3 + 0.01, 1e-3, seed=seed)

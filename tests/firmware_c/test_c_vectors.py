@@ -13,7 +13,7 @@ import pytest
 
 import firmware_c
 from firmware_py import controller as py_ctl
-from tools.export import HEADER_NAME, SCENARIOS, read_vectors, render_header
+from tools.firmware.export import HEADER_NAME, SCENARIOS, read_vectors, render_header
 
 REPO = Path(__file__).resolve().parents[2]
 VECTORS = REPO / "tests" / "firmware" / "golden" / "vectors"

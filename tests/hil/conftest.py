@@ -56,7 +56,7 @@ def _slcan_pty_pair():
 
 
 def _socketcand_pair():
-    from tools.perf.throughput import loopback_pair
+    from hil.throughput import loopback_pair
     return loopback_pair("socketcand")
 
 

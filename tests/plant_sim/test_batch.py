@@ -9,7 +9,7 @@ from plant_sim.params import load_params
 from plant_sim.plant import ScalarPlant
 from plant_sim.quarter_car import state_space
 from plant_sim.road import bump_road, iso8608_road
-from tools.design import lqr_gain
+from tools.firmware.design import lqr_gain
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,12 @@
 """The firmware each scenario runs: the gain table designed for its parameter set, built for
 the run into the output directory, never by touching the committed constants.
 
-* Python build: `eha gains`' generator (tools.gains.generate) for the set, written as a
+* Python build: `eha gains`' generator (tools.firmware.gains.generate) for the set, written as a
   constants module `OUT/firmware/<label>/constants.py` and handed to the controller as data
-  (tools.constcheck.load_constants, never imported or executed).
+  (tools.firmware.constcheck.load_constants, never imported or executed).
 * C build: its constants are compiled in (eha_controller.c includes eha_firmware.h), so a
   per-set table needs a per-set library: the header is rendered from the same constants
-  (tools.export.render_header), put beside copies of the C sources in
+  (tools.firmware.export.render_header), put beside copies of the C sources in
   `OUT/firmware/<label>/c/` (a quoted include is looked up beside the source first, so the
   committed header must not be next to it), and the Makefile's own rule for the library is run
   on those paths (`make FW_SRC=... FW_LIB=...`: the same compiler and strict flags as
@@ -64,8 +64,8 @@ def _write_if_changed(path: Path, text: str) -> None:
 def _build_library(constants_path: str | None, cdir: Path, progress) -> Path:
     """The C library of a constants module (None: the committed one) in `cdir`, by the Makefile's rule."""
     from firmware_py import constants as committed
-    from tools.constcheck import load_constants
-    from tools.export import FIRMWARE_C_DIR, HEADER_NAME, render_header
+    from tools.firmware.constcheck import load_constants
+    from tools.firmware.export import FIRMWARE_C_DIR, HEADER_NAME, render_header
 
     make = shutil.which("make")
     if make is None or not (REPO / "Makefile").is_file():
@@ -90,7 +90,7 @@ def _build_library(constants_path: str | None, cdir: Path, progress) -> Path:
 def prepare(campaign: Campaign, out: Path, progress=print) -> dict[tuple[str, str, str], FirmwareRef]:
     """One FirmwareRef per (params, firmware_constants, build) the scenarios use; generated
     tables and libraries go under OUT/firmware/ (kept when already current: a resume reuses them)."""
-    from tools.gains import generate
+    from tools.firmware.gains import generate
 
     refs: dict[tuple[str, str, str], FirmwareRef] = {}
     modules: dict[tuple[str, str], str | None] = {}
@@ -136,7 +136,7 @@ def _constants(path: str | None):
         from firmware_py import constants
 
         return constants
-    from tools.constcheck import load_constants
+    from tools.firmware.constcheck import load_constants
 
     return load_constants(path)
 

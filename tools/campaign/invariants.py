@@ -133,7 +133,7 @@ def min_dead_gap(tr: Trace) -> int | None:
 
 def fault_figures(tr: Trace, start: int, window: int, passive_code: int, bits: int = ~0) -> dict:
     """Detection, safe state and recovery of a fault injected at tick `start` for `window` ticks
-    (the rule of tools.faults.run_case). Recovery is of the fault-word bits `bits` (the injected
+    (the rule of tools.faults.matrix.run_case). Recovery is of the fault-word bits `bits` (the injected
     fault's), so another bit raised by the road after the window does not hold it back."""
     n = len(tr.fault)
     end = start + window

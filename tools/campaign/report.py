@@ -1,5 +1,5 @@
 """`report.html` of a campaign: one self-contained file like the session reports
-(tools.report: no script, no style sheet from elsewhere, plots as embedded PNGs), built from
+(tools.outputs.report: no script, no style sheet from elsewhere, plots as embedded PNGs), built from
 the result rows.
 
 Sections (stable ids): `summary` (the campaign, the counts, every invariant with its limit and
@@ -16,7 +16,7 @@ from pathlib import Path
 
 from tools.campaign.invariants import NAMES
 from tools.campaign.results import failed_invariants
-from tools.report import Report, esc, figure_img, fmt, table
+from tools.outputs.report import Report, esc, figure_img, fmt, table
 
 WORST_N = 5
 # how far a value is from its limit, bigger is worse, per invariant whose value is a number
@@ -86,7 +86,7 @@ def _worst(rows: list[dict]) -> str:
 
 
 def _distributions(rows: list[dict]) -> str:
-    from tools.plots import new_figure
+    from tools.outputs.plots import new_figure
 
     out = []
     for metric, label in (("sigma_a", "sigma_a (m/s^2)"), ("sigma_fd", "sigma_Fd (N)"),

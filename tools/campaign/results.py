@@ -156,7 +156,7 @@ def summary(campaign: Campaign, rows: list[dict]) -> dict:
 
 
 def junit_text(campaign: Campaign, rows: list[dict]) -> str:
-    from tools.junit import JunitCase, junit_document
+    from tools.outputs.junit import JunitCase, junit_document
 
     cases = []
     for r in rows:

@@ -4,7 +4,7 @@
 bounds, the output directory) and returns one result row, never raises for a scenario that
 went wrong: a crash or a timeout is a row whose `completed` check fails.
 
-* `inprocess`: the firmware tick against the scalar plant in this process (tools.fwsim's
+* `inprocess`: the firmware tick against the scalar plant in this process (tools.firmware.fwsim's
   PlantHal over plant_sim.plant.ScalarPlant and the calibration's sensor model), with the
   plant process's own substep count, road and sensor seeds, so it is the wire scenario
   without the wire. Plant-side faults go through hil.plant.faults' sensor filter, the one the
@@ -12,7 +12,7 @@ went wrong: a crash or a timeout is a row whose `completed` check fails.
 * `wire`: a plant process of its own (`python -m hil.plant.server`, port 0), a lockstep
   session over the campaign's transport through hil.controller.faults.FaultTransport, the
   frame log, the plant's truth CSV and the session record in `OUT/scenarios/<id>/`; wire
-  faults are switched as tools.faults.run_case switches them.
+  faults are switched as tools.faults.matrix.run_case switches them.
 
 In both modes the controller sits behind a `Probe`: it applies the HAL-level faults and
 records what the firmware read and wrote each tick (tools.campaign.invariants.Trace).
@@ -36,7 +36,7 @@ from firmware_py.hal import ADC_CHANNELS, ADC_SUPERCAP_V, HAL_ERROR, HAL_STALE
 from tools.campaign import invariants
 from tools.campaign.firmware import FirmwareRef, constants_of, controller
 from tools.campaign.spec import PLANT_FAULTS, POLICIES, RunSettings, Scenario
-from tools.fwsim import PlantHal
+from tools.firmware.fwsim import PlantHal
 
 # set by the command when scenarios run in its own process: a signal ends the scenario under
 # way at its next tick, and that scenario is not recorded (a resume runs it again)
@@ -217,7 +217,7 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
 
 
 class _PowerStageHal(PlantHal):
-    """tools.fwsim.PlantHal with the power stage's own protection instead of an assertion: a
+    """tools.firmware.fwsim.PlantHal with the power stage's own protection instead of an assertion: a
     command with both gates on opens both (as the plant process does); the check counts it."""
 
     def set_gates(self, gate_a: bool, gate_b: bool) -> None:
@@ -240,7 +240,7 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
     from hil.wire.codec import FrameCodec
     from hil.wire.log import FrameLog, read_log, write_session_record
     from hil.wire.protocol import PlantFaultSpec
-    from tools.faults import DELAY_PER_REPLY_TIMEOUT, _wire_evidence, fault_cases
+    from tools.faults.matrix import DELAY_PER_REPLY_TIMEOUT, _wire_evidence, fault_cases
 
     cases = {c.name: c for c in fault_cases(DELAY_PER_REPLY_TIMEOUT * run.reply_timeout_s)}
     case = cases.get(sc.fault)

@@ -22,7 +22,7 @@ from typing import Any
 from eha_common.errors import InputError
 from firmware_py import constants as shipped
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
-from tools.faults import TARGET_SAFE_TICKS
+from tools.faults.matrix import TARGET_SAFE_TICKS
 
 SCHEMA = "eha-campaign"
 VERSION = 1
@@ -250,7 +250,7 @@ def _constants_ref(src: str, key: str, v: Any, base: Path) -> str:
                               f"\"shipped\" (the committed firmware) or the path of a constants module (.py)")
     p = Path(v)
     p = p if p.is_absolute() else base / p
-    from tools.constcheck import load_constants
+    from tools.firmware.constcheck import load_constants
 
     try:
         load_constants(p)

@@ -1,5 +1,5 @@
 """`eha calibrate`: least-squares fit of the paper's undocumented values to Table 2
-(tools.calibrate), written as parameter sets with provenance."""
+(tools.paper.calibrate), written as parameter sets with provenance."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from typing import Any
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from plant_sim.params import dumps_params, load_params
-from tools.calibrate import DEFAULT_FIT, FIT_PARAMETERS, Calibration, describe, run_calibration
 from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args
-from tools.paper import bench_road, table2_road
+from tools.paper.calibrate import DEFAULT_FIT, FIT_PARAMETERS, Calibration, describe, run_calibration
+from tools.paper.published import bench_road, table2_road
 
 
 def print_result(r: dict[str, Any], stream=sys.stdout) -> None:

@@ -61,9 +61,9 @@ from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
 from plant_sim.storage import load_path
-from tools.mf4 import log_to_mf4
-from tools.plots import new_figure, save_png
-from tools.report import demo_report
+from tools.outputs.mf4 import log_to_mf4
+from tools.outputs.plots import new_figure, save_png
+from tools.outputs.report import demo_report
 
 PASSIVE_STYLE = {"color": "tab:blue", "lw": 0.8, "label": "passive"}
 CONTROLLED_STYLE = {"color": "tab:red", "lw": 0.8, "label": "controlled (LQG)"}

@@ -28,7 +28,7 @@ from eha_common.fileio import write_json_atomic
 from plant_sim.params import load_params
 from tools.discrepancy.report import png_path_for, report_lines, write_loops_png
 from tools.discrepancy.workflow import analyse
-from tools.forcetest import ForceTest, format_forcetest, parse_forcetest, read_forcetest
+from tools.forcetest.file import ForceTest, format_forcetest, parse_forcetest, read_forcetest
 
 LOG_SUFFIXES = (".blf", ".asc", ".mf4")
 

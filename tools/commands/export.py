@@ -1,4 +1,4 @@
-"""`eha export --out DIR`: the C header and the golden vectors for the firmware (tools.export)."""
+"""`eha export --out DIR`: the C header and the golden vectors for the firmware (tools.firmware.export)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 from eha_common.errors import InputError
 from eha_common.fileio import write_text_atomic
-from tools.export import FIRMWARE_C_DIR, HEADER_NAME, SCENARIOS, render_header, render_vectors
+from tools.firmware.export import FIRMWARE_C_DIR, HEADER_NAME, SCENARIOS, render_header, render_vectors
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

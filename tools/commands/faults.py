@@ -1,4 +1,4 @@
-"""`eha faults --json OUT`: the fault-injection matrix over the wire (tools.faults).
+"""`eha faults --json OUT`: the fault-injection matrix over the wire (tools.faults.matrix).
 
 Exit 0 when every fault was detected and the safe state came within the target; 1 when one was
 not (the matrix names it); 2 on bad input; 128 + N when signal N stopped the run (the matrix
@@ -14,10 +14,10 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
-from tools.constcheck import load_constants
-from tools.faults import MatrixConfig, junit_xml, run_matrix, table
-from tools.mf4 import log_to_mf4
-from tools.report import faults_report
+from tools.faults.matrix import MatrixConfig, junit_xml, run_matrix, table
+from tools.firmware.constcheck import load_constants
+from tools.outputs.mf4 import log_to_mf4
+from tools.outputs.report import faults_report
 
 
 def _count(text: str) -> int:

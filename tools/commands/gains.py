@@ -1,5 +1,5 @@
 """`eha gains [--check]`: design the gain table and regenerate firmware_py/constants.py, or check
-that the committed module is current (tools.gains, tools.constcheck)."""
+that the committed module is current (tools.firmware.gains, tools.firmware.constcheck)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from eha_common.fileio import write_text_atomic
-from tools.gains import CONSTANTS_FILE, generate, stale_constants
+from tools.firmware.gains import CONSTANTS_FILE, generate, stale_constants
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

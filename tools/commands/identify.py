@@ -1,4 +1,4 @@
-"""`eha identify CSV [--json OUT]`: RLS identification from a force-test file (tools.identify)."""
+"""`eha identify CSV [--json OUT]`: RLS identification from a force-test file (tools.forcetest.identify)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
-from tools.forcetest import read_forcetest
-from tools.identify import LABELS, NAMES, UNITS, Identification, identify
+from tools.forcetest.file import read_forcetest
+from tools.forcetest.identify import LABELS, NAMES, UNITS, Identification, identify
 
 
 def report_lines(ident: Identification, source: str) -> list[str]:

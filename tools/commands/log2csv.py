@@ -42,7 +42,7 @@ from hil.wire.codec import DBC_PATH
 from hil.wire.e2e import e2e_crc
 from hil.wire.log import read_log
 from hil.wire.protocol import LOG2CSV_DEFAULTS
-from tools.forcetest import MIN_SAMPLES, ForceTest, write_forcetest
+from tools.forcetest.file import MIN_SAMPLES, ForceTest, write_forcetest
 
 
 class LogConversionError(InputError):
@@ -85,7 +85,7 @@ def convert(log_path: str | Path, *, message: str, displacement: str, force: str
         raise LogConversionError(f"{log_path}: no such log file")
     try:
         if log_path.suffix.lower() == ".mf4":
-            from tools.mf4 import read_mf4  # asammdf only where MF4 is read
+            from tools.outputs.mf4 import read_mf4  # asammdf only where MF4 is read
 
             frames = read_mf4(log_path)
         else:

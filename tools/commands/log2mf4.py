@@ -1,5 +1,5 @@
 """`eha log2mf4 LOG --out FILE.mf4 [--dbc hil/eha.dbc]`: a BLF/ASC frame log (or an MF4 file,
-re-decoded) -> an MF4 measurement file (tools.mf4): every frame as the ASAM bus-logging group
+re-decoded) -> an MF4 measurement file (tools.outputs.mf4): every frame as the ASAM bus-logging group
 CAN_DataFrame, and every signal of the DBC's messages as a channel with the DBC's unit, so an
 MDF viewer shows physical values.
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 
 from hil.wire.codec import DBC_PATH
-from tools.mf4 import Mf4FormatError, read_frames, read_mf4, write_mf4
+from tools.outputs.mf4 import Mf4FormatError, read_frames, read_mf4, write_mf4
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

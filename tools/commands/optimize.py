@@ -1,4 +1,4 @@
-"""`eha optimize`: the paper's GA under eq (30) and an NSGA-II Pareto front (tools.optimize)."""
+"""`eha optimize`: the paper's GA under eq (30) and an NSGA-II Pareto front (tools.paper.optimize)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from tools.executor import (
     executor_from_args,
     positive_int,
 )
-from tools.optimize import (
+from tools.paper.optimize import (
     DEFAULT_BOUNDS,
     PAPER_TABLE1,
     VARIABLES,

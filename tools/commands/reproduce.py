@@ -1,5 +1,5 @@
 """`eha reproduce --json OUT`: Table 2 and the 2 Hz / 30 mm bench test side by side with the
-paper's (tools.reproduce does the work, tools.paper holds the published figures)."""
+paper's (tools.paper.reproduce does the work, tools.paper.published holds the published figures)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from eha_common.fileio import write_json_atomic
 from plant_sim.metrics import ETA_READINGS
 from plant_sim.params import load_params
 from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args, positive_float
-from tools.paper import BENCH_KEYS, KEYS, PAPER_BENCH, PAPER_TABLE2, UNITS, bench_road, table2_road
-from tools.reproduce import HEADLINE_POLICY, reproduce
-from tools.table2 import CONTROL_LAWS, ROAD_INTENSITY, ROAD_SPECTRUM, SEARCH_FILE, load_search
+from tools.paper.published import BENCH_KEYS, KEYS, PAPER_BENCH, PAPER_TABLE2, UNITS, bench_road, table2_road
+from tools.paper.reproduce import HEADLINE_POLICY, reproduce
+from tools.paper.table2 import CONTROL_LAWS, ROAD_INTENSITY, ROAD_SPECTRUM, SEARCH_FILE, load_search
 
 
 def print_report(r: dict[str, Any], stream=sys.stdout) -> None:

@@ -10,7 +10,7 @@ command drives `python -m hil.plant_server --mode realtime` through
 
 Writes DIR/frames.blf (every frame both directions; `--log-format asc` for ASC) and
 DIR/session.json (configuration, firmware constants' hashes, versions, metrics, timing:
-jitter and overruns, fault events) and DIR/report.html (tools.report: the session report with
+jitter and overruns, fault events) and DIR/report.html (tools.outputs.report: the session report with
 its traces and jitter histogram, self-contained), which feed `eha log2csv` / `eha identify` /
 `eha discrepancy`.
 
@@ -42,8 +42,8 @@ from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
-from tools.mf4 import log_to_mf4
-from tools.report import session_report
+from tools.outputs.mf4 import log_to_mf4
+from tools.outputs.report import session_report
 
 POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
 

@@ -1,4 +1,4 @@
-"""`eha sensitivity`: A, q and ke swept over +-20 % (the paper's Figures 6-8; tools.sensitivity)."""
+"""`eha sensitivity`: A, q and ke swept over +-20 % (the paper's Figures 6-8; tools.paper.sensitivity)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from tools.executor import (
     check_executor_args,
     executor_from_args,
 )
-from tools.sensitivity import print_report, sweep, write_figures
+from tools.paper.sensitivity import print_report, sweep, write_figures
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -5,7 +5,7 @@ the ideal controllers; prints the metrics and writes them as JSON.
 
 JSON: {"sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n", "config": {...}};
 eta is the paper's eq (22) definition (plant_sim.metrics). Policies that need the LQR gain get
-it from tools.design.lqr_gain (the paper's weights) for the set's quarter car.
+it from tools.firmware.design.lqr_gain (the paper's weights) for the set's quarter car.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     gain = None
     if args.policy != "passive":
         # python-control takes seconds to import; only the LQR policies need it
-        from tools.design import PAPER_WEIGHTS, lqr_gain
+        from tools.firmware.design import PAPER_WEIGHTS, lqr_gain
         gain = lqr_gain(params.quarter_car, PAPER_WEIGHTS)
     res = simulate_batch([params], road, policy=args.policy, lqr_gain=gain,
                          resistance_ohm=args.resistance, dt_s=args.dt)

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_sim.params import ParamSet
-from tools.forcetest import ForceTest
+from tools.forcetest.file import ForceTest
 
 MIN_SEGMENTS = 4
 

@@ -34,8 +34,8 @@ from tools.discrepancy.record import Record, prepare, prepare_parts
 from tools.discrepancy.resolution import Resolution, check, resolution_of, shape_sizes
 from tools.discrepancy.selection import AMBIGUITY_FLOOR, AMBIGUITY_SIGMAS, Verdict, select_effects
 from tools.discrepancy.timing import LAG_RECHECK_SAMPLES, align
-from tools.forcetest import ForceTest
-from tools.identify import identify
+from tools.forcetest.file import ForceTest
+from tools.forcetest.identify import identify
 
 
 @dataclass
@@ -55,7 +55,7 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
     Parameters
     ----------
     test : ForceTest or list of ForceTest
-        The force test (tools.forcetest.read_forcetest); a list is one record of several parts
+        The force test (tools.forcetest.file.read_forcetest); a list is one record of several parts
         (a test and the follow-up segments appended to it), each differentiated on its own.
     params : ParamSet
         The machine constants that turn fitted shapes into rig units.

@@ -22,7 +22,7 @@ import numpy as np
 from plant_sim import effects as fx
 from plant_sim.params import EffectsParams
 from tools.commands import discrepancy
-from tools.forcetest import ForceTest, write_forcetest
+from tools.forcetest.file import ForceTest, write_forcetest
 
 SWEEP = ((0.5, 0.030, 3), (1.0, 0.030, 4), (2.0, 0.025, 6), (3.0, 0.020, 9))  # 16 s
 

@@ -1,7 +1,7 @@
 """`make bench` figures of the firmware: the time of one tick in CPython on this machine.
 
 The input stream is realistic: the ADC/speed inputs of a closed-loop run of the firmware
-over the scalar plant on a class C road at 20 m/s (tools.fwsim), replayed through fresh
+over the scalar plant on a class C road at 20 m/s (tools.firmware.fwsim), replayed through fresh
 controllers (a replay from reset repeats the closed-loop run tick for tick). Each tick is
 timed alone with time.perf_counter_ns; the figures are the median and the 99th percentile
 over all timed ticks (target: median <= 30 us, p99 <= 100 us; shown, not asserted)."""
@@ -19,7 +19,7 @@ from firmware_py import constants as C
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, Controller
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
-from tools.fwsim import run_closed_loop
+from tools.firmware.fwsim import run_closed_loop
 
 STREAM_TICKS = 5000
 REPEATS = 5          # 25 000 timed ticks per policy
@@ -47,7 +47,7 @@ def time_ticks(policy: int, stream: list[tuple[int, array, int, int]], repeats: 
 def _c_build(stream: list[tuple[int, array, int, int]], progress: Callable[[str], None]) -> dict[str, float]:
     """The C build's tick: one call from Python through the binding (what the HIL pays per
     tick) on the same stream, side by side with the model above, and the tick in a native loop
-    (tools.c_check's timing program, built with the Makefile's strict flags). Missing when the
+    (tools.firmware.c_check's timing program, built with the Makefile's strict flags). Missing when the
     C build is not there (gcc absent)."""
     import firmware_c
 
@@ -60,7 +60,7 @@ def _c_build(stream: list[tuple[int, array, int, int]], progress: Callable[[str]
     out["tick_c_binding_us_p99"] = _percentile(ns, 0.99)
     cc, cflags = os.environ.get("EHA_FW_CC", "gcc"), os.environ.get("EHA_FW_CFLAGS")
     if cflags and shutil.which(cc):
-        from tools import c_check
+        from tools.firmware import c_check
 
         report: dict = {}
         c_check.tick_cost(cc, shlex.split(cflags) + [f"-I{c_check.FW}"], report)

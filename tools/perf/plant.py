@@ -45,7 +45,7 @@ from plant_sim.plant import ScalarPlant
 from plant_sim.quarter_car import accelerations, derivatives
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
-from tools.design import lqr_gain
+from tools.firmware.design import lqr_gain
 
 COMPARED = ("sigma_a", "sigma_fd", "sigma_preg", "eta")
 N_SETS = 50

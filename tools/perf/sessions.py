@@ -1,7 +1,7 @@
 """`make bench` figures of the HIL wire (tools.perf imports this module).
 
 * `lockstep_realtime_factor`: simulated seconds per wall second of a lockstep session over
-  the SLCAN socket against the plant in its own process (tools.perf.throughput.measure_lockstep;
+  the SLCAN socket against the plant in its own process (hil.throughput.measure_lockstep;
   target >= 5), the best of LOCKSTEP_RUNS runs (timeit's rule: the slower runs are the
   machine's other work), with `_median` and `_worst` of the runs and the per-tick split of
   the best beside it;
@@ -55,9 +55,9 @@ from hil.host.pollwait import WAIT_MODES
 from hil.host.rtsched import host_cpu_ticks, steal_pct
 from hil.live.address import parse_live_address
 from hil.live.server import LiveServer
+from hil.throughput import measure_lockstep
 from hil.transport import TransportConfig
 from hil.wire.busload import bus_load
-from tools.perf.throughput import measure_lockstep
 
 LOCKSTEP_TICKS = 5000
 LOCKSTEP_RUNS = 5

@@ -15,7 +15,7 @@ import firmware_c
 from hil.controller.runner import LockstepRun, run_lockstep
 from hil.wire.codec import FrameCodec
 from hil.wire.log import read_log
-from tools.faults import MatrixConfig, run_matrix
+from tools.faults.matrix import MatrixConfig, run_matrix
 
 pytestmark = pytest.mark.skipif(not firmware_c.library_path().exists(),
                                 reason="the C build is not there: `make c-lib` (needs gcc)")

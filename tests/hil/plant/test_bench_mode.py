@@ -19,7 +19,7 @@ from hil.wire.log import read_log
 from hil.wire.protocol import DAQ, LOG2CSV_DEFAULTS
 from plant_sim.bench import BenchPlant, SineSegment
 from plant_sim.params import dumps_params, load_params
-from tools.forcetest import read_forcetest
+from tools.forcetest.file import read_forcetest
 
 #: 5 s at 1 kHz: two groups of segments (the workflow holds each out in turn), peak 0.39 m/s
 SEGMENTS = "1.0:0.03:3,2.5:0.025:2"

@@ -15,7 +15,7 @@ from firmware_py.controller import POLICY_LQG
 from hil.plant.server import DEFAULT_SUBSTEPS, PlantConfig, PlantServer, build_parser, default_substeps
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
-from tools.fwsim import run_closed_loop
+from tools.firmware.fwsim import run_closed_loop
 
 
 def _rms(x) -> float:

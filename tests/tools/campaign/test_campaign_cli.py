@@ -188,7 +188,7 @@ supercap_initial_v = 8.95
 
 
 def test_broken_firmware_fails_the_dead_time_check(tmp_path):
-    from tools.gains import CONSTANTS_FILE
+    from tools.firmware.gains import CONSTANTS_FILE
 
     src = CONSTANTS_FILE.read_text(encoding="utf-8")
     assert "\nEM_DEAD_TICKS = 2\n" in src

@@ -18,7 +18,7 @@ from hil.wire.codec import FrameCodec
 from hil.wire.log import read_log
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
-from tools.fwsim import run_closed_loop
+from tools.firmware.fwsim import run_closed_loop
 
 CODEC = FrameCodec()
 

@@ -17,7 +17,7 @@ import pytest
 from firmware_variants import deaf_constants
 from report_checks import check_self_contained_report
 
-from tools.faults import TARGET_SAFE_TICKS, passed
+from tools.faults.matrix import TARGET_SAFE_TICKS, passed
 
 ONLY = ["bad_crc", "adc_out_of_range"]
 

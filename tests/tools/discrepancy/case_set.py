@@ -23,7 +23,7 @@ import bench_files  # noqa: E402  (the generator lives beside the tests)
 
 from plant_sim.params import load_params  # noqa: E402
 from tools.discrepancy import analyse  # noqa: E402
-from tools.forcetest import read_forcetest  # noqa: E402
+from tools.forcetest.file import read_forcetest  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,7 +12,7 @@ from plant_sim import effects as fx
 from plant_sim.bench import PAPER_IDENTIFICATION_TEST, SWEEP_16S, BenchPlant, SineSegment, imposed_motion
 from plant_sim.params import EffectsParams, load_params
 from tools.discrepancy import analyse
-from tools.forcetest import ForceTest
+from tools.forcetest.file import ForceTest
 
 P = load_params("paper_table1")
 NO_J = P.with_values(eha={"rotor_inertia_kg_m2": 0.0})

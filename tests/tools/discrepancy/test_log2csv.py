@@ -19,7 +19,7 @@ import pytest
 from hil.wire.e2e import e2e_crc
 from plant_sim.bench import SWEEP_16S, BenchPlant
 from plant_sim.params import load_params
-from tools.forcetest import read_forcetest
+from tools.forcetest.file import read_forcetest
 
 RIG_DBC = """VERSION "rig-daq-test 1"
 

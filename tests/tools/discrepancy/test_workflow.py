@@ -11,7 +11,7 @@ import pytest
 
 from plant_sim.params import load_params
 from tools.discrepancy import analyse
-from tools.forcetest import read_forcetest
+from tools.forcetest.file import read_forcetest
 
 #: the parameter that states each effect's size, and how close to the hidden size it must be.
 #: Shape parameters found by a 1-D search on 500-2000 Hz data are good to a few %; 10 % is the

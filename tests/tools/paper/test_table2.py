@@ -13,8 +13,8 @@ import pytest
 
 from tools.commands import reproduce as reproduce_cmd
 from tools.executor import InProcessExecutor
-from tools.paper import KEYS, PAPER_TABLE2
-from tools.table2 import (
+from tools.paper.published import KEYS, PAPER_TABLE2
+from tools.paper.table2 import (
     CONSISTENT_COST_FACTOR,
     FACTORS,
     READING_FLAGS,

@@ -1,4 +1,4 @@
-"""The Table 2 search of tools.table2, end to end: `make table2-search` runs
+"""The Table 2 search of tools.paper.table2, end to end: `make table2-search` runs
 
     python -m tools.table2_search --workers 2 --out tools/data/table2_search.json --plots docs/table2
 
@@ -16,8 +16,8 @@ from typing import Any, Sequence
 
 from eha_common.fileio import write_json_atomic
 from tools.executor import add_executor_arguments, check_executor_args, executor_from_args, positive_int
-from tools.paper import CHANGE_TOLERANCE_PCT, KEYS, PAPER_TABLE2, UNITS
-from tools.table2 import (
+from tools.paper.published import CHANGE_TOLERANCE_PCT, KEYS, PAPER_TABLE2, UNITS
+from tools.paper.table2 import (
     CONSISTENT_COST_FACTOR,
     FACTORS,
     SCHEMA,
@@ -118,7 +118,7 @@ def search(ex, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
 
 def plot(d: dict[str, Any], out: Path) -> list[str]:
     """One PNG per figure: every reading's change beside the paper's and its 30 % band."""
-    from tools.plots import new_figure, save_png
+    from tools.outputs.plots import new_figure, save_png
 
     written = []
     rows = d["rows"]

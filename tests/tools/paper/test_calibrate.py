@@ -11,10 +11,10 @@ import sys
 import pytest
 
 from plant_sim.params import load_params
-from tools.calibrate import FIT_PARAMETERS, residual_names
 from tools.commands.calibrate import Calibration, run_calibration
 from tools.executor import InProcessExecutor
-from tools.paper import bench_road, table2_road
+from tools.paper.calibrate import FIT_PARAMETERS, residual_names
+from tools.paper.published import bench_road, table2_road
 
 
 def test_fit_reduces_the_residuals_from_the_baseline():

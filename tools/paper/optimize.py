@@ -258,7 +258,7 @@ def compare_table1(reference: EhaProblem, ga: dict[str, Any]) -> dict[str, Any]:
 
 
 def plot_ga(path: Path, ga: dict[str, Any]) -> None:
-    from tools.plots import new_figure, save_png
+    from tools.outputs.plots import new_figure, save_png
 
     hist = [h for h in ga["history"] if "best_sigma_preg_w" in h]
     fig, axes = new_figure()
@@ -272,7 +272,7 @@ def plot_ga(path: Path, ga: dict[str, Any]) -> None:
 
 
 def plot_front(path: Path, nsga: dict[str, Any], ga: dict[str, Any] | None, t1: dict[str, Any] | None) -> None:
-    from tools.plots import new_figure, save_png
+    from tools.outputs.plots import new_figure, save_png
 
     fig, axes = new_figure(height_in=4.5)
     ax = axes[0][0]

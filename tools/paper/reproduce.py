@@ -7,7 +7,7 @@ JSON layout (kept stable): {"table2": {"before": {...}, "after": {...}, "change_
 "sigma_fd", "sigma_preg", "eta"}}, "bench": {"before", "after", "change_pct"}} for the
 headline policy, and beside them "paper", "comparison" (differences, targets met), "policies"
 (the same blocks for every policy) and the parameter sets used. "table2" also carries
-"reading" (this run's reading of the paper's unstated choices, tools.table2), "readings" (every
+"reading" (this run's reading of the paper's unstated choices, tools.paper.table2), "readings" (every
 reading of the committed search with its four changes) and "feasibility" (per figure the
 readings that reach it, or the optimiser's best and its box); docs/table2.md explains them.
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from plant_sim.params import ParamSet
 from tools.executor import POLICIES, Evaluation, Executor, RoadSpec, require_converged
-from tools.paper import (
+from tools.paper.published import (
     ABS_TOLERANCE_PCT,
     BENCH_KEYS,
     CHANGE_TOLERANCE_PCT,
@@ -87,7 +87,7 @@ def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLIC
     """Table 2 and the bench test for every policy; `headline_policy` (the reading of the control
     law) and `eta_definition` (plant_sim.metrics.ETA_READINGS) are the headline's readings,
     `reading` describes the whole reading of this run and `search` is the committed Table 2
-    search (tools.table2.load_search) whose readings and feasibility the report carries."""
+    search (tools.paper.table2.load_search) whose readings and feasibility the report carries."""
     t2_road = t2_road or table2_road()
     b_road = b_road or bench_road()
     if headline_policy not in policies:
@@ -108,7 +108,7 @@ def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLIC
     if reading is not None:
         table2["reading"] = reading
     if search is not None:
-        from tools.table2 import readings_summary
+        from tools.paper.table2 import readings_summary
 
         table2["readings"] = readings_summary(search)
         table2["feasibility"] = search["feasibility"]
@@ -139,7 +139,7 @@ def _series(m: dict[str, np.ndarray], *names: str) -> np.ndarray:
 
 def write_figures(out: Path, series: dict[str, dict[str, np.ndarray]], t2_road: RoadSpec,
                   b_road: RoadSpec) -> list[str]:
-    from tools.plots import before_after_series
+    from tools.outputs.plots import before_after_series
 
     written = []
     specs = [

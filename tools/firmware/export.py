@@ -9,7 +9,7 @@ Writes
                            (ADC status, 5 counts, speed status, speed count) and every output
                            (digipot code, gates, fault word, energy state, commanded force and
                            the 5 estimator states as float32 values). Scenarios come from the
-                           scalar plant + sensor model in closed loop (tools.fwsim): C road at
+                           scalar plant + sensor model in closed loop (tools.firmware.fwsim): C road at
                            20 m/s (both policies), a bump, a supercap run through 9 V and 4 V,
                            and one per input-reachable fault (FAULT_INTERNAL needs a firmware
                            bug, so it has no input vector; tests/firmware covers it).
@@ -41,7 +41,7 @@ from firmware_py import hal as H
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from plant_sim.params import load_params
 from plant_sim.road import bump_road, iso8608_road
-from tools.fwsim import Injection, run_closed_loop
+from tools.firmware.fwsim import Injection, run_closed_loop
 
 HEADER_NAME = "eha_firmware.h"
 FIRMWARE_C_DIR = Path(firmware_c.__file__).parent
@@ -87,7 +87,7 @@ def _c_array(name: str, ctype: str, values, dims: tuple[int, ...]) -> str:
 
 def render_header(constants=C) -> str:
     """The C header of a generated constants module (default: the committed firmware_py.constants;
-    another module of the same layout, e.g. one read by tools.constcheck.load_constants, gives the
+    another module of the same layout, e.g. one read by tools.firmware.constcheck.load_constants, gives the
     header of a firmware built on it)."""
     C = constants  # noqa: N806 - the module's own name for the constants
     nb = int(C.GT_BINS)

@@ -1,7 +1,7 @@
 """Session reports: one self-contained `report.html` per run, to attach to a test ticket.
 
 The page needs nothing but itself: no script, no style sheet or font from elsewhere, every
-plot a PNG made with matplotlib (tools.plots) and embedded as a base64 `data:` URI, so it
+plot a PNG made with matplotlib (tools.outputs.plots) and embedded as a base64 `data:` URI, so it
 opens from the file system, offline, in any browser. Built from the files the run already
 wrote (session records, frame logs, the plant's truth CSV, the fault matrix), never from
 numbers typed in.
@@ -31,7 +31,7 @@ from eha_common.fileio import write_text_atomic
 from firmware_py.controller import FAULT_NAMES
 from hil.wire.codec import FrameCodec
 from hil.wire.log import recover_frames
-from tools.plots import new_figure, plt
+from tools.outputs.plots import new_figure, plt
 
 STYLE = """
 body { font-family: sans-serif; margin: 1.5em; color: #222; max-width: 1100px; }
@@ -323,7 +323,7 @@ def session_report(out: Path, record: Mapping, deviation_us: Sequence[float] | N
 
 
 def faults_report(out_json: Path, matrix: Mapping) -> Path:
-    from tools.faults import TARGET_SAFE_TICKS, passed
+    from tools.faults.matrix import TARGET_SAFE_TICKS, passed
 
     rep = Report("eha faults: the fault-injection matrix")
     fw = matrix["firmware"]

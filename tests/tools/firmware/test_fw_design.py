@@ -7,7 +7,7 @@ import pytest
 from firmware_py import constants as C
 from plant_sim.params import load_params
 from plant_sim.quarter_car import state_space
-from tools.design import c2d_zoh, discretise_cost, lqg_bin, lqr_cost_matrices, lqr_gain, road_augmented_model
+from tools.firmware.design import c2d_zoh, discretise_cost, lqg_bin, lqr_cost_matrices, lqr_gain, road_augmented_model
 
 MEAS_VAR = np.array([0.05 ** 2, 0.3 ** 2, 2e-4 ** 2])
 
@@ -44,7 +44,7 @@ def test_filter_form_matches_dlqe_predictor_and_is_stable():
     b = lqg_bin(p, 20.0, 1e-3, MEAS_VAR, 100.0)
     mdl = road_augmented_model(p, 20.0)
     ad, _ = c2d_zoh(mdl.a, mdl.bf, 1e-3)
-    from tools.design import discretise_noise
+    from tools.firmware.design import discretise_noise
     qn = discretise_noise(mdl.a, np.hstack([mdl.gw, mdl.bf]), np.diag([1.0, 100.0 ** 2 * 1e-3]), 1e-3)
     lp, _, _ = control.dlqe(ad, np.eye(5), mdl.cm, qn, np.diag(MEAS_VAR))
     np.testing.assert_allclose(ad @ b.lf, lp, rtol=1e-6, atol=1e-12)

@@ -6,7 +6,7 @@ A *reading* fixes each of the paper's unstated choices that move Table 2 (FACTOR
 the definition of eta, the control law, the discharge topology, the "before" parameter set,
 the simulation length and the road seed. Each factor is a flag of `eha reproduce`
 (READING_FLAGS). Under a reading the undocumented values are calibrated against Table 2 and
-the bench test exactly as `eha calibrate` does (tools.calibrate, from the same baseline sets),
+the bench test exactly as `eha calibrate` does (tools.paper.calibrate, from the same baseline sets),
 and the four relative changes of Table 2 are set beside the paper's.
 
 The search (`make table2-search`, never part of `make test`):
@@ -37,11 +37,11 @@ import numpy as np
 from eha_common.errors import InputError
 from plant_sim.metrics import ETA_READINGS
 from plant_sim.params import ParamSet, load_params
-from tools.calibrate import DEFAULT_FIT, FIT_PARAMETERS, XI_MAX, XI_MIN, XI_TOL, Calibration, run_calibration
 from tools.executor import Evaluation, Executor, RoadSpec, require_converged
-from tools.paper import CHANGE_TOLERANCE_PCT, KEYS, PAPER_TABLE2, bench_road
+from tools.paper.calibrate import DEFAULT_FIT, FIT_PARAMETERS, XI_MAX, XI_MIN, XI_TOL, Calibration, run_calibration
+from tools.paper.published import CHANGE_TOLERANCE_PCT, KEYS, PAPER_TABLE2, bench_road
 
-SEARCH_FILE = Path(__file__).resolve().parent / "data" / "table2_search.json"
+SEARCH_FILE = Path(__file__).resolve().parents[1] / "data" / "table2_search.json"
 SCHEMA = "eha-table2-search"
 VERSION = 1
 

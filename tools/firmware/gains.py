@@ -5,7 +5,7 @@ Sources (each hashed into the module, so a stale module is detectable):
   * the parameter set (plant_sim params; default the one named in firmware_py/firmware.toml),
   * the calibration file plant_sim/data/calibration.toml (ADC scales, valid bands, noise),
   * the firmware design file firmware_py/firmware.toml (speed grid, thresholds, fault timing).
-The gain table per speed bin comes from tools.design.lqg_gain_table (dlqr on the exactly
+The gain table per speed bin comes from tools.firmware.design.lqg_gain_table (dlqr on the exactly
 discretised eq (25) cost, dlqe-based steady-state Kalman filter on the road-augmented model).
 Nothing in the generated module is typed in by hand.
 """
@@ -27,8 +27,8 @@ from eha_common.tomlfields import check_known, read_toml, typed_field
 from firmware_py import hal
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
-from tools.constcheck import Preimage, compare_constants, read_module_constants
-from tools.design import LqrWeights, lqg_gain_table
+from tools.firmware.constcheck import Preimage, compare_constants, read_module_constants
+from tools.firmware.design import LqrWeights, lqg_gain_table
 
 FIRMWARE_DIR = Path(firmware_py.__file__).parent
 DESIGN_FILE = FIRMWARE_DIR / "firmware.toml"
@@ -302,7 +302,7 @@ def generate(params_name: str | None = None, calibration_path: str | None = None
 
 def stale_constants(path: str | Path, fresh: Generated) -> list[str]:
     """What differs between the module at `path` and a fresh generation, by the rule of
-    tools.constcheck (hashes exact, floats within float32 rounding); empty when current."""
+    tools.firmware.constcheck (hashes exact, floats within float32 rounding); empty when current."""
     p = Path(path)
     if not p.exists():
         return [f"{p}: missing"]

@@ -12,7 +12,7 @@ import pytest
 from firmware_py import constants as C
 from firmware_py.controller import Controller
 from tools.commands.export import HEADER_NAME, SCENARIOS, render_header
-from tools.export import read_vectors
+from tools.firmware.export import read_vectors
 
 GOLDEN = Path(__file__).parent / "golden"
 GCC = shutil.which("gcc")

@@ -95,7 +95,7 @@ class MatrixConfig:
     delay_s: float | None = None  # None: DELAY_PER_REPLY_TIMEOUT x reply_timeout_s
     supercap_initial_v: float = 6.0
     # the firmware's generated constants (firmware_py.constants, or another module of the same
-    # layout read by tools.constcheck.load_constants: a mismatch study, or a firmware made
+    # layout read by tools.firmware.constcheck.load_constants: a mismatch study, or a firmware made
     # deaf to a fault on purpose to see the matrix fail)
     constants: Any = fw_constants
     firmware: str = "py"   # hil.controller.session.FIRMWARE_BUILDS
@@ -291,7 +291,7 @@ def junit_xml(matrix: dict, only: list[str] | None = None) -> str:
     "eha.faults.<side>", name the fault, time its wall seconds). A case that did not pass
     (`passed`) carries one `failure` whose message says why; a case the run was stopped before
     is `skipped` (of those `only` names, when given)."""
-    from tools.junit import JunitCase, junit_document
+    from tools.outputs.junit import JunitCase, junit_document
 
     ran = {r["fault"]: r for r in matrix["faults"]}
     stopped = matrix["stop"]["reason"] != "completed"

@@ -37,7 +37,7 @@ from scipy.optimize import least_squares
 from eha_common.errors import InputError
 from plant_sim.params import ParamSet
 from tools.executor import Evaluation, Executor, RoadSpec
-from tools.paper import ABS_TOLERANCE_PCT, BENCH_KEYS, CHANGE_TOLERANCE_PCT, KEYS, PAPER_BENCH, PAPER_TABLE2
+from tools.paper.published import ABS_TOLERANCE_PCT, BENCH_KEYS, CHANGE_TOLERANCE_PCT, KEYS, PAPER_BENCH, PAPER_TABLE2
 
 
 @dataclass(frozen=True)
@@ -246,7 +246,7 @@ def _shown(ps: ParamSet) -> str:
     path (plant_sim/data/NAME.toml), another file as given. No machine's absolute path goes
     into a committed file."""
     src = Path(ps.source)
-    data = Path(__file__).resolve().parents[1] / "plant_sim" / "data"
+    data = Path(__file__).resolve().parents[2] / "plant_sim" / "data"
     try:
         return str(src.resolve().relative_to(data.parents[1]))
     except ValueError:

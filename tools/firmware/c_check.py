@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 FW = REPO / "firmware_c"
 SOURCE = FW / "eha_controller.c"
 REPLAY = FW / "host" / "eha_replay.c"
@@ -190,7 +190,8 @@ def tick_cost(cc: str, cflags: list[str], report: dict) -> None:
     report["tick_c_us_median"] = int(m.group(1)) / 1000.0
     report["tick_c_us_p99"] = int(m.group(2)) / 1000.0
     report["tick_c_loop_mean_us"] = float(m.group(3)) / 1000.0
-    code = ("import time, statistics\nfrom firmware_c import Controller\nfrom tools.export import read_vectors\n"
+    code = ("import time, statistics\nfrom firmware_c import Controller\n"
+            "from tools.firmware.export import read_vectors\n"
             f"meta, rows = read_vectors({str(stream)!r})\nins = [(r[1], r[2:7], r[7], r[8]) for r in rows]\n"
             "from array import array\nins = [(a, array('H', c), s, v) for a, c, s, v in ins]\nout = []\n"
             "clock = time.perf_counter_ns\nfor rep in range(10):\n    ctl = Controller(0)\n    step = ctl.step\n"

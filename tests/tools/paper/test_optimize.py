@@ -12,7 +12,7 @@ import pytest
 from plant_sim.params import load_params
 from tools.commands.optimize import DEFAULT_BOUNDS, VARIABLES, EhaProblem, OptimizeSettings, run_ga, run_nsga2
 from tools.executor import Evaluation, InProcessExecutor, RoadSpec
-from tools.optimize import constraint_matrix
+from tools.paper.optimize import constraint_matrix
 
 EV = Evaluation(road=RoadSpec(kind="iso8608", duration_s=1.5, dt_s=1e-3, seed=1), policy="paper_rule_literal")
 

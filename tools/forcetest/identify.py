@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from eha_common.errors import InputError
-from tools.forcetest import ForceTest
+from tools.forcetest.file import ForceTest
 
 NAMES = ("ks_n_per_m", "c_n_s_per_m", "c2_n_s2_per_m2")
 UNITS = ("N/m", "N s/m", "N s^2/m^2")

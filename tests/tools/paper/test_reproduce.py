@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from tools.paper import PAPER_TABLE2
+from tools.paper.published import PAPER_TABLE2
 
 KEYS = {"sigma_a", "sigma_fd", "sigma_preg", "eta"}
 
@@ -62,7 +62,7 @@ def test_figures_written(report):
 
 def test_table2_carries_the_search_and_this_runs_reading(report):
     r, _ = report
-    from tools.table2 import load_search
+    from tools.paper.table2 import load_search
 
     search = load_search()
     assert [x["id"] for x in r["table2"]["readings"]] == [x["id"] for x in search["rows"]]

@@ -72,7 +72,7 @@ def sweep(ex: Executor, base: ParamSet, ev: Evaluation, factors: np.ndarray,
 
 
 def write_figures(out_dir: Path, r: dict[str, Any]) -> list[str]:
-    from tools.plots import sweep_panels
+    from tools.outputs.plots import sweep_panels
 
     written = []
     x = np.array(r["factors"])

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from eha_common.errors import InputError
-from tools.forcetest import (
+from tools.forcetest.file import (
     MIN_SAMPLES,
     ForceTest,
     ForceTestFormatError,

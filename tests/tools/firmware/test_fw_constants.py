@@ -1,6 +1,6 @@
 """The generated constants module is up to date with its three sources.
 
-"Up to date" is judged as the firmware sees it (tools.constcheck): source hashes and integers
+"Up to date" is judged as the firmware sees it (tools.firmware.constcheck): source hashes and integers
 exactly, floats within 2 float32 ulps, so another machine's LAPACK rounding passes and a real
 change of a source fails, naming the constant."""
 
@@ -12,8 +12,8 @@ from firmware_py import constants, hal
 from plant_sim.params import load_params
 from plant_sim.sensors import load_calibration
 from tools.commands.gains import CONSTANTS_FILE, generate, stale_constants
-from tools.constcheck import FLOAT32_ULPS, Preimage, compare_constants, read_module_constants, ulp32
-from tools.gains import load_design
+from tools.firmware.constcheck import FLOAT32_ULPS, Preimage, compare_constants, read_module_constants, ulp32
+from tools.firmware.gains import load_design
 
 DATA = Path(load_params("paper_table1").source).parent
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tools.commands.identify import identify
-from tools.forcetest import ForceTest, write_forcetest
+from tools.forcetest.file import ForceTest, write_forcetest
 
 KS, CS, C2 = 13000.0, 500.0, 250.0
 

@@ -1,0 +1,1 @@
+"""The fault-injection matrix over the real wire (`matrix.py`), behind `eha faults`."""
