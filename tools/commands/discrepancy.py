@@ -2,7 +2,7 @@
 the model and a force test disagree, which effect is missing, and the gap before and after.
 The command only: the steps and the JSON layout are tools.discrepancy's.
 
-The input is a force-test CSV (tools/forcetest.py) or a BLF/ASC/MF4 bench-mode log, read as
+The input is a force-test CSV (tools/forcetest/file.py) or a BLF/ASC/MF4 bench-mode log, read as
 `eha log2csv` reads it with its defaults (the HIL wire's EHA_DAQ) and passed through the same
 CSV text, so the result is the one the two steps give.
 

@@ -1,6 +1,6 @@
 """`eha log2csv LOG --out CSV`: a BLF/ASC/MF4 session log of a displacement-controlled force test
 (the rig's data acquisition, or the plant's bench-test mode) -> the force-test CSV that
-`eha identify` and `eha discrepancy` read (tools/forcetest.py).
+`eha identify` and `eha discrepancy` read (tools/forcetest/file.py).
 
 The log holds CAN frames; one DBC message carries the DAQ sample. Which message and which of
 its signals are displacement, force, current and the sample counter is given on the command

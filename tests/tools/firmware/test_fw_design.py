@@ -1,4 +1,4 @@
-"""The discrete LQG design behind the gain table (tools/design.py)."""
+"""The discrete LQG design behind the gain table (tools/firmware/design.py)."""
 
 import control
 import numpy as np
