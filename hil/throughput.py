@@ -53,12 +53,11 @@ from hil.transport import (
 )
 from hil.wire.codec import FrameCodec
 from hil.wire.e2e import AliveCounters
+from hil.wire.protocol import CONTROL_PERIOD_S
 from plant_sim.params import load_params
 from plant_sim.plant import ScalarPlant
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
-
-CONTROL_PERIOD_S = 1e-3
 
 
 def plant_us_per_step(steps: int, seed: int, params: str = "paper_table1", substeps: int = 10) -> float:

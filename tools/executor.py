@@ -17,7 +17,6 @@ seeded road, so the Dask path gives the serial numbers (tests/tools/test_executo
 
 from __future__ import annotations
 
-import argparse
 import functools
 import math
 import re
@@ -28,11 +27,11 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 
 from eha_common.errors import InputError, SimulationDivergedError
+from plant_sim.batch import POLICIES
 from plant_sim.params import ParamSet, QuarterCarParams, params_from_dict
 
 # The scalar metrics every evaluation returns, shape (P,) each (the evaluation contract of this module).
 METRICS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
-POLICIES = ("passive", "paper_rule_literal", "paper_rule_rmax", "lqr_clipped")
 ROAD_KINDS = ("iso8608", "sine")
 
 Progress = Callable[[str], None]
@@ -283,7 +282,7 @@ class InProcessExecutor(Executor):
         return [evaluate_dicts(c, ev) for c, ev in jobs]
 
 
-_ADDRESS_RE = re.compile(r"^tcp://(?P<host>[A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
+SCHEDULER_ADDRESS_RE = re.compile(r"^tcp://(?P<host>[A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
 
 
 class DaskExecutor(Executor):
@@ -300,7 +299,7 @@ class DaskExecutor(Executor):
             raise ExecutorError("DaskExecutor needs exactly one of a scheduler address or a worker count")
         self._cluster = None
         if address is not None:
-            m = _ADDRESS_RE.match(address)
+            m = SCHEDULER_ADDRESS_RE.match(address)
             if not m or not 0 < int(m.group("port")) < 65536:
                 raise ExecutorError(f"--scheduler {address!r}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786")
             try:
@@ -382,66 +381,3 @@ class DaskExecutor(Executor):
         if self._cluster is not None:
             self._cluster.close()
             self._cluster = None
-
-
-def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("where evaluations run (default: in this process)")
-    x = g.add_mutually_exclusive_group()
-    x.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
-    x.add_argument("--workers", type=int, metavar="N",
-                   help="start a Dask LocalCluster of N worker processes on 127.0.0.1 for this run")
-
-
-def check_executor_args(args: argparse.Namespace) -> None:
-    """The executor flags' own checks, done before any work (and before files are read)."""
-    scheduler = getattr(args, "scheduler", None)
-    if scheduler is not None:
-        m = _ADDRESS_RE.match(scheduler)
-        if not m or not 0 < int(m.group("port")) < 65536:
-            raise ExecutorError(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786")
-    workers = getattr(args, "workers", None)
-    if workers is not None and workers < 1:
-        raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
-
-
-def executor_from_args(args: argparse.Namespace) -> Executor:
-    check_executor_args(args)
-    if getattr(args, "scheduler", None):
-        return DaskExecutor(address=args.scheduler)
-    workers = getattr(args, "workers", None)
-    if workers is not None:
-        if workers < 1:
-            raise ExecutorError(f"--workers {workers}: expected an integer >= 1")
-        return DaskExecutor(workers=workers)
-    return InProcessExecutor()
-
-
-def add_simulation_arguments(p: argparse.ArgumentParser, *, duration_s: float = 10.0) -> None:
-    """Flags shared by the tools that run Table 2's scenario (C road, 20 m/s)."""
-    p.add_argument("--duration", type=positive_float, default=duration_s, metavar="S",
-                   help=f"simulated time per evaluation (default {duration_s:g} s, the paper's)")
-    p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S", help="time step (default 1e-3 s)")
-    p.add_argument("--road-seed", type=int, default=1, help="seed of the ISO 8608 road (default 1)")
-    p.add_argument("--policy", choices=POLICIES, default="paper_rule_literal",
-                   help="control policy (default: the paper's literal switching rule)")
-
-
-def positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
-def positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v

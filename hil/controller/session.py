@@ -43,7 +43,7 @@ import can
 
 from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
-from firmware_py.controller import Controller
+from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE, Controller
 from firmware_py.hal import (
     ADC_CHANNELS,
     ADC_DEFLECTION,
@@ -240,6 +240,8 @@ def firmware_build_id() -> str:
 
 
 FIRMWARE_BUILDS = ("py", "c")
+# the firmware's control policies by the names commands and campaign files give them
+FIRMWARE_POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
 
 
 class FirmwareBuildError(InputError):

@@ -104,6 +104,7 @@ from hil.wire.protocol import (
     CMD_RESET,
     CMD_START,
     CMD_STOP,
+    CONTROL_PERIOD_S,
     HELLO_MATCH,
     HELLO_MISMATCH,
     MODE_LOCKSTEP,
@@ -117,7 +118,6 @@ from plant_sim.plant import ScalarPlant, output_index
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
 
-CONTROL_PERIOD_S = 1e-3
 DEFAULT_SUBSTEPS = 2
 CMD_TIMEOUT_TICKS = 3  # plant-side freshness of EHA_CMD, for the E2E check
 # the actuator's watchdog: a plant (or rig) that has had no valid EHA_CMD for this many steps

@@ -28,6 +28,10 @@ MODE_LOCKSTEP, MODE_REALTIME = 0, 1
 ACK_DONE, ACK_REFUSED = 0, 1
 HELLO_MATCH, HELLO_MISMATCH = 0, 1   # HIL_HELLO_ACK.HelloResult
 
+# One EHA_CMD per control period (its GenMsgCycleTime in hil/eha.dbc): the plant's step in
+# lockstep and its clock in real time; the firmware's own period is firmware_py.constants'
+CONTROL_PERIOD_S = 1e-3
+
 # The vibration-table mode: one EHA_DAQ sample per EHA_CMD, this period apart in plant time;
 # a command older than this many samples is stale on either end.
 DAQ_PERIOD_S = 1e-3

@@ -33,9 +33,10 @@ from pathlib import Path
 
 from eha_common.errors import EhaError
 from firmware_py.hal import ADC_CHANNELS, ADC_SUPERCAP_V, HAL_ERROR, HAL_STALE
+from hil.controller.session import FIRMWARE_POLICIES
 from tools.campaign import invariants
 from tools.campaign.firmware import FirmwareRef, constants_of, controller
-from tools.campaign.spec import PLANT_FAULTS, POLICIES, RunSettings, Scenario
+from tools.campaign.spec import PLANT_FAULTS, RunSettings, Scenario
 from tools.firmware.fwsim import PlantHal
 
 # set by the command when scenarios run in its own process: a signal ends the scenario under
@@ -331,7 +332,7 @@ def _passive(params: str, road: str, speed: float, seed: int, duration_s: float,
     sc = Scenario(0, "inprocess", road, speed, duration_s, seed, v0, params, "passive", "py", "none", None, None,
                   "designed")
     ref = FirmwareRef("py", "passive", constants, None)
-    probe = Probe(controller(ref, POLICIES["passive"]), None, None, None)
+    probe = Probe(controller(ref, FIRMWARE_POLICIES["passive"]), None, None, None)
     return _inprocess(sc, ref, probe, math.inf)["metrics"]
 
 
@@ -366,7 +367,8 @@ def run_job(job: dict) -> dict:
         if sc.mode == "wire":
             sdir.mkdir(parents=True)
         hal_fault = sc.fault if sc.fault in ("adc_stale", "adc_error", "speed_stale") else None
-        probe = Probe(controller(ref, POLICIES[sc.policy]), hal_fault, sc.fault_start_tick, sc.fault_window_ticks)
+        probe = Probe(controller(ref, FIRMWARE_POLICIES[sc.policy]), hal_fault, sc.fault_start_tick,
+                      sc.fault_window_ticks)
         deadline = time.monotonic() + run.timeout_s
         res = (_wire(sc, ref, probe, deadline, run, sdir) if sc.mode == "wire"
                else _inprocess(sc, ref, probe, deadline))

@@ -21,14 +21,13 @@ from typing import Any
 
 from eha_common.errors import InputError
 from firmware_py import constants as shipped
-from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
+from hil.controller.session import FIRMWARE_POLICIES
 from tools.faults.matrix import TARGET_SAFE_TICKS
 
 SCHEMA = "eha-campaign"
 VERSION = 1
 MODES = ("wire", "inprocess")
 BUILDS = ("py", "c")
-POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
 # the road classes the plant process is valid for (`python -m hil.plant_server --help`: A..E)
 ROAD_CLASSES = ("A", "B", "C", "D", "E")
 # the speeds the firmware's gain table is designed for (firmware_py/firmware.toml's grid)
@@ -298,8 +297,8 @@ def _matrix(src: str, i: int, m: Any, base: Path, faults: dict[str, dict], start
     params = [_params_ref(src, f"{where}.params", v, base) for v in axis("params", "paper_table1")]
     policies = axis("policy", "lqg")
     for v in policies:
-        if v not in POLICIES:
-            raise _fail(src, f"{where}.policy", f"{v!r}: expected one of {', '.join(POLICIES)}")
+        if v not in FIRMWARE_POLICIES:
+            raise _fail(src, f"{where}.policy", f"{v!r}: expected one of {', '.join(FIRMWARE_POLICIES)}")
     builds = axis("firmware", "py")
     for v in builds:
         if v not in BUILDS:

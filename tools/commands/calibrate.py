@@ -12,7 +12,8 @@ from typing import Any
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from plant_sim.params import dumps_params, load_params
-from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args
+from tools.cliargs import add_executor_arguments, check_executor_args, executor_from_args
+from tools.executor import POLICIES
 from tools.paper.calibrate import DEFAULT_FIT, FIT_PARAMETERS, Calibration, describe, run_calibration
 from tools.paper.published import bench_road, table2_road
 

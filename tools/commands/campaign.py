@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from hil.host.stopping import stop_on_signals
-from tools.executor import add_executor_arguments, check_executor_args, executor_from_args
+from tools.cliargs import add_executor_arguments, check_executor_args, executor_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -26,6 +26,7 @@ from pathlib import Path
 from eha_common.errors import InputError, TransportError
 from eha_common.fileio import write_json_atomic
 from plant_sim.params import load_params
+from tools.cliargs import check_bitrate, check_interface
 from tools.discrepancy.report import png_path_for, report_lines, write_loops_png
 from tools.discrepancy.workflow import analyse
 from tools.forcetest.file import ForceTest, format_forcetest, parse_forcetest, read_forcetest
@@ -88,10 +89,8 @@ def _check_follow_up_flags(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.force_noise_n) and args.force_noise_n >= 0):
         raise DiscrepancyInputError(f"--force-noise-n {args.force_noise_n}: expected a number >= 0")
     if args.interface is not None:
-        from tools.commands.rig import check_interface
         check_interface(args.interface)
-        if not 10_000 <= args.bitrate <= 1_000_000:
-            raise DiscrepancyInputError(f"--bitrate {args.bitrate}: expected 10000..1000000 bit/s (classic CAN)")
+        check_bitrate(args.bitrate, DiscrepancyInputError)
 
 
 def run_follow_up(args: argparse.Namespace, experiment: dict, out_dir: Path) -> tuple[ForceTest, dict]:

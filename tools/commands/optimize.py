@@ -13,15 +13,14 @@ import numpy as np
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
 from plant_sim.params import load_params
-from tools.executor import (
-    Evaluation,
-    RoadSpec,
+from tools.cliargs import (
     add_executor_arguments,
     add_simulation_arguments,
     check_executor_args,
     executor_from_args,
     positive_int,
 )
+from tools.executor import Evaluation, RoadSpec
 from tools.paper.optimize import (
     DEFAULT_BOUNDS,
     PAPER_TABLE1,

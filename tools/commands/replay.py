@@ -10,25 +10,23 @@ from pathlib import Path
 
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
-from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
+from firmware_py.controller import POLICY_LQG
 from hil.controller.replay import replay
-from hil.controller.session import FIRMWARE_BUILDS
+from hil.controller.session import FIRMWARE_BUILDS, FIRMWARE_POLICIES
 from hil.wire.log import read_log
-
-POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", help="the session's frame log (BLF or ASC), as a demo, rig or fault-matrix run wrote it")
     parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py", help="the build to replay through")
-    parser.add_argument("--policy", choices=sorted(POLICIES), default=None,
+    parser.add_argument("--policy", choices=sorted(FIRMWARE_POLICIES), default=None,
                         help="the firmware's policy (default: the session.json beside LOG says, else lqg)")
     parser.add_argument("--json", metavar="OUT", default=None, help="also write the result here")
 
 
 def _policy_of(log: Path, given: str | None) -> int:
     if given is not None:
-        return POLICIES[given]
+        return FIRMWARE_POLICIES[given]
     rec = log.parent / "session.json"
     if rec.is_file():
         try:

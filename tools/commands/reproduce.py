@@ -13,7 +13,8 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
 from plant_sim.metrics import ETA_READINGS
 from plant_sim.params import load_params
-from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args, positive_float
+from tools.cliargs import add_executor_arguments, check_executor_args, executor_from_args, positive_float
+from tools.executor import POLICIES
 from tools.paper.published import BENCH_KEYS, KEYS, PAPER_BENCH, PAPER_TABLE2, UNITS, bench_road, table2_road
 from tools.paper.reproduce import HEADLINE_POLICY, reproduce
 from tools.paper.table2 import CONTROL_LAWS, ROAD_INTENSITY, ROAD_SPECTRUM, SEARCH_FILE, load_search

@@ -31,34 +31,16 @@ import math
 import sys
 from pathlib import Path
 
-import can
-
-from eha_common.errors import InputError
-from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from hil.controller.realtime import DEFAULT_SPIN_US, RealtimeRun, run_realtime
-from hil.controller.session import add_firmware_argument
+from hil.controller.session import FIRMWARE_POLICIES, add_firmware_argument
 from hil.host.rtsched import RealtimeSched
 from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
-from hil.transport import LOCAL_INTERFACES, REFUSAL, TransportConfig, TransportError, refused_interface
+from hil.transport import TransportConfig, TransportError
+from tools.cliargs import RigConfigError, check_bitrate, check_interface
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.report import session_report
-
-POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
-
-
-class RigConfigError(InputError):
-    pass
-
-
-def check_interface(name: str) -> str:
-    known = sorted(set(can.interfaces.VALID_INTERFACES) & LOCAL_INTERFACES)
-    if name not in can.interfaces.VALID_INTERFACES:
-        raise RigConfigError(f"--interface {name!r}: not a python-can interface; known: {', '.join(known)}")
-    if refused_interface(name):
-        raise RigConfigError(f"--interface {name!r} is refused: {REFUSAL}; use one of {', '.join(known)}")
-    return name
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="seconds of real-time control (default 10)")
     parser.add_argument("--out", default="out/rig", help="output directory (frames log + session.json)")
     parser.add_argument("--seed", type=int, default=1, help="road seed sent with the reset (the plant process uses it)")
-    parser.add_argument("--policy", choices=sorted(POLICIES), default="lqg")
+    parser.add_argument("--policy", choices=sorted(FIRMWARE_POLICIES), default="lqg")
     add_firmware_argument(parser)
     parser.add_argument("--log-format", choices=("blf", "asc", "mf4"), default="blf",
                         help="frame log format; mf4 logs BLF while the session runs (the crash-safe log) and "
@@ -85,8 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     interface = check_interface(args.interface)
-    if not 10_000 <= args.bitrate <= 1_000_000:
-        raise RigConfigError(f"--bitrate {args.bitrate}: expected 10000..1000000 bit/s (classic CAN)")
+    check_bitrate(args.bitrate)
     if not math.isfinite(args.duration) or not 0 < args.duration <= 3600:
         raise RigConfigError(f"--duration {args.duration}: expected 0 < S <= 3600 s")
     if not 0 <= args.spin_us < 1000:
@@ -95,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
         raise RigConfigError(f"--seed {args.seed}: expected 0..4294967295")
     ticks = int(round(args.duration * 1000))
     cfg = TransportConfig(kind="can", channel=args.channel, interface=interface, bitrate=args.bitrate)
-    run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed, policy=POLICIES[args.policy],
-                          firmware=args.firmware,
+    run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed,
+                          policy=FIRMWARE_POLICIES[args.policy], firmware=args.firmware,
                           log_name="frames.asc" if args.log_format == "asc" else "frames.blf", spin_us=args.spin_us,
                           rt_priority=args.rt_priority, cpu=args.cpu)
 

@@ -11,14 +11,8 @@ import numpy as np
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
 from plant_sim.params import load_params
-from tools.executor import (
-    Evaluation,
-    RoadSpec,
-    add_executor_arguments,
-    add_simulation_arguments,
-    check_executor_args,
-    executor_from_args,
-)
+from tools.cliargs import add_executor_arguments, add_simulation_arguments, check_executor_args, executor_from_args
+from tools.executor import Evaluation, RoadSpec
 from tools.paper.sensitivity import print_report, sweep, write_figures
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from plant_sim.params import QuarterCarParams
 from plant_sim.quarter_car import state_space
+from plant_sim.road import N0_PER_M, N00_PER_M, ROAD_CLASSES_G0_M3
 
 
 @dataclass(frozen=True)
@@ -88,10 +89,6 @@ def lqr_gain(qc: QuarterCarParams, w: LqrWeights = PAPER_WEIGHTS) -> np.ndarray:
 # the current-estimator (filter) form with Lf = P C' (C P C' + R)^-1.
 # ---------------------------------------------------------------------------------------------
 
-ISO8608_G0_M3 = {"A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6, "E": 4096e-6}
-ISO8608_N0_PER_M = 0.1
-ISO8608_N00_PER_M = 0.011
-
 
 def _expm(m: np.ndarray) -> np.ndarray:
     from scipy.linalg import expm
@@ -140,16 +137,16 @@ def road_augmented_model(params, speed_m_s: float, road_class: str = "C",
                          tyre_weight_on: str = "deflection", *, with_inertia: bool = True) -> RoadAugmentedModel:
     """The design model of the gain table at one vehicle speed (see the block comment).
     with_inertia=False drops m_J (the paper's eq (2) model)."""
-    if road_class not in ISO8608_G0_M3:
-        raise ValueError(f"road_class must be one of {sorted(ISO8608_G0_M3)}, got {road_class!r}")
+    if road_class not in ROAD_CLASSES_G0_M3:
+        raise ValueError(f"road_class must be one of {sorted(ROAD_CLASSES_G0_M3)}, got {road_class!r}")
     if not speed_m_s > 0:
         raise ValueError(f"design speed must be > 0 m/s (the road state is unobservable and "
                          f"marginally stable at 0), got {speed_m_s}")
     qc = params.quarter_car
     mj = params.eha.reflected_mass_kg if (with_inertia and params.eha.form == "consistent") else 0.0
     a4, bz, bf4, acc_x, acc_f = quarter_car_with_inertia(qc, mj)
-    corner = 2.0 * np.pi * ISO8608_N00_PER_M * speed_m_s
-    gain = 2.0 * np.pi * ISO8608_N0_PER_M * np.sqrt(ISO8608_G0_M3[road_class] * speed_m_s)
+    corner = 2.0 * np.pi * N00_PER_M * speed_m_s
+    gain = 2.0 * np.pi * N0_PER_M * np.sqrt(ROAD_CLASSES_G0_M3[road_class] * speed_m_s)
     a = np.zeros((5, 5))
     a[:4, :4] = a4
     a[:4, 4] = -corner * bz      # X' = A4 X + bz z' with z' = -corner z + gain w

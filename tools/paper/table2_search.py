@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from eha_common.fileio import write_json_atomic
-from tools.executor import add_executor_arguments, check_executor_args, executor_from_args, positive_int
+from tools.cliargs import add_executor_arguments, check_executor_args, executor_from_args, positive_int
 from tools.paper.published import CHANGE_TOLERANCE_PCT, KEYS, PAPER_TABLE2, UNITS
 from tools.paper.table2 import (
     CONSISTENT_COST_FACTOR,

@@ -19,6 +19,14 @@ def test_command_mode_and_ack_values_are_the_dbc_value_tables():
     assert _choices("HIL_HELLO_ACK", "HelloResult") == {P.HELLO_MATCH: "match", P.HELLO_MISMATCH: "mismatch"}
 
 
+def test_the_wire_period_is_the_command_frames_cycle_time_and_the_firmwares_period():
+    from firmware_py import constants
+
+    cycle_ms = cantools.database.load_file(DBC_PATH).get_message_by_name("EHA_CMD").cycle_time
+    assert P.CONTROL_PERIOD_S * 1000.0 == cycle_ms == 1
+    assert P.CONTROL_PERIOD_S == constants.CONTROL_PERIOD_S
+
+
 def test_no_other_module_types_the_values_in():
     import re
     from pathlib import Path
