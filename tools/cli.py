@@ -88,5 +88,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def command_main(name: str, prog: str, argv: list[str] | None = None) -> int:
+    """One command under a program name of its own (`python -m tools.discrepancy` is `eha
+    discrepancy`): the command's parser and code, the same error boundary."""
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=prog, description=module.__doc__.splitlines()[0])
+    module.add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return int(module.run(args) or 0)
+    except InputError as exc:
+        print(f"eha {name}: error: {exc}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 
 from plant_sim.params import load_params
-from tools.commands.optimize import EhaProblem, OptimizeSettings, run_ga, segment_evaluations
 from tools.executor import METRICS, DaskExecutor, Evaluation, ExecutorError, InProcessExecutor, RoadSpec
-from tools.paper.optimize import pool_segments
+from tools.paper.optimize import EhaProblem, OptimizeSettings, pool_segments, run_ga, segment_evaluations
 
 EV = Evaluation(road=RoadSpec(kind="iso8608", duration_s=1.0, dt_s=1e-3, seed=3), policy="paper_rule_literal")
 

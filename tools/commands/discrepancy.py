@@ -47,7 +47,7 @@ def read_input(path: str | Path) -> ForceTest:
         return read_forcetest(p)
     from hil.wire.codec import DBC_PATH
     from hil.wire.protocol import LOG2CSV_DEFAULTS
-    from tools.commands.log2csv import convert
+    from tools.forcetest.fromlog import convert
 
     test, _ = convert(p, **LOG2CSV_DEFAULTS, dbc_path=DBC_PATH)
     return parse_forcetest(format_forcetest(test), str(p))
@@ -168,15 +168,3 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     print(f"  written {out}")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m tools.discrepancy CSV --json OUT`: the same parser and code as `eha discrepancy`."""
-    parser = argparse.ArgumentParser(prog="python -m tools.discrepancy", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except InputError as exc:
-        print(f"eha discrepancy: error: {exc}", file=sys.stderr)
-        return 2

@@ -15,9 +15,9 @@ from eha_common.fileio import write_json_atomic, write_text_atomic
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
 from tools.faults.matrix import MatrixConfig, junit_xml, run_matrix, table
+from tools.faults.report import faults_report
 from tools.firmware.constcheck import load_constants
 from tools.outputs.mf4 import log_to_mf4
-from tools.outputs.report import faults_report
 
 
 def _count(text: str) -> int:

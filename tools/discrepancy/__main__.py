@@ -2,7 +2,12 @@
 
 import sys
 
-from tools.commands.discrepancy import main
+from tools.cli import command_main
+
+
+def main(argv: list[str] | None = None) -> int:
+    return command_main("discrepancy", "python -m tools.discrepancy", argv)
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -10,8 +10,7 @@ numbers typed in.
   the PSD of the sprung acceleration of both);
 * `session_report(out, record, jitter_us)`: one `eha rig` session (jitter histogram when the
   session ran in real time);
-* `faults_report(out, matrix)`: the `eha faults` matrix, with each fault's detection and
-  recovery ticks and its timeline from the fault's own log.
+* and the pieces that tools.faults.report builds the `eha faults` matrix's page from.
 
 Sections (their `id`s are stable, tests look for them): `identity`, `metrics`, `plots`,
 `faults` (the fault timeline), `counters` (link and E2E), and `matrix` for `eha faults`.
@@ -202,7 +201,7 @@ def log_signals(log_path: str | Path, codec: FrameCodec | None = None) -> dict[s
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
-def _step(ax, t, y, **kw):
+def step_plot(ax, t, y, **kw):
     if len(t):
         ax.step(t, y, where="post", **kw)
 
@@ -227,11 +226,11 @@ def log_trace_plots(sig: Mapping[str, np.ndarray], title: str) -> list[str]:
     tc = sig.get("EHA_CMD.t", np.array([]))
     if len(tc):
         b2 = b.twinx()
-        _step(b2, tc, sig["EHA_CMD.DigipotCode"], lw=0.7, color="tab:grey", label="digipot code")
+        step_plot(b2, tc, sig["EHA_CMD.DigipotCode"], lw=0.7, color="tab:grey", label="digipot code")
         b2.set_ylabel("digipot code")
     b.set_title("force command (EHA_STATUS) and digipot code (EHA_CMD)")
     if len(ts):
-        _step(c, ts, sig["EHA_STATUS.FaultCode"], color="tab:red", lw=0.9)
+        step_plot(c, ts, sig["EHA_STATUS.FaultCode"], color="tab:red", lw=0.9)
     c.set_ylabel("fault word")
     c.set_xlabel("time (s, log timestamps)")
     c.set_title("firmware fault word (EHA_STATUS)")
@@ -246,8 +245,8 @@ def log_trace_plots(sig: Mapping[str, np.ndarray], title: str) -> list[str]:
     top.set_ylabel("supercap ADC (counts)")
     top.set_title(f"{title}: supercap (EHA_SENSOR_B) and MOSFET gates (EHA_CMD)")
     if len(tc):
-        _step(bottom, tc, sig["EHA_CMD.GateA"] + 1.2, color="tab:green", label="A (charge)")
-        _step(bottom, tc, sig["EHA_CMD.GateB"], color="tab:purple", label="B (discharge)")
+        step_plot(bottom, tc, sig["EHA_CMD.GateA"] + 1.2, color="tab:green", label="A (charge)")
+        step_plot(bottom, tc, sig["EHA_CMD.GateB"], color="tab:purple", label="B (discharge)")
     bottom.set_yticks([0, 1, 1.2, 2.2], ["B off", "B on", "A off", "A on"])
     bottom.set_xlabel("time (s, log timestamps)")
     for x in (top, bottom):
@@ -320,58 +319,3 @@ def session_report(out: Path, record: Mapping, deviation_us: Sequence[float] | N
     rep.add("faults", "Fault timeline", fault_timeline_section({"session": record}))
     rep.add("counters", "Link and E2E counters", counters_section({"session": record}))
     return rep.write(out / "report.html")
-
-
-def faults_report(out_json: Path, matrix: Mapping) -> Path:
-    from tools.faults.matrix import TARGET_SAFE_TICKS, passed
-
-    rep = Report("eha faults: the fault-injection matrix")
-    fw = matrix["firmware"]
-    ident = [["firmware " + k, v] for k, v in fw.items()] + \
-            [[k, v] for k, v in matrix["configuration"].items()] + \
-            [["stop", matrix["stop"]], ["versions", matrix["versions"]]]
-    rep.add("identity", "Run identity", table(["", "value"], ident))
-    s = matrix["summary"]
-    rep.add("metrics", "Metrics", table(["summary", "value"], [[k, v] for k, v in s.items()]))
-    rows, classes = [], []
-    for r in matrix["faults"]:
-        ok = passed(r)
-        rows.append([r["fault"], r["side"], r["transport"], r["injected_at_tick"], r["cleared_at_tick"],
-                     r["detected"], r["detected_by"], r["safe_tick"], r["ticks_to_safe"], r["recovered"],
-                     r["recovery_ticks"], r["frames_lost_from_log"], "pass" if ok else "FAIL"])
-        classes.append([""] * 5 + ["" if r["detected"] else "fail", "", "num", "num", "", "num", "num",
-                                   "pass" if ok else "fail"])
-    rep.add("matrix", f"Matrix (safe state target: {TARGET_SAFE_TICKS} ticks)",
-            table(["fault", "side", "transport", "injected at tick", "cleared at tick", "detected", "detected by",
-                   "safe at tick", "ticks to safe", "recovered", "recovery ticks", "frames lost", "result"],
-                  rows, classes))
-    body = []
-    results = list(matrix["faults"])
-    if results:
-        fig, ax = new_figure(len(results), 1, height_in=1.15, width_in=8.0)
-        for i, r in enumerate(results):
-            a = ax[i][0]
-            sig = log_signals(r["log"]) if Path(r["log"]).is_file() else {}
-            tick = sig.get("EHA_STATUS.StatusTickIndex")
-            if tick is not None and len(tick):
-                _step(a, tick, (sig["EHA_STATUS.FaultCode"] != 0).astype(float), color="tab:red", label="fault word")
-            tcmd = sig.get("EHA_CMD.TickIndex")
-            if tcmd is not None and len(tcmd):
-                _step(a, tcmd, 0.5 * sig["EHA_CMD.GateA"], color="tab:green", lw=0.7, label="gate A")
-            a.axvspan(r["injected_at_tick"], r["cleared_at_tick"], color="orange", alpha=0.3, label="fault window")
-            if r["safe_tick"] is not None:
-                a.axvline(r["safe_tick"], color="k", lw=0.8, ls="--", label="safe state")
-            a.set_yticks([])
-            a.set_ylabel(r["fault"], rotation=0, ha="right", fontsize=7)
-            a.set_xlim(0, r["ticks"])
-        ax[0][0].legend(loc="upper left", fontsize=6, ncol=4)
-        ax[-1][0].set_xlabel("tick (from the frames' tick counters)")
-        body.append(figure_img(fig, "fault timeline per case: window, fault word set, safe state, gate A"))
-    rep.add("plots", "Plots", "".join(body) or "<p>No case ran.</p>")
-    ev = [[r["fault"], r["injected_at_tick"], r["firmware_fault_bits"], r["wire_evidence"], r["safe_tick"],
-           r["recovery_ticks"]] for r in results]
-    rep.add("faults", "Fault timeline", table(["fault", "injected at tick", "firmware bits", "session evidence",
-                                               "safe at tick", "recovery ticks"], ev))
-    cnt = [[r["fault"], *(r["session_metrics"].get(k) for k in COUNTERS), r["injector"]] for r in results]
-    rep.add("counters", "Link and E2E counters", table(["fault", *COUNTERS, "injector"], cnt))
-    return rep.write(Path(out_json).parent / "report.html")

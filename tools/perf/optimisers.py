@@ -17,9 +17,9 @@ from typing import Callable
 import numpy as np
 
 from plant_sim.params import load_params
-from tools.commands.optimize import EhaProblem, OptimizeSettings, run_ga, segment_evaluations
-from tools.commands.sensitivity import sweep
 from tools.executor import DaskExecutor, Evaluation, InProcessExecutor, RoadSpec
+from tools.paper.optimize import EhaProblem, OptimizeSettings, run_ga, segment_evaluations
+from tools.paper.sensitivity import sweep
 
 
 def run(progress: Callable[[str], None]) -> dict[str, float]:
