@@ -37,7 +37,7 @@ import numpy as np
 from eha_common.errors import ParameterError
 from plant_sim import effects as fx
 from plant_sim.eha import PlantCoefficients, electrical_damping
-from plant_sim.params import ParamSet
+from plant_sim.params import EffectsParams, ParamSet
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,22 @@ def check_segments(segments: Sequence[SineSegment]) -> None:
             raise ParameterError(f"bench test: segment {i} amplitude_m = {s.amplitude_m}: expected 0 < A <= 0.1 m")
         if int(s.cycles) != s.cycles or s.cycles < 1:
             raise ParameterError(f"bench test: segment {i} cycles = {s.cycles}: expected a whole number >= 1")
+
+
+#: the effects a bench test can switch on: the plant's (EffectsParams) and the force test's own
+EFFECT_NAMES = (*EffectsParams.__dataclass_fields__, *fx.BenchEffects.__dataclass_fields__)
+
+
+def split_effects(params: ParamSet, effects: dict[str, float]) -> tuple[ParamSet, fx.BenchEffects]:
+    """Effect sizes by name -> (the parameter set with the plant's effects, the force test's
+    BenchEffects); a size out of its range is a ParameterError naming it."""
+    bench_names = set(fx.BenchEffects.__dataclass_fields__)
+    try:
+        bench = fx.BenchEffects(**{k: v for k, v in effects.items() if k in bench_names})
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
+    plant = {k: v for k, v in effects.items() if k not in bench_names}
+    return (params.with_values(effects=plant) if plant else params), bench
 
 
 def imposed_motion(segments: Sequence[SineSegment], t: float) -> tuple[float, float, float]:

@@ -29,8 +29,8 @@ from hil.wire.protocol import (
     MODE_LOCKSTEP,
     BenchArgumentError,
     parse_effects,
-    with_effects,
 )
+from plant_sim.bench import EFFECT_NAMES, split_effects
 from plant_sim.params import load_params
 
 
@@ -245,7 +245,7 @@ def run_bench(run: BenchRun) -> BenchOutcome:
     record = {
         "configuration": {**asdict(run), "transport_config": cfg.to_dict(), "dbc": codec.dbc_path.name,
                           "load_resistance_ohm": params.generator.digipot_resistance_ohm(run.digipot_code)},
-        "params_hash": with_effects(params, parse_effects(run.effects)).hash,
+        "params_hash": split_effects(params, parse_effects(run.effects, EFFECT_NAMES))[0].hash,
         "started_unix_s": t0,
         "bus_load_pct": bus_load(codec, mode="bench").load_pct,
         **session.record(),

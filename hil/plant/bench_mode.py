@@ -68,14 +68,22 @@ from hil.wire.protocol import (
     DAQ_PERIOD_S,
     DAQ_SIGNALS,
     MODE_LOCKSTEP,
+    BenchArgumentError,
+    SegmentSpec,
     parse_effects,
     parse_segments,
-    split_bench_effects,
-    with_effects,
 )
-from plant_sim.bench import NO_BENCH_EFFECTS, SWEEP_16S, BenchPlant, SineSegment
+from plant_sim.bench import (
+    EFFECT_NAMES,
+    NO_BENCH_EFFECTS,
+    SWEEP_16S,
+    BenchPlant,
+    SineSegment,
+    check_segments,
+    split_effects,
+)
 from plant_sim.effects import BenchEffects
-from plant_sim.params import EffectsParams, ParamSet, load_params
+from plant_sim.params import ParamSet, load_params
 
 POLL_S = 0.05
 
@@ -298,9 +306,27 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sine segments frequency_hz:amplitude_m:duration_s (default: the 16 s sweep)")
     ap.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
                     help="plant-side effect size (repeatable): "
-                         f"{', '.join((*EffectsParams.__dataclass_fields__, *BenchEffects.__dataclass_fields__))}")
+                         f"{', '.join(EFFECT_NAMES)}")
     ap.add_argument("--force-noise-n", type=_nonneg, default=0.0, help="load-cell noise, N RMS")
     return ap
+
+
+def sine_segments(specs: tuple[SegmentSpec, ...], text: str) -> tuple[SineSegment, ...]:
+    """The wire's `--segments` as the table's motion, checked against the table's limits."""
+    segments = tuple(SineSegment(s.frequency_hz, s.amplitude_m, s.cycles) for s in specs)
+    try:
+        check_segments(segments)
+    except InputError as exc:
+        raise BenchArgumentError(f"--segments {text!r}: {exc}") from None
+    return segments
+
+
+def bench_effects(params: ParamSet, effects: dict[str, float]) -> tuple[ParamSet, BenchEffects]:
+    """The `--effect` sizes as physics: the plant's in the parameter set, the force test's own."""
+    try:
+        return split_effects(params, effects)
+    except InputError as exc:
+        raise BenchArgumentError(f"--effect: {exc}") from None
 
 
 def plant_main(argv: list[str]) -> int:
@@ -308,10 +334,9 @@ def plant_main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_link_arguments(args)
-        segments = parse_segments(args.segments) if args.segments is not None else SWEEP_16S
-        effects = parse_effects(args.effect)
-        params = with_effects(load_params(args.params), effects)
-        _, bench = split_bench_effects(effects)
+        segments = sine_segments(parse_segments(args.segments), args.segments) if args.segments is not None \
+            else SWEEP_16S
+        params, bench = bench_effects(load_params(args.params), parse_effects(args.effect, EFFECT_NAMES))
         server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n, bench),
                              codec=FrameCodec(args.dbc) if args.dbc else None)
         if args.log:

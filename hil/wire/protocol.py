@@ -5,7 +5,10 @@
   together.
 * The plant process's command-line syntax that the controller side writes: plant-side faults
   `--fault NAME@START[-END]` (plant steps, END exclusive) and, for the vibration-table mode,
-  `--segments F:A:D[,F:A:D...]` and `--effect NAME=VALUE`.
+  `--segments F:A:D[,F:A:D...]` and `--effect NAME=VALUE`, in the wire's own terms (numbers
+  and `SegmentSpec`; the effect names are the caller's): hil.plant.bench_mode turns them into
+  the table's motion and the plant's effects, and no module of hil.wire imports plant_sim (an
+  import contract).
 * The vibration-table mode's DAQ frame names, which `eha log2csv` reads by default.
 
 Both hil.controller and hil.plant import this module; neither imports the other.
@@ -18,9 +21,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from eha_common.errors import InputError
-from plant_sim.bench import SineSegment, check_segments
-from plant_sim.effects import BenchEffects
-from plant_sim.params import EffectsParams, ParamSet
 
 # HIL_CTRL.Command, HIL_CTRL.Mode, HIL_ACK.AckResult (the DBC's value tables)
 CMD_NONE, CMD_RESET, CMD_START, CMD_STOP = 0, 1, 2, 3
@@ -78,7 +78,7 @@ DAQ = "EHA_DAQ"
 DAQ_SIGNALS = ("DaqDisplacement", "DaqForce", "DaqCurrent")
 
 
-#: the defaults of `eha log2csv` (tools/log2csv.py) for a bench log of this wire
+#: the defaults of `eha log2csv` (tools/commands/log2csv.py) for a bench log of this wire
 LOG2CSV_DEFAULTS = {"message": DAQ, "displacement": "DaqDisplacement", "force": "DaqForce",
                     "current": "DaqCurrent", "step": "DaqStep", "sample_period_s": DAQ_PERIOD_S}
 
@@ -87,7 +87,17 @@ class BenchArgumentError(InputError):
     """A bad bench-mode flag; the message names the flag and the value."""
 
 
-def parse_segments(text: str) -> tuple[SineSegment, ...]:
+@dataclass(frozen=True)
+class SegmentSpec:
+    """One sine segment of the vibration table as `--segments` gives it: a frequency, an
+    amplitude and a whole number of periods (the plant side makes it a motion and checks it
+    against the table's limits)."""
+    frequency_hz: float
+    amplitude_m: float
+    cycles: int
+
+
+def parse_segments(text: str) -> tuple[SegmentSpec, ...]:
     """`F:A:D,F:A:D` (Hz, m, s) -> sine segments; D must be a whole number of periods."""
     segments = []
     for i, part in enumerate(p.strip() for p in text.split(",")):
@@ -104,17 +114,13 @@ def parse_segments(text: str) -> tuple[SineSegment, ...]:
         if abs(cycles - round(cycles)) > 1e-6 or round(cycles) < 1:
             raise BenchArgumentError(f"--segments: segment {i} {part!r}: duration {d:g} s is {cycles:g} periods of "
                                      f"{f:g} Hz; expected a whole number >= 1")
-        segments.append(SineSegment(f, a, int(round(cycles))))
-    try:
-        check_segments(segments)
-    except InputError as exc:
-        raise BenchArgumentError(f"--segments {text!r}: {exc}") from None
+        segments.append(SegmentSpec(f, a, int(round(cycles))))
     return tuple(segments)
 
 
-def parse_effects(items: Sequence[str]) -> dict[str, float]:
-    """`NAME=VALUE` items -> {name: value} (validated later by ParamSet.with_values)."""
-    known = tuple(EffectsParams.__dataclass_fields__) + tuple(BenchEffects.__dataclass_fields__)
+def parse_effects(items: Sequence[str], known: Sequence[str]) -> dict[str, float]:
+    """`NAME=VALUE` items -> {name: value}, NAME one of `known` (the plant's effects; their
+    sizes are checked where they become physics)."""
     out: dict[str, float] = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -130,23 +136,3 @@ def parse_effects(items: Sequence[str]) -> dict[str, float]:
         except ValueError:
             raise BenchArgumentError(f"--effect {item!r}: value {value!r} is not a number") from None
     return out
-
-
-def split_bench_effects(effects: dict[str, float]) -> tuple[dict[str, float], BenchEffects]:
-    """--effect items -> (EffectsParams fields, the force-test BenchEffects of the bench mode)."""
-    bench_names = set(BenchEffects.__dataclass_fields__)
-    try:
-        bench = BenchEffects(**{k: v for k, v in effects.items() if k in bench_names})
-    except ValueError as exc:
-        raise BenchArgumentError(f"--effect: {exc}") from None
-    return {k: v for k, v in effects.items() if k not in bench_names}, bench
-
-
-def with_effects(params: ParamSet, effects: dict[str, float]) -> ParamSet:
-    effects = {k: v for k, v in effects.items() if k not in BenchEffects.__dataclass_fields__}
-    if not effects:
-        return params
-    try:
-        return params.with_values(effects=effects)
-    except InputError as exc:
-        raise BenchArgumentError(f"--effect: {exc}") from None
