@@ -1,6 +1,7 @@
 """The wire: DBC file, codec with E2E protection, transports (python-can, pyserial), the
-controller end (sessions, real time, fault injection) and the plant end (the plant process,
-`python -m hil.plant_server`, its adapter emulations and faults).
+controller end (sessions, real time, fault injection, replay), the plant end (the plant
+process, `python -m hil.plant_server`, its adapter emulations and faults), the live view and
+how a loop behaves on its host.
 
 Rooms (each package's and module's docstring has the detail; docs/architecture.md draws them):
 
@@ -8,22 +9,27 @@ Rooms (each package's and module's docstring has the detail; docs/architecture.m
   `E2EDataID`, the value tables of HIL_CTRL / HIL_ACK).
 * `wire/`: what both ends share: `e2e` (CRC-8 0x1D, alive counters, `E2EChecker`), `codec`
   (`FrameCodec`: strict encode/decode, compiled fast path), `protocol` (command and mode
-  values, fault and vibration-table argument syntax), `log` (BLF/ASC `FrameLog`, session
-  records), `busload`.
+  values, the wire's period, fault and vibration-table argument syntax in the wire's own
+  terms), `log` (BLF/ASC `FrameLog`, session records), `busload`. It imports no plant_sim.
 * `transport/`: the `Transport` contract (`base`), the python-can backend (`canbus`), the
   COBS + CRC-16 serial link (`seriallink`), plant-side byte streams (`stream`),
   `open_transport(TransportConfig)` (`registry`).
-* `host/`: `rtsched` (SCHED_FIFO, CPU pinning, host steal), `pollwait` (poll-then-block waits).
+* `host/`: `rtsched` (SCHED_FIFO, CPU pinning, host steal), `pollwait` (poll-then-block waits),
+  `stopping` (SIGINT / SIGTERM / SIGHUP as a stop request).
 * `controller/`: `session` (`WireHal`, `LockstepSession`), `realtime` (`run_realtime`, what
   `eha rig` runs), `runner` (`run_lockstep`), `spawn` (`PlantProcess`), `faults`
-  (`FaultTransport`), `bench_session` (drives the vibration-table mode).
+  (`FaultTransport`), `bench_session` (drives the vibration-table mode), `livefeed` (the
+  loop's samples for the live view), `replay` (a logged session through a firmware build).
 * `plant/`: `server` (the plant process), `link` (flags, listener, stdout protocol), `slcan` /
   `socketcand` (adapter emulations), `faults` (`PlantFaults`), `bench_mode` (the vibration
   table, `EHA_DAQ` samples).
+* `live/`: the live view of a running session (`ring`, the shared-memory ring; `server`, its
+  server process; `address`, the `--live` flags; `static/`, the page).
 * `serial_urls/`: `register()`: pyserial's `socket://` served by a buffered handler through
   `serial.protocol_handler_packages` (python-can's slcan reads byte by byte).
-* `plant_server`, `busload`, `throughput`: the entry points `python -m hil.plant_server`,
-  `python -m hil.busload`, `python -m hil.throughput`.
+* `plant_server`, `busload`: the entry points `python -m hil.plant_server` and
+  `python -m hil.busload`; `throughput`: the lockstep throughput benchmark with its entry point
+  `python -m hil.throughput` (`make bench` runs it through tools.perf.sessions).
 
 `hil.controller` and `hil.plant` never import each other (an import-linter contract): they
 run in different OS processes and meet only through frames.

@@ -42,7 +42,6 @@ from tools.firmware.fwsim import PlantHal
 # set by the command when scenarios run in its own process: a signal ends the scenario under
 # way at its next tick, and that scenario is not recorded (a resume runs it again)
 _stop = None
-TIMING_KEYS = ("wall_s", "worker")
 
 
 class ScenarioStoppedError(EhaError):

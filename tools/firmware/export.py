@@ -50,7 +50,6 @@ VECTOR_COLUMNS = (
     + ["digipot_code", "gate_a", "gate_b", "fault", "em_state", "force_cmd_n"]
     + [f"x{i}" for i in range(5)]
 )
-N_INPUT_COLUMNS = 2 + H.ADC_CHANNELS + 2
 
 
 def _f32(v: float) -> float:
