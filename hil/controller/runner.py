@@ -11,6 +11,7 @@ The building block for `make demo`, benches and tests: nothing here is specific 
 
 from __future__ import annotations
 
+import csv
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Callable
 
 from hil.controller.livefeed import LiveFeed
 from hil.controller.session import LockstepSession, SessionRun, firmware_identity, new_controller
-from hil.controller.spawn import PlantProcess
+from hil.controller.spawn import PlantProcess, plant_args
 from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
 from hil.wire.busload import bus_load
@@ -51,6 +52,14 @@ class LockstepOutcome:
     plant_log_lines: list[str]
 
 
+def read_truth(path: Path) -> dict[str, list[float]]:
+    """A plant_truth.csv (the plant process's `--truth`: its physical outputs per step) by
+    column; {} for a file with no rows."""
+    with Path(path).open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
+
+
 def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None,
                  stop: StopRequest | None = None, live=None) -> LockstepOutcome:
     """Spawn the plant process, run the lockstep session with its frame log, stop the plant and
@@ -62,16 +71,10 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     out.mkdir(parents=True, exist_ok=True)
     params = load_params(run.params)
     truth_path = out / "plant_truth.csv" if run.truth else None
-    args = ["--transport", run.transport, "--port", "0", "--params", run.params, "--road", run.road,
-            "--speed", repr(run.speed_m_s), "--seed", str(run.seed), "--duration", f"{run.ticks * 1e-3 + 1.0:g}"]
-    if run.supercap_initial_v is not None:
-        args += ["--supercap-initial-v", repr(run.supercap_initial_v)]
-    if truth_path is not None:
-        args += ["--truth", str(truth_path)]
-    for fault in run.plant_faults:
-        args += ["--fault", fault]
     codec = FrameCodec()
-    proc = PlantProcess(args)
+    proc = PlantProcess(plant_args(run.transport, ticks=run.ticks, seed=run.seed, params=run.params, road=run.road,
+                                   speed_m_s=run.speed_m_s, supercap_initial_v=run.supercap_initial_v,
+                                   truth=truth_path, faults=run.plant_faults))
     cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
     link = open_transport(cfg)
     log = FrameLog(out / run.log_name)

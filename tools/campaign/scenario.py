@@ -26,7 +26,6 @@ import gzip
 import math
 import os
 import shutil
-import signal
 import socket
 import time
 from pathlib import Path
@@ -226,21 +225,16 @@ class _PowerStageHal(PlantHal):
         self.gate_b = bool(gate_b) and not both
 
 
-def _read_truth(path: Path) -> dict[str, list[float]]:
-    with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
-
-
 def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: RunSettings, sdir: Path) -> dict:
     from hil.controller.faults import FaultTransport
+    from hil.controller.runner import read_truth
     from hil.controller.session import LockstepSession
-    from hil.controller.spawn import PlantProcess
+    from hil.controller.spawn import PlantProcess, plant_args
     from hil.transport import TransportConfig, open_transport
     from hil.wire.codec import FrameCodec
     from hil.wire.log import FrameLog, read_log, write_session_record
     from hil.wire.protocol import PlantFaultSpec
-    from tools.faults.matrix import DELAY_PER_REPLY_TIMEOUT, _wire_evidence, fault_cases
+    from tools.faults.matrix import DELAY_PER_REPLY_TIMEOUT, WireFaultWindow, fault_cases, kill_plant
 
     cases = {c.name: c for c in fault_cases(DELAY_PER_REPLY_TIMEOUT * run.reply_timeout_s)}
     case = cases.get(sc.fault)
@@ -249,48 +243,38 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
     s = sc.fault_start_tick
     end = None if s is None else s + sc.fault_window_ticks
     truth_path = sdir / "plant_truth.csv"
-    args = ["--transport", transport, "--port", "0", "--params", sc.params, "--road", sc.road,
-            "--speed", repr(sc.speed_m_s), "--seed", str(sc.seed), "--duration", f"{ticks * 1e-3 + 1.0:g}",
-            "--supercap-initial-v", repr(sc.supercap_initial_v), "--truth", str(truth_path), "--accept-timeout", "30"]
+    faults = []
     if sc.fault in PLANT_FAULTS:
-        args += ["--fault", PlantFaultSpec(PLANT_FAULTS[sc.fault], s, end).to_arg()]
+        faults.append(PlantFaultSpec(PLANT_FAULTS[sc.fault], s, end).to_arg())
     if sc.fault == "serial_garbage_bytes":
-        args += ["--fault", PlantFaultSpec("serial_garbage", s, end).to_arg()]
+        faults.append(PlantFaultSpec("serial_garbage", s, end).to_arg())
     codec = FrameCodec()
     log_path = sdir / "frames.blf"
-    proc = PlantProcess(args)
+    proc = PlantProcess(plant_args(transport, ticks=ticks, seed=sc.seed, params=sc.params, road=sc.road,
+                                   speed_m_s=sc.speed_m_s, supercap_initial_v=sc.supercap_initial_v, truth=truth_path,
+                                   faults=faults, accept_timeout_s=30.0))
     completed = True
-    evidence_before = evidence_after = None
+    rose: dict[str, int] = {}
     try:
         link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
         ft = FaultTransport(link, codec)
         log = FrameLog(log_path)
         session = LockstepSession(ft, probe, codec=codec, log=log, reply_timeout_s=run.reply_timeout_s)
+        window = WireFaultWindow(session, ft, s, end, case.wire if case is not None else None,
+                                 kill_plant(proc) if sc.fault == "plant_process_killed" else None)
         try:
             session.start(seed=sc.seed)
             for k in range(ticks):
                 if _check_stop(k, deadline):
                     completed = False
                     break
-                if s is not None and k == s - 1:
-                    evidence_before = _wire_evidence(session, ft)
-                    if case is not None and case.wire is not None:
-                        ft.inject(case.wire)
-                    elif sc.fault == "plant_process_killed":
-                        os.kill(proc.pid, signal.SIGKILL)   # the plant process this scenario started
-                        proc.proc.wait(10.0)
-                if (end is not None and k == end - 1 and case is not None and case.wire is not None
-                        and case.wire.kind != "disconnect"):
-                    ft.clear()
-                if end is not None and k == end:
-                    evidence_after = _wire_evidence(session, ft)
+                window.at(k)
                 try:
                     session.tick()
                 except Exception:   # noqa: BLE001 - an exception out of the tick: in the trace
                     completed = False
                     break
-            if evidence_before is not None and evidence_after is None:
-                evidence_after = _wire_evidence(session, ft)
+            rose = window.rose()
             session.stop()
         finally:
             ft.close()
@@ -301,12 +285,10 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
                                                  "failed", **session.record(), "plant": proc.summary})
     logged = len(read_log(log_path))
     stats = ft.stats
-    rose = {} if evidence_before is None else {k: evidence_after[k] - evidence_before[k] for k in evidence_before
-                                               if evidence_after[k] > evidence_before[k]}
     metrics: dict = {}
     vmax = vend = bank_max = bank_end = None
     if truth_path.is_file():
-        t = _read_truth(truth_path)
+        t = read_truth(truth_path)
         if t:
             metrics = _metrics(_params(sc.params), t["sprung_acc_m_s2"][1:], t["tyre_dynamic_force_n"][1:],
                                t["regen_power_w"][1:], t["suspension_velocity_m_s"][1:])

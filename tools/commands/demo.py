@@ -39,7 +39,6 @@ every control period like the batch simulator's metrics (plant_sim.metrics).
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 import time
@@ -50,6 +49,7 @@ import numpy as np
 from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
+from hil.controller import runner
 from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import StopRequest, stop_on_signals
@@ -74,11 +74,11 @@ class DemoInputError(InputError):
 
 
 def read_truth(path: Path) -> dict[str, np.ndarray]:
-    with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if len(rows) < 2:
-        raise DemoInputError(f"{path}: the plant wrote {len(rows)} rows, at least 2 expected")
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    truth = {k: np.array(v) for k, v in runner.read_truth(path).items()}
+    rows = len(next(iter(truth.values()), ()))
+    if rows < 2:
+        raise DemoInputError(f"{path}: the plant wrote {rows} rows, at least 2 expected")
+    return truth
 
 
 def switch_times(truth: dict[str, np.ndarray]) -> list[dict]:

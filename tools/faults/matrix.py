@@ -37,7 +37,7 @@ from firmware_py import constants as fw_constants
 from firmware_py.controller import FAULT_NAMES, Controller
 from hil.controller.faults import FaultTransport, WireFault
 from hil.controller.session import LockstepSession, firmware_identity, new_controller
-from hil.controller.spawn import PlantProcess
+from hil.controller.spawn import PlantProcess, plant_args
 from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
 from hil.wire.codec import FrameCodec
@@ -123,6 +123,50 @@ def _wire_evidence(session: LockstepSession, ft: FaultTransport) -> dict[str, in
             "session_link_events": sum(1 for e in session.fault_events if e.source != "firmware")}
 
 
+class WireFaultWindow:
+    """One fault's window over the ticks of a lockstep session through a FaultTransport: a
+    wire fault is switched on for ticks [start, end) (`kill`: the plant process is killed at
+    start instead), and the session's wire evidence is read before and after it. Call `at(k)`
+    before tick k; `rose()` is the evidence that grew over the window."""
+
+    def __init__(self, session: LockstepSession, ft: FaultTransport, start: int | None, end: int | None,
+                 wire: WireFault | None, kill=None) -> None:
+        self.session, self.ft, self.start, self.end, self.wire, self.kill = session, ft, start, end, wire, kill
+        self.before: dict[str, int] | None = None
+        self.after: dict[str, int] | None = None
+
+    def at(self, k: int) -> None:
+        if self.start is None:
+            return
+        # a wire fault switched on before tick k reaches the frames tick k waits for,
+        # which tick k + 1 reads: switch at start - 1 so tick start is the first one reached
+        if k == self.start - 1:
+            self.before = _wire_evidence(self.session, self.ft)
+            if self.wire is not None:
+                self.ft.inject(self.wire)
+            elif self.kill is not None:
+                self.kill()
+        if self.end is not None and k == self.end - 1 and self.wire is not None and self.wire.kind != "disconnect":
+            self.ft.clear()
+        if self.end is not None and k == self.end:
+            self.after = _wire_evidence(self.session, self.ft)
+
+    def rose(self) -> dict[str, int]:
+        if self.before is None:
+            return {}
+        if self.after is None:   # stopped inside the window
+            self.after = _wire_evidence(self.session, self.ft)
+        return {k: self.after[k] - self.before[k] for k in self.before if self.after[k] > self.before[k]}
+
+
+def kill_plant(proc: PlantProcess):
+    """The `kill` of a window: SIGKILL to the plant process the caller started, and wait for it."""
+    def kill() -> None:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.proc.wait(10.0)
+    return kill
+
+
 def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopRequest | None = None) -> dict:
     s = cfg.pre_ticks
     w = cfg.window_ticks
@@ -130,14 +174,11 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopReque
         raise InputError(f"--pre and --window must be multiples of 10 (EHA_SENSOR_B's cycle): {s}, {w}")
     end = s + w
     total = end + cfg.post_ticks
-    args = ["--transport", case.transport, "--port", "0", "--seed", str(cfg.seed),
-            "--duration", f"{total * 1e-3 + 1.0:g}", "--supercap-initial-v", repr(cfg.supercap_initial_v),
-            "--accept-timeout", "30"]
-    if case.plant is not None:
-        args += ["--fault", PlantFaultSpec(case.plant, s, end).to_arg()]
+    faults = [PlantFaultSpec(case.plant, s, end).to_arg()] if case.plant is not None else []
     codec = FrameCodec()
     log_path = cfg.logs_dir / f"{case.name}.blf"
-    proc = PlantProcess(args)
+    proc = PlantProcess(plant_args(case.transport, ticks=total, seed=cfg.seed,
+                                   supercap_initial_v=cfg.supercap_initial_v, faults=faults, accept_timeout_s=30.0))
     t0 = time.perf_counter()
     try:
         link = open_transport(TransportConfig(kind=case.transport, channel=proc.url))
@@ -146,30 +187,17 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopReque
         ctl = Controller(constants=cfg.constants) if cfg.firmware == "py" else new_controller(cfg.firmware)
         session = LockstepSession(ft, ctl, codec=codec, log=log, reply_timeout_s=cfg.reply_timeout_s)
         trace: list[tuple[int, bool, bool, int]] = []
-        evidence_before = evidence_after = None
+        window = WireFaultWindow(session, ft, s, end, case.wire, kill_plant(proc) if case.side == "kill" else None)
         try:
             session.start(seed=cfg.seed)
             for k in range(total):
                 if stop is not None and stop.requested:
                     session.stop_info = {"reason": stop.reason, "at_tick": k}
                     break
-                # a wire fault switched on before tick k reaches the frames tick k waits for,
-                # which tick k + 1 reads: switch at s - 1 so tick s is the first one reached
-                if k == s - 1:
-                    evidence_before = _wire_evidence(session, ft)
-                    if case.wire is not None:
-                        ft.inject(case.wire)
-                    elif case.side == "kill":
-                        os.kill(proc.pid, signal.SIGKILL)  # the process this command started
-                        proc.proc.wait(10.0)
-                if k == end - 1 and case.wire is not None and case.wire.kind != "disconnect":
-                    ft.clear()
-                if k == end:
-                    evidence_after = _wire_evidence(session, ft)
+                window.at(k)
                 session.tick()
                 trace.append((ctl.fault, session.hal.gate_a, session.hal.gate_b, session.hal.digipot_code))
-            if evidence_before is not None and evidence_after is None:   # stopped inside the window
-                evidence_after = _wire_evidence(session, ft)
+            rose = window.rose()
             session.stop()
         finally:
             ft.close()
@@ -195,8 +223,6 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopReque
     recovered_at = None
     if trace and trace[-1][0] == 0:
         recovered_at = end if last_bad is None else max(end, last_bad + 1)
-    rose = {} if evidence_before is None else {k: evidence_after[k] - evidence_before[k] for k in evidence_before
-                                               if evidence_after[k] > evidence_before[k]}
     detected_by = ([f"firmware:{'+'.join(_bits(fault_word))}"] if fault_word else []) + \
                   [f"session:{k}" for k in sorted(rose)]
     stats = ft.stats
