@@ -81,6 +81,32 @@ def test_the_cycle_check_sees_a_cycle(tmp_path):
     assert imported_modules(mods["a"], mods) == {"b"} and imported_modules(mods["b"], mods) == {"a"}
 
 
+def _is_entry_point(path: Path) -> bool:
+    """A module that only hands on: a docstring, imports, at most one two-line `main`, and the
+    `if __name__ == "__main__":` block."""
+    body = ast.parse(path.read_text(encoding="utf-8")).body
+    for node in body:
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            continue
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
+            continue
+        if isinstance(node, ast.If) and "__main__" in ast.unparse(node.test):
+            continue
+        if isinstance(node, ast.FunctionDef) and node.name == "main" and len(node.body) == 1:
+            continue
+        return False
+    return True
+
+
+def test_tools_top_level_holds_the_cli_its_helpers_the_executor_and_entry_points_only():
+    allowed = {"__init__.py", "cli.py", "cliargs.py", "executor.py"}
+    stray = [p.name for p in sorted((REPO / "tools").glob("*.py")) if p.name not in allowed and not _is_entry_point(p)]
+    assert not stray, f"modules at the top level of tools/ that belong in a wing: {stray}"
+    # the rule sees a module with code of its own, and passes a one-line entry point
+    assert not _is_entry_point(REPO / "tools" / "executor.py")
+    assert _is_entry_point(REPO / "tools" / "discrepancy" / "__main__.py")
+
+
 def test_no_module_over_600_lines_unless_its_docstring_says_why():
     long = []
     for name, path in source_modules().items():
