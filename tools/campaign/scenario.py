@@ -226,15 +226,13 @@ class _PowerStageHal(PlantHal):
 
 
 def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: RunSettings, sdir: Path) -> dict:
-    from hil.controller.faults import FaultTransport
     from hil.controller.runner import read_truth
     from hil.controller.session import LockstepSession
-    from hil.controller.spawn import PlantProcess, plant_args
-    from hil.transport import TransportConfig, open_transport
+    from hil.controller.spawn import plant_args
     from hil.wire.codec import FrameCodec
-    from hil.wire.log import FrameLog, read_log, write_session_record
+    from hil.wire.log import read_log, write_session_record
     from hil.wire.protocol import PlantFaultSpec
-    from tools.faults.matrix import DELAY_PER_REPLY_TIMEOUT, WireFaultWindow, fault_cases, kill_plant
+    from tools.faults.matrix import DELAY_PER_REPLY_TIMEOUT, WireFaultWindow, fault_cases, faulty_wire, kill_plant
 
     cases = {c.name: c for c in fault_cases(DELAY_PER_REPLY_TIMEOUT * run.reply_timeout_s)}
     case = cases.get(sc.fault)
@@ -250,37 +248,26 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
         faults.append(PlantFaultSpec("serial_garbage", s, end).to_arg())
     codec = FrameCodec()
     log_path = sdir / "frames.blf"
-    proc = PlantProcess(plant_args(transport, ticks=ticks, seed=sc.seed, params=sc.params, road=sc.road,
-                                   speed_m_s=sc.speed_m_s, supercap_initial_v=sc.supercap_initial_v, truth=truth_path,
-                                   faults=faults, accept_timeout_s=30.0))
+    argv = plant_args(transport, ticks=ticks, seed=sc.seed, params=sc.params, road=sc.road, speed_m_s=sc.speed_m_s,
+                      supercap_initial_v=sc.supercap_initial_v, truth=truth_path, faults=faults, accept_timeout_s=30.0)
     completed = True
-    rose: dict[str, int] = {}
-    try:
-        link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
-        ft = FaultTransport(link, codec)
-        log = FrameLog(log_path)
+    with faulty_wire(argv, transport, log_path, codec) as (proc, ft, log):
         session = LockstepSession(ft, probe, codec=codec, log=log, reply_timeout_s=run.reply_timeout_s)
         window = WireFaultWindow(session, ft, s, end, case.wire if case is not None else None,
                                  kill_plant(proc) if sc.fault == "plant_process_killed" else None)
-        try:
-            session.start(seed=sc.seed)
-            for k in range(ticks):
-                if _check_stop(k, deadline):
-                    completed = False
-                    break
-                window.at(k)
-                try:
-                    session.tick()
-                except Exception:   # noqa: BLE001 - an exception out of the tick: in the trace
-                    completed = False
-                    break
-            rose = window.rose()
-            session.stop()
-        finally:
-            ft.close()
-            log.close()
-    finally:
-        proc.stop(10.0)
+        session.start(seed=sc.seed)
+        for k in range(ticks):
+            if _check_stop(k, deadline):
+                completed = False
+                break
+            window.at(k)
+            try:
+                session.tick()
+            except Exception:   # noqa: BLE001 - an exception out of the tick: in the trace
+                completed = False
+                break
+        rose = window.rose()
+        session.stop()
     write_session_record(sdir / "session.json", {"scenario": sc.axes(), "status": "complete" if completed else
                                                  "failed", **session.record(), "plant": proc.summary})
     logged = len(read_log(log_path))

@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -159,6 +160,24 @@ class WireFaultWindow:
         return {k: self.after[k] - self.before[k] for k in self.before if self.after[k] > self.before[k]}
 
 
+@contextmanager
+def faulty_wire(plant_argv: list[str], transport: str, log_path: Path, codec: FrameCodec):
+    """(the plant process, the link to it through a FaultTransport, the frame log), closed in
+    that order however the block ends: the link, the log, then the plant process."""
+    proc = PlantProcess(plant_argv)
+    try:
+        ft = FaultTransport(open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport))),
+                            codec)
+        log = FrameLog(log_path)
+        try:
+            yield proc, ft, log
+        finally:
+            ft.close()
+            log.close()
+    finally:
+        proc.stop(10.0)
+
+
 def kill_plant(proc: PlantProcess):
     """The `kill` of a window: SIGKILL to the plant process the caller started, and wait for it."""
     def kill() -> None:
@@ -177,33 +196,24 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopReque
     faults = [PlantFaultSpec(case.plant, s, end).to_arg()] if case.plant is not None else []
     codec = FrameCodec()
     log_path = cfg.logs_dir / f"{case.name}.blf"
-    proc = PlantProcess(plant_args(case.transport, ticks=total, seed=cfg.seed,
-                                   supercap_initial_v=cfg.supercap_initial_v, faults=faults, accept_timeout_s=30.0))
-    t0 = time.perf_counter()
-    try:
-        link = open_transport(TransportConfig(kind=case.transport, channel=proc.url))
-        ft = FaultTransport(link, codec)
-        log = FrameLog(log_path)
+    argv = plant_args(case.transport, ticks=total, seed=cfg.seed, supercap_initial_v=cfg.supercap_initial_v,
+                      faults=faults, accept_timeout_s=30.0)
+    with faulty_wire(argv, case.transport, log_path, codec) as (proc, ft, log):
+        t0 = time.perf_counter()
         ctl = Controller(constants=cfg.constants) if cfg.firmware == "py" else new_controller(cfg.firmware)
         session = LockstepSession(ft, ctl, codec=codec, log=log, reply_timeout_s=cfg.reply_timeout_s)
         trace: list[tuple[int, bool, bool, int]] = []
         window = WireFaultWindow(session, ft, s, end, case.wire, kill_plant(proc) if case.side == "kill" else None)
-        try:
-            session.start(seed=cfg.seed)
-            for k in range(total):
-                if stop is not None and stop.requested:
-                    session.stop_info = {"reason": stop.reason, "at_tick": k}
-                    break
-                window.at(k)
-                session.tick()
-                trace.append((ctl.fault, session.hal.gate_a, session.hal.gate_b, session.hal.digipot_code))
-            rose = window.rose()
-            session.stop()
-        finally:
-            ft.close()
-            log.close()
-    finally:
-        proc.stop(10.0)
+        session.start(seed=cfg.seed)
+        for k in range(total):
+            if stop is not None and stop.requested:
+                session.stop_info = {"reason": stop.reason, "at_tick": k}
+                break
+            window.at(k)
+            session.tick()
+            trace.append((ctl.fault, session.hal.gate_a, session.hal.gate_b, session.hal.digipot_code))
+        rose = window.rose()
+        session.stop()
     wall = time.perf_counter() - t0
     logged = len(read_log(log_path))
     passive = int(cfg.constants.DIGIPOT_PASSIVE_CODE)
