@@ -105,7 +105,8 @@ clean:
 
 # The C build of the firmware (firmware_c/, docs/firmware-arithmetic.md): a shared library for
 # the ctypes binding and the replay program under -fsanitize=address,undefined, both with the
-# strict flags. `make test` builds them when gcc is there (their tests skip without it);
+# strict flags. `make test` builds them when gcc is there (their tests skip without it, and fail
+# instead where EHA_REQUIRE_GCC=1, as in .ci/run);
 # `make c-check` runs the full checks (coverage, analyzers, ARM sizes) into out/c_check.json.
 .PHONY: c-lib c-lib-no-gcc c-check c-clean
 CC_FW      ?= gcc
@@ -134,8 +135,18 @@ $(FW_ASAN): $(FW_DEPS) firmware_c/host/eha_replay.c
 	$(CC_FW) $(FW_CFLAGS) -D_POSIX_C_SOURCE=199309L -O1 -g -fno-omit-frame-pointer \
 	  -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ $(FW_SRC) firmware_c/host/eha_replay.c
 
-c-check: $(STAMP) c-lib
+# c-check installs what it needs from Debian first (.ci/debian/c-check), then builds c-lib in a
+# second make, which sees a gcc installed by the first step.
+c-check: debian-c-check $(STAMP)
+	$(MAKE) --no-print-directory c-lib
 	$(PY) -m tools.c_check --cc "$(CC_FW)" --cflags "$(FW_CFLAGS)" --out out/c_check.json
+
+# The Debian packages of a target (.ci/debian/TARGET), installed where missing by
+# .ci/install-debian (which names what is missing and fails where it cannot install).
+# `make debian-test` is what `make test` needs (.ci/run calls the script for it).
+.PHONY: debian-test debian-c-check
+debian-test debian-c-check:
+	.ci/install-debian $(@:debian-%=%)
 
 c-clean:
 	rm -rf firmware_c/build

@@ -15,9 +15,10 @@
   6. when arm-none-eabi-gcc is installed: the same source for a Cortex-M4F at -Os, flash and
      RAM read from the object files, and what software double adds.
 
-It installs nothing: a missing tool is named with the package that has it, and the exit code
-is 2. Exit 1 when a figure misses its bound (mismatches, coverage, analyzer, cppcheck,
-sanitizer), else 0.
+It installs nothing (`make c-check` does, before it: gcovr is in the lock's dev extra, gcc and
+cppcheck are .ci/debian/c-check, installed by .ci/install-debian): a missing tool is named with
+where it comes from, and the exit code is 2. Exit 1 when a figure misses its bound (mismatches,
+coverage, analyzer, cppcheck, sanitizer), else 0.
 """
 
 from __future__ import annotations
@@ -181,6 +182,7 @@ def cppcheck(exe: str, report: dict) -> None:
 
 def tick_cost(cc: str, cflags: list[str], report: dict) -> None:
     exe = BUILD / "eha_replay"
+    BUILD.mkdir(parents=True, exist_ok=True)
     _check(_run([cc, *cflags, "-D_POSIX_C_SOURCE=199309L", "-O2", "-o", str(exe), str(SOURCE), str(REPLAY)]),
            "replay build")
     stream = REPO / "tests" / "firmware" / "golden" / "vectors" / "c_road_20ms_lqg.csv"
@@ -265,9 +267,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="out/c_check.json")
     args = p.parse_args(argv)
     missing: list[str] = []
-    cc = _which(args.cc, "Debian package gcc", missing)
-    gcovr = _which("gcovr", "PyPI package gcovr into the venv, or Debian package gcovr", missing)
-    cpp = _which("cppcheck", "Debian package cppcheck", missing)
+    cc = _which(args.cc, "Debian package gcc: .ci/install-debian c-check", missing)
+    gcovr = _which("gcovr", "the lock's dev extra: make venv", missing)
+    cpp = _which("cppcheck", "Debian package cppcheck: .ci/install-debian c-check", missing)
     if missing:
         print("c-check: missing " + "; ".join(missing), file=sys.stderr)
         return 2
