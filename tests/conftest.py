@@ -38,6 +38,30 @@ def json_keys_snapshot():
     return check
 
 
+@pytest.fixture(scope="session")
+def gcc() -> str:
+    """The gcc that builds the C firmware (tests/c_build.py: skipped without it, failed instead
+    where EHA_REQUIRE_GCC=1)."""
+    from c_build import need_gcc
+    return need_gcc()
+
+
+@pytest.fixture(scope="session")
+def c_library() -> Path:
+    """The shared library the C binding loads (built by make c-lib, or $EHA_FIRMWARE_C_LIB)."""
+    from c_build import need_build
+
+    import firmware_c
+    return need_build(firmware_c.library_path(), "the C build's shared library")
+
+
+@pytest.fixture(scope="session")
+def asan_replay() -> Path:
+    """The replay program built under -fsanitize=address,undefined (make c-lib)."""
+    from c_build import ASAN_REPLAY, need_build
+    return need_build(ASAN_REPLAY, "the sanitizer build of the replay program")
+
+
 @pytest.fixture
 def browser(tmp_path):
     """Headless chromium over its DevTools pipe (tests/live_checks.py); skipped where it is

@@ -1,7 +1,6 @@
 """`eha export`: the C header compiles with gcc -std=c99 -Wall -Werror, and the golden vectors
 replay through the tick with every output matching exactly."""
 
-import shutil
 import subprocess
 import sys
 from array import array
@@ -15,7 +14,6 @@ from tools.commands.export import HEADER_NAME, SCENARIOS, render_header
 from tools.export import read_vectors
 
 GOLDEN = Path(__file__).parent / "golden"
-GCC = shutil.which("gcc")
 
 
 def replay(path: Path) -> int:
@@ -62,8 +60,7 @@ def test_committed_header_is_current():
     assert (GOLDEN / HEADER_NAME).read_text(encoding="utf-8") == render_header()
 
 
-@pytest.mark.skipif(GCC is None, reason="gcc not installed")
-def test_header_compiles_with_gcc_c99_wall_werror(tmp_path):
+def test_header_compiles_with_gcc_c99_wall_werror(tmp_path, gcc):
     (tmp_path / HEADER_NAME).write_text(render_header(), encoding="utf-8")
     src = tmp_path / "use.c"
     src.write_text('#include "eha_firmware.h"\n'
@@ -71,7 +68,7 @@ def test_header_compiles_with_gcc_c99_wall_werror(tmp_path):
                    "unsigned passive(void) { return EHA_DIGIPOT_PASSIVE_CODE + EHA_FAULT_INTERNAL; }\n",
                    encoding="utf-8")
     for target in (["-x", "c", str(tmp_path / HEADER_NAME)], [str(src)]):
-        r = subprocess.run([GCC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path),
+        r = subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path),
                             *target], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
 

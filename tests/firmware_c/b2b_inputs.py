@@ -26,15 +26,30 @@ for `make c-check`.
 from __future__ import annotations
 
 import math
+import os
 import random
 import struct
 from array import array
 from dataclasses import dataclass
 
+import pytest
+from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 from firmware_py import constants as C
 from firmware_py import hal as H
+
+# the hypothesis profile of the back-to-back run
+PROFILE_ENV = "EHA_B2B_PROFILE"      # "ci" (default: fixed seed, short) or "c-check" (>= 1e5 ticks)
+
+settings.register_profile("fw_c_ci", max_examples=24, derandomize=True, database=None, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+settings.register_profile("fw_c_c-check", max_examples=160, derandomize=True, database=None, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+PROFILE = os.environ.get(PROFILE_ENV, "ci")
+if PROFILE not in ("ci", "c-check"):
+    raise pytest.UsageError(f"{PROFILE_ENV}={PROFILE!r}: expected 'ci' or 'c-check'")
+B2B_SETTINGS = settings.get_profile(f"fw_c_{PROFILE}")
 
 STATS = {"vectors_files": 0, "vectors_ticks": 0, "vectors_mismatched_ticks": 0,
          "back_to_back_examples": 0, "back_to_back_ticks": 0, "back_to_back_mismatched_ticks": 0,

@@ -11,7 +11,7 @@ from array import array
 
 import b2b_inputs
 import pytest
-from conftest import B2B_SETTINGS, PROFILE
+from b2b_inputs import B2B_SETTINGS, PROFILE
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

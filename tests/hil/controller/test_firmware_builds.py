@@ -11,14 +11,11 @@ import sys
 
 import pytest
 
-import firmware_c
 from hil.controller.runner import LockstepRun, run_lockstep
 from hil.wire.codec import FrameCodec
 from hil.wire.log import read_log
 from tools.faults import MatrixConfig, run_matrix
 
-pytestmark = pytest.mark.skipif(not firmware_c.library_path().exists(),
-                                reason="the C build is not there: `make c-lib` (needs gcc)")
 CODEC = FrameCodec()
 CMD_ID = CODEC.spec("EHA_CMD").frame_id
 
@@ -28,7 +25,7 @@ def _cmd_payloads(log):
 
 
 @pytest.fixture(scope="module")
-def both(tmp_path_factory):
+def both(tmp_path_factory, c_library):
     d = tmp_path_factory.mktemp("builds")
     out = {}
     for build in ("py", "c"):
@@ -70,7 +67,7 @@ def test_replay_refuses_what_is_not_a_log(tmp_path):
     assert r.returncode == 2 and str(bad) in r.stderr
 
 
-def test_the_fault_matrix_sees_the_same_ticks_with_the_c_build(tmp_path):
+def test_the_fault_matrix_sees_the_same_ticks_with_the_c_build(tmp_path, c_library):
     only = ["frame_drop", "adc_out_of_range", "supercap_overvoltage"]
     got = {}
     for build in ("py", "c"):

@@ -10,7 +10,6 @@ import csv
 import json
 import os
 import select
-import shutil
 import signal
 import subprocess
 import sys
@@ -19,6 +18,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from c_build import have_gcc
 
 from tools.campaign.invariants import NAMES
 from tools.campaign.results import TIMING_COLUMNS
@@ -194,7 +194,7 @@ def test_broken_firmware_fails_the_dead_time_check(tmp_path):
     assert "\nEM_DEAD_TICKS = 2\n" in src
     module = tmp_path / "short_dead_time.py"
     module.write_text(src.replace("\nEM_DEAD_TICKS = 2\n", "\nEM_DEAD_TICKS = 1\n"), encoding="utf-8")
-    builds = '["py", "c"]' if shutil.which("gcc") else '["py"]'
+    builds = '["py", "c"]' if have_gcc() else '["py"]'
     f = _small(tmp_path / "broken.toml", matrix=f'firmware = {builds}\nfirmware_constants = "{module}"')
     out = tmp_path / "out"
     r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=120, cwd=REPO)
