@@ -7,26 +7,19 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import pytest
-
-pytest.importorskip("asammdf")
-
 
 def _run(code: str) -> str:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     return r.stdout.strip()
 
-
 def test_the_wire_and_the_cli_import_can_without_asammdf():
     out = _run("import sys, hil.transport.canbus, tools.cli, can; "
                "print('asammdf' in sys.modules, 'pandas' in sys.modules, can.io.mf4.asammdf is None)")
     assert out == "False False True"
 
-
 def test_a_users_own_import_of_asammdf_is_not_refused():
     assert _run("import hil.wire.codec, can, asammdf; print(asammdf.MDF.__name__)") == "MDF"
-
 
 def test_mf4_written_after_the_deferral_reads_back_with_python_can(tmp_path):
     out = tmp_path / "f.mf4"

@@ -1,5 +1,5 @@
 """The actuator's own protections, over the wire: the plant's watchdog falls back to the
-passive load with both gates off after WATCHDOG_STEPS steps without a valid command and leaves
+passive load with both gates off after 20 steps without a valid command and leaves
 it on the next one; a command with both gates on (shoot-through) is refused by opening both."""
 
 from __future__ import annotations
@@ -8,11 +8,13 @@ import csv
 
 from firmware_py.controller import Controller
 from hil.controller.session import LockstepSession
-from hil.plant.server import WATCHDOG_STEPS
 from hil.transport import CanTransport
 from hil.wire.codec import FrameCodec
 
 CODEC = FrameCodec()
+# the design (docs/wire.md, The actuator's protections): the watchdog takes over after 20 plant
+# steps without a valid command, 20 ms at the 1 kHz plant step
+WATCHDOG_AFTER_STEPS = 20
 
 
 def _truth(path):
@@ -44,7 +46,7 @@ def test_watchdog_takes_over_after_missed_commands_and_lets_go_on_the_next(plant
     try:
         session.run(50)
         first_bad = session.tick_index
-        missed = WATCHDOG_STEPS + 15
+        missed = WATCHDOG_AFTER_STEPS + 15
         for k in range(missed):
             _raw_command(session, {"DigipotCode": 7, "GateA": 1, "GateB": 0, "EmState": 1, "TickIndex": first_bad + k},
                          corrupt=True)
@@ -58,14 +60,18 @@ def test_watchdog_takes_over_after_missed_commands_and_lets_go_on_the_next(plant
         link.close()
     assert proc.stop(10.0) == 0
     s = proc.summary
-    assert s["watchdog_after_steps"] == WATCHDOG_STEPS
+    assert s["watchdog_after_steps"] == WATCHDOG_AFTER_STEPS
     assert s["watchdog_trips"] == 1 and s["e2e_errors"] == missed + 1
     # the plant stepped `missed` + 1 periods without a usable command; from the
-    # WATCHDOG_STEPS-th on, passive
-    assert s["watchdog_steps"] == missed + 1 - WATCHDOG_STEPS + 1
+    # WATCHDOG_AFTER_STEPS-th on, passive
+    assert s["watchdog_steps"] == missed + 1 - WATCHDOG_AFTER_STEPS + 1
     rows = _truth(truth)
+    # the steps without a usable command are first_bad + 1 .. first_bad + missed + 1; the
+    # watchdog holds the last command through the 19 first and is on from the 20th
     passive = rows[first_bad + missed + 1]      # the last step under the watchdog
     assert passive[1:] == (0, 0)
+    watched = [k for k in range(first_bad + 1, first_bad + missed + 2) if rows[k] == passive]
+    assert watched == list(range(first_bad + WATCHDOG_AFTER_STEPS, first_bad + missed + 2))
     held_before = rows[first_bad + 1]           # still the last valid command's load and gates
     assert held_before != passive
     assert rows[first_bad + missed + 2] == (7, 1, 0)    # the next usable command is applied again
