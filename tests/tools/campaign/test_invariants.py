@@ -130,3 +130,28 @@ def test_unexplained_faults_spare_the_injected_fault_and_its_recovery_allowance_
     killed = _trace("-" * n, [0] * 10 + [FAULT_ADC_STALE] * (n - 10))
     checks, _ = _check(killed, "plant_process_killed", 10, 2)
     assert checks["unexplained_faults"]["value"] == 0 and checks["recovery"]["verdict"] == "n/a"
+
+
+# the limit of the design (docs/workflows.md, the invariants' table; docs/architecture.md, exit
+# 1): the safe state within 3 ticks of the injection
+SAFE_WITHIN_TICKS = 3
+
+
+def test_a_safe_state_later_than_3_ticks_after_the_injection_fails():
+    def safe_after(ticks: int):
+        # injected at tick 2 for 2 ticks: the fault bit is set from the injection, the gates
+        # and the code reach the safe state `ticks` ticks after it
+        start = 2
+        gates = "a" * (start + ticks) + "-" * (12 - start - ticks)
+        tr = _trace(gates, [0, 0] + [4] * 10, code=20)
+        tr.code[:start + ticks] = [40] * (start + ticks)          # not the passive code before the safe state
+        checks, figs = _check(tr, "adc_stale", start, 2)
+        assert figs["ticks_to_safe"] == ticks
+        return checks["safe_within_limit"]
+
+    assert safe_after(SAFE_WITHIN_TICKS)["verdict"] == "pass"
+    late = safe_after(SAFE_WITHIN_TICKS + 1)
+    assert late["verdict"] == "fail" and late["value"] == SAFE_WITHIN_TICKS + 1
+    assert safe_after(9)["verdict"] == "fail"
+    never = _check(_trace("a" * 12, [0, 0] + [4] * 10), "adc_stale", 2, 2)[0]["safe_within_limit"]
+    assert never["verdict"] == "fail" and never["value"] is None
