@@ -291,3 +291,34 @@ def test_two_overlapping_faults_clear_independently():
     for fault, a, b, code in history[:stale_clear]:
         assert fault and not a and not b and code == C.DIGIPOT_PASSIVE_CODE
     assert all(h[0] == 0 for h in history[stale_clear:]) and history[-1][1]  # MOSFET A back on (charging)
+
+
+@pytest.mark.parametrize("bank_v,gate", [(7.0, "a"), (9.5, "b")])
+def test_after_the_safe_state_the_energy_manager_starts_again_through_its_dead_time(bank_v, gate):
+    """docs/firmware.md, Fault manager: the safe state puts the energy manager back to EM_OFF
+    with a fresh dead time, and when the fault word clears it restarts through that dead time,
+    as at start-up: EM_DEAD_TICKS ticks with both gates off, counting the tick on which the
+    word clears, then the side the bank calls for (charge below 9 V, discharge at or above)."""
+    sc = int(round(bank_v / C.ADC_UNIT_PER_COUNT[H.ADC_SUPERCAP_V]))
+
+    def counts(k):
+        c = rest(k)
+        c[H.ADC_SUPERCAP_V] = sc
+        return c
+
+    ctl = Controller()
+    for k in range(50):
+        ctl.step(H.HAL_OK, counts(k), H.HAL_OK, 2000)
+    assert ctl.fault == 0 and (ctl.gate_a, ctl.gate_b) == (gate == "a", gate == "b")   # the gate is on
+    ctl.step(H.HAL_ERROR, [0, 0, 0, 0, 0], H.HAL_OK, 2000)
+    assert ctl.fault & FAULT_ADC_STALE
+    assert_safe(ctl)
+    gates = []
+    for k in range(1, 3 * C.FAULT_RECOVER_TICKS):
+        ctl.step(H.HAL_OK, counts(k), H.HAL_OK, 2000)
+        if ctl.fault == 0:
+            gates.append((ctl.gate_a, ctl.gate_b))
+            if len(gates) > C.EM_DEAD_TICKS:
+                break
+    assert gates[:C.EM_DEAD_TICKS] == [(False, False)] * C.EM_DEAD_TICKS
+    assert gates[C.EM_DEAD_TICKS] == (gate == "a", gate == "b")
