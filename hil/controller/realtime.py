@@ -13,7 +13,8 @@ or, with the log and the session record written: `run_realtime(RealtimeRun(...))
 The loop, per period k (release time r_k = r_0 + k T, T = 1 ms):
 
     wait until r_k:  write the frames logged so far if the wait has slack (hil.wire.log.FrameLog.hold:
-                     the BLF writer's deflate pauses never land in a tick),
+                     the BLF writer's deflate pauses never land in a tick; a sync that falls due
+                     with no slack is done at the end of tick k instead, late or not),
                      receive frames (recv with a timeout of at most WAIT_SLICE_NS) until
                      r_k - spin, then a busy-wait
                      on time.perf_counter_ns() for the last `spin_us` (sleep alone wakes up
@@ -109,6 +110,7 @@ class RealtimeSession(LockstepSession):
         self.overruns = 0
         self.skipped = 0
         self.frames_per_tick_max = 0
+        self.log_forced_drains = 0  # periods that ended writing the log, slack or not (hil.wire.log.FrameLog.must_drain)
         self.cpu_s = 0.0  # this process's CPU time in run(), spin included
         self.host_steal_pct = -1.0  # hypervisor steal over the last run() (hil.host.rtsched.steal_pct)
 
@@ -211,7 +213,10 @@ class RealtimeSession(LockstepSession):
                     before_tick(self.tick_index)
                 self.tick()
                 if self.log is not None and self.log.must_drain:
-                    self.log.drain()  # no slack for a long time: bound the memory (hil.wire.log.HOLD_MAX_FRAMES)
+                    # a sync due that no wait had the slack for (or HOLD_MAX_FRAMES held): the
+                    # log wins over this period's deadline, and a late end counts as an overrun
+                    self.log.drain()
+                    self.log_forced_drains += 1
                 if progress is not None and self.tick_index % progress_every == 0:
                     progress(self.tick_index)
                 release += period
@@ -256,6 +261,9 @@ class RealtimeSession(LockstepSession):
             "skipped_releases": self.skipped,
             "overrun_pct": 100.0 * (self.overruns + self.skipped) / ticks if ticks else 0.0,
             "frames_per_tick_max": self.frames_per_tick_max,
+            # periods that ended by writing the log because a sync fell due without slack
+            # (docs/architecture.md#output-files): the sync wins over the deadline
+            "log_forced_drains": self.log_forced_drains,
             # CPU per tick with the spin; on a loaded host the loop gets less than this per period
             "controller_cpu_us_per_tick": 1e6 * self.cpu_s / ticks if ticks else 0.0,
             "firmware_us_per_tick": 1e6 * self.firmware_s / ticks if ticks else 0.0,

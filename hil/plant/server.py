@@ -427,7 +427,7 @@ class PlantServer:
             self.step_lateness_ns.append(int(-left * 1e9))
             self._advance()
             if log is not None and log.must_drain:
-                log.drain()  # no slack for a long time: bound the memory (hil.wire.log.HOLD_MAX_FRAMES)
+                log.drain()  # a sync due with no slack, or HOLD_MAX_FRAMES held: the log wins over the deadline
             next_t += CONTROL_PERIOD_S
             if next_t < time.monotonic() - 0.1:
                 next_t = time.monotonic()  # fell far behind (host stalled): do not burst

@@ -12,7 +12,10 @@
   whole container (128 KiB by default, 2-3 ms here) inside the `on_message_received` that
   fills it. `hold()` keeps the frames in memory, in order, until `drain()` writes them, which
   the loop calls where its period has slack; with `container_bytes` (BLF) each container is
-  small enough (8 KiB: ~0.2 ms) to be written in that slack. `close()` drains first.
+  small enough (8 KiB: ~0.2 ms) to be written in that slack. When a sync falls due and no
+  period had the slack for it, the sync wins over the deadline: `must_drain` turns true and
+  the loop drains at the end of that period, late as it may then be (the loop counts the
+  overrun). `close()` drains first.
 * `read_log(path)`: the frames back (`can.BLFReader` / `can.ASCReader`).
 * `write_session_record(path, record)`: the session record JSON (configuration, parameter
   hash, versions, metrics, fault events), written atomically with eha_common.fileio.
@@ -41,6 +44,8 @@ REALTIME_CONTAINER_BYTES = 8192
 # anyway: one late period rather than a log that grows without bound in memory
 HOLD_MAX_FRAMES = 4096
 # a log is made durable at least this often (wall time): what a killed session can lose at most
+# (docs/architecture.md#output-files: plus the period in which the sync falls due and the sync's
+# own time)
 SYNC_EVERY_S = 0.25
 SESSION_RECORD_SCHEMA = "eha-hil-session"
 SESSION_RECORD_VERSION = 1
@@ -100,6 +105,9 @@ class FrameLog:
 
     def sync(self) -> None:
         """Every frame written so far onto the disk, readable by python-can's readers."""
+        # the next sync is due SYNC_EVERY_S after this one began: the frames it takes are those
+        # logged up to now, so the sync's own time does not add to the interval
+        self._sync_due = time.monotonic() + SYNC_EVERY_S
         w = self._writer
         # python-can's BLF writer keeps the current container in memory until it is full; its
         # _flush() writes it out (deflated) and starts the next one
@@ -108,7 +116,6 @@ class FrameLog:
             flush_container()
         w.file.flush()
         self.frames_synced = self.frames_logged - self.held
-        self._sync_due = time.monotonic() + SYNC_EVERY_S
 
     # -- holding frames for a real-time loop ----------------------------------------------
     def hold(self) -> None:
@@ -122,8 +129,13 @@ class FrameLog:
 
     @property
     def must_drain(self) -> bool:
-        """Held frames reached HOLD_MAX_FRAMES: drain now, slack or not."""
-        return self._held is not None and len(self._held) >= HOLD_MAX_FRAMES
+        """Drain now, slack or not: a sync is due and frames wait for it (the sync wins over
+        the period's deadline), or the held frames reached HOLD_MAX_FRAMES."""
+        held = self._held
+        if held is None:
+            return False
+        return len(held) >= HOLD_MAX_FRAMES or (
+            self.frames_logged > self.frames_synced and time.monotonic() >= self._sync_due)
 
     def drain(self) -> None:
         """Write the held frames (in order), and make them durable when a sync is due; holding

@@ -105,16 +105,39 @@ def test_rig_stopped_by_a_signal_keeps_everything_and_leaves_the_rig_safe(tmp_pa
     assert (cmds[-1]["GateA"], cmds[-1]["GateB"], cmds[-1]["DigipotCode"]) == (0, 0, C.DIGIPOT_PASSIVE_CODE)
 
 
-def test_a_killed_rig_session_leaves_a_log_readable_to_its_last_sync(tmp_path):
-    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+# docs/architecture.md#output-files: every frame logged more than SYNC_EVERY_S (0.25 s) + 50 ms
+# (the period in which the sync falls due and the sync's own time) before a kill is in the log
+SYNC_PROMISE_S = 0.25 + 0.05
+
+
+def _burner() -> subprocess.Popen:
+    """A competing process that takes a whole core for as long as it runs (stopped by its pid)."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+def test_a_killed_rig_session_on_a_busy_machine_keeps_every_frame_older_than_the_sync_promise(tmp_path):
+    """The rig spins 0.8 ms of each period (no wait has the 0.4 ms a slack drain needs) beside a
+    process that burns a core; killed outright, its log still holds every command older than the
+    promise. The witness is the plant's own log of what it received (closed cleanly), matched
+    by TickIndex."""
+    assert SYNC_EVERY_S == 0.25    # the interval the promise above is written for
+    burner = None
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60",
+                          "--log", str(tmp_path / "plant.blf")])
     try:
         p, out, err = eha("rig", "--interface", "slcan", "--channel", plant.url, "--duration", "20",
-                          "--out", str(tmp_path))
+                          "--spin-us", "800", "--out", str(tmp_path))
+        err.wait_for("[rig] 1.0 / 20.0 s", 30.0)
+        burner = _burner()         # the machine gets busy for the last second before the kill
         err.wait_for("[rig] 2.0 / 20.0 s", 30.0)
+        t_kill = time.time()
         os.kill(p.pid, signal.SIGKILL)
         assert p.wait(30.0) == -signal.SIGKILL
     finally:
-        plant.terminate(5.0)
+        if burner is not None:
+            os.kill(burner.pid, signal.SIGKILL)
+            burner.wait(10.0)
+        plant.terminate(10.0)
     rec = json.loads((tmp_path / "session.json").read_text())
     assert rec["status"] == "running" and "metrics" not in rec     # the record says it never finished
     log = tmp_path / "frames.blf"
@@ -128,9 +151,14 @@ def test_a_killed_rig_session_leaves_a_log_readable_to_its_last_sync(tmp_path):
     assert r.stdout.startswith("recovered ") and n == len(frames)
     for f in frames:
         CODEC.check_frame(f)
-    # 2 s had run when the kill came; the loop syncs its log at least every SYNC_EVERY_S
-    ticks_on_disk = len(cmd_frames(frames))
-    assert ticks_on_disk >= 2000 - 1000 * SYNC_EVERY_S - 100, ticks_on_disk
+    on_disk = {c["TickIndex"] for c in cmd_frames(frames)}
+    # what the plant received (stamped on arrival, so after the rig logged it)
+    received = [(f.timestamp, CODEC.decode(f, scaling=False).signals["TickIndex"])
+                for f in read_log(tmp_path / "plant.blf") if f.is_rx and f.arbitration_id == CMD_ID]
+    promised = [k for t, k in received if t < t_kill - SYNC_PROMISE_S]
+    assert len(promised) >= 1000           # 2 s ran: the promise covers most of them
+    missing = [k for k in promised if k not in on_disk]
+    assert not missing, (len(missing), missing[:5])
     # python-can's own reader reads the killed log as far as it goes, too
     assert len(read_log(log)) >= n - 1
 
