@@ -110,7 +110,7 @@ class RealtimeSession(LockstepSession):
         self.overruns = 0
         self.skipped = 0
         self.frames_per_tick_max = 0
-        self.log_forced_drains = 0  # periods that ended writing the log, slack or not (hil.wire.log.FrameLog.must_drain)
+        self.log_forced_drains = 0  # periods that ended writing the log, slack or not (FrameLog.must_drain)
         self.cpu_s = 0.0  # this process's CPU time in run(), spin included
         self.host_steal_pct = -1.0  # hypervisor steal over the last run() (hil.host.rtsched.steal_pct)
 

@@ -1,4 +1,4 @@
-"""Nothing lost: `eha rig`, `eha demo` and `eha faults` stopped by SIGINT or SIGTERM mid-run end at
+"""Nothing lost: `eha rig`, `eha demo` and `eha faults` stopped by SIGINT, SIGTERM or SIGHUP mid-run end at
 a period boundary with a complete, readable log, a record that says why and where, one line on
 stderr, the shell's exit code and no traceback; a SIGKILLed session leaves a log readable up to
 its last sync and a record that says it never finished."""
@@ -15,14 +15,19 @@ import threading
 import time
 
 import pytest
+from slcan_relay import SlcanRelay
 
 from firmware_py import constants as C
 from hil.controller.spawn import PlantProcess
 from hil.wire.codec import FrameCodec
 from hil.wire.log import SYNC_EVERY_S, read_log
+from hil.wire.protocol import CMD_STOP
 
 CODEC = FrameCodec()
 CMD_ID = CODEC.spec("EHA_CMD").frame_id
+# docs/architecture.md#stopping-a-run: the three signals a run stops cleanly on, and their reasons
+REASONS = {signal.SIGINT: "sigint", signal.SIGTERM: "sigterm", signal.SIGHUP: "sighup"}
+SIGNALS = list(REASONS)
 
 
 class Lines:
@@ -74,7 +79,7 @@ def cmd_frames(frames):
     return [CODEC.decode(f, scaling=False).signals for f in frames if not f.is_rx and f.arbitration_id == CMD_ID]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+@pytest.mark.parametrize("sig", SIGNALS, ids=REASONS.values())
 def test_rig_stopped_by_a_signal_keeps_everything_and_leaves_the_rig_safe(tmp_path, sig):
     plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
     try:
@@ -92,8 +97,7 @@ def test_rig_stopped_by_a_signal_keeps_everything_and_leaves_the_rig_safe(tmp_pa
     stop_lines = [ln for ln in stderr.splitlines() if ln.startswith("eha rig: stopped by")]
     assert len(stop_lines) == 1 and str(tmp_path / "frames.blf") in stop_lines[0]
     rec = json.loads((tmp_path / "session.json").read_text())
-    reason = {signal.SIGINT: "sigint", signal.SIGTERM: "sigterm"}[sig]
-    assert rec["status"] == "stopped" and rec["stop"]["reason"] == reason
+    assert rec["status"] == "stopped" and rec["stop"]["reason"] == REASONS[sig]
     k = rec["stop"]["at_tick"]
     assert 1000 <= k < 20000 and rec["metrics"]["ticks"] == k
     frames = read_log(tmp_path / "frames.blf")   # closed and complete
@@ -163,6 +167,37 @@ def test_a_killed_rig_session_on_a_busy_machine_keeps_every_frame_older_than_the
     assert len(read_log(log)) >= n - 1
 
 
+def test_a_second_signal_while_the_first_is_served_ends_the_rig_at_once(tmp_path):
+    """hil/host/stopping.py: the first SIGINT ends the loop and the rig is stopped (safe state,
+    then HIL_CTRL stop, whose HIL_ACK it waits for); a rig that never acts on the stop keeps it
+    waiting, and a second SIGINT then ends the process at once with 130: no stop line, and the
+    record still says "running" (it was never written again)."""
+    ctrl_id = CODEC.spec("HIL_CTRL").frame_id
+
+    def is_stop(msg) -> bool:
+        return msg.arbitration_id == ctrl_id and CODEC.decode(msg, scaling=False).signals["Command"] == CMD_STOP
+
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+    relay = SlcanRelay(plant.port, drop=is_stop)
+    try:
+        p, out, err = eha("rig", "--interface", "slcan", "--channel", relay.url, "--duration", "20",
+                          "--out", str(tmp_path))
+        err.wait_for("[rig] 1.0 / 20.0 s", 30.0)
+        os.kill(p.pid, signal.SIGINT)
+        assert relay.dropped_one.wait(30.0)     # the first signal is being served: the rig waits for its HIL_ACK
+        os.kill(p.pid, signal.SIGINT)
+        assert p.wait(30.0) == 130
+        stderr = err.rest()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10.0)
+        relay.close()
+        plant.terminate(10.0)
+    assert "Traceback" not in stderr and "stopped by" not in stderr
+    assert json.loads((tmp_path / "session.json").read_text())["status"] == "running"
+
+
 def test_log_recover_refuses_what_is_not_a_log(tmp_path):
     bad = tmp_path / "x.blf"
     bad.write_bytes(b"not a log at all")
@@ -171,7 +206,7 @@ def test_log_recover_refuses_what_is_not_a_log(tmp_path):
     assert r.returncode == 2 and str(bad) in r.stderr and not (tmp_path / "y.blf").exists()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+@pytest.mark.parametrize("sig", SIGNALS, ids=REASONS.values())
 def test_demo_stopped_by_a_signal(tmp_path, sig):
     p, out, err = eha("demo", "--duration", "30", "--out", str(tmp_path))
     out.wait_for("[demo] controlled: 1.0 / 30.0 s", 60.0)
@@ -180,24 +215,27 @@ def test_demo_stopped_by_a_signal(tmp_path, sig):
     stderr = err.rest()
     assert "Traceback" not in stderr and "eha demo: stopped by" in stderr
     rec = json.loads((tmp_path / "controlled" / "session.json").read_text())
-    assert rec["status"] == "stopped" and rec["stop"]["at_tick"] >= 1000
+    assert rec["status"] == "stopped" and rec["stop"] == {"reason": REASONS[sig], "at_tick": rec["stop"]["at_tick"]}
+    assert rec["stop"]["at_tick"] >= 1000
     frames = read_log(tmp_path / "controlled" / "frames.blf")
     assert len(frames) == rec["metrics"]["frames_logged"] and len(cmd_frames(frames)) == rec["stop"]["at_tick"]
     assert not (tmp_path / "passive").exists() and not (tmp_path / "demo_report.json").exists()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+@pytest.mark.parametrize("sig", SIGNALS, ids=REASONS.values())
 def test_faults_stopped_by_a_signal_writes_what_ran(tmp_path, sig):
     out_json = tmp_path / "m.json"
-    p, out, err = eha("faults", "--json", str(out_json), "--pre", "200", "--window", "10", "--post", "100")
+    only = ["frame_duplicate", "bad_crc", "stale_alive_counter"]   # three short cases (no reply timeouts)
+    p, out, err = eha("faults", "--json", str(out_json), "--pre", "200", "--window", "10", "--post", "100",
+                      *(a for f in only for a in ("--only", f)))
     err.wait_for("[faults] ", 120.0)       # the first case is done
     os.kill(p.pid, sig)
     assert p.wait(60.0) == 128 + sig
     stderr = err.rest()
-    reason = {signal.SIGINT: "sigint", signal.SIGTERM: "sigterm"}[sig]
+    reason = REASONS[sig]
     assert "Traceback" not in stderr and f"eha faults: stopped by {reason.upper()}" in stderr
     m = json.loads(out_json.read_text())
-    assert m["stop"]["reason"] == reason and 1 <= len(m["faults"]) < 12
+    assert m["stop"]["reason"] == reason and 1 <= len(m["faults"]) < len(only)
     assert m["faults"][0]["completed"] and m["faults"][0]["detected"]
     for r in m["faults"]:
         assert len(read_log(r["log"])) == r["frames_logged"]

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from live_checks import documented_fields, read_events
@@ -204,3 +205,55 @@ def test_rig_live_streams_the_realtime_session(tmp_path):
     last = events[-1]
     assert last["overruns"] == t["overruns"] + t["skipped_releases"]
     assert last["frames_tx"] == rec["metrics"]["frames_tx"] and last["dropped"] == 0
+
+
+def _child_running(parent: int, module: str) -> int:
+    """The pid of `parent`'s child process that runs `python -m module` (read from /proc)."""
+    for children in Path(f"/proc/{parent}/task").glob("*/children"):
+        for pid in children.read_text().split():
+            try:
+                argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if module.encode() in argv:
+                return int(pid)
+    raise AssertionError(f"no child of {parent} runs {module}")
+
+
+def test_the_session_goes_on_when_the_live_server_dies(tmp_path):
+    """docs/live.md: the loop never waits for the viewer. The server process killed in the middle
+    of a rig run: the run completes (every tick, the rig answering at the end, exit 0), the
+    --live-hold ends with the server, and the session's files are whole."""
+    from hil.controller.spawn import PlantProcess
+    from hil.wire.log import read_log
+
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "rig", "--interface", "slcan", "--channel",
+                                 plant.url, "--duration", "2", "--out", str(tmp_path / "rig"),
+                                 "--live", "127.0.0.1:0", "--live-hold", "60"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            lines = Lines(proc)
+            port = int(lines.wait_for("LIVE ", 60).rsplit(":", 1)[1].rstrip("/"))
+            server = _child_running(proc.pid, "hil.live.server")
+            events = read_events(port, timeout_s=60,
+                                 until=lambda ev: ev and ev[-1]["running"] and ev[-1]["tick"] >= 200)
+            os.kill(server, signal.SIGKILL)      # the live server dies mid-run
+            code = proc.wait(60)                 # well before the 60 s hold: the hold ends with the server
+            stderr = proc.stderr.read().decode()
+        finally:
+            if proc.poll() is None:
+                os.kill(proc.pid, signal.SIGKILL)  # our own child, by its pid
+                proc.wait(30)
+            proc.stdout.close()
+            proc.stderr.close()
+    finally:
+        plant.stop(10.0)
+    assert code == 0, stderr
+    assert "Traceback" not in stderr
+    assert events[-1]["tick"] < 2000
+    rec = json.loads((tmp_path / "rig" / "session.json").read_text())
+    assert rec["status"] == "complete" and rec["metrics"]["ticks"] == 2000 and rec["peer_answering_at_end"]
+    assert len(read_log(tmp_path / "rig" / "frames.blf")) == rec["metrics"]["frames_logged"]
+    assert (tmp_path / "rig" / "report.html").is_file()

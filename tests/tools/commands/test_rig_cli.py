@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 
@@ -90,6 +91,25 @@ def test_a_local_interface_is_accepted_and_a_silent_rig_is_exit_1(tmp_path):
              "--out", str(tmp_path / "o"), timeout=120)
     assert r.returncode == 1, (r.returncode, r.stderr)
     assert "refused" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_an_adapter_that_cannot_be_opened_is_exit_1_naming_it(tmp_path):
+    """An slcan URL to a loopback port where nothing listens (bound here, never listening, so no
+    other process can take it meanwhile): python-can cannot open the adapter, exit 1 with one
+    line naming the channel, and no session files."""
+    closed = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        closed.bind(("127.0.0.1", 0))
+        channel = f"socket://127.0.0.1:{closed.getsockname()[1]}"
+        r = _eha("rig", "--interface", "slcan", "--channel", channel, "--duration", "1", "--out", str(tmp_path / "o"),
+                 timeout=60)
+    finally:
+        closed.close()
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("eha rig: ") and channel in lines[0], r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    assert not (tmp_path / "o" / "session.json").exists() and not (tmp_path / "o" / "frames.blf").exists()
 
 
 def test_bad_bitrate_exits_2(tmp_path):
