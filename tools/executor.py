@@ -235,18 +235,34 @@ class Executor(ABC):
             progress(f"call {i + 1}/{len(items)} done")
         return out
 
-    def imap_calls(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any, Exception | None]]:
+    def imap_calls(self, fn: Callable[[Any], Any], items: Sequence[Any], stop=None,
+                   set_stop: Callable[[Any], None] | None = None) -> Iterator[tuple[int, Any, Exception | None]]:
         """fn(item) for every item, yielded as each call finishes: (index, result, None), or
         (index, None, error) when the call raised (or, with workers, its worker died), so one
         failed call never loses the others. Closing the generator early cancels what has not
-        finished (fn must be a module-level function and items plain data)."""
-        for i, item in enumerate(items):
-            try:
-                result = fn(item)
-            except Exception as exc:   # noqa: BLE001 - handed to the caller with its index
-                yield i, None, exc
-            else:
-                yield i, result, None
+        finished (fn must be a module-level function and items plain data).
+
+        `stop` (a hil.host.stopping.StopRequest) ends the calls early: once it is requested no
+        call starts and nothing more is yielded. `set_stop(request)` (module-level) makes the
+        request visible where the calls run, so that the calls under way end at their own next
+        check: here for the whole run; with workers, in every worker process once the stop
+        came, and the calls are then waited for (up to STOP_WAIT_S) before what is left is
+        cancelled. `set_stop(None)` clears it afterwards."""
+        if set_stop is not None:
+            set_stop(stop)
+        try:
+            for i, item in enumerate(items):
+                if stop is not None and stop.requested:
+                    return
+                try:
+                    result = fn(item)
+                except Exception as exc:   # noqa: BLE001 - handed to the caller with its index
+                    yield i, None, exc
+                else:
+                    yield i, result, None
+        finally:
+            if set_stop is not None:
+                set_stop(None)
 
     @property
     @abstractmethod
@@ -282,6 +298,11 @@ class InProcessExecutor(Executor):
     def _run_jobs(self, jobs, progress):
         return [evaluate_dicts(c, ev) for c, ev in jobs]
 
+
+# a stop request is looked at this often while calls run on workers (s)
+STOP_POLL_S = 0.2
+# how long the calls under way get to end by themselves after a stop before they are cancelled
+STOP_WAIT_S = 30.0
 
 _ADDRESS_RE = re.compile(r"^tcp://(?P<host>[A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
 
@@ -359,23 +380,52 @@ class DaskExecutor(Executor):
             progress(f"call {done}/{len(items)} done")
         return results
 
-    def imap_calls(self, fn, items):
-        from distributed import as_completed
+    def imap_calls(self, fn, items, stop=None, set_stop=None):
+        from distributed import wait
 
         futures = [self._client.submit(fn, item, pure=False) for item in items]
         index = {f.key: i for i, f in enumerate(futures)}
+        pending = set(futures)
         try:
-            for fut in as_completed(futures):
+            while pending:
+                if stop is not None and stop.requested:
+                    return
                 try:
-                    result = fut.result()
-                except Exception as exc:   # noqa: BLE001 - handed to the caller with its index
-                    yield index[fut.key], None, exc
-                else:
-                    yield index[fut.key], result, None
+                    # bounded waits, so a stop is seen within STOP_POLL_S, not at the next result
+                    done, _ = wait(list(pending), timeout=STOP_POLL_S, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    continue
+                for fut in sorted(done, key=lambda f: index[f.key]):
+                    pending.discard(fut)
+                    try:
+                        result = fut.result()
+                    except Exception as exc:   # noqa: BLE001 - handed to the caller with its index
+                        yield index[fut.key], None, exc
+                    else:
+                        yield index[fut.key], result, None
         finally:
-            pending = [f for f in futures if not f.done()]
-            if pending:
-                self._client.cancel(pending)
+            left = [f for f in futures if not f.done()]
+            if left and set_stop is not None and stop is not None and stop.requested:
+                self._stop_calls(left, set_stop, stop)
+                left = [f for f in futures if not f.done()]
+            if left:
+                self._client.cancel(left)
+
+    def _stop_calls(self, left, set_stop, stop) -> None:
+        """The stop in every worker process: the calls under way end at their next check (and
+        stop what they started), those not begun end at once; then cleared, as the workers of
+        an existing scheduler outlive this run."""
+        from distributed import wait
+
+        try:
+            self._client.run(set_stop, stop)
+            try:
+                wait(left, timeout=STOP_WAIT_S)
+            except TimeoutError:
+                pass
+            self._client.run(set_stop, None)
+        except Exception:   # noqa: BLE001 - a worker gone meanwhile: what is left is cancelled
+            pass
 
     def close(self) -> None:
         self._client.close()

@@ -19,7 +19,7 @@ from tools.campaign import invariants, scenario
 from tools.campaign.firmware import prepare, ref_for
 from tools.campaign.results import ResultStore, failed_invariants, write_tables
 from tools.campaign.spec import Campaign, Scenario
-from tools.executor import Executor, InProcessExecutor
+from tools.executor import Executor
 
 
 def describe(campaign: Campaign) -> str:
@@ -51,9 +51,9 @@ def run_campaign(campaign: Campaign, out: Path, make_executor: Callable[[], Exec
         if not stop.requested:
             with make_executor() as ex:
                 progress(f"[campaign] running on {ex.describe()}")
-                if isinstance(ex, InProcessExecutor):
-                    scenario.set_stop(stop)
-                calls = ex.imap_calls(scenario.run_job, jobs)
+                # the scenarios under way see the stop where they run (here, or on the workers)
+                # and end at their next tick, their plant processes stopped and logs closed
+                calls = ex.imap_calls(scenario.run_job, jobs, stop=stop, set_stop=scenario.set_stop)
                 done = 0
                 try:
                     for i, row, error in calls:
@@ -69,7 +69,6 @@ def run_campaign(campaign: Campaign, out: Path, make_executor: Callable[[], Exec
                                  f"({row['timing']['wall_s']} s; {time.perf_counter() - t0:.1f} s elapsed)")
                 finally:
                     calls.close()
-                    scenario.set_stop(None)
     if stop.requested:
         return stop.exit_code(), None
     rows = store.ordered()

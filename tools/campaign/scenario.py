@@ -38,8 +38,9 @@ from tools.campaign.firmware import FirmwareRef, constants_of, controller
 from tools.campaign.spec import PLANT_FAULTS, POLICIES, RunSettings, Scenario
 from tools.fwsim import PlantHal
 
-# set by the command when scenarios run in its own process: a signal ends the scenario under
-# way at its next tick, and that scenario is not recorded (a resume runs it again)
+# the campaign's stop request where the scenarios run (this process, or a worker's, set by the
+# executor: tools.executor.Executor.imap_calls): a signal ends the scenario under way at its
+# next tick, and that scenario is not recorded (a resume runs it again)
 _stop = None
 TIMING_KEYS = ("wall_s", "worker")
 
@@ -349,14 +350,18 @@ def _write_trace(path: Path, tr: invariants.Trace) -> None:
             w.writerow([k, row[0], row[1], row[2], int(row[3]), int(row[4]), row[5]])
 
 
-def run_job(job: dict) -> dict:
+def run_job(job: dict) -> dict | None:
     """One scenario: `job` holds `scenario` (Scenario), `firmware` (FirmwareRef), `run`
-    (RunSettings), `bounds` and `out` (the campaign's output directory). Returns its row."""
+    (RunSettings), `bounds` and `out` (the campaign's output directory). Returns its row, or
+    None when the campaign's stop request ended it (or came before it began): nothing to
+    record, a resume runs it."""
     sc: Scenario = job["scenario"]
     ref: FirmwareRef = job["firmware"]
     run: RunSettings = job["run"]
     out = Path(job["out"])
     sdir = out / "scenarios" / sc.id
+    if _stop is not None and _stop.requested:
+        return None   # the campaign was stopped before this call began
     t0 = time.perf_counter()
     row = {"id": sc.id, "index": sc.index, "name": sc.name, "axes": sc.axes(), "firmware_label": ref.label}
     timing = {"wall_s": None, "worker": f"{socket.gethostname()}:{os.getpid()}"}
@@ -399,7 +404,7 @@ def run_job(job: dict) -> dict:
         row.update(metrics=metrics, invariants=inv, error=error,
                    logs=f"scenarios/{sc.id}/" if sdir.exists() else "")
     except ScenarioStoppedError:
-        raise
+        return None   # its plant process stopped and its log closed on the way out (_wire)
     except Exception as exc:   # noqa: BLE001 - a crashed scenario is a row, never lost
         row.update(metrics={}, invariants=invariants.crashed(f"{type(exc).__name__}: {exc}"),
                    error=f"{type(exc).__name__}: {exc}", logs=f"scenarios/{sc.id}/" if sdir.exists() else "")

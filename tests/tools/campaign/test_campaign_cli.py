@@ -1,7 +1,7 @@
 """`eha campaign` as a user runs it: real subprocesses, real plant processes over 127.0.0.1, real
 files. campaigns/ci.toml passes every invariant; a campaign killed by SIGKILL mid-way and run
-again ends with the table of an uninterrupted run; SIGTERM stops it with 143 and what finished
-kept; a firmware built on a test-only constants module (dead time of one tick) fails
+again ends with the table of an uninterrupted run; SIGTERM or SIGHUP stops it with 128 + N and
+what finished kept; a firmware built on a test-only constants module (dead time of one tick) fails
 `dead_time` and exits 1."""
 
 from __future__ import annotations
@@ -149,13 +149,14 @@ def test_killed_campaign_resumes_to_the_same_table(ci_run, tmp_path):
     assert _table(out) == _table(reference)
 
 
-def test_sigterm_stops_with_143_and_keeps_what_finished(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["sigterm", "sighup"])
+def test_a_signal_stops_with_128_plus_n_and_keeps_what_finished(tmp_path, sig):
     out = tmp_path / "stopped"
     proc = subprocess.Popen(_argv(str(CI), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             cwd=REPO)
     try:
         _lines_until(proc, lambda line: line.startswith("[campaign] 1/"), 120)
-        os.kill(proc.pid, signal.SIGTERM)
+        os.kill(proc.pid, sig)
         code = proc.wait(60)
         err = proc.stderr.read().decode()
     finally:
@@ -164,11 +165,12 @@ def test_sigterm_stops_with_143_and_keeps_what_finished(tmp_path):
             proc.wait(10)
         proc.stdout.close()
         proc.stderr.close()
-    assert code == 143, err
-    assert "stopped by SIGTERM" in err and "Traceback" not in err
+    assert code == 128 + sig, err
+    assert f"stopped by {sig.name}" in err and "Traceback" not in err
     rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert 1 <= len(rows) < CI_SCENARIOS
-    assert not (out / "results.csv").exists()
+    for table in ("results.csv", "summary.json", "junit.xml", "report.html"):   # no tables of a partial run
+        assert not (out / table).exists(), table
 
 
 def _small(path: Path, extra: str = "", matrix: str = "") -> Path:
@@ -361,3 +363,53 @@ def test_two_workers_give_the_table_of_this_process(tmp_path):
         tables[bool(how)] = _table(out)
         assert ("LocalCluster of 2 worker processes" in r.stdout) == bool(how)
     assert len(tables[False]) == 4 and tables[True] == tables[False]
+
+
+def _processes_naming(text: str) -> list[int]:
+    """Pids of the processes on this machine whose command line holds `text` (read from /proc)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if text in cmdline:
+                pids.append(int(entry.name))
+    return pids
+
+
+def test_sigint_on_workers_cancels_the_pending_calls_and_a_resume_runs_only_what_is_missing(tmp_path):
+    """Ctrl-C on a campaign running on a LocalCluster: exit 130, the finished rows kept, no tables,
+    no plant process of it left; the same command again runs only the scenarios not in
+    results.jsonl and ends with the whole table."""
+    f = _small(tmp_path / "three.toml", matrix='mode = "wire"\nfirmware = "py"\nfaults = "none"')
+    f.write_text(f.read_text().replace("seed_range = [1, 1]", "seed_range = [1, 3]"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen(_argv(str(f), "--out", str(out), "--workers", "2"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=REPO)
+    try:
+        _lines_until(proc, lambda line: line.startswith("[campaign] 1/3 "), 180)
+        os.kill(proc.pid, signal.SIGINT)
+        code = proc.wait(60)
+        err = proc.stderr.read().decode()
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+    assert code == 130, err
+    assert "stopped by SIGINT" in err and "Traceback" not in err
+    kept = [json.loads(line)["id"] for line in (out / "results.jsonl").read_text().splitlines()]
+    assert 1 <= len(kept) < 3   # the first, maybe the second; the third began only as the first ended
+    assert not (out / "results.csv").exists() and not (out / "summary.json").exists()
+    # the scenarios under way and the cancelled calls left no plant process behind (their plant
+    # processes log into the output directory)
+    assert _processes_naming(str(out)) == []
+    r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert f"{len(kept)} scenario(s) already in" in r.stdout and f"{3 - len(kept)} to run" in r.stdout
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert [row["id"] for row in rows[:len(kept)]] == kept and len({row["id"] for row in rows}) == 3
+    assert len(_table(out)) == 3
