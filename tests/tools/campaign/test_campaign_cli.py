@@ -60,6 +60,23 @@ def _lines_until(proc: subprocess.Popen, predicate, timeout_s: float) -> list[st
     raise AssertionError(f"no such line within {timeout_s} s; got {lines[-5:]}")
 
 
+def _stopped_after(argv: list[str], first: str, sig: int, timeout_s: float) -> tuple[int, str]:
+    """Run `argv`, send `sig` to it (its pid) once a stdout line starts with `first`; its exit
+    code and stderr."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+    try:
+        _lines_until(proc, lambda line: line.startswith(first), timeout_s)
+        os.kill(proc.pid, sig)
+        code = proc.wait(60)
+        return code, proc.stderr.read().decode()
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+
+
 @pytest.fixture(scope="module")
 def ci_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("campaign") / "ci"
@@ -152,19 +169,7 @@ def test_killed_campaign_resumes_to_the_same_table(ci_run, tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["sigterm", "sighup"])
 def test_a_signal_stops_with_128_plus_n_and_keeps_what_finished(tmp_path, sig):
     out = tmp_path / "stopped"
-    proc = subprocess.Popen(_argv(str(CI), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            cwd=REPO)
-    try:
-        _lines_until(proc, lambda line: line.startswith("[campaign] 1/"), 120)
-        os.kill(proc.pid, sig)
-        code = proc.wait(60)
-        err = proc.stderr.read().decode()
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-        proc.stdout.close()
-        proc.stderr.close()
+    code, err = _stopped_after(_argv(str(CI), "--out", str(out)), "[campaign] 1/", sig, 120)
     assert code == 128 + sig, err
     assert f"stopped by {sig.name}" in err and "Traceback" not in err
     rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
@@ -386,19 +391,8 @@ def test_sigint_on_workers_cancels_the_pending_calls_and_a_resume_runs_only_what
     f = _small(tmp_path / "three.toml", matrix='mode = "wire"\nfirmware = "py"\nfaults = "none"')
     f.write_text(f.read_text().replace("seed_range = [1, 1]", "seed_range = [1, 3]"))
     out = tmp_path / "out"
-    proc = subprocess.Popen(_argv(str(f), "--out", str(out), "--workers", "2"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, cwd=REPO)
-    try:
-        _lines_until(proc, lambda line: line.startswith("[campaign] 1/3 "), 180)
-        os.kill(proc.pid, signal.SIGINT)
-        code = proc.wait(60)
-        err = proc.stderr.read().decode()
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-        proc.stdout.close()
-        proc.stderr.close()
+    code, err = _stopped_after(_argv(str(f), "--out", str(out), "--workers", "2"), "[campaign] 1/3 ", signal.SIGINT,
+                               180)
     assert code == 130, err
     assert "stopped by SIGINT" in err and "Traceback" not in err
     kept = [json.loads(line)["id"] for line in (out / "results.jsonl").read_text().splitlines()]

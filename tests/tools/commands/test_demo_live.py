@@ -176,18 +176,29 @@ def test_the_live_and_fault_flags_refuse_bad_input_with_one_line(argv, needle, t
     assert "LIVE" not in r.stdout and not (tmp_path / "out").exists()
 
 
+def _rig_live(plant, out, duration: str, stderr) -> tuple[subprocess.Popen, Lines, int]:
+    """`eha rig --live 127.0.0.1:0 --live-hold 60` against `plant`: the process, its stdout
+    lines and the live server's port (from its LIVE line)."""
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "rig", "--interface", "slcan", "--channel", plant.url,
+                             "--duration", duration, "--out", str(out), "--live", "127.0.0.1:0", "--live-hold", "60"],
+                            stdout=subprocess.PIPE, stderr=stderr)
+    lines = Lines(proc)
+    try:
+        port = int(lines.wait_for("LIVE ", 60).rsplit(":", 1)[1].rstrip("/"))
+    except BaseException:
+        os.kill(proc.pid, signal.SIGKILL)  # our own child, by its pid
+        proc.wait(30)
+        raise
+    return proc, lines, port
+
+
 def test_rig_live_streams_the_realtime_session(tmp_path):
     from hil.controller.spawn import PlantProcess
 
     plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "rig", "--interface", "slcan", "--channel",
-                                 plant.url, "--duration", "1", "--out", str(tmp_path / "rig"),
-                                 "--live", "127.0.0.1:0", "--live-hold", "60"],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        proc, lines, port = _rig_live(plant, tmp_path / "rig", "1", subprocess.DEVNULL)
         try:
-            lines = Lines(proc)
-            port = int(lines.wait_for("LIVE ", 60).rsplit(":", 1)[1].rstrip("/"))
             events = read_events(port, timeout_s=60, until=lambda ev: ev and not ev[-1]["running"])
             lines.wait_for("[rig] live view: holding ", 60)  # the run is over, the hold began
             os.kill(proc.pid, signal.SIGTERM)
@@ -229,13 +240,8 @@ def test_the_session_goes_on_when_the_live_server_dies(tmp_path):
 
     plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "60"])
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "rig", "--interface", "slcan", "--channel",
-                                 plant.url, "--duration", "2", "--out", str(tmp_path / "rig"),
-                                 "--live", "127.0.0.1:0", "--live-hold", "60"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc, lines, port = _rig_live(plant, tmp_path / "rig", "2", subprocess.PIPE)
         try:
-            lines = Lines(proc)
-            port = int(lines.wait_for("LIVE ", 60).rsplit(":", 1)[1].rstrip("/"))
             server = _child_running(proc.pid, "hil.live.server")
             events = read_events(port, timeout_s=60,
                                  until=lambda ev: ev and ev[-1]["running"] and ev[-1]["tick"] >= 200)
