@@ -105,14 +105,14 @@ class Fit:
 def _columns(rec: Record, effects: tuple[str, ...], sh: Shapes) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
     inf = np.inf
     gap = sh.gap_m if "backlash" in effects else 0.0
-    u = rec.cached(("play", gap), lambda: fx.backlash_record(rec.x, rec.v, gap)) if gap else rec.v
+    u = rec.cached(("play", gap), lambda: fx.backlash_record(rec.x_smooth, rec.v, gap)) if gap else rec.v
     leak = "leakage" in effects
     if leak:
         piston, law1 = u, leak_law(effects, sh)
         u = rec.cached(("leak", gap, sh.leak_m_s, law1), lambda: leak_motor_velocity(piston, law1, sh.leak_m_s))
-    cols: list[tuple[str, np.ndarray, float, float]] = [("ks", rec.x, -inf, inf)]
+    cols: list[tuple[str, np.ndarray, float, float]] = [("ks", rec.x_smooth, -inf, inf)]
     if "progressive_spring" in effects:
-        cols.append(("k3", fx.progressive_spring_force(rec.x, 1.0), 0.0, inf))
+        cols.append(("k3", fx.progressive_spring_force(rec.x_smooth, 1.0), 0.0, inf))
     if "damping_drift" in effects:
         law0 = nominal_law(rec)
         w = u
@@ -223,7 +223,7 @@ def _oil_linear(rec: Record, effects: tuple[str, ...], sh: Shapes, nominal: "Fit
     c = max(nominal.coef["c"], 1.0)
     c2 = max(nominal.coef["C2"], 0.0)
     if "backlash" in effects:
-        u = fx.backlash_record(rec.x, rec.v, sh.gap_m)
+        u = fx.backlash_record(rec.x_smooth, rec.v, sh.gap_m)
         du = np.gradient(u, rec.t)
     else:
         u, du = rec.v, rec.a
@@ -352,12 +352,18 @@ def _dead_band_from_current(rec: Record) -> float:
 def held_out_rss(rec: Record, fit: Fit) -> np.ndarray:
     """Squared error of each segment when the linear coefficients are refitted without it
     (the shape parameters stay as found on the whole record)."""
+    resid = held_out_residuals(rec, fit)
+    return np.array([float(np.sum(resid[s.start:s.stop] ** 2)) for s in rec.segments])
+
+
+def held_out_residuals(rec: Record, fit: Fit) -> np.ndarray:
+    """The residual of every sample predicted with its segment held out (held_out_rss)."""
     parts = [(fit.columns[s.start:s.stop], rec.f[s.start:s.stop]) for s in rec.segments]
     grams = [(m.T @ m, m.T @ y) for m, y in parts]
     g_all = sum(g for g, _ in grams)
     r_all = sum(r for _, r in grams)
-    out = np.empty(len(parts))
-    for i, ((m, y), (g, r)) in enumerate(zip(parts, grams)):
+    out = np.empty(rec.n)
+    for s, (m, y), (g, r) in zip(rec.segments, parts, grams):
         coef = _solve_gram(g_all - g, r_all - r, fit.lower, fit.upper)
-        out[i] = float(np.sum((y - m @ coef) ** 2))
+        out[s.start:s.stop] = y - m @ coef
     return out

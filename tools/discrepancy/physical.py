@@ -66,7 +66,7 @@ def bench_effects(fit: Fit, without: str | None = None) -> fx.BenchEffects:
 
 def plant_prediction(rec: Record, fit: Fit, without: str | None = None) -> np.ndarray:
     """The model's force through the plant's own code, plant_sim.effects.rod_force_record."""
-    return predict_motion(fit, rec, rec.t, rec.x, rec.v, rec.a, without)
+    return predict_motion(fit, rec, rec.t, rec.x_smooth, rec.v, rec.a, without)
 
 
 def predict_motion(fit: Fit, rec: Record, t: np.ndarray, x: np.ndarray, v: np.ndarray, a: np.ndarray,
@@ -115,7 +115,7 @@ def effect_parameters(rec: Record, fit: Fit, name: str) -> dict[str, float]:
         return {"k3_n_per_m3": be.progressive_spring_n_per_m3,
                 "stiffness_rise_at_peak_stroke_n_per_m": 3.0 * be.progressive_spring_n_per_m3 * xmax * xmax}
     if name == "damping_drift":
-        u = fx.backlash_record(rec.x, rec.v, eff.backlash_m)
+        u = fx.backlash_record(rec.x_smooth, rec.v, eff.backlash_m)
         energy = float(fx.dissipated_energy_record(rec.t, law.force(u), u)[-1])
         return {"drift_n_s_per_m_per_kj": be.damping_drift_n_s_per_m_per_kj, "energy_dissipated_kj": energy / 1000.0,
                 "inherent_damping_drop_n_s_per_m": be.damping_drift_n_s_per_m_per_kj * energy / 1000.0}

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_sim.params import ParamSet
-from tools.forcetest import ForceTest
+from tools.forcetest import DERIVATIVE_WINDOW_S, ForceTest
 
 MIN_SEGMENTS = 4
 
@@ -40,6 +40,12 @@ class Record:
     parts: list = field(default_factory=list)
     #: columns that cost a simulation (backlash play, oil column), keyed by their shape
     cache: dict = field(default_factory=dict)
+    #: the rod displacement the model sees (smooth_displacement); the recorded one when None
+    x_smooth: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.x_smooth is None:
+            self.x_smooth = self.x
 
     def cached(self, key: tuple, make):
         if key not in self.cache:
@@ -122,11 +128,29 @@ def find_segments(t: np.ndarray, x: np.ndarray, min_segments: int = MIN_SEGMENTS
     return segs
 
 
+def smooth_displacement(test: ForceTest) -> np.ndarray:
+    """The rod displacement less the sensor's noise: the local cubic over the derivative window
+    (tools.forcetest.DERIVATIVE_WINDOW_S), the same Savitzky-Golay fit whose slope is the
+    record's velocity. The rod is driven by the table and moves smoothly; its sensor does not.
+    The model's displacement columns use it, and above all the play operator of a backlash
+    does: on the raw channel, every backward flicker of the noise (a few um, against the 20 um
+    a sample at 5 kHz and 0.1 m/s travels) reopens the play and zeroes the damping velocity
+    there, so at a few kHz every trial gap fits worse than none."""
+    from scipy.signal import savgol_filter
+
+    x = test.displacement_m
+    win = max(5, int(round(DERIVATIVE_WINDOW_S * test.sample_rate_hz)) | 1)
+    if win > len(x):
+        win = len(x) if len(x) % 2 else len(x) - 1
+    return savgol_filter(x, win, 3)
+
+
 def prepare(test: ForceTest, params: ParamSet) -> Record:
     v, a = test.kinematics()
     segs = find_segments(test.time_s, test.displacement_m)
     return Record(test.source, test.time_s, test.displacement_m, v, a, test.force_n, test.current_a,
-                  segs, params, parts=[(0, len(test), float(np.median(np.diff(test.time_s))))])
+                  segs, params, parts=[(0, len(test), float(np.median(np.diff(test.time_s))))],
+                  x_smooth=smooth_displacement(test))
 
 
 #: the pause put between appended parts of a record (the table at rest)
@@ -139,7 +163,7 @@ def prepare_parts(tests: list[ForceTest], params: ParamSet) -> Record:
     MIN_SEGMENTS, so that a follow-up's evidence is held out segment by segment), its time
     shifted to start PART_GAP_S after the previous one ended. The current channel is kept only
     when every part has it."""
-    ts, xs, vs, as_, fs, cs, segs, parts = [], [], [], [], [], [], [], []
+    ts, xs, xss, vs, as_, fs, cs, segs, parts = [], [], [], [], [], [], [], [], []
     offset_t, offset_n, group0 = 0.0, 0, 0
     for test in tests:
         v, a = test.kinematics()
@@ -150,9 +174,11 @@ def prepare_parts(tests: list[ForceTest], params: ParamSet) -> Record:
         group0 = max(s.group for s in segs) + 1
         parts.append((offset_n, offset_n + len(test), float(np.median(np.diff(test.time_s)))))
         ts.append(t), xs.append(test.displacement_m), vs.append(v), as_.append(a), fs.append(test.force_n)
+        xss.append(smooth_displacement(test))
         cs.append(test.current_a)
         offset_t = float(t[-1]) + PART_GAP_S
         offset_n += len(test)
     current = np.concatenate(cs) if all(c is not None for c in cs) else None
     return Record(" + ".join(t.source for t in tests), np.concatenate(ts), np.concatenate(xs), np.concatenate(vs),
-                  np.concatenate(as_), np.concatenate(fs), current, segs, params, parts=parts)
+                  np.concatenate(as_), np.concatenate(fs), current, segs, params, parts=parts,
+                  x_smooth=np.concatenate(xss))
