@@ -12,9 +12,9 @@ the instant it flips), the lag that minimises the residual found on a grid of LA
 a bounded Brent step. The shift is a fractional delay by the discrete Fourier transform (an
 all-pass: white noise stays white with its variance, so the noise floor is untouched), on the
 force less the straight line through its first and last samples (no jump where the record wraps
-round), the line shifted exactly. The lag is applied when it lies in [-1, +1) sample periods and
-it lowers the Bayesian information criterion (one parameter more). A lag of a whole sample or
-more is left alone: it is what the sensor_delay candidate and its resolvability rule are for,
+round), the line shifted exactly. The lag is applied when it lies in [-1, +1) sample periods,
+is at least LAG_MIN_SAMPLES, and lowers the Bayesian information criterion (one parameter
+more). A lag of a whole sample or more is left alone: it is what the sensor_delay candidate and its resolvability rule are for,
 and the search reaches beyond one sample so that such a lag is not cut down to one sample and
 half aligned away. With several parts (a follow-up appended) one lag in seconds is fitted to the
 whole record and each part is moved by it on its own time base.
@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from plant_sim import effects as fx
 from tools.discrepancy.model import Shapes, _columns, _solve_gram
 from tools.discrepancy.record import Record
 
@@ -49,6 +50,13 @@ REVERSAL_SHARE = 0.1
 #: the selected model's lag may differ from the nominal model's by this much (samples) before
 #: the record is aligned anew and the selection repeated
 LAG_RECHECK_SAMPLES = 0.1
+#: a lag shorter than this (samples) is not applied: on records sampled in step, effects the
+#: model holds only to a sample (a friction step's flip, a column discretised otherwise) move
+#: the estimate by a few hundredths of a sample (up to 0.08 measured), and an integrating ADC's
+#: lag is a quarter sample or more
+LAG_MIN_SAMPLES = 0.1
+#: with a play in the model, the samples where a play this many times its gap is open are left out
+PLAY_MARGIN = 1.5
 
 
 def advance(values: np.ndarray, lag_samples: float) -> np.ndarray:
@@ -101,15 +109,21 @@ def _shifted_force(rec: Record, lag_s: float) -> np.ndarray:
     return np.concatenate([advance(rec.f[a:b], lag_s / dt) for a, b, dt in parts])
 
 
-def smooth_samples(rec: Record) -> np.ndarray:
+def smooth_samples(rec: Record, gap_m: float = 0.0) -> np.ndarray:
     """The samples the lag is estimated on: all but those near a velocity reversal (|v| below
     REVERSAL_SHARE of the segment's peak), where a dry-friction step or a play flips between
-    two samples and the instant it flips, not a lag of the channel, decides the residual."""
+    two samples and the instant it flips, not a lag of the channel, decides the residual.
+    With a play of `gap_m` in the model, also those where a play PLAY_MARGIN times as wide
+    would still be open: the force rises late after each reversal there, by the lost motion,
+    which a lag half mimics; a gap fitted a little too wide (it takes up part of a lag when
+    the shapes are refitted on the record as it came) then does not bend the lag."""
     keep = np.ones(rec.n, dtype=bool)
     for s in rec.segments:
         sl = slice(s.start, s.stop)
         peak = float(np.max(np.abs(rec.v[sl])))
         keep[sl] = np.abs(rec.v[sl]) >= REVERSAL_SHARE * peak
+    if gap_m > 0.0:
+        keep &= fx.backlash_record(rec.x_smooth, rec.v, PLAY_MARGIN * gap_m) != 0.0
     return keep
 
 
@@ -119,7 +133,7 @@ def align(rec: Record, effects: tuple[str, ...] = (), shapes: Shapes | None = No
     `shapes`, with that model (its linear coefficients refitted at each trial lag)."""
     dt = rec.sample_period_s
     _, mat, lo, hi = _columns(rec, tuple(effects), shapes or Shapes())
-    smooth = smooth_samples(rec)
+    smooth = smooth_samples(rec, (shapes or Shapes()).gap_m if "backlash" in effects else 0.0)
     mat = mat[smooth]
     gram = mat.T @ mat
 
@@ -146,8 +160,11 @@ def align(rec: Record, effects: tuple[str, ...] = (), shapes: Shapes | None = No
                   "candidate and its resolvability rule")
     elif bic_drop <= 0:
         reason = "the lag does not lower the information criterion: the record is in step"
+    elif abs(samples) < LAG_MIN_SAMPLES:
+        reason = (f"a lag of {samples:.3g} samples is below the {LAG_MIN_SAMPLES:g} sample the estimate resolves: "
+                  "the record is in step")
     else:
         reason = "aligned: a lag shorter than one sample period is a property of the acquisition"
-    applied = inside and bic_drop > 0
+    applied = inside and bic_drop > 0 and abs(samples) >= LAG_MIN_SAMPLES
     out = replace(rec, f=_shifted_force(rec, lag), cache={}) if applied else rec
     return out, Alignment(lag, dt, applied, bic_drop, 1.0 - best / rss0 if rss0 > 0 else 0.0, reason, tuple(effects))
