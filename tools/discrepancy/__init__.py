@@ -26,8 +26,10 @@ with it.
    repeats up to MAX_EFFECTS, then each named effect must still pass given the others.
    A clean file (also a noisy one) passes nothing and gets an empty list. An accepted
    candidate must also clear its resolvability limit (tools.discrepancy.resolution); rivals
-   that tie with the chosen one (tools.discrepancy.selection: extra held-out error within
-   2 standard errors or below one noise variance per sample) become its alternatives, and
+   that tie with the chosen one (tools.discrepancy.selection: not clearly worse on the
+   pieces of the record where the two fitted forces part by more than the noise; where none
+   do, extra held-out error within 2 standard errors or below one noise variance per sample)
+   become its alternatives, and
    for such a group tools.discrepancy.experiment designs the segment that tells them apart.
 4. The named effects are evaluated through plant_sim.effects.rod_force_record (the plant's
    own code) with the fitted sizes; the gap (NRMSE = RMS(measured - model) / std(measured))
@@ -42,11 +44,14 @@ with it.
    recursive estimate), refit_with_effects, samples, sample_rate_hz, residual and
    residual_after (diagnostics of step 2), selection (every candidate at every step, with
    resolvable, contribution_rms_n, resolvability_reason; ambiguity: the tie rule), resolution
-   (sample period, force noise floor, displacement LSB and noise, excitation band),
+   (sample period, force noise floor, displacement LSB and noise, excitation band, nominal
+   damping, record length, backlash_limits_m),
    alignment (lag_s, lag_samples, lag_ms, sample_period_s, applied, bic_drop, rss_reduction,
    limit_samples, search_samples, reason)};
    effects[i] also has alternatives [{name, parameters, residual_ratio,
-   held_out_rss_reduction, gap_after, mean_held_out_excess_error, standard_error, tie_limit}]
+   held_out_rss_reduction, gap_after, mean_held_out_excess_error, standard_error, tie_limit,
+   tie_rule, separating_segments, separating_pieces, separation, separating_excess_error,
+   position, position_limit}]
    and evidence.resolvability {rules [{rule, value, limit, margin}], resolvable, margin,
    reason}; candidates[i] = {name, step, parameters, held_out_rss_reduction, bic_drop,
    resolvable, resolvability, reason}: fits that passed the held-out test but are not named;

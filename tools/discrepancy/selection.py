@@ -3,12 +3,26 @@ segments, each accepted candidate checked against what the record can resolve
 (tools.discrepancy.resolution), rivals the data cannot tell apart kept as an ambiguity group,
 then a check that each named effect still passes given the others (step 3).
 
-"Equally well": a rival R ties the chosen candidate C when the rival's extra held-out error,
-per sample and in units of the force noise variance, d_i = (RSS_R,i - RSS_C,i) / (n_i sigma^2)
-on held-out segment i, has a mean over the segments within AMBIGUITY_SIGMAS standard errors of
-zero (the standard error from the spread of d_i across segments) or below AMBIGUITY_FLOOR = 1
-(the two predictions differ on held-out data by less than the noise itself: what a model error
-of a fraction of a sample, two discretisations of one rig, already does).
+"Equally well" is asked where the data can answer it. Two effects part by their physics in
+some segments and not in others (a compliant column and a late channel lag the damping force
+alike at a few Hz and part at 10 Hz; friction and an offset part by the direction of motion,
+a play and a friction by amplitude): there the two fitted models predict different forces.
+Each segment is cut into TIE_PIECES pieces, and a piece separates the two when their fitted
+forces differ there by at least the noise, s_b = mean((F_C - F_R)^2) / sigma^2 >=
+SEPARATION_FLOOR = 1. On those pieces, the rival R's extra held-out error per sample in noise
+variances, d_b = (e_R^2 - e_C^2) / sigma^2 averaged over the piece, is measured in units of the
+separation, q_b = d_b / s_b: where the measured force lies along the line from the rival's
+prediction (q = -1) to the chosen one's (q = +1), 0 halfway. R is clearly worse, and no
+alternative, when the mean of q_b over the separating pieces is above its two-sided 95 %
+Student-t bound (from the spread of q_b across pieces: two standard errors with many pieces,
+far more with two or three) and the mean of d_b there is above AMBIGUITY_FLOOR = 1; otherwise
+it ties. With fewer than two separating pieces nothing in the record separates them, and R
+ties when the mean of d_i = (RSS_R,i - RSS_C,i) / (n_i sigma^2) over the held-out segments is
+within AMBIGUITY_SIGMAS = 2 standard errors of zero (from the spread across segments) or below
+AMBIGUITY_FLOOR (the two predictions differ on held-out data by less than the noise itself:
+what a model error of a fraction of a sample, two discretisations of one rig, already does).
+Over whole segments the spread of d_i says little: it grows with the separation from slow
+segments to fast ones, so a rival far worse where the models part could pass as a tie.
 """
 
 from __future__ import annotations
@@ -17,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import t as student_t
 
 from tools.discrepancy.model import (
     CANDIDATES,
@@ -29,6 +44,7 @@ from tools.discrepancy.model import (
     _evaluate,
     composable,
     fit_model,
+    held_out_residuals,
     held_out_rss,
 )
 from tools.discrepancy.record import Record
@@ -36,6 +52,10 @@ from tools.discrepancy.resolution import Resolution, check, shape_sizes
 
 AMBIGUITY_SIGMAS = 2.0
 AMBIGUITY_FLOOR = 1.0
+#: pieces per segment for the separating test (a fast segment alone still gives several)
+TIE_PIECES = 4
+#: a piece separates two models when their fitted forces differ by this many noise variances per sample
+SEPARATION_FLOOR = 1.0
 
 
 @dataclass
@@ -80,13 +100,40 @@ def judge(rec: Record, base: Fit, base_cv: np.ndarray, cand: Fit, name: str, res
 
 
 def tie(rec: Record, res: Resolution, chosen: Verdict, rival: Verdict) -> dict:
-    """The ambiguity statistics of a rival against the chosen candidate (module docstring)."""
+    """The ambiguity statistics of a rival against the chosen candidate (module docstring):
+    the separating pieces' test when at least two pieces separate them, else the segments'."""
+    var = max(res.force_noise_n, 1e-9) ** 2
     n = np.array([s.stop - s.start for s in rec.segments], dtype=float)
-    d = (np.array(rival.segment_cv) - np.array(chosen.segment_cv)) / (n * max(res.force_noise_n, 1e-9) ** 2)
+    d = (np.array(rival.segment_cv) - np.array(chosen.segment_cv)) / (n * var)
     mean = float(d.mean())
     se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
     limit = max(AMBIGUITY_SIGMAS * se, AMBIGUITY_FLOOR)
-    return {"mean_excess_error": mean, "standard_error": se, "limit": limit, "tied": abs(mean) <= limit}
+    out = {"mean_excess_error": mean, "standard_error": se, "limit": limit, "tied": abs(mean) <= limit,
+           "rule": "segments", "separating_segments": [], "separating_pieces": 0}
+    apart = (chosen.fit.pred - rival.fit.pred) ** 2 / var
+    excess = (held_out_residuals(rec, rival.fit) ** 2 - held_out_residuals(rec, chosen.fit) ** 2) / var
+    sep, dev, where = [], [], []
+    for seg in rec.segments:
+        edges = np.linspace(seg.start, seg.stop, TIE_PIECES + 1).astype(int)
+        for a, b in zip(edges[:-1], edges[1:]):
+            s_b = float(np.mean(apart[a:b])) if b > a else 0.0
+            if s_b >= SEPARATION_FLOOR:
+                sep.append(s_b)
+                dev.append(float(np.mean(excess[a:b])))
+                where.append(seg.index)
+    if len(sep) < 2:
+        return out
+    q = np.array(dev) / np.array(sep)
+    q_mean = float(q.mean())
+    q_se = float(q.std(ddof=1) / math.sqrt(len(q)))
+    q_limit = float(student_t.ppf(0.975, len(q) - 1)) * q_se
+    d_mean = float(np.mean(dev))
+    worse = q_mean > q_limit and d_mean > AMBIGUITY_FLOOR
+    out.update({"rule": "separating pieces", "separating_segments": sorted(set(where)),
+                "separating_pieces": len(q), "separation": float(np.mean(sep)),
+                "separating_excess_error": d_mean, "position": q_mean, "position_standard_error": q_se,
+                "position_limit": q_limit, "tied": not worse})
+    return out
 
 
 def select_effects(rec: Record, nominal: Fit, res: Resolution,

@@ -32,7 +32,14 @@ from tools.discrepancy.model import (
 from tools.discrepancy.physical import effect_parameters, physical, plant_prediction
 from tools.discrepancy.record import Record, prepare, prepare_parts
 from tools.discrepancy.resolution import Resolution, check, resolution_of, shape_sizes
-from tools.discrepancy.selection import AMBIGUITY_FLOOR, AMBIGUITY_SIGMAS, Verdict, select_effects
+from tools.discrepancy.selection import (
+    AMBIGUITY_FLOOR,
+    AMBIGUITY_SIGMAS,
+    SEPARATION_FLOOR,
+    TIE_PIECES,
+    Verdict,
+    select_effects,
+)
 from tools.discrepancy.timing import LAG_RECHECK_SAMPLES, align
 from tools.forcetest import ForceTest
 from tools.identify import identify
@@ -99,6 +106,13 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
             rec, alignment = rec2, again
             rec.cache.clear()  # its columns were built on the first pass's nominal law
             nominal, resid0, res, final, chosen, steps = _fit_record(rec, progress)
+        elif not again.applied and not alignment.applied:
+            # the record stays as it came either way, and the selected model's estimate is the
+            # one that has the effects in it: a play's lost motion, which the nominal model
+            # reads as a lag of a sample or more, is the play's
+            progress(f"  channel timing with {', '.join(final.effects)}: {again.reason} "
+                     f"({again.lag_samples:+.3g} samples)")
+            alignment = again
     pred_after = plant_prediction(rec, final) if final.effects else nominal.pred
     gap_before, gap_after = nrmse(rec.f, nominal.pred), nrmse(rec.f, pred_after)
     effects_out = []
@@ -120,6 +134,13 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
                 "mean_held_out_excess_error": stats["mean_excess_error"],
                 "standard_error": stats["standard_error"],
                 "tie_limit": stats["limit"],
+                "tie_rule": stats["rule"],
+                "separating_segments": stats["separating_segments"],
+                "separating_pieces": stats["separating_pieces"],
+                "separation": stats.get("separation"),
+                "separating_excess_error": stats.get("separating_excess_error"),
+                "position": stats.get("position"),
+                "position_limit": stats.get("position_limit"),
             })
             groups.append((v.name, alt.name, final, rival))
         effects_out.append({
@@ -216,9 +237,13 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
     nominal_out["resolution"] = res.to_dict()
     nominal_out["alignment"] = alignment.to_dict()
     nominal_out["selection"]["ambiguity"] = (
-        "a rival ties when its extra held-out error per sample, in noise variances, averaged over segments, is "
-        "within %.0f standard errors of 0 (from its spread across segments) or below %.2f"
-        % (AMBIGUITY_SIGMAS, AMBIGUITY_FLOOR))
+        "on the pieces (%d a segment) where the two fitted forces differ by >= %.0f noise variance per sample, a "
+        "rival is no alternative when the measured force lies on the chosen side of halfway between them beyond "
+        "the 95 %% Student-t bound (from the spread across pieces) and its extra held-out error there exceeds "
+        "%.2f noise variances per sample; with fewer than two such pieces it ties when its extra held-out error "
+        "per sample, in noise variances, averaged over segments, is within %.0f standard errors of 0 (from its "
+        "spread across segments) or below %.2f"
+        % (TIE_PIECES, SEPARATION_FLOOR, AMBIGUITY_FLOOR, AMBIGUITY_SIGMAS, AMBIGUITY_FLOOR))
     report = _finite({"effects": effects_out, "gap_before": gap_before, "gap_after": gap_after,
                       "nominal": nominal_out, "segments": segments_out, "candidates": candidates,
                       "notes": notes, "next_experiment": next_experiment})
