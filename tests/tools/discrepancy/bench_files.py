@@ -23,7 +23,7 @@ pipeline loss C2 v|v|, spring ks in parallel. Hidden effects, as the hardware ha
   absorbed, the energy found by fixed-point iteration (three passes) of the drifted force.
 
 Measurement chain: force noise (Gaussian) then quantisation to the ADC step; displacement noise
-2 um quantised to `lsb_x_m` (1 um); current noise 10 mA quantised to 5 mA; velocity (when
+`noise_x_m` (2 um) quantised to `lsb_x_m` (1 um); current noise 10 mA quantised to 5 mA; velocity (when
 logged) with 0.5 mm/s noise; with `drift`, a slow zero drift of the load cell (1.5 N over the
 test, a ramp plus a slow wave) and of the displacement sensor (15 um).
 
@@ -83,6 +83,10 @@ class BenchCase:
     generator: str = "A"
     lsb_x_m: float = 1e-6
     drift: bool = False
+    noise_x_m: float = 2e-6
+    #: "exact": the physics of the file separates the hidden effect from its rivals, so an
+    #: ambiguity group is a failure (classify); "" admits a group containing it
+    expect: str = ""
 
 
 def imposed_motion(t: np.ndarray, segments) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -311,7 +315,7 @@ def simulate_with_truth(case: BenchCase) -> tuple[dict[str, np.ndarray], np.ndar
         f_s = f_s + sensor_drift(ts, 1.5, end, 0.3)
         x_true = x_true + sensor_drift(ts, 15e-6, end, 1.1)
     f_s = np.round((f_s + rng.normal(0.0, case.noise_n, len(ts))) / case.lsb_n) * case.lsb_n
-    x_s = np.round((x_true + rng.normal(0.0, 2e-6, len(ts))) / case.lsb_x_m) * case.lsb_x_m
+    x_s = np.round((x_true + rng.normal(0.0, case.noise_x_m, len(ts))) / case.lsb_x_m) * case.lsb_x_m
     out = {"time_s": ts, "displacement_m": x_s, "force_N": f_s}
     if case.velocity:
         out["velocity_m_s"] = v_true + rng.normal(0.0, 5e-4, len(ts))
@@ -418,6 +422,36 @@ def _case_for(name: str, hidden: dict, gen: str, k: int) -> BenchCase:
                      lsb_x_m=(1e-6, 5e-6, 1e-5)[k % 3], drift=k % 2 == 0)
 
 
+#: 0.5-3 Hz, all at 30 mm (the sweep of a play beside another effect); and a shorter one at 5 kHz
+SWEEP_30MM = ((0.5, 0.030, 3), (1.0, 0.030, 4), (2.0, 0.030, 6), (3.0, 0.030, 9))   # 16 s
+SHORT_30MM = ((0.5, 0.030, 2), (1.0, 0.030, 3), (2.0, 0.030, 4), (3.0, 0.030, 6))   # 11 s
+#: up to 10 Hz: where a compliant column and a late channel part (the column's lag saturates)
+SWEEP_10HZ = ((0.5, 0.030, 3), (1.0, 0.030, 4), (2.5, 0.020, 5), (5.0, 0.010, 10), (10.0, 0.005, 20))  # 16 s
+
+
+def resolving_cases(generator: str) -> tuple[BenchCase, ...]:
+    """Files whose physics tells the hidden effects apart, so each must be named exactly: a
+    sub-millimetre play (total gap 0.2-1 mm) beside a force offset or Coulomb friction at 1-5
+    kHz, with a displacement sensor of 5 um noise (every backward flicker of it at a few kHz
+    reopened a play run on the raw channel); and a compliant oil column on segments up to 10
+    Hz, where a column and a late channel part."""
+    g = generator
+    seed = 300 if g == "A" else 400
+    plays = (({"backlash": 0.4e-3, "force_offset": 30.0}, 5000, SHORT_30MM),
+             ({"backlash": 0.2e-3, "coulomb_friction": 40.0}, 2000, SWEEP_30MM),
+             ({"backlash": 0.6e-3, "coulomb_friction": 30.0}, 5000, SHORT_30MM),
+             ({"backlash": 1.0e-3, "force_offset": 20.0}, 1000, SWEEP_30MM))
+    out = [BenchCase(f"{g}_play_{1e3 * h['backlash']:g}mm_{'offset' if 'force_offset' in h else 'friction'}_"
+                     f"{rate / 1000:g}kHz", h, rate, segs, noise_n=3.0, lsb_n=0.5, seed=seed + j, generator=g,
+                     noise_x_m=5e-6, expect="exact")
+           for j, (h, rate, segs) in enumerate(plays)]
+    for j, (k, rate) in enumerate(((1.5e5, 1000), (3.0e5, 1000), (1.0e6, 2000))):
+        out.append(BenchCase(f"{g}_oil_{k:g}_10Hz", {"oil_compressibility": k}, rate, SWEEP_10HZ,
+                             noise_n=(3.0, 3.0, 2.0)[j], load_ohm=1.0, seed=seed + 10 + j, generator=g,
+                             lsb_x_m=(1e-6, 5e-6, 1e-6)[j], drift=j == 1, expect="exact"))
+    return tuple(out)
+
+
 def case_set(generator: str) -> tuple[BenchCase, ...]:
     cases, k = [], 0
     for name, sizes in SIZES.items():
@@ -433,7 +467,7 @@ def case_set(generator: str) -> tuple[BenchCase, ...]:
                                current=j == 0, velocity=j == 0, seed=200 + j, generator=generator,
                                lsb_x_m=1e-5, drift=drift))
         k += 1
-    return tuple(cases)
+    return tuple(cases) + resolving_cases(generator)
 
 
 ALL_CASES = case_set("A") + case_set("B")
@@ -452,8 +486,9 @@ CI_CASES = tuple(c for c in ALL_CASES if c.name in {
 def classify(case: BenchCase, report: dict) -> tuple[str, str]:
     """(outcome, detail) of one file: "exact" (the named set is the hidden set, no
     alternatives), "group" (ambiguity groups name it: one member of each named effect's group,
-    chosen or alternative, makes the hidden set), "null" (nothing hidden, nothing named), or
-    "fail"."""
+    chosen or alternative, makes the hidden set; not for a case that expects "exact"), "null"
+    (nothing hidden, nothing named), or "fail" (also when no delay is hidden and the channel
+    timing reads a lag of a sample or more)."""
     named = [e["name"] for e in report["effects"]]
     groups = [{e["name"], *(a["name"] for a in e.get("alternatives", []))} for e in report["effects"]]
     hidden = set(case.hidden)
@@ -465,8 +500,14 @@ def classify(case: BenchCase, report: dict) -> tuple[str, str]:
         return "fail", f"gap {report['gap_before']:.4f} -> {report['gap_after']:.4f}: less than 40 % shrink"
     if not hidden:
         return ("null", "") if not named else ("fail", f"null file names {named}")
+    lag = report["nominal"]["alignment"]["lag_samples"]
+    if "sensor_delay" not in hidden and not -1.0 < lag < 1.0:
+        return "fail", f"no delay hidden, but the channel timing reads a lag of {lag:.3g} samples"
     if set(named) == hidden and all(len(g) == 1 for g in groups):
         return "exact", ""
+    if case.expect == "exact":
+        return "fail", f"hidden {sorted(hidden)} and told apart by the file, named {named}, groups " \
+                       f"{[sorted(g) for g in groups]}"
     if len(groups) == len(hidden) and _covers(groups, hidden):
         return "group", f"groups {[sorted(g) for g in groups]}"
     return "fail", f"hidden {sorted(hidden)}, named {named}, groups {[sorted(g) for g in groups]}"

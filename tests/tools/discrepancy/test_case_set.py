@@ -23,7 +23,8 @@ def test_the_subset_is_representative():
     assert {n for c in subset for n in c.hidden} == set(bench_files.SIZES)
     assert min(c.sample_rate_hz for c in subset) == 250 and max(c.sample_rate_hz for c in subset) == 5000
     assert any(c.drift for c in subset) and any(not c.hidden for c in subset)
-    assert len(bench_files.ALL_CASES) == 2 * (2 * len(bench_files.SIZES) + len(bench_files.PAIRS) + 3)
+    assert len(bench_files.ALL_CASES) == 2 * (2 * len(bench_files.SIZES) + len(bench_files.PAIRS) + 3
+                                              + len(bench_files.resolving_cases("A")))
 
 
 @pytest.mark.parametrize("case", bench_files.CI_CASES, ids=[c.name for c in bench_files.CI_CASES])
