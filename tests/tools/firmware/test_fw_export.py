@@ -14,7 +14,8 @@ from firmware_py.controller import Controller
 from tools.commands.export import HEADER_NAME, SCENARIOS, render_header
 from tools.firmware.export import read_vectors
 
-GOLDEN = Path(__file__).parent / "golden"
+# the golden vectors are the firmware's (tests/firmware/golden, read by the C tests too)
+GOLDEN = Path(__file__).resolve().parents[2] / "firmware" / "golden"
 GCC = shutil.which("gcc")
 
 
