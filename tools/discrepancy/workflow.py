@@ -106,10 +106,11 @@ def analyse(test: ForceTest | list[ForceTest], params: ParamSet, progress=lambda
             rec, alignment = rec2, again
             rec.cache.clear()  # its columns were built on the first pass's nominal law
             nominal, resid0, res, final, chosen, steps = _fit_record(rec, progress)
-        elif not again.applied and not alignment.applied:
+        elif not again.applied and not alignment.applied and "sensor_delay" not in final.effects:
             # the record stays as it came either way, and the selected model's estimate is the
             # one that has the effects in it: a play's lost motion, which the nominal model
-            # reads as a lag of a sample or more, is the play's
+            # reads as a lag of a sample or more, is the play's (a named delay takes the lag
+            # into the model, so there the nominal estimate stands)
             progress(f"  channel timing with {', '.join(final.effects)}: {again.reason} "
                      f"({again.lag_samples:+.3g} samples)")
             alignment = again
