@@ -76,8 +76,11 @@ def test_follow_up_on_a_rig_through_python_can(tmp_path):
     cmd = [sys.executable, "-m", "tools.cli", "discrepancy", str(first.log_path), "--no-png", "--quiet"]
     assert subprocess.run([*cmd, "--json", str(plan)], capture_output=True, timeout=300).returncode == 0
     nx = json.loads(plan.read_text())["next_experiment"]
+    # the client connects after its first pass over the test (tens of seconds on a loaded
+    # machine): the table waits as long as the command may take, not the default 30 s
     rig = PlantProcess(["--mode", "bench", "--transport", "slcan", "--port", "0", "--params", str(params),
-                        "--segments", nx["segments_flag"], "--effect", effect, "--force-noise-n", "2", "--seed", "4"])
+                        "--segments", nx["segments_flag"], "--effect", effect, "--force-noise-n", "2", "--seed", "4",
+                        "--accept-timeout", "300"])
     try:
         out = tmp_path / "disc.json"
         proc = subprocess.run([*cmd, "--json", str(out), "--follow-up", "--interface", "slcan",
