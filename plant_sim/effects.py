@@ -232,12 +232,17 @@ class DamperLaw:
 
 def _solve_quadratic(a: float, b: float, rhs: float) -> float:
     """The root u >= 0 of a u^2 + b u = rhs (rhs >= 0), stable for a -> 0 (this form never
-    subtracts nearly equal numbers); 0 for rhs = 0."""
+    subtracts nearly equal numbers); 0 for rhs = 0. With a = 0 it is rhs / b, the same number
+    where b^2 does not underflow, and right where it does."""
+    if a == 0.0:
+        return rhs / b if b > 0.0 else 0.0
     den = b + math.sqrt(b * b + 4.0 * a * rhs)
     return 2.0 * rhs / den if den > 0.0 else 0.0
 
 
 def _solve_quadratic_array(a: float, b: float, rhs: np.ndarray) -> np.ndarray:
+    if a == 0.0:
+        return rhs / b if b > 0.0 else np.zeros_like(rhs)
     den = b + np.sqrt(b * b + 4.0 * a * rhs)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(den > 0.0, 2.0 * rhs / np.where(den > 0.0, den, 1.0), 0.0)
@@ -309,20 +314,22 @@ def bypass_velocity(piston_velocity_m_s: Num, damper: "DamperLaw", leakage_m_s_a
         d_out = b_out * b_out - 4.0 * (1.0 - s * a) * c_out
         den_out = b_out + np.sqrt(np.maximum(d_out, 0.0))
         with np.errstate(divide="ignore", invalid="ignore"):
-            w_in = np.where(den_in > 0.0, 2.0 * m * m / np.where(den_in > 0.0, den_in, 1.0), 0.0)
+            w_in = np.where(den_in > 0.0, m * (2.0 * m / np.where(den_in > 0.0, den_in, 1.0)), 0.0)
             w_out = np.where(den_out > 0.0, 2.0 * c_out / np.where(den_out > 0.0, den_out, 1.0), 0.0)
-        return np.sign(piston_velocity_m_s) * np.where(m <= band_edge, w_in, w_out)
+        # |w| <= |u| holds for the exact root; the clamp keeps it against the last bit of rounding
+        return np.sign(piston_velocity_m_s) * np.minimum(np.where(m <= band_edge, w_in, w_out), m)
     m = abs(piston_velocity_m_s)
     if m <= band_edge:
         b = 2.0 * m + s * c0
-        num = 2.0 * m * m
         den = b + math.sqrt(max(s * (4.0 * m * c0 + s * c0 * c0 + 4.0 * a * m * m), 0.0))
-    else:
-        b = 2.0 * m + s * c1
-        c = m * m + s * ce * vd
-        num = 2.0 * c
-        den = b + math.sqrt(max(b * b - 4.0 * (1.0 - s * a) * c, 0.0))
-    return math.copysign(num / den if den > 0.0 else 0.0, piston_velocity_m_s)
+        # 2 m^2 / den as m (2 m / den): no underflow of m^2, and exactly m where no force acts
+        return math.copysign(min(m * (2.0 * m / den), m) if den > 0.0 else 0.0, piston_velocity_m_s)
+    b = 2.0 * m + s * c1
+    c = m * m + s * ce * vd
+    num = 2.0 * c
+    den = b + math.sqrt(max(b * b - 4.0 * (1.0 - s * a) * c, 0.0))
+    # |w| <= |u| holds for the exact root; the clamp keeps it against the last bit of rounding
+    return math.copysign(min(num / den, m) if den > 0.0 else 0.0, piston_velocity_m_s)
 
 
 def progressive_spring_force(position_m: Num, k3_n_per_m3: float) -> Num:

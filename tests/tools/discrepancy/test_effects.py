@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from plant_sim import effects as fx
@@ -211,6 +211,12 @@ def test_bypass_velocity_solves_its_equation_on_scalars_and_arrays():
 @settings(max_examples=100, deadline=None)
 @given(u=speeds, c0=st.floats(0, 2000), ce=st.floats(0, 3000), a=st.floats(0, 3000),
        vd=st.floats(0, 0.05), leak=st.floats(0.001, 1.0), scale=st.floats(1e-3, 1e4))
+# a flat dead band: 2 u^2 / 2u rounded twice came out one ulp above u, and u^2 underflowed to 0
+@example(u=0.005990833818354195, c0=0.0, ce=1.0, a=0.0, vd=0.03125, leak=1.0, scale=1.0)
+@example(u=8.720270559930423e-162, c0=0.0, ce=1.0, a=0.0, vd=0.03125, leak=1.0, scale=1.0)
+@example(u=1e-300, c0=0.0, ce=1.0, a=0.0, vd=0.03125, leak=1.0, scale=1.0)
+# the inverse at the band's edge with a tiny linear term: c0^2 underflowed and doubled the velocity
+@example(u=0.03125, c0=1.045240666753826e-194, ce=1.0, a=0.0, vd=0.03125, leak=1.0, scale=1.0)
 def test_bypass_velocity_is_exact_on_the_whole_law(u, c0, ce, a, vd, leak, scale):
     """The closed form solves w + L sign(g) sqrt(|g(w)| / 1 kN) = u on every piece of the law
     (dead band, pipeline term, a large C2 with a large leak), keeps |w| <= |u| and the sign,

@@ -13,7 +13,7 @@ import pytest
 
 from plant_sim.params import load_params
 from tools.discrepancy import analyse
-from tools.forcetest import read_forcetest
+from tools.forcetest.file import read_forcetest
 
 PARAMS = load_params("paper_table1")
 
