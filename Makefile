@@ -27,7 +27,7 @@ PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
 DURATIONS      = awk '/slowest .* durations/ {p = 1; print; next} p && /^[0-9.]+s +(setup|call|teardown) / {print; next} p {exit}' \
                  $(1)/test-log.txt > $(1)/test-durations.txt
 
-.PHONY: venv demo test test-latest lint lock bench clean table2-search discrepancy-cases campaign-nightly
+.PHONY: venv demo test test-latest lint lock bench clean table2-search bench-test-search discrepancy-cases campaign-nightly
 
 venv: $(STAMP)
 
@@ -92,6 +92,14 @@ TABLE2_WORKERS ?= 2
 table2-search: $(STAMP)
 	$(PY) -m tools.table2_search --workers $(TABLE2_WORKERS) --max-nfev 15 --popsize 8 --maxiter 30 \
 	    --out tools/data/table2_search.json --plots docs/table2
+
+# The same search over the readings of the paper's bench test (docs/bench-test.md): where the
+# sine enters, the rig's sprung mass, controller or fixed resistance, the RMS window and the
+# accelerometer's band. About 20 min on 2 cores; writes the committed tools/data/bench_search.json.
+BENCH_WORKERS ?= 2
+bench-test-search: $(STAMP)
+	$(PY) -m tools.bench_test --workers $(BENCH_WORKERS) --max-nfev 12 --popsize 6 --maxiter 15 \
+	    --out tools/data/bench_search.json
 
 # The nightly scenario campaign (campaigns/nightly.toml, docs/workflows.md#scenario-campaigns):
 # 2448 scenarios on a LocalCluster of CAMPAIGN_WORKERS processes, by hand, never in `make test`

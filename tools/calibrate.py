@@ -186,9 +186,15 @@ class Calibration:
                                                  for s in set(upd_both) | set(upd_before)})
         return before, after
 
+    def _evaluate(self, flat: list[ParamSet]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Table 2's and the bench test's metrics of the sets (a bench reading other than
+        today's measures the bench on its rig: tools.bench_test.BenchCalibration)."""
+        t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
+        return t2, bench
+
     def _simulate(self, pairs: list[tuple[ParamSet, ParamSet]]) -> np.ndarray:
         flat = [ps for pair in pairs for ps in pair]
-        t2, bench = self.ex.evaluate_many(flat, [self.t2_ev, self.b_ev])
+        t2, bench = self._evaluate(flat)
         t2 = {**t2, "eta": t2[self.eta_key]}
         self.n_sims += 2 * len(flat)
         r = np.array([residuals_from_metrics(t2, bench, 2 * j, 2 * j + 1) for j in range(len(pairs))])

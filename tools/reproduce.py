@@ -10,11 +10,14 @@ headline policy, and beside them "paper", "comparison" (differences, targets met
 "reading" (this run's reading of the paper's unstated choices, tools.table2), "readings" (every
 reading of the committed search with its four changes) and "feasibility" (per figure the
 readings that reach it, or the optimiser's best and its box); docs/table2.md explains them.
+"bench" carries the same three for the bench test's readings (tools.bench_test,
+docs/bench-test.md): "reading", "readings" and "feasibility" (sigma_a, sigma_preg and both).
 
 eta is reported in percent here, as the paper prints it (simulate_batch gives the ratio)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -83,13 +86,21 @@ def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLIC
               t2_road: RoadSpec | None = None, b_road: RoadSpec | None = None,
               plots_dir: Path | None = None, progress=lambda _m: None, headline_policy: str = HEADLINE_POLICY,
               eta_definition: str = "eq22", reading: dict[str, Any] | None = None,
-              search: dict[str, Any] | None = None) -> dict[str, Any]:
+              search: dict[str, Any] | None = None, bench_reading=None,
+              bench_search: dict[str, Any] | None = None) -> dict[str, Any]:
     """Table 2 and the bench test for every policy; `headline_policy` (the reading of the control
     law) and `eta_definition` (plant_sim.metrics.ETA_READINGS) are the headline's readings,
     `reading` describes the whole reading of this run and `search` is the committed Table 2
-    search (tools.table2.load_search) whose readings and feasibility the report carries."""
+    search (tools.table2.load_search) whose readings and feasibility the report carries.
+    `bench_reading` (tools.bench_test.BenchReading, default today's) is the rig the bench test
+    runs on, and `bench_search` the committed bench search (tools.bench_test.load_search)."""
+    from tools.bench_test import BenchReading, bench_pair
+
     t2_road = t2_road or table2_road()
+    bench_reading = bench_reading or BenchReading()
     b_road = b_road or bench_road()
+    b_duration = b_road.duration_s
+    b_road = bench_reading.road(b_duration, b_road.dt_s)
     if headline_policy not in policies:
         policies = (headline_policy, *policies)
     per_policy: dict[str, Any] = {}
@@ -99,7 +110,8 @@ def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLIC
         progress(f"policy {policy}: Table 2 road")
         t2, t2_m = simulate_pair(ex, before, after, t2_road, policy, keep, eta_definition)
         progress(f"policy {policy}: bench sine")
-        bench, b_m = simulate_pair(ex, before, after, b_road, policy, keep, eta_definition)
+        bench, b_m = bench_pair(ex, before, after, bench_reading, policy, duration_s=b_duration, dt_s=b_road.dt_s,
+                                keep_series=keep, eta_definition=eta_definition)
         per_policy[policy] = {"table2": t2, "bench": bench, "comparison": compare(t2, bench)}
         if keep:
             series = {"table2": t2_m, "bench": b_m}
@@ -112,9 +124,16 @@ def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLIC
 
         table2["readings"] = readings_summary(search)
         table2["feasibility"] = search["feasibility"]
+    bench = dict(head["bench"])
+    bench["reading"] = dataclasses.asdict(bench_reading)
+    if bench_search is not None:
+        from tools.bench_test import readings_summary as bench_readings
+
+        bench["readings"] = bench_readings(bench_search)
+        bench["feasibility"] = bench_search["feasibility"]
     report: dict[str, Any] = {
         "table2": table2,
-        "bench": head["bench"],
+        "bench": bench,
         "headline_policy": headline_policy,
         "paper": {"table2": PAPER_TABLE2, "bench": PAPER_BENCH},
         "comparison": head["comparison"],

@@ -235,11 +235,13 @@ def run_reading_job(job: dict[str, Any]) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- the search design
 
-def ofat_readings() -> list[Reading]:
-    """Today's reading, then every other level of every factor, one at a time."""
-    out = [Reading()]
-    for name, levels in FACTORS.items():
-        out += [replace(Reading(), **{name: lv}) for lv in levels[1:]]
+def ofat_readings(base=None, factors: dict[str, tuple] = FACTORS) -> list:
+    """Today's reading (`base`, default Reading()), then every other level of every factor, one
+    at a time (tools.bench_test uses the same design over its own factors)."""
+    base = Reading() if base is None else base
+    out = [base]
+    for name, levels in factors.items():
+        out += [replace(base, **{name: lv}) for lv in levels[1:]]
     return out
 
 
@@ -258,34 +260,38 @@ def mark_consistent(rows: Sequence[dict[str, Any]]) -> float:
     return bound
 
 
-def movement(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Per figure and factor: the largest |change - today's change| over the factor's
-    consistent levels, in % of the paper's change (rows: today's and the one-factor ones)."""
+def movement(rows: Sequence[dict[str, Any]], factors: dict[str, tuple] = FACTORS,
+             paper: dict[str, float] = PAPER_TABLE2["change_pct"], parse=None) -> dict[str, dict[str, float]]:
+    """Per figure of `paper` and factor: the largest |change - today's change| over the factor's
+    consistent levels, in % of the paper's change (rows: today's and the one-factor ones;
+    `parse` turns a row's reading back into its object, default reading_from_dict)."""
+    parse = parse or reading_from_dict
     today = next(r for r in rows if r["id"] == "today")
-    out: dict[str, dict[str, float]] = {k: {} for k in KEYS}
-    for name in FACTORS:
-        mine = [r for r in rows if list(reading_from_dict(r["reading"]).changed()) == [name]
-                and r.get("consistent", True)]
-        for k in KEYS:
-            d = [abs(r["change_pct"][k] - today["change_pct"][k]) / abs(PAPER_TABLE2["change_pct"][k]) * 100.0
+    out: dict[str, dict[str, float]] = {k: {} for k in paper}
+    for name in factors:
+        mine = [r for r in rows if list(parse(r["reading"]).changed()) == [name] and r.get("consistent", True)]
+        for k in paper:
+            d = [abs(r["change_pct"][k] - today["change_pct"][k]) / abs(paper[k]) * 100.0
                  for r in mine if math.isfinite(r["change_pct"][k])]
             out[k][name] = max(d, default=0.0)
     return out
 
 
-def pair_readings(move: dict[str, dict[str, float]], top: int = 2) -> tuple[list[list[str]], list[Reading]]:
-    """For each figure its `top` most moving factors as a pair; every combination of their
-    non-default levels (deduplicated over the figures)."""
+def pair_readings(move: dict[str, dict[str, float]], top: int = 2, factors: dict[str, tuple] = FACTORS,
+                  base=None) -> tuple[list[list[str]], list]:
+    """For each figure of `move` its `top` most moving factors as a pair; every combination of
+    their non-default levels from `base` (default Reading()), deduplicated over the figures."""
+    base = Reading() if base is None else base
     pairs: list[list[str]] = []
-    for k in KEYS:
+    for k in move:
         best = sorted(move[k], key=lambda f: -move[k][f])[:top]
-        pr = sorted(best, key=list(FACTORS).index)
+        pr = sorted(best, key=list(factors).index)
         if pr not in pairs and len(pr) == 2 and all(move[k][f] > 0 for f in pr):
             pairs.append(pr)
-    out: list[Reading] = []
+    out: list = []
     for f1, f2 in pairs:
-        for l1, l2 in itertools.product(FACTORS[f1][1:], FACTORS[f2][1:]):
-            r = replace(Reading(), **{f1: l1, f2: l2})
+        for l1, l2 in itertools.product(factors[f1][1:], factors[f2][1:]):
+            r = replace(base, **{f1: l1, f2: l2})
             if r not in out:
                 out.append(r)
     return pairs, out
@@ -317,14 +323,11 @@ def optimise_figure(ex: Executor, row: dict[str, Any], key: str, *, popsize: int
     right, both damping ratios inside eq (30)'s 0.2..0.4) that brings `key`'s change nearest the
     paper. scipy's differential evolution, the whole population in one batch per generation,
     seeded with the row's calibrated values."""
-    from scipy.optimize import differential_evolution
-
     reading = reading_from_dict(row["reading"])
     params = [FIT_PARAMETERS[k] for k in fit_list(reading)]
     lo = np.array([p.lo for p in params])
     hi = np.array([p.hi for p in params])
     paper = PAPER_TABLE2["change_pct"]
-    history: list[float] = []
     n_sims = [0]
 
     def objective(u: np.ndarray) -> np.ndarray:
@@ -345,15 +348,7 @@ def optimise_figure(ex: Executor, row: dict[str, Any], key: str, *, popsize: int
         return f
 
     x0 = np.array([(row["fitted"][p.key] - p.lo) / (p.hi - p.lo) for p in params])
-
-    def callback(xk, convergence=None):
-        history.append(float(objective(np.asarray(xk)[:, None])[0]))
-        progress(f"{key}: generation {len(history)}, best objective {history[-1]:.4f}")
-
-    t0 = time.perf_counter()
-    res = differential_evolution(objective, [(0.0, 1.0)] * len(params), popsize=popsize, maxiter=maxiter,
-                                 seed=seed, x0=x0, polish=False, vectorized=True, updating="deferred",
-                                 tol=1e-3, callback=callback)
+    res, conv = evolve(objective, x0, popsize=popsize, maxiter=maxiter, seed=seed, label=key, progress=progress)
     best_fitted = {p.key: float(lo[i] + res.x[i] * (hi[i] - lo[i])) for i, p in enumerate(params)}
     vals = table2_values(ex, reading, [sets_from_fitted(reading, best_fitted)], check=False)[0]
     j = judge(vals["change_pct"])
@@ -365,13 +360,32 @@ def optimise_figure(ex: Executor, row: dict[str, Any], key: str, *, popsize: int
         "within_band": j["within_band"][key], "fitted": best_fitted,
         "box": {p.key: [p.lo, p.hi] for p in params},
         "objective": "|change / paper - 1| + 10 per wrong sign + xi outside 0.2..0.4 / 0.02",
-        "convergence": {"optimiser": "scipy.optimize.differential_evolution", "popsize": popsize,
-                        "population": popsize * len(params), "maxiter": maxiter, "nit": int(res.nit),
-                        "nfev": int(res.nfev), "n_sims": n_sims[0], "success": bool(res.success),
-                        "message": str(res.message), "best_objective": float(res.fun),
-                        "start_objective": float(objective(x0[:, None])[0]),
-                        "history": history, "elapsed_s": time.perf_counter() - t0},
+        "convergence": {**conv, "n_sims": n_sims[0]},
     }
+
+
+def evolve(objective, x0: np.ndarray, *, popsize: int, maxiter: int, seed: int, label: str,
+           progress=lambda _m: None):
+    """scipy's differential evolution over the unit box of len(x0) coordinates, vectorised (the
+    objective takes (n, S) and returns (S,)), seeded with x0, without polishing: the result and
+    its convergence record (the best objective after each generation in `history`)."""
+    from scipy.optimize import differential_evolution
+
+    history: list[float] = []
+
+    def callback(xk, convergence=None):
+        history.append(float(objective(np.asarray(xk)[:, None])[0]))
+        progress(f"{label}: generation {len(history)}, best objective {history[-1]:.4f}")
+
+    t0 = time.perf_counter()
+    start = float(objective(x0[:, None])[0])
+    res = differential_evolution(objective, [(0.0, 1.0)] * len(x0), popsize=popsize, maxiter=maxiter, seed=seed,
+                                 x0=x0, polish=False, vectorized=True, updating="deferred", tol=1e-3,
+                                 callback=callback)
+    return res, {"optimiser": "scipy.optimize.differential_evolution", "popsize": popsize,
+                 "population": popsize * len(x0), "maxiter": maxiter, "nit": int(res.nit), "nfev": int(res.nfev),
+                 "success": bool(res.success), "message": str(res.message), "best_objective": float(res.fun),
+                 "start_objective": start, "history": history, "elapsed_s": time.perf_counter() - t0}
 
 
 BEST_KEYS = ("reading", "best_change_pct", "best_distance_pct", "change_pct", "all_signs", "xi", "within_band",
@@ -403,13 +417,15 @@ def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, A
 
 # ---------------------------------------------------------------- the committed file
 
-def load_search(path: Path = SEARCH_FILE) -> dict[str, Any]:
+def load_search(path: Path = SEARCH_FILE, schema: str = SCHEMA, version: int = VERSION,
+                what: str = "the Table 2 search results") -> dict[str, Any]:
+    """A committed search file (this one's, or another search's with its schema and version)."""
     try:
         d = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: cannot read the Table 2 search results: {exc}") from None
-    if d.get("schema") != SCHEMA or d.get("version") != VERSION:
-        raise InputError(f"{path}: expected schema {SCHEMA!r} version {VERSION}")
+        raise InputError(f"{path}: cannot read {what}: {exc}") from None
+    if d.get("schema") != schema or d.get("version") != version:
+        raise InputError(f"{path}: expected schema {schema!r} version {version}")
     return d
 
 

@@ -44,12 +44,15 @@ def log(m: str) -> None:
     print(f"[table2-search] {m}", file=sys.stderr, flush=True)
 
 
-def run_stage(ex, readings, stage: str, max_nfev: int) -> list[dict[str, Any]]:
+def run_stage(ex, readings, stage: str, max_nfev: int, *, job=run_reading_job, keys=KEYS,
+              log=log) -> list[dict[str, Any]]:
+    """Calibrate under every reading, one `job` call per reading on the executor's workers
+    (tools.bench_test runs its readings through here too, with its own job and figures)."""
     jobs = [{"reading": _as_dict(r), "max_nfev": max_nfev} for r in readings]
-    rows = ex.map_calls(run_reading_job, jobs, progress=lambda m: log(f"{stage}: {m}"))
+    rows = ex.map_calls(job, jobs, progress=lambda m: log(f"{stage}: {m}"))
     for r in rows:
         r["stage"] = stage
-        log(f"  {r['id']:45s} " + " ".join(f"{k} {r['change_pct'][k]:+7.2f}" for k in KEYS)
+        log(f"  {r['id']:45s} " + " ".join(f"{k} {r['change_pct'][k]:+7.2f}" for k in keys)
             + f"  cost {r['calibration']['cost']:.2f}")
     return rows
 

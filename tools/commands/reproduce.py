@@ -13,6 +13,9 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic
 from plant_sim.metrics import ETA_READINGS
 from plant_sim.params import load_params
+from tools.bench_test import ACCELEROMETER_BANDS, CONTROLS, EXCITATIONS, WINDOWS, BenchReading, sprung_mass_arg
+from tools.bench_test import SEARCH_FILE as BENCH_SEARCH_FILE
+from tools.bench_test import load_search as load_bench_search
 from tools.executor import POLICIES, add_executor_arguments, check_executor_args, executor_from_args, positive_float
 from tools.paper import BENCH_KEYS, KEYS, PAPER_BENCH, PAPER_TABLE2, UNITS, bench_road, table2_road
 from tools.reproduce import HEADLINE_POLICY, reproduce
@@ -51,6 +54,17 @@ def print_report(r: dict[str, Any], stream=sys.stdout) -> None:
                 print(f"  {k:11s} no reading within 30 %; best {b['best_change_pct']:+.2f} % (paper "
                       f"{f['paper_change_pct']:+.2f} %) under {b['reading']}, optimised over {len(f['box'])} "
                       f"parameters", file=stream)
+    if "feasibility" in r["bench"]:
+        print(f"Bench test under its readings ({len(r['bench']['readings'])} searched, docs/bench-test.md):",
+              file=stream)
+        for k, f in r["bench"]["feasibility"].items():
+            if "reached_by" in f:
+                print(f"  {k:11s} within 30 % under {len(f['reached_by'])} reading(s), e.g. {f['reached_by'][0]}",
+                      file=stream)
+            else:
+                b = f["best"]
+                print(f"  {k:11s} no reading within 30 %; best {b['best_distance_pct']:.1f} % from the paper under "
+                      f"{b['reading']}, optimised over {len(f['box'])} parameters", file=stream)
     print("All policies (change % before -> after; Table 2 | bench):", file=stream)
     for pol, blk in r["policies"].items():
         t, bb = blk["table2"], blk["bench"]
@@ -89,6 +103,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--table2-search", metavar="JSON", default=str(SEARCH_FILE),
                    help="the Table 2 search whose readings and feasibility the report carries "
                         "(default the committed tools/data/table2_search.json)")
+    b = p.add_argument_group("readings of the bench test's unstated choices (docs/bench-test.md#readings; "
+                             "defaults: today's)")
+    b.add_argument("--bench-excitation", choices=EXCITATIONS, default="tyre",
+                   help="where the 2 Hz sine enters: the table under the tyre (default), under the wheel with the "
+                        "tyre bypassed, or at the suspension's lower mount")
+    b.add_argument("--bench-sprung-mass", type=sprung_mass_arg, default="quarter_car", metavar="quarter_car|KG",
+                   help="the sprung mass on the rig: the quarter car's (default) or the rig's own, in kg")
+    b.add_argument("--bench-control", choices=CONTROLS, default="controller",
+                   help="the control law runs (default) or the EHA holds its fixed passive resistance, before and "
+                        "after")
+    b.add_argument("--bench-window", choices=WINDOWS, default="whole",
+                   help="the RMS over the run from its start (default) or over the same length from 5 s on")
+    b.add_argument("--bench-accelerometer", choices=tuple(ACCELEROMETER_BANDS), default="none",
+                   help="the accelerometer chain's band: none (the true x2'', default) or 0.5..20 Hz")
+    b.add_argument("--bench-search", metavar="JSON", default=str(BENCH_SEARCH_FILE),
+                   help="the bench test search whose readings and feasibility the report carries "
+                        "(default the committed tools/data/bench_search.json)")
     add_executor_arguments(p)
 
 
@@ -99,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
                              g0_scale=ROAD_INTENSITY[args.road_intensity])
     bb = bench_road(args.duration, args.dt)
     search = load_search(Path(args.table2_search))
+    bench_search = load_bench_search(Path(args.bench_search))
+    bench_reading = BenchReading(excitation=args.bench_excitation, sprung_mass=args.bench_sprung_mass,
+                                 control=args.bench_control, window=args.bench_window,
+                                 accelerometer=args.bench_accelerometer)
     before = load_params(args.before)
     after = load_params(args.after)
     if args.discharge_topology != "set":
@@ -118,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
                       plots_dir=Path(args.plots) if args.plots else None,
                       progress=lambda m: print(f"[reproduce] {m}", file=sys.stderr, flush=True),
                       headline_policy=args.headline_policy, eta_definition=args.eta_definition,
-                      reading=reading, search=search)
+                      reading=reading, search=search, bench_reading=bench_reading, bench_search=bench_search)
     print_report(r)
     write_json_atomic(args.json, r)
     return 0
