@@ -98,7 +98,7 @@ table2-search: $(STAMP)
 # accelerometer's band. About 20 min on 2 cores; writes the committed tools/data/bench_search.json.
 BENCH_WORKERS ?= 2
 bench-test-search: $(STAMP)
-	$(PY) -m tools.bench_test --workers $(BENCH_WORKERS) --max-nfev 12 --popsize 6 --maxiter 15 \
+	$(PY) -m tools.bench_test_search --workers $(BENCH_WORKERS) --max-nfev 12 --popsize 6 --maxiter 15 \
 	    --out tools/data/bench_search.json
 
 # The nightly scenario campaign (campaigns/nightly.toml, docs/workflows.md#scenario-campaigns):

@@ -22,7 +22,8 @@ into FirmwareBuildError).
     |   +-- LiveAddressError          hil.live.address: a --live address refused or that cannot be served
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
-    |       ReadingError, DiscrepancyInputError, Mf4FormatError      (tools)
+    |       ReadingError, BenchReadingError, DiscrepancyInputError,
+    |       Mf4FormatError                                           (tools)
     |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
     |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file
     +-- TransportError                a link failed (device, peer, plant process)

@@ -12,7 +12,7 @@ Table 2 and the bench test exactly as `eha calibrate` does (tools.calibrate, the
 values, bounds, residuals and weights), the bench residuals measured on the reading's rig, and
 the two bench changes are set beside the paper's.
 
-The search (`make bench-test-search`, `python -m tools.bench_test`, never part of `make test`)
+The search (`make bench-test-search`, tools/bench_test_search.py, never part of `make test`)
 follows Table 2's (tools.table2, docs/table2.md#search):
 1. today's reading, then one factor at a time from it (every other level of every factor);
 2. for each bench figure the two factors that moved it most over their consistent levels, and
@@ -29,12 +29,9 @@ The result is one committed JSON file (SEARCH_FILE); tests recompute some of its
 from __future__ import annotations
 
 import argparse
-import itertools
-import json
 import math
-import sys
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -42,6 +39,7 @@ import numpy as np
 
 from eha_common.errors import InputError
 from plant_sim.params import ParamSet, params_from_dict
+from tools import table2
 from tools.calibrate import DEFAULT_FIT, FIT_PARAMETERS, XI_MAX, XI_MIN, XI_TOL, Calibration, run_calibration
 from tools.executor import Evaluation, Executor, RoadSpec, require_converged
 from tools.paper import BENCH_KEYS, CHANGE_TOLERANCE_PCT, PAPER_BENCH, bench_road
@@ -96,15 +94,14 @@ BENCH_FLAGS = {
 
 def sprung_mass_arg(text: str):
     """--bench-sprung-mass: "quarter_car" or a mass in kg (> 0)."""
+    from tools.executor import positive_float
+
     if text == "quarter_car":
         return text
     try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected quarter_car or a mass in kg, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected quarter_car or a mass in kg > 0, got {text!r}")
-    return v
+        return positive_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected quarter_car or a mass in kg > 0, got {text!r}") from None
 
 
 @dataclass(frozen=True)
@@ -368,53 +365,20 @@ def run_reading_job(job: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- the search design
+# Table 2's design over the bench factors (tools.table2): today and one factor at a time, the
+# consistency bound (tools.table2.mark_consistent, used as it is), and the pairs
+# of the factors that move each bench figure most.
 
 def ofat_readings() -> list[BenchReading]:
-    out = [BenchReading()]
-    for name, levels in BENCH_FACTORS.items():
-        out += [replace(BenchReading(), **{name: lv}) for lv in levels[1:]]
-    return out
-
-
-CONSISTENT_COST_FACTOR = 3.0      # as Table 2's (tools.table2.CONSISTENT_COST_FACTOR)
-
-
-def mark_consistent(rows: Sequence[dict[str, Any]]) -> float:
-    bound = CONSISTENT_COST_FACTOR * next(r for r in rows if r["id"] == "today")["calibration"]["cost"]
-    for r in rows:
-        r["consistent"] = bool(r["calibration"]["cost"] <= bound)
-    return bound
+    return table2.ofat_readings(BenchReading(), BENCH_FACTORS)
 
 
 def movement(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Per bench figure and factor: the largest |change - today's change| over the factor's
-    consistent levels, in % of the paper's change."""
-    today = next(r for r in rows if r["id"] == "today")
-    out: dict[str, dict[str, float]] = {k: {} for k in BENCH_KEYS}
-    for name in BENCH_FACTORS:
-        mine = [r for r in rows if list(bench_reading_from_dict(r["reading"]).changed()) == [name]
-                and r.get("consistent", True)]
-        for k in BENCH_KEYS:
-            d = [abs(r["change_pct"][k] - today["change_pct"][k]) / abs(PAPER_BENCH["change_pct"][k]) * 100.0
-                 for r in mine if math.isfinite(r["change_pct"][k])]
-            out[k][name] = max(d, default=0.0)
-    return out
+    return table2.movement(rows, BENCH_FACTORS, PAPER_BENCH["change_pct"], bench_reading_from_dict)
 
 
-def pair_readings(move: dict[str, dict[str, float]], top: int = 2) -> tuple[list[list[str]], list[BenchReading]]:
-    pairs: list[list[str]] = []
-    for k in BENCH_KEYS:
-        best = sorted(move[k], key=lambda f: -move[k][f])[:top]
-        pr = sorted(best, key=list(BENCH_FACTORS).index)
-        if pr not in pairs and len(pr) == 2 and all(move[k][f] > 0 for f in pr):
-            pairs.append(pr)
-    out: list[BenchReading] = []
-    for f1, f2 in pairs:
-        for l1, l2 in itertools.product(BENCH_FACTORS[f1][1:], BENCH_FACTORS[f2][1:]):
-            r = replace(BenchReading(), **{f1: l1, f2: l2})
-            if r not in out:
-                out.append(r)
-    return pairs, out
+def pair_readings(move: dict[str, dict[str, float]]) -> tuple[list[list[str]], list[BenchReading]]:
+    return table2.pair_readings(move, 2, BENCH_FACTORS, BenchReading())
 
 
 # ---------------------------------------------------------------- per figure, the answer
@@ -443,8 +407,6 @@ def optimise(ex: Executor, row: dict[str, Any], key: str, *, popsize: int = 6, m
     Table 2's road) that brings `key`'s bench change nearest the paper ("both": the larger of the
     two distances). scipy's differential evolution, the population in one batch per road per
     generation, seeded with the row's calibrated values."""
-    from scipy.optimize import differential_evolution
-
     from tools.table2 import Reading, sets_from_fitted, table2_values
 
     reading = bench_reading_from_dict(row["reading"])
@@ -453,7 +415,6 @@ def optimise(ex: Executor, row: dict[str, Any], key: str, *, popsize: int = 6, m
     lo = np.array([p.lo for p in params])
     hi = np.array([p.hi for p in params])
     paper = PAPER_BENCH["change_pct"]
-    history: list[float] = []
     n_sims = [0]
 
     def fitted_of(u):
@@ -480,16 +441,8 @@ def optimise(ex: Executor, row: dict[str, Any], key: str, *, popsize: int = 6, m
         return f
 
     x0 = np.array([(row["fitted"][p.key] - p.lo) / (p.hi - p.lo) for p in params])
-
-    def callback(xk, convergence=None):
-        history.append(float(objective(np.asarray(xk))[0]))
-        progress(f"{key} under {row['id']}: generation {len(history)}, best objective {history[-1]:.4f}")
-
-    t0 = time.perf_counter()
-    start = float(objective(x0)[0])
-    res = differential_evolution(objective, [(0.0, 1.0)] * len(params), popsize=popsize, maxiter=maxiter,
-                                 seed=seed, x0=x0, polish=False, vectorized=True, updating="deferred",
-                                 tol=1e-3, callback=callback)
+    res, conv = table2.evolve(objective, x0, popsize=popsize, maxiter=maxiter, seed=seed,
+                              label=f"{key} under {row['id']}", progress=progress)
     best_fitted = fitted_of(res.x)
     v = bench_values(ex, reading, [sets_from_fitted(t2r, best_fitted)], t2r.control_law)[0]
     j = judge(v["change_pct"])
@@ -504,11 +457,7 @@ def optimise(ex: Executor, row: dict[str, Any], key: str, *, popsize: int = 6, m
         "box": {p.key: [p.lo, p.hi] for p in params},
         "objective": ("max over sigma_a, sigma_Preg of " if key == "both" else "")
         + "|change / paper - 1| + 10 per wrong bench sign + Table 2's xi outside 0.2..0.4 / 0.02",
-        "convergence": {"optimiser": "scipy.optimize.differential_evolution", "popsize": popsize,
-                        "population": popsize * len(params), "maxiter": maxiter, "nit": int(res.nit),
-                        "nfev": int(res.nfev), "n_sims": n_sims[0], "success": bool(res.success),
-                        "message": str(res.message), "best_objective": float(res.fun), "start_objective": start,
-                        "history": history, "elapsed_s": time.perf_counter() - t0},
+        "convergence": {**conv, "n_sims": n_sims[0]},
     }
 
 
@@ -545,13 +494,7 @@ def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, A
 # ---------------------------------------------------------------- the committed file
 
 def load_search(path: Path = SEARCH_FILE) -> dict[str, Any]:
-    try:
-        d = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: cannot read the bench test search results: {exc}") from None
-    if d.get("schema") != SCHEMA or d.get("version") != VERSION:
-        raise InputError(f"{path}: expected schema {SCHEMA!r} version {VERSION}")
-    return d
+    return table2.load_search(path, SCHEMA, VERSION, "the bench test search results")
 
 
 def readings_summary(d: dict[str, Any]) -> list[dict[str, Any]]:
@@ -559,114 +502,3 @@ def readings_summary(d: dict[str, Any]) -> list[dict[str, Any]]:
     return [{"id": r["id"], "stage": r["stage"], "flags": r["flags"], "change_pct": r["change_pct"],
              "all_signs": r["all_signs"], "within_band": r["within_band"], "consistent": r["consistent"],
              "calibration_cost": r["calibration"]["cost"]} for r in d["rows"]]
-
-
-# ---------------------------------------------------------------- the search, end to end
-
-def log(m: str) -> None:
-    print(f"[bench-test-search] {m}", file=sys.stderr, flush=True)
-
-
-def run_stage(ex: Executor, readings: Sequence[BenchReading], stage: str, max_nfev: int) -> list[dict[str, Any]]:
-    jobs = [{"reading": asdict(r), "max_nfev": max_nfev} for r in readings]
-    rows = ex.map_calls(run_reading_job, jobs, progress=lambda m: log(f"{stage}: {m}"))
-    for r in rows:
-        r["stage"] = stage
-        log(f"  {r['id']:45s} " + " ".join(f"{k} {r['change_pct'][k]:+7.2f}" for k in BENCH_KEYS)
-            + f"  cost {r['calibration']['cost']:.2f}")
-    return rows
-
-
-def search(ex: Executor, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    rows = run_stage(ex, ofat_readings(), "ofat", max_nfev)
-    rows[0]["stage"] = "today"
-    cost_bound = mark_consistent(rows)
-    move = movement(rows)
-    pairs, pair_rs = pair_readings(move)
-    log(f"pairs {pairs}: {len(pair_rs)} readings")
-    rows += run_stage(ex, pair_rs, "pair", max_nfev)
-    mark_consistent(rows)
-    t_readings = time.perf_counter() - t0
-    optimised: dict[str, Any] = {}
-    for k in (*BENCH_KEYS, "both"):
-        if not (both_reached_by(rows) if k == "both" else reached_by(rows, k)):
-            near = closest_row(rows, k)
-            log(f"{k}: no reading within {CHANGE_TOLERANCE_PCT:g} %; optimising under {near['id']}")
-            optimised[k] = optimise(ex, near, k, popsize=popsize, maxiter=maxiter, progress=log)
-    today = rows[0]
-    under_today: dict[str, Any] = {}
-    for k in BENCH_KEYS:
-        if not today["within_band"][k] and not (k in optimised and optimised[k]["reading"] == "today"):
-            log(f"{k}: outside the band under today's reading; optimising under it")
-            under_today[k] = optimise(ex, today, k, popsize=popsize, maxiter=maxiter, progress=log)
-    wall = time.perf_counter() - t0
-    every = (*optimised.values(), *under_today.values())
-    return {
-        "schema": SCHEMA, "version": VERSION,
-        "generated_by": "make bench-test-search (tools/bench_test.py)",
-        "design": {
-            "factors": {k: list(v) for k, v in BENCH_FACTORS.items()},
-            "stages": ["today and one factor at a time (ofat)",
-                       "for each bench figure its two most moving factors over the consistent readings, every "
-                       "combination of their other levels (pair)",
-                       "differential evolution over the calibration box for each figure (and for both at once) no "
-                       "consistent reading reaches, and under today's reading for each figure today's calibration "
-                       "misses"],
-            "movement_pct_of_paper_change": move, "pairs": pairs,
-            "calibration": {"max_nfev": max_nfev, "as": "eha calibrate (tools/calibrate.py), default fit and "
-                                                        "weights, the bench residuals on the reading's rig, Table 2 "
-                                                        "under today's reading"},
-            "band_pct": CHANGE_TOLERANCE_PCT,
-            "consistent": f"calibration cost <= {CONSISTENT_COST_FACTOR:g} x today's ({cost_bound:.3f})",
-            "rig": {"rigid_contact_n_per_m": RIGID_CONTACT_N_PER_M, "lower_mount_mass_kg": LOWER_MOUNT_MASS_KG,
-                    "settle_s": SETTLE_S, "accelerometer_bands_hz": ACCELEROMETER_BANDS},
-        },
-        "rows": rows,
-        "optimised": optimised,
-        "optimised_under_today": under_today,
-        "feasibility": feasibility(rows, optimised, under_today),
-        "n_readings": len(rows),
-        "n_simulations": sum(r["calibration"]["n_sims"] + 4 for r in rows)
-        + sum(o["convergence"]["n_sims"] for o in every),
-        "wall_time_s": {"readings": t_readings, "total": wall},
-        "executor": ex.describe(),
-    }
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    from eha_common.fileio import write_json_atomic
-    from tools.executor import add_executor_arguments, check_executor_args, executor_from_args, positive_int
-
-    p = argparse.ArgumentParser(prog="python -m tools.bench_test",
-                                description="the search over the bench test's readings (docs/bench-test.md)")
-    p.add_argument("--out", default=str(SEARCH_FILE), help="the JSON of the search (default the committed file)")
-    p.add_argument("--max-nfev", type=positive_int, default=15, help="calibration evaluations (default 15)")
-    p.add_argument("--popsize", type=positive_int, default=6, help="differential evolution popsize (default 6)")
-    p.add_argument("--maxiter", type=positive_int, default=20, help="differential evolution generations (default 20)")
-    p.add_argument("--only", metavar="IDS", help="only these readings (comma list of ids; a trial run, no pairs "
-                                                 "and no optimiser)")
-    add_executor_arguments(p)
-    args = p.parse_args(argv)
-    check_executor_args(args)
-    out = Path(args.out)
-    with executor_from_args(args) as ex:
-        log(ex.describe())
-        if args.only:
-            want = args.only.split(",")
-            rows = run_stage(ex, [r for r in ofat_readings() if r.ident() in want], "trial", args.max_nfev)
-            write_json_atomic(out, {"schema": "eha-bench-trial", "rows": rows})
-            return 0
-        d = search(ex, args.max_nfev, args.popsize, args.maxiter)
-    write_json_atomic(out, d)
-    log(f"{d['n_readings']} readings, {d['n_simulations']} simulations, {d['wall_time_s']['total']:.0f} s; "
-        f"wrote {out}")
-    for k, f in d["feasibility"].items():
-        log(f"{k}: " + (f"reached by {', '.join(f['reached_by'])}" if "reached_by" in f else
-                        f"best {f['best']['best_change_pct']} (distance {f['best']['best_distance_pct']:.1f} %) "
-                        f"under {f['best']['reading']}"))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -4,6 +4,7 @@ literal rule gives the paper's sign for every Table 2 change."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -33,7 +34,7 @@ def test_required_layout(report, json_keys_snapshot):
     assert set(r["table2"]) == {"before", "after", "change_pct", "reading", "readings", "feasibility"}
     assert set(r["table2"]["change_pct"]) == KEYS
     assert KEYS <= set(r["table2"]["before"]) and KEYS <= set(r["table2"]["after"])
-    assert {"before", "after", "change_pct"} <= set(r["bench"])
+    assert {"before", "after", "change_pct", "reading", "readings", "feasibility"} <= set(r["bench"])
     assert {"sigma_a", "sigma_preg"} <= set(r["bench"]["change_pct"])
     assert set(r["policies"]) == {"paper_rule_literal", "lqr_clipped"}
 
@@ -74,6 +75,42 @@ def test_table2_carries_the_search_and_this_runs_reading(report):
     assert r["table2"]["reading"]["eta_definition"] == "eq22"
 
 
+def test_bench_carries_its_search_and_this_runs_reading(report):
+    """The bench block carries the committed bench search: for each of the two measured figures
+    either readings that reach the paper or the optimiser's best with its box."""
+    r, _ = report
+    from tools.bench_test import BenchReading, load_search
+
+    search = load_search()
+    assert [x["id"] for x in r["bench"]["readings"]] == [x["id"] for x in search["rows"]]
+    assert r["bench"]["feasibility"] == search["feasibility"]
+    for k in ("sigma_a", "sigma_preg", "both"):
+        f = r["bench"]["feasibility"][k]
+        assert f.get("reached_by") or ("best" in f and f["box"] and math.isfinite(f["best"]["best_distance_pct"])), k
+    assert r["bench"]["reading"] == dataclasses.asdict(BenchReading())
+
+
+def test_bench_flags_reach_the_bench_block(tmp_path):
+    """--bench-control fixed_resistance: the headline's bench is the passive policy's bench of
+    today's rig (the EHA at its fixed R), computed here in this process on the same sets."""
+    from plant_sim.params import load_params
+    from tools.bench_test import BenchReading, bench_pair
+    from tools.executor import InProcessExecutor
+
+    out = tmp_path / "r.json"
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "reproduce", "--duration", "2", "--json", str(out),
+                           "--policy", "lqr_clipped", "--bench-control", "fixed_resistance",
+                           "--bench-sprung-mass", "80"], capture_output=True, text=True, timeout=170)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(out.read_text())
+    assert r["bench"]["reading"]["control"] == "fixed_resistance" and r["bench"]["reading"]["sprung_mass"] == 80.0
+    want, _ = bench_pair(InProcessExecutor(), load_params("calibrated_before"), load_params("calibrated"),
+                         BenchReading(sprung_mass=80.0), "passive", duration_s=2.0)
+    for w in ("before", "after", "change_pct"):
+        for k in ("sigma_a", "sigma_preg"):
+            assert r["bench"][w][k] == pytest.approx(want[w][k], rel=1e-12), (w, k)
+
+
 def test_reading_flags_change_the_headline(tmp_path):
     """Another control law and eta reading: the headline follows them, and the headline's eta is
     the chosen reading's (the same run's policies block holds the same numbers)."""
@@ -95,3 +132,6 @@ def test_bad_reading_flag_is_exit_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "reproduce", "--json", str(tmp_path / "r.json"),
                            "--eta-definition", "eq23"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--eta-definition" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "reproduce", "--json", str(tmp_path / "r.json"),
+                           "--bench-sprung-mass", "-5"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--bench-sprung-mass" in proc.stderr and "mass in kg" in proc.stderr
