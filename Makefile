@@ -95,7 +95,7 @@ table2-search: $(STAMP)
 
 # The same search over the readings of the paper's bench test (docs/bench-test.md): where the
 # sine enters, the rig's sprung mass, controller or fixed resistance, the RMS window and the
-# accelerometer's band. About 20 min on 2 cores; writes the committed tools/data/bench_search.json.
+# accelerometer's band. About 28 min on a loaded 2-core machine; writes the committed tools/data/bench_search.json.
 BENCH_WORKERS ?= 2
 bench-test-search: $(STAMP)
 	$(PY) -m tools.bench_test_search --workers $(BENCH_WORKERS) --max-nfev 12 --popsize 6 --maxiter 15 \
