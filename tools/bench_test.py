@@ -348,11 +348,7 @@ def run_reading(reading: BenchReading, ex: Executor, max_nfev: int = 15) -> dict
         "id": reading.ident(), "reading": asdict(reading), "flags": reading.flags(), "fitted": fitted,
         "before": v["before"], "after": v["after"], "change_pct": v["change_pct"], **judge(v["change_pct"]),
         "table2_change_pct": v["table2_change_pct"], "xi": v["xi"],
-        "calibration": {"cost": res["final_cost"], "initial_cost": res["initial_cost"],
-                        "targets_met": res["targets_met"], "targets": res["targets"],
-                        "residuals": res["final_residuals"], "at_bound": res["at_bound"],
-                        "nfev": res["nfev"], "njev": res["njev"], "n_sims": res["n_sims"],
-                        "status": res["status"], "message": res["message"]},
+        "calibration": table2.calibration_record(res),
         "elapsed_s": time.perf_counter() - t0,
     }
 

@@ -217,13 +217,17 @@ def run_reading(reading: Reading, ex: Executor, max_nfev: int = 40) -> dict[str,
         "id": reading.ident(), "reading": asdict(reading), "flags": reading.flags(),
         "fitted": fitted, "before": vals["before"], "after": vals["after"], "change_pct": vals["change_pct"],
         **judge(vals["change_pct"]),
-        "calibration": {"cost": res["final_cost"], "initial_cost": res["initial_cost"],
-                        "targets_met": res["targets_met"], "targets": res["targets"],
-                        "residuals": res["final_residuals"], "at_bound": res["at_bound"],
-                        "nfev": res["nfev"], "njev": res["njev"], "n_sims": res["n_sims"],
-                        "status": res["status"], "message": res["message"]},
+        "calibration": calibration_record(res),
         "elapsed_s": time.perf_counter() - t0,
     }
+
+
+def calibration_record(res: dict[str, Any]) -> dict[str, Any]:
+    """What a search row keeps of a calibration (tools.calibrate.run_calibration's result)."""
+    return {"cost": res["final_cost"], "initial_cost": res["initial_cost"], "targets_met": res["targets_met"],
+            "targets": res["targets"], "residuals": res["final_residuals"], "at_bound": res["at_bound"],
+            "nfev": res["nfev"], "njev": res["njev"], "n_sims": res["n_sims"], "status": res["status"],
+            "message": res["message"]}
 
 
 def run_reading_job(job: dict[str, Any]) -> dict[str, Any]:
