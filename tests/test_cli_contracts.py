@@ -15,6 +15,7 @@ import importlib
 import io
 import json
 import os
+from pathlib import Path
 
 import pytest
 from contract_snapshots import SNAPSHOTS
@@ -33,16 +34,23 @@ ENTRY_POINTS = [(f"eha-{name}", "tools.cli", [name, "--help"]) for name in COMMA
 ]
 
 
+# a default inside the checkout (`eha gains --out`) is recorded relative to it: the contract is
+# the same in every clone, wherever it stands
+CHECKOUT = str(Path(__file__).resolve().parents[1])
+
+
 def _value(v):
-    """A default, const or choice as JSON: JSON's own types as they are, sequences as lists,
-    anything else by its str (a Path, an enum)."""
-    if v is None or isinstance(v, (bool, int, float, str)):
+    """A default, const or choice as JSON: JSON's own types as they are (a path inside the
+    checkout as <checkout>/...), sequences as lists, anything else by its str (a Path, an enum)."""
+    if isinstance(v, str):
+        return v.replace(CHECKOUT, "<checkout>")
+    if v is None or isinstance(v, (bool, int, float)):
         return v
     if isinstance(v, (list, tuple)):
         return [_value(x) for x in v]
     if isinstance(v, dict):
         return {str(k): _value(x) for k, x in v.items()}
-    return {"str": str(v), "class": type(v).__name__}
+    return {"str": str(v).replace(CHECKOUT, "<checkout>"), "class": type(v).__name__}
 
 
 def _kind(action: argparse.Action) -> str:
