@@ -14,10 +14,11 @@ all-pass: white noise stays white with its variance, so the noise floor is untou
 force less the straight line through its first and last samples (no jump where the record wraps
 round), the line shifted exactly. The lag is applied when it lies in [-1, +1) sample periods,
 is at least LAG_MIN_SAMPLES, and lowers the Bayesian information criterion (one parameter
-more). A lag of a whole sample or more is left alone: it is what the sensor_delay candidate and its resolvability rule are for,
-and the search reaches beyond one sample so that such a lag is not cut down to one sample and
-half aligned away. With several parts (a follow-up appended) one lag in seconds is fitted to the
-whole record and each part is moved by it on its own time base.
+more). A lag of a whole sample or more is left alone: it is what the sensor_delay candidate and
+its resolvability rule are for, and the search reaches beyond one sample so that such a lag is
+not cut down to one sample and half aligned away. With several parts (a follow-up appended)
+one lag in seconds is fitted to the whole record and each part is moved by it on its own time
+base.
 
 An effect the nominal model lacks can pull its lag (a progressive spring or a play changes the
 force's shape from segment to segment, as a lag does): once effects are selected, the lag is
