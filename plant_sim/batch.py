@@ -58,11 +58,11 @@ from plant_sim.eha import (
     resistance_for_damping,
     rod_force,
 )
-from plant_sim.metrics import METRIC_NAMES, Metrics, MetricSums
+from plant_sim.metrics import METRIC_NAMES, PAPER_METRIC_NAMES, Metrics, MetricSums
 from plant_sim.params import ParamSet
 from plant_sim.quarter_car import accelerations_v, actuator_force
 from plant_sim.road import Road
-from plant_sim.storage import StorageCoefficients, load_path, storage_step
+from plant_sim.storage import StorageCoefficients, battery_ocv, load_path, storage_step
 
 POLICIES = ("passive", "paper_rule_literal", "paper_rule_rmax", "lqr_clipped")
 PAPER_HYSTERESIS_V = (4.0, 9.0)
@@ -100,10 +100,17 @@ class BatchResult:
     diverged_at_s: np.ndarray | None = None
     # eta under each reading of plant_sim.metrics.ETA_READINGS, ratios (P,) each
     eta_readings: dict[str, np.ndarray] = field(default_factory=dict)
+    # the metrics added beside the paper's (plant_sim.metrics: Wk comfort, bands, energies), (P,) each
+    added: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __getattr__(self, name: str):
+        added = self.__dict__.get("added", {})
+        if name in added:
+            return added[name]
+        raise AttributeError(name)
 
     def metrics(self, index: int) -> dict[str, float]:
-        return Metrics(self.sigma_a, self.sigma_fd, self.sigma_preg, self.eta, self.xi,
-                       self.g3_margin_n).as_dict(index)
+        return Metrics(**{name: getattr(self, name) for name in METRIC_NAMES}).as_dict(index)
 
 
 def lqr_force(d, v2, e, v1, gain):
@@ -384,7 +391,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     blk = (chunk + STORAGE_PERIODS - 1) // STORAGE_PERIODS
     load_rec = np.empty((blk, p))
     store_rec = np.empty((4, blk, p))       # v_term, soc, gate_a, gate_b over each block
-    sums = MetricSums((p,))
+    sums = MetricSums((p,), dt_s)
+    bank_j, battery_j = np.zeros(p), np.zeros(p)
     series = {name: np.empty((n, p)) for name in SERIES_NAMES} if keep_series else None
     diverged_at = np.full(p, np.nan)
     all_loaded = bool(np.all(load == 1.0))
@@ -487,6 +495,8 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                 m = kc - kb * STORAGE_PERIODS
                 st = storage_step(vc, soc, mul(add.reduce(pb, axis=0), 1.0 / m), gate_a, gate_b, m * dt_s, sc,
                                   discharging=any_b)
+                bank_j += st.stored_power_w * (m * dt_s)
+                battery_j += st.battery_current_a * battery_ocv(soc, sc) * (m * dt_s)
                 vc, soc, v_term = st.supercap_v, st.battery_soc, st.supercap_terminal_v
                 if any_b or vc.max() >= hi_v:
                     to_dis = (gate_a > 0) & (vc >= hi_v)
@@ -521,6 +531,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                 if series is not None:
                     store_rec[:, kb] = v_term, soc, gate_a, gate_b
 
+    sums.add_storage(bank_j, battery_j)
     m = sums.metrics(co)
     etas = sums.eta_readings(co)
     if not np.all(np.isnan(diverged_at)):
@@ -532,4 +543,6 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
         out_series["time_s"] = (np.arange(n) + 1) * dt_s
     return BatchResult(sigma_a=m.sigma_a, sigma_fd=m.sigma_fd, sigma_preg=m.sigma_preg, eta=m.eta,
                        xi=m.xi, g3_margin_n=m.g3_margin_n, policy=policy, dt_s=float(dt_s), n_steps=n,
-                       series=out_series, diverged_at_s=diverged_at, eta_readings=etas)
+                       series=out_series, diverged_at_s=diverged_at, eta_readings=etas,
+                       added={name: np.asarray(getattr(m, name), dtype=float) for name in METRIC_NAMES
+                              if name not in PAPER_METRIC_NAMES})

@@ -15,6 +15,18 @@ simulator, no series kept) or by recorded series (a scalar-plant or HIL record).
   enter: xi is a property of the design at its passive resistance.
 * g3_margin_n: G/3 - sigma_fd, N, G = (ms + mu) g (eq 30's wheel-lift constraint; >= 0 is met).
 
+Added beside the paper's set (none of the above changes):
+* sigma_a_wk: RMS of x2'' weighted by ISO 2631-1's Wk (plant_sim.comfort), m/s^2: ride comfort
+  as the field measures it (the human body is most sensitive between 4 and 8 Hz).
+* sigma_a_0_3hz, sigma_a_3_7hz, sigma_a_7_15hz, sigma_a_15_50hz: RMS of x2'' in each band
+  (plant_sim.comfort.BANDS), m/s^2.
+* harvested_energy_j: the paper's regenerated energy, the integral of P_reg = I^2 R0, J.
+* bank_energy_j: the energy that reached the supercap bank's capacitance over the run (net:
+  it falls while MOSFET B discharges the bank), J; battery_energy_j: the charge that reached
+  the battery times its open-circuit voltage, J. NaN where the caller had no storage record.
+* eta_actual_damper: the real efficiency, the "actual_damper" reading below (harvested energy
+  over what the damper dissipated); eta stays the paper's eq (22) definition.
+
 The paper's prose calls eta "the ratio between the feedback energy and the dissipated energy
 of the passive suspension", which eq (22) writes with cs alone. `MetricSums.eta_readings` gives
 eq (22) and three other readings of that sentence side by side (docs/table2.md#readings),
@@ -33,10 +45,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant_sim.comfort import COMFORT_NAMES, ComfortSums
 from plant_sim.eha import PlantCoefficients, electrical_damping
 from plant_sim.params import GRAVITY_M_S2
 
-METRIC_NAMES = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
+PAPER_METRIC_NAMES = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
+ENERGY_NAMES = ("harvested_energy_j", "bank_energy_j", "battery_energy_j", "eta_actual_damper")
+METRIC_NAMES = PAPER_METRIC_NAMES + COMFORT_NAMES + ENERGY_NAMES
 ETA_READINGS = ("eq22", "eq22_rms", "passive_damper", "actual_damper")
 
 
@@ -48,6 +63,15 @@ class Metrics:
     eta: float | np.ndarray
     xi: float | np.ndarray
     g3_margin_n: float | np.ndarray
+    sigma_a_wk: float | np.ndarray = np.nan
+    sigma_a_0_3hz: float | np.ndarray = np.nan
+    sigma_a_3_7hz: float | np.ndarray = np.nan
+    sigma_a_7_15hz: float | np.ndarray = np.nan
+    sigma_a_15_50hz: float | np.ndarray = np.nan
+    harvested_energy_j: float | np.ndarray = np.nan
+    bank_energy_j: float | np.ndarray = np.nan
+    battery_energy_j: float | np.ndarray = np.nan
+    eta_actual_damper: float | np.ndarray = np.nan
 
     def as_dict(self, index: int | None = None) -> dict[str, float]:
         """Plain floats (of one parameter set when index is given)."""
@@ -59,27 +83,25 @@ class Metrics:
 
 
 class MetricSums:
-    """Running sums over the samples (the batch simulator keeps these instead of series)."""
+    """Running sums over the samples (the batch simulator keeps these instead of series), and
+    the comfort filters' states (plant_sim.comfort.ComfortSums); dt_s is the sample period."""
 
-    def __init__(self, shape=()):
+    def __init__(self, shape=(), dt_s: float = 1e-3):
         z = lambda: np.zeros(shape)  # noqa: E731
         self.n = 0
+        self.dt_s = float(dt_s)
         self.acc2, self.fd2, self.preg2, self.preg = z(), z(), z(), z()
         self.v2, self.v3 = z(), z()
         self.v4, self.pdiss = z(), z()
         self.rod_force_given = True   # every sample so far came with its rod force
+        self.comfort = ComfortSums(self.dt_s, shape)
+        self.bank_j, self.battery_j = z() * np.nan, z() * np.nan   # NaN until add_storage
 
-    def add(self, sprung_acc, tyre_force, regen_power, susp_velocity) -> None:
-        self.n += 1
-        self.acc2 += sprung_acc * sprung_acc
-        self.fd2 += tyre_force * tyre_force
-        self.preg2 += regen_power * regen_power
-        self.preg += regen_power
-        v2 = susp_velocity * susp_velocity
-        self.v2 += v2
-        self.v3 += v2 * abs(susp_velocity)
-        self.v4 += v2 * v2
-        self.rod_force_given = False
+    def add_storage(self, bank_j, battery_j) -> None:
+        """Energy that reached the bank's capacitance and the battery (open-circuit voltage
+        times charge) over the samples added, J (see the module docstring)."""
+        self.bank_j = np.where(np.isnan(self.bank_j), 0.0, self.bank_j) + bank_j
+        self.battery_j = np.where(np.isnan(self.battery_j), 0.0, self.battery_j) + battery_j
 
     def add_series(self, sprung_acc, tyre_force, regen_power, susp_velocity, rod_force=None) -> None:
         """Whole series at once, samples along the last axis; rod_force (the EHA's rod force on
@@ -93,6 +115,7 @@ class MetricSums:
         self.v2 = self.v2 + (v * v).sum(-1)
         self.v3 = self.v3 + (np.abs(v) ** 3).sum(-1)
         self.v4 = self.v4 + ((v * v) ** 2).sum(-1)
+        self.comfort.add_series(a)
         if rod_force is not None:
             self.pdiss = self.pdiss - (np.asarray(rod_force, dtype=float) * v).sum(-1)
         else:
@@ -128,11 +151,20 @@ class MetricSums:
         g = (co.ms + co.mu) * GRAVITY_M_S2
         return Metrics(sigma_a=np.sqrt(self.acc2 / n), sigma_fd=sigma_fd,
                        sigma_preg=np.sqrt(self.preg2 / n), eta=eta, xi=xi,
-                       g3_margin_n=g / 3.0 - sigma_fd)
+                       g3_margin_n=g / 3.0 - sigma_fd, **self.comfort.sigmas(n),
+                       harvested_energy_j=self.preg * self.dt_s, bank_energy_j=self.bank_j,
+                       battery_energy_j=self.battery_j,
+                       eta_actual_damper=self.eta_readings(co)["actual_damper"])
 
 
-def metrics_from_series(co: PlantCoefficients, sprung_acc, tyre_force, regen_power, susp_velocity) -> Metrics:
-    """Metrics of recorded series (one run: 1-D arrays; several: samples on the last axis)."""
-    s = MetricSums()
-    s.add_series(sprung_acc, tyre_force, regen_power, susp_velocity)
+def metrics_from_series(co: PlantCoefficients, sprung_acc, tyre_force, regen_power, susp_velocity, *,
+                        rod_force=None, dt_s: float = 1e-3, bank_energy_j=None, battery_energy_j=None) -> Metrics:
+    """Metrics of recorded series (one run: 1-D arrays; several: samples on the last axis),
+    sampled every dt_s; rod_force (the EHA's rod force, cs excluded) gives the real efficiency,
+    bank_energy_j and battery_energy_j the storage figures (NaN without them)."""
+    s = MetricSums(np.shape(np.asarray(sprung_acc))[:-1], dt_s)
+    s.add_series(sprung_acc, tyre_force, regen_power, susp_velocity, rod_force)
+    if bank_energy_j is not None or battery_energy_j is not None:
+        s.add_storage(np.nan if bank_energy_j is None else bank_energy_j,
+                      np.nan if battery_energy_j is None else battery_energy_j)
     return s.metrics(co)

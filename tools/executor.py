@@ -28,10 +28,12 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 
 from eha_common.errors import InputError, SimulationDivergedError
+from plant_sim.metrics import METRIC_NAMES
 from plant_sim.params import ParamSet, QuarterCarParams, params_from_dict
 
-# The scalar metrics every evaluation returns, shape (P,) each (the evaluation contract of this module).
-METRICS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
+# The scalar metrics every evaluation returns, shape (P,) each (the evaluation contract of this
+# module): the paper's six, then the comfort and energy figures added beside them (plant_sim.metrics).
+METRICS = METRIC_NAMES
 POLICIES = ("passive", "paper_rule_literal", "paper_rule_rmax", "lqr_clipped")
 ROAD_KINDS = ("iso8608", "sine")
 

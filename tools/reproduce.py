@@ -11,7 +11,12 @@ headline policy, and beside them "paper", "comparison" (differences, targets met
 reading of the committed search with its four changes) and "feasibility" (per figure the
 readings that reach it, or the optimiser's best and its box); docs/table2.md explains them.
 
-eta is reported in percent here, as the paper prints it (simulate_batch gives the ratio)."""
+eta is reported in percent here, as the paper prints it (simulate_batch gives the ratio): it
+is the paper's eq (22) definition. Each before/after row also carries the figures added beside
+the paper's (plant_sim.metrics: the ISO 2631-1 Wk-weighted sigma_a_wk, the band split of
+sigma_a, the harvested energy and the energy that reached the bank and battery, J, and the real
+efficiency eta_actual_damper, in percent like eta); change_pct adds sigma_a_wk and
+harvested_energy_j to the paper's four."""
 
 from __future__ import annotations
 
@@ -20,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from plant_sim.comfort import COMFORT_NAMES
+from plant_sim.metrics import ENERGY_NAMES
 from plant_sim.params import ParamSet
 from tools.executor import POLICIES, Evaluation, Executor, RoadSpec, require_converged
 from tools.paper import (
@@ -35,15 +42,20 @@ from tools.paper import (
 )
 
 HEADLINE_POLICY = "paper_rule_literal"
+# the figures each row carries beside the paper's (plant_sim.metrics), and those change_pct adds
+ADDED_KEYS = COMFORT_NAMES + ENERGY_NAMES
+CHANGE_KEYS = KEYS + ("sigma_a_wk", "harvested_energy_j")
 
 
 def _row(m: dict[str, np.ndarray], i: int, eta_definition: str = "eq22") -> dict[str, float]:
     row = {k: float(m[k][i]) for k in KEYS}
     row["eta"] = 100.0 * float(m[f"eta.{eta_definition}"][i])
+    for k in ADDED_KEYS:
+        row[k] = float(m[k][i]) * (100.0 if k == "eta_actual_damper" else 1.0)
     return row
 
 
-def change_pct(before: dict[str, float], after: dict[str, float], keys=KEYS) -> dict[str, float]:
+def change_pct(before: dict[str, float], after: dict[str, float], keys=CHANGE_KEYS) -> dict[str, float]:
     return {k: 100.0 * (after[k] / before[k] - 1.0) if before[k] != 0 else float("nan") for k in keys}
 
 

@@ -31,7 +31,9 @@ def test_required_layout(report, json_keys_snapshot):
     json_keys_snapshot("reproduce", report[0])
     r, _ = report
     assert set(r["table2"]) == {"before", "after", "change_pct", "reading", "readings", "feasibility"}
-    assert set(r["table2"]["change_pct"]) == KEYS
+    # the paper's four and, beside them, the ISO 2631-1 Wk comfort and the harvested energy
+    assert set(r["table2"]["change_pct"]) == KEYS | {"sigma_a_wk", "harvested_energy_j"}
+    assert r["table2"]["before"]["harvested_energy_j"] > 0 and r["table2"]["before"]["sigma_a_wk"] > 0
     assert KEYS <= set(r["table2"]["before"]) and KEYS <= set(r["table2"]["after"])
     assert {"before", "after", "change_pct"} <= set(r["bench"])
     assert {"sigma_a", "sigma_preg"} <= set(r["bench"]["change_pct"])

@@ -36,6 +36,9 @@ TIMING_COLUMNS = ("wall_s", "worker")
 ADDED_METRIC_COLUMNS = ("supercap_bank_v_max", "supercap_bank_v_end", "injected_fault_bits",
                         "unexplained_fault_ticks", "unexplained_fault_word")
 ADDED_CHECKS = ("unexplained_faults",)
+# the ISO 2631-1 comfort figures and the harvested energy (plant_sim.metrics), after the above
+COMFORT_COLUMNS = ("sigma_a_wk", "sigma_a_0_3hz", "sigma_a_3_7hz", "sigma_a_7_15hz", "sigma_a_15_50hz",
+                   "harvested_energy_j")
 _FIRST_CHECKS = tuple(n for n in NAMES if n not in ADDED_CHECKS)
 
 
@@ -130,14 +133,16 @@ def csv_text(rows: list[dict]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["id", "index", "name", *AXIS_COLUMNS, "firmware_label", *METRIC_COLUMNS, *_FIRST_CHECKS, "passed",
-                "error", "logs", *TIMING_COLUMNS, *ADDED_METRIC_COLUMNS, *ADDED_CHECKS])
+                "error", "logs", *TIMING_COLUMNS, *ADDED_METRIC_COLUMNS, *ADDED_CHECKS,
+                *COMFORT_COLUMNS])
     for r in rows:
         m, inv, ax = r["metrics"], r["invariants"], r["axes"]
         w.writerow([r["id"], r["index"], r["name"], *(_cell(ax.get(k)) for k in AXIS_COLUMNS), r["firmware_label"],
                     *(_cell(m.get(k)) for k in METRIC_COLUMNS), *(inv[n]["verdict"] for n in _FIRST_CHECKS),
                     "no" if failed_invariants(r) else "yes", r.get("error") or "", r.get("logs") or "",
                     *(_cell(r["timing"].get(k)) for k in TIMING_COLUMNS),
-                    *(_cell(m.get(k)) for k in ADDED_METRIC_COLUMNS), *(inv[n]["verdict"] for n in ADDED_CHECKS)])
+                    *(_cell(m.get(k)) for k in ADDED_METRIC_COLUMNS), *(inv[n]["verdict"] for n in ADDED_CHECKS),
+                    *(_cell(m.get(k)) for k in COMFORT_COLUMNS)])
     return buf.getvalue()
 
 

@@ -166,7 +166,10 @@ def _metrics(params, acc, fd, preg, vs) -> dict:
         return {}
     m = metrics_from_series(PlantCoefficients.from_params(params), np.asarray(acc), np.asarray(fd),
                             np.asarray(preg), np.asarray(vs)).as_dict()
-    return {k: float(m[k]) for k in ("sigma_a", "sigma_fd", "sigma_preg", "eta")}
+    # the paper's four (eta: its eq (22) definition), then the ISO 2631-1 Wk comfort figure, the
+    # band split of sigma_a and the harvested energy (plant_sim.metrics)
+    return {k: float(m[k]) for k in ("sigma_a", "sigma_fd", "sigma_preg", "eta", "sigma_a_wk", "sigma_a_0_3hz",
+                                     "sigma_a_3_7hz", "sigma_a_7_15hz", "sigma_a_15_50hz", "harvested_energy_j")}
 
 
 def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) -> dict:

@@ -16,8 +16,10 @@ and the report says how long the generator was loaded).
 
 The supercap starts at 8.9 V (default), so within the run it crosses 9 V and the energy
 manager switches MOSFET A off and B on (dead time between). Printed: a Table-2 style report
-(sigma_a, sigma_Fd, sigma_Preg, eta (paper eq 22), supercap energy gained, regenerated
-energy, MOSFET switch times; passive vs controlled and the change), and the bus load from the
+(sigma_a, its ISO 2631-1 Wk-weighted value and its band split, sigma_Fd, sigma_Preg, the
+harvested energy and what of it reached the bank and the battery, the real efficiency beside
+eta as the paper defines it (eq 22), supercap energy gained, MOSFET switch times; passive vs
+controlled and the change), and the bus load from the
 DBC. Written to --out:
 
     controlled/frames.blf, controlled/session.json, controlled/plant_truth.csv
@@ -57,10 +59,11 @@ from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.wire.busload import bus_load
 from hil.wire.protocol import PLANT_FAULTS, parse_plant_fault
+from plant_sim.comfort import BAND_NAMES
 from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
-from plant_sim.storage import load_path
+from plant_sim.storage import SECONDS_PER_HOUR, StorageCoefficients, battery_ocv, load_path
 from tools.mf4 import log_to_mf4
 from tools.plots import new_figure, save_png
 from tools.report import demo_report
@@ -94,11 +97,20 @@ def switch_times(truth: dict[str, np.ndarray]) -> list[dict]:
 
 
 def figures(truth: dict[str, np.ndarray], co: PlantCoefficients, capacitance_f: float, dt_s: float,
-            bypass: bool) -> dict:
+            bypass: bool, battery_capacity_as: float = float("nan"), battery_ocv_v=None) -> dict:
     # row 0 is the state before the first period; the metrics take the end of every period
     s = slice(1, None)
+    bank_v = truth.get("supercap_bank_v")
+    bank_j = None if bank_v is None else 0.5 * capacitance_f * (float(bank_v[-1]) ** 2 - float(bank_v[0]) ** 2)
+    battery_j = None
+    if "battery_soc" in truth and battery_ocv_v is not None:
+        # the charge that reached the battery times its open-circuit voltage (plant_sim.metrics)
+        soc = truth["battery_soc"]
+        battery_j = float(battery_capacity_as * (soc[-1] - soc[0]) * battery_ocv_v(float(np.mean(soc))))
     m = metrics_from_series(co, truth["sprung_acc_m_s2"][s], truth["tyre_dynamic_force_n"][s],
-                            truth["regen_power_w"][s], truth["suspension_velocity_m_s"][s]).as_dict()
+                            truth["regen_power_w"][s], truth["suspension_velocity_m_s"][s],
+                            rod_force=truth["actuator_force_n"][s] if "actuator_force_n" in truth else None,
+                            dt_s=dt_s, bank_energy_j=bank_j, battery_energy_j=battery_j).as_dict()
     v = truth["supercap_voltage_v"]
     return {
         "sigma_a_m_s2": m["sigma_a"], "sigma_fd_n": m["sigma_fd"], "sigma_preg_w": m["sigma_preg"],
@@ -109,6 +121,14 @@ def figures(truth: dict[str, np.ndarray], co: PlantCoefficients, capacitance_f: 
         "mosfet_switches": switch_times(truth),
         # MOSFET A on, or the bypass topology: the generator has a load path (docs/physics.md#item-10)
         "loaded_pct": 100.0 * float(load_path(truth["gate_a"][s], truth["gate_b"][s], 1.0 if bypass else 0.0).mean()),
+        # ISO 2631-1 Wk-weighted comfort and the band split of sigma_a (plant_sim.comfort)
+        "sigma_a_wk_m_s2": m["sigma_a_wk"],
+        **{f"{k}_m_s2": m[k] for k in BAND_NAMES},
+        # harvested energy = the paper's regenerated energy; what reached bank and battery beside it
+        "harvested_energy_j": m["harvested_energy_j"], "bank_energy_j": m["bank_energy_j"],
+        "battery_energy_j": m["battery_energy_j"],
+        # the real efficiency (harvested over what the damper dissipated) beside the paper's eq (22)
+        "eta_actual_damper_pct": 100.0 * m["eta_actual_damper"],
     }
 
 
@@ -118,9 +138,19 @@ def _change(before: float, after: float) -> str:
     return f"{100.0 * (after - before) / abs(before):+.2f} %"
 
 
-REPORT_ROWS = (("sigma_a_m_s2", "sigma_a (m/s^2)", "{:.4f}"), ("sigma_fd_n", "sigma_Fd (N)", "{:.1f}"),
+REPORT_ROWS = (("sigma_a_m_s2", "sigma_a (m/s^2)", "{:.4f}"),
+               ("sigma_a_wk_m_s2", "sigma_a ISO 2631-1 Wk (m/s^2)", "{:.4f}"),
+               ("sigma_a_0_3hz_m_s2", "  sigma_a 0-3 Hz (m/s^2)", "{:.4f}"),
+               ("sigma_a_3_7hz_m_s2", "  sigma_a 3-7 Hz (m/s^2)", "{:.4f}"),
+               ("sigma_a_7_15hz_m_s2", "  sigma_a 7-15 Hz (m/s^2)", "{:.4f}"),
+               ("sigma_a_15_50hz_m_s2", "  sigma_a 15-50 Hz (m/s^2)", "{:.4f}"),
+               ("sigma_fd_n", "sigma_Fd (N)", "{:.1f}"),
                ("sigma_preg_w", "sigma_Preg (W)", "{:.2f}"),
-               ("eta_paper_eq22_pct", "eta (paper eq 22, %)", "{:.2f}"),
+               ("harvested_energy_j", "harvested energy, int P_reg (J)", "{:.2f}"),
+               ("bank_energy_j", "  reached the supercap bank (J)", "{:.2f}"),
+               ("battery_energy_j", "  reached the battery (J)", "{:.2f}"),
+               ("eta_actual_damper_pct", "real efficiency: harvest/dissipated (%)", "{:.2f}"),
+               ("eta_paper_eq22_pct", "eta, the paper's definition eq 22 (%)", "{:.2f}"),
                ("supercap_energy_gained_j", "supercap energy gained (J)", "{:.2f}"),
                ("regenerated_energy_j", "regenerated energy I^2 R0 (J)", "{:.2f}"),
                ("supercap_v_end", "supercap voltage at the end (V)", "{:.3f}"),
@@ -137,9 +167,9 @@ def report(passive: dict, controlled: dict, duration_s: float, road: str, speed:
     rows = [f"Table 2 style: ISO 8608 class {road} road, {speed:g} m/s, {duration_s:g} s, lockstep over the SLCAN "
             f"socket, "
             f"discharge topology {topology}",
-            f"{'':<34} {'passive':>12} {'controlled':>12} {'change':>10}"]
+            f"{'':<40} {'passive':>12} {'controlled':>12} {'change':>10}"]
     for label, p, c, change in report_rows(passive, controlled):
-        rows.append(f"{label:<34} {p:>12} {c:>12} {change:>10}")
+        rows.append(f"{label:<40} {p:>12} {c:>12} {change:>10}")
     for name, fig in (("passive", passive), ("controlled", controlled)):
         sw = fig["mosfet_switches"]
         text = ", ".join(f"{s['mosfet']} {'on' if s['on'] else 'off'} {s['time_s']:.3f}" for s in sw[:8])
@@ -306,7 +336,10 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
         return stop.exit_code()
     co = PlantCoefficients.from_params(params)
     cap = params.storage.supercap_capacitance_f
-    figs = {name: figures(truths[name], co, cap, 1e-3, topology == "bypass") for name in truths}
+    cap_as = params.storage.battery_capacity_ah * SECONDS_PER_HOUR
+    sc = StorageCoefficients.from_params(params.storage)
+    figs = {name: figures(truths[name], co, cap, 1e-3, topology == "bypass", cap_as,
+                          lambda soc: float(battery_ocv(soc, sc))) for name in truths}
     text = report(figs["passive"], figs["controlled"], args.duration, road, speed, topology)
     load = bus_load()
     print()

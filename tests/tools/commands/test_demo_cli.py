@@ -35,7 +35,8 @@ def demo_run(tmp_path_factory):
 def test_demo_runs_both_sessions_and_writes_its_outputs(demo_run, json_keys_snapshot):
     out, r = demo_run
     text = r.stdout
-    for needle in ("sigma_a (m/s^2)", "sigma_Fd (N)", "sigma_Preg (W)", "eta (paper eq 22, %)",
+    for needle in ("sigma_a (m/s^2)", "sigma_Fd (N)", "sigma_Preg (W)", "eta, the paper's definition eq 22 (%)",
+                   "sigma_a ISO 2631-1 Wk (m/s^2)", "harvested energy, int P_reg (J)",
                    "supercap energy gained (J)", "MOSFET switches, controlled", "bus load at 1 Mbit/s",
                    "[demo] controlled: done", "[demo] passive: done"):
         assert needle in text, needle

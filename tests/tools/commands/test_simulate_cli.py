@@ -4,7 +4,10 @@ import sys
 
 import pytest
 
-KEYS = {"sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n", "config"}
+KEYS = {"sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n", "config",
+        # beside the paper's: ISO 2631-1 comfort, the band split, the energies, the real efficiency
+        "sigma_a_wk", "sigma_a_0_3hz", "sigma_a_3_7hz", "sigma_a_7_15hz", "sigma_a_15_50hz",
+        "harvested_energy_j", "bank_energy_j", "battery_energy_j", "eta_actual_damper"}
 
 
 def _eha(*args, cwd):
@@ -26,6 +29,9 @@ def test_simulate_writes_the_metrics(tmp_path, repo_root, json_keys_snapshot):
     assert cfg["policy"] == "lqr_clipped" and cfg["duration_s"] == pytest.approx(2.0)
     assert len(cfg["params_hash"]) == 16
     assert 0.5 < data["sigma_a"] < 10 and data["sigma_preg"] > 0
+    # Wk weighs the body's 1-2 Hz motion by about one half and the 4-8 Hz band by about one
+    assert 0.3 * data["sigma_a"] < data["sigma_a_wk"] < data["sigma_a"]
+    assert data["harvested_energy_j"] > 0 and 0 < data["eta_actual_damper"] < 1
 
 
 @pytest.mark.parametrize("args, match", [
