@@ -27,7 +27,7 @@ PYTEST_REPORTS = --junitxml=$(1)/junit.xml --durations=25
 DURATIONS      = awk '/slowest .* durations/ {p = 1; print; next} p && /^[0-9.]+s +(setup|call|teardown) / {print; next} p {exit}' \
                  $(1)/test-log.txt > $(1)/test-durations.txt
 
-.PHONY: venv demo test test-latest lint lock bench clean table2-search discrepancy-cases campaign-nightly
+.PHONY: venv demo test test-latest lint lock bench clean table2-search discrepancy-cases campaign-nightly tune
 
 venv: $(STAMP)
 
@@ -92,6 +92,14 @@ TABLE2_WORKERS ?= 2
 table2-search: $(STAMP)
 	$(PY) -m tools.table2_search --workers $(TABLE2_WORKERS) --max-nfev 15 --popsize 8 --maxiter 30 \
 	    --out tools/data/table2_search.json --plots docs/table2
+
+# The tuning study of the semi-active law (docs/tuning.md): the passive curve beside the LQG
+# front on paired 60 s class C roads at 10, 20 and 30 m/s, the firmware in process on
+# TUNE_WORKERS Dask workers; about 13 min on 2 cores. Writes the committed tools/data/tune.json
+# and docs/tuning/front.png; `make test` recomputes a few of its points only.
+TUNE_WORKERS ?= 2
+tune: $(STAMP)
+	$(PY) -m tools.cli tune --workers $(TUNE_WORKERS) --json tools/data/tune.json --plot docs/tuning/front.png
 
 # The nightly scenario campaign (campaigns/nightly.toml, docs/workflows.md#scenario-campaigns):
 # 2448 scenarios on a LocalCluster of CAMPAIGN_WORKERS processes, by hand, never in `make test`

@@ -23,6 +23,7 @@ into FirmwareBuildError).
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
     |       ReadingError, DiscrepancyInputError, Mf4FormatError      (tools)
+    |   +-- TuneInputError            tools.tune.study: a tuning-study request that cannot be run
     |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
     |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file
     +-- TransportError                a link failed (device, peer, plant process)

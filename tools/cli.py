@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sensitivity": ("tools.commands.sensitivity", "A, q, ke swept over +-20 % (paper Figures 6-8)"),
     "optimize": ("tools.commands.optimize", "GA (paper eq 30) and NSGA-II Pareto front with pymoo"),
     "discrepancy": ("tools.commands.discrepancy", "find, name and add the effect the model is missing"),
+    "tune": ("tools.commands.tune", "the tuning study: passive curve beside the LQG front on paired roads"),
     "campaign": ("tools.commands.campaign", "a matrix of closed-loop scenarios, each checked against the invariants"),
 }
 

@@ -235,20 +235,11 @@ class LqgBin:
     kalman_poles: np.ndarray
 
 
-def lqg_bin(params, speed_m_s: float, dt_s: float, meas_noise_var: np.ndarray,
-            force_sigma_n: float, w: LqrWeights = PAPER_WEIGHTS, road_class: str = "C",
-            lqr_with_inertia: bool = False) -> LqgBin:
-    """dlqr with the exactly discretised eq (25) cost and the steady-state Kalman filter at one speed.
-
-    The Kalman filter always uses the best model of the plant (with m_J in the consistent
-    form). The regulator uses the paper's eq (2) model unless lqr_with_inertia: the paper's
-    LQR is the design the firmware carries out (and the batch simulator's "lqr_clipped"
-    reference uses it); m_J changes the optimum a lot (it couples the two accelerations) and
-    is a design change to make on purpose, not by default.
-
-    meas_noise_var: variances of [x2'', x1'', x2-x1] per sample (sensor noise + quantisation).
-    force_sigma_n: RMS of the force the model does not explain (rotor inertia residue, friction,
-    current-sensor error), as a per-sample white force error held over one period."""
+def regulator_gain(params, speed_m_s: float, dt_s: float, w: LqrWeights = PAPER_WEIGHTS, road_class: str = "C",
+                   lqr_with_inertia: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(K (5,), closed-loop poles) of the discrete regulator of one gain-table bin: dlqr on the
+    exactly discretised eq (25) cost over the road-augmented model (with m_J when
+    lqr_with_inertia and the set's EHA form is "consistent")."""
     ctl = road_augmented_model(params, speed_m_s, road_class, w.tyre_weight_on, with_inertia=lqr_with_inertia)
     qw = np.diag([w.q_acc, w.q_deflection, w.q_tyre])
     q = ctl.cw.T @ qw @ ctl.cw
@@ -257,6 +248,24 @@ def lqg_bin(params, speed_m_s: float, dt_s: float, meas_noise_var: np.ndarray,
     adc, bdc = c2d_zoh(ctl.a, ctl.bf, dt_s)
     qd, nd, rd = discretise_cost(ctl.a, ctl.bf, q, n_cross, r, dt_s)
     k, _, lqr_poles = control.dlqr(adc, bdc, qd, rd, nd)
+    return np.asarray(k, dtype=float).reshape(-1), np.asarray(lqr_poles)
+
+
+def lqg_bin(params, speed_m_s: float, dt_s: float, meas_noise_var: np.ndarray,
+            force_sigma_n: float, w: LqrWeights = PAPER_WEIGHTS, road_class: str = "C",
+            lqr_with_inertia: bool = False) -> LqgBin:
+    """dlqr with the exactly discretised eq (25) cost and the steady-state Kalman filter at one speed.
+
+    The Kalman filter always uses the best model of the plant (with m_J in the consistent
+    form). The regulator uses the paper's eq (2) model unless lqr_with_inertia (the batch
+    simulator's "lqr_clipped" reference keeps the paper's design); m_J changes the optimum a
+    lot (it couples the two accelerations), and the shipped table is designed with it
+    (firmware_py/firmware.toml, docs/tuning.md#the-design).
+
+    meas_noise_var: variances of [x2'', x1'', x2-x1] per sample (sensor noise + quantisation).
+    force_sigma_n: RMS of the force the model does not explain (rotor inertia residue, friction,
+    current-sensor error), as a per-sample white force error held over one period."""
+    k, lqr_poles = regulator_gain(params, speed_m_s, dt_s, w, road_class, lqr_with_inertia)
     mdl = road_augmented_model(params, speed_m_s, road_class, w.tyre_weight_on, with_inertia=True)
     ad, bd = c2d_zoh(mdl.a, mdl.bf, dt_s)
     g = np.hstack([mdl.gw, mdl.bf])

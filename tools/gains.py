@@ -51,6 +51,8 @@ class FirmwareDesign:
     force_sigma_n: float
     lqr_with_inertia: bool
     tyre_weight_on: str
+    mode: str
+    modes: Mapping[str, Mapping[str, float]]
     v_guard_m_s: float
     charge_at_v: float
     discharge_at_v: float
@@ -70,6 +72,12 @@ class FirmwareDesign:
     def speeds_m_s(self) -> list[float]:
         return [self.speed0_m_s + i * self.speed_step_m_s for i in range(self.bins)]
 
+    def weights(self, mode: str | None = None) -> LqrWeights:
+        """The regulator's eq (23) weights of `mode` (default: the shipped [gain_table].mode)."""
+        w = self.modes[self.mode if mode is None else mode]
+        return LqrWeights(q_acc=w["q_acc"], q_deflection=w["q_deflection"], q_tyre=w["q_tyre"],
+                          r_force=w["r_force"], tyre_weight_on=self.tyre_weight_on)
+
 
 def _hash(data: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
@@ -77,13 +85,17 @@ def _hash(data: Mapping[str, Any]) -> str:
 
 _DESIGN_LAYOUT: dict[str, dict[str, type]] = {
     "gain_table": {"speed0_m_s": float, "speed_step_m_s": float, "bins": int, "road_class": str,
-                   "force_sigma_n": float, "lqr_with_inertia": bool, "tyre_weight_on": str},
+                   "force_sigma_n": float, "lqr_with_inertia": bool, "tyre_weight_on": str, "mode": str},
     "law": {"v_guard_m_s": float},
     "energy": {"charge_at_v": float, "discharge_at_v": float, "ov_cut_v": float, "ov_recover_v": float,
                "dead_ticks": int, "debounce_ticks": int},
     "faults": {"stale_ticks": int, "recover_ticks": int, "est_limits": list, "est_max_residual_m": float,
                "est_residual_ticks": int},
 }
+# [modes.NAME]: the regulator's design inputs of each drive mode (docs/tuning.md); the table
+# ships [gain_table].mode
+MODE_NAMES = ("comfort", "balanced", "harvest")
+_MODE_LAYOUT = {"q_acc": float, "q_deflection": float, "q_tyre": float, "r_force": float}
 
 
 def _get(src: str, where: str, table: Mapping[str, Any], key: str, kind: type) -> Any:
@@ -97,7 +109,7 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
     if data.get("schema") != DESIGN_SCHEMA or data.get("version") != 1:
         raise DesignFileError(f"{src}: schema/version = {data.get('schema')!r}/{data.get('version')!r}: "
                               f"expected {DESIGN_SCHEMA!r}/1")
-    extra = sorted(set(data) - {"schema", "version", "params", "control_period_s", *_DESIGN_LAYOUT})
+    extra = sorted(set(data) - {"schema", "version", "params", "control_period_s", "modes", *_DESIGN_LAYOUT})
     if extra:
         raise DesignFileError(f"{src}: unknown key(s) {', '.join(extra)}")
     vals: dict[str, Any] = {"params": _get(src, "top level", data, "params", str),
@@ -109,6 +121,22 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
         check_known(src, f"[{section}]", t, layout, DesignFileError)
         for key, kind in layout.items():
             vals[key] = _get(src, f"[{section}]", t, key, kind)
+    modes = data.get("modes")
+    if not isinstance(modes, Mapping):
+        raise DesignFileError(f"{src}: [modes] table is missing (one [modes.NAME] per drive mode: "
+                              f"{', '.join(MODE_NAMES)})")
+    check_known(src, "[modes]", modes, MODE_NAMES, DesignFileError)
+    vals["modes"] = {}
+    for name in MODE_NAMES:
+        t = modes.get(name)
+        if not isinstance(t, Mapping):
+            raise DesignFileError(f"{src}: [modes.{name}] table is missing")
+        check_known(src, f"[modes.{name}]", t, _MODE_LAYOUT, DesignFileError)
+        vals["modes"][name] = {k: _get(src, f"[modes.{name}]", t, k, kind) for k, kind in _MODE_LAYOUT.items()}
+        for k, v in vals["modes"][name].items():
+            if not (math.isfinite(v) and (v > 0 if k == "r_force" else v >= 0)):
+                raise DesignFileError(f"{src}: [modes.{name}].{k} = {v!r}: expected a finite number "
+                                      f"{'> 0' if k == 'r_force' else '>= 0'}")
     d = FirmwareDesign(source=src, hash=_hash(data), **vals)
     checks = [
         (0 < d.control_period_s <= 0.1, "control_period_s", "0 < period <= 0.1 s"),
@@ -116,6 +144,8 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
         (d.speed_step_m_s > 0, "[gain_table].speed_step_m_s", "> 0 m/s"),
         (1 <= d.bins <= 64, "[gain_table].bins", "1 .. 64"),
         (d.force_sigma_n >= 0, "[gain_table].force_sigma_n", ">= 0 N"),
+        (d.mode in MODE_NAMES, "[gain_table].mode", f"one of {', '.join(MODE_NAMES)} (a [modes.NAME] table)"),
+        (d.tyre_weight_on in ("deflection", "load"), "[gain_table].tyre_weight_on", "'deflection' or 'load'"),
         (d.v_guard_m_s > 0, "[law].v_guard_m_s", "> 0 m/s"),
         (0 < d.charge_at_v < d.discharge_at_v < d.ov_recover_v < d.ov_cut_v, "[energy] thresholds",
          "0 < charge_at_v < discharge_at_v < ov_recover_v < ov_cut_v"),
@@ -163,7 +193,7 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
                          f"drives an 8-bit digipot ({hal.DIGIPOT_CODE_MAX + 1} taps)")
     meas = ("sprung_acc", "unsprung_acc", "deflection")
     meas_var = np.array([cal.channel(n).noise_sigma ** 2 + cal.channel(n).quantisation_var for n in meas])
-    weights = LqrWeights(tyre_weight_on=design.tyre_weight_on)
+    weights = design.weights()
     table = lqg_gain_table(params, design.speeds_m_s, design.control_period_s, meas_var, design.force_sigma_n,
                            weights, design.road_class, design.lqr_with_inertia)
     ratio = eha.shaft_ratio_rad_per_m

@@ -9,17 +9,19 @@ from plant_sim.batch import simulate_batch
 from plant_sim.params import load_params
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import load_calibration
-from tools.design import lqr_gain
 from tools.fwsim import run_closed_loop
 
 
 def test_lqg_reaches_the_full_state_lqr_sigma_a():
     """Same plant, same road, same storage start: the only difference is sensors + Kalman
-    filter + quantised digipot against the batch simulator's ideal full-state LQR (lqr_clipped).
+    filter + quantised digipot against the batch simulator's ideal full-state LQR (lqr_clipped)
+    with the shipped 20 m/s bin's gain on the four car states (the road state z, which the
+    batch does not carry, only adds a feed-forward the car's gains do not depend on).
     10 % is the issue's bound; the Kalman error (a few mm/s on the velocities) costs ~1 %."""
     p = load_params(C.PARAM_SET_SOURCE)
     road = iso8608_road("C", 20.0, 4.0, 1e-3, seed=3)
-    ref = simulate_batch([p], road, policy="lqr_clipped", lqr_gain=lqr_gain(p.quarter_car))
+    b = C.GT_SPEEDS_M_S.index(20.0)
+    ref = simulate_batch([p], road, policy="lqr_clipped", lqr_gain=np.asarray(C.GT_K[5 * b:5 * b + 4]))
     rec = run_closed_loop(p, road, ticks=4000, policy=POLICY_LQG, seed=1,
                           supercap_initial_v=p.storage.supercap_initial_v)
     a = rec.array("sprung_acc_m_s2")

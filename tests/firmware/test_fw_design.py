@@ -62,3 +62,73 @@ def test_generated_table_is_stable_in_every_bin():
 def test_zero_speed_design_is_refused():
     with pytest.raises(ValueError, match="speed"):
         road_augmented_model(load_params("paper_table1"), 0.0)
+
+
+def _design_variant(tmp_path, old: str, new: str):
+    from tools.gains import DESIGN_FILE
+
+    src = DESIGN_FILE.read_text(encoding="utf-8")
+    assert old in src, old
+    path = tmp_path / "firmware.toml"
+    path.write_text(src.replace(old, new, 1), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("old, new", [
+    ('mode = "balanced"', 'mode = "harvest"'),
+    ("lqr_with_inertia = true", "lqr_with_inertia = false"),
+    ('tyre_weight_on = "deflection"', 'tyre_weight_on = "load"'),
+])
+def test_every_regulator_input_is_read_from_the_design_file(tmp_path, old, new):
+    """The shipped GT_K is the dlqr of the file's inputs: a change of any of them in the file moves
+    it to exactly the regulator those inputs design (tools.design.regulator_gain)."""
+    from tools.design import regulator_gain
+    from tools.gains import generate, load_design
+
+    path = _design_variant(tmp_path, old, new)
+    d = load_design(path)
+    g = generate(design_path=str(path)).constants
+    p = load_params(d.params)
+    k = np.asarray(g["GT_K"]).reshape(d.bins, -1)
+    for b in (0, d.bins // 2, d.bins - 1):
+        want, _ = regulator_gain(p, d.speeds_m_s[b], d.control_period_s, d.weights(), d.road_class,
+                                 d.lqr_with_inertia)
+        np.testing.assert_allclose(k[b], want, rtol=1e-9)
+    assert not np.allclose(k, np.asarray(C.GT_K).reshape(d.bins, -1), rtol=1e-3)
+
+
+def test_the_design_road_class_sizes_the_filter_not_the_regulator(tmp_path):
+    """The road's intensity enters the process noise only: certainty equivalence leaves the
+    regulator's K as it is (its model's road corner does not depend on the class)."""
+    from tools.gains import generate
+
+    g = generate(design_path=str(_design_variant(tmp_path, 'road_class = "C"', 'road_class = "B"'))).constants
+    np.testing.assert_allclose(g["GT_K"], C.GT_K, rtol=1e-6)
+    assert not np.allclose(g["GT_L"], C.GT_L, rtol=1e-3)
+
+
+def test_the_modes_weights_are_read_from_the_design_file(tmp_path):
+    from tools.gains import generate, load_design
+
+    base = load_design()
+    w = base.modes["balanced"]
+    path = _design_variant(tmp_path, "[modes.balanced]\nq_acc = ", "[modes.balanced]\nq_acc = 3.0e5 #")
+    assert load_design(path).modes["balanced"]["q_acc"] == 3.0e5 != w["q_acc"]
+    k = np.asarray(generate(design_path=str(path)).constants["GT_K"])
+    assert not np.allclose(k, np.asarray(C.GT_K), rtol=1e-3)
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ('mode = "balanced"', 'mode = "sport"', "[gain_table].mode"),
+    ("[modes.harvest]", "[modes.harvest_x]", "[modes] unknown key(s) harvest_x"),
+    ("[modes.balanced]\nq_acc", "[modes.balanced]\nq_accel", "[modes.balanced] unknown key(s) q_accel"),
+    ("r_force = 0.1", "r_force = 0.0", "r_force"),
+])
+def test_a_bad_mode_table_is_refused_naming_the_field(tmp_path, old, new, match):
+    from tools.gains import DesignFileError, load_design
+
+    path = _design_variant(tmp_path, old, new)
+    with pytest.raises(DesignFileError, match=match.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")
+                       .replace(")", r"\)")) as e:
+        load_design(path)
+    assert str(path) in str(e.value)
