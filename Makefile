@@ -95,7 +95,7 @@ table2-search: $(STAMP)
 
 # The tuning study of the semi-active law (docs/tuning.md): the passive curve beside the LQG
 # front on paired 60 s class C roads at 10, 20 and 30 m/s, the firmware in process on
-# TUNE_WORKERS Dask workers; about 13 min on 2 cores. Writes the committed tools/data/tune.json
+# TUNE_WORKERS Dask workers; 17 min measured on the shared 2-core machine. Writes the committed tools/data/tune.json
 # and docs/tuning/front.png; `make test` recomputes a few of its points only.
 TUNE_WORKERS ?= 2
 tune: $(STAMP)
