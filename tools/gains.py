@@ -95,6 +95,7 @@ _DESIGN_LAYOUT: dict[str, dict[str, type]] = {
 # [modes.NAME]: the regulator's design inputs of each drive mode (docs/tuning.md); the table
 # ships [gain_table].mode
 MODE_NAMES = ("comfort", "balanced", "harvest")
+OPTIONAL_MODES = ("paper",)      # the paper's weights, the table shipped until balanced can be
 _MODE_LAYOUT = {"q_acc": float, "q_deflection": float, "q_tyre": float, "r_force": float}
 
 
@@ -125,9 +126,9 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
     if not isinstance(modes, Mapping):
         raise DesignFileError(f"{src}: [modes] table is missing (one [modes.NAME] per drive mode: "
                               f"{', '.join(MODE_NAMES)})")
-    check_known(src, "[modes]", modes, MODE_NAMES, DesignFileError)
+    check_known(src, "[modes]", modes, MODE_NAMES + OPTIONAL_MODES, DesignFileError)
     vals["modes"] = {}
-    for name in MODE_NAMES:
+    for name in MODE_NAMES + tuple(n for n in OPTIONAL_MODES if n in modes):
         t = modes.get(name)
         if not isinstance(t, Mapping):
             raise DesignFileError(f"{src}: [modes.{name}] table is missing")
@@ -144,7 +145,7 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
         (d.speed_step_m_s > 0, "[gain_table].speed_step_m_s", "> 0 m/s"),
         (1 <= d.bins <= 64, "[gain_table].bins", "1 .. 64"),
         (d.force_sigma_n >= 0, "[gain_table].force_sigma_n", ">= 0 N"),
-        (d.mode in MODE_NAMES, "[gain_table].mode", f"one of {', '.join(MODE_NAMES)} (a [modes.NAME] table)"),
+        (d.mode in d.modes, "[gain_table].mode", f"one of {', '.join(d.modes)} (a [modes.NAME] table)"),
         (d.tyre_weight_on in ("deflection", "load"), "[gain_table].tyre_weight_on", "'deflection' or 'load'"),
         (d.v_guard_m_s > 0, "[law].v_guard_m_s", "> 0 m/s"),
         (0 < d.charge_at_v < d.discharge_at_v < d.ov_recover_v < d.ov_cut_v, "[energy] thresholds",

@@ -74,25 +74,33 @@ def test_the_study_is_of_the_plant_and_firmware_of_today():
     assert {speed_key(u) for u in (10.0, 20.0, 30.0)} <= set(TUNE["references"])
 
 
-def test_firmware_toml_carries_the_studys_modes_and_ships_balanced():
+def test_firmware_toml_carries_the_studys_modes():
     d = load_design()
-    assert d.mode == "balanced" and d.lqr_with_inertia
     for m in MODES:
         inputs = TUNE["modes"][m]["inputs"]
         assert d.modes[m] == {k: inputs[k] for k in ("q_acc", "q_deflection", "q_tyre", "r_force")}, m
-        assert inputs["tyre_weight_on"] == d.tyre_weight_on
+        assert inputs["tyre_weight_on"] == d.tyre_weight_on and inputs["lqr_with_inertia"]
 
 
-def test_the_shipped_gain_table_is_the_balanced_design():
+def test_the_balanced_table_is_the_studys_balanced_design(tmp_path):
+    """With [gain_table].mode = "balanced" and the inertia on, eha gains designs exactly the
+    regulator the study ran (what ships once the over-voltage trip is handled, docs/tuning.md)."""
     from tools.design import regulator_gain
+    from tools.gains import DESIGN_FILE, generate
     from tools.tune.study import study_params
 
-    d = load_design()
+    src = DESIGN_FILE.read_text(encoding="utf-8")
+    path = tmp_path / "firmware.toml"
+    path.write_text(src.replace('mode = "paper"', 'mode = "balanced"', 1)
+                    .replace("lqr_with_inertia = false", "lqr_with_inertia = true", 1), encoding="utf-8")
+    d = load_design(path)
+    assert d.mode == "balanced" and d.lqr_with_inertia
+    g = generate(design_path=str(path)).constants
     params = study_params(CFG["params"])
-    k = np.asarray(constants.GT_K).reshape(constants.GT_BINS, -1)
-    for b, u in enumerate(constants.GT_SPEEDS_M_S):
-        want, poles = regulator_gain(params, u, constants.CONTROL_PERIOD_S, d.weights("balanced"), d.road_class, True)
-        np.testing.assert_allclose(k[b], want, rtol=1e-6, err_msg=f"bin {b}")
+    k = np.asarray(g["GT_K"]).reshape(g["GT_BINS"], -1)
+    for b, u in enumerate(g["GT_SPEEDS_M_S"]):
+        want, poles = regulator_gain(params, u, g["CONTROL_PERIOD_S"], d.weights("balanced"), d.road_class, True)
+        np.testing.assert_allclose(k[b], want, rtol=1e-9, err_msg=f"bin {b}")
         assert np.max(np.abs(poles)) < 1.0
 
 

@@ -80,8 +80,9 @@ def frames_sha256(frames) -> str:
 # firmware, the frame layout or the session that moves one bit of one frame changes it.
 # Regenerate only on purpose, and say in the commit which change moved it. The HIL_HELLO
 # exchange moved it: without its two frames the log hashes to the value it had before,
-# SEED11_LOG_WITHOUT_HELLO_SHA256.
-SEED11_LOG_SHA256 = "25361b567a0a5b790184fe4386dc0a08d5b2589f7a719c518f91935734606f45"
+# SEED11_LOG_WITHOUT_HELLO_SHA256. The design file's hash, which HIL_HELLO carries, moved it again
+# when firmware.toml gained the regulator's design inputs (the frames without HELLO did not move).
+SEED11_LOG_SHA256 = "b4e271a4c68ee349bf0d1c1e1c3f9b3f07cc981965490c3a37530acb626af99f"
 SEED11_LOG_WITHOUT_HELLO_SHA256 = "acfc8c5f53098a7850117167d52c9430dfaece60c572640feae9530121ed931e"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
