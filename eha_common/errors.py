@@ -24,6 +24,7 @@ into FirmwareBuildError).
     |       ForceTestFormatError, LogConversionError, ExecutorError,
     |       ReadingError, BenchReadingError, DiscrepancyInputError,
     |       Mf4FormatError                                           (tools)
+    |   +-- TuneInputError            tools.tune.study: a tuning-study request that cannot be run
     |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
     |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file
     +-- TransportError                a link failed (device, peer, plant process)

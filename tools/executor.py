@@ -28,10 +28,12 @@ import numpy as np
 
 from eha_common.errors import InputError, SimulationDivergedError
 from plant_sim.batch import POLICIES
+from plant_sim.metrics import METRIC_NAMES
 from plant_sim.params import ParamSet, QuarterCarParams, params_from_dict
 
-# The scalar metrics every evaluation returns, shape (P,) each (the evaluation contract of this module).
-METRICS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "xi", "g3_margin_n")
+# The scalar metrics every evaluation returns, shape (P,) each (the evaluation contract of this
+# module): the paper's six, then the comfort and energy figures added beside them (plant_sim.metrics).
+METRICS = METRIC_NAMES
 ROAD_KINDS = ("iso8608", "sine")
 
 Progress = Callable[[str], None]
