@@ -60,7 +60,7 @@ from plant_sim.eha import (
 )
 from plant_sim.metrics import METRIC_NAMES, Metrics, MetricSums
 from plant_sim.params import ParamSet
-from plant_sim.quarter_car import accelerations_v, actuator_force
+from plant_sim.quarter_car import accelerations_v, actuator_force, end_stop_force
 from plant_sim.road import Road
 from plant_sim.storage import StorageCoefficients, load_path, storage_step
 
@@ -189,12 +189,12 @@ class _Rk4Maps:
         [v, x1' - z', (a2 - a1), a1],   (a2, a1) = acc_g g - acc_e (x1 - z),  g = F - ks (x2-x1)
 
     (plant_sim.quarter_car.accelerations_v with F the rod force including the inherent
-    damper): linear in z, z' and F. Taking the force F_s of each stage as an input, every
-    stage velocity and the state after the step are linear in w = [z; z'] and F_1..F_4; the
-    coefficients (fixed per set) are found by running the RK4 recurrence itself on
-    coefficient vectors over that basis. `free` (7, 5, P): the w-part of the velocities of
-    stages 2-4 and of the new state; `stage_terms[s]` / `state_terms`: the (coefficient, force
-    index) pairs that are not identically zero (RK4 is explicit: stage s sees only F_1..F_s)."""
+    damper and the end stops' force): linear in z, z' and F. Taking the force F_s of each
+    stage as an input, every stage velocity and deflection and the state after the step are
+    linear in w = [z; z'] and F_1..F_4; the coefficients (fixed per set) are found by running
+    the RK4 recurrence itself on coefficient vectors over that basis. `stage_terms[s]` /
+    `stage_d_terms[s]`: the (coefficient, force index) pairs of stage s+2's velocity /
+    deflection that are not identically zero (RK4 is explicit: stage s sees only F_1..F_s)."""
 
     def __init__(self, co: PlantCoefficients, h: float, p: int):
         nb = 9                                  # basis: d, e, v, x1', z', F_1..F_4
@@ -215,30 +215,35 @@ class _Rk4Maps:
             g = unit(5 + s) - ks * zs[0]
             return np.stack([zs[2], zs[3] - zd, gr * g - er * zs[1], gu * g - eu * zs[1]])
 
-        stage_v, k_all, zs = [], [], z0
+        stage_v, stage_d, k_all, zs = [], [], [], z0
         for s, c in enumerate((0.5, 0.5, 1.0, None)):
             k = deriv(zs, s)
             k_all.append(k)
             if c is not None:
                 zs = z0 + (c * h) * k
                 stage_v.append(zs[2])
+                stage_d.append(zs[0])
         z_new = z0 + (h / 6.0) * (k_all[0] + 2.0 * k_all[1] + 2.0 * k_all[2] + k_all[3])
         self.stage_terms = [[(np.ascontiguousarray(v[5 + j]), j) for j in range(s + 1) if np.any(v[5 + j] != 0.0)]
                             for s, v in enumerate(stage_v)]
+        self.stage_d_terms = [[(np.ascontiguousarray(v[5 + j]), j) for j in range(s + 1)
+                               if np.any(v[5 + j] != 0.0)] for s, v in enumerate(stage_d)]
         for s, v in enumerate(stage_v):     # explicit: no stage sees its own or a later force
             assert not np.any(v[6 + s:] != 0.0)
-        # The loop keeps w = [z (4), free parts of stages 2-4 (3), z' (1), F_1..F_4 (4), next z' (1)]
-        # (13, P); one contraction `step` (7, 13, P) gives the new z and the next step's free
-        # parts (the free parts of z_new, plus the next z'); `restart` (3, 13, P) gives the
-        # free parts from z and z' alone (at the start, and after a runaway set is zeroed).
-        cols = [0, 1, 2, 3, 7, 8, 9, 10, 11]    # the 9-basis inside w
-        free9 = np.concatenate([np.stack(stage_v)[:, :5], np.zeros((3, 4, p))], axis=1)
-        step = np.zeros((7, 13, p))
+        # The loop keeps w = [z (4), free velocity parts of stages 2-4 (3), free deflection parts
+        # of stages 2-4 (3), z' (1), F_1..F_4 (4), next z' (1)] (16, P); one contraction `step`
+        # (10, 16, P) gives the new z and the next step's free parts (the free parts of z_new,
+        # plus the next z'); `restart` (6, 16, P) gives the free parts from z and z' alone (at
+        # the start, and after a runaway set is zeroed).
+        cols = [0, 1, 2, 3, 10, 11, 12, 13, 14]    # the 9-basis inside w
+        free = np.concatenate([np.stack(stage_v)[:, :5], np.stack(stage_d)[:, :5]])
+        free9 = np.concatenate([free, np.zeros((6, 4, p))], axis=1)
+        step = np.zeros((10, 16, p))
         step[:4, cols] = z_new
         step[4:, cols] = np.einsum("smp,mjp->sjp", free9[:, :4], z_new)
-        step[4:, 12] = free9[:, 4]
+        step[4:, 15] = free9[:, 4]
         self.step = np.ascontiguousarray(step)
-        restart = np.zeros((3, 13, p))
+        restart = np.zeros((6, 16, p))
         restart[:, cols] = free9
         self.restart = restart
 
@@ -354,12 +359,16 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     # (eha.rod_force, the one force law) and a few multiply-adds.
     h = dt_s / substeps
     maps = _Rk4Maps(co, h, p)
-    bufs = [np.zeros((13, p)), np.zeros((13, p))]
+    bufs = [np.zeros((16, p)), np.zeros((16, p))]
     (b21, _), = maps.stage_terms[0]
     (b32, _), = maps.stage_terms[1]
     (b41, _), (b43, _) = maps.stage_terms[2]
     if [[j for _, j in t] for t in maps.stage_terms] != [[0], [1], [0, 2]]:
         raise AssertionError("RK4 stage structure")   # classical RK4 has exactly these terms
+    if [[j for _, j in t] for t in maps.stage_d_terms] != [[], [0], [1]]:
+        raise AssertionError("RK4 stage structure")
+    (c31, _), = maps.stage_d_terms[1]
+    (c42, _), = maps.stage_d_terms[2]
     step_coef = maps.step
     # without a rectifier dead band the electrical force is c_e v, so the inherent damper cs v
     # joins it in one rod_force call (the force law is linear in c_e); otherwise it is added
@@ -415,16 +424,16 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
     # a diverging set overflows before the next check; it is flagged and stopped there
     with np.errstate(over="ignore", invalid="ignore"):
         # per buffer: the views the loop touches (made once: a view costs as much as a small op)
-        views = [(buf, buf[:4], buf[2], buf[4], buf[5], buf[6], buf[8], buf[9], buf[10], buf[11], buf[:7])
-                 for buf in bufs]
+        views = [(buf, buf[:4], buf[2], buf[4], buf[5], buf[6], buf[11], buf[12], buf[13], buf[14], buf[:10],
+                  buf[0], buf[7], buf[8], buf[9]) for buf in bufs]
         cur_i = 0
         cur = bufs[0]
-        cur[7] = cur[12] = zdot[0]
-        cur[4:7] = np.einsum("rip,ip->rp", maps.restart, cur)
+        cur[10] = cur[15] = zdot[0]
+        cur[4:10] = np.einsum("rip,ip->rp", maps.restart, cur)
         tv2 = np.empty(p)
         for k in range(n):
             zd_next = zdot[k + 1] if k + 1 < n else 0.0
-            cur, z, v, fr0, fr1, fr2, f1, f2, f3, f4, _ = views[cur_i]
+            cur, z, v, fr0, fr1, fr2, f1, f2, f3, f4, _, d1, fd0, fd1, fd2 = views[cur_i]
             pf = passive_rod_force(v, co)
             if policy != "passive":
                 f_star = einsum("pj,jp->p", gz, z) if gz_sets else dot(gz, z)
@@ -438,28 +447,38 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                 cc = c_e + cs
             for j in range(substeps):
                 if j:
-                    cur, z, v, fr0, fr1, fr2, f1, f2, f3, f4, _ = views[cur_i]
+                    cur, z, v, fr0, fr1, fr2, f1, f2, f3, f4, _, d1, fd0, fd1, fd2 = views[cur_i]
                     pf = passive_rod_force(v, co)
-                cur[12] = zd_next if j == substeps - 1 else zdot[k]
+                cur[15] = zd_next if j == substeps - 1 else zdot[k]
+                # each stage's force: the rod force of its velocity plus the end stops' force
+                # of its deflection (d_1 = d, d_2 free, d_3 and d_4 with one earlier force)
                 if fold_cs:
                     rod_force(v, cc, co, passive=pf, out=f1)
+                    add(f1, end_stop_force(d1, co), f1)
                     rod_force(add(fr0, mul(b21, f1, tv), tv2), cc, co, out=f2)
+                    add(f2, end_stop_force(fd0, co), f2)
                     rod_force(add(fr1, mul(b32, f2, tv), tv2), cc, co, out=f3)
+                    add(f3, end_stop_force(add(fd1, mul(c31, f1, tv), tv2), co), f3)
                     add(fr2, mul(b41, f1, tv), tv2)
                     rod_force(add(tv2, mul(b43, f3, tv), tv2), cc, co, out=f4)
+                    add(f4, end_stop_force(add(fd2, mul(c42, f2, tv), tv2), co), f4)
                 else:
                     sub(rod_force(v, c_e, co, passive=pf), cs * v, f1)
+                    add(f1, end_stop_force(d1, co), f1)
                     vs = add(fr0, mul(b21, f1, tv))
                     sub(rod_force(vs, c_e, co), cs * vs, f2)
+                    add(f2, end_stop_force(fd0, co), f2)
                     vs = add(fr1, mul(b32, f2, tv))
                     sub(rod_force(vs, c_e, co), cs * vs, f3)
+                    add(f3, end_stop_force(add(fd1, mul(c31, f1, tv), tv2), co), f3)
                     vs = add(fr2, mul(b41, f1, tv))
                     add(vs, mul(b43, f3, tv), vs)
                     sub(rod_force(vs, c_e, co), cs * vs, f4)
+                    add(f4, end_stop_force(add(fd2, mul(c42, f2, tv), tv2), co), f4)
                 cur_i = 1 - cur_i
                 nxt = views[cur_i]
                 einsum("rip,ip->rp", step_coef, cur, out=nxt[10])
-                nxt[0][7] = cur[12]
+                nxt[0][10] = cur[15]
                 cur = nxt[0]
             z = cur[:4]
             z_rec[kc] = z
@@ -479,7 +498,7 @@ def simulate_batch(param_sets: Sequence[ParamSet], road: Road, *, policy: str, l
                     fresh = bad & np.isnan(diverged_at)
                     diverged_at[fresh] = k1 * dt_s
                     z[:, bad] = 0.0
-                    cur[4:7] = np.einsum("rip,ip->rp", maps.restart, cur)
+                    cur[4:10] = np.einsum("rip,ip->rp", maps.restart, cur)
                     pb[:, bad] = 0.0
                 # The bank and battery (time constants of seconds) advance every STORAGE_PERIODS
                 # periods with the mean regen power; the paper's charge/discharge cycle is

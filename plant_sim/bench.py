@@ -12,6 +12,8 @@ Physics, per sample, from the same pieces as the rest of plant_sim:
   scalars exactly as the effects module documents: the backlash play operator, the oil column
   as a state (RK4 substeps of oil_column_force_rate), seal friction, offset, the rectifier
   dead band (through DamperLaw and rectified_current), and the force channel's DelayLine;
+* the end stops of `params.end_stops` (plant_sim.quarter_car.end_stop_force): a displacement
+  past the bump or rebound travel compresses a stop, whose force the load cell sees too;
 * the force-test effects of `bench` (plant_sim.effects.BenchEffects): the bypass leak between
   the piston and the motor (bypass_velocity; behind an oil column the column's inverse law is
   bypass_piston_velocity), the progressive gas spring, and the inherent damping drifting with
@@ -38,6 +40,7 @@ from eha_common.errors import ParameterError
 from plant_sim import effects as fx
 from plant_sim.eha import PlantCoefficients, electrical_damping
 from plant_sim.params import ParamSet
+from plant_sim.quarter_car import end_stop_force
 
 
 @dataclass(frozen=True)
@@ -252,7 +255,8 @@ class BenchPlant:
         force = (self.spring * x + fx.progressive_spring_force(x, self.bench.progressive_spring_n_per_m3) + hydraulic
                  + fx.coulomb_friction_force(v, eff.coulomb_friction_n)
                  + fx.inertia_force(a, self.reflected_mass_kg)
-                 + fx.force_offset(x, eff.force_offset_n))
+                 + fx.force_offset(x, eff.force_offset_n)
+                 - end_stop_force(x, self._co))
         measured = self._delay.push(force) if self._delay is not None else force
         emf = self.k_emf * w
         current = fx.rectified_current(emf, eff.rectifier_drop_v, self.loop_resistance_ohm)

@@ -84,6 +84,11 @@ class PlantCoefficients:
     coulomb_n: float | np.ndarray          # seal friction
     force_offset_n: float | np.ndarray     # constant rod force (resisting + displacement)
     dead_band_m_s: float | np.ndarray      # rectifier drop / k_E: no current below this |v|
+    # end stops (EndStopParams): contact below stop_bump_m (< 0) and above stop_rebound_m
+    stop_bump_m: float | np.ndarray
+    stop_rebound_m: float | np.ndarray
+    stop_k1: float | np.ndarray
+    stop_k3: float | np.ndarray
     form: str = "consistent"               # "consistent", "paper_literal" or "mixed" (a batch)
     # which effect terms any set has on (decided once, so the laws skip the others)
     has_friction: bool = False
@@ -126,6 +131,8 @@ class PlantCoefficients:
             acc_u_g=inv_su - inv_uu, acc_u_e=inv_uu * kt_tyre,
             coulomb_n=p.effects.coulomb_friction_n, force_offset_n=p.effects.force_offset_n,
             dead_band_m_s=fx.rectifier_dead_band_m_s(p.effects.rectifier_drop_v, e, g),
+            stop_bump_m=-p.end_stops.bump_travel_m, stop_rebound_m=p.end_stops.rebound_travel_m,
+            stop_k1=p.end_stops.linear_n_per_m, stop_k3=p.end_stops.cubic_n_per_m3,
             form=e.form, has_friction=p.effects.coulomb_friction_n != 0.0,
             has_offset=p.effects.force_offset_n != 0.0, has_dead_band=p.effects.rectifier_drop_v != 0.0,
             plain=(e.form == "consistent" and p.effects.coulomb_friction_n == 0.0 and p.effects.force_offset_n == 0.0

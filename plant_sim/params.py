@@ -176,14 +176,34 @@ class EffectsParams:
     sensor_delay_s: float = _num(0, 0.1, unit="s", default=0.0)
 
 
+@dataclass(frozen=True)
+class EndStopParams:
+    """Bump and rebound stops (docs/physics.md#end-stops): progressive elastomer buffers between
+    the sprung and the unsprung mass. A stop acts only past its travel from the static ride
+    height (compression: x2 - x1 < -bump_travel_m; extension: x2 - x1 > rebound_travel_m),
+    with the force F(s) = linear_n_per_m s + cubic_n_per_m3 s^3 on the penetration s >= 0
+    (a polyurethane jounce bumper's characteristic: soft at first contact, stiffening as it
+    compresses). Defaults: 75 mm free travel each way; 2.0 kN at 20 mm, 21 kN at 40 mm."""
+    bump_travel_m: float = _num(0, 1, lo_open=True, unit="m", default=0.075)
+    rebound_travel_m: float = _num(0, 1, lo_open=True, unit="m", default=0.075)
+    linear_n_per_m: float = _num(0, unit="N/m", default=5.0e4)
+    cubic_n_per_m3: float = _num(0, unit="N/m^3", default=3.0e8)
+
+    def force_n(self, penetration_m: float) -> float:
+        """F(s) of the stop at penetration s >= 0 (0 for s <= 0)."""
+        s = max(float(penetration_m), 0.0)
+        return s * (self.linear_n_per_m + self.cubic_n_per_m3 * s * s)
+
+
 SECTIONS: dict[str, type] = {
     "quarter_car": QuarterCarParams,
     "eha": EhaParams,
     "generator": GeneratorParams,
     "storage": StorageParams,
     "effects": EffectsParams,
+    "end_stops": EndStopParams,
 }
-OPTIONAL_SECTIONS = {"effects"}
+OPTIONAL_SECTIONS = {"effects", "end_stops"}
 
 
 @dataclass(frozen=True)
@@ -196,6 +216,7 @@ class ParamSet:
     generator: GeneratorParams
     storage: StorageParams
     effects: EffectsParams = EffectsParams()
+    end_stops: EndStopParams = EndStopParams()
     source: str = "<memory>"
 
     def to_dict(self) -> dict[str, Any]:

@@ -379,6 +379,18 @@ class ScalarPlant:
         self._h2 = 0.5 * self._h
         self._h6 = self._h / 6.0
         self._store = ScalarStorage(self.sc, self.control_period_s)
+        co = self.co
+        bump, reb, k1, k3 = co.stop_bump_m, co.stop_rebound_m, co.stop_k1, co.stop_k3
+
+        def end_stop(d):
+            """quarter_car.end_stop_force for a float, the same operations in the same order."""
+            x = bump - d
+            sb = 0.0 if 0.0 > x else x
+            x = d - reb
+            sr = 0.0 if 0.0 > x else x
+            return sb * (k1 + k3 * sb * sb) - sr * (k1 + k3 * sr * sr)
+
+        self._end_stop = end_stop
 
     def _force_law(self, c_e: float, rt: float, load: float):
         """law(v) -> (f_rod, i) for a set that is not co.plain: eha.rod_force(v, c_e) and
@@ -425,6 +437,7 @@ class ScalarPlant:
         c_e = load * k_force / rt                     # eha.electrical_damping
         lk = load * k_current
         law = None if plain else self._force_law(c_e, rt, load)
+        end_stop = self._end_stop
         h, h2, h6 = self._h, self._h2, self._h6
         period = self.control_period_s
         zdot, dt, last = self._zdot_mv, self._road_dt, self._road_last
@@ -442,7 +455,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d - cs * v
+            g = f - ks * d - cs * v + end_stop(d)
             k1a = v
             k1b = sg * g - se * e
             k1c = v1 - zd
@@ -459,7 +472,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d_ - cs * v
+            g = f - ks * d_ - cs * v + end_stop(d_)
             k2a = v
             k2b = sg * g - se * e_
             k2c = v1_ - zd
@@ -476,7 +489,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d_ - cs * v
+            g = f - ks * d_ - cs * v + end_stop(d_)
             k3a = v
             k3b = sg * g - se * e_
             k3c = v1_ - zd
@@ -493,7 +506,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d_ - cs * v
+            g = f - ks * d_ - cs * v + end_stop(d_)
             d = d + h6 * (k1a + 2.0 * k2a + 2.0 * k3a + v)
             v2 = v2 + h6 * (k1b + 2.0 * k2b + 2.0 * k3b + (sg * g - se * e_))
             e = e + h6 * (k1c + 2.0 * k2c + 2.0 * k3c + (v1_ - zd))
@@ -514,7 +527,7 @@ class ScalarPlant:
             i = lk * v / rt
         else:
             f, i = law(v)
-        g = f - ks * d - cs * v
+        g = f - ks * d - cs * v + end_stop(d)
         a2 = sg * g - se * e
         a1 = ug * g - ue * e
         k = int(t1 / dt + 1e-9)

@@ -44,19 +44,46 @@ def state_space(qc: QuarterCarParams) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return a, b, c, d
 
 
+def end_stop_force(d, co):
+    """Force of the bump and rebound stops on the sprung mass (+ up; minus this on the
+    unsprung), docs/physics.md#end-stops: s (k1 + k3 s^2) on the penetration s past the stop's
+    travel, pushing the masses apart in compression (d = x2 - x1 below co.stop_bump_m < 0) and
+    together in extension (d above co.stop_rebound_m); 0 in between. Floats and arrays (P,)
+    alike: both branches are evaluated with max(., 0), so an idle stop adds exactly 0.0 and a
+    float and an array give the same bits."""
+    if isinstance(d, np.ndarray):
+        sb = np.maximum(co.stop_bump_m - d, 0.0)
+        sr = np.maximum(d - co.stop_rebound_m, 0.0)
+    else:
+        x = co.stop_bump_m - d
+        sb = 0.0 if 0.0 > x else x
+        x = d - co.stop_rebound_m
+        sr = 0.0 if 0.0 > x else x
+    return sb * (co.stop_k1 + co.stop_k3 * sb * sb) - sr * (co.stop_k1 + co.stop_k3 * sr * sr)
+
+
+def end_stop_energy(d, co):
+    """Elastic energy stored in the stops at deflection d (the integral of end_stop_force
+    over the penetration), J."""
+    sb = np.maximum(co.stop_bump_m - d, 0.0)
+    sr = np.maximum(d - co.stop_rebound_m, 0.0)
+    return sum(0.5 * co.stop_k1 * s * s + 0.25 * co.stop_k3 * s ** 4 for s in (sb, sr))
+
+
 def accelerations(d, v2, e, v1, f_rod, co):
     """(x2'', x1'') of eq (1) with the actuator force f_rod on the sprung mass (-f_rod on the
     unsprung) plus the reflected rotor inertia m_J between the two masses (erratum 5 (docs/physics.md#item-5)):
-        ms x2'' = -ks d - cs v + f_rod - m_J (x2'' - x1'')
-        mu x1'' =  ks d + cs v - kt e - f_rod + m_J (x2'' - x1'')
+        ms x2'' = -ks d - cs v + f_stop(d) + f_rod - m_J (x2'' - x1'')
+        mu x1'' =  ks d + cs v - f_stop(d) - kt e - f_rod + m_J (x2'' - x1'')
     solved with the pre-inverted 2x2 mass matrix folded into co.acc_* (m_J = 0 gives eq (1)
     exactly). Works on floats and on arrays of shape (P,)."""
     return accelerations_v(d, v2 - v1, e, f_rod, co)
 
 
 def accelerations_v(d, v, e, f_rod, co):
-    """accelerations() given the suspension velocity v = x2' - x1' directly."""
-    g = f_rod - co.ks * d - co.cs * v
+    """accelerations() given the suspension velocity v = x2' - x1' directly (with the end
+    stops' force of the deflection d)."""
+    g = f_rod - co.ks * d - co.cs * v + end_stop_force(d, co)
     return co.acc_s_g * g - co.acc_s_e * e, co.acc_u_g * g - co.acc_u_e * e
 
 

@@ -113,9 +113,11 @@ def test_a_runaway_set_is_flagged_and_does_not_poison_the_others(t1):
     """The printed v^2 pipeline term (paper_literal) pushes with the motion on rebound; on a
     class E road at 30 m/s with little electrical damping it runs away. The batch flags that
     set (metrics NaN, time recorded) and the other sets are unaffected; the scalar plant and
-    `eha simulate` refuse with SimulationDiverged (an InputError: exit 2)."""
+    `eha simulate` refuse with SimulationDiverged (an InputError: exit 2). The end stops would
+    catch the runaway (their force grows with the cube of the penetration), so this set has
+    them switched off."""
     from plant_sim.eha import SimulationDiverged
-    lit = t1.with_values(eha={"form": "paper_literal"})
+    lit = t1.with_values(eha={"form": "paper_literal"}, end_stops={"linear_n_per_m": 0.0, "cubic_n_per_m3": 0.0})
     road = iso8608_road("E", 30.0, 2.0, 5e-4, 1)
     k = lqr_gain(t1.quarter_car)
     both = simulate_batch([t1, lit], road, policy="paper_rule_rmax", lqr_gain=k)
@@ -152,25 +154,27 @@ def test_expanded_rk4_step_is_the_scalar_plants_rk4_step(t1):
     quarter_car.rk4_step on the same equations: one step from random states agrees to rounding."""
     from plant_sim.batch import _Rk4Maps
     from plant_sim.eha import rod_force
-    from plant_sim.quarter_car import rk4_step
+    from plant_sim.quarter_car import end_stop_force, rk4_step
     sets = [t1, t1.with_values(eha={"piston_area_m2": 8.5e-4}), load_params("before")]
     co = PlantCoefficients.stack(sets)
     h, zd = 1e-3, 0.37
     maps = _Rk4Maps(co, h, len(sets))
     rng = np.random.default_rng(5)
     for _ in range(5):
-        x = rng.normal(0.0, [0.02, 0.3, 0.005, 0.4], (len(sets), 4)).T        # X = [d, v2, e, v1]
+        # deflections up to ~0.15 m: some sets sit in an end stop at some stages
+        x = rng.normal(0.0, [0.06, 0.3, 0.005, 0.4], (len(sets), 4)).T        # X = [d, v2, e, v1]
         r = rng.uniform(co.r_min, co.r_max)
         c_e = electrical_damping(r, 1.0, co)
-        w = np.zeros((13, len(sets)))
+        w = np.zeros((16, len(sets)))
         w[:4] = x[0], x[2], x[1] - x[3], x[3]                                # z = [d, e, v, v1]
-        w[7] = w[12] = zd
-        w[4:7] = np.einsum("rip,ip->rp", maps.restart, w)
-        forces = [rod_force(w[2], c_e, co) - co.cs * w[2]]
-        for fs, terms in zip(w[4:7], maps.stage_terms):
-            vs = fs + sum(coef * forces[j] for coef, j in terms)
-            forces.append(rod_force(vs, c_e, co) - co.cs * vs)
-        w[8:12] = forces
+        w[10] = w[15] = zd
+        w[4:10] = np.einsum("rip,ip->rp", maps.restart, w)
+        forces = [rod_force(w[2], c_e, co) - co.cs * w[2] + end_stop_force(w[0], co)]
+        for fv, fd, vterms, dterms in zip(w[4:7], w[7:10], maps.stage_terms, maps.stage_d_terms):
+            vs = fv + sum(coef * forces[j] for coef, j in vterms)
+            ds = fd + sum(coef * forces[j] for coef, j in dterms)
+            forces.append(rod_force(vs, c_e, co) - co.cs * vs + end_stop_force(ds, co))
+        w[11:15] = forces
         z_new = np.einsum("rip,ip->rp", maps.step, w)[:4]
         for j, s in enumerate(sets):
             one = PlantCoefficients.from_params(s)
