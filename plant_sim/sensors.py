@@ -3,8 +3,9 @@
 `plant_sim/data/calibration.toml` is the single source of every ADC channel's scale, offset,
 valid band, noise and stuck rule, and of the vehicle-speed input's scale. This module loads and
 validates it (`load_calibration`) and turns physical values into what the DSP reads
-(`SensorModel`): volts = zero_v + sensitivity * value, counts = round(volts / vref * 4095) plus
-white noise, quantised, saturated to 0..4095. `eha gains` generates the firmware's conversion
+(`SensorModel`): volts = zero_v + sensitivity * (value + white noise), limited to the sensor's
+own output range (output_min_v .. output_max_v: a healthy sensor beyond its range reads its
+full-scale count), counts = round(volts / vref * 4095), saturated to 0..4095. `eha gains` generates the firmware's conversion
 constants from the same file, so the simulated plant and the firmware agree by construction.
 
 Channel order is firmware_py/hal.py's ADC_* order (checked by `eha gains` and the tests).
@@ -53,6 +54,8 @@ class ChannelCalibration:
     sensitivity_v_per_unit: float
     zero_v: float
     noise_sigma: float
+    output_min_v: float
+    output_max_v: float
     valid_min_count: int
     valid_max_count: int
     stuck_ticks: int
@@ -70,15 +73,44 @@ class ChannelCalibration:
         return self.vref_v / self.max_count / self.sensitivity_v_per_unit
 
     @property
+    def output_min_count(self) -> float:
+        """The sensor's lowest output as a count position (not rounded)."""
+        return self.output_min_v / self.vref_v * self.max_count
+
+    @property
+    def output_max_count(self) -> float:
+        """The sensor's highest output as a count position (not rounded)."""
+        return self.output_max_v / self.vref_v * self.max_count
+
+    @property
+    def clip_min_count(self) -> int:
+        """The count a healthy sensor reads at (and beyond) the low end of its range."""
+        return int(np.rint(self.output_min_count))
+
+    @property
+    def clip_max_count(self) -> int:
+        """The count a healthy sensor reads at (and beyond) the high end of its range."""
+        return int(np.rint(self.output_max_count))
+
+    @property
+    def full_scale(self) -> tuple[float, float]:
+        """The physical range (low, high) the sensor reads without clipping, in `unit`."""
+        a = (self.output_min_v - self.zero_v) / self.sensitivity_v_per_unit
+        b = (self.output_max_v - self.zero_v) / self.sensitivity_v_per_unit
+        return (a, b) if a <= b else (b, a)
+
+    @property
     def quantisation_var(self) -> float:
         """Variance of the rounding error, LSB^2 / 12, in unit^2."""
         return self.unit_per_count ** 2 / 12.0
 
     def counts(self, value, noise=0.0):
         """Physical value (scalar or array) -> integer counts, with an optional noise term in
-        `unit`, rounded and saturated to 0..max_count like a real converter."""
+        `unit`, limited to the sensor's output range, rounded and saturated to 0..max_count
+        like a real converter."""
         ideal = (np.asarray(value, dtype=float) + noise) * (self.sensitivity_v_per_unit / self.vref_v
                                                             * self.max_count) + self.zero_count
+        ideal = np.clip(ideal, self.output_min_count, self.output_max_count)
         return np.clip(np.rint(ideal), 0, self.max_count).astype(np.int64)
 
     def value(self, counts):
@@ -127,7 +159,7 @@ def calibration_hash(data: Mapping[str, Any]) -> str:
 
 _CHANNEL_FIELDS = {
     "name": str, "plant_output": str, "unit": str, "sensitivity_v_per_unit": float, "zero_v": float,
-    "noise_sigma": float, "valid_min_count": int, "valid_max_count": int, "stuck_ticks": int,
+    "noise_sigma": float, "output_min_v": float, "output_max_v": float, "valid_min_count": int, "valid_max_count": int, "stuck_ticks": int,
 }
 _SPEED_FIELDS = {"units_per_m_s": int, "max_count": int, "valid_max_m_s": float, "max_step_m_s": float,
                  "noise_sigma_m_s": float}
@@ -178,6 +210,18 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ca
         if not 0 <= vals["valid_min_count"] < vals["valid_max_count"] <= max_count:
             raise CalibrationError(f"{source}: {where} valid band {vals['valid_min_count']} .. "
                                    f"{vals['valid_max_count']}: expected 0 <= min < max <= {max_count}")
+        if not 0 <= vals["output_min_v"] < vals["output_max_v"] <= vref:
+            raise CalibrationError(f"{source}: {where} output range {vals['output_min_v']} .. "
+                                   f"{vals['output_max_v']} V: expected 0 <= min < max <= {vref} V")
+        if not vals["output_min_v"] <= vals["zero_v"] <= vals["output_max_v"]:
+            raise CalibrationError(f"{source}: {where}.zero_v = {vals['zero_v']}: expected inside the output "
+                                   f"range {vals['output_min_v']} .. {vals['output_max_v']} V")
+        lo_fs = int(np.rint(vals["output_min_v"] / vref * max_count))
+        hi_fs = int(np.rint(vals["output_max_v"] / vref * max_count))
+        if not (vals["valid_min_count"] <= lo_fs and hi_fs <= vals["valid_max_count"]):
+            raise CalibrationError(f"{source}: {where} full-scale counts {lo_fs} .. {hi_fs} outside the valid band "
+                                   f"{vals['valid_min_count']} .. {vals['valid_max_count']}: a clipped reading "
+                                   f"must lie inside the band, so it is not taken for a wiring fault")
         if vals["stuck_ticks"] < 0:
             raise CalibrationError(f"{source}: {where}.stuck_ticks = {vals['stuck_ticks']}: expected >= 0")
         channels.append(ChannelCalibration(vref_v=vref, max_count=max_count, **vals))
@@ -219,10 +263,12 @@ class SensorModel:
         self._zero = np.array([c.zero_count for c in ch])
         self._sigma = np.array([c.noise_sigma for c in ch])
         self._max = np.array([c.max_count for c in ch], dtype=float)
+        self._out_lo = np.array([c.output_min_count for c in ch])
+        self._out_hi = np.array([c.output_max_count for c in ch])
         # the same numbers as Python floats: per-sample work on 5 channels is cheaper in plain
         # float arithmetic than in numpy calls, and IEEE double gives the same bits either way
         self._per_channel = tuple(zip(self._sigma.tolist(), self._scale.tolist(), self._zero.tolist(),
-                                      [c.max_count for c in ch]))
+                                      self._out_lo.tolist(), self._out_hi.tolist()))
         self._get_fields = _tuple_getter(operator.attrgetter, self._fields)
         self._pick_values = None                  # over ScalarPlant.output_values, on first use
         self._noise: list[float] = []
@@ -244,11 +290,12 @@ class SensorModel:
         return self._noise[pos:pos + n]
 
     def adc_counts_from_values(self, values: Sequence[float]) -> list[int]:
-        """Values in channel order -> counts (noise, quantisation, saturation).
+        """Values in channel order -> counts (noise, the sensor's output range, quantisation).
 
-        counts = clip(rint((value + sigma * noise) * scale + zero), 0, max): round() is
-        rint's round-half-even; saturating before rounding gives the same integers (max is an
-        integer), also for +-inf; NaN raises ValueError as int(nan) does."""
+        counts = rint(clip((value + sigma * noise) * scale + zero, out_lo, out_hi)): round()
+        is rint's round-half-even; the output range lies inside 0..max, so the converter's own
+        saturation never acts on a healthy sensor; +-inf clip like any value, NaN raises
+        ValueError as int(nan) does."""
         per_channel = self._per_channel
         n_ch = len(per_channel)
         # _normals(n_ch) inlined (this runs once per plant period)
@@ -262,9 +309,9 @@ class SensorModel:
                              f"({', '.join(self.calibration.names)})")
         out = [0] * n_ch
         j = 0
-        for sigma, scale, zero, top in per_channel:
+        for sigma, scale, zero, lo, hi in per_channel:
             x = (float(values[j]) + sigma * noise[k]) * scale + zero
-            out[j] = top if x >= top else 0 if x <= 0.0 else round(x)
+            out[j] = round(hi if x >= hi else lo if x <= lo else x)
             j += 1
             k += 1
         return out

@@ -130,8 +130,10 @@ def test_fast_path_paper_literal_form_is_the_reference():
 
 
 def test_divergence_and_bad_resistance_raise_the_same_on_both_paths():
-    # open circuit over a 15 cm bump at 20 m/s: the printed C2 v^2 term runs away (test_batch)
-    p = load_params("paper_table1").with_values(eha={"form": "paper_literal"})
+    # open circuit over a 15 cm bump at 20 m/s: the printed C2 v^2 term runs away (test_batch;
+    # the end stops, which would catch it, are off)
+    p = load_params("paper_table1").with_values(eha={"form": "paper_literal"},
+                                                end_stops={"linear_n_per_m": 0.0, "cubic_n_per_m3": 0.0})
     road = bump_road(0.15, 0.5, 20.0, 2.0, 1e-3)
     plants = [ScalarPlant(p, road, substeps=2), ScalarPlant(p, road, substeps=2, fast=False)]
     raised_at = []
@@ -230,8 +232,8 @@ def test_block_drawn_noise_is_the_per_sample_draw_sequence():
 
 def _default_channel_tables():
     cal = load_calibration()
-    keys = ("name", "plant_output", "unit", "sensitivity_v_per_unit", "zero_v", "noise_sigma",
-            "valid_min_count", "valid_max_count", "stuck_ticks")
+    keys = ("name", "plant_output", "unit", "sensitivity_v_per_unit", "zero_v", "noise_sigma", "output_min_v",
+            "output_max_v", "valid_min_count", "valid_max_count", "stuck_ticks")
     return [{k: getattr(c, k) for k in keys} for c in cal.channels]
 
 

@@ -1,6 +1,6 @@
 """plant_sim.sensors.SensorModel's per-sample path (plain floats) gives the counts of the
 numpy formula it replaced, bit for bit (golden vectors depend on them): same seed, same noise
-draws, round-half-even, saturation, +-inf."""
+draws, round-half-even, the sensor's output limits, +-inf."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from plant_sim.sensors import SensorModel, load_calibration
 
 def _numpy_counts(model: SensorModel, values, rng) -> list[int]:
     v = np.asarray(values, dtype=float) + model._sigma * rng.standard_normal(len(model._sigma))
-    return [int(n) for n in np.clip(np.rint(v * model._scale + model._zero), 0.0, model._max)]
+    ideal = np.clip(v * model._scale + model._zero, model._out_lo, model._out_hi)
+    return [int(n) for n in np.clip(np.rint(ideal), 0.0, model._max)]
 
 
 def test_counts_match_the_numpy_formula_with_noise():
