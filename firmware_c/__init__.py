@@ -61,10 +61,12 @@ class _Outputs(ctypes.Structure):
         ("speed_bin", ctypes.c_uint16),
         ("force_cmd_n", ctypes.c_float),
         ("estimate", ctypes.c_float * _NX),
+        ("adc_clipped", ctypes.c_uint8),
     ]
 
 
-_LAYOUT_FIELDS = ("digipot_code", "gate_a", "gate_b", "em_state", "fault", "speed_bin", "force_cmd_n", "estimate")
+_LAYOUT_FIELDS = ("digipot_code", "gate_a", "gate_b", "em_state", "fault", "speed_bin", "force_cmd_n", "estimate",
+                  "adc_clipped")
 
 
 def library_path() -> Path:
@@ -99,7 +101,7 @@ class _Library:
         lib.eha_layout.restype = None
         lib.eha_build_id.argtypes = []
         lib.eha_build_id.restype = ctypes.c_char_p
-        layout = (ctypes.c_uint32 * 9)()
+        layout = (ctypes.c_uint32 * (1 + len(_LAYOUT_FIELDS)))()
         lib.eha_layout(ctypes.addressof(layout))
         want = [ctypes.sizeof(_Outputs)] + [getattr(_Outputs, f).offset for f in _LAYOUT_FIELDS]
         got = list(layout)
@@ -240,6 +242,11 @@ class Controller:
     @property
     def speed_bin(self) -> int:
         return self._out.speed_bin
+
+    @property
+    def adc_clipped(self) -> int:
+        """CLIP_* bits: the channels that read their sensor's full-scale count this tick."""
+        return self._out.adc_clipped
 
     @property
     def estimate(self) -> array:

@@ -41,6 +41,7 @@
 EHA_STATIC_ASSERT(channels, EHA_ADC_CHANNELS == EHA_NCH);
 EHA_STATIC_ASSERT(nx, EHA_GT_NX == EHA_NX);
 EHA_STATIC_ASSERT(ny, EHA_GT_NY == EHA_NY);
+EHA_STATIC_ASSERT(subsets, EHA_GT_SUBSETS == EHA_NSUB && (EHA_CLIP_MEASUREMENTS + 1u) == (unsigned)EHA_NSUB);
 EHA_STATIC_ASSERT(bins, EHA_GT_BINS >= 1 && EHA_GT_BINS <= 65535);
 EHA_STATIC_ASSERT(dead_ticks, EHA_EM_DEAD_TICKS >= 1);
 EHA_STATIC_ASSERT(passive_code, EHA_DIGIPOT_PASSIVE_CODE >= EHA_DIGIPOT_CODE_MIN
@@ -58,6 +59,8 @@ EHA_STATIC_ASSERT(fault_bits, EHA_FAULT_INTERNAL == (1u << (EHA_NFAULT - 1)));
 #define F32_FORCE_CMD 1
 #define F32_SPEED 2
 #define F32_SUPERCAP_V 3
+#define F32_BANK_V 4
+#define F32_CURRENT_PREV 5
 
 static const char build_id[] = EHA_PARAM_SET_NAME " " EHA_PARAM_HASH " " EHA_CALIBRATION_HASH
                                " " EHA_DESIGN_HASH;
@@ -99,15 +102,20 @@ static void select_bin(eha_controller_t *c, int32_t b)
 {
     int32_t i;
     int32_t j;
+    int32_t s;
     for (i = 0; i < EHA_NX; i++) {
         for (j = 0; j < EHA_NX; j++) {
-            c->m[i * EHA_NX + j] = EHA_GT_M[b][i][j];
             c->ad[i * EHA_NX + j] = EHA_GT_AD[b][i][j];
         }
-        for (j = 0; j < EHA_NY; j++) {
-            c->l[i * EHA_NY + j] = EHA_GT_L[b][i][j];
+        for (s = 0; s < EHA_NSUB; s++) {
+            for (j = 0; j < EHA_NX; j++) {
+                c->m[(s * EHA_NX + i) * EHA_NX + j] = EHA_GT_M[b][s][i][j];
+            }
+            for (j = 0; j < EHA_NY; j++) {
+                c->l[(s * EHA_NX + i) * EHA_NY + j] = EHA_GT_L[b][s][i][j];
+            }
+            c->nf[s * EHA_NX + i] = EHA_GT_NF[b][s][i];
         }
-        c->nf[i] = EHA_GT_NF[b][i];
         c->bd[i] = EHA_GT_BD[b][i];
         c->k[i] = EHA_GT_K[b][i];
     }
@@ -142,6 +150,9 @@ void eha_reset(eha_controller_t *c)
         c->f32[i] = 0.0f;
         c->y[i] = 0.0f;
     }
+    c->f32[F32_BANK_V] = 0.0f;
+    c->f32[F32_CURRENT_PREV] = 0.0f;
+    c->adc_clipped = 0u;
     for (i = 0; i < EHA_NCH; i++) {
         c->adc_last[i] = -1;
         c->adc_same[i] = 0;
@@ -157,6 +168,7 @@ void eha_reset(eha_controller_t *c)
     c->speed_have = 0;
     c->speed_last_raw = 0;
     c->ov_latched = 0;
+    c->gate_a_prev = 0;
     c->resid_count = 0;
     c->em_count = 0;
     c->em_dead = EHA_EM_DEAD_TICKS;
@@ -196,6 +208,10 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
     uint16_t cond = 0u;
     int32_t fresh;
     int32_t meas_ok = 0;
+    uint32_t clip = 0u;
+    int32_t sc_new = 0;
+    int32_t ga_last;
+    int32_t ga_before;
 
     /* Freshness. */
     if (adc_status == EHA_HAL_OK) {
@@ -227,11 +243,20 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
             cond |= EHA_FAULT_ADC_RANGE;
         } else {
             meas_ok = fresh;
+            /* Clipped: inside the band, at the sensor's own full-scale count (a healthy sensor
+             * beyond its range, not a wiring fault). */
+            for (i = 0; i < EHA_NCH; i++) {
+                if (n[i] <= EHA_ADC_CLIP_MIN[i] || n[i] >= EHA_ADC_CLIP_MAX[i]) {
+                    clip |= (uint32_t)1u << (uint32_t)i;
+                }
+            }
         }
         if (fresh != 0) {
             int32_t stuck = 0;
             int32_t noisy_any = 0;
             int32_t all_repeat = 1;
+            /* a new supercap conversion (the held slow-frame sample repeats its count) */
+            sc_new = (n[EHA_ADC_SUPERCAP_V] != c->adc_last[EHA_ADC_SUPERCAP_V]) ? 1 : 0;
             /* Stuck: the same count as last time, counted up to the channel's limit (the limit
              * is INT32_MAX for unchecked channels, so they never trip). */
             for (i = 0; i < EHA_NCH; i++) {
@@ -252,10 +277,11 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
                 cond |= EHA_FAULT_ADC_STUCK;
                 meas_ok = 0;
             }
-            /* A hung converter: every noise-checked channel (stuck_ticks > 0) repeats its count
-             * in the same sample; for more than FAULT_STALE_TICKS samples that is stale data. */
+            /* A hung converter: every noise-checked channel (stuck_ticks > 0) that is not clipped
+             * repeats its count in the same sample; for more than FAULT_STALE_TICKS samples that
+             * is stale data (a clipped channel repeats its full-scale count by nature). */
             for (i = 0; i < EHA_NCH; i++) {
-                if (EHA_ADC_STUCK_TICKS[i] > 0u) {
+                if (EHA_ADC_STUCK_TICKS[i] > 0u && (clip & ((uint32_t)1u << (uint32_t)i)) == 0u) {
                     noisy_any = 1;
                     if (c->adc_same[i] == 0) {
                         all_repeat = 0;
@@ -289,12 +315,41 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
     }
     c->adc_fresh = fresh;
     c->meas_ok = meas_ok;
-    /* Over-voltage: set at the cut, held until the bank is below the recover level. */
+    c->adc_clipped = (uint8_t)clip;
+    /* The bank's own voltage: the terminal reading less the ESR drop of the charge current
+     * (i = eta1 R0 I^2 / U while gate A was on; I^2: the mean square of the ramp from the last
+     * sample's current a down to this one's b, or b^2 when it rose), taken on each new
+     * conversion of an unclipped terminal; with gate A on over the last period only, the
+     * estimate holds (the current stepped up to an unknown value). */
+    ga_last = (c->gate_a != 0u) ? 1 : 0;
+    ga_before = c->gate_a_prev;
+    c->gate_a_prev = ga_last;
     if (fresh != 0) {
-        double usc = (double)c->f32[F32_SUPERCAP_V];
-        if (usc >= (double)EHA_EM_OV_CUT_V) {
+        double ub;
+        if (sc_new != 0 && (clip & EHA_CLIP_SUPERCAP_V) == 0u && (ga_before != 0 || ga_last == 0)) {
+            double usc = (double)c->f32[F32_SUPERCAP_V];
+            if (ga_last != 0 && usc > 0.0) {
+                double a = (double)c->f32[F32_CURRENT_PREV];
+                double b = (double)c->y[3];
+                double i2;
+                if (a < 0.0) {
+                    a = -a;
+                }
+                if (b < 0.0) {
+                    b = -b;
+                }
+                i2 = (a > b) ? (a * a + a * b + b * b) / 3.0 : b * b;
+                c->f32[F32_BANK_V] = (float)(usc - (double)EHA_EM_CHARGE_DROP_V2_PER_A2 * i2 / usc);
+            } else {
+                c->f32[F32_BANK_V] = (float)usc;
+            }
+        }
+        c->f32[F32_CURRENT_PREV] = c->y[3];
+        /* Over-voltage of the bank: set at the cut, held until it is below the recover level. */
+        ub = (double)c->f32[F32_BANK_V];
+        if (ub >= (double)EHA_EM_OV_CUT_V) {
             c->ov_latched = 1;
-        } else if (usc < (double)EHA_EM_OV_RECOVER_V) {
+        } else if (ub < (double)EHA_EM_OV_RECOVER_V) {
             c->ov_latched = 0;
         } else {
             /* between recover and cut: the latch holds */
@@ -367,11 +422,17 @@ static uint16_t kalman_update(eha_controller_t *c)
 {
     double xo[EHA_NX];
     double cur = (double)c->y[3];
+    double acur;
     double vp;
     double avp;
     double fe;
+    double ds;
+    double sb;
+    double sr;
+    double fstop;
     double fm;
     double acc;
+    uint32_t clip = (uint32_t)c->adc_clipped;
     int32_t diverged = 0;
     int32_t i;
     int32_t j;
@@ -382,28 +443,56 @@ static uint16_t kalman_update(eha_controller_t *c)
      * the last relative velocity estimate, plus the pipeline term). */
     vp = xo[1] - xo[3];
     avp = (vp >= 0.0) ? vp : -vp;
-    fe = ((cur >= 0.0) ? cur : -cur) * (double)EHA_N_PER_A + (double)EHA_C2_N_S2_PER_M2 * avp * avp;
-    c->f32[F32_FORCE_MEAS] = (float)((vp >= 0.0) ? -fe : fe);
+    acur = (cur >= 0.0) ? cur : -cur;
+    if ((clip & EHA_CLIP_GEN_CURRENT) != 0u) {
+        /* the current sensor at its full scale: at least that, and what the last code draws */
+        double r = (double)EHA_DIGIPOT_WIPER_OHM + (double)c->digipot_code / (double)EHA_DIGIPOT_CODE_PER_OHM;
+        double im = (double)EHA_KC * avp / (((double)EHA_R_SERIES_OHM + r) * (double)EHA_N_PER_A);
+        if (im > acur) {
+            acur = im;
+        }
+    }
+    fe = acur * (double)EHA_N_PER_A + (double)EHA_C2_N_S2_PER_M2 * avp * avp;
+    /* the end stops' force of the measured deflection (the estimate when it is unusable) */
+    ds = (c->meas_ok != 0 && (clip & EHA_CLIP_DEFLECTION) == 0u) ? (double)c->y[2] : xo[0];
+    sb = (double)EHA_STOP_BUMP_M - ds;
+    if (sb < 0.0) {
+        sb = 0.0;
+    }
+    sr = ds - (double)EHA_STOP_REBOUND_M;
+    if (sr < 0.0) {
+        sr = 0.0;
+    }
+    fstop = sb * ((double)EHA_STOP_K1_N_PER_M + (double)EHA_STOP_K3_N_PER_M3 * sb * sb)
+            - sr * ((double)EHA_STOP_K1_N_PER_M + (double)EHA_STOP_K3_N_PER_M3 * sr * sr);
+    c->f32[F32_FORCE_MEAS] = (float)(((vp >= 0.0) ? -fe : fe) + fstop);
     fm = (double)c->f32[F32_FORCE_MEAS];
     if (c->meas_ok != 0) {
-        double resid;
+        /* the update of the subset of measurements not clipped this tick */
+        int32_t sub = (int32_t)(clip & EHA_CLIP_MEASUREMENTS);
+        const float *m = &c->m[sub * EHA_NX * EHA_NX];
+        const float *nf = &c->nf[sub * EHA_NX];
+        const float *l = &c->l[sub * EHA_NX * EHA_NY];
         for (i = 0; i < EHA_NX; i++) {
             /* left to right as Python's sum: m x, then nf F, then L y */
-            acc = (double)c->m[i * EHA_NX] * xo[0];
+            acc = (double)m[i * EHA_NX] * xo[0];
             for (j = 1; j < EHA_NX; j++) {
-                acc = acc + (double)c->m[i * EHA_NX + j] * xo[j];
+                acc = acc + (double)m[i * EHA_NX + j] * xo[j];
             }
-            acc = acc + (double)c->nf[i] * fm;
+            acc = acc + (double)nf[i] * fm;
             for (j = 0; j < EHA_NY; j++) {
-                acc = acc + (double)c->l[i * EHA_NY + j] * (double)c->y[j];
+                acc = acc + (double)l[i * EHA_NY + j] * (double)c->y[j];
             }
             c->estimate[i] = (float)acc;
         }
-        resid = (double)c->y[2] - (double)c->estimate[0];
-        if (resid > (double)EHA_EST_MAX_RESIDUAL_M || -resid > (double)EHA_EST_MAX_RESIDUAL_M) {
-            c->resid_count++;
-        } else {
-            c->resid_count = 0;
+        if ((clip & EHA_CLIP_DEFLECTION) == 0u) {
+            /* (a clipped deflection says nothing about the residual: the count holds) */
+            double resid = (double)c->y[2] - (double)c->estimate[0];
+            if (resid > (double)EHA_EST_MAX_RESIDUAL_M || -resid > (double)EHA_EST_MAX_RESIDUAL_M) {
+                c->resid_count++;
+            } else {
+                c->resid_count = 0;
+            }
         }
     } else {
         /* No usable measurement: predict only (open loop through the model). */
@@ -535,7 +624,7 @@ int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot)
  * asks for: GATE_A, GATE_B or 0. */
 static uint8_t energy_manager(eha_controller_t *c)
 {
-    double usc = (double)c->f32[F32_SUPERCAP_V];
+    double usc = (double)c->f32[F32_BANK_V]; /* the bank's own voltage (adc_checks) */
     int32_t st = (int32_t)c->em_state;
     if (st == EHA_EM_CHARGE || st == EHA_EM_DISCHARGE) {
         if (c->adc_fresh != 0) {
@@ -579,8 +668,11 @@ static uint8_t energy_manager(eha_controller_t *c)
     }
     c->em_state = (uint8_t)st;
     if (st == EHA_EM_CHARGE) {
-        /* never charge at or above the cut, whatever the state says */
-        return (usc >= (double)EHA_EM_OV_CUT_V) ? (uint8_t)0u : GATE_A;
+        /* never charge a bank at or above the cut, nor while the terminal reads at or above the
+         * bank's rating (the hard limit) */
+        return (usc >= (double)EHA_EM_OV_CUT_V || (double)c->f32[F32_SUPERCAP_V] >= (double)EHA_EM_OV_HARD_V)
+                   ? (uint8_t)0u
+                   : GATE_A;
     }
     return (st == EHA_EM_DISCHARGE) ? GATE_B : (uint8_t)0u;
 }
@@ -673,6 +765,7 @@ void eha_layout(uint32_t out[EHA_LAYOUT_N])
     out[6] = (uint32_t)offsetof(eha_controller_t, speed_bin);
     out[7] = (uint32_t)offsetof(eha_controller_t, force_cmd_n);
     out[8] = (uint32_t)offsetof(eha_controller_t, estimate);
+    out[9] = (uint32_t)offsetof(eha_controller_t, adc_clipped);
 }
 
 const char *eha_build_id(void)

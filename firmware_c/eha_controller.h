@@ -23,9 +23,10 @@
 #define EHA_NY 3        /* measurements of the update */
 #define EHA_NCH 5       /* ADC channels */
 #define EHA_NFAULT 8    /* bits of the fault word */
+#define EHA_NSUB 8      /* measurement subsets of the filter's update (EHA_CLIP_MEASUREMENTS + 1) */
 
 /* eha_layout(): how many values it writes, in this order */
-#define EHA_LAYOUT_N 9
+#define EHA_LAYOUT_N 10
 
 typedef struct eha_controller {
     /* Outputs after each step: firmware_py's Controller attributes of the same names. This
@@ -38,18 +39,20 @@ typedef struct eha_controller {
     uint16_t speed_bin;         /* active gain-table bin */
     float force_cmd_n;          /* the force the law asked the EHA for, on the sprung mass, + up */
     float estimate[EHA_NX];     /* [x2-x1, x2', x1-z, x1', z] */
+    uint8_t adc_clipped;        /* EHA_CLIP_* bits: the channels at their sensor's full scale */
 
     /* State: Controller's private attributes of the same names (without the underscore). */
     int32_t policy;
     int32_t hold_code;          /* the code the law holds when it does not track a force */
     float ce_passive;           /* c_e at the passive code's resistance */
-    float m[EHA_NX * EHA_NX];   /* the active bin's gains, row-major */
-    float nf[EHA_NX];
-    float l[EHA_NX * EHA_NY];
+    float m[EHA_NSUB * EHA_NX * EHA_NX];   /* the active bin's gains, per subset, row-major */
+    float nf[EHA_NSUB * EHA_NX];
+    float l[EHA_NSUB * EHA_NX * EHA_NY];
     float ad[EHA_NX * EHA_NX];
     float bd[EHA_NX];
     float k[EHA_NX];
-    float f32[4];               /* [force_meas, force_cmd, speed, supercap_v] */
+    float f32[6];               /* [force_meas, force_cmd, speed, supercap terminal, bank estimate,
+                                 *  the generator current of the last fresh sample] */
     float y[4];                 /* [x2'', x1'', x2-x1, I] this tick */
     int32_t adc_last[EHA_NCH];
     int32_t adc_same[EHA_NCH];
@@ -62,6 +65,7 @@ typedef struct eha_controller {
     int32_t speed_have;
     int32_t speed_last_raw;
     int32_t ov_latched;
+    int32_t gate_a_prev;        /* gate A over the period before the last */
     int32_t resid_count;
     int32_t em_count;
     int32_t em_dead;
@@ -92,7 +96,8 @@ void eha_internal_fault(eha_controller_t *c);
 int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot);
 
 /* For bindings: sizeof(eha_controller_t) and the offsets of the output block, in this order:
- * size, digipot_code, gate_a, gate_b, em_state, fault, speed_bin, force_cmd_n, estimate. */
+ * size, digipot_code, gate_a, gate_b, em_state, fault, speed_bin, force_cmd_n, estimate,
+ * adc_clipped. */
 void eha_layout(uint32_t out[EHA_LAYOUT_N]);
 
 /* The generated constants this build was compiled from:

@@ -108,6 +108,14 @@ EM_DEAD_TO_DISCHARGE = 2  # both off for EM_DEAD_TICKS, then EM_DISCHARGE
 EM_DISCHARGE = 3          # B on (PWM2 high), A off: the bank feeds boost 2 -> battery
 EM_DEAD_TO_CHARGE = 4     # both off for EM_DEAD_TICKS, then EM_CHARGE
 
+# adc_clipped bits: channel i (hal.ADC_* order) read its sensor's full-scale count this tick
+CLIP_SPRUNG_ACC = 0x01
+CLIP_UNSPRUNG_ACC = 0x02
+CLIP_DEFLECTION = 0x04
+CLIP_SUPERCAP_V = 0x08
+CLIP_GEN_CURRENT = 0x10
+CLIP_MEASUREMENTS = 0x07      # the three the estimator's update uses (mask of its gain subsets)
+
 _NX = 5   # estimator states
 _NY = 3   # measurements
 
@@ -139,6 +147,9 @@ class Controller:
         self.policy = int(policy)
         self.constants = g
         nb = int(g.GT_BINS)
+        ns = int(g.GT_SUBSETS)
+        if ns != CLIP_MEASUREMENTS + 1:
+            raise ValueError(f"generated gain table has {ns} measurement subsets: expected {CLIP_MEASUREMENTS + 1}")
         # Gain table, float32 as in flash.
         self._gt_m = array("f", g.GT_M)
         self._gt_nf = array("f", g.GT_NF)
@@ -146,15 +157,16 @@ class Controller:
         self._gt_ad = array("f", g.GT_AD)
         self._gt_bd = array("f", g.GT_BD)
         self._gt_k = array("f", g.GT_K)
-        if (len(self._gt_m) != nb * _NX * _NX or len(self._gt_nf) != nb * _NX
-                or len(self._gt_l) != nb * _NX * _NY or len(self._gt_ad) != nb * _NX * _NX
+        if (len(self._gt_m) != nb * ns * _NX * _NX or len(self._gt_nf) != nb * ns * _NX
+                or len(self._gt_l) != nb * ns * _NX * _NY or len(self._gt_ad) != nb * _NX * _NX
                 or len(self._gt_bd) != nb * _NX or len(self._gt_k) != nb * _NX):
             raise ValueError("generated gain table has inconsistent sizes")
         self._bins = nb
-        # The active bin's gains, copied on a bin change so the tick indexes with constants.
-        self._m = array("f", bytes(4 * _NX * _NX))
-        self._nf = array("f", bytes(4 * _NX))
-        self._l = array("f", bytes(4 * _NX * _NY))
+        # The active bin's gains, copied on a bin change so the tick indexes with constants
+        # (the filter's update for each measurement subset: docs/firmware.md).
+        self._m = array("f", bytes(4 * ns * _NX * _NX))
+        self._nf = array("f", bytes(4 * ns * _NX))
+        self._l = array("f", bytes(4 * ns * _NX * _NY))
         self._ad = array("f", bytes(4 * _NX * _NX))
         self._bd = array("f", bytes(4 * _NX))
         self._k = array("f", bytes(4 * _NX))
@@ -163,6 +175,8 @@ class Controller:
         self._adc_gain = array("f", g.ADC_UNIT_PER_COUNT)
         self._adc_min = array("i", g.ADC_VALID_MIN)
         self._adc_max = array("i", g.ADC_VALID_MAX)
+        self._adc_clip_lo = array("i", g.ADC_CLIP_MIN)
+        self._adc_clip_hi = array("i", g.ADC_CLIP_MAX)
         self._adc_stuck_lim = array("i", [int(t) if int(t) > 0 else 0x7FFFFFFF for t in g.ADC_STUCK_TICKS])
         # channels whose noise always toggles LSBs (those with a stuck check)
         self._adc_noisy = array("i", [1 if int(t) > 0 else 0 for t in g.ADC_STUCK_TICKS])
@@ -205,6 +219,12 @@ class Controller:
         self._em_discharge_v = r32(g.EM_DISCHARGE_AT_V)
         self._em_ov_cut_v = r32(g.EM_OV_CUT_V)
         self._em_ov_recover_v = r32(g.EM_OV_RECOVER_V)
+        self._em_ov_hard_v = r32(g.EM_OV_HARD_V)
+        self._em_drop_k = r32(g.EM_CHARGE_DROP_V2_PER_A2)
+        self._stop_bump = r32(g.STOP_BUMP_M)
+        self._stop_rebound = r32(g.STOP_REBOUND_M)
+        self._stop_k1 = r32(g.STOP_K1_N_PER_M)
+        self._stop_k3 = r32(g.STOP_K3_N_PER_M3)
         self._em_dead_ticks = int(g.EM_DEAD_TICKS)
         self._em_debounce = int(g.EM_DEBOUNCE_TICKS)
         if self._em_dead_ticks < 1:
@@ -216,7 +236,9 @@ class Controller:
         self._est_resid_ticks = int(g.EST_RESIDUAL_TICKS)
         # Run-time state.
         self.estimate = array("f", bytes(4 * _NX))
-        self._f32 = array("f", bytes(4 * 4))      # [force_meas, force_cmd, speed, supercap_v]
+        # [force_meas, force_cmd, speed, supercap terminal reading, bank voltage estimate,
+        #  the generator current of the last fresh sample]
+        self._f32 = array("f", bytes(4 * 6))
         self._y = array("f", bytes(4 * 4))        # [x2'', x1'', x2-x1, I] this tick
         self._adc_last = array("i", bytes(4 * ADC_CHANNELS))
         self._adc_same = array("i", bytes(4 * ADC_CHANNELS))
@@ -239,6 +261,8 @@ class Controller:
         for i in range(4):
             self._f32[i] = 0.0
             self._y[i] = 0.0
+        self._f32[4] = 0.0
+        self._f32[5] = 0.0
         for i in range(ADC_CHANNELS):
             self._adc_last[i] = -1
             self._adc_same[i] = 0
@@ -248,10 +272,12 @@ class Controller:
         self._adc_frozen = 0
         self._adc_fresh = 0         # this tick's ADC sample is new (HAL_OK)
         self._meas_ok = 0           # ... and passed every check: the estimator may use it
+        self.adc_clipped = 0        # CLIP_* bits: the channels at their sensor's full scale
         self._speed_stale = 0
         self._speed_have = 0
         self._speed_last_raw = 0
         self._ov_latched = 0
+        self._gate_a_prev = 0
         self._resid_count = 0
         self._em_count = 0          # debounce counter
         self._em_dead = self._em_dead_ticks
@@ -267,17 +293,22 @@ class Controller:
         """Copy bin b's gains into the active buffers (the tick calls it only on a bin change)."""
         m, nf, lg, ad, bd, k = self._m, self._nf, self._l, self._ad, self._bd, self._k
         gm, gnf, gl, gad, gbd, gk = self._gt_m, self._gt_nf, self._gt_l, self._gt_ad, self._gt_bd, self._gt_k
+        ns = CLIP_MEASUREMENTS + 1
         o = b * _NX * _NX
         for i in range(_NX * _NX):
-            m[i] = gm[o + i]
             ad[i] = gad[o + i]
+        o = b * ns * _NX * _NX
+        for i in range(ns * _NX * _NX):
+            m[i] = gm[o + i]
         o = b * _NX
         for i in range(_NX):
-            nf[i] = gnf[o + i]
             bd[i] = gbd[o + i]
             k[i] = gk[o + i]
-        o = b * _NX * _NY
-        for i in range(_NX * _NY):
+        o = b * ns * _NX
+        for i in range(ns * _NX):
+            nf[i] = gnf[o + i]
+        o = b * ns * _NX * _NY
+        for i in range(ns * _NX * _NY):
             lg[i] = gl[o + i]
         self.speed_bin = b
 
@@ -408,8 +439,10 @@ class Controller:
         if self._adc_stale > self._stale_ticks:
             cond |= FAULT_ADC_STALE
         meas_ok = 0
+        clip = 0
+        sc_new = 0
         if adc_status == HAL_OK or adc_status == HAL_STALE:
-            # Range, stuck, conversion (unrolled over the 5 channels).
+            # Range, clip, stuck, conversion (unrolled over the 5 channels).
             n0 = int(counts[0])
             n1 = int(counts[1])
             n2 = int(counts[2])
@@ -422,7 +455,24 @@ class Controller:
                 cond |= FAULT_ADC_RANGE
             else:
                 meas_ok = fresh
+                # Clipped: inside the band, at the sensor's own full-scale count (a healthy
+                # sensor beyond its range, not a wiring fault).
+                cl = self._adc_clip_lo
+                ch = self._adc_clip_hi
+                if n0 <= cl[0] or n0 >= ch[0]:
+                    clip |= CLIP_SPRUNG_ACC
+                if n1 <= cl[1] or n1 >= ch[1]:
+                    clip |= CLIP_UNSPRUNG_ACC
+                if n2 <= cl[2] or n2 >= ch[2]:
+                    clip |= CLIP_DEFLECTION
+                if n3 <= cl[3] or n3 >= ch[3]:
+                    clip |= CLIP_SUPERCAP_V
+                if n4 <= cl[4] or n4 >= ch[4]:
+                    clip |= CLIP_GEN_CURRENT
             if fresh:
+                # a new supercap conversion (the slow frame's sample, held in between by the
+                # HAL, repeats its count): the bank estimate below is taken on it
+                sc_new = 1 if n3 != self._adc_last[3] else 0
                 # Stuck: the same count as last time, counted up to the channel's limit (the
                 # limit is INT32_MAX for unchecked channels, so they never trip).
                 last = self._adc_last
@@ -466,11 +516,20 @@ class Controller:
                 # sample. One channel does that by chance often (hence its long stuck_ticks);
                 # all of them together for more than FAULT_STALE_TICKS samples practically
                 # never (about 1e-12 per tick with the calibration's noise): that is no new
-                # conversion, stale data, and trips at the stale limit.
+                # conversion, stale data, and trips at the stale limit. A clipped channel
+                # repeats its full-scale count by nature, so it is no evidence either way: the
+                # test runs on the noise-checked channels that are not clipped (the deflection
+                # sensor covers the whole travel, so one always is; a channel held at its full
+                # scale for its stuck_ticks is stuck all the same).
                 nz = self._adc_noisy
-                if (self._adc_noisy_any and (not nz[0] or same[0] > 0) and (not nz[1] or same[1] > 0)
-                        and (not nz[2] or same[2] > 0) and (not nz[3] or same[3] > 0)
-                        and (not nz[4] or same[4] > 0)):
+                u0 = nz[0] and not clip & 0x01
+                u1 = nz[1] and not clip & 0x02
+                u2 = nz[2] and not clip & 0x04
+                u3 = nz[3] and not clip & 0x08
+                u4 = nz[4] and not clip & 0x10
+                if ((u0 or u1 or u2 or u3 or u4) and (not u0 or same[0] > 0) and (not u1 or same[1] > 0)
+                        and (not u2 or same[2] > 0) and (not u3 or same[3] > 0)
+                        and (not u4 or same[4] > 0)):
                     if self._adc_frozen <= self._stale_ticks:   # saturates at the limit + 1
                         self._adc_frozen += 1
                 else:
@@ -493,12 +552,40 @@ class Controller:
             y[3] = 0.0
         self._adc_fresh = fresh
         self._meas_ok = meas_ok
-        # Over-voltage: set at the cut, held until the bank is below the recover level.
+        self.adc_clipped = clip
+        # The bank's own voltage: the terminal reading less the ESR drop of the charge current
+        # (boost 1 delivers eta1 R0 I^2 of the generator current I, which flows into the bank
+        # at the terminal voltage U: i = eta1 R0 I^2 / U, drop = ESR i), taken on each new
+        # conversion of an unclipped terminal. The reading holds the mean charge over the last
+        # period, whose current ran from the last sample's a to this one's b (it swings by tens
+        # of amperes in a period on a rough road): when it fell, the mean square of that ramp,
+        # (a^2 + a b + b^2) / 3; when it rose, b^2 (the current steps up at once when the
+        # generator's loop closes with gate A). With gate A off over the last period nothing
+        # charges the bank and the reading is the bank. With gate A on over the last period only
+        # (off the one before), a stepped up to an unknown current and back: the estimate holds.
+        ga_last = self.gate_a          # gate A over the last period (this sample's)
+        ga_before = self._gate_a_prev  # ... and over the one before (the last sample's)
+        self._gate_a_prev = 1 if ga_last else 0
         if fresh:
-            usc = f32[3]
-            if usc >= self._em_ov_cut_v:
+            if sc_new and not clip & CLIP_SUPERCAP_V and (ga_before or not ga_last):
+                usc = f32[3]
+                if ga_last and usc > 0.0:
+                    a = f32[5]
+                    if a < 0.0:
+                        a = -a
+                    b = y[3]
+                    if b < 0.0:
+                        b = -b
+                    i2 = (a * a + a * b + b * b) / 3.0 if a > b else b * b
+                    f32[4] = usc - self._em_drop_k * i2 / usc
+                else:
+                    f32[4] = usc
+            f32[5] = y[3]
+            # Over-voltage of the bank: set at the cut, held until it is below the recover level.
+            ub = f32[4]
+            if ub >= self._em_ov_cut_v:
                 self._ov_latched = 1
-            elif usc < self._em_ov_recover_v:
+            elif ub < self._em_ov_recover_v:
                 self._ov_latched = 0
         if self._ov_latched:
             cond |= FAULT_OVERVOLTAGE
@@ -561,32 +648,64 @@ class Controller:
         x3 = x[3]
         x4 = x[4]
         vp = x1 - x3
-        fe = (cur if cur >= 0.0 else -cur) * self._n_per_a + self._c2 * (vp if vp >= 0.0 else -vp) * (
-            vp if vp >= 0.0 else -vp)
-        f32[0] = -fe if vp >= 0.0 else fe
+        avp = vp if vp >= 0.0 else -vp
+        acur = cur if cur >= 0.0 else -cur
+        clip = self.adc_clipped
+        if clip & CLIP_GEN_CURRENT:
+            # The current sensor at its full scale: the current is at least that, and what the
+            # code the law wrote last tick draws at this velocity, I = c_e(R) |v| / (N/A).
+            r = self._wiper + self.digipot_code / self._code_per_ohm
+            im = self._kc * avp / ((self._r_series + r) * self._n_per_a)
+            if im > acur:
+                acur = im
+        fe = acur * self._n_per_a + self._c2 * avp * avp
+        # The end stops (a known nonlinearity the linear model leaves out) join the force
+        # input: s (k1 + k3 s^2) of the penetration of the measured deflection (the estimate
+        # when the sample is unusable).
+        ds = y[2] if self._meas_ok and not clip & CLIP_DEFLECTION else x0
+        sb = self._stop_bump - ds
+        if sb < 0.0:
+            sb = 0.0
+        sr = ds - self._stop_rebound
+        if sr < 0.0:
+            sr = 0.0
+        fstop = sb * (self._stop_k1 + self._stop_k3 * sb * sb) - sr * (self._stop_k1 + self._stop_k3 * sr * sr)
+        f32[0] = (-fe if vp >= 0.0 else fe) + fstop
         fm = f32[0]
         if self._meas_ok:
             acc_s = y[0]
             acc_u = y[1]
             defl = y[2]
+            # the update of the subset of measurements not clipped this tick
+            sub = clip & CLIP_MEASUREMENTS
+            om = sub * _NX * _NX
+            on = sub * _NX
+            ol = sub * _NX * _NY
             m = self._m
             nf = self._nf
             lg = self._l
-            x[0] = (m[0] * x0 + m[1] * x1 + m[2] * x2 + m[3] * x3 + m[4] * x4 + nf[0] * fm
-                    + lg[0] * acc_s + lg[1] * acc_u + lg[2] * defl)
-            x[1] = (m[5] * x0 + m[6] * x1 + m[7] * x2 + m[8] * x3 + m[9] * x4 + nf[1] * fm
-                    + lg[3] * acc_s + lg[4] * acc_u + lg[5] * defl)
-            x[2] = (m[10] * x0 + m[11] * x1 + m[12] * x2 + m[13] * x3 + m[14] * x4 + nf[2] * fm
-                    + lg[6] * acc_s + lg[7] * acc_u + lg[8] * defl)
-            x[3] = (m[15] * x0 + m[16] * x1 + m[17] * x2 + m[18] * x3 + m[19] * x4 + nf[3] * fm
-                    + lg[9] * acc_s + lg[10] * acc_u + lg[11] * defl)
-            x[4] = (m[20] * x0 + m[21] * x1 + m[22] * x2 + m[23] * x3 + m[24] * x4 + nf[4] * fm
-                    + lg[12] * acc_s + lg[13] * acc_u + lg[14] * defl)
-            resid = defl - x[0]
-            if resid > self._est_max_resid or -resid > self._est_max_resid:
-                self._resid_count += 1
-            else:
-                self._resid_count = 0
+            x[0] = (m[om + 0] * x0 + m[om + 1] * x1 + m[om + 2] * x2 + m[om + 3] * x3 + m[om + 4] * x4
+                    + nf[on + 0] * fm
+                    + lg[ol + 0] * acc_s + lg[ol + 1] * acc_u + lg[ol + 2] * defl)
+            x[1] = (m[om + 5] * x0 + m[om + 6] * x1 + m[om + 7] * x2 + m[om + 8] * x3 + m[om + 9] * x4
+                    + nf[on + 1] * fm
+                    + lg[ol + 3] * acc_s + lg[ol + 4] * acc_u + lg[ol + 5] * defl)
+            x[2] = (m[om + 10] * x0 + m[om + 11] * x1 + m[om + 12] * x2 + m[om + 13] * x3 + m[om + 14] * x4
+                    + nf[on + 2] * fm
+                    + lg[ol + 6] * acc_s + lg[ol + 7] * acc_u + lg[ol + 8] * defl)
+            x[3] = (m[om + 15] * x0 + m[om + 16] * x1 + m[om + 17] * x2 + m[om + 18] * x3 + m[om + 19] * x4
+                    + nf[on + 3] * fm
+                    + lg[ol + 9] * acc_s + lg[ol + 10] * acc_u + lg[ol + 11] * defl)
+            x[4] = (m[om + 20] * x0 + m[om + 21] * x1 + m[om + 22] * x2 + m[om + 23] * x3 + m[om + 24] * x4
+                    + nf[on + 4] * fm
+                    + lg[ol + 12] * acc_s + lg[ol + 13] * acc_u + lg[ol + 14] * defl)
+            if not clip & CLIP_DEFLECTION:
+                # (a clipped deflection says nothing about the residual: the count holds)
+                resid = defl - x[0]
+                if resid > self._est_max_resid or -resid > self._est_max_resid:
+                    self._resid_count += 1
+                else:
+                    self._resid_count = 0
         else:
             # No usable measurement: predict only (open loop through the model).
             a = self._ad
@@ -668,7 +787,7 @@ class Controller:
         dead time between the two, never charging at or above the over-voltage cut. Returns the
         gates it asks for: bit 0 gate A, bit 1 gate B."""
         fresh = self._adc_fresh
-        usc = self._f32[3]
+        usc = self._f32[4]          # the bank's own voltage (adc_checks)
         st = self.em_state
         if st == EM_CHARGE or st == EM_DISCHARGE:
             if fresh:
@@ -691,8 +810,9 @@ class Controller:
             self._em_count = 0
         self.em_state = st
         if st == EM_CHARGE:
-            # never charge at or above the cut, whatever the state says
-            return 0 if usc >= self._em_ov_cut_v else 1
+            # never charge a bank at or above the cut, nor while the terminal reads at or above
+            # the bank's rating (the hard limit: whatever the estimate of the ESR drop says)
+            return 0 if usc >= self._em_ov_cut_v or self._f32[3] >= self._em_ov_hard_v else 1
         return 2 if st == EM_DISCHARGE else 0
 
     # 8. ----------------------------------------------------------------

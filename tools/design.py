@@ -221,16 +221,23 @@ def discretise_noise(a: np.ndarray, g: np.ndarray, w: np.ndarray, dt_s: float) -
     return 0.5 * (qd + qd.T)
 
 
+#: measurement subsets of the filter: index = bit mask of the measurements dropped that tick
+#: (bit 0 x2'', bit 1 x1'', bit 2 x2 - x1; docs/firmware.md#the-estimator-on-a-clipped-channel)
+N_SUBSETS = 8
+
+
 @dataclass(frozen=True)
 class LqgBin:
-    """One speed bin of the firmware's gain table (discrete, period dt_s)."""
+    """One speed bin of the firmware's gain table (discrete, period dt_s). lf, m and nf hold
+    one entry per measurement subset (N_SUBSETS, index = mask of the dropped channels; 0 is
+    the full update, N_SUBSETS - 1 the prediction alone)."""
     speed_m_s: float
     ad: np.ndarray      # (5, 5)
     bd: np.ndarray      # (5,)
     k: np.ndarray       # (5,)  F = -k x
-    lf: np.ndarray      # (5, 3) filter gain
-    m: np.ndarray       # (5, 5) = (I - Lf C) Ad
-    nf: np.ndarray      # (5,)  = (I - Lf C) Bd - Lf D
+    lf: np.ndarray      # (S, 5, 3) filter gain, zero columns for the dropped channels
+    m: np.ndarray       # (S, 5, 5) = (I - Lf C) Ad
+    nf: np.ndarray      # (S, 5)  = (I - Lf C) Bd - Lf D
     lqr_poles: np.ndarray
     kalman_poles: np.ndarray
 
@@ -265,13 +272,36 @@ def lqg_bin(params, speed_m_s: float, dt_s: float, meas_noise_var: np.ndarray,
     rn = np.diag(np.asarray(meas_noise_var, dtype=float))
     _, p, kal_poles = control.dlqe(ad, np.eye(5), mdl.cm, qn, rn)
     p = np.asarray(p)
-    s = mdl.cm @ p @ mdl.cm.T + rn
-    lf = p @ mdl.cm.T @ np.linalg.inv(s)
-    i_lc = np.eye(5) - lf @ mdl.cm
-    m = i_lc @ ad
-    nf = (i_lc @ bd - lf @ mdl.dm).reshape(-1)
+    lf, m, nf = subset_updates(p, mdl.cm, mdl.dm, rn, ad, bd)
     return LqgBin(float(speed_m_s), ad, bd.reshape(-1), np.asarray(k).reshape(-1), lf, m, nf,
                   np.asarray(lqr_poles), np.asarray(kal_poles))
+
+
+def subset_updates(p: np.ndarray, cm: np.ndarray, dm: np.ndarray, rn: np.ndarray, ad: np.ndarray,
+                   bd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The filter's measurement update for every subset of the measurements (N_SUBSETS, index
+    = mask of the dropped channels), each the exact Kalman update of one tick from the
+    steady-state prior covariance P of the full filter: Lf_S = P C_S' (C_S P C_S' + R_S)^-1 on
+    the kept rows S (zero columns for the dropped ones), M_S = (I - Lf_S C_S) Ad,
+    NF_S = (I - Lf_S C_S) Bd - Lf_S D_S. A channel dropped for one tick (a clipped reading)
+    then costs nothing of the optimality of the next, which is again the full update from a
+    covariance barely larger than P; the empty subset is the prediction Ad, Bd."""
+    ny, nx = cm.shape
+    lf_all = np.zeros((N_SUBSETS, nx, ny))
+    m_all = np.zeros((N_SUBSETS, nx, nx))
+    nf_all = np.zeros((N_SUBSETS, nx))
+    for mask in range(N_SUBSETS):
+        keep = [j for j in range(ny) if not mask & (1 << j)]
+        lf = np.zeros((nx, ny))
+        if keep:
+            c_s = cm[keep]
+            s = c_s @ p @ c_s.T + rn[np.ix_(keep, keep)]
+            lf[:, keep] = p @ c_s.T @ np.linalg.inv(s)
+        i_lc = np.eye(nx) - lf @ cm
+        lf_all[mask] = lf
+        m_all[mask] = i_lc @ ad
+        nf_all[mask] = (i_lc @ bd - lf @ dm).reshape(-1)
+    return lf_all, m_all, nf_all
 
 
 def lqg_gain_table(params, speeds_m_s, dt_s: float, meas_noise_var, force_sigma_n: float,

@@ -99,12 +99,14 @@ class ClosedLoopRecord:
     gate_b: list = field(default_factory=list)
     fault: list = field(default_factory=list)
     em_state: list = field(default_factory=list)
+    adc_clipped: list = field(default_factory=list)
     force_cmd_n: list = field(default_factory=list)
     estimate: list = field(default_factory=list)
     sprung_acc_m_s2: list = field(default_factory=list)
     tyre_dynamic_force_n: list = field(default_factory=list)
     regen_power_w: list = field(default_factory=list)
     supercap_voltage_v: list = field(default_factory=list)
+    supercap_bank_v: list = field(default_factory=list)
     state: list = field(default_factory=list)
 
     def array(self, name: str) -> np.ndarray:
@@ -132,6 +134,7 @@ def run_closed_loop(params: ParamSet, road: Road, *, ticks: int, policy: int = P
         rec.gate_b.append(ctl.gate_b)
         rec.fault.append(ctl.fault)
         rec.em_state.append(ctl.em_state)
+        rec.adc_clipped.append(ctl.adc_clipped)
         rec.force_cmd_n.append(ctl.force_cmd_n)
         rec.estimate.append(list(ctl.estimate))
         rec.state.append(plant.state)
@@ -140,4 +143,5 @@ def run_closed_loop(params: ParamSet, road: Road, *, ticks: int, policy: int = P
         rec.tyre_dynamic_force_n.append(out.tyre_dynamic_force_n)
         rec.regen_power_w.append(out.regen_power_w)
         rec.supercap_voltage_v.append(out.supercap_voltage_v)
+        rec.supercap_bank_v.append(plant.supercap_bank_v)
     return rec

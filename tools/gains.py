@@ -28,7 +28,7 @@ from firmware_py import hal
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
 from tools.constcheck import Preimage, compare_constants, read_module_constants
-from tools.design import LqrWeights, lqg_gain_table
+from tools.design import N_SUBSETS, LqrWeights, lqg_gain_table
 
 FIRMWARE_DIR = Path(firmware_py.__file__).parent
 DESIGN_FILE = FIRMWARE_DIR / "firmware.toml"
@@ -183,6 +183,12 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "ADC_VALID_MIN": tuple(ch.valid_min_count for ch in cal.channels),
         "ADC_VALID_MAX": tuple(ch.valid_max_count for ch in cal.channels),
         "ADC_STUCK_TICKS": tuple(ch.stuck_ticks for ch in cal.channels),
+        # a count at or below / at or above these (inside the valid band) is the sensor at its
+        # full scale: clipped; -1 where the sensor's range starts at the band's end (the
+        # supercap divider's 0 V is an empty bank)
+        "ADC_CLIP_MIN": tuple(ch.clip_min_count if ch.clip_min_count > ch.valid_min_count else -1
+                              for ch in cal.channels),
+        "ADC_CLIP_MAX": tuple(ch.clip_max_count for ch in cal.channels),
         "SPEED_M_S_PER_COUNT": 1.0 / sp.units_per_m_s,
         "SPEED_VALID_MAX_COUNT": int(math.floor(pre["SPEED_VALID_MAX_COUNT"].value)),
         "SPEED_MAX_STEP_COUNT": int(math.floor(pre["SPEED_MAX_STEP_COUNT"].value)),
@@ -206,6 +212,9 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "EM_DISCHARGE_AT_V": design.discharge_at_v,
         "EM_OV_CUT_V": design.ov_cut_v,
         "EM_OV_RECOVER_V": design.ov_recover_v,
+        "EM_OV_HARD_V": params.storage.supercap_max_v,
+        "EM_CHARGE_DROP_V2_PER_A2": params.storage.supercap_esr_ohm * params.storage.boost1_efficiency
+        * gen.regen_circuit_resistance_ohm,
         "EM_DEAD_TICKS": design.dead_ticks,
         "EM_DEBOUNCE_TICKS": design.debounce_ticks,
         "FAULT_STALE_TICKS": design.stale_ticks,
@@ -213,13 +222,18 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "EST_LIMITS": design.est_limits,
         "EST_MAX_RESIDUAL_M": design.est_max_residual_m,
         "EST_RESIDUAL_TICKS": design.est_residual_ticks,
+        "STOP_BUMP_M": -params.end_stops.bump_travel_m,
+        "STOP_REBOUND_M": params.end_stops.rebound_travel_m,
+        "STOP_K1_N_PER_M": params.end_stops.linear_n_per_m,
+        "STOP_K3_N_PER_M3": params.end_stops.cubic_n_per_m3,
         "GT_BINS": design.bins,
+        "GT_SUBSETS": N_SUBSETS,
         "GT_SPEED0_M_S": design.speed0_m_s,
         "GT_SPEED_STEP_M_S": design.speed_step_m_s,
         "GT_INV_SPEED_STEP_S_PER_M": 1.0 / design.speed_step_m_s,
         "GT_SPEEDS_M_S": tuple(design.speeds_m_s),
         "GT_M": tuple(float(v) for b in table for v in b.m.reshape(-1)),
-        "GT_NF": tuple(float(v) for b in table for v in b.nf),
+        "GT_NF": tuple(float(v) for b in table for v in b.nf.reshape(-1)),
         "GT_L": tuple(float(v) for b in table for v in b.lf.reshape(-1)),
         "GT_AD": tuple(float(v) for b in table for v in b.ad.reshape(-1)),
         "GT_BD": tuple(float(v) for b in table for v in b.bd),
@@ -236,9 +250,13 @@ _DOCS = {
     "EHA_KC": "c_e(R) = EHA_KC / (EHA_R_SERIES_OHM + R)  [N s/m]",
     "EHA_N_PER_A": "electrical EHA force per generator ampere (2 pi A / q) kt / eta_m",
     "EHA_CE_RMIN_N_S_PER_M": "c_e at the digipot's code 0 (most force) and at its last code (least force)",
-    "GT_M": "per bin, 5x5 row-major: (I - Lf C) Ad",
-    "GT_NF": "per bin, 5: (I - Lf C) Bd - Lf D",
-    "GT_L": "per bin, 5x3 row-major: filter gain Lf on [x2'', x1'', x2-x1]",
+    "ADC_CLIP_MIN": "per channel: at or below (and in the band) the sensor reads its full scale; -1: never",
+    "EM_OV_HARD_V": "no charging while the supercap's terminal reads at or above (the bank's rating)",
+    "EM_CHARGE_DROP_V2_PER_A2": "bank = terminal - K I^2 / terminal while charging (ESR eta1 R0)",
+    "STOP_BUMP_M": "end stops: contact below STOP_BUMP_M and above STOP_REBOUND_M, F = s (k1 + k3 s^2)",
+    "GT_M": "per bin and subset (mask of dropped measurements), 5x5 row-major: (I - Lf C) Ad",
+    "GT_NF": "per bin and subset, 5: (I - Lf C) Bd - Lf D",
+    "GT_L": "per bin and subset, 5x3 row-major: filter gain Lf on [x2'', x1'', x2-x1]",
     "GT_AD": "per bin, 5x5 row-major: Ad (predict-only when no fresh measurement)",
     "GT_BD": "per bin, 5: Bd",
     "GT_K": "per bin, 5: F = -K x  (dlqr, Van Loan cost of eq (25))",

@@ -24,8 +24,8 @@
 
 #include "../eha_controller.h"
 
-#define N_COLUMNS 20
-#define N_INT_COLUMNS 14
+#define N_COLUMNS 21
+#define N_INT_COLUMNS 15
 #define MAX_LINE 2048
 #define MAX_TICKS 200000
 
@@ -34,7 +34,7 @@ typedef struct {
     uint16_t counts[EHA_NCH];
     int32_t speed_status;
     uint16_t speed_raw;
-    int32_t want_int[5];        /* digipot_code, gate_a, gate_b, fault, em_state */
+    int32_t want_int[6];        /* digipot_code, gate_a, gate_b, fault, em_state, adc_clipped */
     double want_float[1 + EHA_NX];
 } row_t;
 
@@ -104,7 +104,7 @@ static long read_vectors(const char *path, int32_t *policy)
             return -1;
         }
         rows[n].speed_raw = (uint16_t)ints[8];
-        for (col = 0; col < 5; col++) {
+        for (col = 0; col < 6; col++) {
             rows[n].want_int[col] = (int32_t)ints[9 + col];
         }
         for (col = 0; col < 1 + EHA_NX; col++) {
@@ -146,7 +146,7 @@ static int replay_file(const char *path)
     }
     for (i = 0; i < n; i++) {
         const row_t *r = &rows[i];
-        int32_t got[5];
+        int32_t got[6];
         float gotf[1 + EHA_NX];
         int ok = 1;
         int j;
@@ -156,11 +156,12 @@ static int replay_file(const char *path)
         got[2] = ctl.gate_b;
         got[3] = ctl.fault;
         got[4] = ctl.em_state;
+        got[5] = ctl.adc_clipped;
         gotf[0] = ctl.force_cmd_n;
         for (j = 0; j < EHA_NX; j++) {
             gotf[1 + j] = ctl.estimate[j];
         }
-        for (j = 0; j < 5; j++) {
+        for (j = 0; j < 6; j++) {
             ok = ok && got[j] == r->want_int[j];
         }
         for (j = 0; j < 1 + EHA_NX; j++) {
@@ -168,11 +169,11 @@ static int replay_file(const char *path)
         }
         if (!ok) {
             if (bad == 0) {
-                printf("%s: first difference at tick %ld: code %ld gates %ld %ld fault %ld em %ld force %.9g"
-                       " (vectors %ld %ld %ld %ld %ld %.9g)\n", path, i, (long)got[0], (long)got[1],
-                       (long)got[2], (long)got[3], (long)got[4], (double)gotf[0], (long)r->want_int[0],
-                       (long)r->want_int[1], (long)r->want_int[2], (long)r->want_int[3], (long)r->want_int[4],
-                       r->want_float[0]);
+                printf("%s: first difference at tick %ld: code %ld gates %ld %ld fault %ld em %ld clip %ld"
+                       " force %.9g (vectors %ld %ld %ld %ld %ld %ld %.9g)\n", path, i, (long)got[0],
+                       (long)got[1], (long)got[2], (long)got[3], (long)got[4], (long)got[5], (double)gotf[0],
+                       (long)r->want_int[0], (long)r->want_int[1], (long)r->want_int[2], (long)r->want_int[3],
+                       (long)r->want_int[4], (long)r->want_int[5], r->want_float[0]);
             }
             bad++;
         }

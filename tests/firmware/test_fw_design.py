@@ -47,14 +47,35 @@ def test_filter_form_matches_dlqe_predictor_and_is_stable():
     from tools.design import discretise_noise
     qn = discretise_noise(mdl.a, np.hstack([mdl.gw, mdl.bf]), np.diag([1.0, 100.0 ** 2 * 1e-3]), 1e-3)
     lp, _, _ = control.dlqe(ad, np.eye(5), mdl.cm, qn, np.diag(MEAS_VAR))
-    np.testing.assert_allclose(ad @ b.lf, lp, rtol=1e-6, atol=1e-12)
-    assert np.max(np.abs(np.linalg.eigvals(b.m))) < 1.0
+    np.testing.assert_allclose(ad @ b.lf[0], lp, rtol=1e-6, atol=1e-12)
+    assert np.max(np.abs(np.linalg.eigvals(b.m[0]))) < 1.0
     assert np.max(np.abs(b.lqr_poles)) < 1.0
 
 
+def test_subset_updates_drop_their_channels_and_keep_the_rest_optimal():
+    """Each subset's gain is the one-tick Kalman update on the kept rows from the full filter's
+    prior: a dropped channel's column is zero, the full subset is the filter itself, the empty
+    one the prediction, and every subset that keeps the deflection is stable on its own (the
+    accelerations alone do not observe the positions)."""
+    p = load_params("paper_table1")
+    b = lqg_bin(p, 30.0, 1e-3, MEAS_VAR, 100.0)
+    for mask in range(8):
+        for j in range(3):
+            if mask & (1 << j):
+                assert not np.any(b.lf[mask][:, j])
+        if not mask & 4:
+            assert np.max(np.abs(np.linalg.eigvals(b.m[mask]))) < 1.0
+    np.testing.assert_array_equal(b.m[7], b.ad)
+    np.testing.assert_array_equal(b.nf[7], b.bd)
+    # the sprung-only drop: the kept rows' gain is P C_S' (C_S P C_S' + R_S)^-1 with P from
+    # the full gain (P C' = Lf S for the full S)
+    assert np.any(b.lf[1][:, 1:]) and not np.allclose(b.lf[1][:, 1:], b.lf[0][:, 1:])
+
+
 def test_generated_table_is_stable_in_every_bin():
+    per_bin = 25 * C.GT_SUBSETS
     for i in range(C.GT_BINS):
-        m = np.array(C.GT_M[25 * i:25 * i + 25]).reshape(5, 5)
+        m = np.array(C.GT_M[per_bin * i:per_bin * i + 25]).reshape(5, 5)
         assert np.max(np.abs(np.linalg.eigvals(m))) < 1.0
     assert C.GT_LQR_POLE_MAX_ABS < 1.0 and C.GT_KALMAN_POLE_MAX_ABS < 1.0
 

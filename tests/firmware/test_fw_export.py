@@ -31,10 +31,10 @@ def replay(path: Path) -> int:
         for i in range(5):
             counts[i] = row[2 + i]
         ctl.step(adc_status, counts, row[7], row[8])
-        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state]
-        assert got == row[9:14], f"{path.name} tick {tick}: outputs {got}, vectors {row[9:14]}"
+        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped]
+        assert got == row[9:15], f"{path.name} tick {tick}: outputs {got}, vectors {row[9:15]}"
         floats = [ctl.force_cmd_n, *ctl.estimate]
-        for name, g, want in zip(("force_cmd_n", "x0", "x1", "x2", "x3", "x4"), floats, row[14:]):
+        for name, g, want in zip(("force_cmd_n", "x0", "x1", "x2", "x3", "x4"), floats, row[15:]):
             f32[0] = want
             assert f32[0] == want, f"{path.name} tick {tick}: {name} {want!r} is not a float32 value"
             assert g == want, f"{path.name} tick {tick}: {name} {g!r} != {want!r}"

@@ -32,8 +32,14 @@ def test_noise_quantisation_and_saturation():
         expected = np.hypot(ch.noise_sigma, ch.unit_per_count / np.sqrt(12.0))
         assert sd == pytest.approx(expected, rel=0.15), ch.name
         assert samples[:, i].dtype.kind == "i"
+    # a healthy sensor far past its range reads its own full-scale output (10 % or 90 % of the
+    # 3.0 V reference for the ratiometric parts, the 2.7 V clamp for the divider), inside the
+    # valid band: told apart from an open or shorted input (the converter's rails)
     sat = sm.adc_counts_from_values([1e3, -1e4, 1.0, 100.0, -1e3])
-    assert sat == [4095, 0, 4095, 4095, 0]
+    for n, fraction in zip(sat, (0.9, 0.1, 0.9, 2.7 / 3.0, 0.1)):
+        assert abs(n - fraction * 4095) <= 0.5
+    for ch, n in zip(cal.channels, sat):
+        assert ch.valid_min_count <= n <= ch.valid_max_count and n not in (0, 4095), ch.name
 
 
 def test_speed_input_counts():
@@ -43,8 +49,10 @@ def test_speed_input_counts():
 
 
 @pytest.mark.parametrize("edit,field", [
-    (("sensitivity_v_per_unit = 0.030", "sensitivity_v_per_unit = 0.0"), "sensitivity_v_per_unit"),
-    (("valid_max_count = 4040", "valid_max_count = 5000"), "valid band"),
+    (("sensitivity_v_per_unit = 0.012", "sensitivity_v_per_unit = 0.0"), "sensitivity_v_per_unit"),
+    (("valid_max_count = 3890", "valid_max_count = 5000"), "valid band"),
+    (("valid_max_count = 3890", "valid_max_count = 3600"), "outside the valid band"),
+    (("output_max_v = 2.7", "output_max_v = 3.5"), "output range"),
     (("noise_sigma = 0.05\n", "noise_sigma = \"low\"\n"), "noise_sigma"),
     (("bits = 12", "bits = 12\nextra = 1"), "extra"),
     (("units_per_m_s = 100", "units_per_m_s = 0"), "units_per_m_s"),

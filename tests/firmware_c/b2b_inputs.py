@@ -214,7 +214,8 @@ _f32 = struct.Struct("<f")
 
 def outputs(ctl) -> tuple:
     """Every output of a Controller (either build); the floats as their float32 bits."""
-    return (ctl.digipot_code, bool(ctl.gate_a), bool(ctl.gate_b), ctl.fault, ctl.em_state, ctl.speed_bin,
+    return (ctl.digipot_code, bool(ctl.gate_a), bool(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped,
+            ctl.speed_bin,
             _f32.pack(ctl.force_cmd_n), ctl.estimate.tobytes())
 
 

@@ -93,7 +93,7 @@ def test_closed_loop_over_the_plant_is_identical_tick_for_tick(road_class, speed
     recs = [run_closed_loop(_params, road, ticks=ticks, policy=policy, seed=seed, supercap_initial_v=usc0,
                             controller=ctl) for ctl in builds]
     py, c = recs
-    names = ("code", "gate_a", "gate_b", "fault", "em_state", "force_cmd_n", "estimate")
+    names = ("code", "gate_a", "gate_b", "fault", "em_state", "adc_clipped", "force_cmd_n", "estimate")
     bad = [k for k in range(ticks)
            if any(getattr(py, n)[k] != getattr(c, n)[k] for n in names)
            or _f32.pack(py.force_cmd_n[k]) != _f32.pack(c.force_cmd_n[k])

@@ -22,7 +22,7 @@ def test_golden_vectors_under_the_sanitizers(asan_replay):
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stderr == ""
     lines = r.stdout.splitlines()
-    assert len(lines) == len(VECTORS) == 13
+    assert len(lines) == len(VECTORS) == 18
     for line in lines:
         _, ticks, bad = line.rsplit(" ", 2)
         assert int(ticks) > 0 and int(bad) == 0, line

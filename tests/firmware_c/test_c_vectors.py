@@ -34,10 +34,10 @@ def test_golden_vectors_replay_bit_for_bit_through_the_c_build(c_library, name):
     bad = []
     for row in rows:
         ctl.step(row[1], row[2:7], row[7], row[8])
-        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state]
+        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped]
         floats = [ctl.force_cmd_n, *ctl.estimate]
-        if got != row[9:14] or [_f32.pack(g) for g in floats] != [_f32.pack(w) for w in row[14:]]:
-            bad.append((row[0], got, row[9:14], floats, row[14:]))
+        if got != row[9:15] or [_f32.pack(g) for g in floats] != [_f32.pack(w) for w in row[15:]]:
+            bad.append((row[0], got, row[9:15], floats, row[15:]))
     b2b_inputs.STATS["vectors_files"] += 1
     b2b_inputs.STATS["vectors_ticks"] += len(rows)
     b2b_inputs.STATS["vectors_mismatched_ticks"] += len(bad)
