@@ -1,7 +1,8 @@
 """Plant-side faults of the plant process, switched on from its command line
 (`python -m hil.plant_server ... --fault NAME@START[-END]`, repeatable; the syntax is
 hil.wire.protocol's; START and END are plant step indices, END exclusive, no END = until the
-run ends). `sensor_filter(step, counts, speed)` plugs into `PlantServer(sensor_filter=...)`;
+run ends). `sensor_filter(step, counts, speed, lift_v)` plugs into `PlantServer(sensor_filter=...)`
+(lift_v: the plant's terminal voltage less its bank voltage at the step);
 `line_noise(step)` gives raw bytes the server writes onto the line before the step's frames:
 
 | NAME | effect from step START |
@@ -10,7 +11,8 @@ run ends). `sensor_filter(step, counts, speed)` plugs into `PlantServer(sensor_f
 | | front end: from START on no new conversion) |
 | `adc_range` | the sprung accelerometer reads full scale, 4095 counts (an open input) |
 | `invalid_speed` | the speed input reads 70.00 m/s (7000 counts), above the firmware's valid maximum |
-| `overvoltage` | the supercap channel reads 10.6 V (the count the calibration gives for it) |
+| `overvoltage` | the supercap channel reads a bank at 10.6 V: the count the calibration gives for 10.6 V |
+| | plus the step's ESR lift (a charge pulse lifts the terminal of an over-voltage bank too) |
 | `serial_garbage` | 9 bytes of line noise (no 0x00, seeded) ahead of every frame of the step: |
 | | each fails its COBS/CRC-16 check and is discarded by the receiver |
 
@@ -40,10 +42,11 @@ class PlantFaults:
         self._previous: list[int] | None = None
         self._rng = random.Random(seed)
         cal = load_calibration()
-        self.overvoltage_count = int(cal.channel("supercap_v").counts(OVERVOLTAGE_V))
+        self._supercap = cal.channel("supercap_v")
+        self.overvoltage_count = int(self._supercap.counts(OVERVOLTAGE_V))
         self.applied_steps = 0
 
-    def sensor_filter(self, step: int, counts: list, speed: int) -> tuple[list, int]:
+    def sensor_filter(self, step: int, counts: list, speed: int, lift_v: float = 0.0) -> tuple[list, int]:
         # the sensor model's counts of the step before (a converter that hangs at step S
         # delivers again what it converted last, at S - 1)
         previous, self._previous = self._previous, list(counts)
@@ -61,7 +64,7 @@ class PlantFaults:
                 speed = INVALID_SPEED_COUNT
             elif name == "overvoltage":
                 counts = list(counts)
-                counts[3] = self.overvoltage_count
+                counts[3] = int(self._supercap.counts(OVERVOLTAGE_V + lift_v)) if lift_v else self.overvoltage_count
             else:
                 continue
             hit = True

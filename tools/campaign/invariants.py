@@ -12,7 +12,9 @@ under test: a test-only build with a shorter dead time must fail `dead_time`.
 | `dead_time` | between one gate going off and the other coming on, at least EM_DEAD_TICKS ticks with both off |
 | `supercap_max` | the bank's own (capacitance) voltage, plant truth, never above 10.8 V (the terminal voltage, |
 | | with the ESR drop of a charge pulse, is the figure `supercap_v_max`, not a verdict) |
-| `no_charge_at_cut` | gate A never on in a tick whose supercap reading is at or above EM_OV_CUT_V |
+| `no_charge_at_cut` | gate A never on in a tick whose supercap (terminal) reading is at or above the bank's |
+| | absolute maximum, 10.8 V (the firmware's hard limit; its cut at EM_OV_CUT_V acts on the bank's own |
+| | voltage, the terminal less the ESR drop of the charge current, which `supercap_max` holds to 10.8 V) |
 | `fault_detected` | the injected fault was seen (fault word, or the session's E2E / link checks) |
 | `safe_within_limit` | the safe state (fault set, both gates off, passive code) within 3 ticks of the injection |
 | `recovery` | where the fault defines one: the injected fault's bits (INJECTED_BITS) clear 2 x FAULT_RECOVER_TICKS |
@@ -48,7 +50,6 @@ from tools.campaign.spec import NO_RECOVERY, RECOVERY_LIMIT_TICKS, SAFE_LIMIT_TI
 
 SUPERCAP_ABS_MAX_V = 10.8
 DEAD_TICKS = int(shipped.EM_DEAD_TICKS)
-OV_CUT_V = float(shipped.EM_OV_CUT_V)
 NAMES = ("gates_exclusive", "dead_time", "supercap_max", "no_charge_at_cut", "fault_detected", "safe_within_limit",
          "recovery", "digipot_range", "tick_clean", "frames_lost", "completed", "sigma_a_vs_passive",
          "sigma_fd_vs_passive", "unexplained_faults")
@@ -56,7 +57,7 @@ LIMITS = {
     "gates_exclusive": "0 ticks with both gates on",
     "dead_time": f">= {DEAD_TICKS} ticks both off between A and B",
     "supercap_max": f"bank (capacitance) voltage <= {SUPERCAP_ABS_MAX_V:g} V (plant truth; not the terminal voltage)",
-    "no_charge_at_cut": f"0 ticks with gate A on at a reading >= {OV_CUT_V:g} V",
+    "no_charge_at_cut": f"0 ticks with gate A on at a terminal reading >= {SUPERCAP_ABS_MAX_V:g} V",
     "fault_detected": "detected",
     "safe_within_limit": f"<= {SAFE_LIMIT_TICKS} ticks",
     "recovery": f"the injected fault's bits clear <= {RECOVERY_LIMIT_TICKS} ticks after the window",
@@ -185,7 +186,7 @@ def check(tr: Trace, *, fault: str, start: int | None, window: int | None, passi
     inv["supercap_max"] = verdict(None if supercap_max_v is None else supercap_max_v <= SUPERCAP_ABS_MAX_V,
                                   supercap_max_v, LIMITS["supercap_max"])
     at_cut = sum(1 for a, st, c in zip(tr.gate_a, tr.adc_status, tr.supercap_count)
-                 if a and st != HAL_ERROR and reading_v(c) >= OV_CUT_V)
+                 if a and st != HAL_ERROR and reading_v(c) >= SUPERCAP_ABS_MAX_V)
     inv["no_charge_at_cut"] = verdict(at_cut == 0, at_cut, LIMITS["no_charge_at_cut"])
     if fault == "none" or start is None:
         for name in ("fault_detected", "safe_within_limit", "recovery"):

@@ -188,7 +188,7 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
                                          sc.fault_start_tick + sc.fault_window_ticks)], seed=sc.seed)
 
         def inject(k, counts, st, sp, sst):
-            c, s = pf.sensor_filter(k, list(counts), sp)
+            c, s = pf.sensor_filter(k, list(counts), sp, plant.outputs.supercap_voltage_v - plant.supercap_bank_v)
             return c, st, s, sst
 
     hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject)
