@@ -303,6 +303,7 @@ class LockstepSession:
         self.acks: list[dict] = []
         self.wall_s = 0.0
         self.firmware_s = 0.0  # wall time inside controller.tick (the rest is wire + plant)
+        self._clipped_since_status = 0  # CLIP_* bits of the ticks since the last EHA_STATUS
         # set when a stop request ended the run early: {"reason": "sigterm"|..., "at_tick": k}
         self.stop_info: dict | None = None
         self.hello_ack: dict | None = None
@@ -430,6 +431,8 @@ class LockstepSession:
         t0 = time.perf_counter()
         fault = self.controller.tick(self.hal)
         self.firmware_s += time.perf_counter() - t0
+        # the channels clipped since the last EHA_STATUS (its AdcClipped)
+        self._clipped_since_status |= self.controller.adc_clipped
         if fault != self._last_fault:
             self.fault_events.append(FaultEvent(self.tick_index, fault, self._last_fault))
             self._last_fault = fault
@@ -485,8 +488,10 @@ class LockstepSession:
         f_sat = not -16384.0 <= force <= 16383.5
         # out-of-range values go out at the range limit *with their flag set*: the codec itself
         # stays strict, the session decides and says so in the frame
+        clipped, self._clipped_since_status = self._clipped_since_status, 0
         self._send("EHA_STATUS", {"ForceSaturated": int(f_sat), "FaultCode": int(ctl.fault) & 0xFF,
-                                  "DesiredForce": min(max(force, -16384.0), 16383.5), "StatusTickIndex": k & 0xFFFF},
+                                  "DesiredForce": min(max(force, -16384.0), 16383.5), "StatusTickIndex": k & 0xFFFF,
+                                  "AdcClipped": clipped & 0x1F},
                    scaling=True)
         est = ctl.estimate
         values: dict = {}
