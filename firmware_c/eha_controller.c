@@ -340,6 +340,9 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
                 }
                 i2 = (a > b) ? (a * a + a * b + b * b) / 3.0 : b * b;
                 c->f32[F32_BANK_V] = (float)(usc - (double)EHA_EM_CHARGE_DROP_V2_PER_A2 * i2 / usc);
+            } else if (c->gate_b != 0u && usc > 0.0) {
+                /* feeding boost 2: the bank is at most the reading plus ESR P2 / U */
+                c->f32[F32_BANK_V] = (float)(usc + (double)EHA_EM_DISCHARGE_RISE_V2 / usc);
             } else {
                 c->f32[F32_BANK_V] = (float)usc;
             }
@@ -624,7 +627,7 @@ int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot)
  * asks for: GATE_A, GATE_B or 0. */
 static uint8_t energy_manager(eha_controller_t *c)
 {
-    double usc = (double)c->f32[F32_BANK_V]; /* the bank's own voltage (adc_checks) */
+    double usc = (double)c->f32[F32_SUPERCAP_V]; /* the terminal reading: the paper's 4 V / 9 V cycle */
     int32_t st = (int32_t)c->em_state;
     if (st == EHA_EM_CHARGE || st == EHA_EM_DISCHARGE) {
         if (c->adc_fresh != 0) {
@@ -670,7 +673,7 @@ static uint8_t energy_manager(eha_controller_t *c)
     if (st == EHA_EM_CHARGE) {
         /* never charge a bank at or above the cut, nor while the terminal reads at or above the
          * bank's rating (the hard limit) */
-        return (usc >= (double)EHA_EM_OV_CUT_V || (double)c->f32[F32_SUPERCAP_V] >= (double)EHA_EM_OV_HARD_V)
+        return ((double)c->f32[F32_BANK_V] >= (double)EHA_EM_OV_CUT_V || usc >= (double)EHA_EM_OV_HARD_V)
                    ? (uint8_t)0u
                    : GATE_A;
     }

@@ -221,6 +221,7 @@ class Controller:
         self._em_ov_recover_v = r32(g.EM_OV_RECOVER_V)
         self._em_ov_hard_v = r32(g.EM_OV_HARD_V)
         self._em_drop_k = r32(g.EM_CHARGE_DROP_V2_PER_A2)
+        self._em_rise_k = r32(g.EM_DISCHARGE_RISE_V2)
         self._stop_bump = r32(g.STOP_BUMP_M)
         self._stop_rebound = r32(g.STOP_REBOUND_M)
         self._stop_k1 = r32(g.STOP_K1_N_PER_M)
@@ -561,7 +562,9 @@ class Controller:
         # of amperes in a period on a rough road): when it fell, the mean square of that ramp,
         # (a^2 + a b + b^2) / 3; when it rose, b^2 (the current steps up at once when the
         # generator's loop closes with gate A). With gate A off over the last period nothing
-        # charges the bank and the reading is the bank. With gate A on over the last period only
+        # charges the bank; with gate B on the bank fed boost 2, at most its rated power P2 at the
+        # terminal, so the bank is at most the reading plus ESR P2 / U (the upper bound: an
+        # over-voltage reads as one while discharging too). With gate A on over the last period only
         # (off the one before), a stepped up to an unknown current and back: the estimate holds.
         ga_last = self.gate_a          # gate A over the last period (this sample's)
         ga_before = self._gate_a_prev  # ... and over the one before (the last sample's)
@@ -578,6 +581,8 @@ class Controller:
                         b = -b
                     i2 = (a * a + a * b + b * b) / 3.0 if a > b else b * b
                     f32[4] = usc - self._em_drop_k * i2 / usc
+                elif self.gate_b and usc > 0.0:
+                    f32[4] = usc + self._em_rise_k / usc
                 else:
                     f32[4] = usc
             f32[5] = y[3]
@@ -787,7 +792,10 @@ class Controller:
         dead time between the two, never charging at or above the over-voltage cut. Returns the
         gates it asks for: bit 0 gate A, bit 1 gate B."""
         fresh = self._adc_fresh
-        usc = self._f32[4]          # the bank's own voltage (adc_checks)
+        # the 4 V / 9 V cycle runs on the terminal reading, as the paper's (a charge pulse that
+        # lifts the terminal past 9 V ends the charge: boost 1 tops the bank out at its 9 V, so
+        # the bank itself would reach the threshold only asymptotically)
+        usc = self._f32[3]
         st = self.em_state
         if st == EM_CHARGE or st == EM_DISCHARGE:
             if fresh:
@@ -812,7 +820,7 @@ class Controller:
         if st == EM_CHARGE:
             # never charge a bank at or above the cut, nor while the terminal reads at or above
             # the bank's rating (the hard limit: whatever the estimate of the ESR drop says)
-            return 0 if usc >= self._em_ov_cut_v or self._f32[3] >= self._em_ov_hard_v else 1
+            return 0 if self._f32[4] >= self._em_ov_cut_v or usc >= self._em_ov_hard_v else 1
         return 2 if st == EM_DISCHARGE else 0
 
     # 8. ----------------------------------------------------------------

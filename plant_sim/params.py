@@ -183,11 +183,13 @@ class EndStopParams:
     height (compression: x2 - x1 < -bump_travel_m; extension: x2 - x1 > rebound_travel_m),
     with the force F(s) = linear_n_per_m s + cubic_n_per_m3 s^3 on the penetration s >= 0
     (a polyurethane jounce bumper's characteristic: soft at first contact, stiffening as it
-    compresses). Defaults: 75 mm free travel each way; 2.0 kN at 20 mm, 21 kN at 40 mm."""
+    compresses towards its solid height). Defaults: 75 mm free travel each way; 1.1 kN at
+    10 mm, 10 kN at 20 mm, 68 kN at 40 mm, so even a class E road at 40 m/s with the generator
+    open stays inside 140 mm (tests/plant_sim/test_end_stops.py)."""
     bump_travel_m: float = _num(0, 1, lo_open=True, unit="m", default=0.075)
     rebound_travel_m: float = _num(0, 1, lo_open=True, unit="m", default=0.075)
-    linear_n_per_m: float = _num(0, unit="N/m", default=5.0e4)
-    cubic_n_per_m3: float = _num(0, unit="N/m^3", default=3.0e8)
+    linear_n_per_m: float = _num(0, unit="N/m", default=1.0e5)
+    cubic_n_per_m3: float = _num(0, unit="N/m^3", default=1.0e9)
 
     def force_n(self, penetration_m: float) -> float:
         """F(s) of the stop at penetration s >= 0 (0 for s <= 0)."""

@@ -215,6 +215,7 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "EM_OV_HARD_V": params.storage.supercap_max_v,
         "EM_CHARGE_DROP_V2_PER_A2": params.storage.supercap_esr_ohm * params.storage.boost1_efficiency
         * gen.regen_circuit_resistance_ohm,
+        "EM_DISCHARGE_RISE_V2": params.storage.supercap_esr_ohm * params.storage.boost2_max_power_w,
         "EM_DEAD_TICKS": design.dead_ticks,
         "EM_DEBOUNCE_TICKS": design.debounce_ticks,
         "FAULT_STALE_TICKS": design.stale_ticks,
@@ -253,6 +254,7 @@ _DOCS = {
     "ADC_CLIP_MIN": "per channel: at or below (and in the band) the sensor reads its full scale; -1: never",
     "EM_OV_HARD_V": "no charging while the supercap's terminal reads at or above (the bank's rating)",
     "EM_CHARGE_DROP_V2_PER_A2": "bank = terminal - K I^2 / terminal while charging (ESR eta1 R0)",
+    "EM_DISCHARGE_RISE_V2": "bank <= terminal + K / terminal while gate B feeds boost 2 (ESR P2_max)",
     "STOP_BUMP_M": "end stops: contact below STOP_BUMP_M and above STOP_REBOUND_M, F = s (k1 + k3 s^2)",
     "GT_M": "per bin and subset (mask of dropped measurements), 5x5 row-major: (I - Lf C) Ad",
     "GT_NF": "per bin and subset, 5: (I - Lf C) Bd - Lf D",

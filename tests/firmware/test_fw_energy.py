@@ -22,23 +22,6 @@ def fw_volts(count: int) -> float:
     return _F[0]
 
 
-def fw_bank(count: int, charging: bool) -> float:
-    """The bank voltage the firmware estimates from a supercap count (rest_counts' current
-    count, 2048, half an LSB above the zero: about 0.03 A): the reading less the ESR drop of
-    the charge current while gate A was on."""
-    v = fw_volts(count)
-    if not charging:
-        return v
-    _F[0] = C.ADC_ZERO_COUNT[4]
-    _F[1] = C.ADC_UNIT_PER_COUNT[4]
-    z, g = _F[0], _F[1]
-    _F[0] = (2048 - z) * g
-    cur = _F[0]
-    _F[1] = C.EM_CHARGE_DROP_V2_PER_A2
-    _F[0] = v - _F[1] * cur * cur / v
-    return _F[0]
-
-
 def count_for(volts: float) -> int:
     return int(round(volts / C.ADC_UNIT_PER_COUNT[ADC_SUPERCAP_V]))
 
@@ -68,10 +51,8 @@ def test_cycle_4_9_4_with_dead_time_and_debounce():
     assert levels[C.EM_DEAD_TICKS][0] and not levels[C.EM_DEAD_TICKS][1]
     a_off = next(i for i in range(C.EM_DEAD_TICKS, len(levels)) if not levels[i][0])
     # A went off after EM_DEBOUNCE_TICKS fresh samples at or above 9 V, not before
-    # (the bank's voltage as the firmware estimates it while charging: docs/firmware.md#energy-manager)
-    assert all(fw_bank(seq[j], True) >= C.EM_DISCHARGE_AT_V
-               for j in range(a_off - C.EM_DEBOUNCE_TICKS + 1, a_off + 1))
-    assert fw_bank(seq[a_off - C.EM_DEBOUNCE_TICKS], True) < C.EM_DISCHARGE_AT_V
+    assert all(fw_volts(seq[j]) >= C.EM_DISCHARGE_AT_V for j in range(a_off - C.EM_DEBOUNCE_TICKS + 1, a_off + 1))
+    assert fw_volts(seq[a_off - C.EM_DEBOUNCE_TICKS]) < C.EM_DISCHARGE_AT_V
     b_on = next(i for i in range(a_off, len(levels)) if levels[i][1])
     assert b_on - a_off == C.EM_DEAD_TICKS
     b_off = next(i for i in range(b_on, len(levels)) if not levels[i][1])
