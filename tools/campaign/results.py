@@ -34,7 +34,8 @@ METRIC_COLUMNS = ("sigma_a", "sigma_fd", "sigma_preg", "eta", "passive_sigma_a",
 TIMING_COLUMNS = ("wall_s", "worker")
 # metrics and checks added since: after every earlier column, so a column keeps its position
 ADDED_METRIC_COLUMNS = ("supercap_bank_v_max", "supercap_bank_v_end", "injected_fault_bits",
-                        "unexplained_fault_ticks", "unexplained_fault_word")
+                        "unexplained_fault_ticks", "unexplained_fault_word", "fs_use_sprung_acc_pct",
+                        "fs_use_unsprung_acc_pct", "fs_use_deflection_pct", "fs_use_gen_current_pct")
 ADDED_CHECKS = ("unexplained_faults",)
 _FIRST_CHECKS = tuple(n for n in NAMES if n not in ADDED_CHECKS)
 

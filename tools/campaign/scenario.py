@@ -150,6 +150,12 @@ def _check_stop(k: int, deadline: float) -> bool:
 
 
 @functools.lru_cache(maxsize=16)
+#: the sensors whose range the campaign measures against the road (fs_use_<name>_pct: the
+#: largest |input| of the run as a share of the sensor's full scale; 100 % or more is clipped)
+FS_CHANNELS = {"sprung_acc": "sprung_acc_m_s2", "unsprung_acc": "unsprung_acc_m_s2",
+               "deflection": "suspension_deflection_m", "gen_current": "generator_current_a"}
+
+
 def _params(ref: str):
     from plant_sim.params import load_params
 
@@ -193,6 +199,7 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
 
     hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject)
     acc, fd, preg, vs, usc, bank = [], [], [], [], [], []
+    peak = dict.fromkeys(FS_CHANNELS, 0.0)   # largest |value| of each sensor's physical input
     completed = True
     for k in range(ticks):
         if _check_stop(k, deadline):
@@ -210,7 +217,16 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
         vs.append(out.suspension_velocity_m_s)
         usc.append(out.supercap_voltage_v)
         bank.append(plant.supercap_bank_v)
-    return {"completed": completed, "metrics": _metrics(params, acc, fd, preg, vs),
+        for name, field_name in FS_CHANNELS.items():
+            v = abs(getattr(out, field_name))
+            if v > peak[name]:
+                peak[name] = v
+    metrics = _metrics(params, acc, fd, preg, vs)
+    cal = hal.sensors.calibration
+    for name, v in peak.items():
+        lo, hi = cal.channel(name).full_scale
+        metrics[f"fs_use_{name}_pct"] = 100.0 * v / min(-lo, hi)
+    return {"completed": completed, "metrics": metrics,
             "supercap_v_max": max(usc) if usc else None, "supercap_v_end": usc[-1] if usc else None,
             "supercap_bank_v_max": max(bank) if bank else None, "supercap_bank_v_end": bank[-1] if bank else None,
             "wire_evidence": None, "frames_lost": None}
