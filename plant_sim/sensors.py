@@ -5,8 +5,9 @@ valid band, noise and stuck rule, and of the vehicle-speed input's scale. This m
 validates it (`load_calibration`) and turns physical values into what the DSP reads
 (`SensorModel`): volts = zero_v + sensitivity * (value + white noise), limited to the sensor's
 own output range (output_min_v .. output_max_v: a healthy sensor beyond its range reads its
-full-scale count), counts = round(volts / vref * 4095), saturated to 0..4095. `eha gains` generates the firmware's conversion
-constants from the same file, so the simulated plant and the firmware agree by construction.
+full-scale count), counts = round(volts / vref * 4095), saturated to 0..4095. `eha gains`
+generates the firmware's conversion constants from the same file, so the simulated plant and
+the firmware agree by construction.
 
 Channel order is firmware_py/hal.py's ADC_* order (checked by `eha gains` and the tests).
 
@@ -159,7 +160,8 @@ def calibration_hash(data: Mapping[str, Any]) -> str:
 
 _CHANNEL_FIELDS = {
     "name": str, "plant_output": str, "unit": str, "sensitivity_v_per_unit": float, "zero_v": float,
-    "noise_sigma": float, "output_min_v": float, "output_max_v": float, "valid_min_count": int, "valid_max_count": int, "stuck_ticks": int,
+    "noise_sigma": float, "output_min_v": float, "output_max_v": float, "valid_min_count": int,
+    "valid_max_count": int, "stuck_ticks": int,
 }
 _SPEED_FIELDS = {"units_per_m_s": int, "max_count": int, "valid_max_m_s": float, "max_step_m_s": float,
                  "noise_sigma_m_s": float}

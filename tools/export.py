@@ -138,7 +138,8 @@ def render_header(constants=C) -> str:
                  "EHA_CE_RMIN_N_S_PER_M", "EHA_CE_RMAX_N_S_PER_M", "DIGIPOT_WIPER_OHM", "DIGIPOT_OHM_PER_CODE",
                  "DIGIPOT_CODE_PER_OHM", "R_MIN_OHM", "R_MAX_OHM", "V_GUARD_M_S",
                  "EM_CHARGE_AT_V", "EM_DISCHARGE_AT_V", "EM_OV_CUT_V", "EM_OV_RECOVER_V", "EM_OV_HARD_V",
-                 "EM_CHARGE_DROP_V2_PER_A2", "EM_DISCHARGE_RISE_V2", "STOP_BUMP_M", "STOP_REBOUND_M", "STOP_K1_N_PER_M", "STOP_K3_N_PER_M3",
+                 "EM_CHARGE_DROP_V2_PER_A2", "EM_DISCHARGE_RISE_V2", "STOP_BUMP_M", "STOP_REBOUND_M",
+                 "STOP_K1_N_PER_M", "STOP_K3_N_PER_M3",
                  "EST_MAX_RESIDUAL_M",
                  "GT_SPEED0_M_S", "GT_SPEED_STEP_M_S", "GT_INV_SPEED_STEP_S_PER_M"):
         cname = name if name.startswith("EHA_") else f"EHA_{name}"
@@ -293,7 +294,8 @@ def vector_rows(rec) -> list[list]:
     rows = []
     for k in range(len(rec.code)):
         rows.append([k, rec.adc_status[k], *rec.counts[k], rec.speed_status[k], rec.speed[k],
-                     rec.code[k], int(rec.gate_a[k]), int(rec.gate_b[k]), rec.fault[k], rec.em_state[k], rec.adc_clipped[k],
+                     rec.code[k], int(rec.gate_a[k]), int(rec.gate_b[k]), rec.fault[k], rec.em_state[k],
+                     rec.adc_clipped[k],
                      repr(rec.force_cmd_n[k]), *[repr(v) for v in rec.estimate[k]]])
     return rows
 

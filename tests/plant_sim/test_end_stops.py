@@ -26,7 +26,8 @@ def test_characteristic_is_zero_inside_the_travel_and_progressive_beyond(t1):
         assert end_stop_force(d, co) == 0.0
     # compression pushes the body up, extension pulls it down, by k1 s + k3 s^3
     for s in (0.005, 0.02, 0.04):
-        assert end_stop_force(-st.bump_travel_m - s, co) == pytest.approx(st.linear_n_per_m * s + st.cubic_n_per_m3 * s ** 3)
+        assert end_stop_force(-st.bump_travel_m - s, co) == pytest.approx(st.linear_n_per_m * s
+                                                                         + st.cubic_n_per_m3 * s ** 3)
         assert end_stop_force(st.rebound_travel_m + s, co) == pytest.approx(-(st.linear_n_per_m * s
                                                                               + st.cubic_n_per_m3 * s ** 3))
     # progressive: the stiffness rises with the penetration

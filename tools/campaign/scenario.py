@@ -149,13 +149,13 @@ def _check_stop(k: int, deadline: float) -> bool:
     return (k & 63) == 0 and time.monotonic() > deadline
 
 
-@functools.lru_cache(maxsize=16)
 #: the sensors whose range the campaign measures against the road (fs_use_<name>_pct: the
 #: largest |input| of the run as a share of the sensor's full scale; 100 % or more is clipped)
 FS_CHANNELS = {"sprung_acc": "sprung_acc_m_s2", "unsprung_acc": "unsprung_acc_m_s2",
                "deflection": "suspension_deflection_m", "gen_current": "generator_current_a"}
 
 
+@functools.lru_cache(maxsize=16)
 def _params(ref: str):
     from plant_sim.params import load_params
 

@@ -120,7 +120,8 @@ def test_unknown_id_wrong_dlc_and_counter_15_are_rejected():
 
 
 def test_scaled_signals_round_trip_within_one_lsb():
-    values = {"ForceSaturated": 0, "FaultCode": 3, "DesiredForce": -1234.5, "StatusTickIndex": 65535, "AdcClipped": 0x15}
+    values = {"ForceSaturated": 0, "FaultCode": 3, "DesiredForce": -1234.5, "StatusTickIndex": 65535,
+              "AdcClipped": 0x15}
     back = CODEC.decode(CODEC.encode("EHA_STATUS", values, 14))
     assert back.signals == pytest.approx(values, abs=0.25)
     speed = CODEC.encode("EHA_SENSOR_B", {"AdcSupercapV": 0, "VehicleSpeed": 2000, "PlantStep": 5}, 0, scaling=False)
