@@ -8,8 +8,7 @@ off = open circuit, the firmware's safe state). The mechanics use fixed-step RK4
 law as the batch simulator); R, the gates and the road velocity are held over each substep.
 The storage advances once per period with the period's mean regenerated power.
 
-The per-substep work uses Python floats only (no numpy), so a 1 kHz real-time session has
-time to spare.
+The per-substep work uses Python floats only (no numpy): a 1 kHz real-time session has time to spare.
 
 Two implementations of the period, with bit-for-bit the same results:
 * the general path (`fast=False`, and always with a stateful effect below): the shared laws
@@ -77,7 +76,7 @@ from plant_sim.eha import (
     seal_force,
 )
 from plant_sim.params import ParamSet
-from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, rk4_step
+from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, end_stop_force, rk4_step
 from plant_sim.road import Road
 from plant_sim.storage import ScalarStorage, StorageCoefficients, battery_ocv, load_path, storage_step
 
@@ -379,18 +378,7 @@ class ScalarPlant:
         self._h2 = 0.5 * self._h
         self._h6 = self._h / 6.0
         self._store = ScalarStorage(self.sc, self.control_period_s)
-        co = self.co
-        bump, reb, k1, k3 = co.stop_bump_m, co.stop_rebound_m, co.stop_k1, co.stop_k3
-
-        def end_stop(d):
-            """quarter_car.end_stop_force for a float, the same operations in the same order."""
-            x = bump - d
-            sb = 0.0 if 0.0 > x else x
-            x = d - reb
-            sr = 0.0 if 0.0 > x else x
-            return sb * (k1 + k3 * sb * sb) - sr * (k1 + k3 * sr * sr)
-
-        self._end_stop = end_stop
+        self._end_stop = lambda d, co=self.co: end_stop_force(d, co)   # the general path's law
 
     def _force_law(self, c_e: float, rt: float, load: float):
         """law(v) -> (f_rod, i) for a set that is not co.plain: eha.rod_force(v, c_e) and
@@ -437,8 +425,7 @@ class ScalarPlant:
         c_e = load * k_force / rt                     # eha.electrical_damping
         lk = load * k_current
         law = None if plain else self._force_law(c_e, rt, load)
-        end_stop = self._end_stop
-        h, h2, h6 = self._h, self._h2, self._h6
+        end_stop, h, h2, h6 = self._end_stop, self._h, self._h2, self._h6
         period = self.control_period_s
         zdot, dt, last = self._zdot_mv, self._road_dt, self._road_last
         d, v2, e, v1 = self._x
