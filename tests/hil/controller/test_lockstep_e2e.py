@@ -80,9 +80,10 @@ def frames_sha256(frames) -> str:
 # firmware, the frame layout or the session that moves one bit of one frame changes it.
 # Regenerate only on purpose, and say in the commit which change moved it. The HIL_HELLO
 # exchange moved it: without its two frames the log hashes to the value it had before,
-# SEED11_LOG_WITHOUT_HELLO_SHA256.
-SEED11_LOG_SHA256 = "25361b567a0a5b790184fe4386dc0a08d5b2589f7a719c518f91935734606f45"
-SEED11_LOG_WITHOUT_HELLO_SHA256 = "acfc8c5f53098a7850117167d52c9430dfaece60c572640feae9530121ed931e"
+# SEED11_LOG_WITHOUT_HELLO_SHA256. The clipped-reading measurement chain (sensor ranges inside
+# the valid band, the end stops, the firmware that rides a clip, EHA_STATUS.AdcClipped) moved both.
+SEED11_LOG_SHA256 = "a07fc33248df1f119de233070a317e8dc569af0edd58d9e2124f9e6bf2e7f94e"
+SEED11_LOG_WITHOUT_HELLO_SHA256 = "e122848426536e4a18f199240d7a5e6f6cf8cd1baa98fb36829e0f57ba4db6a9"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
 
