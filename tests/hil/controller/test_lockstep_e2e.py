@@ -11,33 +11,21 @@ import struct
 import can
 import cantools
 import pytest
+from lockstep_runs import run_lockstep
 
 from firmware_py.controller import FAULT_ADC_STALE, FAULT_SPEED_STALE, Controller
 from hil.controller.session import LockstepSession, firmware_build_id
 from hil.controller.spawn import PlantProcess
-from hil.transport import CanTransport, SerialTransport, TransportConfig, open_transport
+from hil.transport import CanTransport, SerialTransport
 from hil.wire.codec import DBC_PATH, FrameCodec
-from hil.wire.log import FrameLog, read_log, write_session_record
+from hil.wire.log import read_log, write_session_record
 
 CODEC = FrameCodec()
 
 
 def _run_session(plants, tmp_path, tag, *, seed, ticks, transport="slcan", extra=()):
-    plant_log = tmp_path / f"{tag}-plant.blf"
-    proc = plants("--transport", transport, "--port", "0", "--seed", str(seed), "--duration", "5",
-                  "--log", str(plant_log), *extra)
-    link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
-    log = FrameLog(tmp_path / f"{tag}-ctrl.blf")
-    session = LockstepSession(link, Controller(), log=log)
-    try:
-        session.start(seed=seed)
-        session.run(ticks)
-        session.stop()
-    finally:
-        link.close()
-        log.close()
-    assert proc.stop(10.0) == 0
-    return session, proc, log.path, plant_log
+    return run_lockstep(plants, tmp_path, tag, seed=seed, ticks=ticks, transport=transport,
+                        plant_args=("--duration", "5", *extra))
 
 
 def test_lockstep_over_slcan_runs_end_to_end(plants, tmp_path):

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import csv
 
-from firmware_py.controller import CLIP_SPRUNG_ACC, CLIP_UNSPRUNG_ACC, Controller
-from hil.controller.session import LockstepSession
-from hil.transport import TransportConfig, open_transport
+from lockstep_runs import run_lockstep
+
+from firmware_py.controller import CLIP_SPRUNG_ACC, CLIP_UNSPRUNG_ACC
 from hil.wire.codec import FrameCodec
-from hil.wire.log import FrameLog, read_log
+from hil.wire.log import read_log
 from plant_sim.params import load_params
 
 CODEC = FrameCodec()
@@ -20,19 +20,10 @@ CODEC = FrameCodec()
 def test_class_e_at_40_m_s_for_10_s_keeps_control_and_reports_the_clipping(plants, tmp_path):
     ticks = 10_000
     truth = tmp_path / "truth.csv"
-    proc = plants("--transport", "socketcand", "--port", "0", "--road", "E", "--speed", "40", "--seed", "1",
-                  "--duration", "10", "--supercap-initial-v", "8.95", "--truth", str(truth))
-    link = open_transport(TransportConfig(kind="socketcand", channel=proc.channel_for("socketcand")))
-    log = FrameLog(tmp_path / "ctrl.blf")
-    session = LockstepSession(link, Controller(), log=log)
-    try:
-        session.start(seed=1)
-        session.run(ticks)
-        session.stop()
-    finally:
-        link.close()
-        log.close()
-    assert proc.stop(10.0) == 0
+    session, proc, ctrl_log, _ = run_lockstep(
+        plants, tmp_path, "e40", seed=1, ticks=ticks, transport="socketcand",
+        plant_args=("--road", "E", "--speed", "40", "--duration", "10", "--supercap-initial-v", "8.95",
+                    "--truth", str(truth)))
     m = session.metrics()
     assert m["ticks"] == ticks and m["reply_timeouts"] == 0 and m["e2e_errors"] == 0
     # no fault bit at any tick: the fault word never left 0, so the safe state never came
@@ -40,7 +31,7 @@ def test_class_e_at_40_m_s_for_10_s_keeps_control_and_reports_the_clipping(plant
     cmd, status = CODEC.spec("EHA_CMD").frame_id, CODEC.spec("EHA_STATUS").frame_id
     gates_a = gates_b = 0
     clipped = []
-    for f in read_log(log.path):
+    for f in read_log(ctrl_log):
         if f.arbitration_id == cmd and not f.is_rx:
             v = CODEC.decode(f).signals
             gates_a += v["GateA"]
