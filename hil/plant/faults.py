@@ -1,8 +1,8 @@
 """Plant-side faults of the plant process, switched on from its command line
 (`python -m hil.plant_server ... --fault NAME@START[-END]`, repeatable; the syntax is
 hil.wire.protocol's; START and END are plant step indices, END exclusive, no END = until the
-run ends). `sensor_filter(step, counts, speed, lift_v)` plugs into `PlantServer(sensor_filter=...)`
-(lift_v: the plant's terminal voltage less its bank voltage at the step);
+run ends). `sensor_filter(step, counts, speed)` plugs into `PlantServer(sensor_filter=...)`
+(`lift_of`, when set, gives the plant's terminal voltage less its bank voltage at the step);
 `line_noise(step)` gives raw bytes the server writes onto the line before the step's frames:
 
 | NAME | effect from step START |
@@ -45,8 +45,10 @@ class PlantFaults:
         self._supercap = cal.channel("supercap_v")
         self.overvoltage_count = int(self._supercap.counts(OVERVOLTAGE_V))
         self.applied_steps = 0
+        #: () -> the plant's ESR lift now (terminal less bank voltage), V; None: 0
+        self.lift_of = None
 
-    def sensor_filter(self, step: int, counts: list, speed: int, lift_v: float = 0.0) -> tuple[list, int]:
+    def sensor_filter(self, step: int, counts: list, speed: int) -> tuple[list, int]:
         # the sensor model's counts of the step before (a converter that hangs at step S
         # delivers again what it converted last, at S - 1)
         previous, self._previous = self._previous, list(counts)
@@ -64,6 +66,7 @@ class PlantFaults:
                 speed = INVALID_SPEED_COUNT
             elif name == "overvoltage":
                 counts = list(counts)
+                lift_v = self.lift_of() if self.lift_of is not None else 0.0
                 counts[3] = int(self._supercap.counts(OVERVOLTAGE_V + lift_v)) if lift_v else self.overvoltage_count
             else:
                 continue

@@ -131,7 +131,7 @@ WAIT_SLICE_S = 1e-4  # real time: the longest blocking receive (hil.controller.r
 MODES = {"lockstep": MODE_LOCKSTEP, "realtime": MODE_REALTIME}
 
 
-SensorFilter = Callable[[int, list, int, float], tuple[list, int]]
+SensorFilter = Callable[[int, list, int], tuple[list, int]]
 
 
 @dataclass(frozen=True)
@@ -157,7 +157,7 @@ class PlantServer:
 
     def __init__(self, config: PlantConfig, *, codec: FrameCodec | None = None, record_truth: bool = False,
                  sensor_filter: SensorFilter | None = None, line_noise: Callable[[int], bytes] | None = None) -> None:
-        """`sensor_filter(step, counts, speed_count, lift_v) -> (counts, speed_count)` sits between the
+        """`sensor_filter(step, counts, speed_count) -> (counts, speed_count)` sits between the
         sensor model and the frames: the place for plant-side faults (frozen sensor, ADC out of
         range, invalid speed). The values it returns must still fit the DBC ranges (raw 0..4095,
         0..65535): the codec refuses anything else."""
@@ -231,8 +231,7 @@ class PlantServer:
         speed = self.sensors.speed_count(self.cfg.speed_m_s)
         step = self.step_index
         if self.sensor_filter is not None:
-            counts, speed = self.sensor_filter(step, counts, speed,
-                                               self.plant.outputs.supercap_voltage_v - self.plant.supercap_bank_v)
+            counts, speed = self.sensor_filter(step, counts, speed)
         if self.line_noise is not None:
             self._step_noise = self.line_noise(step)
         if step % self._b_every == 0:
@@ -525,6 +524,8 @@ def main(argv: list[str] | None = None) -> int:
         server = PlantServer(config, codec=FrameCodec(args.dbc) if args.dbc else None, record_truth=bool(args.truth),
                              sensor_filter=faults.sensor_filter if faults else None,
                              line_noise=faults.line_noise if faults else None)
+        if faults:   # the injected over-voltage reads a bank at 10.6 V with the step's ESR lift
+            faults.lift_of = lambda: server.plant.outputs.supercap_voltage_v - server.plant.supercap_bank_v
         if args.log:
             log_format_of(args.log)
         if args.rt_priority is not None and config.mode != MODE_REALTIME:

@@ -192,9 +192,10 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
     if sc.fault in PLANT_FAULTS:
         pf = PlantFaults([PlantFaultSpec(PLANT_FAULTS[sc.fault], sc.fault_start_tick,
                                          sc.fault_start_tick + sc.fault_window_ticks)], seed=sc.seed)
+        pf.lift_of = lambda: plant.outputs.supercap_voltage_v - plant.supercap_bank_v
 
         def inject(k, counts, st, sp, sst):
-            c, s = pf.sensor_filter(k, list(counts), sp, plant.outputs.supercap_voltage_v - plant.supercap_bank_v)
+            c, s = pf.sensor_filter(k, list(counts), sp)
             return c, st, s, sst
 
     hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject)
