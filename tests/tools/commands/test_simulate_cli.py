@@ -44,7 +44,9 @@ def test_bad_input_exits_2_with_one_line(tmp_path, repo_root, args, match):
 
 def test_a_runaway_simulation_is_exit_2_not_nan(tmp_path, repo_root):
     from plant_sim.params import dumps_params, load_params
-    lit = load_params("paper_table1").with_values(eha={"form": "paper_literal"})
+    # the printed C2 v^2 runs away on rebound; the end stops would catch it, so they are off
+    lit = load_params("paper_table1").with_values(eha={"form": "paper_literal"},
+                                                  end_stops={"linear_n_per_m": 0.0, "cubic_n_per_m3": 0.0})
     f = tmp_path / "literal.toml"
     f.write_text(dumps_params(lit))
     out = tmp_path / "m.json"
