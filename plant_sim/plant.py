@@ -8,8 +8,7 @@ off = open circuit, the firmware's safe state). The mechanics use fixed-step RK4
 law as the batch simulator); R, the gates and the road velocity are held over each substep.
 The storage advances once per period with the period's mean regenerated power.
 
-The per-substep work uses Python floats only (no numpy), so a 1 kHz real-time session has
-time to spare.
+The per-substep work uses Python floats only (no numpy): a 1 kHz real-time session has time to spare.
 
 Two implementations of the period, with bit-for-bit the same results:
 * the general path (`fast=False`, and always with a stateful effect below): the shared laws
@@ -77,7 +76,7 @@ from plant_sim.eha import (
     seal_force,
 )
 from plant_sim.params import ParamSet
-from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, rk4_step
+from plant_sim.quarter_car import accelerations, accelerations_v, actuator_force, end_stop_force, rk4_step
 from plant_sim.road import Road
 from plant_sim.storage import ScalarStorage, StorageCoefficients, battery_ocv, load_path, storage_step
 
@@ -379,6 +378,7 @@ class ScalarPlant:
         self._h2 = 0.5 * self._h
         self._h6 = self._h / 6.0
         self._store = ScalarStorage(self.sc, self.control_period_s)
+        self._end_stop = lambda d, co=self.co: end_stop_force(d, co)   # the general path's law
 
     def _force_law(self, c_e: float, rt: float, load: float):
         """law(v) -> (f_rod, i) for a set that is not co.plain: eha.rod_force(v, c_e) and
@@ -425,7 +425,7 @@ class ScalarPlant:
         c_e = load * k_force / rt                     # eha.electrical_damping
         lk = load * k_current
         law = None if plain else self._force_law(c_e, rt, load)
-        h, h2, h6 = self._h, self._h2, self._h6
+        end_stop, h, h2, h6 = self._end_stop, self._h, self._h2, self._h6
         period = self.control_period_s
         zdot, dt, last = self._zdot_mv, self._road_dt, self._road_last
         d, v2, e, v1 = self._x
@@ -442,7 +442,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d - cs * v
+            g = f - ks * d - cs * v + end_stop(d)
             k1a = v
             k1b = sg * g - se * e
             k1c = v1 - zd
@@ -459,7 +459,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d_ - cs * v
+            g = f - ks * d_ - cs * v + end_stop(d_)
             k2a = v
             k2b = sg * g - se * e_
             k2c = v1_ - zd
@@ -476,7 +476,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d_ - cs * v
+            g = f - ks * d_ - cs * v + end_stop(d_)
             k3a = v
             k3b = sg * g - se * e_
             k3c = v1_ - zd
@@ -493,7 +493,7 @@ class ScalarPlant:
                 i = lk * v / rt
             else:
                 f, i = law(v)
-            g = f - ks * d_ - cs * v
+            g = f - ks * d_ - cs * v + end_stop(d_)
             d = d + h6 * (k1a + 2.0 * k2a + 2.0 * k3a + v)
             v2 = v2 + h6 * (k1b + 2.0 * k2b + 2.0 * k3b + (sg * g - se * e_))
             e = e + h6 * (k1c + 2.0 * k2c + 2.0 * k3c + (v1_ - zd))
@@ -514,7 +514,7 @@ class ScalarPlant:
             i = lk * v / rt
         else:
             f, i = law(v)
-        g = f - ks * d - cs * v
+        g = f - ks * d - cs * v + end_stop(d)
         a2 = sg * g - se * e
         a1 = ug * g - ue * e
         k = int(t1 / dt + 1e-9)

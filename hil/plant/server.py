@@ -524,6 +524,8 @@ def main(argv: list[str] | None = None) -> int:
         server = PlantServer(config, codec=FrameCodec(args.dbc) if args.dbc else None, record_truth=bool(args.truth),
                              sensor_filter=faults.sensor_filter if faults else None,
                              line_noise=faults.line_noise if faults else None)
+        if faults:   # the injected over-voltage reads a bank at 10.6 V with the step's ESR lift
+            faults.lift_of = lambda: server.plant.outputs.supercap_voltage_v - server.plant.supercap_bank_v
         if args.log:
             log_format_of(args.log)
         if args.rt_priority is not None and config.mode != MODE_REALTIME:

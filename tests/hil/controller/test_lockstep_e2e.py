@@ -11,33 +11,21 @@ import struct
 import can
 import cantools
 import pytest
+from lockstep_runs import run_lockstep
 
 from firmware_py.controller import FAULT_ADC_STALE, FAULT_SPEED_STALE, Controller
 from hil.controller.session import LockstepSession, firmware_build_id
 from hil.controller.spawn import PlantProcess
-from hil.transport import CanTransport, SerialTransport, TransportConfig, open_transport
+from hil.transport import CanTransport, SerialTransport
 from hil.wire.codec import DBC_PATH, FrameCodec
-from hil.wire.log import FrameLog, read_log, write_session_record
+from hil.wire.log import read_log, write_session_record
 
 CODEC = FrameCodec()
 
 
 def _run_session(plants, tmp_path, tag, *, seed, ticks, transport="slcan", extra=()):
-    plant_log = tmp_path / f"{tag}-plant.blf"
-    proc = plants("--transport", transport, "--port", "0", "--seed", str(seed), "--duration", "5",
-                  "--log", str(plant_log), *extra)
-    link = open_transport(TransportConfig(kind=transport, channel=proc.channel_for(transport)))
-    log = FrameLog(tmp_path / f"{tag}-ctrl.blf")
-    session = LockstepSession(link, Controller(), log=log)
-    try:
-        session.start(seed=seed)
-        session.run(ticks)
-        session.stop()
-    finally:
-        link.close()
-        log.close()
-    assert proc.stop(10.0) == 0
-    return session, proc, log.path, plant_log
+    return run_lockstep(plants, tmp_path, tag, seed=seed, ticks=ticks, transport=transport,
+                        plant_args=("--duration", "5", *extra))
 
 
 def test_lockstep_over_slcan_runs_end_to_end(plants, tmp_path):
@@ -82,8 +70,10 @@ def frames_sha256(frames) -> str:
 # exchange moved it: without its two frames the log hashes to the value it had before,
 # SEED11_LOG_WITHOUT_HELLO_SHA256. The design file's hash, which HIL_HELLO carries, moved it again
 # when firmware.toml gained the regulator's design inputs (the frames without HELLO did not move).
-SEED11_LOG_SHA256 = "b4e271a4c68ee349bf0d1c1e1c3f9b3f07cc981965490c3a37530acb626af99f"
-SEED11_LOG_WITHOUT_HELLO_SHA256 = "acfc8c5f53098a7850117167d52c9430dfaece60c572640feae9530121ed931e"
+# The clipped-reading measurement chain (sensor ranges inside the valid band, the end stops, the
+# firmware that rides a clip, EHA_STATUS.AdcClipped) moved both.
+SEED11_LOG_SHA256 = "a07fc33248df1f119de233070a317e8dc569af0edd58d9e2124f9e6bf2e7f94e"
+SEED11_LOG_WITHOUT_HELLO_SHA256 = "e122848426536e4a18f199240d7a5e6f6cf8cd1baa98fb36829e0f57ba4db6a9"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
 
