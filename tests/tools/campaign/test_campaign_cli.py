@@ -217,36 +217,11 @@ def test_broken_firmware_fails_the_dead_time_check(tmp_path):
     assert "dead_time" in r.stderr or "dead_time" in r.stdout
 
 
-def test_a_charge_pulse_over_the_rating_at_the_terminal_is_judged_on_the_bank(tmp_path):
-    """Road D at 30 m/s (calibrated set, seed 2): a charge pulse lifts the supercap's terminal
-    voltage over 10.8 V through the ESR (the firmware cuts on that reading) while the bank stays
-    near 8.95 V; supercap_max holds the bank."""
-    f = tmp_path / "rough.toml"
-    f.write_text("""schema = "eha-campaign"
-version = 1
-name = "rough"
-[[matrix]]
-road = "D"
-speed_m_s = 30.0
-duration_s = 2.0
-seed_range = [2, 2]
-supercap_initial_v = 8.95
-params = "calibrated"
-""")
-    out = tmp_path / "out"
-    r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=120, cwd=REPO)
-    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    assert len(rows) == 1, r.stdout[-2000:] + r.stderr[-2000:]
-    m, sm = rows[0]["metrics"], rows[0]["invariants"]["supercap_max"]
-    assert m["supercap_v_max"] > 10.8 > m["supercap_bank_v_max"]   # terminal over the rating, the bank not
-    assert sm["verdict"] == "pass" and sm["value"] == m["supercap_bank_v_max"]
-    assert abs(m["supercap_bank_v_max"] - 8.95) < 0.01
-
-
-def test_a_rough_road_at_speed_is_judged_on_the_injected_bits(tmp_path):
-    """Road D at 30 m/s (calibrated set, seed 2): the road drives a sensor out of range (ADC
-    range) after the injected window. recovery judges the injected fault's bits, and the road's
-    own faults fail unexplained_faults."""
+def test_a_rough_road_at_speed_raises_only_the_injected_bits(tmp_path):
+    """Road D at 30 m/s (calibrated set, seed 2), inside the sensors' full scale: the road raises
+    no fault bit by itself, so an injected fault's bits (ADC stale, ADC range) are the whole fault
+    word, each recovers after its window, and nothing is unexplained. The charge pulses lift the
+    supercap's terminal reading above the bank through the ESR; supercap_max holds the bank."""
     from firmware_py.controller import FAULT_ADC_RANGE, FAULT_ADC_STALE
     from tools.campaign.spec import RECOVERY_LIMIT_TICKS
 
@@ -271,22 +246,21 @@ faults = ["none", "adc_stale", "adc_out_of_range"]
 """)
     out = tmp_path / "out"
     r = subprocess.run(_argv(str(f), "--out", str(out)), capture_output=True, text=True, timeout=120, cwd=REPO)
-    assert r.returncode == 1, r.stdout[-2000:] + r.stderr[-2000:]
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     rows = {row["axes"]["fault"]: row for row in map(json.loads, (out / "results.jsonl").read_text().splitlines())}
     none, stale, rng = rows["none"], rows["adc_stale"], rows["adc_out_of_range"]
-    m = none["metrics"]
-    assert none["invariants"]["unexplained_faults"]["verdict"] == "fail"
-    assert m["unexplained_fault_word"] & FAULT_ADC_RANGE
-    assert m["unexplained_fault_ticks"] == none["metrics"]["fault_ticks"] > 0   # no injection: every fault tick
-    # adc_stale recovered although the road keeps raising ADC range after the window
-    assert stale["metrics"]["fault_word"] == FAULT_ADC_STALE | FAULT_ADC_RANGE
-    assert stale["invariants"]["recovery"]["verdict"] == "pass"
-    assert stale["invariants"]["recovery"]["value"] <= RECOVERY_LIMIT_TICKS
-    assert stale["metrics"]["unexplained_fault_word"] == FAULT_ADC_RANGE
-    # an injected ADC range fault cannot be told apart from the road's: its recovery fails
-    assert rng["invariants"]["recovery"]["verdict"] == "fail"
+    m, sm = none["metrics"], none["invariants"]["supercap_max"]
+    assert m["fault_ticks"] == 0 and none["invariants"]["unexplained_faults"]["verdict"] == "pass"
+    assert m["supercap_v_max"] > m["supercap_bank_v_max"]   # the ESR lift of the charge pulses
+    assert sm["verdict"] == "pass" and sm["value"] == m["supercap_bank_v_max"]
+    assert abs(m["supercap_bank_v_max"] - 8.95) < 0.01
+    for row, bit in ((stale, FAULT_ADC_STALE), (rng, FAULT_ADC_RANGE)):
+        assert row["metrics"]["fault_word"] == bit
+        assert row["invariants"]["recovery"]["verdict"] == "pass"
+        assert row["invariants"]["recovery"]["value"] <= RECOVERY_LIMIT_TICKS
+        assert row["metrics"]["unexplained_fault_word"] == 0
     fails = {n for row in rows.values() for n, v in row["invariants"].items() if v["verdict"] == "fail"}
-    assert fails == {"unexplained_faults", "recovery"}, fails
+    assert fails == set(), fails
 
 
 @pytest.mark.parametrize("extra,matrix,key", [

@@ -48,12 +48,19 @@ def test_fault_figures_follow_the_fault_matrix_rule():
 
 
 def test_charging_at_the_cut_counts_the_reading_of_that_tick():
-    tr = _trace("aa-")
-    cut = next(c for c in range(4096) if inv.reading_v(c) >= constants.EM_OV_CUT_V)
-    tr.supercap_count[:] = [cut - 1, cut, cut]
-    checks, figs = inv.check(tr, fault="none", start=None, window=None, passive_code=20, supercap_max_v=9.0,
-                             wire_evidence=None, frames_lost=None, completed=True, ratios={}, bounds={})
+    """Gate A on at a terminal reading at the bank's absolute rating (10.8 V, the 25 F bank's
+    rating in docs/physics.md) counts; at the 10.5 V cut it does not, since the firmware's cut
+    acts on the bank's own voltage, the terminal less the ESR drop of the charge current."""
+    def at_cut(volts):
+        tr = _trace("aa-")
+        count = next(c for c in range(4096) if inv.reading_v(c) >= volts)
+        tr.supercap_count[:] = [count - 1, count, count]
+        return inv.check(tr, fault="none", start=None, window=None, passive_code=20, supercap_max_v=9.0,
+                         wire_evidence=None, frames_lost=None, completed=True, ratios={}, bounds={})
+    checks, figs = at_cut(10.8)
     assert figs["charge_at_cut_ticks"] == 1 and checks["no_charge_at_cut"]["verdict"] == "fail"
+    checks, figs = at_cut(constants.EM_OV_CUT_V)
+    assert figs["charge_at_cut_ticks"] == 0 and checks["no_charge_at_cut"]["verdict"] == "pass"
 
 
 def test_metric_bounds_are_not_compared_when_the_link_ends_the_run():
