@@ -25,7 +25,7 @@ from tools.tune.study import (
     speed_key,
 )
 
-TUNE = json.loads((__import__("pathlib").Path(__file__).resolve().parents[2] / "tools" / "data" / "tune.json")
+TUNE = json.loads((__import__("pathlib").Path(__file__).resolve().parents[3] / "tools" / "data" / "tune.json")
                   .read_text())
 CFG = TUNE["config"]
 FRONT = speed_key(CFG["front_speed_m_s"])
