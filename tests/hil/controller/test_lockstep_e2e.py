@@ -71,10 +71,10 @@ def frames_sha256(frames) -> str:
 # SEED11_LOG_WITHOUT_HELLO_SHA256. The design file's hash, which HIL_HELLO carries, moved it again
 # when firmware.toml gained the regulator's design inputs (the frames without HELLO did not move).
 # The clipped-reading measurement chain (sensor ranges inside the valid band, the end stops, the
-# firmware that rides a clip, EHA_STATUS.AdcClipped) moved both, and the design file's inputs again
-# the one with HELLO.
-SEED11_LOG_SHA256 = "8a40253b6c7beebc36ddebc00a7e06749665d4774717f31ff67890fd4f1c3864"
-SEED11_LOG_WITHOUT_HELLO_SHA256 = "e122848426536e4a18f199240d7a5e6f6cf8cd1baa98fb36829e0f57ba4db6a9"
+# firmware that rides a clip, EHA_STATUS.AdcClipped) moved both, and so did the shipped table
+# becoming the tuning study's balanced design on the inertia model (docs/tuning.md).
+SEED11_LOG_SHA256 = "7d1b44410be88bc5ecf4aeb8c89c9b8985d5f7a82e8cbb404390ae0faff8777b"
+SEED11_LOG_WITHOUT_HELLO_SHA256 = "98da0c6857c27a611f03cf33cf55a01c97b7f0d88e6c56b66bda5c0971ed33c4"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
 
