@@ -75,7 +75,7 @@ def test_ci_fails_the_c_tests_where_gcc_is_missing_instead_of_skipping_them(requ
     if required:
         env["EHA_REQUIRE_GCC"] = "1"
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs",
-                        "tests/firmware/test_fw_export.py::test_header_compiles_with_gcc_c99_wall_werror"],
+                        "tests/tools/firmware/test_fw_export.py::test_header_compiles_with_gcc_c99_wall_werror"],
                        cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     if required:
         assert r.returncode == 1 and "EHA_REQUIRE_GCC=1 but gcc is not installed" in r.stdout, r.stdout

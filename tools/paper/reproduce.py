@@ -124,6 +124,11 @@ def reproduce(ex: Executor, before: ParamSet, after: ParamSet, *, policies=POLIC
         progress(f"policy {policy}: bench sine")
         bench, b_m = bench_pair(ex, before, after, bench_reading, policy, duration_s=b_duration, dt_s=b_road.dt_s,
                                 keep_series=keep, eta_definition=eta_definition)
+        if all(k in b_m for k in ADDED_KEYS):
+            # today's rig is the batch simulator's own run: its comfort and energy figures beside
+            # the paper's (another reading measures the paper's figures only)
+            b, a = _row(b_m, 0, eta_definition), _row(b_m, 1, eta_definition)
+            bench = {"before": b, "after": a, "change_pct": change_pct(b, a)}
         per_policy[policy] = {"table2": t2, "bench": bench, "comparison": compare(t2, bench)}
         if keep:
             series = {"table2": t2_m, "bench": b_m}
