@@ -256,7 +256,7 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
             int32_t noisy_any = 0;
             int32_t all_repeat = 1;
             /* a new supercap conversion (the held slow-frame sample repeats its count) */
-            sc_new = (n[EHA_ADC_SUPERCAP_V] != c->adc_last[EHA_ADC_SUPERCAP_V]) ? 1 : 0;
+            sc_new = (n[EHA_ADC_SUPERCAP_V] != c->adc_last[EHA_ADC_SUPERCAP_V]) ? (int32_t)1 : (int32_t)0;
             /* Stuck: the same count as last time, counted up to the channel's limit (the limit
              * is INT32_MAX for unchecked channels, so they never trip). */
             for (i = 0; i < EHA_NCH; i++) {
@@ -321,7 +321,7 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
      * sample's current a down to this one's b, or b^2 when it rose), taken on each new
      * conversion of an unclipped terminal; with gate A on over the last period only, the
      * estimate holds (the current stepped up to an unknown value). */
-    ga_last = (c->gate_a != 0u) ? 1 : 0;
+    ga_last = (c->gate_a != 0u) ? (int32_t)1 : (int32_t)0;
     ga_before = c->gate_a_prev;
     c->gate_a_prev = ga_last;
     if (fresh != 0) {
@@ -472,7 +472,8 @@ static uint16_t kalman_update(eha_controller_t *c)
     fm = (double)c->f32[F32_FORCE_MEAS];
     if (c->meas_ok != 0) {
         /* the update of the subset of measurements not clipped this tick */
-        int32_t sub = (int32_t)(clip & EHA_CLIP_MEASUREMENTS);
+        uint32_t sub_mask = clip & EHA_CLIP_MEASUREMENTS;
+        int32_t sub = (int32_t)sub_mask;
         const float *m = &c->m[sub * EHA_NX * EHA_NX];
         const float *nf = &c->nf[sub * EHA_NX];
         const float *l = &c->l[sub * EHA_NX * EHA_NY];
