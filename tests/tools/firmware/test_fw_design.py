@@ -96,10 +96,9 @@ def _design_variant(tmp_path, old: str, new: str):
 
 
 @pytest.mark.parametrize("old, new", [
-    ('mode = "paper"', 'mode = "harvest"'),
-    ("lqr_with_inertia = false", "lqr_with_inertia = true"),
-    ("[modes.paper]                    # the paper's eq (23) weights, on its eq (2) model (as shipped before)\n"
-     "q_acc = 1.2e5", "[modes.paper]\nq_acc = 3.6e5"),
+    ('mode = "balanced"', 'mode = "harvest"'),
+    ("lqr_with_inertia = true", "lqr_with_inertia = false"),
+    ("[modes.balanced]\nq_acc = 1.2e5", "[modes.balanced]\nq_acc = 3.6e5"),
 ])
 def test_every_regulator_input_is_read_from_the_design_file(tmp_path, old, new):
     """The shipped GT_K is the dlqr of the file's inputs: a change of any of them in the file moves
@@ -134,15 +133,14 @@ def test_the_modes_weights_are_read_from_the_design_file(tmp_path):
 
     base = load_design()
     w = base.modes["balanced"]
-    path = _design_variant(tmp_path, 'mode = "paper"', 'mode = "balanced"')
-    path.write_text(path.read_text().replace("[modes.balanced]\nq_acc = ", "[modes.balanced]\nq_acc = 3.0e5 #"))
+    path = _design_variant(tmp_path, "[modes.balanced]\nq_acc = ", "[modes.balanced]\nq_acc = 3.0e5 #")
     assert load_design(path).modes["balanced"]["q_acc"] == 3.0e5 != w["q_acc"]
     k = np.asarray(generate(design_path=str(path)).constants["GT_K"])
     assert not np.allclose(k, np.asarray(C.GT_K), rtol=1e-3)
 
 
 @pytest.mark.parametrize("old, new, match", [
-    ('mode = "paper"', 'mode = "sport"', "[gain_table].mode"),
+    ('mode = "balanced"', 'mode = "sport"', "[gain_table].mode"),
     ("[modes.harvest]", "[modes.harvest_x]", "[modes] unknown key(s) harvest_x"),
     ("[modes.balanced]\nq_acc", "[modes.balanced]\nq_accel", "[modes.balanced] unknown key(s) q_accel"),
     ("r_force = 1.0", "r_force = 0.0", "r_force"),

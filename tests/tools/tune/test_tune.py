@@ -83,16 +83,13 @@ def test_firmware_toml_carries_the_studys_modes():
 
 
 def test_the_balanced_table_is_the_studys_balanced_design(tmp_path):
-    """With [gain_table].mode = "balanced" and the inertia on, eha gains designs exactly the
-    regulator the study ran (what ships once the over-voltage trip is handled, docs/tuning.md)."""
+    """The shipped file ([gain_table].mode = "balanced", the inertia on) makes eha gains design
+    exactly the regulator the study ran as its balanced mode (docs/tuning.md#the-modes)."""
     from tools.firmware.design import regulator_gain
     from tools.firmware.gains import DESIGN_FILE, generate
     from tools.tune.study import study_params
 
-    src = DESIGN_FILE.read_text(encoding="utf-8")
-    path = tmp_path / "firmware.toml"
-    path.write_text(src.replace('mode = "paper"', 'mode = "balanced"', 1)
-                    .replace("lqr_with_inertia = false", "lqr_with_inertia = true", 1), encoding="utf-8")
+    path = DESIGN_FILE
     d = load_design(path)
     assert d.mode == "balanced" and d.lqr_with_inertia
     g = generate(design_path=str(path)).constants
