@@ -475,15 +475,7 @@ def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, A
             "closest_reading": near["id"],
             "closest_change_pct": near["change_pct"] if k == "both" else near["change_pct"][k],
             "closest_distance_pct": near["max_distance_pct"] if k == "both" else near["distance_pct"][k]}
-        if by:
-            entry["reached_by"] = by
-        else:
-            opt = optimised[k]
-            entry["best"] = {kk: opt[kk] for kk in BEST_KEYS}
-            entry["box"] = opt["box"]
-        if under_today and k in under_today:
-            entry["under_today"] = {**{kk: under_today[k][kk] for kk in BEST_KEYS}, "box": under_today[k]["box"]}
-        out[k] = entry
+        out[k] = table2.answer_entry(entry, k, by, optimised, under_today, BEST_KEYS)
     return out
 
 

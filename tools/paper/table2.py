@@ -407,16 +407,24 @@ def feasibility(rows: Sequence[dict[str, Any]], optimised: dict[str, dict[str, A
         near = closest_row(rows, k)
         entry: dict[str, Any] = {"paper_change_pct": PAPER_TABLE2["change_pct"][k],
                                  "closest_reading": near["id"], "closest_change_pct": near["change_pct"][k]}
-        if by:
-            entry["reached_by"] = by
-        else:
-            opt = optimised[k]
-            entry["best"] = {kk: opt[kk] for kk in BEST_KEYS}
-            entry["box"] = opt["box"]
-        if under_today and k in under_today:
-            entry["under_today"] = {**{kk: under_today[k][kk] for kk in BEST_KEYS}, "box": under_today[k]["box"]}
-        out[k] = entry
+        out[k] = answer_entry(entry, k, by, optimised, under_today)
     return out
+
+
+def answer_entry(entry: dict[str, Any], k: str, by: list, optimised: dict[str, dict[str, Any]],
+                 under_today: dict[str, dict[str, Any]] | None, best_keys=BEST_KEYS) -> dict[str, Any]:
+    """A feasibility entry's answer for figure `k`: the readings that reach it, or the optimiser's
+    best and its box; beside it the optimiser's best under today's reading where there is one
+    (Table 2's and the bench test's feasibility alike)."""
+    if by:
+        entry["reached_by"] = by
+    else:
+        opt = optimised[k]
+        entry["best"] = {kk: opt[kk] for kk in best_keys}
+        entry["box"] = opt["box"]
+    if under_today and k in under_today:
+        entry["under_today"] = {**{kk: under_today[k][kk] for kk in best_keys}, "box": under_today[k]["box"]}
+    return entry
 
 
 # ---------------------------------------------------------------- the committed file
