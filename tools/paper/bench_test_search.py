@@ -40,7 +40,9 @@ from tools.paper.bench_test import (
     run_reading_job,
 )
 from tools.paper.published import BENCH_KEYS, CHANGE_TOLERANCE_PCT
-from tools.paper.table2 import CONSISTENT_COST_FACTOR, mark_consistent
+from tools.paper.table2 import CONSISTENT_COST_FACTOR
+from tools.paper.table2_search import reading_stages
+from tools.paper.table2_search import run_stage as table2_run_stage
 
 
 def log(m: str) -> None:
@@ -48,22 +50,13 @@ def log(m: str) -> None:
 
 
 def run_stage(ex: Executor, readings: Sequence[BenchReading], stage: str, max_nfev: int) -> list[dict[str, Any]]:
-    from tools.table2_search import run_stage as run
-
-    return run(ex, readings, stage, max_nfev, job=run_reading_job, keys=BENCH_KEYS, log=log)
+    return table2_run_stage(ex, readings, stage, max_nfev, job=run_reading_job, keys=BENCH_KEYS, log=log)
 
 
 def search(ex: Executor, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
     t0 = time.perf_counter()
-    rows = run_stage(ex, ofat_readings(), "ofat", max_nfev)
-    rows[0]["stage"] = "today"
-    cost_bound = mark_consistent(rows)
-    move = movement(rows)
-    pairs, pair_rs = pair_readings(move)
-    log(f"pairs {pairs}: {len(pair_rs)} readings")
-    rows += run_stage(ex, pair_rs, "pair", max_nfev)
-    mark_consistent(rows)
-    t_readings = time.perf_counter() - t0
+    rows, cost_bound, move, pairs, t_readings = reading_stages(
+        ofat_readings(), lambda rs, stage: run_stage(ex, rs, stage, max_nfev), movement, pair_readings, log=log)
     optimised: dict[str, Any] = {}
     for k in (*BENCH_KEYS, "both"):
         if not (both_reached_by(rows) if k == "both" else reached_by(rows, k)):

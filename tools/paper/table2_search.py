@@ -63,19 +63,31 @@ def _as_dict(r) -> dict[str, Any]:
     return asdict(r)
 
 
-def search(ex, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
+def reading_stages(ofat: Sequence, run, movement_of, pairs_of, log=log) -> tuple[list[dict[str, Any]], float,
+                                                                                 dict[str, Any], list, float]:
+    """The two reading stages of a search (Table 2's and the bench test's): today and one factor
+    at a time, then every combination of the other levels of each figure's two most moving
+    factors over the consistent readings. `run(readings, stage)` calibrates under readings,
+    `movement_of(rows)` and `pairs_of(movement)` are the search's own. Returns the rows (each
+    marked consistent or not), today's cost bound, the movement, the pairs and the wall time."""
     t0 = time.perf_counter()
-    rows = run_stage(ex, ofat_readings(), "ofat", max_nfev)
+    rows = run(ofat, "ofat")
     for r in rows:
         if r["id"] == "today":
             r["stage"] = "today"
     cost_bound = mark_consistent(rows)
-    move = movement(rows)
-    pairs, pair_rs = pair_readings(move)
+    move = movement_of(rows)
+    pairs, pair_rs = pairs_of(move)
     log(f"pairs {pairs}: {len(pair_rs)} readings")
-    rows += run_stage(ex, pair_rs, "pair", max_nfev)
+    rows += run(pair_rs, "pair")
     mark_consistent(rows)
-    t_readings = time.perf_counter() - t0
+    return rows, cost_bound, move, pairs, time.perf_counter() - t0
+
+
+def search(ex, max_nfev: int, popsize: int, maxiter: int) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    rows, cost_bound, move, pairs, t_readings = reading_stages(
+        ofat_readings(), lambda rs, stage: run_stage(ex, rs, stage, max_nfev), movement, pair_readings)
     optimised: dict[str, Any] = {}
     for k in KEYS:
         if not reached_by(rows, k):
