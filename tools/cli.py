@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "discrepancy": ("tools.commands.discrepancy", "find, name and add the effect the model is missing"),
     "tune": ("tools.commands.tune", "the tuning study: passive curve beside the LQG front on paired roads"),
     "campaign": ("tools.commands.campaign", "a matrix of closed-loop scenarios, each checked against the invariants"),
+    "a2l": ("tools.commands.a2l", "the A2L of the XCP slave (measurements, calibration data, XCP IF_DATA)"),
 }
 
 

@@ -56,7 +56,14 @@ from typing import Callable
 
 from firmware_py import constants as fw_constants
 from hil.controller.livefeed import LiveFeed
-from hil.controller.session import FaultEvent, LockstepSession, SessionRun, firmware_identity, new_controller
+from hil.controller.session import (
+    FaultEvent,
+    LockstepSession,
+    SessionRun,
+    attach_xcp,
+    firmware_identity,
+    new_controller,
+)
 from hil.host.rtsched import RealtimeSched, apply_realtime, host_cpu_ticks, percentile, restore, steal_pct
 from hil.host.stopping import StopRequest
 from hil.transport import Transport, TransportClosedError, TransportConfig, TransportError, open_transport
@@ -113,6 +120,8 @@ class RealtimeSession(LockstepSession):
         self.log_forced_drains = 0  # periods that ended writing the log, slack or not (FrameLog.must_drain)
         self.cpu_s = 0.0  # this process's CPU time in run(), spin included
         self.host_steal_pct = -1.0  # hypervisor steal over the last run() (hil.host.rtsched.steal_pct)
+        self._xcp_origin_ns: int | None = None  # the first release: time 0 of the DAQ timestamps
+        self._tick_start_ns = 0
 
     def start(self, seed: int | None = None) -> None:
         super().start(seed)
@@ -142,6 +151,11 @@ class RealtimeSession(LockstepSession):
             pass
         return n
 
+
+    def _xcp_timestamp_us(self) -> int:
+        """The DAQ timestamp of this tick in real time: its measured start after the first
+        release, us (the clock the loop runs on)."""
+        return (self._tick_start_ns - (self._xcp_origin_ns or self._tick_start_ns)) // 1000
 
     # -- the loop -----------------------------------------------------------------------------
     def tick(self) -> int:
@@ -186,6 +200,8 @@ class RealtimeSession(LockstepSession):
         host0 = host_cpu_ticks()
         try:
             release = clock() + period
+            if self._xcp_origin_ns is None:
+                self._xcp_origin_ns = release
             prev_start: int | None = None
             for _ in range(n_ticks):
                 if stop is not None and stop.requested:
@@ -209,6 +225,7 @@ class RealtimeSession(LockstepSession):
                 if prev_start is not None:
                     self._starts.append(start - prev_start)
                 prev_start = start
+                self._tick_start_ns = start
                 if before_tick is not None:
                     before_tick(self.tick_index)
                 self.tick()
@@ -306,7 +323,8 @@ class RealtimeOutcome:
 
 
 def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None,
-                 extra_record: dict | None = None, stop: StopRequest | None = None, live=None) -> RealtimeOutcome:
+                 extra_record: dict | None = None, stop: StopRequest | None = None, live=None, xcp=None,
+                 xcp_wait_s: float = 0.0) -> RealtimeOutcome:
     """Open the transport, run the session with its BLF/ASC log, command the safe state, stop
     the peer, and write the session record (out_dir/session.json).
 
@@ -316,7 +334,9 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     "running" belongs to a process that was killed; its frame log is readable up to its last
     drain (hil.wire.log).
 
-    `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md)."""
+    `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md).
+    `xcp`: a hil.xcp.XcpEndpoint measuring the firmware (docs/xcp.md): in real time a full DAQ
+    queue drops samples and counts them; `xcp_wait_s` as hil.controller.runner.run_lockstep."""
     sched = RealtimeSched(run.rt_priority, run.cpu)  # checked before anything is made or opened
     controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
@@ -344,6 +364,8 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     status = "failed"
     try:
         try:
+            if xcp is not None:
+                attach_xcp(session, xcp, lossless=False, wait_s=xcp_wait_s)
             session.start(seed=run.seed)
             applied = apply_realtime(sched)
             try:
@@ -361,5 +383,7 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
         log.close()
         record = {**identity, "status": status, **session.record(), "acks": session.acks,
                   "scheduling": applied.to_dict() if applied is not None else None}
+        if xcp is not None:
+            record["xcp"] = xcp.record()
         write_session_record(record_path, record)
     return RealtimeOutcome(record, log.path, record_path, session)

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from hil.controller.livefeed import LiveFeed
-from hil.controller.session import LockstepSession, SessionRun, firmware_identity, new_controller
+from hil.controller.session import LockstepSession, SessionRun, attach_xcp, firmware_identity, new_controller
 from hil.controller.spawn import PlantProcess, plant_args
 from hil.host.stopping import StopRequest
 from hil.transport import TransportConfig, open_transport
@@ -61,11 +61,14 @@ def read_truth(path: Path) -> dict[str, list[float]]:
 
 
 def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None,
-                 stop: StopRequest | None = None, live=None) -> LockstepOutcome:
+                 stop: StopRequest | None = None, live=None, xcp=None, xcp_wait_s: float = 0.0) -> LockstepOutcome:
     """Spawn the plant process, run the lockstep session with its frame log, stop the plant and
     write the session record, at the start ("running") and at the end ("complete", "stopped"
     when `stop` ended it early, "failed" on an error), as hil.controller.realtime.run_realtime.
-    `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md)."""
+    `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md).
+    `xcp`: a hil.xcp.XcpEndpoint that measures this session's firmware (docs/xcp.md); lossless in
+    lockstep (a full DAQ queue makes the session wait); `xcp_wait_s`: how long the session waits
+    before its start for the master to start DAQ (0: it does not wait)."""
     controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -93,6 +96,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     session.live = feed
     status = "failed"
     try:
+        if xcp is not None:
+            attach_xcp(session, xcp, lossless=True, wait_s=xcp_wait_s)
         session.start(seed=run.seed)
         session.run(run.ticks, progress=progress, stop=stop)
         session.stop()
@@ -104,5 +109,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
         log.close()
         proc.stop(10.0)
         record = {**identity, "status": status, **session.record(), "plant": proc.summary}
+        if xcp is not None:
+            record["xcp"] = xcp.record()
         write_session_record(record_path, record)
     return LockstepOutcome(record, log.path, record_path, truth_path, list(proc.lines))

@@ -68,6 +68,7 @@ STATUS_EVERY_TICKS = 10
 # how long a session waits for HIL_HELLO_ACK before it records the peer as unchecked
 HELLO_TIMEOUT_S = 1.0
 MAX_DELTA_COUNTER = 2
+CONTROL_PERIOD_US = int(round(fw_constants.CONTROL_PERIOD_S * 1e6))
 
 EST_SIGNALS = ("EstDeflection", "EstSprungVel", "EstTyreDeflection", "EstUnsprungVel")
 
@@ -282,6 +283,14 @@ def firmware_identity(controller=None) -> dict:
     return out
 
 
+def attach_xcp(session, xcp, *, lossless: bool, wait_s: float = 0.0) -> bool:
+    """Let `xcp` (a hil.xcp.XcpEndpoint) measure `session`'s firmware from its next tick on; with
+    `wait_s` > 0 wait that long (wall clock) for the master to start DAQ. Whether it did."""
+    xcp.slave.attach(session.controller, session, lossless=lossless)
+    session.xcp = xcp.slave
+    return xcp.slave.daq_started.wait(wait_s) if wait_s > 0 else xcp.slave.daq_started.is_set()
+
+
 class LockstepSession:
     """One controller against one plant over one transport, in lockstep.
 
@@ -314,6 +323,9 @@ class LockstepSession:
         self._link_reported = False
         # hil.controller.livefeed.LiveFeed: display samples for the live view (docs/live.md), or None
         self.live = None
+        # hil.xcp.slave.XcpSlave measuring this session's firmware (docs/xcp.md), or None: it holds
+        # the slave's lock through each tick and samples its DAQ lists at the tick's end
+        self.xcp = None
         c = self.codec
         self._ids = {s.frame_id: s.name for s in c.specs}
         self._handlers: dict[str, Callable] = {
@@ -430,9 +442,16 @@ class LockstepSession:
     def _firmware_tick(self) -> int:
         """The firmware's tick through the wire HAL, timed; a change of the fault word becomes a
         fault event of the record. Shared by the lockstep and the real-time sessions."""
-        t0 = time.perf_counter()
-        fault = self.controller.tick(self.hal)
-        self.firmware_s += time.perf_counter() - t0
+        xcp = self.xcp
+        if xcp is not None:
+            xcp.begin_tick()  # no XCP command runs inside the tick
+        try:
+            t0 = time.perf_counter()
+            fault = self.controller.tick(self.hal)
+            self.firmware_s += time.perf_counter() - t0
+        finally:
+            if xcp is not None:
+                xcp.end_tick(self.tick_index, self._xcp_timestamp_us())
         # the channels clipped since the last EHA_STATUS (its AdcClipped)
         self._clipped_since_status |= self.controller.adc_clipped
         if fault != self._last_fault:
@@ -442,6 +461,10 @@ class LockstepSession:
         if live is not None:
             live.tick(self.tick_index, fault)
         return fault
+
+    def _xcp_timestamp_us(self) -> int:
+        """The DAQ timestamp of this tick: in lockstep the simulated time of its start, us."""
+        return self.tick_index * CONTROL_PERIOD_US
 
     def _send_commands(self, k: int) -> int:
         """Period k's frames in one write: EHA_STATUS when due, then EHA_CMD from the HAL's

@@ -28,6 +28,11 @@ DBC. Written to --out:
     demo_report.json       (the figures of the printed report)
     report.html            (self-contained session report: identity, metrics, plots, faults, counters)
 
+`--xcp HOST:PORT` serves XCP on TCP beside the controlled session (hil.xcp, docs/xcp.md): a
+measurement and calibration master (pyxcp, CANape) records its firmware's signals on the 1 ms
+and 10 ms events, losslessly (lockstep waits for the DAQ queue), and reads the calibration
+pages; `--xcp-wait S` holds that session's start until the master started DAQ (at most S s).
+
 `--fault NAME@START[-END]` (repeatable) switches a plant-side fault on in both sessions (the
 plant process's own syntax, checked here first); `--live HOST:PORT` shows both sessions live in
 a browser or as a server-sent event stream (hil.live, docs/live.md), `--live-hold S` keeps that
@@ -59,6 +64,7 @@ from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.wire.busload import bus_load
 from hil.wire.protocol import PLANT_FAULTS, parse_plant_fault
+from hil.xcp.cli import add_xcp_arguments, xcp_from_args
 from plant_sim.comfort import BAND_NAMES
 from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
@@ -244,6 +250,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"plant-side fault in both sessions over plant steps START..END-1 (1 ms each; no END: "
                              f"to the end), repeatable: {', '.join(PLANT_FAULTS)} (docs/wire.md#the-plant-process)")
     add_live_arguments(parser)
+    add_xcp_arguments(parser, "controlled session")
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
                         help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "
                              "generator keeps its load while B discharges, so passive and controlled are compared "
@@ -252,7 +259,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks: int, params_arg: str, road: str,
-             speed: float, stop: StopRequest, faults: tuple[str, ...] = (), live=None) -> LockstepOutcome:
+             speed: float, stop: StopRequest, faults: tuple[str, ...] = (), live=None, xcp=None) -> LockstepOutcome:
     """One of the demo's two lockstep sessions, with its progress lines."""
     t0 = time.perf_counter()
     print(f"[demo] {name}: spawning the plant process, {args.duration:g} s of C road at {speed:g} m/s "
@@ -268,7 +275,8 @@ def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks:
                                        firmware=args.firmware,
                                        log_name="frames.asc" if args.log_format == "asc" else "frames.blf",
                                        plant_faults=faults),
-                           progress=progress, stop=stop, live=live)
+                           progress=progress, stop=stop, live=live, xcp=xcp,
+                           xcp_wait_s=args.xcp_wait if xcp is not None else 0.0)
     m = outcome.record["metrics"]
     print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
           f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
@@ -297,10 +305,17 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
         raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
     faults = plant_faults(args.fault, int(round(args.duration * 1000)))
-    return run_with_live(args, "demo", lambda live: _run(args, params, faults, live))
+    xcp = xcp_from_args(args)
+    try:
+        if xcp is not None:
+            print(f"XCP {xcp.url} (the controlled session's firmware; A2L: eha a2l --out FILE)", flush=True)
+        return run_with_live(args, "demo", lambda live: _run(args, params, faults, live, xcp))
+    finally:
+        if xcp is not None:
+            xcp.close()
 
 
-def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int:
+def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live, xcp=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     params_arg = args.params
@@ -321,7 +336,8 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
             if stop.requested:
                 break
             outcome = _session(name, policy, args, out, ticks, params_arg, road, speed, stop, faults,
-                               live.session(name) if live is not None else None)
+                               live.session(name) if live is not None else None,
+                               xcp if name == "controlled" else None)
             records[name] = outcome
             if not stop.requested:
                 truths[name] = read_truth(outcome.truth_path)
@@ -367,6 +383,7 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
         "sessions": {name: {"log": str(o.log_path), "record": str(o.record_path), "truth": str(o.truth_path),
                             "metrics": o.record["metrics"]} for name, o in records.items()},
         "plots": [str(p) for p in pngs], "report_html": str(html),
+        **({"xcp": records["controlled"].record["xcp"]} if xcp is not None else {}),
     })
     print(f"[demo] wrote {out}/: controlled/ and passive/ (frames.blf, session.json, plant_truth.csv), "
           f"{', '.join(p.name for p in pngs)}, demo_report.json, report.html ({wall:.1f} s)")

@@ -14,6 +14,10 @@ jitter and overruns, fault events) and DIR/report.html (tools.outputs.report: th
 its traces and jitter histogram, self-contained), which feed `eha log2csv` / `eha identify` /
 `eha discrepancy`.
 
+`--xcp HOST:PORT` serves XCP on TCP beside the session (hil.xcp, docs/xcp.md): a master records
+the firmware's signals on its 1 ms and 10 ms events (a full DAQ queue drops samples and counts
+them: real time never waits for the master) and reads the calibration pages.
+
 `--live HOST:PORT` shows the session live (hil.live, docs/live.md): the loop publishes display
 samples into a shared-memory ring and never waits for the viewer.
 
@@ -38,6 +42,7 @@ from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.transport import TransportConfig, TransportError
+from hil.xcp.cli import add_xcp_arguments, xcp_from_args
 from tools.cliargs import RigConfigError, check_bitrate, check_interface
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.report import session_report
@@ -63,6 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "without the privilege the run goes on under SCHED_OTHER and the record says so")
     parser.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the loop to CPU K")
     add_live_arguments(parser)
+    add_xcp_arguments(parser, "session")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,14 +91,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
 
     RealtimeSched(args.rt_priority, args.cpu)  # checks the scheduling flags, as run_realtime does, before any start
-    return run_with_live(args, "rig", lambda live: _run(args, run_cfg, interface, progress, live))
+    xcp = xcp_from_args(args)
+    try:
+        if xcp is not None:
+            print(f"XCP {xcp.url} (A2L: eha a2l --out FILE)", flush=True)
+        return run_with_live(args, "rig", lambda live: _run(args, run_cfg, interface, progress, live, xcp))
+    finally:
+        if xcp is not None:
+            xcp.close()
 
 
-def _run(args: argparse.Namespace, run_cfg: RealtimeRun, interface: str, progress, live) -> int:
+def _run(args: argparse.Namespace, run_cfg: RealtimeRun, interface: str, progress, live, xcp=None) -> int:
     with stop_on_signals() as stop:
         try:
             outcome = run_realtime(run_cfg, progress=progress, stop=stop,
-                                   live=live.session("rig") if live is not None else None)
+                                   live=live.session("rig") if live is not None else None, xcp=xcp,
+                                   xcp_wait_s=args.xcp_wait)
         except TransportError as exc:
             print(f"eha rig: {exc}", file=sys.stderr)
             return 1
