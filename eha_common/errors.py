@@ -20,10 +20,11 @@ into FirmwareBuildError).
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
     |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
     |   +-- LiveAddressError          hil.live.address: a --live address refused or that cannot be served
+    |   +-- XcpAddressError           hil.xcp.cli: a --xcp address or --xcp-wait refused, or no listening there
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
     |       ReadingError, BenchReadingError, DiscrepancyInputError,
-    |       Mf4FormatError                                           (tools)
+    |       Mf4FormatError, A2lOptionError                           (tools)
     |   +-- TuneInputError            tools.tune.study: a tuning-study request that cannot be run
     |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
     |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file

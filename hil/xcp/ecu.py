@@ -19,12 +19,10 @@ move (an A2L a user keeps must stay valid): new fields go after the last one of 
 
 from __future__ import annotations
 
-import struct
-
 from firmware_py import constants as fw_constants
 from firmware_py.hal import ADC_CHANNELS, ADC_MAX_COUNT, DIGIPOT_CODE_MAX, DIGIPOT_CODE_MIN
 from hil.xcp.calibration import REFERENCE_ONLY, Binding, Pages, Rule
-from hil.xcp.memory import FLOAT32_MAX, IDENTICAL, AddressMap, Axis, Compu, Field, Region
+from hil.xcp.memory import FLOAT32_MAX, IDENTICAL, AddressMap, Axis, Compu, Field, Region, layout
 
 CONTROLLER_BASE = 0x0001_0000
 SESSION_BASE = 0x0001_1000
@@ -215,8 +213,6 @@ def calibration_fields(g) -> list[Field]:
 def reference_page(fields: list[Field], g) -> bytes:
     """The flash image: every characteristic packed from the generated constants (float32 as
     the firmware stores them)."""
-    from hil.xcp.memory import layout
-
     st = layout(fields)
     flat: list = []
     for f in sorted(fields, key=lambda f: f.offset):
@@ -263,10 +259,3 @@ def eha_map(g=fw_constants, binding: Binding = REFERENCE_ONLY) -> tuple[AddressM
                        cal])
     pages = Pages(cal, reference_page(cal_fields, g), binding=binding, rules=EHA_RULES)
     return amap, pages
-
-
-def unpack_field(f: Field, data: bytes) -> tuple:
-    """The raw elements of `f` from its bytes."""
-    from hil.xcp.memory import DTYPES
-
-    return struct.unpack(f"<{f.count}{DTYPES[f.dtype][0]}", data)

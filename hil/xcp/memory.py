@@ -173,10 +173,6 @@ class Region:
         return self.packer.pack(*self.reader(target))
 
 
-class MemoryError_(LookupError):
-    """An access outside the map (the slave answers ERR_ACCESS_DENIED)."""
-
-
 class AddressMap:
     """The regions of the map, looked up by address."""
 
@@ -187,11 +183,13 @@ class AddressMap:
                 raise ValueError(f"regions {a.name} and {b.name} overlap")
         self.by_name = {r.name: r for r in self.regions}
 
-    def region(self, address: int, size: int) -> Region:
+    def region(self, address: int, size: int) -> Region | None:
+        """The region holding all `size` bytes at `address`; None: outside the map (the slave
+        answers ERR_ACCESS_DENIED)."""
         for r in self.regions:
             if r.contains(address, size):
                 return r
-        raise MemoryError_(f"{size} bytes at {address:#010x} are not within one region of the map")
+        return None
 
     def fields(self, kind: str | None = None):
         """(region, field) for every field of the map, in address order."""

@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import struct
 import threading
-import time
-from collections import deque
 from dataclasses import dataclass, field
 
 from hil.xcp import protocol as p
 from hil.xcp.calibration import Pages
-from hil.xcp.memory import AddressMap, MemoryError_, Region
+from hil.xcp.dtoqueue import DtoQueue
+from hil.xcp.memory import AddressMap, Region
 
 MAX_CTO = 255
 MAX_DTO = 256
@@ -47,7 +46,7 @@ ID_TYPE_ASCII = 0
 ID_TYPE_A2L_NAME = 1
 ID_TYPE_A2L_SHA256 = 0x80
 ID_TYPE_LAST_REFUSAL = 0x81
-DEFAULT_QUEUE_DTOS = 8192         # the DTO queue: a few seconds of an 8-signal 1 ms list
+DEFAULT_QUEUE_DTOS = 8192         # the DTO queue: 8 s of a 1 ms list of one ODT
 LOSSLESS_WAIT_S = 2.0             # lockstep: the longest wait for room in the queue
 
 
@@ -95,65 +94,6 @@ class XcpStats:
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
-
-
-class DtoQueue:
-    """DTOs from the tick to the transport; bounded. `put_all` is the session's side, `pop`
-    the transport's."""
-
-    def __init__(self, capacity: int = DEFAULT_QUEUE_DTOS) -> None:
-        self.capacity = int(capacity)
-        self._q: deque[bytes] = deque()
-        self._cv = threading.Condition()
-        self.closed = False
-
-    def __len__(self) -> int:
-        return len(self._q)
-
-    def put_all(self, packets: list[bytes], wait_s: float = 0.0) -> bool:
-        """All of `packets`, or none (False) when there is no room within `wait_s`."""
-        with self._cv:
-            if len(self._q) + len(packets) > self.capacity and wait_s > 0:
-                deadline = time.monotonic() + wait_s
-                while len(self._q) + len(packets) > self.capacity and not self.closed:
-                    left = deadline - time.monotonic()
-                    if left <= 0 or not self._cv.wait(left):
-                        break
-            if len(self._q) + len(packets) > self.capacity or self.closed:
-                return False
-            self._q.extend(packets)
-            self._cv.notify_all()
-            return True
-
-    def pop(self, timeout: float) -> bytes | None:
-        with self._cv:
-            if not self._q and not self.closed:
-                self._cv.wait(timeout)
-            if not self._q:
-                return None
-            pkt = self._q.popleft()
-            self._cv.notify_all()
-            return pkt
-
-    def clear(self) -> None:
-        with self._cv:
-            self._q.clear()
-            self._cv.notify_all()
-
-    def wait_empty(self, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        with self._cv:
-            while self._q and not self.closed:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cv.wait(left)
-            return not self._q
-
-    def close(self) -> None:
-        with self._cv:
-            self.closed = True
-            self._cv.notify_all()
 
 
 class XcpSlave:
@@ -344,9 +284,8 @@ class XcpSlave:
         if TEXT_BASE <= address and address + size <= TEXT_BASE + len(self._text):
             o = address - TEXT_BASE
             return self._text[o:o + size]
-        try:
-            r = self.amap.region(address, size)
-        except MemoryError_:
+        r = self.amap.region(address, size)
+        if r is None:
             return p.ERR_ACCESS_DENIED
         if r.reader is None:
             return self.pages.read(address, size)
@@ -379,10 +318,7 @@ class XcpSlave:
         data = pkt[2:2 + n]
         if n == 0 or len(data) != n or n > self.max_cto - 2:
             return self._err(p.ERR_OUT_OF_RANGE)
-        try:
-            r = self.amap.region(self._mta, n)
-        except MemoryError_:
-            r = None
+        r = self.amap.region(self._mta, n)
         if r is not None and r.reader is not None:
             self.pages.last_refusal = f"ERR_WRITE_PROTECTED: {self._mta:#010x} is a measurement ({r.name})"
             return self._err(p.ERR_WRITE_PROTECTED)
@@ -479,9 +415,8 @@ class XcpSlave:
             return self._err(p.ERR_OUT_OF_RANGE)
         if bit_offset != 0xFF or ext != 0 or not 1 <= size <= MAX_ODT_ENTRY_SIZE:
             return self._err(p.ERR_OUT_OF_RANGE)
-        try:
-            r = self.amap.region(addr, size)
-        except MemoryError_:
+        r = self.amap.region(addr, size)
+        if r is None:
             return self._err(p.ERR_ACCESS_DENIED)
         self._lists[daq].odts[odt][entry] = Entry(addr, size, r, addr - r.base)
         self._ptr = (daq, odt, entry + 1)
