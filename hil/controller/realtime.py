@@ -82,6 +82,9 @@ LOG_DRAIN_SLACK_NS = 400_000
 # come 0.1-1 ms late (measured here over socketcand and serial, whose receives wait in one
 # select; the slcan port timeout below already cut its waits into half-spin slices)
 WAIT_SLICE_NS = 100_000
+# the DAQ packets of a tick (hil.xcp) are sent in a wait with at least this much time left: a
+# non-blocking send of a few packets to the loopback socket costs ~20 us
+XCP_SEND_SLACK_NS = 200_000
 
 
 def _fine_slcan_reads(transport: Transport, timeout_s: float) -> None:
@@ -136,12 +139,16 @@ class RealtimeSession(LockstepSession):
         clock = time.perf_counter_ns
         wake = deadline_ns - self.spin_ns
         log = self.log
+        xcp = self.xcp
         while True:
             left = wake - clock()
             if left <= 0:
                 break
             if log is not None and log.held and left >= LOG_DRAIN_SLACK_NS:
                 log.drain()
+                continue
+            # the DAQ samples of the last tick, sent by this loop (no thread of its own competes with it)
+            if xcp is not None and len(xcp.queue) and left >= XCP_SEND_SLACK_NS and xcp.send_dtos():
                 continue
             msg = recv((left if left < WAIT_SLICE_NS else WAIT_SLICE_NS) / 1e9)
             if msg is not None:
@@ -365,13 +372,15 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     try:
         try:
             if xcp is not None:
-                attach_xcp(session, xcp, lossless=False, wait_s=xcp_wait_s)
+                attach_xcp(session, xcp, lossless=False, inline_send=True, wait_s=xcp_wait_s)
             session.start(seed=run.seed)
             applied = apply_realtime(sched)
             try:
                 session.run(run.ticks, progress=progress, stop=stop)
             finally:
                 restore(applied)
+                if xcp is not None:
+                    xcp.slave.end_inline_send()  # the rest goes out from the server's own thread
         finally:
             session.send_safe_state()   # the rig's last command, however the loop ended
         session.stop()

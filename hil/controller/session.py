@@ -283,10 +283,11 @@ def firmware_identity(controller=None) -> dict:
     return out
 
 
-def attach_xcp(session, xcp, *, lossless: bool, wait_s: float = 0.0) -> bool:
-    """Let `xcp` (a hil.xcp.XcpEndpoint) measure `session`'s firmware from its next tick on; with
-    `wait_s` > 0 wait that long (wall clock) for the master to start DAQ. Whether it did."""
-    xcp.slave.attach(session.controller, session, lossless=lossless)
+def attach_xcp(session, xcp, *, lossless: bool, inline_send: bool = False, wait_s: float = 0.0) -> bool:
+    """Let `xcp` (a hil.xcp.XcpEndpoint) measure `session`'s firmware from its next tick on
+    (`lossless`, `inline_send`: hil.xcp.slave.XcpSlave.attach); with `wait_s` > 0 wait that long
+    (wall clock) for the master to start DAQ. Whether it did."""
+    xcp.slave.attach(session.controller, session, lossless=lossless, inline_send=inline_send)
     session.xcp = xcp.slave
     return xcp.slave.daq_started.wait(wait_s) if wait_s > 0 else xcp.slave.daq_started.is_set()
 

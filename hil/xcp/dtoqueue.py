@@ -50,6 +50,23 @@ class DtoQueue:
             self._cv.notify_all()
             return pkt
 
+    def pop_nowait(self) -> bytes | None:
+        with self._cv:
+            if not self._q:
+                return None
+            pkt = self._q.popleft()
+            self._cv.notify_all()
+            return pkt
+
+    def push_front(self, pkt: bytes) -> None:
+        """Put back a DTO the transport could not send (it goes out first next time)."""
+        with self._cv:
+            self._q.appendleft(pkt)
+
+    def wake(self) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
     def clear(self) -> None:
         with self._cv:
             self._q.clear()

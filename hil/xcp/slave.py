@@ -115,6 +115,8 @@ class XcpSlave:
         self.controller = None
         self.session = None
         self.lossless = False
+        self.inline_send = False
+        self.transmit = None  # set by a transport that can send DTOs without blocking (hil.xcp.tcp)
         self.connected = False
         self.daq_started = threading.Event()  # set by START_STOP_SYNCH start (a session may wait for it)
         self._mta = 0
@@ -137,13 +139,26 @@ class XcpSlave:
         }
 
     # -- the session's side ---------------------------------------------------------------------
-    def attach(self, controller, session=None, *, lossless: bool = False) -> None:
+    def attach(self, controller, session=None, *, lossless: bool = False, inline_send: bool = False) -> None:
         """Measure `controller` (and `session`'s counters); `lossless`: the session waits for
-        room in the DTO queue instead of dropping samples (lockstep)."""
+        room in the DTO queue instead of dropping samples (lockstep); `inline_send`: the
+        session's own loop sends the queued DTOs in its waits (`send_dtos`, real time), so no
+        other thread of its process competes with the loop for the interpreter during a run."""
         with self.lock:
             self.controller = controller
             self.session = session
             self.lossless = bool(lossless)
+            self.inline_send = bool(inline_send)
+
+    def send_dtos(self) -> int:
+        """Send what the DTO queue holds, as far as the transport takes it without blocking
+        (the session's loop, between ticks, with `inline_send`); the number of DTOs sent."""
+        return self.transmit() if self.transmit is not None else 0
+
+    def end_inline_send(self) -> None:
+        """The session's loop ended: the transport's own thread sends what is left."""
+        self.inline_send = False
+        self.queue.wake()
 
     def detach_session(self) -> None:
         """The session ended: its controller stays readable (the state after its last tick)."""

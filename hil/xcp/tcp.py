@@ -21,7 +21,7 @@ import threading
 from hil.xcp.slave import XcpSlave
 
 HEADER = struct.Struct("<HH")
-POLL_S = 0.05  # how often the threads look at the stop flag
+POLL_S = 0.2  # how often the threads look at the stop flag (each look takes the interpreter briefly)
 
 
 class XcpTcpServer:
@@ -34,9 +34,11 @@ class XcpTcpServer:
         self._send_lock = threading.Lock()
         self._ctr = 0
         self._conn: socket.socket | None = None
+        self._pending = b""  # the unsent tail of a DTO a non-blocking send cut (inline sending)
         self._threads: list[threading.Thread] = []
         self.connections = 0
         self.sent_dtos = 0
+        slave.transmit = self.send_queued
 
     @property
     def url(self) -> str:
@@ -53,13 +55,49 @@ class XcpTcpServer:
     # -- sending --------------------------------------------------------------------------------
     def _send(self, conn: socket.socket, packet: bytes) -> None:
         with self._send_lock:
+            if self._pending:  # a cut DTO first: packets never interleave on the stream
+                conn.sendall(self._pending)
+                self._pending = b""
             frame = HEADER.pack(len(packet), self._ctr) + packet
             self._ctr = (self._ctr + 1) & 0xFFFF
             conn.sendall(frame)
 
+    def send_queued(self) -> int:
+        """Send queued DTOs without blocking, as many as the socket takes now (the session's loop
+        calls it in its waits: XcpSlave.send_dtos); the number of DTOs sent."""
+        conn = self._conn
+        q = self.slave.queue
+        if conn is None or not self._send_lock.acquire(blocking=False):
+            return 0
+        n = 0
+        try:
+            while True:
+                if self._pending:
+                    k = conn.send(self._pending, socket.MSG_DONTWAIT)
+                    self._pending = self._pending[k:]
+                    if self._pending:
+                        return n
+                pkt = q.pop_nowait()
+                if pkt is None:
+                    return n
+                frame = HEADER.pack(len(pkt), self._ctr) + pkt
+                self._ctr = (self._ctr + 1) & 0xFFFF
+                self._pending = frame
+                n += 1
+                self.sent_dtos += 1
+        except (BlockingIOError, InterruptedError):
+            return n
+        except OSError:
+            return n  # the master went away; its reader thread notices
+        finally:
+            self._send_lock.release()
+
     def _dto_loop(self) -> None:
         q = self.slave.queue
         while not self._stop.is_set() or len(q):
+            if self.slave.inline_send:  # the session's loop sends: this thread stays out of its way
+                self._stop.wait(POLL_S)
+                continue
             pkt = q.pop(POLL_S)
             if pkt is None:
                 if self._stop.is_set():
@@ -130,7 +168,15 @@ class XcpTcpServer:
 
     def close(self, drain_s: float = 2.0) -> None:
         """Send what the DAQ queue holds (at most `drain_s`), then stop and close."""
+        self.slave.end_inline_send()
         if self._conn is not None:
+            with self._send_lock:
+                if self._pending:
+                    try:
+                        self._conn.sendall(self._pending)
+                    except OSError:
+                        pass
+                    self._pending = b""
             self.slave.queue.wait_empty(drain_s)
         self._stop.set()
         self.slave.queue.close()

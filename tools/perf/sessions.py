@@ -24,6 +24,11 @@
   viewer process of the bench's own reading GET /stream all along as `realtime_live_*`
   (`realtime_live_p99_jitter_us`, `realtime_live_overrun_pct` under the same targets;
   `realtime_live_stream_events`: the samples the viewer read, 501 for the whole run);
+* `realtime_xcp_*` beside `realtime_xcp_off_*` (targets <= 200 us, <= 0.1 %): XCP_PAIRS pairs
+  of 5 s real-time runs, alternating, one without XCP and one with the slave (hil.xcp) and a
+  pyxcp master process recording an 8-signal list on the 1 ms event; the medians, best and
+  worst of p99 jitter and overruns of each, and the samples the slave queued, dropped and the
+  master decoded;
 * `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.wire.busload).
 
 A real-time run during which the hypervisor stole more than STEAL_RERUN_PCT of the CPU
@@ -109,7 +114,35 @@ class LiveViewer:
             self.events = int(last[0].split()[1]) if last[0].startswith("EVENTS ") else -1
 
 
-def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False, live: bool = False) -> dict:
+class XcpMaster:
+    """For a `with` block: the XCP slave's endpoint (hil.xcp, on 127.0.0.1) and a pyxcp master
+    process of the bench's own (tools.perf.xcp_client) recording an 8-signal 1 ms DAQ list;
+    `samples` afterwards: what the master decoded."""
+
+    def __enter__(self) -> "XcpMaster":
+        from hil.xcp import XcpEndpoint
+
+        self.endpoint = XcpEndpoint.serve("127.0.0.1", 0)
+        self.client = subprocess.Popen([sys.executable, "-m", "tools.perf.xcp_client", str(self.endpoint.server.port)],
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.samples = -1
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            queued = self.endpoint.slave.xcp_stats.samples
+            out, _ = self.client.communicate(f"STOP {queued}\n", timeout=60.0)
+            last = out.strip().splitlines()[-1:] or [""]
+            self.samples = int(last[0].split()[1]) if last[0].startswith("SAMPLES ") else -1
+        except subprocess.TimeoutExpired:
+            self.client.kill()
+            self.client.communicate(timeout=10.0)
+        finally:
+            self.endpoint.close()
+
+
+def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False, live: bool = False,
+              xcp: bool = False) -> dict:
     """One real-time run; `rt`: both processes at SCHED_FIFO RT_PRIORITY, each on its own CPU
     (what a HIL host does; hil.host.rtsched), else the default time-sharing policy; `live`: with
     the live view on and a viewer reading its stream (LiveViewer). The timing dict gets
@@ -122,15 +155,21 @@ def _realtime(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool = False, 
     proc = PlantProcess(["--transport", kind, *where, "--mode", "realtime", "--seed", "1",
                          "--duration", f"{ticks * 1e-3 + 30:g}", *extra])
     viewer = LiveViewer() if live else contextlib.nullcontext()
+    master = XcpMaster() if xcp else contextlib.nullcontext()
     try:
         cfg = TransportConfig(kind=kind, channel=proc.channel_for(kind))
-        with viewer:
+        with viewer, master:
             outcome = run_realtime(RealtimeRun(out_dir=out_dir, ticks=ticks, transport=cfg, seed=1,
                                                rt_priority=RT_PRIORITY if rt else None, cpu=ctrl_cpu),
-                                   live=viewer.server.session("bench") if live else None)
+                                   live=viewer.server.session("bench") if live else None,
+                                   xcp=master.endpoint if xcp else None, xcp_wait_s=60.0 if xcp else 0.0)
     finally:
         proc.stop(10.0)
     timing = dict(outcome.record["timing"])
+    if xcp:
+        timing["xcp_samples"] = float(outcome.record["xcp"]["samples"])
+        timing["xcp_overruns"] = float(outcome.record["xcp"]["overruns"])
+        timing["xcp_master_samples"] = float(master.samples)
     if live:
         timing["live_stream_events"] = float(viewer.events)
     timing["plant_step_lateness_us"] = (proc.summary or {}).get("step_lateness_us", {"p99": -1.0, "max": -1.0})
@@ -201,16 +240,55 @@ REALTIME_CASES = (("slcan", "realtime", REALTIME_SLCAN_TICKS, True, False, False
                   ("serial", "realtime_serial", REALTIME_TICKS, True, False, False))
 
 
+XCP_PAIRS = 3
+XCP_TICKS = 5000
+
+
+def _xcp_figures(progress: Callable[[str], None], out: dict[str, float]) -> None:
+    """XCP_PAIRS pairs of real-time runs over the SLCAN socket at SCHED_FIFO, each pair one run
+    without XCP and one with the slave and a pyxcp master recording an 8-signal 1 ms DAQ list,
+    alternating: the medians, best and worst of p99 jitter and overruns of both, side by side."""
+    runs: dict[str, list[dict]] = {"realtime_xcp_off": [], "realtime_xcp": []}
+    with tempfile.TemporaryDirectory(prefix="bench_xcp_") as tmp:
+        for i in range(XCP_PAIRS):
+            for prefix, on in (("realtime_xcp_off", False), ("realtime_xcp", True)):
+                progress(f"real time over slcan, {XCP_TICKS} ticks, SCHED_FIFO, "
+                         f"{'with' if on else 'without'} a 1 ms XCP DAQ list (pair {i + 1} of {XCP_PAIRS})")
+                runs[prefix].append(_realtime("slcan", XCP_TICKS, os.path.join(tmp, f"{prefix}{i}"), True, xcp=on))
+    for prefix, ts in runs.items():
+        p99 = sorted(t["period_jitter_us"]["p99"] for t in ts)
+        over = sorted(t["overrun_pct"] for t in ts)
+        out[f"{prefix}_p99_jitter_us_median"] = _median(p99)
+        out[f"{prefix}_p99_jitter_us_best"] = p99[0]
+        out[f"{prefix}_p99_jitter_us_worst"] = p99[-1]
+        out[f"{prefix}_overrun_pct_median"] = _median(over)
+        out[f"{prefix}_overrun_pct_best"] = over[0]
+        out[f"{prefix}_overrun_pct_worst"] = over[-1]
+        out[f"{prefix}_host_steal_pct_max"] = max(t["host_steal_pct"] for t in ts)
+        out[f"{prefix}_controller_cpu_us_per_tick_median"] = _median([t["controller_cpu_us_per_tick"] for t in ts])
+    xs = runs["realtime_xcp"]
+    out["realtime_xcp_samples_min"] = min(t["xcp_samples"] for t in xs)
+    out["realtime_xcp_overruns_max"] = max(t["xcp_overruns"] for t in xs)
+    out["realtime_xcp_master_samples_min"] = min(t["xcp_master_samples"] for t in xs)
+    progress(f"1 ms XCP DAQ list: p99 jitter median {out['realtime_xcp_p99_jitter_us_median']:.0f} us "
+             f"(without: {out['realtime_xcp_off_p99_jitter_us_median']:.0f} us), overruns median "
+             f"{out['realtime_xcp_overrun_pct_median']:.2f} % "
+             f"(without: {out['realtime_xcp_off_overrun_pct_median']:.2f} %), "
+             f"samples dropped at most {out['realtime_xcp_overruns_max']:.0f}")
+
+
 def run(progress: Callable[[str], None], parts: list[str] | None = None) -> dict[str, float]:
     """Every figure; with `parts` (`python -m tools.perf --only tools.perf.sessions:realtime,realtime_live`)
-    only the real-time runs of those key prefixes."""
-    known = [c[1] for c in REALTIME_CASES]
+    only the real-time runs of those key prefixes (`realtime_xcp`: the XCP pairs)."""
+    known = [c[1] for c in REALTIME_CASES] + ["realtime_xcp"]
     if parts is not None and not set(parts) <= set(known):
         raise ValueError(f"tools.perf.sessions parts {sorted(set(parts) - set(known))}: expected some of {known}")
     out: dict[str, float] = {}
     if parts is None:
         _lockstep_figures(progress, out)
     _realtime_figures(progress, out, parts)
+    if parts is None or "realtime_xcp" in parts:
+        _xcp_figures(progress, out)
     if parts is None:
         out["can_bus_load_pct"] = bus_load().load_pct
         progress(f"lockstep x{out['lockstep_realtime_factor']:.2f} "
