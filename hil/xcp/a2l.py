@@ -40,6 +40,118 @@ class A2lOptions:
     identification: str = ""     # written into the HEADER (firmware build, constants' hashes)
 
 
+# The declaration of the IF_DATA XCP this file uses: the part of the XCP 1.1 AML (ASAM MCD-1 XCP
+# V1.1 part 2, the IF_DATA description) that the slave's A2L needs, in its structure and
+# keywords, so that a tool reads the IF_DATA from the file itself.
+A2ML = """    /begin A2ML
+      struct Protocol_Layer {
+        uint;  /* XCP protocol layer version */
+        uint; uint; uint; uint; uint; uint; uint;  /* T1 .. T7, ms */
+        uchar;  /* MAX_CTO */
+        uint;   /* MAX_DTO */
+        enum { "BYTE_ORDER_MSB_LAST" = 0, "BYTE_ORDER_MSB_FIRST" = 1 };
+        enum { "ADDRESS_GRANULARITY_BYTE" = 1, "ADDRESS_GRANULARITY_WORD" = 2, "ADDRESS_GRANULARITY_DWORD" = 4 };
+        taggedstruct {
+          ("OPTIONAL_CMD" enum {
+            "GET_COMM_MODE_INFO" = 251, "GET_ID" = 250, "SET_MTA" = 246, "UPLOAD" = 245, "SHORT_UPLOAD" = 244,
+            "DOWNLOAD" = 240, "SET_CAL_PAGE" = 235, "GET_CAL_PAGE" = 234, "GET_PAG_PROCESSOR_INFO" = 233,
+            "COPY_CAL_PAGE" = 228, "CLEAR_DAQ_LIST" = 227, "SET_DAQ_PTR" = 226, "WRITE_DAQ" = 225,
+            "SET_DAQ_LIST_MODE" = 224, "GET_DAQ_LIST_MODE" = 223, "START_STOP_DAQ_LIST" = 222,
+            "START_STOP_SYNCH" = 221, "GET_DAQ_CLOCK" = 220, "GET_DAQ_PROCESSOR_INFO" = 218,
+            "GET_DAQ_RESOLUTION_INFO" = 217, "GET_DAQ_EVENT_INFO" = 215, "FREE_DAQ" = 214, "ALLOC_DAQ" = 213,
+            "ALLOC_ODT" = 212, "ALLOC_ODT_ENTRY" = 211
+          })*;
+        };
+      };
+      struct Daq {
+        enum { "STATIC" = 0, "DYNAMIC" = 1 };
+        uint;   /* MAX_DAQ */
+        uint;   /* MAX_EVENT_CHANNEL */
+        uchar;  /* MIN_DAQ */
+        enum { "OPTIMISATION_TYPE_DEFAULT" = 0, "OPTIMISATION_TYPE_ODT_TYPE_16" = 1,
+               "OPTIMISATION_TYPE_ODT_TYPE_32" = 2, "OPTIMISATION_TYPE_ODT_TYPE_64" = 3,
+               "OPTIMISATION_TYPE_ODT_TYPE_ALIGNMENT" = 4, "OPTIMISATION_TYPE_MAX_ENTRY_SIZE" = 5 };
+        enum { "ADDRESS_EXTENSION_FREE" = 0, "ADDRESS_EXTENSION_ODT" = 1, "ADDRESS_EXTENSION_DAQ" = 3 };
+        enum { "IDENTIFICATION_FIELD_TYPE_ABSOLUTE" = 0, "IDENTIFICATION_FIELD_TYPE_RELATIVE_BYTE" = 1,
+               "IDENTIFICATION_FIELD_TYPE_RELATIVE_WORD" = 2, "IDENTIFICATION_FIELD_TYPE_RELATIVE_WORD_ALIGNED" = 3 };
+        enum { "GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE" = 1, "GRANULARITY_ODT_ENTRY_SIZE_DAQ_WORD" = 2,
+               "GRANULARITY_ODT_ENTRY_SIZE_DAQ_DWORD" = 4, "GRANULARITY_ODT_ENTRY_SIZE_DAQ_DLONG" = 8 };
+        uchar;  /* MAX_ODT_ENTRY_SIZE_DAQ */
+        enum { "NO_OVERLOAD_INDICATION" = 0, "OVERLOAD_INDICATION_PID" = 1, "OVERLOAD_INDICATION_EVENT" = 2 };
+        taggedstruct {
+          "PRESCALER_SUPPORTED";
+          "RESUME_SUPPORTED";
+          block "TIMESTAMP_SUPPORTED" struct {
+            uint;  /* TIMESTAMP_TICKS */
+            enum { "NO_TIME_STAMP" = 0, "SIZE_BYTE" = 1, "SIZE_WORD" = 2, "SIZE_DWORD" = 4 };
+            enum { "UNIT_1NS" = 0, "UNIT_10NS" = 1, "UNIT_100NS" = 2, "UNIT_1US" = 3, "UNIT_10US" = 4,
+                   "UNIT_100US" = 5, "UNIT_1MS" = 6, "UNIT_10MS" = 7, "UNIT_100MS" = 8, "UNIT_1S" = 9 };
+            taggedstruct { "TIMESTAMP_FIXED"; };
+          };
+          (block "EVENT" struct {
+            char[101];  /* EVENT_CHANNEL_NAME */
+            char[9];    /* EVENT_CHANNEL_SHORT_NAME */
+            uint;       /* EVENT_CHANNEL_NUMBER */
+            enum { "DAQ" = 1, "STIM" = 2, "DAQ_STIM" = 3 };
+            uchar;      /* MAX_DAQ_LIST */
+            uchar;      /* EVENT_CHANNEL_TIME_CYCLE */
+            uchar;      /* EVENT_CHANNEL_TIME_UNIT */
+            uchar;      /* EVENT_CHANNEL_PRIORITY */
+          })*;
+        };
+      };
+      struct Pag {
+        uchar;  /* MAX_SEGMENTS */
+        taggedstruct { "FREEZE_SUPPORTED"; };
+      };
+      struct Segment {
+        uchar;  /* SEGMENT_NUMBER */
+        uchar;  /* number of pages */
+        uchar;  /* ADDRESS_EXTENSION */
+        uchar;  /* COMPRESSION_METHOD */
+        uchar;  /* ENCRYPTION_METHOD */
+        taggedstruct {
+          (block "PAGE" struct {
+            uchar;  /* PAGE_NUMBER */
+            enum { "ECU_ACCESS_NOT_ALLOWED" = 0, "ECU_ACCESS_WITHOUT_XCP_ONLY" = 1,
+                   "ECU_ACCESS_WITH_XCP_ONLY" = 2, "ECU_ACCESS_DONT_CARE" = 3 };
+            enum { "XCP_READ_ACCESS_NOT_ALLOWED" = 0, "XCP_READ_ACCESS_WITHOUT_ECU_ONLY" = 1,
+                   "XCP_READ_ACCESS_WITH_ECU_ONLY" = 2, "XCP_READ_ACCESS_DONT_CARE" = 3 };
+            enum { "XCP_WRITE_ACCESS_NOT_ALLOWED" = 0, "XCP_WRITE_ACCESS_WITHOUT_ECU_ONLY" = 1,
+                   "XCP_WRITE_ACCESS_WITH_ECU_ONLY" = 2, "XCP_WRITE_ACCESS_DONT_CARE" = 3 };
+            taggedstruct { "INIT_SEGMENT" uchar; };
+          })*;
+        };
+      };
+      block "IF_DATA" taggedunion if_data {
+        "XCP" struct {
+          taggedstruct {
+            block "PROTOCOL_LAYER" struct Protocol_Layer;
+            block "SEGMENT" struct Segment;
+            block "DAQ" struct Daq;
+            block "PAG" struct Pag;
+            block "XCP_ON_TCP_IP" struct {
+              uint;  /* XCP on TCP_IP version */
+              uint;  /* PORT */
+              taggedunion { "HOST_NAME" char[256]; "ADDRESS" char[256]; };
+            };
+            block "XCP_ON_CAN" struct {
+              uint;  /* XCP on CAN version */
+              taggedstruct {
+                "CAN_ID_BROADCAST" ulong;
+                "CAN_ID_MASTER" ulong;
+                "CAN_ID_SLAVE" ulong;
+                "BAUDRATE" ulong;
+                "SAMPLE_POINT" uchar;
+                "MAX_DLC_REQUIRED";
+              };
+            };
+          };
+        };
+      };
+    /end A2ML"""
+
+
 def _q(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
@@ -162,6 +274,7 @@ def a2l_text(amap: AddressMap, pages: Pages, opt: A2lOptions = A2lOptions()) -> 
            '    VERSION "1"',
            "  /end HEADER",
            '  /begin MODULE EHA_CONTROLLER "the controller firmware (firmware_py and firmware_c share this map)"',
+           A2ML,
            '    /begin MOD_COMMON ""',
            "      BYTE_ORDER MSB_LAST",
            "      ALIGNMENT_BYTE 1",

@@ -337,3 +337,45 @@ def test_identification(endpoint, tmp_path):
         got = _fetch(x, int(epk.group(2), 16), len(epk.group(1)))
         assert got.decode() == epk.group(1)
         assert g.CALIBRATION_HASH in epk.group(1)
+
+
+def test_the_a2l_if_data_is_what_the_slave_answers(tmp_path, capfd, endpoint):
+    """The IF_DATA XCP, read through the file's own A2ML by pya2ldb's IF_DATA parser, against
+    CONNECT, GET_DAQ_PROCESSOR_INFO, GET_DAQ_RESOLUTION_INFO and GET_DAQ_EVENT_INFO."""
+    from pya2l import import_a2l, model
+    from pya2l.aml.ifdata_parser import IfDataParser
+
+    path = tmp_path / "eha.a2l"
+    assert eha(["a2l", "--out", str(path), "--xcp", f"127.0.0.1:{endpoint.server.port}"]) == 0
+    session = import_a2l(str(path), in_memory=True, progress_bar=False, loglevel="ERROR")
+    parser = IfDataParser(session)
+    blocks = [parser.parse(r.raw)["XCP"][0] for r in session.query(model.IfData).all()]
+    top = next(b for b in blocks if "PROTOCOL_LAYER" in b)
+    seg = next(b for b in blocks if "SEGMENT" in b)["SEGMENT"]
+    assert "[error]" not in "".join(capfd.readouterr())
+    pl, daq = top["PROTOCOL_LAYER"], top["DAQ"]
+    assert top["XCP_ON_TCP_IP"][1:] == [endpoint.server.port, {"ADDRESS": "127.0.0.1"}]
+    assert top["XCP_ON_CAN"][1] == {"CAN_ID_MASTER": 0x7F0, "CAN_ID_SLAVE": 0x7F1, "BAUDRATE": 1_000_000,
+                                    "MAX_DLC_REQUIRED": True}
+    # the calibration segment: page 0 never written by the master, page 1 writable
+    assert [(pg[0], pg[3]) for pg in seg[5]["PAGE"]] == [(0, "XCP_WRITE_ACCESS_NOT_ALLOWED"),
+                                                         (1, "XCP_WRITE_ACCESS_DONT_CARE")]
+    with master(endpoint.server.port) as x:
+        props = x.slaveProperties
+        assert (pl[8], pl[9]) == (props.maxCto, props.maxDto)
+        assert pl[10] == "BYTE_ORDER_MSB_LAST" and props.byteOrder == "INTEL"
+        info = x.getDaqInfo()
+        assert daq[0] == info["processor"]["properties"]["configType"] == "DYNAMIC"
+        assert (daq[1], daq[2]) == (x.getDaqProcessorInfo().maxDaq, x.getDaqProcessorInfo().maxEventChannel)
+        assert daq[8] == info["resolution"]["maxOdtEntrySizeDaq"]
+        ts = daq[10]["TIMESTAMP_SUPPORTED"]
+        mode = info["resolution"]["timestampMode"]
+        assert (ts[0], ts[1], ts[2]) == (info["resolution"]["timestampTicks"], "SIZE_DWORD", "UNIT_1US")
+        assert (mode["size"], mode["unit"]) == ("S4", "DAQ_TIMESTAMP_UNIT_1US")
+        events = daq[10]["EVENT"]
+        assert len(events) == daq[2] == 2
+        for name, _short, number, kind, _max, cycle, unit, priority in events:
+            ev = x.getDaqEventInfo(number)
+            assert x.upload(ev.eventChannelNameLength).decode() == name  # the MTA: the event's name
+            assert (ev.eventChannelTimeCycle, ev.eventChannelPriority, kind) == (cycle, priority, "DAQ")
+            assert unit == 6 and ev.eventChannelTimeUnit == "EVENT_CHANNEL_TIME_UNIT_1MS"
