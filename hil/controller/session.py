@@ -284,9 +284,8 @@ def firmware_identity(controller=None) -> dict:
 
 
 def attach_xcp(session, xcp, *, lossless: bool, inline_send: bool = False, wait_s: float = 0.0) -> bool:
-    """Let `xcp` (a hil.xcp.XcpEndpoint) measure `session`'s firmware from its next tick on
-    (`lossless`, `inline_send`: hil.xcp.slave.XcpSlave.attach); with `wait_s` > 0 wait that long
-    (wall clock) for the master to start DAQ. Whether it did."""
+    """`xcp` (hil.xcp.XcpEndpoint; flags: XcpSlave.attach) measures `session`'s firmware from its next
+    tick; with `wait_s` > 0 wait that long for the master to start DAQ. Whether it did."""
     xcp.slave.attach(session.controller, session, lossless=lossless, inline_send=inline_send)
     session.xcp = xcp.slave
     return xcp.slave.daq_started.wait(wait_s) if wait_s > 0 else xcp.slave.daq_started.is_set()
@@ -324,8 +323,7 @@ class LockstepSession:
         self._link_reported = False
         # hil.controller.livefeed.LiveFeed: display samples for the live view (docs/live.md), or None
         self.live = None
-        # hil.xcp.slave.XcpSlave measuring this session's firmware (docs/xcp.md), or None: it holds
-        # the slave's lock through each tick and samples its DAQ lists at the tick's end
+        # hil.xcp.slave.XcpSlave (docs/xcp.md) or None: its lock is held through each tick, DAQ at its end
         self.xcp = None
         c = self.codec
         self._ids = {s.frame_id: s.name for s in c.specs}
