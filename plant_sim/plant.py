@@ -247,6 +247,19 @@ class ScalarPlant:
             o = self._outputs = outputs_from_values(self.output_values)
         return o
 
+    def extend_road(self, road: Road) -> None:
+        """Go on over `road`, a longer record of the same road (the same step, the same samples
+        wherever this one has them): a road that arrives one period at a time (the plant as
+        an FMU, docs/fmi.md) is handed over in growing records without restarting the plant."""
+        if road.dt_s != self.road.dt_s or len(road.t_s) < len(self.road.t_s):
+            raise PlantInputError(f"extend_road: a record of step {road.dt_s} s and >= {len(self.road.t_s)} samples "
+                                  f"expected, got step {road.dt_s} s, {len(road.t_s)} samples")
+        self.road = road
+        if self.fast:
+            self._zdot_mv = memoryview(np.ascontiguousarray(road.zdot_m_s, dtype=float))
+            self._z_mv = memoryview(np.ascontiguousarray(road.z_m, dtype=float))
+            self._road_last = len(road.t_s) - 1
+
     def _zdot(self, t: float) -> float:
         return float(self.road.zdot_m_s[self.road.index(t)])
 

@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("tools.commands.simulate", "one batch-simulator run; prints and writes the metrics"),
     "demo": ("tools.commands.demo", "the main job: plant process + lockstep session over the wire + report"),
     "export": ("tools.commands.export", "C header(s) and golden vectors for the firmware"),
+    "export-fmu": ("tools.commands.export_fmu", "our plant as an FMI 2.0 co-simulation FMU (docs/fmi.md)"),
     "gains": ("tools.commands.gains", "design the LQG gain table and regenerate firmware_py constants"),
     "faults": ("tools.commands.faults", "the fault-injection matrix over the wire"),
     "rig": ("tools.commands.rig", "real-time session against a bench rig through any python-can interface"),

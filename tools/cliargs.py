@@ -97,3 +97,23 @@ def check_bitrate(bitrate: int, error: type[InputError] = RigConfigError) -> int
     if not 10_000 <= bitrate <= 1_000_000:
         raise error(f"--bitrate {bitrate}: expected 10000..1000000 bit/s (classic CAN)")
     return bitrate
+
+
+def add_plant_fmu_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--plant-fmu FILE.fmu [--fmu-map MAP.toml]`: an FMU as the plant of every session (the
+    plant process's own flags, docs/fmi.md)."""
+    parser.add_argument("--plant-fmu", default=None, metavar="FILE.fmu",
+                        help="a co-simulation FMU (FMI 2.0 / 3.0) as the plant of every session (docs/fmi.md)")
+    parser.add_argument("--fmu-map", default=None, metavar="MAP.toml",
+                        help="the FMU's coupling and variables (default: its variables by their names)")
+
+
+def check_plant_fmu_arguments(args: argparse.Namespace, mode: str = "road") -> None:
+    """The FMU and its mapping checked here, before any plant process starts (exit 2 naming the
+    FMU and the variable)."""
+    from hil.plant.fmu import FmuError, open_plant_fmu
+    if args.plant_fmu is None:
+        if args.fmu_map is not None:
+            raise FmuError("--fmu-map: only with --plant-fmu")
+        return
+    open_plant_fmu(args.plant_fmu, args.fmu_map, mode).close()

@@ -12,6 +12,7 @@ The building block for `make demo`, benches and tests: nothing here is specific 
 from __future__ import annotations
 
 import csv
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -41,6 +42,9 @@ class LockstepRun(SessionRun):
     truth: bool = True
     # plant-side faults, each NAME@START[-END] in plant steps (hil.wire.protocol.parse_plant_fault)
     plant_faults: tuple[str, ...] = ()
+    # an FMU as the plant and its mapping file (the plant process's --plant-fmu, --fmu-map; docs/fmi.md)
+    plant_fmu: str | None = None
+    fmu_map: str | None = None
 
 
 @dataclass(frozen=True)
@@ -57,7 +61,8 @@ def read_truth(path: Path) -> dict[str, list[float]]:
     column; {} for a file with no rows."""
     with Path(path).open(newline="") as fh:
         rows = list(csv.DictReader(fh))
-    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
+    # an empty cell is a column the plant does not fill (an FMU plant's, docs/fmi.md): NaN
+    return {k: [float(r[k]) if r[k] != "" else math.nan for r in rows] for k in (rows[0] if rows else {})}
 
 
 def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None,
@@ -74,7 +79,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     codec = FrameCodec()
     proc = PlantProcess(plant_args(run.transport, ticks=run.ticks, seed=run.seed, params=run.params, road=run.road,
                                    speed_m_s=run.speed_m_s, supercap_initial_v=run.supercap_initial_v,
-                                   truth=truth_path, faults=run.plant_faults))
+                                   truth=truth_path, faults=run.plant_faults, plant_fmu=run.plant_fmu,
+                                   fmu_map=run.fmu_map))
     cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
     link = open_transport(cfg)
     log = FrameLog(out / run.log_name)

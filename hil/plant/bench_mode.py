@@ -6,7 +6,7 @@ frames for `eha log2csv` / `eha discrepancy` is hil.controller.bench_session.
 
     --transport slcan|socketcand|serial [--port 0] --params NAME|PATH [--seed N]
     [--segments F:A:D[,F:A:D...]] [--effect NAME=VALUE ...] [--force-noise-n SIGMA]
-    [--log PATH.blf|.asc] [--accept-timeout S] [--no-slcan-ack]
+    [--log PATH.blf|.asc] [--accept-timeout S] [--no-slcan-ack] [--plant-fmu FILE.fmu [--fmu-map MAP.toml]]
 
 * `--segments` frequency_hz:amplitude_m:duration_s of each sine segment of the imposed
   displacement (the duration must be a whole number of periods: nothing is rounded behind the
@@ -15,6 +15,11 @@ frames for `eha log2csv` / `eha discrepancy` is hil.controller.bench_session.
   plant_sim.params.EffectsParams (coulomb_friction_n, force_offset_n, ...), validated through
   ParamSet.with_values(effects=...). Unknown names and bad values exit 2 naming them.
 * `--force-noise-n` the load cell's noise, N RMS (seeded by --seed; default 0).
+* `--plant-fmu FILE.fmu [--fmu-map MAP.toml]`: a co-simulation FMU as the damper on the table
+  (coupling bench_damper, hil.plant.fmu.FmuBenchPlant, docs/fmi.md): it takes the table's
+  motion and the load, returns the load cell's force and the current; the noise, the DAQ
+  ranges and the frames stay. A failing FMU call stops the run cleanly (reason
+  "plant_fmu_error", exit 2).
 
 Stepping: the lockstep contract of the road mode (HIL_CTRL Mode 0): reset / start / stop are
 answered with HIL_ACK; start sends the DAQ sample of t = 0; each EHA_CMD is one DAQ period:
@@ -35,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass
 from typing import Sequence
 
@@ -42,6 +48,7 @@ import can
 import numpy as np
 
 from eha_common.errors import InputError
+from hil.plant.fmu import FmuBenchPlant, FmuRunError, PlantFmu, add_fmu_arguments, fmu_from_args
 from hil.plant.link import (
     LinkListener,
     OneLineParser,
@@ -96,6 +103,7 @@ class BenchConfig:
     seed: int = 0
     force_noise_n: float = 0.0
     bench: BenchEffects = NO_BENCH_EFFECTS
+    fmu: PlantFmu | None = None   # an FMU as the damper (hil.plant.fmu) instead of BenchPlant
 
 
 class BenchServer:
@@ -122,14 +130,28 @@ class BenchServer:
         self.daq_saturated = 0
         self.last_e2e_errors: list[str] = []
         self.resistances: set[float] = set()
+        self.fmu_error: str | None = None
+        self.plant = None
+        gen = config.params.generator
+        self._code_of_r: dict[float, int] = {}
+        for code in range(256):
+            self._code_of_r.setdefault(gen.digipot_resistance_ohm(code), code)
         self._reset(config.seed)
 
     def _reset(self, seed: int) -> None:
         self.seed = seed
         gen = self.cfg.params.generator
         self.held_code = 255
-        self.plant = BenchPlant(self.cfg.params, self.cfg.segments, sample_period_s=DAQ_PERIOD_S,
-                                load_resistance_ohm=gen.digipot_resistance_ohm(self.held_code), bench=self.cfg.bench)
+        if self.cfg.fmu is not None:
+            if self.plant is not None:
+                self.plant.close()
+            self.plant = FmuBenchPlant(self.cfg.fmu, self.cfg.params, self.cfg.segments, sample_period_s=DAQ_PERIOD_S,
+                                       load_resistance_ohm=gen.digipot_resistance_ohm(self.held_code),
+                                       code_of_r=self._code_of_r)
+        else:
+            self.plant = BenchPlant(self.cfg.params, self.cfg.segments, sample_period_s=DAQ_PERIOD_S,
+                                    load_resistance_ohm=gen.digipot_resistance_ohm(self.held_code),
+                                    bench=self.cfg.bench)
         self.rng = np.random.default_rng(seed)
         self.samples_sent = 0
         self.started = False
@@ -159,7 +181,14 @@ class BenchServer:
 
     def _send_sample(self) -> None:
         k = self.samples_sent
-        smp = self.plant.step()
+        try:
+            smp = self.plant.step()
+        except FmuRunError as exc:   # a failing FMU stops the run cleanly, what is logged stays
+            self.fmu_error = str(exc)
+            self.finished = True
+            self._ack(CMD_STOP, ACK_DONE)
+            self.stop_reason = "plant_fmu_error"
+            return
         force = smp.force_n
         if self.cfg.force_noise_n > 0:
             force += float(self.rng.normal(0.0, self.cfg.force_noise_n))
@@ -308,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="plant-side effect size (repeatable): "
                          f"{', '.join(EFFECT_NAMES)}")
     ap.add_argument("--force-noise-n", type=_nonneg, default=0.0, help="load-cell noise, N RMS")
+    add_fmu_arguments(ap)
     return ap
 
 
@@ -337,10 +367,15 @@ def plant_main(argv: list[str]) -> int:
         segments = sine_segments(parse_segments(args.segments), args.segments) if args.segments is not None \
             else SWEEP_16S
         params, bench = bench_effects(load_params(args.params), parse_effects(args.effect, EFFECT_NAMES))
-        server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n, bench),
+        if args.plant_fmu is not None and args.effect:
+            raise BenchArgumentError("--effect: not with --plant-fmu (the FMU is the damper, effects and all)")
+        fmu = fmu_from_args(args, "bench")
+        server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n, bench, fmu),
                              codec=FrameCodec(args.dbc) if args.dbc else None)
         if args.log:
             log_format_of(args.log)
+    except FmuRunError as exc:
+        return startup_failed(InputError(str(exc)))
     except InputError as exc:
         return startup_failed(exc)
     try:
@@ -352,7 +387,15 @@ def plant_main(argv: list[str]) -> int:
     if stream is None:
         return 1
     summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
+    if fmu is not None:
+        summary["plant_fmu"] = fmu.describe()
+        summary["plant_fmu_error"] = server.fmu_error
+        server.plant.close()
+        fmu.close()
     out("STOPPED " + json.dumps(summary))
+    if server.fmu_error is not None:
+        print(f"plant_server: {server.fmu_error}", file=sys.stderr, flush=True)
+        return 2
     # a run ended by a signal exits as the shell expects (128 + N) once its log and summary are out
     return 128 + stopped_by[0] if stopped_by else 0
 

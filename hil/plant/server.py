@@ -3,7 +3,7 @@
     python -m hil.plant_server --transport slcan|socketcand|serial [--port 0 | --pty] --params NAME|PATH
         --road C --speed 20 [--seed N] [--mode lockstep|realtime] [--duration S]
         [--supercap-initial-v V] [--log PATH.blf|.asc] [--truth PATH.csv] [--accept-timeout S]
-        [--no-slcan-ack] [--fault NAME@START[-END] ...] [--substeps N]
+        [--no-slcan-ack] [--fault NAME@START[-END] ...] [--substeps N] [--plant-fmu FILE.fmu [--fmu-map MAP.toml]]
     python -m hil.plant_server --mode bench ...   (force-characteristic bench test: hil.plant.bench_mode)
 
 `--substeps N`: RK4 substeps of the scalar plant per 1 ms period (default DEFAULT_SUBSTEPS = 2,
@@ -12,6 +12,13 @@ used is "substeps" in the STOPPED summary). The road is a zero-order hold at the
 fastest mode of the paper's sets is far below 1/h, so 2 substeps give the metrics of
 plant_sim's default 10 within ~1e-6 relative (tests/hil/test_plant_substeps.py) at half the
 step's cost.
+
+`--plant-fmu FILE.fmu [--fmu-map MAP.toml]` steps a co-simulation FMU (FMI 2.0 / 3.0, fmpy) as
+the plant instead of plant_sim's equations, whole plant or vehicle only (hil.plant.fmu,
+docs/fmi.md); the sensor model, faults, watchdog, log and truth file stay as they are, truth
+columns the FMU does not fill stay empty. The STOPPED summary then carries "plant_fmu" (file,
+FMI version, coupling, connections); a failing FMU call mid-run stops the run cleanly (reason
+"plant_fmu_error", "plant_fmu_error" the message naming the FMU and the call; exit 2).
 
 `--fault` switches plant-side faults on for a window of plant steps (hil.controller.faults.PlantFaults:
 frozen_sensor, adc_range, invalid_speed, overvoltage, serial_garbage); the STOPPED summary
@@ -82,6 +89,7 @@ from eha_common.fileio import write_text_atomic
 from hil.host.pollwait import DEFAULT_SPIN_S
 from hil.host.rtsched import RealtimeSched, apply_realtime, percentile
 from hil.plant.faults import PlantFaults
+from hil.plant.fmu import FmuPlant, FmuRunError, PlantFmu, add_fmu_arguments, fmu_from_args
 from hil.plant.link import (
     LinkListener,
     OneLineParser,
@@ -144,6 +152,7 @@ class PlantConfig:
     supercap_initial_v: float | None
     mode: int
     substeps: int = DEFAULT_SUBSTEPS
+    fmu: PlantFmu | None = None   # the plant stepped by an FMU (hil.plant.fmu) instead of ScalarPlant
 
 
 def default_substeps(params: ParamSet) -> int:
@@ -181,6 +190,8 @@ class PlantServer:
         self.late_steps = 0  # real time: steps started more than one period late
         self.step_lateness_ns = array("q")  # real time: each step's start after its deadline (int64 ns)
         self.truth: list[tuple] = []
+        self.fmu_error: str | None = None
+        self.plant = None
         c = self.codec
         self._id_cmd = c.spec("EHA_CMD").frame_id
         self._id_ctrl = c.spec("HIL_CTRL").frame_id
@@ -191,6 +202,9 @@ class PlantServer:
         self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
         gen = config.params.generator
         self._r_of_code = tuple(gen.digipot_resistance_ohm(code) for code in range(256))  # the 8-bit digipot
+        self._code_of_r = {}
+        for code, r in enumerate(self._r_of_code):
+            self._code_of_r.setdefault(r, code)
         self._passive_code = min(range(256), key=lambda c: abs(self._r_of_code[c] - gen.passive_resistance_ohm))
         self._reset(config.seed)
 
@@ -199,8 +213,14 @@ class PlantServer:
         cfg = self.cfg
         self.seed = seed
         road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
-        self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, substeps=cfg.substeps,
-                                 supercap_initial_v=cfg.supercap_initial_v)
+        if cfg.fmu is not None:
+            if self.plant is not None:
+                self.plant.close()
+            self.plant = FmuPlant(cfg.fmu, cfg.params, road, control_period_s=CONTROL_PERIOD_S,
+                                  code_of_r=self._code_of_r, supercap_initial_v=cfg.supercap_initial_v)
+        else:
+            self.plant = ScalarPlant(cfg.params, road, control_period_s=CONTROL_PERIOD_S, substeps=cfg.substeps,
+                                     supercap_initial_v=cfg.supercap_initial_v)
         self.sensors = SensorModel(seed=seed)
         self.step_index = 0
         self.started = False
@@ -325,7 +345,14 @@ class PlantServer:
         if self.in_watchdog:
             self.watchdog_steps += 1
         r, a, b = self.held
-        self.plant.advance(r, a, b)
+        try:
+            self.plant.advance(r, a, b)
+        except FmuRunError as exc:
+            # a failing FMU stops the run cleanly: the steps so far stay in the log and the truth
+            self.fmu_error = str(exc)
+            self._ack(CMD_STOP, ACK_DONE)
+            self.stop_reason = "plant_fmu_error"
+            return
         self.step_index += 1
         with self.ep.batch() if self.line_noise is None else contextlib.nullcontext():
             self._send_sensors()
@@ -447,7 +474,7 @@ class PlantServer:
                 "watchdog_trips": self.watchdog_trips, "watchdog_steps": self.watchdog_steps,
                 "watchdog_after_steps": WATCHDOG_STEPS, "shoot_through": self.shoot_through,
                 "step_lateness_us": self._lateness_us(),
-                "substeps": self.cfg.substeps,
+                "substeps": self.cfg.substeps if self.cfg.fmu is None else None,
                 "last_errors": list(st.last_errors),
                 "last_e2e_errors": list(self.last_e2e_errors),
                 "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
@@ -468,7 +495,9 @@ def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:
     """The plant's physical outputs per step (what the wire does not carry: tyre force, regen
     power, ...), one row per sensor sample, for reports and plots."""
     lines = [",".join(TRUTH_HEADER)]
-    lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in rows]
+    # a column no part of the plant fills (an FMU plant's, docs/fmi.md) is an empty cell
+    lines += [",".join(repr(v) if isinstance(v, float) else ("" if v is None else str(v)) for v in row)
+              for row in rows]
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
@@ -493,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="real-time mode: run at SCHED_FIFO priority N (1..99; refused by the kernel without "
                          "CAP_SYS_NICE: then SCHED_OTHER, said in the STOPPED summary)")
     ap.add_argument("--cpu", type=int, default=None, metavar="K", help="pin the process to CPU K")
+    add_fmu_arguments(ap)
     return ap
 
 
@@ -515,23 +545,30 @@ def main(argv: list[str] | None = None) -> int:
         if args.speed > speed_max:
             raise InputError(f"--speed {args.speed!r}: expected at most {speed_max:g} m/s (EHA_SENSOR_B's "
                              f"VehicleSpeed range in the DBC)")
+        if args.plant_fmu is not None and args.substeps is not None:
+            raise InputError("--substeps: not with --plant-fmu (the FMU integrates its own step)")
+        fmu = fmu_from_args(args, "road")
         config = PlantConfig(params=params, road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
                              mode=MODES[args.mode],
-                             substeps=args.substeps if args.substeps is not None else default_substeps(params))
+                             substeps=args.substeps if args.substeps is not None else default_substeps(params),
+                             fmu=fmu)
         faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
         server = PlantServer(config, codec=FrameCodec(args.dbc) if args.dbc else None, record_truth=bool(args.truth),
                              sensor_filter=faults.sensor_filter if faults else None,
                              line_noise=faults.line_noise if faults else None)
         if faults:   # the injected over-voltage reads a bank at 10.6 V with the step's ESR lift
-            faults.lift_of = lambda: server.plant.outputs.supercap_voltage_v - server.plant.supercap_bank_v
+            faults.lift_of = lambda: (server.plant.outputs.supercap_voltage_v - server.plant.supercap_bank_v
+                                      if server.plant.supercap_bank_v is not None else 0.0)
         if args.log:
             log_format_of(args.log)
         if args.rt_priority is not None and config.mode != MODE_REALTIME:
             raise InputError("--rt-priority: only with --mode realtime (a lockstep plant polls its link "
                              "and would run into the kernel's real-time throttling)")
         sched = RealtimeSched(args.rt_priority, args.cpu)
+    except FmuRunError as exc:   # the FMU refused its first instance or outputs
+        return startup_failed(InputError(str(exc)))
     except InputError as exc:
         return startup_failed(exc)
     try:
@@ -553,7 +590,15 @@ def main(argv: list[str] | None = None) -> int:
     if faults is not None:
         summary["faults"] = [spec.to_arg() for spec in faults.specs]
         summary["fault_steps"] = faults.applied_steps
+    if config.fmu is not None:
+        summary["plant_fmu"] = config.fmu.describe()
+        summary["plant_fmu_error"] = server.fmu_error
+        server.plant.close()
+        config.fmu.close()
     out("STOPPED " + json.dumps(summary))
+    if server.fmu_error is not None:
+        print(f"plant_server: {server.fmu_error}", file=sys.stderr, flush=True)
+        return 2
     # a run ended by a signal exits as the shell expects (128 + N) once its log and summary are out
     return 128 + stopped_by[0] if stopped_by else 0
 

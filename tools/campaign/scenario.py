@@ -270,7 +270,8 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
     codec = FrameCodec()
     log_path = sdir / "frames.blf"
     argv = plant_args(transport, ticks=ticks, seed=sc.seed, params=sc.params, road=sc.road, speed_m_s=sc.speed_m_s,
-                      supercap_initial_v=sc.supercap_initial_v, truth=truth_path, faults=faults, accept_timeout_s=30.0)
+                      supercap_initial_v=sc.supercap_initial_v, truth=truth_path, faults=faults, accept_timeout_s=30.0,
+                      plant_fmu=sc.plant_fmu or None, fmu_map=sc.fmu_map or None)
     completed = True
     with faulty_wire(argv, transport, log_path, codec) as (proc, ft, log):
         session = LockstepSession(ft, probe, codec=codec, log=log, reply_timeout_s=run.reply_timeout_s)

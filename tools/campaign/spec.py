@@ -53,7 +53,7 @@ FAULT_GRID_TICKS = 10   # EHA_SENSOR_B's cycle: fault starts and windows on its 
 
 AXES = ("mode", "road", "speed_m_s", "duration_s", "seed_range", "supercap_initial_v", "params", "policy",
         "firmware", "faults")
-MATRIX_KEYS = (*AXES, "firmware_constants")
+MATRIX_KEYS = (*AXES, "firmware_constants", "plant_fmu", "fmu_map")
 RUN_KEYS = ("reply_timeout_s", "timeout_s", "transport", "logs")
 BOUND_KEYS = ("sigma_a_vs_passive_max_pct", "sigma_fd_vs_passive_max_pct")
 FAULT_KEYS = ("start_s", "window_s")
@@ -97,6 +97,8 @@ class Scenario:
     fault_start_tick: int | None
     fault_window_ticks: int | None
     firmware_constants: str  # "designed", "shipped", or a constants module's path
+    plant_fmu: str = ""      # an FMU as the plant (wire mode; the plant process's --plant-fmu, docs/fmi.md)
+    fmu_map: str = ""        # its mapping file ("" : its variables by their names)
 
     @property
     def id(self) -> str:
@@ -109,7 +111,8 @@ class Scenario:
     @property
     def name(self) -> str:
         fw = "" if self.firmware_constants == "designed" else f"/{Path(self.firmware_constants).stem}"
-        return (f"{self.mode}/{self.firmware}{fw}/{self.policy}/{Path(self.params).stem}/{self.road}"
+        plant = f"/fmu:{Path(self.plant_fmu).stem}" if self.plant_fmu else ""
+        return (f"{self.mode}/{self.firmware}{fw}/{self.policy}/{Path(self.params).stem}{plant}/{self.road}"
                 f"/{self.speed_m_s:g}mps/{self.duration_s:g}s/seed{self.seed}/{self.supercap_initial_v:g}V/{self.fault}")
 
     def axes(self) -> dict[str, Any]:
@@ -311,6 +314,7 @@ def _matrix(src: str, i: int, m: Any, base: Path, faults: dict[str, dict], start
             raise _fail(src, f"{where}.faults", f"{v!r} is a wire fault: it runs only in mode \"wire\" "
                                                 f"(put it in a matrix whose mode is [\"wire\"])")
     constants = _constants_ref(src, f"{where}.firmware_constants", m.get("firmware_constants", "designed"), base)
+    fmu, fmu_map = _plant_fmu_ref(src, where, m, base, modes)
     windows = {(f, d): _window(src, f, faults, d, f"{where}.duration_s")
                for f in names if f != "none" for d in durations}
     out = []
@@ -318,8 +322,31 @@ def _matrix(src: str, i: int, m: Any, base: Path, faults: dict[str, dict], start
             modes, roads, speeds, durations, seeds, volts, params, policies, builds, names):
         win = windows.get((fault, dur))
         out.append(Scenario(start + len(out), mode, road, speed, dur, seed, v0, ps, pol, fw, fault,
-                            win.start_tick if win else None, win.window_ticks if win else None, constants))
+                            win.start_tick if win else None, win.window_ticks if win else None, constants,
+                            fmu, fmu_map))
     return out
+
+
+def _plant_fmu_ref(src: str, where: str, m: dict, base: Path, modes: list) -> tuple[str, str]:
+    """matrix.plant_fmu / fmu_map: paths (against the campaign file), the FMU opened and
+    checked against its mapping now (hil.plant.fmu), wire mode only."""
+    fmu, fmu_map = m.get("plant_fmu", ""), m.get("fmu_map", "")
+    for key, v in (("plant_fmu", fmu), ("fmu_map", fmu_map)):
+        if not isinstance(v, str):
+            raise _fail(src, f"{where}.{key}", f"{v!r}: expected a path")
+    if not fmu:
+        if fmu_map:
+            raise _fail(src, f"{where}.fmu_map", "only with plant_fmu")
+        return "", ""
+    if "inprocess" in modes:
+        raise _fail(src, f"{where}.plant_fmu", "an FMU plant runs in the plant process: mode [\"wire\"] only")
+    paths = [str(p if p.is_absolute() else (base / p).resolve()) for p in map(Path, (fmu, fmu_map)) if str(p)]
+    from hil.plant.fmu import open_plant_fmu
+    try:
+        open_plant_fmu(paths[0], paths[1] if len(paths) > 1 else None).close()
+    except InputError as exc:
+        raise _fail(src, f"{where}.plant_fmu", str(exc)) from None
+    return paths[0], (paths[1] if len(paths) > 1 else "")
 
 
 def load_campaign(path: str | Path) -> Campaign:

@@ -64,6 +64,7 @@ from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
 from plant_sim.storage import SECONDS_PER_HOUR, StorageCoefficients, battery_ocv, load_path
+from tools.cliargs import add_plant_fmu_arguments, check_plant_fmu_arguments
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.plots import new_figure, save_png
 from tools.outputs.report import demo_report
@@ -130,6 +131,18 @@ def figures(truth: dict[str, np.ndarray], co: PlantCoefficients, capacitance_f: 
         # the real efficiency (harvested over what the damper dissipated) beside the paper's eq (22)
         "eta_actual_damper_pct": 100.0 * m["eta_actual_damper"],
     }
+
+
+def _missing_as_null(obj):
+    """NaN (a figure of a truth column the plant did not fill: an FMU plant's, docs/fmi.md) as
+    JSON null, everything else as it is."""
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _missing_as_null(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_missing_as_null(v) for v in obj]
+    return obj
 
 
 def _change(before: float, after: float) -> str:
@@ -243,6 +256,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                         help=f"plant-side fault in both sessions over plant steps START..END-1 (1 ms each; no END: "
                              f"to the end), repeatable: {', '.join(PLANT_FAULTS)} (docs/wire.md#the-plant-process)")
+    add_plant_fmu_arguments(parser)
     add_live_arguments(parser)
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
                         help="storage discharge topology: the bypass fix of docs/physics.md#item-10 (default: the "
@@ -267,7 +281,7 @@ def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks:
                                        supercap_initial_v=args.supercap_initial_v, policy=policy,
                                        firmware=args.firmware,
                                        log_name="frames.asc" if args.log_format == "asc" else "frames.blf",
-                                       plant_faults=faults),
+                                       plant_faults=faults, plant_fmu=args.plant_fmu, fmu_map=args.fmu_map),
                            progress=progress, stop=stop, live=live)
     m = outcome.record["metrics"]
     print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
@@ -297,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
         raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
     faults = plant_faults(args.fault, int(round(args.duration * 1000)))
+    check_plant_fmu_arguments(args)
     return run_with_live(args, "demo", lambda live: _run(args, params, faults, live))
 
 
@@ -359,7 +374,7 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
     html = demo_report(out, {n: o.record for n, o in records.items()}, truths,
                        report_rows(figs["passive"], figs["controlled"]), pngs)
     wall = time.perf_counter() - t_start
-    write_json_atomic(out / "demo_report.json", {
+    write_json_atomic(out / "demo_report.json", _missing_as_null({
         "schema": "eha-demo", "version": 1, "duration_s": args.duration, "road_class": road, "speed_m_s": speed,
         "seed": args.seed, "params": params_arg, "params_hash": params.hash, "discharge_topology": topology,
         "supercap_initial_v": args.supercap_initial_v, "passive": figs["passive"], "controlled": figs["controlled"],
@@ -367,7 +382,8 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
         "sessions": {name: {"log": str(o.log_path), "record": str(o.record_path), "truth": str(o.truth_path),
                             "metrics": o.record["metrics"]} for name, o in records.items()},
         "plots": [str(p) for p in pngs], "report_html": str(html),
-    })
+        "plant_fmu": args.plant_fmu, "fmu_map": args.fmu_map,
+    }))
     print(f"[demo] wrote {out}/: controlled/ and passive/ (frames.blf, session.json, plant_truth.csv), "
           f"{', '.join(p.name for p in pngs)}, demo_report.json, report.html ({wall:.1f} s)")
     return 0

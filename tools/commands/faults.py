@@ -14,6 +14,7 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from hil.controller.session import add_firmware_argument
 from hil.host.stopping import stop_on_signals
+from tools.cliargs import add_plant_fmu_arguments, check_plant_fmu_arguments
 from tools.faults.matrix import MatrixConfig, junit_xml, run_matrix, table
 from tools.faults.report import faults_report
 from tools.firmware.constcheck import load_constants
@@ -49,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--firmware-constants", metavar="FILE", default=None,
                         help="run the firmware on this generated constants module instead of the committed one "
                              "(the layout of firmware_py/constants.py; read as data, never executed)")
+    add_plant_fmu_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,8 +59,10 @@ def run(args: argparse.Namespace) -> int:
     extra = {"constants": load_constants(args.firmware_constants)} if args.firmware_constants else {}
     if extra and args.firmware == "c":
         raise InputError("--firmware-constants: the C build has its constants compiled in; use --firmware py")
+    check_plant_fmu_arguments(args)
     cfg = MatrixConfig(logs_dir=logs, pre_ticks=args.pre, window_ticks=args.window, post_ticks=args.post,
-                       seed=args.seed, firmware=args.firmware, **extra)
+                       seed=args.seed, firmware=args.firmware, plant_fmu=args.plant_fmu, fmu_map=args.fmu_map,
+                       **extra)
     with stop_on_signals() as stop:
         matrix = run_matrix(cfg, args.only, progress=lambda m: print(m, file=sys.stderr, flush=True), stop=stop)
         write_json_atomic(out, matrix)

@@ -100,6 +100,8 @@ class MatrixConfig:
     # deaf to a fault on purpose to see the matrix fail)
     constants: Any = fw_constants
     firmware: str = "py"   # hil.controller.session.FIRMWARE_BUILDS
+    plant_fmu: str | None = None   # an FMU as the plant (the plant process's --plant-fmu, docs/fmi.md)
+    fmu_map: str | None = None
 
     def __post_init__(self) -> None:
         if self.delay_s is not None and not self.delay_s > self.reply_timeout_s:
@@ -197,7 +199,7 @@ def run_case(case: FaultCase, cfg: MatrixConfig, progress=print, stop: StopReque
     codec = FrameCodec()
     log_path = cfg.logs_dir / f"{case.name}.blf"
     argv = plant_args(case.transport, ticks=total, seed=cfg.seed, supercap_initial_v=cfg.supercap_initial_v,
-                      faults=faults, accept_timeout_s=30.0)
+                      faults=faults, accept_timeout_s=30.0, plant_fmu=cfg.plant_fmu, fmu_map=cfg.fmu_map)
     with faulty_wire(argv, case.transport, log_path, codec) as (proc, ft, log):
         t0 = time.perf_counter()
         ctl = Controller(constants=cfg.constants) if cfg.firmware == "py" else new_controller(cfg.firmware)

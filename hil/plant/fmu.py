@@ -1,0 +1,608 @@
+"""An FMU as the plant: a co-simulation FMU (FMI 2.0 or 3.0, run through fmpy) stepped once
+per control period in place of plant_sim's equations (`--plant-fmu FILE.fmu [--fmu-map
+MAP.toml]`, docs/fmi.md).
+
+The mapping file (TOML) names the coupling and connects the FMU's variables:
+
+    schema = "eha-fmu-map"
+    version = 1
+    coupling = "whole_plant"          # or "vehicle_only" (road mode), "bench_damper" (bench mode)
+    [inputs]                          # FMU variable = what the plant process feeds it
+    zdot = "road_velocity_m_s"
+    R = "load_resistance_ohm"
+    [outputs]                         # FMU variable = the truth-file column it fills
+    acc_body = "sprung_acc_m_s2"
+    [parameters]                      # FMU variable = value set before its initialisation
+    m_body = 400.0
+    [settings]                        # FMU parameter = the plant process's setting it takes
+    v0 = "supercap_initial_v"
+
+Couplings (what must be connected; INPUT_SOURCES / the REQUIRED_* tuples):
+
+* whole_plant: the FMU is the whole plant. Inputs: the road (road_velocity_m_s held over the
+  step and/or road_displacement_m at the step's start) and the firmware's commands
+  (load_resistance_ohm or digipot_code, gate_a, gate_b); outputs at least what our sensor
+  model reads (sprung and unsprung acceleration, deflection, generator current, supercap
+  voltage).
+* vehicle_only: a vehicle model that knows nothing of our actuator. Our EHA, rectifier and
+  storage stay native (plant_sim.actuator.NativeActuator); the FMU takes the damper force
+  (damper_force_n, on the sprung mass, + up) and the road, and returns at least
+  suspension_velocity_m_s and the two accelerations. The force applied over step k is the
+  one of the velocity the FMU returned at the end of step k-1: one control period (1 ms) of
+  coupling delay. Without suspension_deflection_m among the outputs the plant integrates the
+  returned velocity for it (trapezoidal rule).
+* bench_damper (the bench mode, hil.plant.bench_mode): the FMU is the damper on the
+  vibration table. Inputs: table_displacement_m / table_velocity_m_s (the imposed motion at
+  the sample's time) and load_resistance_ohm or digipot_code; outputs force_n and current_a
+  (what the load cell and the current probe read) and optionally displacement_m.
+
+Settings are the plant process's own values an FMU parameter can take: supercap_initial_v
+(--supercap-initial-v, set only when given), control_period_s, and every field of the
+--params parameter set as params.SECTION.FIELD (params.quarter_car.sprung_mass_kg, ...; an
+FMU parameter named SECTION.FIELD takes it by name: our exported plant's parameters, so the
+FMU runs the set the plant process was given).
+
+Without a mapping file the names are taken as they are: every FMU input named like a source
+is fed, every output named like a truth column fills it, every parameter named like a setting
+takes it, and the coupling is vehicle_only if
+the FMU has a damper_force_n input, else whole_plant (bench_damper in the bench mode): our
+own exported plant (`eha export-fmu plant`) runs so. Truth-file columns nothing fills stay
+empty. Everything checkable is checked before the run (exit 2 naming the FMU and the
+variable: a file that is no FMU, no co-simulation interface, no binary for this platform, a
+variable that is missing or of the wrong causality or type, a mapping key that is unknown);
+a call the FMU fails mid-run raises FmuRunError naming the FMU, the call and the time.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from eha_common.errors import InputError
+from eha_common.tomlfields import read_toml
+from plant_sim.actuator import NativeActuator
+from plant_sim.params import SECTIONS, ParamSet
+from plant_sim.plant import OUTPUT_FIELDS, PlantOutputs, outputs_from_values
+from plant_sim.road import Road
+
+SCHEMA = "eha-fmu-map"
+SCHEMA_VERSION = 1
+COUPLINGS = ("whole_plant", "vehicle_only", "bench_damper")
+
+#: what the plant process can feed an FMU input, per coupling; (kind) is the FMI type family
+INPUT_SOURCES: dict[str, dict[str, str]] = {
+    "whole_plant": {"road_velocity_m_s": "real", "road_displacement_m": "real", "load_resistance_ohm": "real",
+                    "digipot_code": "integer", "gate_a": "boolean", "gate_b": "boolean"},
+    "vehicle_only": {"road_velocity_m_s": "real", "road_displacement_m": "real", "damper_force_n": "real"},
+    "bench_damper": {"table_displacement_m": "real", "table_velocity_m_s": "real", "load_resistance_ohm": "real",
+                     "digipot_code": "integer"},
+}
+#: the truth-file columns the FMU may fill (the plant process fills time_s, road_displacement_m,
+#: the commands and, in vehicle_only, what our actuator computes)
+ROAD_OUTPUTS = ("sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m", "suspension_velocity_m_s",
+                "sprung_velocity_m_s", "unsprung_velocity_m_s", "tyre_deflection_m", "tyre_dynamic_force_n",
+                "actuator_force_n", "generator_current_a", "generator_emf_v", "regen_power_w", "supercap_voltage_v",
+                "battery_voltage_v", "battery_soc", "supercap_bank_v")
+VEHICLE_OUTPUTS = ROAD_OUTPUTS[:8]
+OUTPUT_TARGETS = {"whole_plant": ROAD_OUTPUTS, "vehicle_only": VEHICLE_OUTPUTS,
+                  "bench_damper": ("force_n", "current_a", "displacement_m")}
+REQUIRED_OUTPUTS = {
+    # what plant_sim/data/calibration.toml's channels read (their plant_output fields)
+    "whole_plant": ("sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m", "generator_current_a",
+                    "supercap_voltage_v"),
+    "vehicle_only": ("suspension_velocity_m_s", "sprung_acc_m_s2", "unsprung_acc_m_s2"),
+    "bench_damper": ("force_n", "current_a"),
+}
+#: each entry: one of these sources must be connected
+REQUIRED_INPUTS = {
+    "whole_plant": (("road_velocity_m_s", "road_displacement_m"), ("load_resistance_ohm", "digipot_code"),
+                    ("gate_a",), ("gate_b",)),
+    "vehicle_only": (("road_velocity_m_s", "road_displacement_m"), ("damper_force_n",)),
+    "bench_damper": (("table_displacement_m", "table_velocity_m_s"), ("load_resistance_ohm", "digipot_code")),
+}
+#: the plant process's settings an FMU parameter can take ([settings])
+SETTINGS = ("supercap_initial_v", "control_period_s")
+PARAM_SETTINGS = frozenset(f"params.{section}.{f}" for section, cls in SECTIONS.items()
+                           for f in cls.__dataclass_fields__)
+_TYPES = {"string": ("String",), "real": ("Real", "Float64", "Float32"),
+          "integer": ("Integer", "Int32", "Int64", "UInt8", "Int16"), "boolean": ("Boolean",)}
+
+
+class FmuError(InputError):
+    """A plant FMU or its mapping file cannot be used; the message names the file and the variable."""
+
+
+class FmuRunError(RuntimeError):
+    """A call of the plant FMU failed during the run (doStep, a get or set)."""
+
+
+@dataclass(frozen=True)
+class FmuMapping:
+    coupling: str
+    inputs: Mapping[str, str]          # FMU variable -> source
+    outputs: Mapping[str, str]         # FMU variable -> truth column
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    source: str = "<names as they are>"
+    settings: Mapping[str, str] = field(default_factory=dict)   # FMU parameter -> SETTINGS name
+
+    def filled(self) -> tuple[str, ...]:
+        return tuple(self.outputs.values())
+
+
+def load_mapping(path: str | Path, mode: str = "road") -> FmuMapping:
+    """A mapping file, checked for its keys and the coupling's required connections (the FMU's
+    own variables are checked by open_plant_fmu)."""
+    path = Path(path)
+    data = read_toml(path, FmuError, "FMU mapping file")
+    where = str(path)
+    known = {"schema", "version", "coupling", "inputs", "outputs", "parameters", "settings"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise FmuError(f"{where}: unknown key(s) {', '.join(unknown)}; expected {', '.join(sorted(known))}")
+    if data.get("schema") != SCHEMA or data.get("version") != SCHEMA_VERSION:
+        raise FmuError(f"{where}: schema {data.get('schema')!r} version {data.get('version')!r}: expected "
+                       f"schema = {SCHEMA!r}, version = {SCHEMA_VERSION}")
+    coupling = data.get("coupling")
+    allowed = ("bench_damper",) if mode == "bench" else ("whole_plant", "vehicle_only")
+    if coupling not in allowed:
+        raise FmuError(f"{where}: coupling = {coupling!r}: expected one of {', '.join(allowed)} in the {mode} mode")
+    tables = {}
+    for key in ("inputs", "outputs", "parameters", "settings"):
+        t = data.get(key, {})
+        if not isinstance(t, dict):
+            raise FmuError(f"{where}: [{key}] must be a table of FMU variable = value")
+        tables[key] = t
+    sources = INPUT_SOURCES[coupling]
+    for var, src in tables["inputs"].items():
+        if src not in sources:
+            raise FmuError(f"{where}: [inputs].{var} = {src!r}: expected one of {', '.join(sources)} "
+                           f"(coupling {coupling})")
+    targets = OUTPUT_TARGETS[coupling]
+    seen: dict[str, str] = {}
+    for var, col in tables["outputs"].items():
+        if col not in targets:
+            raise FmuError(f"{where}: [outputs].{var} = {col!r}: expected one of {', '.join(targets)} "
+                           f"(coupling {coupling})")
+        if col in seen:
+            raise FmuError(f"{where}: [outputs].{var} and [outputs].{seen[col]} both fill {col!r}")
+        seen[col] = var
+    for var, value in tables["parameters"].items():
+        if isinstance(value, (dict, list)):
+            raise FmuError(f"{where}: [parameters].{var}: expected a number, boolean or string")
+    for var, name in tables["settings"].items():
+        if name not in SETTINGS and name not in PARAM_SETTINGS:
+            raise FmuError(f"{where}: [settings].{var} = {name!r}: expected one of {', '.join(SETTINGS)} or "
+                           f"params.SECTION.FIELD of the parameter set (e.g. params.quarter_car.sprung_mass_kg)")
+    m = FmuMapping(coupling, dict(tables["inputs"]), dict(tables["outputs"]), dict(tables["parameters"]), where,
+                   dict(tables["settings"]))
+    _check_required(m)
+    return m
+
+
+def _check_required(m: FmuMapping) -> None:
+    fed = set(m.inputs.values())
+    for options in REQUIRED_INPUTS[m.coupling]:
+        if not fed.intersection(options):
+            raise FmuError(f"{m.source}: coupling {m.coupling} needs an FMU input fed with "
+                           f"{' or '.join(options)}; none is in [inputs]")
+    filled = set(m.outputs.values())
+    missing = [c for c in REQUIRED_OUTPUTS[m.coupling] if c not in filled]
+    if missing:
+        raise FmuError(f"{m.source}: coupling {m.coupling} needs FMU outputs for {', '.join(missing)} "
+                       f"(what the sensor model reads); none is in [outputs]")
+
+
+def mapping_by_names(variables: Mapping[str, Any], mode: str, fmu: str) -> FmuMapping:
+    """The identity mapping of an FMU's own variable names (module docstring)."""
+    ins = {v.name for v in variables.values() if v.causality == "input"}
+    pars = {v.name for v in variables.values() if v.causality == "parameter"}
+    outs = {v.name for v in variables.values() if v.causality == "output"}
+    if mode == "bench":
+        coupling = "bench_damper"
+    else:
+        coupling = "vehicle_only" if "damper_force_n" in ins else "whole_plant"
+    m = FmuMapping(coupling, {n: n for n in sorted(ins) if n in INPUT_SOURCES[coupling]},
+                   {n: n for n in sorted(outs) if n in OUTPUT_TARGETS[coupling]},
+                   source=f"{fmu} (no --fmu-map: its variables by their names)",
+                   settings={**{n: n for n in sorted(pars) if n in SETTINGS},
+                             **{n: f"params.{n}" for n in sorted(pars) if f"params.{n}" in PARAM_SETTINGS}})
+    try:
+        _check_required(m)
+    except FmuError as exc:
+        raise FmuError(f"{exc}; give --fmu-map MAP.toml to connect variables of other names") from None
+    return m
+
+
+class _Vars:
+    """Batched get/set of one FMI type family on an fmpy slave (FMI 2.0 or 3.0)."""
+
+    def __init__(self, slave, version: str) -> None:
+        self.slave = slave
+        three = version.startswith("3")
+        self.set = {"string": slave.setString, "real": slave.setFloat64 if three else slave.setReal,
+                    "integer": slave.setInt32 if three else slave.setInteger,
+                    "boolean": slave.setBoolean}
+        self.get = {"real": slave.getFloat64 if three else slave.getReal,
+                    "integer": slave.getInt32 if three else slave.getInteger,
+                    "boolean": slave.getBoolean}
+
+
+@dataclass
+class PlantFmu:
+    """An opened, checked plant FMU: `instance()` gives a fresh initialised slave."""
+    path: Path
+    mapping: FmuMapping
+    version: str
+    model_name: str
+    guid: str
+    model_identifier: str
+    unzipdir: str
+    variables: dict
+    can_reset: bool
+
+    def close(self) -> None:
+        shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+    def vr(self, name: str) -> int:
+        return self.variables[name].valueReference
+
+    def kind(self, name: str) -> str:
+        t = self.variables[name].type
+        return next(k for k, names in _TYPES.items() if t in names)
+
+    def describe(self) -> dict:
+        return {"fmu": str(self.path), "fmi_version": self.version, "model": self.model_name,
+                "coupling": self.mapping.coupling, "mapping": self.mapping.source,
+                "inputs": dict(self.mapping.inputs), "outputs": dict(self.mapping.outputs)}
+
+    def instance(self, stop_time_s: float | None = None, settings: Mapping[str, Any] | None = None):
+        """A new instance, parameters and the given settings (SETTINGS name -> value; None:
+        not given, the FMU's start value stands) set, initialised at t = 0 (FmuRunError if the
+        FMU refuses)."""
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+        cls = FMU3Slave if self.version.startswith("3") else FMU2Slave
+        what = "instantiate"
+        try:
+            slave = cls(guid=self.guid, unzipDirectory=self.unzipdir, modelIdentifier=self.model_identifier,
+                        instanceName="plant")
+            slave.instantiate()
+            vars_ = _Vars(slave, self.version)
+            given = {var: settings[name] for var, name in self.mapping.settings.items()
+                     if settings and settings.get(name) is not None}
+            for name, value in {**self.mapping.parameters, **given}.items():
+                what = f"set parameter {name!r}"
+                k = self.kind(name)
+                cast = {"real": float, "integer": int, "string": str, "boolean": bool}[k]
+                vars_.set[k]([self.vr(name)], [cast(value)])
+            what = "enter initialisation mode"
+            if self.version.startswith("3"):
+                slave.enterInitializationMode(startTime=0.0, stopTime=stop_time_s)
+            else:
+                slave.setupExperiment(startTime=0.0, stopTime=stop_time_s)
+                slave.enterInitializationMode()
+            what = "exit initialisation mode"
+            slave.exitInitializationMode()
+        except Exception as exc:  # fmpy raises FMICallException, or Exception on instantiate
+            raise FmuRunError(f"{self.path}: {what} failed: {exc}") from None
+        return slave, vars_
+
+
+def open_plant_fmu(path: str | Path, mapping_path: str | Path | None = None, mode: str = "road") -> PlantFmu:
+    """Read, validate and check a plant FMU against its mapping (FmuError, exit 2, naming the
+    file and the variable); the FMU is extracted to a temporary directory (PlantFmu.close)."""
+    from fmpy import extract
+    from fmpy.model_description import read_model_description
+    path = Path(path)
+    if not path.is_file():
+        raise FmuError(f"--plant-fmu {path}: no such file")
+    mapping = load_mapping(mapping_path, mode) if mapping_path is not None else None
+    try:
+        md = read_model_description(str(path), validate=True)
+    except Exception as exc:  # not a zip, no modelDescription.xml, schema errors
+        raise FmuError(f"{path}: not a valid FMU: {exc}") from None
+    if not (md.fmiVersion.startswith("2.") or md.fmiVersion.startswith("3.")):
+        raise FmuError(f"{path}: FMI {md.fmiVersion}: expected FMI 2.0 or 3.0")
+    if md.coSimulation is None:
+        raise FmuError(f"{path}: model {md.modelName!r} has no co-simulation interface (model exchange only); "
+                       f"expected a co-simulation FMU")
+    variables = {v.name: v for v in md.modelVariables}
+    if mapping is None:
+        mapping = mapping_by_names(variables, mode, str(path))
+    _check_variables(path, mapping, variables)
+    unzipdir = tempfile.mkdtemp(prefix="eha-plant-fmu-")
+    try:
+        extract(str(path), unzipdir)
+    except Exception as exc:
+        shutil.rmtree(unzipdir, ignore_errors=True)
+        raise FmuError(f"{path}: cannot extract: {exc}") from None
+    fmu = PlantFmu(path, mapping, md.fmiVersion, md.modelName, md.guid if md.guid else md.instantiationToken,
+                   md.coSimulation.modelIdentifier, unzipdir, variables,
+                   bool(getattr(md.coSimulation, "canGetAndSetFMUState", False)))
+    atexit.register(fmu.close)   # the extracted copy goes with the process, however it ends
+    try:   # an instance now: a missing binary or a refusing initialisation is exit 2, before the run
+        slave, _ = fmu.instance()
+        slave.terminate()
+        slave.freeInstance()
+    except Exception as exc:
+        fmu.close()
+        raise FmuError(f"{path}: {exc}") from None
+    return fmu
+
+
+def _check_variables(path: Path, m: FmuMapping, variables: Mapping[str, Any]) -> None:
+    def need(var: str, where: str, causalities: tuple[str, ...], kind: str | None) -> None:
+        v = variables.get(var)
+        if v is None:
+            raise FmuError(f"{path}: {m.source} [{where}] names variable {var!r}, which the FMU does not have")
+        if v.causality not in causalities:
+            raise FmuError(f"{path}: variable {var!r} has causality {v.causality!r}: expected "
+                           f"{' or '.join(causalities)} for [{where}]")
+        if kind is not None and v.type not in _TYPES[kind] and not (kind == "boolean" and v.type in _TYPES["real"]):
+            raise FmuError(f"{path}: variable {var!r} is of type {v.type}: expected {kind} "
+                           f"({'/'.join(_TYPES[kind])}) for [{where}] {m.inputs.get(var, m.outputs.get(var))}")
+
+    sources = INPUT_SOURCES[m.coupling]
+    for var, src in m.inputs.items():
+        need(var, "inputs", ("input",), sources[src])
+    for var in m.outputs:
+        need(var, "outputs", ("output",), "real")
+    for var in m.settings:
+        need(var, "settings", ("parameter", "input"), None)
+    for var, value in m.parameters.items():
+        need(var, "parameters", ("parameter", "input"), None)
+        kind = next(k for k, names in _TYPES.items() if variables[var].type in names) \
+            if any(variables[var].type in n for n in _TYPES.values()) else None
+        ok = (kind == "real" and isinstance(value, (int, float)) and not isinstance(value, bool)) or \
+             (kind == "integer" and isinstance(value, int) and not isinstance(value, bool)) or \
+             (kind == "boolean" and isinstance(value, bool)) or (kind == "string" and isinstance(value, str))
+        if not ok:
+            raise FmuError(f"{path}: [parameters].{var} = {value!r}: the FMU's variable is of type "
+                           f"{variables[var].type}")
+
+
+_POS = {name: i for i, name in enumerate(OUTPUT_FIELDS)}
+
+
+def param_settings(params: ParamSet) -> dict[str, Any]:
+    """The parameter set as settings: params.SECTION.FIELD -> value."""
+    d = params.to_dict()
+    return {f"params.{section}.{name}": value for section in SECTIONS for name, value in d[section].items()}
+
+
+class FmuPlant:
+    """The plant process's plant stepped by an FMU: ScalarPlant's per-period interface
+    (`advance(R, gate_a, gate_b)`, `output_values` in OUTPUT_FIELDS order, `outputs`,
+    `supercap_bank_v`). A field nothing fills is None (an empty truth-file cell)."""
+
+    def __init__(self, fmu: PlantFmu, params: ParamSet, road: Road, *, control_period_s: float,
+                 code_of_r: Mapping[float, int], supercap_initial_v: float | None = None) -> None:
+        self.fmu = fmu
+        self.road = road
+        self.period = float(control_period_s)
+        self.code_of_r = code_of_r
+        m = fmu.mapping
+        self.coupling = m.coupling
+        self.actuator = NativeActuator(params, self.period, supercap_initial_v) if m.coupling == "vehicle_only" \
+            else None
+        self.slave, self._vars = fmu.instance(stop_time_s=road.duration_s, settings={
+            "supercap_initial_v": supercap_initial_v, "control_period_s": self.period, **param_settings(params)})
+        self._k = 0
+        self._in = [(fmu.vr(var), fmu.kind(var), src) for var, src in m.inputs.items()]
+        out_real = [(fmu.vr(var), col) for var, col in m.outputs.items()]
+        self._out_vrs = [vr for vr, _ in out_real]
+        self._out_cols = [col for _, col in out_real]
+        self._integrate_d = m.coupling == "vehicle_only" and "suspension_deflection_m" not in m.filled()
+        vals: list = [None] * len(OUTPUT_FIELDS)
+        vals[_POS["time_s"]] = 0.0
+        vals[_POS["road_displacement_m"]] = float(road.z_m[0])
+        self._bank_v: float | None = None
+        if self.actuator is not None:
+            a = self.actuator
+            for col, v in (("generator_current_a", 0.0), ("generator_emf_v", 0.0), ("regen_power_w", 0.0),
+                           ("actuator_force_n", 0.0), ("supercap_voltage_v", a.supercap_v),
+                           ("battery_voltage_v", a.battery_ocv_v), ("battery_soc", a.battery_soc),
+                           ("supercap_current_a", 0.0), ("battery_current_a", 0.0)):
+                vals[_POS[col]] = v
+            self._bank_v = a.supercap_v
+        self._fill(vals, self._get_outputs())
+        if self._integrate_d:
+            vals[_POS["suspension_deflection_m"]] = 0.0
+        self.output_values = tuple(vals)
+        self._outputs: PlantOutputs | None = None
+
+    # -- FMU calls, each failure named -----------------------------------------------------
+    def _call(self, what: str, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:
+            raise FmuRunError(f"{self.fmu.path}: {what} failed at t = {self._k * self.period:.3f} s: {exc}") from None
+
+    def _get_outputs(self) -> list[float]:
+        if not self._out_vrs:
+            return []
+        values = self._call("get outputs " + ", ".join(self.fmu.mapping.outputs), self._vars.get["real"],
+                            self._out_vrs)
+        for col, v in zip(self._out_cols, values):
+            if not math.isfinite(v):
+                var = next(k for k, c in self.fmu.mapping.outputs.items() if c == col)
+                raise FmuRunError(f"{self.fmu.path}: output {var!r} ({col}) = {v!r} at t = "
+                                  f"{self._k * self.period:.3f} s: expected a finite number")
+        return list(values)
+
+    def _fill(self, vals: list, values: list[float]) -> None:
+        for col, v in zip(self._out_cols, values):
+            if col == "supercap_bank_v":
+                self._bank_v = float(v)
+            else:
+                vals[_POS[col]] = float(v)
+
+    def _set_inputs(self, feed: Mapping[str, Any]) -> None:
+        for vr, kind, src in self._in:
+            value = feed[src]
+            setter = self._vars.set[kind]
+            v = float(value) if kind == "real" else (int(value) if kind == "integer" else bool(value))
+            self._call(f"set input of {src}", setter, [vr], [v])
+
+    # -- the period ------------------------------------------------------------------------
+    @property
+    def supercap_bank_v(self) -> float | None:
+        return self._bank_v
+
+    @property
+    def outputs(self) -> PlantOutputs:
+        o = self._outputs
+        if o is None:
+            o = self._outputs = outputs_from_values(self.output_values)
+        return o
+
+    def advance(self, load_resistance_ohm: float, gate_a: bool, gate_b: bool) -> None:
+        road, period = self.road, self.period
+        t0 = self._k * period
+        kr = road.index(float(t0))
+        feed: dict[str, Any] = {"road_velocity_m_s": float(road.zdot_m_s[kr]), "road_displacement_m":
+                                float(road.z_m[kr]), "load_resistance_ohm": load_resistance_ohm,
+                                "digipot_code": self.code_of_r[load_resistance_ohm], "gate_a": gate_a,
+                                "gate_b": gate_b}
+        prev = self.output_values
+        act = None
+        if self.actuator is not None:
+            v0 = prev[_POS["suspension_velocity_m_s"]]
+            act = self.actuator.period(v0, load_resistance_ohm, gate_a, gate_b)
+            feed["damper_force_n"] = act[0]
+        self._set_inputs(feed)
+        self._call(f"doStep({t0:.6f}, {period:g})", self._step, t0, period)
+        self._k += 1
+        t1 = self._k * period
+        vals = list(prev)
+        self._fill(vals, self._get_outputs())
+        vals[_POS["time_s"]] = t1
+        vals[_POS["road_displacement_m"]] = float(road.z_m[road.index(float(t1))])
+        vals[_POS["load_resistance_ohm"]] = load_resistance_ohm
+        vals[_POS["gate_a"]] = gate_a
+        vals[_POS["gate_b"]] = gate_b
+        if act is not None:
+            f, i, emf, p, vc_term, vb_term, soc, i_cap, i_batt, loaded = act
+            for col, v in (("actuator_force_n", f), ("generator_current_a", i), ("generator_emf_v", emf),
+                           ("regen_power_w", p), ("supercap_voltage_v", vc_term), ("battery_voltage_v", vb_term),
+                           ("battery_soc", soc), ("supercap_current_a", i_cap), ("battery_current_a", i_batt),
+                           ("generator_loaded", loaded)):
+                vals[_POS[col]] = v
+            self._bank_v = self.actuator.supercap_v
+            if self._integrate_d:
+                d = prev[_POS["suspension_deflection_m"]]
+                vals[_POS["suspension_deflection_m"]] = d + 0.5 * period * (
+                    prev[_POS["suspension_velocity_m_s"]] + vals[_POS["suspension_velocity_m_s"]])
+        self.output_values = tuple(vals)
+        self._outputs = None
+
+    def _step(self, t0: float, h: float) -> None:
+        r = self.slave.doStep(currentCommunicationPoint=t0, communicationStepSize=h)
+        if isinstance(r, tuple) and len(r) == 4 and r[1]:   # FMI 3.0: terminateSimulation
+            raise FmuRunError("the FMU asked to terminate the simulation")
+
+    def close(self) -> None:
+        try:
+            self.slave.terminate()
+            self.slave.freeInstance()
+        except Exception:   # a failed FMU may refuse to terminate; its instance is gone with the process
+            pass
+
+
+class FmuBenchPlant:
+    """The bench mode's rig with an FMU as the damper (coupling bench_damper): BenchPlant's
+    interface (`step()` -> BenchSample, `set_load_resistance`, `done`, `n_samples`). Sample k
+    is the FMU's output at t_k = k dt after a doStep over [t_(k-1), t_k) with the table's
+    motion at t_(k-1) held (sample 0: the outputs after initialisation, the motion at 0 set);
+    the displacement is the table's own unless the FMU returns displacement_m."""
+
+    def __init__(self, fmu: PlantFmu, params: ParamSet, segments, *, sample_period_s: float,
+                 load_resistance_ohm: float,
+                 code_of_r: Mapping[float, int]) -> None:
+        from plant_sim.bench import imposed_motion
+        self._motion = imposed_motion
+        self.fmu = fmu
+        self.segments = tuple(segments)
+        self.dt = float(sample_period_s)
+        self.duration_s = sum(s.duration_s for s in self.segments)
+        self.n_samples = int(math.floor(self.duration_s / self.dt + 1e-9))
+        self.code_of_r = code_of_r
+        self.load_resistance_ohm = float(load_resistance_ohm)
+        self.slave, self._vars = fmu.instance(stop_time_s=self.duration_s,
+                                              settings={"control_period_s": self.dt, **param_settings(params)})
+        self._in = [(fmu.vr(var), fmu.kind(var), src) for var, src in fmu.mapping.inputs.items()]
+        self._out = {col: fmu.vr(var) for var, col in fmu.mapping.outputs.items()}
+        self._k = 0
+
+    @property
+    def done(self) -> bool:
+        return self._k >= self.n_samples
+
+    def set_load_resistance(self, load_resistance_ohm: float) -> None:
+        self.load_resistance_ohm = float(load_resistance_ohm)
+
+    def _call(self, what: str, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:
+            raise FmuRunError(f"{self.fmu.path}: {what} failed at t = {self._k * self.dt:.4f} s: {exc}") from None
+
+    def _feed(self, t: float) -> None:
+        x, v, _ = self._motion(self.segments, t)
+        feed = {"table_displacement_m": x, "table_velocity_m_s": v, "load_resistance_ohm": self.load_resistance_ohm,
+                "digipot_code": self.code_of_r[self.load_resistance_ohm]}
+        for vr, kind, src in self._in:
+            value = feed[src]
+            v_ = float(value) if kind == "real" else (int(value) if kind == "integer" else bool(value))
+            self._call(f"set input of {src}", self._vars.set[kind], [vr], [v_])
+
+    def step(self):
+        from plant_sim.bench import BenchSample
+        k = self._k
+        t = k * self.dt
+        if k == 0:
+            self._feed(0.0)
+        else:
+            t_prev = (k - 1) * self.dt
+            self._feed(t_prev)
+            r = self._call(f"doStep({t_prev:.6f}, {self.dt:g})", self.slave.doStep, t_prev, self.dt)
+            if isinstance(r, tuple) and len(r) == 4 and r[1]:
+                raise FmuRunError(f"{self.fmu.path}: the FMU asked to terminate the simulation at t = {t:.4f} s")
+        cols = list(self._out)
+        values = self._call("get outputs " + ", ".join(self.fmu.mapping.outputs), self._vars.get["real"],
+                            [self._out[c] for c in cols])
+        got = dict(zip(cols, values))
+        for col, v in got.items():
+            if not math.isfinite(v):
+                raise FmuRunError(f"{self.fmu.path}: output for {col} = {v!r} at t = {t:.4f} s: expected a finite "
+                                  f"number")
+        x, v, a = self._motion(self.segments, t)
+        self._k += 1
+        return BenchSample(t, float(got.get("displacement_m", x)), v, a, float(got["force_n"]),
+                           float(got["current_a"]), float("nan"))
+
+    def close(self) -> None:
+        try:
+            self.slave.terminate()
+            self.slave.freeInstance()
+        except Exception:
+            pass
+
+
+def add_fmu_arguments(ap) -> None:
+    """--plant-fmu and --fmu-map, the same in the road and the bench mode."""
+    ap.add_argument("--plant-fmu", default=None, metavar="FILE.fmu",
+                    help="step this co-simulation FMU (FMI 2.0 / 3.0) as the plant, once per period (docs/fmi.md)")
+    ap.add_argument("--fmu-map", default=None, metavar="MAP.toml",
+                    help="the FMU's coupling and which variable is which (default: its variables by their names)")
+
+
+def fmu_from_args(args, mode: str) -> PlantFmu | None:
+    if args.fmu_map is not None and args.plant_fmu is None:
+        raise FmuError("--fmu-map: only with --plant-fmu")
+    return open_plant_fmu(args.plant_fmu, args.fmu_map, mode) if args.plant_fmu is not None else None
