@@ -109,7 +109,9 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
 }
 void fmi2FreeInstance(fmi2Component c) { free(c); }
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd,
-                               fmi2Real t1) { (void)td; (void)tol; (void)sd; (void)t1; ((Car *)c)->t = t0; return fmi2OK; }
+                               fmi2Real t1) {
+    (void)td; (void)tol; (void)sd; (void)t1; ((Car *)c)->t = t0; return fmi2OK;
+}
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK; }
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) { outputs((Car *)c); return fmi2OK; }
 fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
@@ -172,7 +174,7 @@ def model_description(model: str, variables) -> str:
     rows, outs = [], []
     for i, (name, causality, start, desc) in enumerate(variables):
         if causality == "parameter":
-            attrs = f'causality="parameter" variability="fixed" initial="exact"'
+            attrs = 'causality="parameter" variability="fixed" initial="exact"'
             real = f'<Real start="{start!r}"/>'
         elif causality == "input":
             attrs = 'causality="input" variability="continuous"'
