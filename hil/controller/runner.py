@@ -109,6 +109,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
         link.close()
         log.close()
         proc.stop(10.0)
+        if proc.summary and proc.summary.get("plant_fmu_error"):
+            status = "failed"   # the plant FMU failed mid-run (docs/fmi.md): what ran is logged
         record = {**identity, "status": status, **session.record(), "plant": proc.summary}
         write_session_record(record_path, record)
     return LockstepOutcome(record, log.path, record_path, truth_path, list(proc.lines))

@@ -338,6 +338,11 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
             outcome = _session(name, policy, args, out, ticks, params_arg, road, speed, stop, faults,
                                live.session(name) if live is not None else None)
             records[name] = outcome
+            fmu_error = (outcome.record.get("plant") or {}).get("plant_fmu_error")
+            if fmu_error:
+                print(f"eha demo: {name}: the plant stopped at step {outcome.record['plant']['steps']}: {fmu_error}; "
+                      f"logs and records in {out}/ (no report)", file=sys.stderr)
+                return 2
             if not stop.requested:
                 truths[name] = read_truth(outcome.truth_path)
     if args.log_format == "mf4":

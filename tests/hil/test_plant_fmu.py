@@ -1,0 +1,151 @@
+"""An FMU as the plant (hil.plant.fmu, docs/fmi.md): our exported plant FMU round trip, a
+vehicle-only FMU that is not ours (a linear quarter car in C, built here), and the refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.controller.runner import read_truth
+from plant_sim.params import dumps_params, load_params
+from tests.fmu_sources import GCC, QUARTER_CAR_MAP, build_quarter_car
+
+pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is needed to build the test's FMU (.ci/install-debian)")
+
+DEMO_TIMEOUT_S = 240
+
+
+def _eha(*argv: str, timeout: float = DEMO_TIMEOUT_S) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tools.cli", *argv], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("plant_fmu")
+
+
+@pytest.fixture(scope="module")
+def our_fmu(work) -> Path:
+    out = work / "eha_plant.fmu"
+    r = _eha("export-fmu", "plant", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def quarter_car(work) -> tuple[Path, Path]:
+    fmu = build_quarter_car(work)
+    mapping = work / "quarter_car.toml"
+    mapping.write_text(QUARTER_CAR_MAP, encoding="utf-8")
+    return fmu, mapping
+
+
+def test_exported_plant_fmu_passes_fmpy_validation(our_fmu):
+    from fmpy.model_description import read_model_description
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(our_fmu)) == []
+    md = read_model_description(str(our_fmu))
+    assert md.fmiVersion == "2.0" and md.coSimulation is not None
+    names = {v.name: v.causality for v in md.modelVariables}
+    for name in ("road_velocity_m_s", "load_resistance_ohm", "gate_a", "gate_b"):
+        assert names[name] == "input"
+    for name in ("sprung_acc_m_s2", "generator_current_a", "supercap_voltage_v", "supercap_bank_v"):
+        assert names[name] == "output"
+    # the parameter set, the EHA, the storage and the effects are parameters
+    for name in ("quarter_car.sprung_mass_kg", "eha.piston_area_m2", "storage.supercap_capacitance_f",
+                 "effects.coulomb_friction_n", "storage.discharge_topology"):
+        assert names[name] == "parameter"
+
+
+def test_demo_on_our_plant_fmu_gives_the_native_truth_files(our_fmu, work):
+    native, fmu = work / "native", work / "fmu"
+    common = ("demo", "--duration", "0.6", "--seed", "5", "--log-format", "asc")
+    r = _eha(*common, "--out", str(native))
+    assert r.returncode == 0, r.stderr
+    r = _eha(*common, "--out", str(fmu), "--plant-fmu", str(our_fmu))
+    assert r.returncode == 0, r.stderr
+    for session in ("controlled", "passive"):
+        a = (native / session / "plant_truth.csv").read_bytes()
+        b = (fmu / session / "plant_truth.csv").read_bytes()
+        assert a.count(b"\n") == 602 and a == b, session
+    record = json.loads((fmu / "controlled" / "session.json").read_text())
+    assert record["plant"]["plant_fmu"]["coupling"] == "whole_plant"
+    assert record["plant"]["plant_fmu_error"] is None
+
+
+def test_a_quarter_car_of_another_tool_is_the_vehicle_and_the_firmware_controls_it(quarter_car, work):
+    fmu, mapping = quarter_car
+    # our plant without the rotor's reflected mass (the vehicle-only coupling adds none): the
+    # same linear quarter car, so the two differ by the coupling's one-period delay only
+    params = work / "no_rotor.toml"
+    params.write_text(dumps_params(load_params("paper_table1").with_values(eha={"rotor_inertia_kg_m2": 0.0}),
+                                   {"derived from": "paper_table1"}), encoding="utf-8")
+    common = ("demo", "--duration", "2", "--seed", "2", "--params", str(params))
+    r = _eha(*common, "--out", str(work / "qc"), "--plant-fmu", str(fmu), "--fmu-map", str(mapping))
+    assert r.returncode == 0, r.stderr
+    r = _eha(*common, "--out", str(work / "qc_native"))
+    assert r.returncode == 0, r.stderr
+    controlled = read_truth(work / "qc" / "controlled" / "plant_truth.csv")
+    passive = read_truth(work / "qc" / "passive" / "plant_truth.csv")
+    # the firmware controls the FMU's car: the LQG moves the digipot, the passive law holds one code
+    assert len(set(controlled["digipot_code"][1:])) > 20
+    assert len(set(passive["digipot_code"][50:])) == 1
+    assert float(np.std(controlled["sprung_acc_m_s2"])) > 0.5
+    # what the FMU does not return stays empty; our actuator fills the electrical side
+    assert all(math.isnan(v) for v in controlled["tyre_dynamic_force_n"])
+    assert max(controlled["generator_current_a"]) > 0.5
+    report = json.loads((work / "qc" / "demo_report.json").read_text())
+    assert report["passive"]["sigma_fd_n"] is None
+    native = json.loads((work / "qc_native" / "demo_report.json").read_text())
+    # the delay's phase lag at the wheel-hop mode (~11 Hz) is 2 pi f tau ~ 0.07 rad: the passive
+    # figures agree within a few per cent
+    for key in ("sigma_a_m_s2", "sigma_preg_w"):
+        assert report["passive"][key] == pytest.approx(native["passive"][key], rel=0.03), key
+
+
+def _plant(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hil.plant_server", "--transport", "slcan", "--port", "0",
+                           "--accept-timeout", "5", *argv], capture_output=True, text=True, timeout=60,
+                          stdin=subprocess.DEVNULL)
+
+
+def test_a_bad_fmu_or_mapping_is_exit_2_naming_it(quarter_car, work):
+    fmu, mapping = quarter_car
+    junk = work / "junk.fmu"
+    junk.write_text("not a zip", encoding="utf-8")
+    r = _plant("--plant-fmu", str(junk))
+    assert r.returncode == 2 and "junk.fmu" in r.stderr and "not a valid FMU" in r.stderr
+    wrong = work / "wrong.toml"
+    wrong.write_text(QUARTER_CAR_MAP.replace("body_acc =", "chassis_acc ="), encoding="utf-8")
+    r = _plant("--plant-fmu", str(fmu), "--fmu-map", str(wrong))
+    assert r.returncode == 2 and "'chassis_acc'" in r.stderr and "does not have" in r.stderr
+    # no mapping: the quarter car's names are not ours, the missing connection is named
+    r = _plant("--plant-fmu", str(fmu))
+    assert r.returncode == 2 and "road_velocity_m_s" in r.stderr and "--fmu-map" in r.stderr
+    r = _eha("demo", "--duration", "0.1", "--out", str(work / "bad"), "--plant-fmu", str(fmu), "--fmu-map",
+             str(wrong), timeout=60)
+    assert r.returncode == 2 and "'chassis_acc'" in r.stderr
+    assert not (work / "bad" / "controlled").exists()
+
+
+def test_a_failing_do_step_stops_the_run_cleanly(quarter_car, work):
+    fmu, mapping = quarter_car
+    failing = work / "failing.toml"
+    failing.write_text(QUARTER_CAR_MAP.replace("[outputs]", "[parameters]\nfail_at_s = 0.2\n[outputs]"),
+                       encoding="utf-8")
+    out = work / "failing"
+    r = _eha("demo", "--duration", "0.5", "--out", str(out), "--plant-fmu", str(fmu), "--fmu-map", str(failing))
+    assert r.returncode == 2
+    assert "linear_quarter_car.fmu" in r.stderr and "doStep(0.200000" in r.stderr
+    record = json.loads((out / "controlled" / "session.json").read_text())
+    assert record["status"] == "failed" and record["plant"]["reason"] == "plant_fmu_error"
+    # the 200 steps before the failure (and the step-0 sample) are in the truth file
+    truth = read_truth(out / "controlled" / "plant_truth.csv")
+    assert truth["step"][-1] == 200 and len(truth["step"]) == 201
