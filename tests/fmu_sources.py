@@ -244,3 +244,84 @@ body_vel = "sprung_velocity_m_s"
 wheel_vel = "unsprung_velocity_m_s"
 tyre_defl = "tyre_deflection_m"
 """
+
+
+# A linear damper with its spring on the vibration table (the bench mode's bench_damper
+# coupling): force = k x + (c0 + kf / (R + r)) v on the load cell, current = ki v / (R + r)
+# at the table's displacement x and velocity v and the load R (inputs held over the step);
+# outputs at the step's end from the inputs of its start (no states).
+DAMPER_C = r"""
+#include <stdlib.h>
+#include <string.h>
+#include "fmi2Functions.h"
+
+enum { P_K, P_C0, P_KF, P_KI, P_R, I_X, I_V, I_R, O_F, O_I, N_VARS };
+static const double START[N_VARS] = { 13000.0, 500.0, 30000.0, 10.0, 4.2, 0.0, 0.0, 4.0 };
+
+typedef struct { double v[N_VARS]; } Damper;
+
+static void outputs(Damper *d) {
+    double *p = d->v, rt = p[I_R] + p[P_R];
+    p[O_F] = p[P_K] * p[I_X] + (p[P_C0] + p[P_KF] / rt) * p[I_V];
+    p[O_I] = p[P_KI] * (p[I_V] < 0 ? -p[I_V] : p[I_V]) / rt;
+}
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
+                              const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean log) {
+    (void)name; (void)res; (void)cb; (void)visible; (void)log;
+    if (type != fmi2CoSimulation || strcmp(guid, "{GUID}") != 0) return NULL;
+    Damper *d = calloc(1, sizeof *d);
+    if (d) memcpy(d->v, START, sizeof START);
+    return d;
+}
+void fmi2FreeInstance(fmi2Component c) { free(c); }
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd,
+                               fmi2Real t1) {
+    (void)c; (void)td; (void)tol; (void)t0; (void)sd; (void)t1; return fmi2OK;
+}
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) { outputs((Damper *)c); return fmi2OK; }
+fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2Reset(fmi2Component c) { memcpy(((Damper *)c)->v, START, sizeof START); return fmi2OK; }
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    Damper *d = c;
+    outputs(d);
+    for (size_t i = 0; i < n; i++) { if (vr[i] >= N_VARS) return fmi2Error; v[i] = d->v[vr[i]]; }
+    return fmi2OK;
+}
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    Damper *d = c;
+    for (size_t i = 0; i < n; i++) { if (vr[i] >= O_F) return fmi2Error; d->v[vr[i]] = v[i]; }
+    return fmi2OK;
+}
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_set) {
+    (void)c; (void)t; (void)h; (void)no_set; return fmi2OK;
+}
+"""
+
+DAMPER_VARS = (
+    ("k", "parameter", 13000.0, "spring, N/m"), ("c0", "parameter", 500.0, "viscous damping, N s/m"),
+    ("kf", "parameter", 30000.0, "electrical damping x loop resistance, N s ohm/m"),
+    ("ki", "parameter", 10.0, "current per velocity x loop resistance, A s ohm/m"),
+    ("r_loop", "parameter", 4.2, "winding + circuit resistance, ohm"),
+    ("x_table", "input", 0.0, "table displacement, m"), ("v_table", "input", 0.0, "table velocity, m/s"),
+    ("R_load", "input", 4.0, "load resistance, ohm"),
+    ("force", "output", None, "load cell force, N"), ("current", "output", None, "generator current, A"))
+
+DAMPER_MAP = """schema = "eha-fmu-map"
+version = 1
+coupling = "bench_damper"
+[inputs]
+x_table = "table_displacement_m"
+v_table = "table_velocity_m_s"
+R_load = "load_resistance_ohm"
+[outputs]
+force = "force_n"
+current = "current_a"
+"""
+
+
+def build_damper(out_dir: Path) -> Path:
+    return build_fmu(out_dir, "linear_damper", DAMPER_C, DAMPER_VARS)

@@ -52,6 +52,8 @@ class BenchRun:
     log_name: str = "frames.blf"
     reply_timeout_s: float = 5.0
     max_samples: int = 200_000  # bound on the loop whatever the plant does
+    plant_fmu: str | None = None  # an FMU as the damper on the table (--plant-fmu, docs/fmi.md)
+    fmu_map: str | None = None
 
 
 @dataclass
@@ -188,6 +190,9 @@ def plant_args(run: BenchRun) -> list[str]:
         args += ["--segments", run.segments]
     for e in run.effects:
         args += ["--effect", e]
+    for flag, value in (("--plant-fmu", run.plant_fmu), ("--fmu-map", run.fmu_map)):
+        if value is not None:
+            args += [flag, value]
     return args
 
 

@@ -517,9 +517,11 @@ class FmuPlant:
 class FmuBenchPlant:
     """The bench mode's rig with an FMU as the damper (coupling bench_damper): BenchPlant's
     interface (`step()` -> BenchSample, `set_load_resistance`, `done`, `n_samples`). Sample k
-    is the FMU's output at t_k = k dt after a doStep over [t_(k-1), t_k) with the table's
-    motion at t_(k-1) held (sample 0: the outputs after initialisation, the motion at 0 set);
-    the displacement is the table's own unless the FMU returns displacement_m."""
+    is the FMU's output at t_k = k dt: a doStep over [t_(k-1), t_k) with the table's motion
+    and the load of t_(k-1) held, then the motion of t_k and the load set (an output with
+    direct feedthrough, a spring or a viscous force, reads them) and the outputs read; sample
+    0: the outputs after initialisation with the motion at 0 set. The displacement is the
+    table's own unless the FMU returns displacement_m."""
 
     def __init__(self, fmu: PlantFmu, params: ParamSet, segments, *, sample_period_s: float,
                  load_resistance_ohm: float,
@@ -565,14 +567,12 @@ class FmuBenchPlant:
         from plant_sim.bench import BenchSample
         k = self._k
         t = k * self.dt
-        if k == 0:
-            self._feed(0.0)
-        else:
+        if k > 0:
             t_prev = (k - 1) * self.dt
-            self._feed(t_prev)
             r = self._call(f"doStep({t_prev:.6f}, {self.dt:g})", self.slave.doStep, t_prev, self.dt)
             if isinstance(r, tuple) and len(r) == 4 and r[1]:
                 raise FmuRunError(f"{self.fmu.path}: the FMU asked to terminate the simulation at t = {t:.4f} s")
+        self._feed(t)
         cols = list(self._out)
         values = self._call("get outputs " + ", ".join(self.fmu.mapping.outputs), self._vars.get["real"],
                             [self._out[c] for c in cols])

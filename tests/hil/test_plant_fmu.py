@@ -149,3 +149,32 @@ def test_a_failing_do_step_stops_the_run_cleanly(quarter_car, work):
     # the 200 steps before the failure (and the step-0 sample) are in the truth file
     truth = read_truth(out / "controlled" / "plant_truth.csv")
     assert truth["step"][-1] == 200 and len(truth["step"]) == 201
+
+
+def test_a_damper_fmu_on_the_bench_gives_its_force_law_on_the_wire(work):
+    from hil.controller.bench_session import BenchRun, run_bench
+    from plant_sim.bench import SineSegment, imposed_motion
+    from tests.fmu_sources import DAMPER_MAP, DAMPER_VARS, build_damper
+    fmu = build_damper(work)
+    mapping = work / "damper.toml"
+    mapping.write_text(DAMPER_MAP, encoding="utf-8")
+    out = work / "bench"
+    outcome = run_bench(BenchRun(out_dir=str(out), segments="2:0.01:1", digipot_code=128, plant_fmu=str(fmu),
+                                 fmu_map=str(mapping)))
+    plant = outcome.record["plant"]
+    assert plant["reason"] == "stop_frame" and plant["plant_fmu"]["coupling"] == "bench_damper"
+    assert plant["samples"] == plant["profile_samples"] == 1000 and plant["daq_saturated"] == 0
+    csv = out / "bench.csv"
+    r = _eha("log2csv", str(outcome.log_path), "--out", str(csv), timeout=60)
+    assert r.returncode == 0, r.stderr
+    from tools.forcetest.file import read_forcetest
+    test = read_forcetest(csv)
+    p = {name: start for name, _, start, _ in DAMPER_VARS if start is not None}
+    r_load = load_params("paper_table1").generator.digipot_resistance_ohm(128)
+    c = p["c0"] + p["kf"] / (r_load + p["r_loop"])
+    seg = (SineSegment(2.0, 0.01, 2),)
+    motion = np.array([imposed_motion(seg, float(t))[:2] for t in test.time_s])
+    # the FMU's force law at the table's motion of each sample, to the DAQ's 0.1 N resolution
+    expected = p["k"] * motion[:, 0] + c * motion[:, 1]
+    assert np.max(np.abs(test.force_n - expected)) <= 0.05 + 1e-6
+    assert np.max(np.abs(test.current_a - p["ki"] * np.abs(motion[:, 1]) / (r_load + p["r_loop"]))) <= 5e-4 + 1e-9
