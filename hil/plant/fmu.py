@@ -56,8 +56,11 @@ a call the FMU fails mid-run raises FmuRunError naming the FMU, the call and the
 from __future__ import annotations
 
 import atexit
+import collections
+import ctypes
 import math
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -244,6 +247,19 @@ class PlantFmu:
     unzipdir: str
     variables: dict
     can_reset: bool
+    # the FMU's own log messages (its logger callback; each also on stderr): the last ones go
+    # into the error of a failing call
+    messages: collections.deque = field(default_factory=lambda: collections.deque(maxlen=4))
+
+    def said(self) -> str:
+        return f"; the FMU said: {' | '.join(self.messages)}" if self.messages else ""
+
+    def _log(self, status: int, category: bytes | None, message: bytes | None) -> None:
+        label = ("ok", "warning", "discard", "error", "fatal", "pending")[status] if 0 <= status < 6 else str(status)
+        text = (message or b"").decode("utf-8", "replace")
+        if status >= 1:
+            self.messages.append(f"[{label}] {text}")
+        print(f"plant_server: {self.path.name}: [{label}] {text}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         shutil.rmtree(self.unzipdir, ignore_errors=True)
@@ -266,12 +282,17 @@ class PlantFmu:
         FMU refuses)."""
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
-        cls = FMU3Slave if self.version.startswith("3") else FMU2Slave
+        three = self.version.startswith("3")
+        cls = FMU3Slave if three else FMU2Slave
         what = "instantiate"
         try:
             slave = cls(guid=self.guid, unzipDirectory=self.unzipdir, modelIdentifier=self.model_identifier,
                         instanceName="plant")
-            slave.instantiate()
+            if three:
+                slave.instantiate(logMessage=lambda env, status, category, message: self._log(status, category,
+                                                                                             message))
+            else:
+                slave.instantiate(callbacks=self._fmi2_callbacks(slave))
             vars_ = _Vars(slave, self.version)
             given = {var: settings[name] for var, name in self.mapping.settings.items()
                      if settings and settings.get(name) is not None}
@@ -289,8 +310,27 @@ class PlantFmu:
             what = "exit initialisation mode"
             slave.exitInitializationMode()
         except Exception as exc:  # fmpy raises FMICallException, or Exception on instantiate
-            raise FmuRunError(f"{self.path}: {what} failed: {exc}") from None
+            raise FmuRunError(f"{self.path}: {what} failed: {exc}{self.said()}") from None
         return slave, vars_
+
+    def _fmi2_callbacks(self, slave):
+        """fmpy's FMI 2.0 callbacks with our logger (stderr, kept for the error), held on the slave."""
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+        from fmpy.logging import addLoggerProxy
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda comp, name, status, category, message:
+                                           self._log(status, category, message))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(cb))
+        slave._eha_callbacks = cb   # the C side keeps the pointer: the Python object must live as long
+        return cb
 
 
 def open_plant_fmu(path: str | Path, mapping_path: str | Path | None = None, mode: str = "road") -> PlantFmu:
@@ -331,7 +371,8 @@ def open_plant_fmu(path: str | Path, mapping_path: str | Path | None = None, mod
         slave.freeInstance()
     except Exception as exc:
         fmu.close()
-        raise FmuError(f"{path}: {exc}") from None
+        text = str(exc)
+        raise FmuError(text if text.startswith(str(path)) else f"{path}: {text}") from None
     return fmu
 
 
@@ -421,7 +462,8 @@ class FmuPlant:
         try:
             return fn(*args)
         except Exception as exc:
-            raise FmuRunError(f"{self.fmu.path}: {what} failed at t = {self._k * self.period:.3f} s: {exc}") from None
+            raise FmuRunError(f"{self.fmu.path}: {what} failed at t = {self._k * self.period:.3f} s: {exc}"
+                              f"{self.fmu.said()}") from None
 
     def _get_outputs(self) -> list[float]:
         if not self._out_vrs:
@@ -552,7 +594,8 @@ class FmuBenchPlant:
         try:
             return fn(*args)
         except Exception as exc:
-            raise FmuRunError(f"{self.fmu.path}: {what} failed at t = {self._k * self.dt:.4f} s: {exc}") from None
+            raise FmuRunError(f"{self.fmu.path}: {what} failed at t = {self._k * self.dt:.4f} s: {exc}"
+                              f"{self.fmu.said()}") from None
 
     def _feed(self, t: float) -> None:
         x, v, _ = self._motion(self.segments, t)

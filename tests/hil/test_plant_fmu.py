@@ -178,3 +178,28 @@ def test_a_damper_fmu_on_the_bench_gives_its_force_law_on_the_wire(work):
     expected = p["k"] * motion[:, 0] + c * motion[:, 1]
     assert np.max(np.abs(test.force_n - expected)) <= 0.05 + 1e-6
     assert np.max(np.abs(test.current_a - p["ki"] * np.abs(motion[:, 1]) / (r_load + p["r_loop"]))) <= 5e-4 + 1e-9
+
+
+def test_the_same_car_behind_fmi_3_gives_the_fmi_2_truth_file(quarter_car, work):
+    from fmpy.validation import validate_fmu
+    fmu2, mapping = quarter_car
+    fmu3 = build_quarter_car(work, fmi="3.0")
+    assert validate_fmu(str(fmu3)) == []
+    truths = []
+    for fmu in (fmu2, fmu3):
+        out = work / f"car_{fmu.stem}"
+        r = _plant_run(out, fmu, mapping)
+        truths.append((out / "controlled" / "plant_truth.csv").read_bytes())
+        record = json.loads((out / "controlled" / "session.json").read_text())
+        assert record["plant"]["plant_fmu"]["fmi_version"] == ("2.0" if fmu is fmu2 else "3.0"), r
+    # the same C physics and the same doubles through either interface
+    assert truths[0].count(b"\n") == 302 and truths[0] == truths[1]
+
+
+def _plant_run(out: Path, fmu: Path, mapping: Path) -> str:
+    from firmware_py.controller import POLICY_LQG
+    from hil.controller.runner import LockstepRun, run_lockstep
+    outcome = run_lockstep(LockstepRun(out_dir=str(out / "controlled"), ticks=300, seed=4, policy=POLICY_LQG,
+                                       supercap_initial_v=8.0, plant_fmu=str(fmu), fmu_map=str(mapping)))
+    assert outcome.record["status"] == "complete"
+    return outcome.record["plant"]["reason"]
