@@ -15,6 +15,8 @@ into FirmwareBuildError).
     |   +-- LogFormatError            hil.wire.log
     |   +-- FaultSpecError            hil.wire.protocol
     |   +-- BenchArgumentError        hil.wire.protocol
+    |   +-- FmuError                  hil.plant.fmu_map: a plant FMU or its mapping file (docs/fmi.md)
+    |   |   +-- FmuRunError           hil.plant.fmu: a call of the plant FMU failed
     |   +-- TransportConfigError      hil.transport.base
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC

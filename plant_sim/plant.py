@@ -51,6 +51,9 @@ not model these):
   force-test rig) and the storage are not delayed.
 The reflected rotor mass stays on the rod with backlash or an oil column (a first-order
 approximation, as in effects.rod_force_record).
+
+The module is over 600 lines because the fast path is written out (RK4 unrolled) beside the
+general one on purpose: the two are kept in one file, side by side, to be read against each other.
 """
 
 from __future__ import annotations

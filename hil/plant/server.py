@@ -13,12 +13,9 @@ fastest mode of the paper's sets is far below 1/h, so 2 substeps give the metric
 plant_sim's default 10 within ~1e-6 relative (tests/hil/test_plant_substeps.py) at half the
 step's cost.
 
-`--plant-fmu FILE.fmu [--fmu-map MAP.toml]` steps a co-simulation FMU (FMI 2.0 / 3.0, fmpy) as
-the plant instead of plant_sim's equations, whole plant or vehicle only (hil.plant.fmu,
-docs/fmi.md); the sensor model, faults, watchdog, log and truth file stay as they are, truth
-columns the FMU does not fill stay empty. The STOPPED summary then carries "plant_fmu" (file,
-FMI version, coupling, connections); a failing FMU call mid-run stops the run cleanly (reason
-"plant_fmu_error", "plant_fmu_error" the message naming the FMU and the call; exit 2).
+`--plant-fmu FILE.fmu [--fmu-map MAP.toml]`: an FMU steps as the plant (hil.plant.fmu,
+docs/fmi.md), all else as it is; STOPPED then has "plant_fmu" and "plant_fmu_error" (a failing
+FMU call stops the run cleanly: reason "plant_fmu_error", exit 2).
 
 `--fault` switches plant-side faults on for a window of plant steps (hil.controller.faults.PlantFaults:
 frozen_sensor, adc_range, invalid_speed, overvoltage, serial_garbage); the STOPPED summary
@@ -202,9 +199,7 @@ class PlantServer:
         self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
         gen = config.params.generator
         self._r_of_code = tuple(gen.digipot_resistance_ohm(code) for code in range(256))  # the 8-bit digipot
-        self._code_of_r = {}
-        for code, r in enumerate(self._r_of_code):
-            self._code_of_r.setdefault(r, code)
+        self._code_of_r = {r: code for code, r in reversed(tuple(enumerate(self._r_of_code)))}  # first code of an R
         self._passive_code = min(range(256), key=lambda c: abs(self._r_of_code[c] - gen.passive_resistance_ohm))
         self._reset(config.seed)
 
@@ -214,7 +209,7 @@ class PlantServer:
         self.seed = seed
         road = iso8608_road(cfg.road_class, cfg.speed_m_s, cfg.duration_s, CONTROL_PERIOD_S, seed)
         if cfg.fmu is not None:
-            if self.plant is not None:
+            if self.plant is not None:  # the previous run's instance
                 self.plant.close()
             self.plant = FmuPlant(cfg.fmu, cfg.params, road, control_period_s=CONTROL_PERIOD_S,
                                   code_of_r=self._code_of_r, supercap_initial_v=cfg.supercap_initial_v)
@@ -545,9 +540,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.speed > speed_max:
             raise InputError(f"--speed {args.speed!r}: expected at most {speed_max:g} m/s (EHA_SENSOR_B's "
                              f"VehicleSpeed range in the DBC)")
-        if args.plant_fmu is not None and args.substeps is not None:
-            raise InputError("--substeps: not with --plant-fmu (the FMU integrates its own step)")
-        fmu = fmu_from_args(args, "road")
+        fmu = fmu_from_args(args, "road", substeps=args.substeps)
         config = PlantConfig(params=params, road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
                              mode=MODES[args.mode],
@@ -591,10 +584,8 @@ def main(argv: list[str] | None = None) -> int:
         summary["faults"] = [spec.to_arg() for spec in faults.specs]
         summary["fault_steps"] = faults.applied_steps
     if config.fmu is not None:
-        summary["plant_fmu"] = config.fmu.describe()
-        summary["plant_fmu_error"] = server.fmu_error
+        summary.update(plant_fmu=config.fmu.describe(), plant_fmu_error=server.fmu_error)
         server.plant.close()
-        config.fmu.close()
     out("STOPPED " + json.dumps(summary))
     if server.fmu_error is not None:
         print(f"plant_server: {server.fmu_error}", file=sys.stderr, flush=True)
