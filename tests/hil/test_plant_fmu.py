@@ -203,3 +203,63 @@ def _plant_run(out: Path, fmu: Path, mapping: Path) -> str:
                                        supercap_initial_v=8.0, plant_fmu=str(fmu), fmu_map=str(mapping)))
     assert outcome.record["status"] == "complete"
     return outcome.record["plant"]["reason"]
+
+
+def test_a_campaign_runs_our_plant_fmu_to_the_native_figures(our_fmu, work):
+    campaign = work / "fmu_campaign.toml"
+    base = """[[matrix]]
+mode = "wire"
+road = "C"
+speed_m_s = 20.0
+duration_s = 0.6
+seed_range = [1, 2]
+supercap_initial_v = 8.95
+"""
+    campaign.write_text(f'schema = "eha-campaign"\nversion = 1\nname = "fmu"\n\n{base}\n{base}'
+                        f'plant_fmu = "{our_fmu.name}"\n', encoding="utf-8")
+    out = work / "campaign"
+    r = _eha("campaign", str(campaign), "--out", str(out), timeout=400)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 4
+    native = {r["axes"]["seed"]: r for r in rows if not r["axes"]["plant_fmu"]}
+    fmu = {r["axes"]["seed"]: r for r in rows if r["axes"]["plant_fmu"]}
+    assert set(native) == set(fmu) == {1, 2} and all(Path(r["axes"]["plant_fmu"]) == our_fmu for r in fmu.values())
+    for seed, row in fmu.items():
+        # the same plant through the FMU: every figure and verdict of the native scenario
+        assert row["metrics"]["sigma_a"] == native[seed]["metrics"]["sigma_a"]
+        assert row["metrics"]["supercap_bank_v_max"] == native[seed]["metrics"]["supercap_bank_v_max"]
+        assert {k: v["verdict"] for k, v in row["invariants"].items()} == \
+               {k: v["verdict"] for k, v in native[seed]["invariants"].items()}
+
+
+def test_a_campaign_refuses_a_bad_plant_fmu_before_it_runs(quarter_car, work):
+    fmu, _ = quarter_car
+    campaign = work / "bad_fmu_campaign.toml"
+    campaign.write_text(f"""schema = "eha-campaign"
+version = 1
+name = "bad"
+
+[[matrix]]
+mode = "wire"
+road = "C"
+speed_m_s = 20.0
+duration_s = 0.2
+seed_range = [1, 1]
+plant_fmu = "{fmu}"
+""", encoding="utf-8")
+    r = _eha("campaign", str(campaign), "--out", str(work / "bad_campaign"), timeout=60)
+    assert r.returncode == 2 and "matrix[1].plant_fmu" in r.stderr and "road_velocity_m_s" in r.stderr
+
+
+def test_the_fault_matrix_on_our_plant_fmu_detects_as_on_the_native_plant(our_fmu, work):
+    keys = ("detected", "detected_by", "safe_tick", "ticks_to_safe", "recovered", "recovery_ticks", "cleared_at_tick")
+    results = []
+    for name, extra in (("native", ()), ("fmu", ("--plant-fmu", str(our_fmu)))):
+        out = work / f"faults_{name}.json"
+        r = _eha("faults", "--only", "frozen_sensor", "--only", "supercap_overvoltage", "--json", str(out), *extra,
+                 timeout=300)
+        assert r.returncode == 0, r.stderr
+        results.append({f["fault"]: {k: f[k] for k in keys} for f in json.loads(out.read_text())["faults"]})
+    assert results[0] == results[1]
+    assert all(f["detected"] and f["recovered"] for f in results[1].values())

@@ -340,13 +340,14 @@ def _plant_fmu_ref(src: str, where: str, m: dict, base: Path, modes: list) -> tu
         return "", ""
     if "inprocess" in modes:
         raise _fail(src, f"{where}.plant_fmu", "an FMU plant runs in the plant process: mode [\"wire\"] only")
-    paths = [str(p if p.is_absolute() else (base / p).resolve()) for p in map(Path, (fmu, fmu_map)) if str(p)]
+    fmu, fmu_map = (str(p if p.is_absolute() else (base / p).resolve()) if v else ""
+                    for v, p in ((v, Path(v)) for v in (fmu, fmu_map)))
     from hil.plant.fmu import open_plant_fmu
     try:
-        open_plant_fmu(paths[0], paths[1] if len(paths) > 1 else None).close()
+        open_plant_fmu(fmu, fmu_map or None).close()
     except InputError as exc:
         raise _fail(src, f"{where}.plant_fmu", str(exc)) from None
-    return paths[0], (paths[1] if len(paths) > 1 else "")
+    return fmu, fmu_map
 
 
 def load_campaign(path: str | Path) -> Campaign:
