@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("tools.commands.demo", "the main job: plant process + lockstep session over the wire + report"),
     "export": ("tools.commands.export", "C header(s) and golden vectors for the firmware"),
     "export-fmu": ("tools.commands.export_fmu", "our plant as an FMI 2.0 co-simulation FMU (docs/fmi.md)"),
+    "cosim": ("tools.commands.cosim", "FMI co-simulation of the firmware FMU and a plant FMU (docs/fmi.md)"),
     "gains": ("tools.commands.gains", "design the LQG gain table and regenerate firmware_py constants"),
     "faults": ("tools.commands.faults", "the fault-injection matrix over the wire"),
     "rig": ("tools.commands.rig", "real-time session against a bench rig through any python-can interface"),
