@@ -28,6 +28,7 @@ into FirmwareBuildError).
     |       Mf4FormatError                                           (tools)
     |   +-- TuneInputError            tools.tune.study: a tuning-study request that cannot be run
     |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
+    |   +-- CosimError                tools.fmi.cosim: a firmware FMU that cannot be run or a call that failed
     |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file
     +-- TransportError                a link failed (device, peer, plant process)
     |   +-- TransportClosedError      the peer closed the link
