@@ -24,13 +24,14 @@ session's, row for row.
 from __future__ import annotations
 
 import collections
+import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from eha_common.errors import InputError
 from eha_common.fileio import write_text_atomic
-from firmware_py.hal import ADC_CHANNELS, ADC_SUPERCAP_V, HAL_OK
+from firmware_py.hal import ADC_CHANNEL_NAMES, ADC_CHANNELS, ADC_SUPERCAP_V, HAL_OK
 from hil.plant.fmu import FmuPlant, FmuRunError, open_plant_fmu
 from hil.plant.server import TRUTH_FIELDS, write_truth_csv
 from hil.wire.protocol import CONTROL_PERIOD_S
@@ -109,9 +110,9 @@ class FirmwareFmu:
             said = f"; the FMU said: {' | '.join(self.messages)}" if self.messages else ""
             raise CosimError(f"{self.path}: {what} failed at tick {getattr(self, 'k', 0)}: {exc}{said}") from None
 
-    def tick(self, inputs: list[int]) -> dict:
-        """One doStep with the inputs in INPUTS order; the outputs by name."""
-        self._call("set inputs", self.slave.setInt32, self._in, inputs)
+    def tick(self, inputs: dict[str, int]) -> dict:
+        """One doStep with the inputs by name (every one of INPUTS); the outputs by name."""
+        self._call("set inputs", self.slave.setInt32, self._in, [int(inputs[v.name]) for v in INPUTS])
         self._call("doStep", self.slave.doStep, self.t, CONTROL_PERIOD_S)
         self.k += 1
         self.t = self.k * CONTROL_PERIOD_S
@@ -125,11 +126,13 @@ class FirmwareFmu:
             self.slave.freeInstance()
         except Exception:   # noqa: BLE001 - a failed FMU may refuse to terminate
             pass
+        shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
 def run_cosim(c: Cosim) -> dict:
     """The co-simulation of `c`: {"truth": rows (the truth file's), "commands": [(code, a, b)] per
     tick, "faults": the firmware's fault word per tick}."""
+    fw = FirmwareFmu(c.firmware_fmu, c.policy)   # the firmware first: a wrong file is refused before the plant
     plant_fmu = open_plant_fmu(c.plant_fmu, c.fmu_map)
     gen = c.params.generator
     r_of_code = tuple(gen.digipot_resistance_ohm(code) for code in range(256))
@@ -141,8 +144,8 @@ def run_cosim(c: Cosim) -> dict:
         plant = FmuPlant(plant_fmu, c.params, road, control_period_s=CONTROL_PERIOD_S, code_of_r=code_of_r,
                          supercap_initial_v=c.supercap_initial_v)
     except FmuRunError as exc:
+        fw.close()
         raise CosimError(str(exc)) from None
-    fw = FirmwareFmu(c.firmware_fmu, c.policy)
     sensors = SensorModel(seed=c.seed)
     held_code, held_a, held_b = 255, False, False
     slow = (0, 0)
@@ -162,7 +165,8 @@ def run_cosim(c: Cosim) -> dict:
             if k % SLOW_EVERY == 0:
                 slow = (counts[ADC_SUPERCAP_V], speed)
             adc = [slow[0] if i == ADC_SUPERCAP_V else counts[i] for i in range(ADC_CHANNELS)]
-            out = fw.tick([HAL_OK, *adc, HAL_OK, slow[1]])
+            out = fw.tick({"adc_status": HAL_OK, "speed_status": HAL_OK, "speed_raw": slow[1],
+                           **{f"adc_{name}": adc[i] for i, name in enumerate(ADC_CHANNEL_NAMES)}})
             code, a, b = int(out["digipot_code"]), bool(out["gate_a"]), bool(out["gate_b"])
             commands.append((code, int(a), int(b)))
             faults.append(int(out["fault"]))
