@@ -38,7 +38,7 @@ from plant_sim.plant import OUTPUT_FIELDS, PlantOutputs, outputs_from_values
 from plant_sim.road import Road
 
 __all__ = ["FmuBenchPlant", "FmuError", "FmuPlant", "FmuRunError", "PlantFmu", "add_fmu_arguments", "fmu_from_args",
-           "open_plant_fmu"]
+           "free_instance", "open_plant_fmu"]
 
 
 class FmuRunError(FmuError):
@@ -191,13 +191,28 @@ def open_plant_fmu(path: str | Path, mapping_path: str | Path | None = None, mod
     atexit.register(fmu.close)   # the extracted copy goes with the process, however it ends
     try:   # an instance now: a missing binary or a refusing initialisation is exit 2, before the run
         slave, _ = fmu.instance()
-        slave.terminate()
-        slave.freeInstance()
+        free_instance(slave)
     except Exception as exc:
         fmu.close()
         text = str(exc)
         raise FmuError(text if text.startswith(str(path)) else f"{path}: {text}") from None
     return fmu
+
+
+def free_instance(slave) -> None:
+    """Terminate and free an fmpy slave's instance, its shared library left loaded. fmpy's
+    freeInstance also unloads the library (dlclose); a library that made objects in this
+    interpreter (pythonfmu's embeds the host's Python) must not go while the interpreter lives:
+    it goes with the process. A failed FMU may refuse to terminate: its instance is freed anyway."""
+    try:
+        slave.terminate()
+    except Exception:  # noqa: BLE001
+        pass
+    try:
+        free = slave.fmi3FreeInstance if hasattr(slave, "fmi3FreeInstance") else slave.fmi2FreeInstance
+        free(slave.component)
+    except Exception:  # noqa: BLE001
+        pass
 
 
 def _check_variables(path: Path, m: FmuMapping, variables: Mapping[str, Any]) -> None:
@@ -369,11 +384,7 @@ class FmuPlant:
             raise FmuRunError("the FMU asked to terminate the simulation")
 
     def close(self) -> None:
-        try:
-            self.slave.terminate()
-            self.slave.freeInstance()
-        except Exception:   # a failed FMU may refuse to terminate; its instance is gone with the process
-            pass
+        free_instance(self.slave)
 
 
 class FmuBenchPlant:
@@ -450,11 +461,7 @@ class FmuBenchPlant:
                            float(got["current_a"]), float("nan"))
 
     def close(self) -> None:
-        try:
-            self.slave.terminate()
-            self.slave.freeInstance()
-        except Exception:
-            pass
+        free_instance(self.slave)
 
 
 def add_fmu_arguments(ap) -> None:

@@ -32,7 +32,7 @@ from pathlib import Path
 from eha_common.errors import InputError
 from eha_common.fileio import write_text_atomic
 from firmware_py.hal import ADC_CHANNEL_NAMES, ADC_CHANNELS, ADC_SUPERCAP_V, HAL_OK
-from hil.plant.fmu import FmuPlant, FmuRunError, open_plant_fmu
+from hil.plant.fmu import FmuPlant, FmuRunError, free_instance, open_plant_fmu
 from hil.plant.server import TRUTH_FIELDS, write_truth_csv
 from hil.wire.protocol import CONTROL_PERIOD_S
 from plant_sim.params import ParamSet
@@ -121,11 +121,7 @@ class FirmwareFmu:
         return out
 
     def close(self) -> None:
-        try:
-            self.slave.terminate()
-            self.slave.freeInstance()
-        except Exception:   # noqa: BLE001 - a failed FMU may refuse to terminate
-            pass
+        free_instance(self.slave)
         shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
