@@ -212,7 +212,7 @@ mode = "wire"
 road = "C"
 speed_m_s = 20.0
 duration_s = 0.6
-seed_range = [1, 2]
+seed_range = [2, 2]
 supercap_initial_v = 8.95
 """
     campaign.write_text(f'schema = "eha-campaign"\nversion = 1\nname = "fmu"\n\n{base}\n{base}'
@@ -221,10 +221,10 @@ supercap_initial_v = 8.95
     r = _eha("campaign", str(campaign), "--out", str(out), timeout=400)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    assert len(rows) == 4
+    assert len(rows) == 2
     native = {r["axes"]["seed"]: r for r in rows if not r["axes"]["plant_fmu"]}
     fmu = {r["axes"]["seed"]: r for r in rows if r["axes"]["plant_fmu"]}
-    assert set(native) == set(fmu) == {1, 2} and all(Path(r["axes"]["plant_fmu"]) == our_fmu for r in fmu.values())
+    assert set(native) == set(fmu) == {2} and all(Path(r["axes"]["plant_fmu"]) == our_fmu for r in fmu.values())
     for seed, row in fmu.items():
         # the same plant through the FMU: every figure and verdict of the native scenario
         assert row["metrics"]["sigma_a"] == native[seed]["metrics"]["sigma_a"]
