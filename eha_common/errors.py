@@ -15,6 +15,8 @@ into FirmwareBuildError).
     |   +-- LogFormatError            hil.wire.log
     |   +-- FaultSpecError            hil.wire.protocol
     |   +-- BenchArgumentError        hil.wire.protocol
+    |   +-- FmuError                  hil.plant.fmu_map: a plant FMU or its mapping file (docs/fmi.md)
+    |   |   +-- FmuRunError           hil.plant.fmu: a call of the plant FMU failed
     |   +-- TransportConfigError      hil.transport.base
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
@@ -27,6 +29,7 @@ into FirmwareBuildError).
     |       Mf4FormatError, A2lOptionError                           (tools)
     |   +-- TuneInputError            tools.tune.study: a tuning-study request that cannot be run
     |   +-- CampaignFileError         tools.campaign.spec: a campaign file key that cannot be run
+    |   +-- CosimError                tools.fmi.cosim: a firmware FMU that cannot be run or a call that failed
     |   +-- CampaignResumeError       tools.campaign.results: an --out of another campaign file
     +-- TransportError                a link failed (device, peer, plant process)
     |   +-- TransportClosedError      the peer closed the link

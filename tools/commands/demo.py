@@ -70,6 +70,7 @@ from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
 from plant_sim.storage import SECONDS_PER_HOUR, StorageCoefficients, battery_ocv, load_path
+from tools.cliargs import add_plant_fmu_arguments, check_plant_fmu_arguments
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.plots import new_figure, save_png
 from tools.outputs.report import demo_report
@@ -136,6 +137,18 @@ def figures(truth: dict[str, np.ndarray], co: PlantCoefficients, capacitance_f: 
         # the real efficiency (harvested over what the damper dissipated) beside the paper's eq (22)
         "eta_actual_damper_pct": 100.0 * m["eta_actual_damper"],
     }
+
+
+def _missing_as_null(obj):
+    """NaN (a figure of a truth column the plant did not fill: an FMU plant's, docs/fmi.md) as
+    JSON null, everything else as it is."""
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _missing_as_null(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_missing_as_null(v) for v in obj]
+    return obj
 
 
 def _change(before: float, after: float) -> str:
@@ -249,6 +262,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                         help=f"plant-side fault in both sessions over plant steps START..END-1 (1 ms each; no END: "
                              f"to the end), repeatable: {', '.join(PLANT_FAULTS)} (docs/wire.md#the-plant-process)")
+    add_plant_fmu_arguments(parser)
     add_live_arguments(parser)
     add_xcp_arguments(parser, "controlled session")
     parser.add_argument("--discharge-topology", choices=("set", "literal", "bypass"), default="bypass",
@@ -274,7 +288,7 @@ def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks:
                                        supercap_initial_v=args.supercap_initial_v, policy=policy,
                                        firmware=args.firmware,
                                        log_name="frames.asc" if args.log_format == "asc" else "frames.blf",
-                                       plant_faults=faults),
+                                       plant_faults=faults, plant_fmu=args.plant_fmu, fmu_map=args.fmu_map),
                            progress=progress, stop=stop, live=live, xcp=xcp,
                            xcp_wait_s=args.xcp_wait if xcp is not None else 0.0)
     m = outcome.record["metrics"]
@@ -305,6 +319,7 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
         raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
     faults = plant_faults(args.fault, int(round(args.duration * 1000)))
+    check_plant_fmu_arguments(args)
     xcp = xcp_from_args(args)
     try:
         if xcp is not None:
@@ -339,6 +354,11 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live, xcp=No
                                live.session(name) if live is not None else None,
                                xcp if name == "controlled" else None)
             records[name] = outcome
+            fmu_error = (outcome.record.get("plant") or {}).get("plant_fmu_error")
+            if fmu_error:
+                print(f"eha demo: {name}: the plant stopped at step {outcome.record['plant']['steps']}: {fmu_error}; "
+                      f"logs and records in {out}/ (no report)", file=sys.stderr)
+                return 2
             if not stop.requested:
                 truths[name] = read_truth(outcome.truth_path)
     if args.log_format == "mf4":
@@ -375,7 +395,7 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live, xcp=No
     html = demo_report(out, {n: o.record for n, o in records.items()}, truths,
                        report_rows(figs["passive"], figs["controlled"]), pngs)
     wall = time.perf_counter() - t_start
-    write_json_atomic(out / "demo_report.json", {
+    write_json_atomic(out / "demo_report.json", _missing_as_null({
         "schema": "eha-demo", "version": 1, "duration_s": args.duration, "road_class": road, "speed_m_s": speed,
         "seed": args.seed, "params": params_arg, "params_hash": params.hash, "discharge_topology": topology,
         "supercap_initial_v": args.supercap_initial_v, "passive": figs["passive"], "controlled": figs["controlled"],
@@ -383,8 +403,15 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live, xcp=No
         "sessions": {name: {"log": str(o.log_path), "record": str(o.record_path), "truth": str(o.truth_path),
                             "metrics": o.record["metrics"]} for name, o in records.items()},
         "plots": [str(p) for p in pngs], "report_html": str(html),
-        **({"xcp": records["controlled"].record["xcp"]} if xcp is not None else {}),
-    })
+    check_plant_fmu_arguments(args)
+    xcp = xcp_from_args(args)
+    try:
+        if xcp is not None:
+            print(f"XCP {xcp.url} (the controlled session's firmware; A2L: eha a2l --out FILE)", flush=True)
+        return run_with_live(args, "demo", lambda live: _run(args, params, faults, live, xcp))
+    finally:
+        if xcp is not None:
+            xcp.close()
     print(f"[demo] wrote {out}/: controlled/ and passive/ (frames.blf, session.json, plant_truth.csv), "
           f"{', '.join(p.name for p in pngs)}, demo_report.json, report.html ({wall:.1f} s)")
     return 0
