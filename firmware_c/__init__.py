@@ -3,9 +3,11 @@ and a ctypes binding of its shared library with the surface of firmware_py's Con
 
     from firmware_c import Controller          # the C build, built by `make c-lib`
     ctl = Controller(policy=0)                 # POLICY_LQG; 1 paper rule, 2 passive
-    fault = ctl.tick(hal)                      # or ctl.step(adc_status, counts, speed_status, speed_raw)
+    fault = ctl.tick(hal)                      # or ctl.step(adc_status, counts, speed_status, speed_raw
+                                               #             [, mode_status, mode_raw])
     ctl.digipot_code, ctl.gate_a, ctl.gate_b, ctl.fault, ctl.em_state, ctl.force_cmd_n,
-    ctl.speed_bin, ctl.estimate                # the outputs, read from the C struct
+    ctl.speed_bin, ctl.estimate, ctl.drive_mode, ctl.mode_fading, ctl.mode_rejects
+                                               # the outputs, read from the C struct
     ctl.reset()
 
 A session can hand either Controller to the same HAL. This package is standard library only
@@ -16,7 +18,7 @@ compiler at import (the library is built once by make, with the strict flags, an
 file is what the tests, the sanitizer replay and the coverage run exercise). cffi's API mode
 would compile a CPython extension per interpreter, which ties the build to the Python headers
 and adds a dependency; its ABI mode calls through libffi as ctypes does and gains nothing
-here. One step is one foreign call with five scalar arguments; the outputs are read in place
+here. One step is one foreign call with seven scalar arguments; the outputs are read in place
 from the controller struct (its output block is declared below and checked against the
 library's eha_layout() at load), so no copy is made per tick.
 
@@ -62,11 +64,16 @@ class _Outputs(ctypes.Structure):
         ("force_cmd_n", ctypes.c_float),
         ("estimate", ctypes.c_float * _NX),
         ("adc_clipped", ctypes.c_uint8),
+        ("drive_mode", ctypes.c_uint8),
+        ("mode_fading", ctypes.c_uint8),
+        ("mode_rejects", ctypes.c_uint16),
     ]
 
 
 _LAYOUT_FIELDS = ("digipot_code", "gate_a", "gate_b", "em_state", "fault", "speed_bin", "force_cmd_n", "estimate",
-                  "adc_clipped")
+                  "adc_clipped", "drive_mode", "mode_fading", "mode_rejects")
+_HAL_STALE = 1           # the mode input's default: no news
+_MODE_BALANCED = 1
 
 
 def library_path() -> Path:
@@ -91,7 +98,7 @@ class _Library:
         lib.eha_init.restype = i32
         lib.eha_reset.argtypes = [vp]
         lib.eha_reset.restype = None
-        lib.eha_step.argtypes = [vp, i32, vp, i32, u16]
+        lib.eha_step.argtypes = [vp, i32, vp, i32, u16, i32, ctypes.c_uint8]
         lib.eha_step.restype = u16
         lib.eha_internal_fault.argtypes = [vp]
         lib.eha_internal_fault.restype = None
@@ -155,17 +162,22 @@ class Controller:
         self.adc_counts = array("H", bytes(2 * _NCH))
         self._adc_counts_addr = self.adc_counts.buffer_info()[0]
         self.speed_buffer = array("H", bytes(2))
+        self.mode_buffer = array("B", bytes(1))
 
     # ------------------------------------------------------------------ entry points
     def reset(self) -> None:
         self._lib.eha_reset(self._c)
 
-    def step(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> int:
-        """One tick from the HAL's four inputs; returns the fault word."""
+    def step(self, adc_status: int, counts, speed_status: int, speed_raw: int, mode_status: int = _HAL_STALE,
+             mode_raw: int = _MODE_BALANCED) -> int:
+        """One tick from the HAL's inputs (the mode input defaults to no news); returns the
+        fault word."""
         try:
             a = int(adc_status)
             s = int(speed_status)
             r = int(speed_raw)
+            ms = int(mode_status)
+            mr = int(mode_raw)
             n0 = int(counts[0])
             n1 = int(counts[1])
             n2 = int(counts[2])
@@ -177,17 +189,21 @@ class Controller:
         if not (0 <= n0 <= 0xFFFF and 0 <= n1 <= 0xFFFF and 0 <= n2 <= 0xFFFF and 0 <= n3 <= 0xFFFF
                 and 0 <= n4 <= 0xFFFF and 0 <= r <= 0xFFFF):
             raise ValueError(f"counts {[n0, n1, n2, n3, n4]} and speed {r} must be uint16 (0..65535)")
+        if not 0 <= mr <= 0xFF:
+            raise ValueError(f"mode {mr} must be uint8 (0..255)")
         if not _INT32_MIN <= a <= _INT32_MAX:
             a = _UNKNOWN_STATUS
         if not _INT32_MIN <= s <= _INT32_MAX:
             s = _UNKNOWN_STATUS
+        if not _INT32_MIN <= ms <= _INT32_MAX:
+            ms = _UNKNOWN_STATUS
         buf = self._counts
         buf[0] = n0
         buf[1] = n1
         buf[2] = n2
         buf[3] = n3
         buf[4] = n4
-        return self._step(self._c, a, self._counts_addr, s, r)
+        return self._step(self._c, a, self._counts_addr, s, r, ms, mr)
 
     def tick(self, hal) -> int:
         """One control period against a Hal (firmware_py.hal): the reads, the C step, the writes.
@@ -195,11 +211,14 @@ class Controller:
         try:
             a = int(hal.read_adc(self.adc_counts))
             s = int(hal.read_speed(self.speed_buffer))
+            m = int(hal.read_mode(self.mode_buffer))
             if not _INT32_MIN <= a <= _INT32_MAX:
                 a = _UNKNOWN_STATUS
             if not _INT32_MIN <= s <= _INT32_MAX:
                 s = _UNKNOWN_STATUS
-            self._step(self._c, a, self._adc_counts_addr, s, self.speed_buffer[0])
+            if not _INT32_MIN <= m <= _INT32_MAX:
+                m = _UNKNOWN_STATUS
+            self._step(self._c, a, self._adc_counts_addr, s, self.speed_buffer[0], m, self.mode_buffer[0])
         except Exception:  # noqa: BLE001 - the top-level catch of Controller.tick
             self._lib.eha_internal_fault(self._c)
         out = self._out
@@ -247,6 +266,21 @@ class Controller:
     def adc_clipped(self) -> int:
         """CLIP_* bits: the channels that read their sensor's full-scale count this tick."""
         return self._out.adc_clipped
+
+    @property
+    def drive_mode(self) -> int:
+        """MODE_*: the regulator table in use."""
+        return self._out.drive_mode
+
+    @property
+    def mode_fading(self) -> int:
+        """1 while a mode switch's cross-fade runs."""
+        return self._out.mode_fading
+
+    @property
+    def mode_rejects(self) -> int:
+        """Ticks whose mode input was unusable (saturating at 65535)."""
+        return self._out.mode_rejects
 
     @property
     def estimate(self) -> array:

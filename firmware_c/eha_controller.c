@@ -50,6 +50,8 @@ EHA_STATIC_ASSERT(rmax_code, EHA_DIGIPOT_CODE_RMAX >= EHA_DIGIPOT_CODE_MIN
                   && EHA_DIGIPOT_CODE_RMAX <= EHA_DIGIPOT_CODE_MAX);
 EHA_STATIC_ASSERT(code_min, EHA_DIGIPOT_CODE_MIN == 0);
 EHA_STATIC_ASSERT(fault_bits, EHA_FAULT_INTERNAL == (1u << (EHA_NFAULT - 1)));
+EHA_STATIC_ASSERT(modes, EHA_MODE_COUNT == 3 && EHA_MODE_START >= 0 && EHA_MODE_START < EHA_MODE_COUNT);
+EHA_STATIC_ASSERT(fade_ticks, EHA_MODE_FADE_TICKS >= 1);
 
 /* Where the Python tick raises (see the contract above). */
 #define EHA_RAISES (-1)
@@ -97,6 +99,17 @@ static int32_t adc_stuck_limit(int32_t i)
 
 /* ------------------------------------------------------------------ state */
 
+/* Copy the active bin's regulator rows of the mode in use and of the mode a fade leaves into
+ * their buffers (on a bin change and on a mode switch). */
+static void select_mode_gains(eha_controller_t *c)
+{
+    int32_t i;
+    for (i = 0; i < EHA_NX; i++) {
+        c->k[i] = EHA_GT_MODE_K[c->drive_mode][c->speed_bin][i];
+        c->k_from[i] = EHA_GT_MODE_K[c->mode_from][c->speed_bin][i];
+    }
+}
+
 /* Copy bin b's gains into the active buffers (the tick calls it only on a bin change). */
 static void select_bin(eha_controller_t *c, int32_t b)
 {
@@ -117,9 +130,9 @@ static void select_bin(eha_controller_t *c, int32_t b)
             c->nf[s * EHA_NX + i] = EHA_GT_NF[b][s][i];
         }
         c->bd[i] = EHA_GT_BD[b][i];
-        c->k[i] = EHA_GT_K[b][i];
     }
     c->speed_bin = (uint16_t)b;
+    select_mode_gains(c);
 }
 
 int32_t eha_init(eha_controller_t *c, int32_t policy)
@@ -178,6 +191,12 @@ void eha_reset(eha_controller_t *c)
     c->gate_a = 0u;
     c->gate_b = 0u;
     c->force_cmd_n = 0.0f;
+    c->drive_mode = (uint8_t)EHA_MODE_START;
+    c->mode_req = EHA_MODE_START;
+    c->mode_from = EHA_MODE_START;
+    c->fade_j = 0;
+    c->mode_fading = 0u;
+    c->mode_rejects = 0u;
     select_bin(c, 0);
 }
 
@@ -397,6 +416,39 @@ static uint16_t speed_checks(eha_controller_t *c, int32_t speed_status, uint16_t
         c->speed_have = 1;
     }
     return cond;
+}
+
+/* ------------------------------------------------------------------ 2b. mode_checks */
+
+/* The drive-mode input: EHA_HAL_OK with a value that names a mode is the new request;
+ * EHA_HAL_STALE is no news; EHA_HAL_ERROR (or an unknown status) and a value that names no
+ * mode count in mode_rejects, never a fault, and the last valid request stays. A request other
+ * than the mode in use switches the regulator table at this tick and starts the cross-fade,
+ * unless one is running (it waits for its end). */
+static void mode_checks(eha_controller_t *c, int32_t mode_status, uint8_t mode_raw)
+{
+    if (mode_status == EHA_HAL_OK) {
+        if ((int32_t)mode_raw < EHA_MODE_COUNT) {
+            c->mode_req = (int32_t)mode_raw;
+        } else if (c->mode_rejects < (uint16_t)EHA_MODE_REJECTS_MAX) {
+            c->mode_rejects = (uint16_t)(c->mode_rejects + 1u);
+        } else {
+            /* saturated */
+        }
+    } else if (mode_status != EHA_HAL_STALE) {
+        if (c->mode_rejects < (uint16_t)EHA_MODE_REJECTS_MAX) {
+            c->mode_rejects = (uint16_t)(c->mode_rejects + 1u);
+        }
+    } else {
+        /* no news */
+    }
+    if (c->fade_j == 0 && c->mode_req != (int32_t)c->drive_mode) {
+        c->mode_from = (int32_t)c->drive_mode;
+        c->drive_mode = (uint8_t)c->mode_req;
+        c->fade_j = 1;
+        c->mode_fading = 1u;
+        select_mode_gains(c);
+    }
 }
 
 /* ------------------------------------------------------------------ 3. gain_lookup */
@@ -722,7 +774,7 @@ static void fault_manager(eha_controller_t *c, uint16_t cond, int32_t code, uint
 /* ------------------------------------------------------------------ the tick */
 
 uint16_t eha_step(eha_controller_t *c, int32_t adc_status, const uint16_t counts[EHA_NCH],
-                  int32_t speed_status, uint16_t speed_raw)
+                  int32_t speed_status, uint16_t speed_raw, int32_t mode_status, uint8_t mode_raw)
 {
     uint16_t cond;
     double x[EHA_NX];
@@ -734,6 +786,7 @@ uint16_t eha_step(eha_controller_t *c, int32_t adc_status, const uint16_t counts
     int32_t i;
     cond = adc_checks(c, adc_status, counts);
     cond = (uint16_t)(cond | speed_checks(c, speed_status, speed_raw));
+    mode_checks(c, mode_status, mode_raw);
     if (gain_lookup(c) == EHA_RAISES) {
         eha_internal_fault(c);
         return c->fault;
@@ -744,6 +797,20 @@ uint16_t eha_step(eha_controller_t *c, int32_t adc_status, const uint16_t counts
     }
     f_lqg = -((double)c->k[0] * x[0] + (double)c->k[1] * x[1] + (double)c->k[2] * x[2]
               + (double)c->k[3] * x[3] + (double)c->k[4] * x[4]);
+    if (c->fade_j > 0) {
+        /* the cross-fade of a switch: tick j of N blends the two modes' laws on the same
+         * estimate, weight j / N on the new one; tick N is the new law alone */
+        if (c->fade_j < EHA_MODE_FADE_TICKS) {
+            double f_from = -((double)c->k_from[0] * x[0] + (double)c->k_from[1] * x[1]
+                              + (double)c->k_from[2] * x[2] + (double)c->k_from[3] * x[3]
+                              + (double)c->k_from[4] * x[4]);
+            f_lqg = f_from + ((double)c->fade_j / (double)EHA_MODE_FADE_TICKS) * (f_lqg - f_from);
+            c->fade_j++;
+        } else {
+            c->fade_j = 0;
+            c->mode_fading = 0u;
+        }
+    }
     v_rel = x[1] - x[3];
     fmag = semi_active_law(c, f_lqg, v_rel, x[1]);
     code = (fmag >= 0.0) ? force_to_code(c, fmag, v_rel) : c->hold_code;
@@ -770,6 +837,9 @@ void eha_layout(uint32_t out[EHA_LAYOUT_N])
     out[7] = (uint32_t)offsetof(eha_controller_t, force_cmd_n);
     out[8] = (uint32_t)offsetof(eha_controller_t, estimate);
     out[9] = (uint32_t)offsetof(eha_controller_t, adc_clipped);
+    out[10] = (uint32_t)offsetof(eha_controller_t, drive_mode);
+    out[11] = (uint32_t)offsetof(eha_controller_t, mode_fading);
+    out[12] = (uint32_t)offsetof(eha_controller_t, mode_rejects);
 }
 
 const char *eha_build_id(void)

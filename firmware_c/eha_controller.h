@@ -11,7 +11,8 @@
  *   if (eha_init(&ctl, EHA_POLICY_LQG) != 0) { ... bad policy ... }
  *   every period:
  *       status_adc = hal_read_adc(counts); status_speed = hal_read_speed(&speed);
- *       eha_step(&ctl, status_adc, counts, status_speed, speed);
+ *       status_mode = hal_read_mode(&mode);
+ *       eha_step(&ctl, status_adc, counts, status_speed, speed, status_mode, mode);
  *       hal_write_digipot(ctl.digipot_code); hal_set_gates(ctl.gate_a, ctl.gate_b);
  */
 #ifndef EHA_CONTROLLER_H
@@ -26,7 +27,7 @@
 #define EHA_NSUB 8      /* measurement subsets of the filter's update (EHA_CLIP_MEASUREMENTS + 1) */
 
 /* eha_layout(): how many values it writes, in this order */
-#define EHA_LAYOUT_N 10
+#define EHA_LAYOUT_N 13
 
 typedef struct eha_controller {
     /* Outputs after each step: firmware_py's Controller attributes of the same names. This
@@ -40,6 +41,9 @@ typedef struct eha_controller {
     float force_cmd_n;          /* the force the law asked the EHA for, on the sprung mass, + up */
     float estimate[EHA_NX];     /* [x2-x1, x2', x1-z, x1', z] */
     uint8_t adc_clipped;        /* EHA_CLIP_* bits: the channels at their sensor's full scale */
+    uint8_t drive_mode;         /* EHA_MODE_*: the regulator table in use */
+    uint8_t mode_fading;        /* 1 while a mode switch's cross-fade runs */
+    uint16_t mode_rejects;      /* ticks whose mode input was unusable, saturating */
 
     /* State: Controller's private attributes of the same names (without the underscore). */
     int32_t policy;
@@ -50,7 +54,8 @@ typedef struct eha_controller {
     float l[EHA_NSUB * EHA_NX * EHA_NY];
     float ad[EHA_NX * EHA_NX];
     float bd[EHA_NX];
-    float k[EHA_NX];
+    float k[EHA_NX];            /* the mode in use */
+    float k_from[EHA_NX];       /* the mode a running cross-fade leaves */
     float f32[6];               /* [force_meas, force_cmd, speed, supercap terminal, bank estimate,
                                  *  the generator current of the last fresh sample] */
     float y[4];                 /* [x2'', x1'', x2-x1, I] this tick */
@@ -69,6 +74,9 @@ typedef struct eha_controller {
     int32_t resid_count;
     int32_t em_count;
     int32_t em_dead;
+    int32_t mode_req;           /* the last valid drive-mode request */
+    int32_t mode_from;          /* the mode a running fade leaves */
+    int32_t fade_j;             /* tick of the running fade, 1..EHA_MODE_FADE_TICKS; 0: none */
 } eha_controller_t;
 
 /* Constructor: policy EHA_POLICY_LQG, EHA_POLICY_PAPER_RULE or EHA_POLICY_PASSIVE. Returns 0,
@@ -80,9 +88,10 @@ int32_t eha_init(eha_controller_t *c, int32_t policy);
 void eha_reset(eha_controller_t *c);
 
 /* One control period: the HAL's ADC status and 5 counts (EHA_ADC_* order), its speed status
- * and speed (0.01 m/s). Returns the fault word; the outputs are in the struct's first block. */
+ * and speed (0.01 m/s), its drive-mode status and mode (EHA_MODE_*; EHA_HAL_STALE: no news).
+ * Returns the fault word; the outputs are in the struct's first block. */
 uint16_t eha_step(eha_controller_t *c, int32_t adc_status, const uint16_t counts[EHA_NCH],
-                  int32_t speed_status, uint16_t speed_raw);
+                  int32_t speed_status, uint16_t speed_raw, int32_t mode_status, uint8_t mode_raw);
 
 /* EHA_FAULT_INTERNAL (latched until eha_reset) and the safe state. eha_step calls it where the
  * Python tick would raise; a platform calls it from its fault handlers (a driver that cannot
@@ -97,7 +106,7 @@ int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot);
 
 /* For bindings: sizeof(eha_controller_t) and the offsets of the output block, in this order:
  * size, digipot_code, gate_a, gate_b, em_state, fault, speed_bin, force_cmd_n, estimate,
- * adc_clipped. */
+ * adc_clipped, drive_mode, mode_fading, mode_rejects. */
 void eha_layout(uint32_t out[EHA_LAYOUT_N]);
 
 /* The generated constants this build was compiled from:

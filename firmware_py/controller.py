@@ -10,22 +10,29 @@ Public API (stable; the hil sessions and the export build on it):
     fault = ctl.tick(hal)                        # one control period against a Hal:
                                                  #   IN : hal.read_adc(counts), hal.read_speed(speed)
                                                  #   OUT: hal.write_digipot(code), hal.set_gates(a, b)
-    fault = ctl.step(adc_status, counts, speed_status, speed_raw)
+    fault = ctl.step(adc_status, counts, speed_status, speed_raw[, mode_status, mode_raw])
                                                  # the same tick without a HAL (golden vectors,
                                                  # benches): counts = 5 raw ADC counts in
-                                                 # hal.ADC_* order, speed_raw in 0.01 m/s
+                                                 # hal.ADC_* order, speed_raw in 0.01 m/s, the
+                                                 # drive-mode input (default HAL_STALE: no news)
     ctl.reset()                                  # cold start (the only way out of FAULT_INTERNAL)
 
 After each tick the outputs are the attributes `digipot_code` (int 0..255), `gate_a`, `gate_b`
 (bool), `fault` (int, the FAULT_* bit word), and for logging `em_state` (EM_*), `force_cmd_n`
-(float32: the force the law asked the EHA for, on the sprung mass, + up), `speed_bin` (int)
-and `estimate` (array('f') of the 5 estimated states).
+(float32: the force the law asked the EHA for, on the sprung mass, + up), `speed_bin` (int),
+`estimate` (array('f') of the 5 estimated states), `drive_mode` (MODE_*: the regulator table in
+use), `mode_fading` (a switch's cross-fade is running) and `mode_rejects` (ticks whose mode
+input was unusable, saturating at MODE_REJECTS_MAX).
 
 The tick, in hardware order, one method per step; firmware_c/eha_controller.c has one C
 function per step under the same name, so each step reads beside its C twin:
  1. adc_checks: ADC counts -> engineering units (generated calibration constants), range /
     stuck / stale / hung-converter checks, the supercap over-voltage latch.
  2. speed_checks: vehicle speed -> m/s with freshness and validity checks.
+    mode_checks: the drive-mode input (the vehicle frame's DriveMode): a valid fresh value is
+    the requested mode; HAL_ERROR or a value that names no mode is counted (mode_rejects), never
+    a fault, and the request stays. A request other than the mode in use switches the regulator
+    table at this tick, unless a cross-fade is running: then it waits for the fade's end.
  3. gain_lookup: gain-table bin by measured speed, nearest bin of a uniform grid (the Kalman and
     LQR gains are smooth in speed; the grid is fine enough that the step between bins is
     small); select_bin copies the bin's gains in when it changes.
@@ -34,7 +41,8 @@ function per step under the same name, so each step reads beside its C twin:
     filtered white noise whose intensity and corner scale with speed), measurements
     y = [x2'', x1'', x2-x1]; the force input is the one measured through the generator
     current. Prediction only when the sample failed a check; bounds and residual checks.
- 5. semi_active_law: F_lqg = -K X_hat (in _tick), then POLICY_LQG keeps it when it is
+ 5. semi_active_law: F_lqg = -K X_hat (in _tick; for MODE_FADE_TICKS ticks after a switch the
+    blend F_from + (j / N) (F_new - F_from) of the two modes' laws, j = 1..N), then POLICY_LQG keeps it when it is
     dissipative (F v < 0) and POLICY_PAPER_RULE when the paper's test x2' (x2' - x1') > 0
     holds as well; otherwise R_max (the least force; docs/physics.md#item-6). The magnitude is
     limited to [F(R_max), F(R_min)] at the estimated relative velocity. POLICY_PASSIVE holds
@@ -78,6 +86,7 @@ from firmware_py.hal import (
     HAL_STALE,
     Hal,
     new_adc_buffer,
+    new_mode_buffer,
     new_speed_buffer,
 )
 
@@ -85,6 +94,13 @@ from firmware_py.hal import (
 POLICY_LQG = 0          # passivity-clipped LQG (docs/physics.md#item-9)
 POLICY_PAPER_RULE = 1   # the paper's switching test x2' (x2' - x1') > 0, R_max when it fails
 POLICY_PASSIVE = 2      # fixed R at the passive code: the baseline of the comparison
+
+# Drive modes: the regulator table in use (GT_MODE_K's order; the wire's DriveMode values).
+MODE_COMFORT = 0
+MODE_BALANCED = 1
+MODE_HARVEST = 2
+MODE_NAMES = ("comfort", "balanced", "harvest")
+MODE_REJECTS_MAX = 0xFFFF     # mode_rejects saturates here (C: uint16_t)
 
 # Fault word bits (C: uint16_t fault).
 FAULT_NONE = 0x0000
@@ -156,10 +172,16 @@ class Controller:
         self._gt_l = array("f", g.GT_L)
         self._gt_ad = array("f", g.GT_AD)
         self._gt_bd = array("f", g.GT_BD)
-        self._gt_k = array("f", g.GT_K)
+        self._gt_mode_k = array("f", g.GT_MODE_K)
+        if int(g.MODE_COUNT) != len(MODE_NAMES):
+            raise ValueError(f"generated constants have {g.MODE_COUNT} drive modes: expected {len(MODE_NAMES)}")
+        self._mode_start = int(g.MODE_START)
+        self._fade_ticks = int(g.MODE_FADE_TICKS)
+        if not 0 <= self._mode_start < len(MODE_NAMES) or self._fade_ticks < 1:
+            raise ValueError("generated MODE_START outside the modes or MODE_FADE_TICKS < 1")
         if (len(self._gt_m) != nb * ns * _NX * _NX or len(self._gt_nf) != nb * ns * _NX
                 or len(self._gt_l) != nb * ns * _NX * _NY or len(self._gt_ad) != nb * _NX * _NX
-                or len(self._gt_bd) != nb * _NX or len(self._gt_k) != nb * _NX):
+                or len(self._gt_bd) != nb * _NX or len(self._gt_mode_k) != len(MODE_NAMES) * nb * _NX):
             raise ValueError("generated gain table has inconsistent sizes")
         self._bins = nb
         # The active bin's gains, copied on a bin change so the tick indexes with constants
@@ -169,7 +191,8 @@ class Controller:
         self._l = array("f", bytes(4 * ns * _NX * _NY))
         self._ad = array("f", bytes(4 * _NX * _NX))
         self._bd = array("f", bytes(4 * _NX))
-        self._k = array("f", bytes(4 * _NX))
+        self._k = array("f", bytes(4 * _NX))        # the mode in use
+        self._k_from = array("f", bytes(4 * _NX))   # the mode a running cross-fade leaves
         # Calibration (float32 like the DSP's flash constants).
         self._adc_zero = array("f", g.ADC_ZERO_COUNT)
         self._adc_gain = array("f", g.ADC_UNIT_PER_COUNT)
@@ -246,6 +269,7 @@ class Controller:
         self._fault_clear = array("i", bytes(4 * FAULT_BITS))
         self.adc_counts = new_adc_buffer()
         self.speed_buffer = new_speed_buffer()
+        self.mode_buffer = new_mode_buffer()
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -288,12 +312,18 @@ class Controller:
         self.gate_a = False
         self.gate_b = False
         self.force_cmd_n = 0.0
+        self.drive_mode = self._mode_start   # the regulator table in use
+        self._mode_req = self._mode_start    # the last valid request
+        self._mode_from = self._mode_start   # the mode a running fade leaves
+        self._fade_j = 0                     # tick of the running fade, 1..N; 0: none
+        self.mode_fading = 0
+        self.mode_rejects = 0
         self.select_bin(0)
 
     def select_bin(self, b: int) -> None:
         """Copy bin b's gains into the active buffers (the tick calls it only on a bin change)."""
-        m, nf, lg, ad, bd, k = self._m, self._nf, self._l, self._ad, self._bd, self._k
-        gm, gnf, gl, gad, gbd, gk = self._gt_m, self._gt_nf, self._gt_l, self._gt_ad, self._gt_bd, self._gt_k
+        m, nf, lg, ad, bd = self._m, self._nf, self._l, self._ad, self._bd
+        gm, gnf, gl, gad, gbd = self._gt_m, self._gt_nf, self._gt_l, self._gt_ad, self._gt_bd
         ns = CLIP_MEASUREMENTS + 1
         o = b * _NX * _NX
         for i in range(_NX * _NX):
@@ -304,7 +334,6 @@ class Controller:
         o = b * _NX
         for i in range(_NX):
             bd[i] = gbd[o + i]
-            k[i] = gk[o + i]
         o = b * ns * _NX
         for i in range(ns * _NX):
             nf[i] = gnf[o + i]
@@ -312,6 +341,17 @@ class Controller:
         for i in range(ns * _NX * _NY):
             lg[i] = gl[o + i]
         self.speed_bin = b
+        self.select_mode_gains()
+
+    def select_mode_gains(self) -> None:
+        """Copy the active bin's regulator rows of the mode in use and of the mode a fade
+        leaves into their buffers (on a bin change and on a mode switch)."""
+        k, kf, gk = self._k, self._k_from, self._gt_mode_k
+        o = (self.drive_mode * self._bins + self.speed_bin) * _NX
+        of = (self._mode_from * self._bins + self.speed_bin) * _NX
+        for i in range(_NX):
+            k[i] = gk[o + i]
+            kf[i] = gk[of + i]
 
     # ------------------------------------------------------------------ entry points
     def tick(self, hal: Hal) -> int:
@@ -337,7 +377,9 @@ class Controller:
         try:
             adc_status = hal.read_adc(self.adc_counts)
             speed_status = hal.read_speed(self.speed_buffer)
-            self._tick(adc_status, self.adc_counts, speed_status, self.speed_buffer[0])
+            mode_status = hal.read_mode(self.mode_buffer)
+            self._tick(adc_status, self.adc_counts, speed_status, self.speed_buffer[0], mode_status,
+                       self.mode_buffer[0])
         except Exception:  # noqa: BLE001 - the one top-level catch: a tick must never raise
             # (docs/firmware.md); any error here is a firmware or driver bug, and the answer a DSP gives
             # to it is the latched internal fault and the safe state, not a crash of the loop.
@@ -346,7 +388,8 @@ class Controller:
         hal.set_gates(self.gate_a, self.gate_b)
         return self.fault
 
-    def step(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> int:
+    def step(self, adc_status: int, counts, speed_status: int, speed_raw: int, mode_status: int = HAL_STALE,
+             mode_raw: int = MODE_BALANCED) -> int:
         """The tick without a HAL: the same code path as tick() between the reads and the
         writes (golden vectors, benches, replays).
 
@@ -360,6 +403,9 @@ class Controller:
             HAL_OK, HAL_STALE or HAL_ERROR for the vehicle-speed input.
         speed_raw : int
             The vehicle speed in 0.01 m/s.
+        mode_status, mode_raw : int
+            The drive-mode input: HAL_OK with a fresh DriveMode value, HAL_STALE (no new
+            frame: the default, nothing changes) or HAL_ERROR.
 
         Returns
         -------
@@ -372,7 +418,7 @@ class Controller:
             As tick(): a fault is a fault bit and the safe state.
         """
         try:
-            self._tick(adc_status, counts, speed_status, speed_raw)
+            self._tick(adc_status, counts, speed_status, speed_raw, mode_status, mode_raw)
         except Exception:  # noqa: BLE001 - same top-level catch as tick(), same reason
             self.internal_fault()
         return self.fault
@@ -400,16 +446,30 @@ class Controller:
         return self._hold_code
 
     # ------------------------------------------------------------------ the tick
-    def _tick(self, adc_status: int, counts, speed_status: int, speed_raw: int) -> None:
+    def _tick(self, adc_status: int, counts, speed_status: int, speed_raw: int, mode_status: int,
+              mode_raw: int) -> None:
         """The steps in hardware order (C: eha_step). Each step returns the FAULT_* conditions
         it found this tick; the fault manager turns them into the fault word and the outputs."""
         cond = self.adc_checks(adc_status, counts)
         cond |= self.speed_checks(speed_status, speed_raw)
+        self.mode_checks(mode_status, mode_raw)
         self.gain_lookup()
         cond |= self.kalman_update()
         x = self.estimate
         k = self._k
         f_lqg = -(k[0] * x[0] + k[1] * x[1] + k[2] * x[2] + k[3] * x[3] + k[4] * x[4])
+        j = self._fade_j
+        if j > 0:
+            # the cross-fade of a switch: tick j of N blends the two modes' laws on the same
+            # estimate, weight j / N on the new one; tick N is the new law alone
+            if j < self._fade_ticks:
+                kf = self._k_from
+                f_from = -(kf[0] * x[0] + kf[1] * x[1] + kf[2] * x[2] + kf[3] * x[3] + kf[4] * x[4])
+                f_lqg = f_from + (j / self._fade_ticks) * (f_lqg - f_from)
+                self._fade_j = j + 1
+            else:
+                self._fade_j = 0
+                self.mode_fading = 0
         v_rel = x[1] - x[3]
         fmag = self.semi_active_law(f_lqg, v_rel, x[1])
         code = self.force_to_code(fmag, v_rel) if fmag >= 0.0 else self._hold_code
@@ -622,6 +682,30 @@ class Controller:
             self._speed_last_raw = raw
             self._speed_have = 1
         return cond
+
+    # 2b. ---------------------------------------------------------------
+    def mode_checks(self, mode_status: int, mode_raw: int) -> None:
+        """The drive-mode input: HAL_OK with a value that names a mode is the new request;
+        HAL_STALE is no news; HAL_ERROR (or an unknown status) and a value that names no mode
+        count in mode_rejects, never a fault, and the last valid request stays. A request other
+        than the mode in use switches the regulator table at this tick and starts the
+        cross-fade, unless one is running (it waits for its end)."""
+        mode_status = int(mode_status)
+        if mode_status == HAL_OK:
+            raw = int(mode_raw)
+            if 0 <= raw < len(MODE_NAMES):
+                self._mode_req = raw
+            elif self.mode_rejects < MODE_REJECTS_MAX:
+                self.mode_rejects += 1
+        elif mode_status != HAL_STALE:
+            if self.mode_rejects < MODE_REJECTS_MAX:
+                self.mode_rejects += 1
+        if self._fade_j == 0 and self._mode_req != self.drive_mode:
+            self._mode_from = self.drive_mode
+            self.drive_mode = self._mode_req
+            self._fade_j = 1
+            self.mode_fading = 1
+            self.select_mode_gains()
 
     # 3. ----------------------------------------------------------------
     def gain_lookup(self) -> None:

@@ -1,11 +1,12 @@
 """The hardware abstraction layer: the only door between the firmware and the world.
 
-It stands for the four driver calls of the DSP build (C prototypes in the comments). A
+It stands for the five driver calls of the DSP build (C prototypes in the comments). A
 session calls nothing here itself: it hands an object implementing `Hal` to
 `Controller.tick(hal)`, which per control period calls, in this order,
 
     IN   hal.read_adc(counts)    -> status     (once)
          hal.read_speed(speed)   -> status     (once)
+         hal.read_mode(mode)     -> status     (once)
     OUT  hal.write_digipot(code)               (once)
          hal.set_gates(gate_a, gate_b)         (once)
 
@@ -23,6 +24,12 @@ Channel order (index into the `counts` buffer; raw 12-bit ADC counts 0..4095 for
 
 The vehicle-speed input is not an ADC channel (a wheel-speed / CAN value on the real car): one
 unsigned integer in SPEED_UNITS_PER_M_S units (0.01 m/s).
+
+The drive-mode input is the vehicle's selection (a CAN signal on the real car, the vehicle
+frame's DriveMode on the wire): one unsigned integer, 0 comfort, 1 balanced, 2 harvest
+(firmware_py.controller.MODE_*); any other value names no mode. HAL_OK when a new frame
+arrived this tick, HAL_STALE between frames, HAL_ERROR when it failed its E2E check or timed
+out. The firmware never faults on it: it keeps the last valid mode and counts.
 
 Status codes (the return value of both reads):
 
@@ -77,6 +84,11 @@ def new_speed_buffer() -> array:
     return array("H", bytes(2))
 
 
+def new_mode_buffer() -> array:
+    """The drive-mode buffer a caller owns (C: uint8_t mode[1])."""
+    return array("B", bytes(1))
+
+
 class Hal(Protocol):
     """What the firmware needs from the hardware, one method per driver call."""
 
@@ -90,6 +102,13 @@ class Hal(Protocol):
         """Put the vehicle speed (units of 1/SPEED_UNITS_PER_M_S m/s) in speed[0]; return
         HAL_OK, HAL_STALE or HAL_ERROR.
         C: int hal_read_speed(uint16_t *speed);"""
+        ...
+
+    def read_mode(self, mode: array) -> int:
+        """Put the drive mode the vehicle asks for (0..255; 0..2 name a mode) in mode[0]; return
+        HAL_OK (a new frame this tick), HAL_STALE (none since the last read; the buffer keeps
+        its value) or HAL_ERROR (failed E2E or timed out: the buffer is undefined).
+        C: int hal_read_mode(uint8_t *mode);"""
         ...
 
     def write_digipot(self, code: int) -> None:

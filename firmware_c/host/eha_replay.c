@@ -24,8 +24,9 @@
 
 #include "../eha_controller.h"
 
-#define N_COLUMNS 21
-#define N_INT_COLUMNS 15
+#define N_COLUMNS 25
+#define N_INT_COLUMNS 19
+#define N_WANT_INT 8
 #define MAX_LINE 2048
 #define MAX_TICKS 200000
 
@@ -34,7 +35,10 @@ typedef struct {
     uint16_t counts[EHA_NCH];
     int32_t speed_status;
     uint16_t speed_raw;
-    int32_t want_int[6];        /* digipot_code, gate_a, gate_b, fault, em_state, adc_clipped */
+    int32_t mode_status;
+    uint8_t mode_raw;
+    int32_t want_int[N_WANT_INT]; /* digipot_code, gate_a, gate_b, fault, em_state, adc_clipped,
+                                   * drive_mode, mode_rejects */
     double want_float[1 + EHA_NX];
 } row_t;
 
@@ -104,8 +108,15 @@ static long read_vectors(const char *path, int32_t *policy)
             return -1;
         }
         rows[n].speed_raw = (uint16_t)ints[8];
-        for (col = 0; col < 6; col++) {
-            rows[n].want_int[col] = (int32_t)ints[9 + col];
+        rows[n].mode_status = (int32_t)ints[9];
+        if (ints[10] < 0 || ints[10] > 255) {
+            fprintf(stderr, "%s:%ld: mode out of uint8\n", path, lineno);
+            fclose(f);
+            return -1;
+        }
+        rows[n].mode_raw = (uint8_t)ints[10];
+        for (col = 0; col < N_WANT_INT; col++) {
+            rows[n].want_int[col] = (int32_t)ints[11 + col];
         }
         for (col = 0; col < 1 + EHA_NX; col++) {
             rows[n].want_float[col] = floats[col];
@@ -146,22 +157,24 @@ static int replay_file(const char *path)
     }
     for (i = 0; i < n; i++) {
         const row_t *r = &rows[i];
-        int32_t got[6];
+        int32_t got[N_WANT_INT];
         float gotf[1 + EHA_NX];
         int ok = 1;
         int j;
-        eha_step(&ctl, r->adc_status, r->counts, r->speed_status, r->speed_raw);
+        eha_step(&ctl, r->adc_status, r->counts, r->speed_status, r->speed_raw, r->mode_status, r->mode_raw);
         got[0] = ctl.digipot_code;
         got[1] = ctl.gate_a;
         got[2] = ctl.gate_b;
         got[3] = ctl.fault;
         got[4] = ctl.em_state;
         got[5] = ctl.adc_clipped;
+        got[6] = ctl.drive_mode;
+        got[7] = ctl.mode_rejects;
         gotf[0] = ctl.force_cmd_n;
         for (j = 0; j < EHA_NX; j++) {
             gotf[1 + j] = ctl.estimate[j];
         }
-        for (j = 0; j < 6; j++) {
+        for (j = 0; j < N_WANT_INT; j++) {
             ok = ok && got[j] == r->want_int[j];
         }
         for (j = 0; j < 1 + EHA_NX; j++) {
@@ -210,12 +223,18 @@ static int random_run(long ticks, uint32_t seed)
         uint32_t mode = rng() % 16u;
         int32_t adc_status = 0;
         int32_t speed_status = 0;
+        int32_t mode_status = 1;                      /* no news */
+        uint8_t drive = 1u;
         int j;
         if (mode == 0u) {
             adc_status = (int32_t)(rng() % 5u) - 1;   /* -1..3: unknown, ok, stale, error */
         }
         if (mode == 1u) {
             speed_status = (int32_t)(rng() % 5u) - 1;
+        }
+        if (mode == 7u) {
+            mode_status = (int32_t)(rng() % 5u) - 1;
+            drive = (uint8_t)(rng() % 5u);              /* 3, 4: name no mode */
         }
         for (j = 0; j < EHA_NCH; j++) {
             if (mode == 2u) {
@@ -234,8 +253,9 @@ static int random_run(long ticks, uint32_t seed)
         if (mode == 6u) {
             eha_reset(&ctl);
         }
-        seen = (uint16_t)(seen | eha_step(&ctl, adc_status, counts, speed_status, speed));
-        if (ctl.gate_a > 1u || ctl.gate_b > 1u || (ctl.gate_a != 0u && ctl.gate_b != 0u) || ctl.em_state > 4u) {
+        seen = (uint16_t)(seen | eha_step(&ctl, adc_status, counts, speed_status, speed, mode_status, drive));
+        if (ctl.gate_a > 1u || ctl.gate_b > 1u || (ctl.gate_a != 0u && ctl.gate_b != 0u) || ctl.em_state > 4u
+            || ctl.drive_mode > 2u) {
             printf("tick %ld: outputs out of their range\n", k);
             return 1;
         }
@@ -284,7 +304,8 @@ static int time_file(long repeats, const char *path)
         for (i = 0; i < n; i++) {
             const row_t *r = &rows[i];
             int64_t a = now_ns();
-            sink += eha_step(&ctl, r->adc_status, r->counts, r->speed_status, r->speed_raw);
+            sink += eha_step(&ctl, r->adc_status, r->counts, r->speed_status, r->speed_raw, r->mode_status,
+                             r->mode_raw);
             samples[total++] = now_ns() - a;
         }
     }
@@ -294,7 +315,8 @@ static int time_file(long repeats, const char *path)
         (void)eha_init(&ctl, policy);
         for (i = 0; i < n; i++) {
             const row_t *r = &rows[i];
-            sink += eha_step(&ctl, r->adc_status, r->counts, r->speed_status, r->speed_raw);
+            sink += eha_step(&ctl, r->adc_status, r->counts, r->speed_status, r->speed_raw, r->mode_status,
+                             r->mode_raw);
         }
     }
     t1 = now_ns();

@@ -96,8 +96,9 @@ class RealtimeSession(LockstepSession):
 
     def __init__(self, transport: Transport, controller, *, codec: FrameCodec | None = None,
                  log: FrameLog | None = None, reply_timeout_s: float = 2.0, period_ns: int = PERIOD_NS,
-                 spin_us: int = DEFAULT_SPIN_US) -> None:
-        super().__init__(transport, controller, codec=codec, log=log, reply_timeout_s=reply_timeout_s)
+                 spin_us: int = DEFAULT_SPIN_US, vehicle_mode: int | None = None) -> None:
+        super().__init__(transport, controller, codec=codec, log=log, reply_timeout_s=reply_timeout_s,
+                         vehicle_mode=vehicle_mode)
         if period_ns <= 0 or not 0 <= spin_us * 1000 < period_ns:
             raise ValueError(f"period_ns {period_ns} must be > 0 and spin_us {spin_us} below it")
         self.period_ns = int(period_ns)
@@ -295,6 +296,8 @@ class RealtimeRun(SessionRun):
     spin_us: int = DEFAULT_SPIN_US
     rt_priority: int | None = None  # SCHED_FIFO priority of this process for the run (hil.host.rtsched)
     cpu: int | None = None  # the CPU to pin this process to for the run
+    # the DriveMode this session sends as the vehicle (a rig plays none); None: the peer's frames
+    vehicle_mode: int | None = None
 
 
 @dataclass(frozen=True)
@@ -325,7 +328,8 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     link = open_transport(run.transport)
     log = FrameLog(out / run.log_name, container_bytes=REALTIME_CONTAINER_BYTES)
     t0 = time.time()
-    session = RealtimeSession(link, controller, codec=codec, log=log, spin_us=run.spin_us)
+    session = RealtimeSession(link, controller, codec=codec, log=log, spin_us=run.spin_us,
+                              vehicle_mode=run.vehicle_mode)
     identity = {
         "configuration": {**asdict(run), "transport": run.transport.to_dict(), "dbc": codec.dbc_path.name},
         "params_hash": fw_constants.PARAM_HASH,

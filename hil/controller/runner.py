@@ -41,6 +41,8 @@ class LockstepRun(SessionRun):
     truth: bool = True
     # plant-side faults, each NAME@START[-END] in plant steps (hil.wire.protocol.parse_plant_fault)
     plant_faults: tuple[str, ...] = ()
+    # the vehicle's drive-mode schedule the plant plays, MODE[@STEP][,...] (None: balanced)
+    drive_mode: str | None = None
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     codec = FrameCodec()
     proc = PlantProcess(plant_args(run.transport, ticks=run.ticks, seed=run.seed, params=run.params, road=run.road,
                                    speed_m_s=run.speed_m_s, supercap_initial_v=run.supercap_initial_v,
-                                   truth=truth_path, faults=run.plant_faults))
+                                   truth=truth_path, faults=run.plant_faults, drive_mode=run.drive_mode))
     cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
     link = open_transport(cfg)
     log = FrameLog(out / run.log_name)

@@ -23,6 +23,12 @@ timeout. What the HAL returns (firmware_py/hal.py statuses):
 * speed (EHA_SENSOR_B, 100 Hz): HAL_OK while its last valid frame is within its 10-tick
   schedule (the firmware's 3-tick stale rule is meant for samples that are due each tick),
   HAL_STALE when late, HAL_ERROR past 30 ticks or on an E2E failure of that frame.
+* drive mode (EHA_VEHICLE, 10 Hz): HAL_OK on the tick after a valid frame arrived, HAL_STALE
+  between frames, HAL_ERROR when that frame failed E2E or none was valid for 300 ticks (three
+  cycles) or the link is down. The firmware keeps its mode then and counts (mode_rejects).
+  A session given `vehicle_mode` plays the vehicle itself (a bench rig sends no vehicle frame):
+  it sends EHA_VEHICLE on its cycle and reads its own frame, as a CAN controller receives what
+  it sent; vehicle frames from the peer are then counted and not used.
 
 The firmware's fault manager takes it from there (safe state). A lost reply is waited for
 `reply_timeout_s` (wall clock) and then the tick goes on with what the HAL has.
@@ -43,7 +49,7 @@ import can
 
 from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
-from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE, Controller
+from firmware_py.controller import MODE_NAMES, POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE, Controller
 from firmware_py.hal import (
     ADC_CHANNELS,
     ADC_DEFLECTION,
@@ -64,6 +70,7 @@ from hil.wire.protocol import ACK_DONE, CMD_RESET, CMD_START, CMD_STOP, HELLO_MA
 
 SENSOR_A_TIMEOUT_TICKS = 3
 SENSOR_B_TIMEOUT_TICKS = 30
+VEHICLE_TIMEOUT_TICKS = 300     # three cycles of EHA_VEHICLE
 STATUS_EVERY_TICKS = 10
 # how long a session waits for HIL_HELLO_ACK before it records the peer as unchecked
 HELLO_TIMEOUT_S = 1.0
@@ -86,6 +93,11 @@ class WireHal:
         self.check_a = E2EChecker("EHA_SENSOR_A", timeout=SENSOR_A_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
         self.check_b = E2EChecker("EHA_SENSOR_B", timeout=SENSOR_B_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
         self.b_cycle = codec.spec("EHA_SENSOR_B").cycle_time_ms
+        self.check_v = E2EChecker("EHA_VEHICLE", timeout=VEHICLE_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
+        self.drive_mode_raw = 0
+        self.v_new = False    # a valid EHA_VEHICLE arrived since the last read_mode
+        self.v_error = False  # the last EHA_VEHICLE failed E2E
+        self.vehicle_frames = 0
         self.counts = array("H", bytes(2 * ADC_CHANNELS))
         self.speed_raw = 0
         self.plant_step = -1
@@ -132,6 +144,16 @@ class WireHal:
         else:
             self.b_error = True
 
+    def vehicle(self, frame) -> None:
+        status = self.check_v.check(frame.counter, self.now)
+        if accepted(status):
+            self.drive_mode_raw = frame.signals["DriveMode"]
+            self.v_new = True
+            self.v_error = False
+            self.vehicle_frames += 1
+        else:
+            self.v_error = True
+
     def crc_failed(self, name: str) -> None:
         if name == "EHA_SENSOR_A":
             self.check_a.crc_failed(self.now)
@@ -139,6 +161,9 @@ class WireHal:
         elif name == "EHA_SENSOR_B":
             self.check_b.crc_failed(self.now)
             self.b_error = True
+        elif name == "EHA_VEHICLE":
+            self.check_v.crc_failed(self.now)
+            self.v_error = True
 
     def next_tick(self) -> None:
         self.now += 1
@@ -168,6 +193,16 @@ class WireHal:
         if status != HAL_ERROR:
             speed[0] = self.speed_raw
         return status
+
+    def read_mode(self, mode) -> int:
+        if self.link_down or self.v_error or not self.check_v.fresh(self.now):
+            self.v_new = False
+            return HAL_ERROR
+        mode[0] = self.drive_mode_raw
+        if self.v_new:
+            self.v_new = False
+            return HAL_OK
+        return HAL_STALE
 
     def write_digipot(self, code: int) -> None:
         self.digipot_code = int(code)
@@ -291,7 +326,7 @@ class LockstepSession:
     mode = MODE_LOCKSTEP  # the HIL_CTRL Mode this session asks the plant for
 
     def __init__(self, transport: Transport, controller, *, codec: FrameCodec | None = None,
-                 log: FrameLog | None = None, reply_timeout_s: float = 2.0) -> None:
+                 log: FrameLog | None = None, reply_timeout_s: float = 2.0, vehicle_mode: int | None = None) -> None:
         self.transport = transport
         self.controller = controller
         self.codec = codec or FrameCodec()
@@ -315,10 +350,17 @@ class LockstepSession:
         # hil.controller.livefeed.LiveFeed: display samples for the live view (docs/live.md), or None
         self.live = None
         c = self.codec
+        # the DriveMode this session sends as the vehicle (None: the peer plays the vehicle)
+        self.vehicle_mode = vehicle_mode
+        self._vehicle_every = c.spec("EHA_VEHICLE").cycle_time_ms
+        self.peer_vehicle_frames = 0   # vehicle frames of the peer not used (this session plays the vehicle)
+        self._last_mode = int(getattr(controller, "drive_mode", 0))
+        self.mode_events: list[dict] = []   # {"tick", "mode", "from"}: each switch of the firmware's mode
         self._ids = {s.frame_id: s.name for s in c.specs}
         self._handlers: dict[str, Callable] = {
             "EHA_SENSOR_A": self.hal.sensor_a,
             "EHA_SENSOR_B": self.hal.sensor_b,
+            "EHA_VEHICLE": self._vehicle,
             "HIL_DIAG": self._diag,
             "HIL_ACK": self._ack,
             "HIL_HELLO_ACK": self._hello_ack,
@@ -351,6 +393,21 @@ class LockstepSession:
         if handler is not None:
             handler(frame)
         return frame.name
+
+    def _vehicle(self, frame) -> None:
+        if self.vehicle_mode is None:
+            self.hal.vehicle(frame)
+        else:
+            self.peer_vehicle_frames += 1
+
+    def _send_vehicle(self) -> None:
+        """This session as the vehicle: one EHA_VEHICLE out, and the same frame into its own HAL."""
+        counter = self.counters.next("EHA_VEHICLE")
+        msg = self.codec.encode("EHA_VEHICLE", {"DriveMode": int(self.vehicle_mode)}, counter)
+        self.transport.send(msg)
+        if self.log is not None:
+            self.log.tx(msg)
+        self.hal.vehicle(self.codec.decode(msg, scaling=False))
 
     def _diag(self, frame) -> None:
         self.stats.plant_diag = dict(frame.signals)
@@ -423,6 +480,8 @@ class LockstepSession:
         if seed is not None:
             self._control(CMD_RESET, seed)
         self.hal.expected_echo = COUNTER_NONE  # the step-0 frames answer no command yet
+        if self.vehicle_mode is not None:
+            self._send_vehicle()   # the vehicle's first frame, read at tick 0
         self._control(CMD_START)
         if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):
             raise SessionError(f"no EHA_SENSOR_A after start within {self.reply_timeout_s} s")
@@ -435,6 +494,10 @@ class LockstepSession:
         self.firmware_s += time.perf_counter() - t0
         # the channels clipped since the last EHA_STATUS (its AdcClipped)
         self._clipped_since_status |= self.controller.adc_clipped
+        mode = self.controller.drive_mode
+        if mode != self._last_mode:
+            self.mode_events.append({"tick": self.tick_index, "mode": int(mode), "from": self._last_mode})
+            self._last_mode = int(mode)
         if fault != self._last_fault:
             self.fault_events.append(FaultEvent(self.tick_index, fault, self._last_fault))
             self._last_fault = fault
@@ -448,6 +511,8 @@ class LockstepSession:
         outputs. Returns EHA_CMD's alive counter (what the plant echoes)."""
         ctl, hal = self.controller, self.hal
         with self.transport.batch():
+            if self.vehicle_mode is not None and (k + 1) % self._vehicle_every == 0:
+                self._send_vehicle()   # read at the next tick, as the plant's frame would be
             if k % STATUS_EVERY_TICKS == 0:
                 self._send_status(k)
             return self._send("EHA_CMD", {
@@ -491,7 +556,8 @@ class LockstepSession:
         # out-of-range values go out at the range limit *with their flag set*: the codec itself
         # stays strict, the session decides and says so in the frame
         clipped, self._clipped_since_status = self._clipped_since_status, 0
-        self._send("EHA_STATUS", {"ForceSaturated": int(f_sat), "FaultCode": int(ctl.fault) & 0xFF,
+        self._send("EHA_STATUS", {"ForceSaturated": int(f_sat), "ActiveMode": int(ctl.drive_mode) & 0x3,
+                                  "ModeFading": int(ctl.mode_fading) & 0x1, "FaultCode": int(ctl.fault) & 0xFF,
                                   "DesiredForce": min(max(force, -16384.0), 16383.5), "StatusTickIndex": k & 0xFFFF,
                                   "AdcClipped": clipped & 0x1F},
                    scaling=True)
@@ -567,7 +633,17 @@ class LockstepSession:
             "link_errors": dict(self.transport.stats.errors),
             "plant_diag": dict(self.stats.plant_diag),
             "frames_logged": self.log.frames_logged if self.log is not None else 0,
+            "drive_mode": self.drive_mode_record(),
         }
+
+    def drive_mode_record(self) -> dict:
+        """The drive-mode input and what the firmware made of it."""
+        ctl = self.controller
+        return {"active": MODE_NAMES[int(ctl.drive_mode)], "switches": list(self.mode_events),
+                "rejected_ticks": int(ctl.mode_rejects), "vehicle_frames": self.hal.vehicle_frames,
+                "vehicle_counter_errors": self.hal.check_v.errors,
+                "played_by": "controller" if self.vehicle_mode is not None else "peer",
+                "peer_vehicle_frames_unused": self.peer_vehicle_frames}
 
     def record(self) -> dict:
         stop = self.stop_info or {"reason": "completed", "at_tick": self.tick_index}

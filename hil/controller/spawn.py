@@ -25,13 +25,15 @@ from hil.wire.protocol import CONTROL_PERIOD_S
 
 def plant_args(transport: str, *, ticks: int, seed: int, params: str | None = None, road: str | None = None,
                speed_m_s: float | None = None, supercap_initial_v: float | None = None, truth: Path | None = None,
-               faults: Sequence[str] = (), accept_timeout_s: float | None = None) -> list[str]:
+               faults: Sequence[str] = (), accept_timeout_s: float | None = None,
+               drive_mode: str | None = None) -> list[str]:
     """The plant process's command line for a lockstep session of `ticks` control periods on
     an ephemeral loopback port (docs/wire.md#the-plant-process); what is None is left at the
-    plant process's default. `faults`: NAME@START[-END] each (hil.wire.protocol.PlantFaultSpec)."""
+    plant process's default. `faults`: NAME@START[-END] each (hil.wire.protocol.PlantFaultSpec);
+    `drive_mode`: the vehicle's schedule MODE[@STEP][,...] (hil.wire.protocol.parse_drive_modes)."""
     args = ["--transport", transport, "--port", "0", "--seed", str(seed),
             "--duration", f"{ticks * CONTROL_PERIOD_S + 1.0:g}"]
-    for flag, value in (("--params", params), ("--road", road)):
+    for flag, value in (("--params", params), ("--road", road), ("--drive-mode", drive_mode)):
         if value is not None:
             args += [flag, value]
     for flag, number in (("--speed", speed_m_s), ("--supercap-initial-v", supercap_initial_v),

@@ -105,11 +105,14 @@ from hil.wire.protocol import (
     CMD_START,
     CMD_STOP,
     CONTROL_PERIOD_S,
+    DRIVE_MODES,
     HELLO_MATCH,
     HELLO_MISMATCH,
     MODE_LOCKSTEP,
     MODE_REALTIME,
     PLANT_FAULTS,
+    drive_mode_at,
+    parse_drive_modes,
     parse_plant_fault,
 )
 from plant_sim.eha import PlantCoefficients, max_stable_step_s
@@ -144,6 +147,8 @@ class PlantConfig:
     supercap_initial_v: float | None
     mode: int
     substeps: int = DEFAULT_SUBSTEPS
+    # the vehicle's DriveMode from each plant step on (None: no vehicle frame): --drive-mode
+    drive_modes: tuple = ((0, DRIVE_MODES["balanced"]),)
 
 
 def default_substeps(params: ParamSet) -> int:
@@ -188,6 +193,8 @@ class PlantServer:
         self.controller_identity: dict | None = None   # what the controller's HIL_HELLO said
         self._b_every = c.spec("EHA_SENSOR_B").cycle_time_ms
         self._diag_every = c.spec("HIL_DIAG").cycle_time_ms
+        self._vehicle_every = c.spec("EHA_VEHICLE").cycle_time_ms
+        self.vehicle_frames = 0
         self._steps_limit = int(round(config.duration_s / CONTROL_PERIOD_S))
         gen = config.params.generator
         self._r_of_code = tuple(gen.digipot_resistance_ohm(code) for code in range(256))  # the 8-bit digipot
@@ -239,6 +246,12 @@ class PlantServer:
                                               "PlantStep": step & 0xFFFFFF})
         if step % self._diag_every == 0:
             self._send_diag()
+        if step % self._vehicle_every == 0:
+            # the plant plays the vehicle: its drive-mode selection on the frame's cycle
+            mode = drive_mode_at(self.cfg.drive_modes, step)
+            if mode is not None:
+                self._send_named("EHA_VEHICLE", {"DriveMode": mode})
+                self.vehicle_frames += 1
         self._send_named("EHA_SENSOR_A", {"CmdEcho": self.cmd_echo, "AdcSprungAcc": counts[0],
                                           "AdcUnsprungAcc": counts[1], "AdcDeflection": counts[2],
                                           "AdcGenCurrent": counts[4]})
@@ -446,6 +459,7 @@ class PlantServer:
                 "dbc_hash": self.codec.dbc_hash, "controller": self.controller_identity,
                 "watchdog_trips": self.watchdog_trips, "watchdog_steps": self.watchdog_steps,
                 "watchdog_after_steps": WATCHDOG_STEPS, "shoot_through": self.shoot_through,
+                "vehicle_frames": self.vehicle_frames,
                 "step_lateness_us": self._lateness_us(),
                 "substeps": self.cfg.substeps,
                 "last_errors": list(st.last_errors),
@@ -489,6 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
                          f"stable)")
     ap.add_argument("--fault", action="append", default=[], metavar="NAME@START[-END]",
                     help=f"plant-side fault over plant steps START..END-1 (repeatable): {', '.join(PLANT_FAULTS)}")
+    ap.add_argument("--drive-mode", default="balanced", metavar="MODE[@STEP][,...]",
+                    help="the vehicle's drive mode on EHA_VEHICLE from plant step STEP on: comfort, balanced "
+                         "(default), harvest, a raw DriveMode value 0..15, or none (no vehicle frame)")
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="real-time mode: run at SCHED_FIFO priority N (1..99; refused by the kernel without "
                          "CAP_SYS_NICE: then SCHED_OTHER, said in the STOPPED summary)")
@@ -518,7 +535,8 @@ def main(argv: list[str] | None = None) -> int:
         config = PlantConfig(params=params, road_class=args.road, speed_m_s=args.speed,
                              seed=args.seed, duration_s=args.duration, supercap_initial_v=args.supercap_initial_v,
                              mode=MODES[args.mode],
-                             substeps=args.substeps if args.substeps is not None else default_substeps(params))
+                             substeps=args.substeps if args.substeps is not None else default_substeps(params),
+                             drive_modes=parse_drive_modes(args.drive_mode))
         faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
         server = PlantServer(config, codec=FrameCodec(args.dbc) if args.dbc else None, record_truth=bool(args.truth),

@@ -9,6 +9,8 @@
   and `SegmentSpec`; the effect names are the caller's): hil.plant.bench_mode turns them into
   the table's motion and the plant's effects, and no module of hil.wire imports plant_sim (an
   import contract).
+* The drive modes of EHA_VEHICLE.DriveMode and the plant's `--drive-mode MODE[@STEP][,...]`
+  schedule (the vehicle the plant side plays).
 * The vibration-table mode's DAQ frame names, which `eha log2csv` reads by default.
 
 Both hil.controller and hil.plant import this module; neither imports the other.
@@ -72,6 +74,56 @@ def parse_plant_fault(text: str) -> PlantFaultSpec:
     if start < 0 or (end is not None and end <= start):
         raise FaultSpecError(f"--fault {text!r}: expected 0 <= START < END")
     return PlantFaultSpec(name, start, end)
+
+
+# EHA_VEHICLE.DriveMode (the DBC's value table; firmware_py.controller MODE_* hold the same numbers)
+DRIVE_MODES = {"comfort": 0, "balanced": 1, "harvest": 2}
+DRIVE_MODE_NOT_AVAILABLE = 15
+DRIVE_MODE_MAX = 15          # the signal's 4 bits: 3..14 name no mode either
+DRIVE_MODE_NONE = "none"     # in a schedule: the vehicle sends no frame (a lost or absent node)
+
+
+class DriveModeSpecError(InputError):
+    """A --drive-mode schedule the plant cannot play."""
+
+
+def parse_drive_modes(text: str) -> tuple[tuple[int, int | None], ...]:
+    """`MODE[@STEP][,MODE@STEP...]`: from plant step STEP (0 when left out) on, the vehicle frame
+    says MODE: a name (comfort, balanced, harvest), a raw DriveMode value 0..15 (3..15 name no
+    mode: what a faulty vehicle sends) or `none` (no frame at all). Returns (step, value or
+    None) pairs in step order."""
+    out: list[tuple[int, int | None]] = []
+    for part in text.split(","):
+        name, sep, at = part.strip().partition("@")
+        try:
+            step = int(at) if sep else 0
+        except ValueError:
+            step = -1
+        if name in DRIVE_MODES:
+            value: int | None = DRIVE_MODES[name]
+        elif name == DRIVE_MODE_NONE:
+            value = None
+        elif name.isdigit() and int(name) <= DRIVE_MODE_MAX:
+            value = int(name)
+        else:
+            raise DriveModeSpecError(f"--drive-mode {text!r}: {name!r} is not a mode: expected one of "
+                                     f"{', '.join(DRIVE_MODES)}, {DRIVE_MODE_NONE} or a DriveMode value "
+                                     f"0..{DRIVE_MODE_MAX}")
+        if step < 0 or (out and step <= out[-1][0]):
+            raise DriveModeSpecError(f"--drive-mode {text!r}: each @STEP must be a plant step >= 0, increasing")
+        out.append((step, value))
+    if out[0][0] != 0:
+        out.insert(0, (0, DRIVE_MODES["balanced"]))
+    return tuple(out)
+
+
+def drive_mode_at(schedule: Sequence[tuple[int, int | None]], step: int) -> int | None:
+    """The DriveMode a schedule sends at `step` (None: no frame)."""
+    value = schedule[0][1]
+    for start, v in schedule:
+        if step >= start:
+            value = v
+    return value
 
 
 DAQ = "EHA_DAQ"

@@ -202,6 +202,10 @@ class RecordingHal:
         speed[0] = self.speed
         return H.HAL_OK
 
+    def read_mode(self, mode: array) -> int:
+        self.calls.append("read_mode")
+        return H.HAL_STALE
+
     def write_digipot(self, code: int) -> None:
         self.calls.append("write_digipot")
         self.code = code
@@ -217,7 +221,7 @@ def test_tick_calls_the_hal_once_in_and_once_out():
     for k in range(5):
         h.counts = rest(k)
         ctl.tick(h)
-    assert h.calls == ["read_adc", "read_speed", "write_digipot", "set_gates"] * 5
+    assert h.calls == ["read_adc", "read_speed", "read_mode", "write_digipot", "set_gates"] * 5
     assert h.gates == (ctl.gate_a, ctl.gate_b) == (True, False)
     assert h.code == ctl.digipot_code
 

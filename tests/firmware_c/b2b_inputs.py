@@ -115,7 +115,10 @@ def _count(ch: int, value: float, noise: float, rng: random.Random) -> int:
 
 
 def inputs(sc: Scenario) -> list[tuple]:
-    """One (adc_status, counts, speed_status, speed_raw, reset) per tick."""
+    """One (adc_status, counts, speed_status, speed_raw, mode_status, mode_raw, reset) per tick.
+    The drive-mode input is a vehicle frame every 100 ticks (HAL_STALE between): mostly a
+    valid mode drawn at random (so switches, cross-fades and requests inside a fade happen),
+    else a value that names no mode, a lost frame (HAL_ERROR) or an unknown status."""
     rng = random.Random(sc.seed)
     dt = C.CONTROL_PERIOD_S
     a = sc.amplitude
@@ -169,6 +172,17 @@ def inputs(sc: Scenario) -> list[tuple]:
         speed_status = H.HAL_OK
         speed_raw = speed
         reset = False
+        mode_status, mode_raw = H.HAL_STALE, 0
+        if k % 100 == 0 or rng.random() < 0.002:
+            r = rng.random()
+            if r < 0.75:
+                mode_status, mode_raw = H.HAL_OK, rng.randint(0, 2)
+            elif r < 0.85:
+                mode_status, mode_raw = H.HAL_OK, rng.randint(3, 0xFF)
+            elif r < 0.95:
+                mode_status, mode_raw = H.HAL_ERROR, rng.randint(0, 0xFF)
+            else:
+                mode_status, mode_raw = UNKNOWN_STATUSES[rng.randrange(len(UNKNOWN_STATUSES))], 1
         eps = by_tick.get(k, ())
         for ep in eps:                      # episodes that change the physical values
             if ep.kind == "estimator":
@@ -220,7 +234,7 @@ def inputs(sc: Scenario) -> list[tuple]:
             held = counts
         if speed_status in (H.HAL_OK, H.HAL_STALE):
             held_speed = speed_raw
-        out.append((adc_status, tuple(counts), speed_status, speed_raw, reset))
+        out.append((adc_status, tuple(counts), speed_status, speed_raw, mode_status, mode_raw, reset))
     return out
 
 
@@ -230,7 +244,7 @@ _f32 = struct.Struct("<f")
 def outputs(ctl) -> tuple:
     """Every output of a Controller (either build); the floats as their float32 bits."""
     return (ctl.digipot_code, bool(ctl.gate_a), bool(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped,
-            ctl.speed_bin,
+            ctl.speed_bin, ctl.drive_mode, ctl.mode_fading, ctl.mode_rejects,
             _f32.pack(ctl.force_cmd_n), ctl.estimate.tobytes())
 
 
@@ -240,12 +254,12 @@ def run_both(py, c, ticks: list[tuple]) -> tuple[int, int, str | None]:
     first = None
     faults = 0
     states = 0
-    for k, (adc_status, counts, speed_status, speed_raw, reset) in enumerate(ticks):
+    for k, (adc_status, counts, speed_status, speed_raw, mode_status, mode_raw, reset) in enumerate(ticks):
         if reset:
             py.reset()
             c.reset()
-        fp = py.step(adc_status, array("H", counts), speed_status, speed_raw)
-        fc = c.step(adc_status, counts, speed_status, speed_raw)
+        fp = py.step(adc_status, array("H", counts), speed_status, speed_raw, mode_status, mode_raw)
+        fc = c.step(adc_status, counts, speed_status, speed_raw, mode_status, mode_raw)
         op = outputs(py)
         oc = outputs(c)
         faults |= fp
@@ -253,7 +267,8 @@ def run_both(py, c, ticks: list[tuple]) -> tuple[int, int, str | None]:
         if fp != fc or op != oc:
             bad += 1
             if first is None:
-                first = (f"tick {k}: inputs {(adc_status, counts, speed_status, speed_raw, reset)}: "
+                ins = (adc_status, counts, speed_status, speed_raw, mode_status, mode_raw, reset)
+                first = (f"tick {k}: inputs {ins}: "
                          f"python {op} (fault {fp}), c {oc} (fault {fc})")
     STATS["fault_bits_seen"] |= faults
     STATS["em_states_seen"] |= states

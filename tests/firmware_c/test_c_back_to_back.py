@@ -62,10 +62,10 @@ def test_the_curated_scenarios_reach_every_input_fault_recover_and_visit_every_e
     for name, sc in b2b_inputs.CURATED.items():
         ctl = Controller(policy=sc.policy)
         seen = 0
-        for adc_status, counts, speed_status, speed_raw, reset in b2b_inputs.inputs(sc):
+        for adc_status, counts, speed_status, speed_raw, mode_status, mode_raw, reset in b2b_inputs.inputs(sc):
             if reset:
                 ctl.reset()
-            seen |= ctl.step(adc_status, array("H", counts), speed_status, speed_raw)
+            seen |= ctl.step(adc_status, array("H", counts), speed_status, speed_raw, mode_status, mode_raw)
             states |= 1 << ctl.em_state
         if name in kind_bit:
             assert seen & kind_bit[name], (name, hex(seen))
@@ -148,6 +148,10 @@ class _Hal:
 
     def read_speed(self, speed):
         speed[0] = 2000
+        return H.HAL_OK
+
+    def read_mode(self, mode):
+        mode[0] = 2
         return H.HAL_OK
 
     def write_digipot(self, code):

@@ -7,6 +7,8 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
+from tools.firmware.export import VECTOR_COLUMNS
+
 REPO = Path(__file__).resolve().parents[2]
 VECTORS = sorted((REPO / "tests" / "firmware" / "golden" / "vectors").glob("*.csv"))
 ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:exitcode=99",
@@ -22,7 +24,7 @@ def test_golden_vectors_under_the_sanitizers(asan_replay):
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stderr == ""
     lines = r.stdout.splitlines()
-    assert len(lines) == len(VECTORS) == 18
+    assert len(lines) == len(VECTORS) == 19
     for line in lines:
         _, ticks, bad = line.rsplit(" ", 2)
         assert int(ticks) > 0 and int(bad) == 0, line
@@ -41,9 +43,10 @@ def test_the_replay_reports_a_difference(asan_replay, tmp_path):
     k = next(i for i, line in enumerate(src) if line.startswith("5,"))
     cells = src[k].split(",")
     import struct
-    f = struct.unpack("<f", struct.pack("<f", float(cells[15])))[0]
+    col = VECTOR_COLUMNS.index("force_cmd_n")
+    f = struct.unpack("<f", struct.pack("<f", float(cells[col])))[0]
     bits = struct.unpack("<I", struct.pack("<f", f))[0] + 1
-    cells[15] = repr(struct.unpack("<f", struct.pack("<I", bits))[0])
+    cells[col] = repr(struct.unpack("<f", struct.pack("<I", bits))[0])
     src[k] = ",".join(cells)
     bad = tmp_path / "bad.csv"
     bad.write_text("\n".join(src) + "\n", encoding="utf-8")

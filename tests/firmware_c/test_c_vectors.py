@@ -18,8 +18,8 @@ from tools.firmware.export import HEADER_NAME, SCENARIOS, read_vectors, render_h
 REPO = Path(__file__).resolve().parents[2]
 VECTORS = REPO / "tests" / "firmware" / "golden" / "vectors"
 C_SOURCE = REPO / "firmware_c" / "eha_controller.c"
-STEPS = ("adc_checks", "speed_checks", "gain_lookup", "kalman_update", "semi_active_law", "force_to_code",
-         "energy_manager", "fault_manager")
+STEPS = ("adc_checks", "speed_checks", "mode_checks", "gain_lookup", "kalman_update", "semi_active_law",
+         "force_to_code", "energy_manager", "fault_manager")
 _f32 = struct.Struct("<f")
 
 
@@ -33,11 +33,12 @@ def test_golden_vectors_replay_bit_for_bit_through_the_c_build(c_library, name):
     ctl = firmware_c.Controller(policy=int(meta["policy"]))
     bad = []
     for row in rows:
-        ctl.step(row[1], row[2:7], row[7], row[8])
-        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped]
+        ctl.step(row[1], row[2:7], row[7], row[8], row[9], row[10])
+        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped,
+               ctl.drive_mode, ctl.mode_rejects]
         floats = [ctl.force_cmd_n, *ctl.estimate]
-        if got != row[9:15] or [_f32.pack(g) for g in floats] != [_f32.pack(w) for w in row[15:]]:
-            bad.append((row[0], got, row[9:15], floats, row[15:]))
+        if got != row[11:19] or [_f32.pack(g) for g in floats] != [_f32.pack(w) for w in row[19:]]:
+            bad.append((row[0], got, row[11:19], floats, row[19:]))
     b2b_inputs.STATS["vectors_files"] += 1
     b2b_inputs.STATS["vectors_ticks"] += len(rows)
     b2b_inputs.STATS["vectors_mismatched_ticks"] += len(bad)

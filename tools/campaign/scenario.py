@@ -80,6 +80,9 @@ class _ProbeHal:
         p.trace.supercap_count.append(int(counts[ADC_SUPERCAP_V]))
         return st
 
+    def read_mode(self, mode) -> int:
+        return self.inner.read_mode(mode)
+
     def read_speed(self, speed) -> int:
         p = self.p
         st = self.inner.read_speed(speed)

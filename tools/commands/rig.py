@@ -38,6 +38,7 @@ from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.transport import TransportConfig, TransportError
+from hil.wire.protocol import DRIVE_MODES
 from tools.cliargs import RigConfigError, check_bitrate, check_interface
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.report import session_report
@@ -52,6 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/rig", help="output directory (frames log + session.json)")
     parser.add_argument("--seed", type=int, default=1, help="road seed sent with the reset (the plant process uses it)")
     parser.add_argument("--policy", choices=sorted(FIRMWARE_POLICIES), default="lqg")
+    parser.add_argument("--drive-mode", choices=tuple(DRIVE_MODES), default=None,
+                        help="play the vehicle: send EHA_VEHICLE with this drive mode every 100 ms (a bench rig "
+                             "sends none); default: the firmware reads the peer's vehicle frames (the plant process "
+                             "plays the vehicle)")
     add_firmware_argument(parser)
     parser.add_argument("--log-format", choices=("blf", "asc", "mf4"), default="blf",
                         help="frame log format; mf4 logs BLF while the session runs (the crash-safe log) and "
@@ -79,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     run_cfg = RealtimeRun(out_dir=args.out, ticks=ticks, transport=cfg, seed=args.seed,
                           policy=FIRMWARE_POLICIES[args.policy], firmware=args.firmware,
                           log_name="frames.asc" if args.log_format == "asc" else "frames.blf", spin_us=args.spin_us,
-                          rt_priority=args.rt_priority, cpu=args.cpu)
+                          rt_priority=args.rt_priority, cpu=args.cpu,
+                          vehicle_mode=DRIVE_MODES[args.drive_mode] if args.drive_mode else None)
 
     def progress(k: int) -> None:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)

@@ -41,13 +41,15 @@ from firmware_py import hal as H
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from plant_sim.params import load_params
 from plant_sim.road import bump_road, iso8608_road
-from tools.firmware.fwsim import Injection, run_closed_loop
+from tools.firmware.fwsim import Injection, run_closed_loop, vehicle_frames
 
 HEADER_NAME = "eha_firmware.h"
 FIRMWARE_C_DIR = Path(firmware_c.__file__).parent
 VECTOR_COLUMNS = (
     ["tick", "adc_status"] + [f"adc_{n}" for n in H.ADC_CHANNEL_NAMES] + ["speed_status", "speed_raw"]
-    + ["digipot_code", "gate_a", "gate_b", "fault", "em_state", "adc_clipped", "force_cmd_n"]
+    + ["mode_status", "mode_raw"]
+    + ["digipot_code", "gate_a", "gate_b", "fault", "em_state", "adc_clipped", "drive_mode", "mode_rejects",
+       "force_cmd_n"]
     + [f"x{i}" for i in range(5)]
 )
 
@@ -113,7 +115,8 @@ def render_header(constants=C) -> str:
         out.append(f"#define EHA_{name} {int(getattr(H, name))}")
     out.append("")
     out.append("/* policies, fault bits, energy-manager states (firmware_py/controller.py) */")
-    for name in ("POLICY_LQG", "POLICY_PAPER_RULE", "POLICY_PASSIVE"):
+    for name in ("POLICY_LQG", "POLICY_PAPER_RULE", "POLICY_PASSIVE", "MODE_COMFORT", "MODE_BALANCED",
+                 "MODE_HARVEST", "MODE_REJECTS_MAX"):
         out.append(f"#define EHA_{name} {int(getattr(ctl_mod, name))}")
     for name in ("FAULT_NONE", "FAULT_ADC_RANGE", "FAULT_ADC_STUCK", "FAULT_ADC_STALE", "FAULT_SPEED_STALE",
                  "FAULT_SPEED_INVALID", "FAULT_OVERVOLTAGE", "FAULT_ESTIMATOR", "FAULT_INTERNAL"):
@@ -127,7 +130,7 @@ def render_header(constants=C) -> str:
     out.append("/* integer constants */")
     for name in ("SPEED_VALID_MAX_COUNT", "SPEED_MAX_STEP_COUNT", "DIGIPOT_CODE_RMAX", "DIGIPOT_PASSIVE_CODE",
                  "EM_DEAD_TICKS", "EM_DEBOUNCE_TICKS", "FAULT_STALE_TICKS", "FAULT_RECOVER_TICKS",
-                 "EST_RESIDUAL_TICKS", "GT_BINS", "GT_SUBSETS"):
+                 "EST_RESIDUAL_TICKS", "GT_BINS", "GT_SUBSETS", "MODE_COUNT", "MODE_START", "MODE_FADE_TICKS"):
         out.append(f"#define EHA_{name} {int(getattr(C, name))}")
     out.append("#define EHA_GT_NX 5")
     out.append("#define EHA_GT_NY 3")
@@ -165,6 +168,8 @@ def render_header(constants=C) -> str:
     out.append(_c_array("EHA_GT_AD", "float", C.GT_AD, (nb, 5, 5)))
     out.append(_c_array("EHA_GT_BD", "float", C.GT_BD, (nb, 5)))
     out.append(_c_array("EHA_GT_K", "float", C.GT_K, (nb, 5)))
+    out.append("/* the regulator of each drive mode (EHA_MODE_* order), per bin: F_lqg = -K x */")
+    out.append(_c_array("EHA_GT_MODE_K", "float", C.GT_MODE_K, (int(C.MODE_COUNT), nb, 5)))
     out.append("#endif /* EHA_FIRMWARE_H */")
     return "\n".join(out) + "\n"
 
@@ -174,7 +179,7 @@ def render_header(constants=C) -> str:
 class Scenario:
     name: str
     description: str
-    build: Callable[[], tuple]      # -> (params, road, ticks, policy, supercap_initial_v, injection)
+    build: Callable[[], tuple]      # -> (params, road, ticks, policy, supercap_initial_v, injection[, mode input])
 
 
 def _sc_count(volts: float) -> int:
@@ -220,6 +225,20 @@ def _speed_value(value):
     return fn
 
 
+def _mode_switches(k: int) -> tuple[int, int]:
+    """The vehicle frame of the mode_switch vector: balanced, harvest from tick 300, a comfort
+    request at 350 inside harvest's cross-fade (it waits for the fade's end), a value that names
+    no mode at 800, the frame lost (HAL_ERROR) from 900 to 999, harvest again from 1100."""
+    if 900 <= k < 1000:
+        return H.HAL_ERROR, 0
+    if k == 350:
+        return H.HAL_OK, ctl_mod.MODE_COMFORT
+    if k == 800:
+        return H.HAL_OK, 5
+    return vehicle_frames(((0, ctl_mod.MODE_BALANCED), (300, ctl_mod.MODE_HARVEST), (400, ctl_mod.MODE_COMFORT),
+                           (1100, ctl_mod.MODE_HARVEST)))(k)
+
+
 def _accel_offset(k, c, st, sp, sst):
     c[H.ADC_SPRUNG_ACC] = min(c[H.ADC_SPRUNG_ACC] + int(30.0 / C.ADC_UNIT_PER_COUNT[H.ADC_SPRUNG_ACC]), 4000)
     c[H.ADC_UNSPRUNG_ACC] = min(c[H.ADC_UNSPRUNG_ACC] + int(30.0 / C.ADC_UNIT_PER_COUNT[H.ADC_UNSPRUNG_ACC]), 4000)
@@ -249,6 +268,10 @@ SCENARIOS = (
              lambda: (_params(), _c_road(1500), 1500, POLICY_PAPER_RULE, 6.0, None)),
     Scenario("c_road_20ms_passive", "the same road holding the passive digipot code (the demo's baseline)",
              lambda: (_params(), _c_road(1500), 1500, POLICY_PASSIVE, 6.0, None)),
+    Scenario("mode_switch", "C road at 20 m/s, LQG: drive modes balanced -> harvest (tick 300) -> comfort (asked at "
+                            "350, applied at the fade's end), an invalid mode value and a lost vehicle frame (counted, "
+                            "mode kept), harvest again at 1100",
+             lambda: (_params(), _c_road(1500), 1500, POLICY_LQG, 6.0, None, _mode_switches)),
     Scenario("bump", "50 mm x 2 m (1 - cos) bump at 10 m/s, LQG",
              lambda: (_params(), bump_road(0.05, 2.0, 10.0, 1.0, 1e-3, start_s=0.2), 1000, POLICY_LQG, 6.0, None)),
     Scenario("supercap_cycle", "C road, 0.5 F bank from 8.9 V: crosses 9 V (to discharge) and 4 V (to charge) twice",
@@ -293,15 +316,17 @@ def vector_rows(rec) -> list[list]:
     rows = []
     for k in range(len(rec.code)):
         rows.append([k, rec.adc_status[k], *rec.counts[k], rec.speed_status[k], rec.speed[k],
+                     rec.mode_status[k], rec.mode_raw[k],
                      rec.code[k], int(rec.gate_a[k]), int(rec.gate_b[k]), rec.fault[k], rec.em_state[k],
-                     rec.adc_clipped[k],
+                     rec.adc_clipped[k], rec.drive_mode[k], rec.mode_rejects[k],
                      repr(rec.force_cmd_n[k]), *[repr(v) for v in rec.estimate[k]]])
     return rows
 
 
 def render_vectors(sc: Scenario) -> str:
-    params, road, ticks, policy, v0, inject = sc.build()
-    rec = run_closed_loop(params, road, ticks=ticks, policy=policy, seed=7, supercap_initial_v=v0, inject=inject)
+    params, road, ticks, policy, v0, inject, *mode = sc.build()
+    rec = run_closed_loop(params, road, ticks=ticks, policy=policy, seed=7, supercap_initial_v=v0, inject=inject,
+                          mode_input=mode[0] if mode else None)
     buf = io.StringIO()
     buf.write(f"# scenario: {sc.name}\n# description: {sc.description}\n# policy: {policy}\n")
     buf.write(f"# plant_params: {params.name} {params.hash}\n# firmware_param_hash: {C.PARAM_HASH}\n")

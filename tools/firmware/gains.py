@@ -28,7 +28,7 @@ from firmware_py import hal
 from plant_sim.params import ParamSet, load_params
 from plant_sim.sensors import Calibration, load_calibration
 from tools.firmware.constcheck import Preimage, compare_constants, read_module_constants
-from tools.firmware.design import N_SUBSETS, LqrWeights, lqg_gain_table
+from tools.firmware.design import N_SUBSETS, LqrWeights, lqg_gain_table, regulator_gain
 
 FIRMWARE_DIR = Path(firmware_py.__file__).parent
 DESIGN_FILE = FIRMWARE_DIR / "firmware.toml"
@@ -54,6 +54,7 @@ class FirmwareDesign:
     mode: str
     modes: Mapping[str, Mapping[str, float]]
     v_guard_m_s: float
+    mode_fade_ticks: int
     charge_at_v: float
     discharge_at_v: float
     ov_cut_v: float
@@ -86,15 +87,18 @@ def _hash(data: Mapping[str, Any]) -> str:
 _DESIGN_LAYOUT: dict[str, dict[str, type]] = {
     "gain_table": {"speed0_m_s": float, "speed_step_m_s": float, "bins": int, "road_class": str,
                    "force_sigma_n": float, "lqr_with_inertia": bool, "tyre_weight_on": str, "mode": str},
-    "law": {"v_guard_m_s": float},
+    "law": {"v_guard_m_s": float, "mode_fade_ticks": int},
     "energy": {"charge_at_v": float, "discharge_at_v": float, "ov_cut_v": float, "ov_recover_v": float,
                "dead_ticks": int, "debounce_ticks": int},
     "faults": {"stale_ticks": int, "recover_ticks": int, "est_limits": list, "est_max_residual_m": float,
                "est_residual_ticks": int},
 }
-# [modes.NAME]: the regulator's design inputs of each drive mode (docs/tuning.md); the table
-# ships [gain_table].mode
+# [modes.NAME]: the regulator's design inputs of each drive mode (docs/tuning.md). The run-time
+# drive modes, in the order of their numbers (firmware_py.controller.MODE_*, the DBC's DriveMode):
+# GT_MODE_K holds one regulator table per name; the balanced slot, the mode the firmware starts
+# in, holds [gain_table].mode's design (balanced itself, or the paper's table of old)
 MODE_NAMES = ("comfort", "balanced", "harvest")
+START_MODE = "balanced"
 OPTIONAL_MODES = ("paper",)      # the paper's weights, the table shipped until balanced can be
 _MODE_LAYOUT = {"q_acc": float, "q_deflection": float, "q_tyre": float, "r_force": float}
 
@@ -148,6 +152,7 @@ def load_design(path: str | Path | None = None) -> FirmwareDesign:
         (d.mode in d.modes, "[gain_table].mode", f"one of {', '.join(d.modes)} (a [modes.NAME] table)"),
         (d.tyre_weight_on in ("deflection", "load"), "[gain_table].tyre_weight_on", "'deflection' or 'load'"),
         (d.v_guard_m_s > 0, "[law].v_guard_m_s", "> 0 m/s"),
+        (1 <= d.mode_fade_ticks <= 10000, "[law].mode_fade_ticks", "1 .. 10000 ticks"),
         (0 < d.charge_at_v < d.discharge_at_v < d.ov_recover_v < d.ov_cut_v, "[energy] thresholds",
          "0 < charge_at_v < discharge_at_v < ov_recover_v < ov_cut_v"),
         (d.dead_ticks >= 1, "[energy].dead_ticks", ">= 1 tick"),
@@ -197,6 +202,16 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
     weights = design.weights()
     table = lqg_gain_table(params, design.speeds_m_s, design.control_period_s, meas_var, design.force_sigma_n,
                            weights, design.road_class, design.lqr_with_inertia)
+    # one regulator table per run-time drive mode (the Kalman filter is the same for all)
+    mode_k: list[float] = []
+    for name in MODE_NAMES:
+        if name == START_MODE:
+            mode_k.extend(float(v) for b in table for v in b.k)
+            continue
+        for u in design.speeds_m_s:
+            ku, _ = regulator_gain(params, float(u), design.control_period_s, design.weights(name),
+                                   design.road_class, design.lqr_with_inertia)
+            mode_k.extend(float(v) for v in ku)
     ratio = eha.shaft_ratio_rad_per_m
     kc = ratio ** 2 * eha.volumetric_efficiency / eha.mechanical_efficiency * gen.ke_si_v_s_per_rad * gen.kt_n_m_per_a
     ohm_per_code = gen.digipot_max_ohm / (gen.digipot_taps - 1)
@@ -239,6 +254,9 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "R_MIN_OHM": gen.digipot_resistance_ohm(0),
         "R_MAX_OHM": gen.digipot_resistance_ohm(gen.digipot_taps - 1),
         "V_GUARD_M_S": design.v_guard_m_s,
+        "MODE_COUNT": len(MODE_NAMES),
+        "MODE_START": MODE_NAMES.index(START_MODE),
+        "MODE_FADE_TICKS": design.mode_fade_ticks,
         "EM_CHARGE_AT_V": design.charge_at_v,
         "EM_DISCHARGE_AT_V": design.discharge_at_v,
         "EM_OV_CUT_V": design.ov_cut_v,
@@ -270,6 +288,7 @@ def build_constants(params: ParamSet, cal: Calibration, design: FirmwareDesign) 
         "GT_AD": tuple(float(v) for b in table for v in b.ad.reshape(-1)),
         "GT_BD": tuple(float(v) for b in table for v in b.bd),
         "GT_K": tuple(float(v) for b in table for v in b.k),
+        "GT_MODE_K": tuple(mode_k),
         "GT_LQR_POLE_MAX_ABS": max(float(np.max(np.abs(b.lqr_poles))) for b in table),
         "GT_KALMAN_POLE_MAX_ABS": max(float(np.max(np.abs(b.kalman_poles))) for b in table),
     }
@@ -292,7 +311,9 @@ _DOCS = {
     "GT_L": "per bin and subset, 5x3 row-major: filter gain Lf on [x2'', x1'', x2-x1]",
     "GT_AD": "per bin, 5x5 row-major: Ad (predict-only when no fresh measurement)",
     "GT_BD": "per bin, 5: Bd",
-    "GT_K": "per bin, 5: F = -K x  (dlqr, Van Loan cost of eq (25))",
+    "GT_K": "per bin, 5: F = -K x  (dlqr, Van Loan cost of eq (25)); the start mode's table",
+    "GT_MODE_K": "per drive mode (MODE_* order: comfort, balanced, harvest), per bin, 5: that mode's K",
+    "MODE_FADE_TICKS": "a drive-mode switch cross-fades the desired force over this many ticks",
 }
 
 

@@ -133,6 +133,8 @@ def constants_with_gains(weights: dict[str, float] | None, tyre_weight_on: str, 
             ku, _ = regulator_gain(params, u, generated.CONTROL_PERIOD_S, w, design.road_class, True)
             k.extend(float(x) for x in ku)
         ns.GT_K = tuple(k)
+        # every drive mode runs the design (the study compares designs, not mode switches)
+        ns.GT_MODE_K = tuple(k) * int(generated.MODE_COUNT)
     if passive_code is not None:
         ns.DIGIPOT_PASSIVE_CODE = int(passive_code)
     return ns

@@ -77,7 +77,7 @@ def test_every_double_bit_corruption_is_caught():
 def test_frame_routed_to_another_id_fails_the_crc():
     # the data ID is in the CRC, so identical payload bytes under another id are rejected
     a = CODEC.encode("EHA_STATUS", {"ForceSaturated": 0, "FaultCode": 0, "DesiredForce": 0.0, "StatusTickIndex": 0,
-                                    "AdcClipped": 0}, 0)
+                                    "AdcClipped": 0, "ActiveMode": 1, "ModeFading": 0}, 0)
     moved = can.Message(arbitration_id=CODEC.spec("EHA_ESTIMATE").frame_id, is_extended_id=False, dlc=8, data=a.data)
     with pytest.raises(FrameCrcError, match="EHA_ESTIMATE"):
         CODEC.decode(moved)
@@ -121,7 +121,7 @@ def test_unknown_id_wrong_dlc_and_counter_15_are_rejected():
 
 def test_scaled_signals_round_trip_within_one_lsb():
     values = {"ForceSaturated": 0, "FaultCode": 3, "DesiredForce": -1234.5, "StatusTickIndex": 65535,
-              "AdcClipped": 0x15}
+              "AdcClipped": 0x15, "ActiveMode": 2, "ModeFading": 1}
     back = CODEC.decode(CODEC.encode("EHA_STATUS", values, 14))
     assert back.signals == pytest.approx(values, abs=0.25)
     speed = CODEC.encode("EHA_SENSOR_B", {"AdcSupercapV": 0, "VehicleSpeed": 2000, "PlantStep": 5}, 0, scaling=False)

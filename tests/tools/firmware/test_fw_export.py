@@ -11,7 +11,7 @@ import pytest
 from firmware_py import constants as C
 from firmware_py.controller import Controller
 from tools.commands.export import HEADER_NAME, SCENARIOS, render_header
-from tools.firmware.export import read_vectors
+from tools.firmware.export import VECTOR_COLUMNS, read_vectors
 
 # the golden vectors are the firmware's (tests/firmware/golden, read by the C tests too)
 GOLDEN = Path(__file__).resolve().parents[2] / "firmware" / "golden"
@@ -29,11 +29,12 @@ def replay(path: Path) -> int:
         tick, adc_status = row[0], row[1]
         for i in range(5):
             counts[i] = row[2 + i]
-        ctl.step(adc_status, counts, row[7], row[8])
-        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped]
-        assert got == row[9:15], f"{path.name} tick {tick}: outputs {got}, vectors {row[9:15]}"
+        ctl.step(adc_status, counts, row[7], row[8], row[9], row[10])
+        got = [ctl.digipot_code, int(ctl.gate_a), int(ctl.gate_b), ctl.fault, ctl.em_state, ctl.adc_clipped,
+               ctl.drive_mode, ctl.mode_rejects]
+        assert got == row[11:19], f"{path.name} tick {tick}: outputs {got}, vectors {row[11:19]}"
         floats = [ctl.force_cmd_n, *ctl.estimate]
-        for name, g, want in zip(("force_cmd_n", "x0", "x1", "x2", "x3", "x4"), floats, row[15:]):
+        for name, g, want in zip(("force_cmd_n", "x0", "x1", "x2", "x3", "x4"), floats, row[19:]):
             f32[0] = want
             assert f32[0] == want, f"{path.name} tick {tick}: {name} {want!r} is not a float32 value"
             assert g == want, f"{path.name} tick {tick}: {name} {g!r} != {want!r}"
@@ -50,10 +51,10 @@ def test_golden_vectors_cover_every_input_reachable_fault_and_both_thresholds():
     for sc in SCENARIOS:
         _, rows = read_vectors(GOLDEN / "vectors" / f"{sc.name}.csv")
         for r in rows:
-            faults |= r[12]
+            faults |= r[VECTOR_COLUMNS.index("fault")]
     assert faults == 0x7F          # all bits but FAULT_INTERNAL
     _, rows = read_vectors(GOLDEN / "vectors" / "supercap_cycle.csv")
-    states = [r[13] for r in rows]
+    states = [r[VECTOR_COLUMNS.index("em_state")] for r in rows]
     assert states.count(2) >= 2 and states.count(4) >= 2   # through 9 V and through 4 V
 
 
@@ -109,8 +110,8 @@ def test_eha_export_cli_writes_replayable_vectors(tmp_path):
 def test_hung_converter_vector_trips_adc_stuck_within_five_ticks():
     from firmware_py.controller import FAULT_ADC_STUCK
     _, rows = read_vectors(GOLDEN / "vectors" / "fault_adc_all_frozen.csv")
-    first = next(i for i, r in enumerate(rows) if r[12])
-    assert rows[first][12] & FAULT_ADC_STUCK
+    first = next(i for i, r in enumerate(rows) if r[VECTOR_COLUMNS.index("fault")])
+    assert rows[first][VECTOR_COLUMNS.index("fault")] & FAULT_ADC_STUCK
     assert 100 < first <= 105          # frozen from tick 100
 
 
