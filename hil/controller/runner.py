@@ -68,7 +68,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     write the session record, at the start ("running") and at the end ("complete", "stopped"
     when `stop` ended it early, "failed" on an error), as hil.controller.realtime.run_realtime.
     `live`: a hil.live.server.LiveChannel the session's display samples go to (docs/live.md)."""
-    controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
+    controller = new_controller(run.firmware, run.policy, run.passive_code)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = load_params(run.params)

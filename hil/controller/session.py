@@ -257,6 +257,9 @@ class SessionRun:
     policy: int = 0  # firmware_py.controller POLICY_*
     log_name: str = "frames.blf"  # .blf or .asc
     firmware: str = "py"  # FIRMWARE_BUILDS: the Python model or the C build
+    # POLICY_PASSIVE's code when not the set's (a fixed resistor elsewhere on the digipot; the
+    # Python build only: the C build's constants are compiled in)
+    passive_code: int | None = None
 
 
 class DbcMismatchError(InputError):
@@ -290,9 +293,20 @@ def add_firmware_argument(parser) -> None:
                              "the C99 build; `make c-lib`)")
 
 
-def new_controller(build: str = "py", policy: int = 0):
+def new_controller(build: str = "py", policy: int = 0, passive_code: int | None = None):
     """The firmware of `build`: "py" (firmware_py, the model) or "c" (firmware_c, the C99
-    build through its ctypes binding); both have the same surface behind the same HAL."""
+    build through its ctypes binding); both have the same surface behind the same HAL.
+    `passive_code`: another fixed code for POLICY_PASSIVE (and the safe state), Python only."""
+    if passive_code is not None:
+        if build != "py":
+            raise FirmwareBuildError(f"--firmware {build}: another passive code needs the Python build (the C "
+                                     f"build's constants are compiled in)")
+        if not 0 <= int(passive_code) <= 255:
+            raise FirmwareBuildError(f"passive code {passive_code}: expected a digipot code 0..255")
+        import types
+        ns = types.SimpleNamespace(**{k: getattr(fw_constants, k) for k in dir(fw_constants) if k.isupper()})
+        ns.DIGIPOT_PASSIVE_CODE = int(passive_code)
+        return Controller(policy=policy, constants=ns)
     if build == "py":
         return Controller(policy=policy)
     if build == "c":

@@ -52,9 +52,9 @@ from eha_common.errors import InputError
 from eha_common.fileio import write_json_atomic, write_text_atomic
 from firmware_py.controller import POLICY_LQG, POLICY_PASSIVE
 from hil.controller import runner
-from hil.controller.runner import LockstepOutcome, LockstepRun, run_lockstep
+from hil.controller.runner import LockstepRun, run_lockstep
 from hil.controller.session import add_firmware_argument
-from hil.host.stopping import StopRequest, stop_on_signals
+from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.wire.busload import bus_load
@@ -228,7 +228,7 @@ def plots(out: Path, passive: dict[str, np.ndarray], controlled: dict[str, np.nd
     return paths
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per session (default 10, as "
                                                                      "Table 2)")
@@ -251,29 +251,61 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "9 V crossing on both runs are an open-circuit damper), or the parameter set's own")
 
 
-def _session(name: str, policy: int, args: argparse.Namespace, out: Path, ticks: int, params_arg: str, road: str,
-             speed: float, stop: StopRequest, faults: tuple[str, ...] = (), live=None) -> LockstepOutcome:
-    """One of the demo's two lockstep sessions, with its progress lines."""
-    t0 = time.perf_counter()
-    print(f"[demo] {name}: spawning the plant process, {args.duration:g} s of C road at {speed:g} m/s "
-          f"over the SLCAN socket", flush=True)
+# The settings the demo compares, in column order: the set's passive code, the best passive
+# setting for comfort (the tuning study's), and the three drive modes of the firmware.
+SETTINGS = ("passive", "best_passive", "comfort", "balanced", "harvest")
+SETTING_LABELS = {"passive": "passive", "best_passive": "best passive", "comfort": "comfort",
+                  "balanced": "balanced", "harvest": "harvest"}
+# the rows of the paired change against the passive code
+CHANGE_ROWS = (("sigma_a_wk_m_s2", "Wk sigma_a"), ("sigma_a_7_15hz_m_s2", "sigma_a 7-15 Hz"),
+               ("sigma_fd_n", "sigma_Fd"), ("harvested_energy_j", "harvested energy"),
+               ("eta_actual_damper_pct", "real efficiency"))
+TUNE_DATA = Path(__file__).resolve().parents[1] / "data" / "tune.json"
 
-    def progress(k: int) -> None:
-        print(f"[demo] {name}: {k / 1000:.1f} / {ticks / 1000:.1f} s simulated "
-              f"({time.perf_counter() - t0:.1f} s wall)", flush=True)
 
-    outcome = run_lockstep(LockstepRun(out_dir=str(out / name), ticks=ticks, seed=args.seed, transport="slcan",
-                                       params=params_arg, road=road, speed_m_s=speed,
-                                       supercap_initial_v=args.supercap_initial_v, policy=policy,
-                                       firmware=args.firmware,
-                                       log_name="frames.asc" if args.log_format == "asc" else "frames.blf",
-                                       plant_faults=faults),
-                           progress=progress, stop=stop, live=live)
-    m = outcome.record["metrics"]
-    print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
-          f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
-          f"E2E errors {m['e2e_errors']}, frames logged {m['frames_logged']}", flush=True)
-    return outcome
+def best_passive_code(speed_m_s: float, path: Path = TUNE_DATA) -> int:
+    """The digipot code the tuning study's passive curve finds best for Wk comfort at this speed
+    (tools/data/tune.json, `make tune`)."""
+    import json
+
+    try:
+        refs = json.loads(path.read_text(encoding="utf-8"))["references"]
+        return int(refs[f"{speed_m_s:g}"]["best_passive"]["code"])
+    except (OSError, ValueError, KeyError) as exc:
+        raise DemoInputError(f"{path}: no best passive code at {speed_m_s:g} m/s ({exc}); run `make tune`") from None
+
+
+def damping_ratio(co: PlantCoefficients, resistance_ohm: float) -> float:
+    """The body mode's linear damping ratio with a fixed resistor: (c_s + c_e(R)) / (2 sqrt(k_s m_s)),
+    c_e(R) = k_force / (R_winding + R0 + R); the pipeline's C2 v|v| and the rotor inertia left out."""
+    ce = float(co.k_force) / (float(co.r_winding) + float(co.r0) + resistance_ohm)
+    return (float(co.cs) + ce) / (2.0 * math.sqrt(float(co.ks) * float(co.ms)))
+
+
+def _session_run(name: str, setting: str, args: argparse.Namespace, out: Path, ticks: int, seed: int,
+                 params_arg: str, road: str, speed: float, faults: tuple[str, ...],
+                 best_code: int) -> LockstepRun:
+    from hil.wire.protocol import DRIVE_MODES
+
+    passive = setting in ("passive", "best_passive")
+    return LockstepRun(out_dir=str(out / name), ticks=ticks, seed=seed, transport="slcan", params=params_arg,
+                       road=road, speed_m_s=speed, supercap_initial_v=args.supercap_initial_v,
+                       policy=POLICY_PASSIVE if passive else POLICY_LQG,
+                       firmware="py" if setting == "best_passive" else args.firmware,
+                       passive_code=best_code if setting == "best_passive" else None,
+                       log_name="frames.asc" if args.log_format == "asc" else "frames.blf",
+                       plant_faults=faults,
+                       drive_mode=None if passive else f"{setting}@0" if setting in DRIVE_MODES else None)
+
+
+def _run_one(job: tuple) -> tuple:
+    """One lockstep session (a worker's call): (name, outcome fields) or (name, error text)."""
+    name, run = job
+    try:
+        o = run_lockstep(run)
+    except Exception as exc:  # noqa: BLE001 - reported by the caller with the session's name
+        return name, None, f"{type(exc).__name__}: {exc}"
+    return name, (o.record, str(o.log_path), str(o.record_path), str(o.truth_path)), None
 
 
 def plant_faults(specs: list[str], ticks: int) -> tuple[str, ...]:
@@ -289,6 +321,102 @@ def plant_faults(specs: list[str], ticks: int) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _stats(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)), "min": float(np.min(values)), "max": float(np.max(values))}
+
+
+def paired_changes(per_seed: dict[str, list[dict]], against: str = "passive") -> dict:
+    """Per setting and figure: the change against `against` on each seed's road (%), and its
+    mean, min and max over the seeds."""
+    out: dict = {}
+    for setting, figs in per_seed.items():
+        if setting == against:
+            continue
+        out[setting] = {}
+        for key, _ in CHANGE_ROWS:
+            ch = [100.0 * (f[key] - r[key]) / abs(r[key]) for f, r in zip(figs, per_seed[against]) if r[key]]
+            if ch:
+                out[setting][key] = {**_stats(ch), "per_seed": ch}
+    return out
+
+
+def mean_figures(figs: list[dict]) -> dict:
+    """The mean over seeds of every number in the figures (the first seed's MOSFET switches)."""
+    out = {}
+    for key, v in figs[0].items():
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and all(f.get(key) is not None for f in figs):
+            out[key] = float(np.mean([f[key] for f in figs]))
+        else:
+            out[key] = v
+    return out
+
+
+def trade_line(changes: dict, same_as_balanced: set[str]) -> str:
+    """What the modes trade, from the paired changes: the mode with the lowest Wk sigma_a against
+    the one with the most harvested energy, and which modes run the same gains."""
+    modes = [m for m in ("comfort", "balanced", "harvest") if m in changes]
+    if not modes:
+        return "modes: none run"
+    wk = {m: changes[m]["sigma_a_wk_m_s2"]["mean"] for m in modes}
+    en = {m: changes[m]["harvested_energy_j"]["mean"] for m in modes}
+    fd = {m: changes[m]["sigma_fd_n"]["mean"] for m in modes}
+    calm = min(modes, key=lambda m: (wk[m], m != "comfort"))
+    rich = max(modes, key=lambda m: (en[m], m == "harvest"))
+    if calm == rich:
+        text = (f"modes: {calm} is both the most comfortable (Wk sigma_a {wk[calm]:+.1f} %) and the best harvester "
+                f"({en[calm]:+.1f} % energy) against passive: the modes trade nothing here")
+    else:
+        text = (f"modes trade comfort for harvest: {rich} harvests {en[rich] - en[calm]:+.1f} points more energy "
+                f"than {calm} ({en[rich]:+.1f} % against {en[calm]:+.1f} % over passive) for "
+                f"{wk[rich] - wk[calm]:+.1f} points of Wk sigma_a ({wk[rich]:+.1f} % against {wk[calm]:+.1f} %) "
+                f"and {fd[rich] - fd[calm]:+.1f} points of sigma_Fd")
+    if same_as_balanced:
+        text += f"; {', '.join(sorted(same_as_balanced))} runs the same gains as balanced"
+    return text
+
+
+def modes_report(means: dict[str, dict], changes: dict, seeds: list[int], duration_s: float, road: str,
+                 speed: float, topology: str, passive_info: dict, best_info: dict, trade: str) -> str:
+    cols = [s for s in SETTINGS if s in means]
+    w = 12
+    rows = [f"ISO 8608 class {road} road, {speed:g} m/s, {duration_s:g} s per road, seeds "
+            f"{', '.join(map(str, seeds))} (each setting on the same roads), lockstep over the SLCAN socket, "
+            f"discharge topology {topology}",
+            f"passive = the set's code {passive_info['digipot_code']} ({passive_info['resistance_ohm']:.2f} ohm, "
+            f"body damping ratio {passive_info['damping_ratio']:.3f}); best passive = code {best_info['digipot_code']} "
+            f"({best_info['resistance_ohm']:.2f} ohm, damping ratio {best_info['damping_ratio']:.3f}), the tuning "
+            f"study's best fixed resistor for Wk comfort",
+            "",
+            f"{'mean over the seeds':<42}" + "".join(f"{SETTING_LABELS[c]:>{w}}" for c in cols)]
+    for key, label, fmt in REPORT_ROWS:
+        rows.append(f"{label:<42}" + "".join(f"{fmt.format(means[c][key]):>{w}}" for c in cols))
+    rows.append("")
+    others = [c for c in cols if c != "passive"]
+    rows.append(f"{'paired change against passive, mean [min..max]':<42}"
+                + "".join(f"{SETTING_LABELS[c]:>{w + 10}}" for c in others))
+    for key, label in CHANGE_ROWS:
+        cells = []
+        for c in others:
+            st = changes.get(c, {}).get(key)
+            cells.append(f"{st['mean']:+.1f} [{st['min']:+.1f}..{st['max']:+.1f}]" if st else "-")
+        rows.append(f"{label + ' (%)':<42}" + "".join(f"{x:>{w + 10}}" for x in cells))
+    rows.append("")
+    rows.append(trade)
+    return "\n".join(rows)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_arguments(parser)
+    parser.add_argument("--seeds", type=int, default=3,
+                        help="road seeds per setting, from --seed on (default 3: the paired change's mean and "
+                             "spread)")
+    parser.add_argument("--modes", default="comfort,balanced,harvest",
+                        help="the drive modes to run, comma separated (default all three; the vehicle frame the "
+                             "plant sends selects each); balanced is always run (it is `controlled`)")
+    parser.add_argument("--jobs", type=int, default=2,
+                        help="sessions at a time, each in its own process with its plant process (default 2)")
+
+
 def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.duration) or not 0.05 <= args.duration <= 600:
         raise DemoInputError(f"--duration {args.duration}: expected 0.05..600 s")
@@ -296,11 +424,24 @@ def run(args: argparse.Namespace) -> int:
     vmax = params.storage.supercap_max_v
     if not math.isfinite(args.supercap_initial_v) or not 0 <= args.supercap_initial_v <= vmax:
         raise DemoInputError(f"--supercap-initial-v {args.supercap_initial_v}: expected 0..{vmax} V")
+    if not 1 <= args.seeds <= 20:
+        raise DemoInputError(f"--seeds {args.seeds}: expected 1..20")
+    if not 1 <= args.jobs <= 16:
+        raise DemoInputError(f"--jobs {args.jobs}: expected 1..16")
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    bad = [m for m in modes if m not in ("comfort", "balanced", "harvest")]
+    if bad:
+        raise DemoInputError(f"--modes {args.modes!r}: {', '.join(bad)}: expected comfort, balanced, harvest")
+    args.mode_list = [m for m in ("comfort", "balanced", "harvest") if m in modes or m == "balanced"]
     faults = plant_faults(args.fault, int(round(args.duration * 1000)))
     return run_with_live(args, "demo", lambda live: _run(args, params, faults, live))
 
 
 def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from firmware_py import constants as fw_constants
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     params_arg = args.params
@@ -314,62 +455,146 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
     topology = params.storage.discharge_topology
     ticks = int(round(args.duration * 1000))
     road, speed = "C", 20.0
+    best_code = best_passive_code(speed)
+    seeds = [args.seed + i for i in range(args.seeds)]
+    settings = ["passive", "best_passive", *args.mode_list]
     t_start = time.perf_counter()
-    truths, records = {}, {}
+    # the first seed's passive and balanced sessions keep the demo's directories passive/ and controlled/
+    names = {}
+    for i, seed in enumerate(seeds):
+        for setting in settings:
+            base = {"balanced": "controlled"}.get(setting, setting)
+            names[(setting, seed)] = base if i == 0 else f"seed{seed}/{base}"
+    jobs = [(names[k], _session_run(names[k], k[0], args, out, ticks, k[1], params_arg, road, speed, faults,
+                                    best_code)) for k in names]
+    print(f"[demo] {len(jobs)} lockstep sessions ({', '.join(SETTING_LABELS[s] for s in settings)} x seeds "
+          f"{', '.join(map(str, seeds))}), {args.duration:g} s of C road at {speed:g} m/s each over the SLCAN "
+          f"socket, {1 if live is not None else args.jobs} at a time", flush=True)
+    results: dict[str, tuple] = {}
+
+    def done(name: str, res: tuple) -> None:
+        results[name] = res
+        m = res[0]["metrics"]
+        print(f"[demo] {name}: done, {m['ticks']} ticks in {m['wall_time_s']:.1f} s "
+              f"({m['lockstep_realtime_factor']:.2f} x real time), reply timeouts {m['reply_timeouts']}, "
+              f"E2E errors {m['e2e_errors']}, frames logged {m['frames_logged']}, drive mode "
+              f"{m['drive_mode']['active']} ({time.perf_counter() - t_start:.1f} s wall)", flush=True)
+
+    # the first seed's controlled and passive sessions run here, with their progress and the live
+    # view; the others after them, --jobs at a time, each in a worker process
+    head: list = []
+    rest: list = []
+    for job in jobs:
+        (head if job[0] in ("controlled", "passive") else rest).append(job)
+    head.sort(key=lambda j: j[0] != "controlled")
     with stop_on_signals() as stop:
-        for name, policy in (("controlled", POLICY_LQG), ("passive", POLICY_PASSIVE)):
+        for name, run_cfg in head + (rest if live is not None or args.jobs == 1 else []):
             if stop.requested:
                 break
-            outcome = _session(name, policy, args, out, ticks, params_arg, road, speed, stop, faults,
-                               live.session(name) if live is not None else None)
-            records[name] = outcome
-            if not stop.requested:
-                truths[name] = read_truth(outcome.truth_path)
+            t0 = time.perf_counter()
+
+            def progress(k: int, name=name, t0=t0) -> None:
+                print(f"[demo] {name}: {k / 1000:.1f} / {ticks / 1000:.1f} s simulated "
+                      f"({time.perf_counter() - t0:.1f} s wall)", flush=True)
+
+            o = run_lockstep(run_cfg, progress=progress, stop=stop,
+                             live=live.session(name) if live is not None and name in ("controlled", "passive")
+                             else None)
+            done(name, (o.record, str(o.log_path), str(o.record_path), str(o.truth_path)))
+        if not stop.requested and rest and live is None and args.jobs > 1:
+            with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+                for name, res, err in pool.map(_run_one, rest):
+                    if err is not None:
+                        print(f"eha demo: session {name}: {err}", file=sys.stderr)
+                        return 1
+                    done(name, res)
+                    if stop.requested:
+                        pool.shutdown(cancel_futures=True)
+                        break
     if args.log_format == "mf4":
-        for name, o in records.items():
-            mf4, counts = log_to_mf4(o.log_path)
+        for name, res in results.items():
+            mf4, counts = log_to_mf4(Path(res[1]))
             print(f"[demo] {name}: {counts['frames']} frames -> {mf4}", flush=True)
     if stop.requested:
-        where = ", ".join(f"{n} at tick {o.record['stop']['at_tick']}" for n, o in records.items())
-        print(f"eha demo: stopped by {stop.reason.upper()} ({where or 'before the first session'}); "
-              f"logs and records in {out}/ (no report)", file=sys.stderr)
+        stopped = [f"{n} at tick {r[0]['stop']['at_tick']}" for n, r in results.items()
+                   if r[0].get("stop", {}).get("reason") not in (None, "completed")]
+        print(f"eha demo: stopped by {stop.reason.upper()} ({', '.join(stopped) or 'between sessions'}; "
+              f"{len(results)} of {len(jobs)} sessions run); logs and records in {out}/ (no report)", file=sys.stderr)
         return stop.exit_code()
     co = PlantCoefficients.from_params(params)
     cap = params.storage.supercap_capacitance_f
     cap_as = params.storage.battery_capacity_ah * SECONDS_PER_HOUR
     sc = StorageCoefficients.from_params(params.storage)
+    truths = {name: read_truth(Path(res[3])) for name, res in results.items()}
     figs = {name: figures(truths[name], co, cap, 1e-3, topology == "bypass", cap_as,
                           lambda soc: float(battery_ocv(soc, sc))) for name in truths}
-    text = report(figs["passive"], figs["controlled"], args.duration, road, speed, topology)
+    for name, res in results.items():
+        figs[name]["drive_mode"] = res[0]["metrics"]["drive_mode"]
+    per_seed = {s: [figs[names[(s, seed)]] for seed in seeds] for s in settings}
+    means = {s: mean_figures(per_seed[s]) for s in settings}
+    gen = params.generator
+    r_of = gen.digipot_resistance_ohm
+    passive_code = int(fw_constants.DIGIPOT_PASSIVE_CODE)
+    passive_info = {"digipot_code": passive_code, "resistance_ohm": r_of(passive_code),
+                    "damping_ratio": damping_ratio(co, r_of(passive_code))}
+    best_info = {"digipot_code": best_code, "resistance_ohm": r_of(best_code),
+                 "damping_ratio": damping_ratio(co, r_of(best_code)), "source": str(TUNE_DATA.name)}
+    changes = paired_changes(per_seed)
+    k = np.asarray(fw_constants.GT_MODE_K).reshape(int(fw_constants.MODE_COUNT), -1)
+    same = {m for i, m in enumerate(("comfort", "balanced", "harvest"))
+            if m != "balanced" and m in args.mode_list and np.array_equal(k[i], k[1])}
+    trade = trade_line(changes, same)
+    text = modes_report(means, changes, seeds, args.duration, road, speed, topology, passive_info, best_info, trade)
     load = bus_load()
+    first = seeds[0]
+    for name in ("passive", "controlled"):
+        sw = figs[name]["mosfet_switches"]
+        listed = ", ".join(f"{s['mosfet']} {'on' if s['on'] else 'off'} {s['time_s']:.3f}" for s in sw[:8])
+        more = f" (+{len(sw) - 8} more)" if len(sw) > 8 else ""
+        text += f"\nMOSFET switches, {name}, seed {first} (s): {listed or 'none'}{more}"
     print()
     print(text)
     print()
     print(load.table())
-    pngs = plots(out, truths["passive"], truths["controlled"])
-    switched = any(s["mosfet"] == "B" and s["on"] for s in figs["controlled"]["mosfet_switches"])
+    t_p, t_c = truths[names[("passive", first)]], truths[names[("balanced", first)]]
+    pngs = plots(out, t_p, t_c)
+    switched = any(s["mosfet"] == "B" and s["on"] for s in figs[names[("balanced", first)]]["mosfet_switches"])
     if not switched:
         print(f"[demo] note: the supercap did not reach 9 V within {args.duration:g} s: MOSFET B never switched on")
-    gap = min(figs["passive"]["loaded_pct"], figs["controlled"]["loaded_pct"])
+    gap = min(means["passive"]["loaded_pct"], means["balanced"]["loaded_pct"])
     if topology == "literal" and gap < 50.0:
         print(f"[demo] note: in the paper's literal circuit the generator has no load path while MOSFET B "
-              f"discharges the bank (docs/physics.md#item-10): loaded only {figs['passive']['loaded_pct']:.1f} % "
-              f"(passive) / {figs['controlled']['loaded_pct']:.1f} % (controlled) of this run, so both runs are "
+              f"discharges the bank (docs/physics.md#item-10): loaded only {means['passive']['loaded_pct']:.1f} % "
+              f"(passive) / {means['balanced']['loaded_pct']:.1f} % (controlled) of this run, so both runs are "
               f"mostly an open-circuit damper; --discharge-topology bypass runs the documented fix")
-    html = demo_report(out, {n: o.record for n, o in records.items()}, truths,
-                       report_rows(figs["passive"], figs["controlled"]), pngs)
+    recs = {"passive": results[names[("passive", first)]][0], "controlled": results[names[("balanced", first)]][0]}
+    html = demo_report(out, recs, {"passive": t_p, "controlled": t_c},
+                       report_rows(means["passive"], means["balanced"]), pngs)
     wall = time.perf_counter() - t_start
-    write_json_atomic(out / "demo_report.json", {
+    def over_seeds(setting: str) -> dict:
+        return {"mean": means[setting], "per_seed": per_seed[setting],
+                "change_vs_passive": changes.get(setting, {})}
+
+    report_json = {
         "schema": "eha-demo", "version": 1, "duration_s": args.duration, "road_class": road, "speed_m_s": speed,
-        "seed": args.seed, "params": params_arg, "params_hash": params.hash, "discharge_topology": topology,
-        "supercap_initial_v": args.supercap_initial_v, "passive": figs["passive"], "controlled": figs["controlled"],
+        "seed": args.seed, "seeds": seeds, "params": params_arg, "params_hash": params.hash,
+        "discharge_topology": topology, "supercap_initial_v": args.supercap_initial_v,
+        # `passive` and `controlled` (the balanced mode) are the first seed's sessions in passive/ and
+        # controlled/, as before; each setting over all seeds is under its own name
+        "passive": {**figs["passive"], **passive_info, **over_seeds("passive")}, "controlled": figs["controlled"],
+        "best_passive": {**best_info, **over_seeds("best_passive")},
+        **{m: over_seeds(m) for m in args.mode_list},
+        "paired_change_vs_passive": changes, "modes_trade": trade,
+        "modes_same_gains_as_balanced": sorted(same),
         "bus_load_pct": load.load_pct, "mosfet_b_switched_on": switched, "wall_time_s": wall,
-        "sessions": {name: {"log": str(o.log_path), "record": str(o.record_path), "truth": str(o.truth_path),
-                            "metrics": o.record["metrics"]} for name, o in records.items()},
+        "sessions": {name: {"log": res[1], "record": res[2], "truth": res[3], "metrics": res[0]["metrics"]}
+                     for name, res in results.items()},
         "plots": [str(p) for p in pngs], "report_html": str(html),
-    })
-    print(f"[demo] wrote {out}/: controlled/ and passive/ (frames.blf, session.json, plant_truth.csv), "
-          f"{', '.join(p.name for p in pngs)}, demo_report.json, report.html ({wall:.1f} s)")
+    }
+    write_json_atomic(out / "demo_report.json", report_json)
+    print(f"[demo] wrote {out}/: {len(results)} sessions (frames.blf, session.json, plant_truth.csv each; the first "
+          f"seed's in passive/, controlled/ = balanced, best_passive/, comfort/, harvest/), "
+          f"{', '.join(p.name for p in pngs)}, demo_report.json, report.html ({wall:.1f} s wall)")
     return 0
 
 

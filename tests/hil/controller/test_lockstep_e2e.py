@@ -72,9 +72,11 @@ def frames_sha256(frames) -> str:
 # when firmware.toml gained the regulator's design inputs (the frames without HELLO did not move).
 # The clipped-reading measurement chain (sensor ranges inside the valid band, the end stops, the
 # firmware that rides a clip, EHA_STATUS.AdcClipped) moved both, and so did the shipped table
-# becoming the tuning study's balanced design on the inertia model (docs/tuning.md).
-SEED11_LOG_SHA256 = "7d1b44410be88bc5ecf4aeb8c89c9b8985d5f7a82e8cbb404390ae0faff8777b"
-SEED11_LOG_WITHOUT_HELLO_SHA256 = "98da0c6857c27a611f03cf33cf55a01c97b7f0d88e6c56b66bda5c0971ed33c4"
+# becoming the tuning study's balanced design on the inertia model (docs/tuning.md). The drive
+# modes moved both: the plant's EHA_VEHICLE frame every 100 steps, EHA_STATUS's ActiveMode and
+# ModeFading, and the design file's hash (mode_fade_ticks).
+SEED11_LOG_SHA256 = "22cc15c15ace45f25c7d1c17422d152fd2082d4873f5d3f7675c5ea7647d4f19"
+SEED11_LOG_WITHOUT_HELLO_SHA256 = "12998620c3176178443646e54116d75046963216f8cf1952fb818bd6430d0a5d"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
 

@@ -85,7 +85,10 @@ def test_demo_live_streams_and_the_page_draws_it_in_a_browser(tmp_path, browser)
     out = tmp_path / "demo"
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--out", str(out), "--duration",
                              str(DURATION_S), "--supercap-initial-v", "8.95", "--fault", FAULT,
-                             "--live", "127.0.0.1:0", "--live-hold", "120"],
+                             "--live", "127.0.0.1:0", "--live-hold", "120",
+                             # the live view shows the first seed's controlled and passive sessions; one
+                             # seed and one mode keep the rest (the best passive setting) short
+                             "--seeds", "1", "--modes", "balanced"],
                             stdout=subprocess.PIPE, stderr=open(tmp_path / "stderr.txt", "wb"))
     lines = Lines(proc)
     try:
