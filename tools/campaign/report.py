@@ -112,6 +112,22 @@ def _distributions(rows: list[dict]) -> str:
     return "".join(out) or "<p>no metrics</p>"
 
 
+def _modes(entries: list[dict]) -> str:
+    from tools.campaign.results import MODE_TABLE_METRICS
+
+    if not entries:
+        return "<p>no lqg scenario without a fault against a passive reference (set [bounds] to compare)</p>"
+
+    def cell(v):
+        return f"{v['mean']:+.1f} [{v['min']:+.1f}..{v['max']:+.1f}]" if v else "-"
+
+    rows = [[e["road"], f"{e['speed_m_s']:g}", e["drive_mode"], e["scenarios"],
+             *(cell(e[k]) for k, _ in MODE_TABLE_METRICS)] for e in entries]
+    return ("<p>Each drive mode's change against the passive run of the same road (%, mean [min..max] over "
+            "the cell's scenarios: policy lqg, no fault).</p>"
+            + table(["road", "speed (m/s)", "mode", "scenarios", *(label for _, label in MODE_TABLE_METRICS)], rows))
+
+
 def campaign_report(out: Path, campaign, rows: list[dict], summ: dict) -> Path:
     rep = Report(f"eha campaign {campaign.name}")
     inv_rows = [[n, v["limit"], v["pass"], v["fail"], v["n/a"]] for n, v in summ["invariants"].items()]
@@ -126,6 +142,7 @@ def campaign_report(out: Path, campaign, rows: list[dict], summ: dict) -> Path:
             + _grid(rows, lambda r: r["axes"]["road"], lambda r: f"{r['axes']['speed_m_s']:g} m/s", "road")
             + _grid(rows, lambda r: r["axes"]["fault"], lambda r: f"{r['axes']['mode']}/{r['axes']['firmware']}",
                     "fault"))
+    rep.add("modes", "Drive modes against passive", _modes(summ.get("modes_vs_passive") or []))
     rep.add("worst", "Worst scenarios per invariant", _worst(rows))
     rep.add("distributions", "Metric distributions", _distributions(rows))
     return rep.write(out / "report.html")

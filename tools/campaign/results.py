@@ -40,6 +40,11 @@ ADDED_CHECKS = ("unexplained_faults",)
 # the ISO 2631-1 comfort figures and the harvested energy (plant_sim.metrics), after the above
 COMFORT_COLUMNS = ("sigma_a_wk", "sigma_a_0_3hz", "sigma_a_3_7hz", "sigma_a_7_15hz", "sigma_a_15_50hz",
                    "harvested_energy_j")
+# the drive mode of the scenario and its changes against passive, after the above
+MODE_COLUMNS = ("drive_mode", "sigma_a_wk_vs_passive_pct", "harvested_energy_vs_passive_pct")
+# the table of the modes against passive: the changes it reports, by road class and speed
+MODE_TABLE_METRICS = (("sigma_a_wk_vs_passive_pct", "Wk sigma_a"), ("sigma_fd_vs_passive_pct", "sigma_Fd"),
+                      ("harvested_energy_vs_passive_pct", "harvest"))
 _FIRST_CHECKS = tuple(n for n in NAMES if n not in ADDED_CHECKS)
 
 
@@ -135,7 +140,7 @@ def csv_text(rows: list[dict]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["id", "index", "name", *AXIS_COLUMNS, "firmware_label", *METRIC_COLUMNS, *_FIRST_CHECKS, "passed",
                 "error", "logs", *TIMING_COLUMNS, *ADDED_METRIC_COLUMNS, *ADDED_CHECKS,
-                *COMFORT_COLUMNS])
+                *COMFORT_COLUMNS, *MODE_COLUMNS])
     for r in rows:
         m, inv, ax = r["metrics"], r["invariants"], r["axes"]
         w.writerow([r["id"], r["index"], r["name"], *(_cell(ax.get(k)) for k in AXIS_COLUMNS), r["firmware_label"],
@@ -143,7 +148,8 @@ def csv_text(rows: list[dict]) -> str:
                     "no" if failed_invariants(r) else "yes", r.get("error") or "", r.get("logs") or "",
                     *(_cell(r["timing"].get(k)) for k in TIMING_COLUMNS),
                     *(_cell(m.get(k)) for k in ADDED_METRIC_COLUMNS), *(inv[n]["verdict"] for n in ADDED_CHECKS),
-                    *(_cell(m.get(k)) for k in COMFORT_COLUMNS)])
+                    *(_cell(m.get(k)) for k in COMFORT_COLUMNS), _cell(ax.get("drive_mode", "balanced")),
+                    *(_cell(m.get(k)) for k in MODE_COLUMNS[1:])])
     return buf.getvalue()
 
 
@@ -158,7 +164,47 @@ def summary(campaign: Campaign, rows: list[dict]) -> dict:
     return {"schema": "eha-campaign-summary", "version": 1, "campaign": str(campaign.path), "name": campaign.name,
             "sha256": campaign.sha256, "scenarios": len(campaign.scenarios), "ran": len(rows),
             "passed": len(rows) - len(failed), "failed": failed, "invariants": per,
+            "modes_vs_passive": modes_vs_passive(rows),
             "wall_s": round(sum(r["timing"]["wall_s"] or 0.0 for r in rows), 3)}
+
+
+def modes_vs_passive(rows: list[dict]) -> list[dict]:
+    """The drive modes against the passive run of the same road, by road class and speed: per
+    cell and mode the mean, min and max over its scenarios (policy lqg, no fault injected, a
+    passive reference computed: a campaign with bounds) of each change in MODE_TABLE_METRICS."""
+    cells: dict[tuple, dict[str, list[dict]]] = {}
+    for r in rows:
+        ax, m = r["axes"], r["metrics"]
+        if ax.get("policy") != "lqg" or ax.get("fault") != "none" or m.get("sigma_fd_vs_passive_pct") is None:
+            continue
+        cells.setdefault((ax["road"], float(ax["speed_m_s"])), {}).setdefault(
+            ax.get("drive_mode", "balanced"), []).append(m)
+    out = []
+    for (road, speed), modes in sorted(cells.items()):
+        for mode, ms in sorted(modes.items(), key=lambda kv: ("comfort", "balanced", "harvest").index(kv[0])):
+            entry = {"road": road, "speed_m_s": speed, "drive_mode": mode, "scenarios": len(ms)}
+            for key, _ in MODE_TABLE_METRICS:
+                vals = [x[key] for x in ms if x.get(key) is not None]
+                entry[key] = ({"mean": sum(vals) / len(vals), "min": min(vals), "max": max(vals)} if vals else None)
+            out.append(entry)
+    return out
+
+
+def modes_table_text(table: list[dict]) -> str:
+    """The modes against passive as text: one line per road class, speed and mode."""
+    if not table:
+        return ""
+    head = f"{'modes against passive (%)':<28} {'mode':<9} {'n':>3}" + "".join(
+        f" {label + ' mean [min..max]':>26}" for _, label in MODE_TABLE_METRICS)
+    lines = [head]
+    for e in table:
+        cells = []
+        for key, _ in MODE_TABLE_METRICS:
+            v = e[key]
+            cells.append(f" {v['mean']:+8.1f} [{v['min']:+.1f}..{v['max']:+.1f}]" if v else f" {'-':>26}")
+        lines.append(f"{'road ' + e['road'] + ', ' + format(e['speed_m_s'], 'g') + ' m/s':<28} {e['drive_mode']:<9} "
+                     f"{e['scenarios']:>3}" + "".join(f"{c:>27}" for c in cells))
+    return "\n".join(lines)
 
 
 def junit_text(campaign: Campaign, rows: list[dict]) -> str:

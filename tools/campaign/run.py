@@ -45,7 +45,7 @@ def run_campaign(campaign: Campaign, out: Path, make_executor: Callable[[], Exec
     progress(f"[campaign] {len(store.rows)} scenario(s) already in {store.path}, {len(todo)} to run")
     if todo and not stop.requested:
         refs = prepare(campaign, out, progress)
-        jobs = [{"scenario": sc, "firmware": ref_for(refs, sc), "run": campaign.run, "bounds": campaign.bounds,
+        jobs = [{"scenario": sc, "firmware": ref_for(refs, sc), "run": campaign.run, "bounds": campaign.bounds_for(sc),
                  "out": str(out.resolve())} for sc in todo]
         t0 = time.perf_counter()
         if not stop.requested:
@@ -84,5 +84,10 @@ def print_summary(summ: dict, out: Path, file=sys.stdout) -> None:
     print(f"{'invariant':<22} {'limit':<{w}} {'pass':>6} {'fail':>6} {'n/a':>6}", file=file)
     for name, v in summ["invariants"].items():
         print(f"{name:<22} {v['limit']:<{w}} {v['pass']:>6} {v['fail']:>6} {v['n/a']:>6}", file=file)
+    from tools.campaign.results import modes_table_text
+
+    modes = modes_table_text(summ.get("modes_vs_passive") or [])
+    if modes:
+        print(modes, file=file)
     print(f"{summ['passed']}/{summ['ran']} scenarios held every invariant; results in {out}/ (results.csv, "
           f"results.jsonl, junit.xml, report.html, summary.json)", file=file)

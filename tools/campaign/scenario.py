@@ -204,7 +204,12 @@ def _inprocess(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float) ->
             c, s = pf.sensor_filter(k, list(counts), sp)
             return c, st, s, sst
 
-    hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject)
+    from firmware_py.controller import MODE_NAMES
+    from tools.firmware.fwsim import vehicle_frames
+
+    # the vehicle frame as the plant process sends it: the scenario's drive mode every 100 ms
+    hal = _PowerStageHal(plant, SensorModel(seed=sc.seed), sc.speed_m_s, inject,
+                         vehicle_frames(((0, MODE_NAMES.index(sc.drive_mode)),)))
     acc, fd, preg, vs, usc, bank = [], [], [], [], [], []
     peak = dict.fromkeys(FS_CHANNELS, 0.0)   # largest |value| of each sensor's physical input
     completed = True
@@ -273,7 +278,8 @@ def _wire(sc: Scenario, ref: FirmwareRef, probe: Probe, deadline: float, run: Ru
     codec = FrameCodec()
     log_path = sdir / "frames.blf"
     argv = plant_args(transport, ticks=ticks, seed=sc.seed, params=sc.params, road=sc.road, speed_m_s=sc.speed_m_s,
-                      supercap_initial_v=sc.supercap_initial_v, truth=truth_path, faults=faults, accept_timeout_s=30.0)
+                      supercap_initial_v=sc.supercap_initial_v, truth=truth_path, faults=faults, accept_timeout_s=30.0,
+                      drive_mode=sc.drive_mode)
     completed = True
     with faulty_wire(argv, transport, log_path, codec) as (proc, ft, log):
         session = LockstepSession(ft, probe, codec=codec, log=log, reply_timeout_s=run.reply_timeout_s)
@@ -380,6 +386,10 @@ def run_job(job: dict) -> dict | None:
             ratios = {"sigma_a_vs_passive": _ratio(metrics.get("sigma_a"), ref_m.get("sigma_a")),
                       "sigma_fd_vs_passive": _ratio(metrics.get("sigma_fd"), ref_m.get("sigma_fd"))}
             metrics.update({f"{k}_pct": v for k, v in ratios.items()})
+            # reported beside the bounded two: comfort as ISO 2631-1 weighs it and the harvest
+            metrics["sigma_a_wk_vs_passive_pct"] = _ratio(metrics.get("sigma_a_wk"), ref_m.get("sigma_a_wk"))
+            metrics["harvested_energy_vs_passive_pct"] = _ratio(metrics.get("harvested_energy_j"),
+                                                                ref_m.get("harvested_energy_j"))
         inv, figs = invariants.check(
             probe.trace, fault=sc.fault, start=sc.fault_start_tick, window=sc.fault_window_ticks,
             passive_code=int(constants_of(ref).DIGIPOT_PASSIVE_CODE), supercap_max_v=res["supercap_bank_v_max"],

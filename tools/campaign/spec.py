@@ -52,7 +52,14 @@ SAFE_LIMIT_TICKS = TARGET_SAFE_TICKS
 FAULT_GRID_TICKS = 10   # EHA_SENSOR_B's cycle: fault starts and windows on its 10-tick grid
 
 AXES = ("mode", "road", "speed_m_s", "duration_s", "seed_range", "supercap_initial_v", "params", "policy",
-        "firmware", "faults")
+        "firmware", "faults", "drive_mode")
+# the firmware's drive modes (the vehicle frame's DriveMode); a scenario runs one from its first tick
+DRIVE_MODES = ("comfort", "balanced", "harvest")
+# a bound may follow the shipped mode's measured change: "study" or "study + X" / "study - X"
+# (percentage points) is the tuning study's paired mean change of the scenario's mode against
+# the passive code at the study speed nearest the scenario's (tools/data/tune.json, `make tune`)
+STUDY_DATA = Path(__file__).resolve().parents[1] / "data" / "tune.json"
+STUDY_METRIC = {"sigma_a_vs_passive_max_pct": "sigma_a", "sigma_fd_vs_passive_max_pct": "sigma_fd"}
 MATRIX_KEYS = (*AXES, "firmware_constants")
 RUN_KEYS = ("reply_timeout_s", "timeout_s", "transport", "logs")
 BOUND_KEYS = ("sigma_a_vs_passive_max_pct", "sigma_fd_vs_passive_max_pct")
@@ -97,6 +104,7 @@ class Scenario:
     fault_start_tick: int | None
     fault_window_ticks: int | None
     firmware_constants: str  # "designed", "shipped", or a constants module's path
+    drive_mode: str = "balanced"   # DRIVE_MODES: the mode the vehicle frame selects
 
     @property
     def id(self) -> str:
@@ -110,7 +118,8 @@ class Scenario:
     def name(self) -> str:
         fw = "" if self.firmware_constants == "designed" else f"/{Path(self.firmware_constants).stem}"
         return (f"{self.mode}/{self.firmware}{fw}/{self.policy}/{Path(self.params).stem}/{self.road}"
-                f"/{self.speed_m_s:g}mps/{self.duration_s:g}s/seed{self.seed}/{self.supercap_initial_v:g}V/{self.fault}")
+                f"/{self.speed_m_s:g}mps/{self.duration_s:g}s/seed{self.seed}/{self.supercap_initial_v:g}V/{self.fault}"
+                + ("" if self.drive_mode == "balanced" else f"/{self.drive_mode}"))
 
     def axes(self) -> dict[str, Any]:
         d = asdict(self)
@@ -125,8 +134,15 @@ class Campaign:
     name: str
     description: str
     run: RunSettings
-    bounds: dict[str, float]
+    bounds: dict[str, Any]     # BOUND_KEYS -> a number or a "study[ + X]" rule; per mode: [bounds.<mode>]
     scenarios: tuple[Scenario, ...]
+
+    def bounds_for(self, sc: Scenario) -> dict[str, float]:
+        """The bounds of one scenario in percent: its mode's table over the campaign's, each rule
+        resolved against the study's measured change of that mode."""
+        merged = {k: v for k, v in self.bounds.items() if k in BOUND_KEYS}
+        merged.update(self.bounds.get(sc.drive_mode, {}))
+        return {k: resolve_bound(v, k, sc.drive_mode, sc.speed_m_s) for k, v in merged.items()}
 
 
 def _fail(src: str, key: str, msg: str) -> CampaignFileError:
@@ -234,11 +250,64 @@ def _run_settings(src: str, table: Any) -> RunSettings:
     return RunSettings(rt, to, tr, logs)
 
 
-def _bounds(src: str, table: Any) -> dict[str, float]:
+def _study_rule(v: str) -> float | None:
+    """The offset of a "study", "study + X" or "study - X" rule, None for another string."""
+    text = v.replace(" ", "")
+    if not text.startswith("study"):
+        return None
+    rest = text[len("study"):]
+    if not rest:
+        return 0.0
+    try:
+        return float(rest) if rest[0] in "+-" else None
+    except ValueError:
+        return None
+
+
+def study_change_pct(mode: str, metric: str, speed_m_s: float, path: Path = STUDY_DATA) -> tuple[float, float]:
+    """(the tuning study's paired mean change of `mode` against the passive code in % of
+    `metric`, the study speed it is from): the speed nearest `speed_m_s`."""
+    import json
+
+    try:
+        changes = json.loads(path.read_text(encoding="utf-8"))["modes"][mode]["change_pct"]
+        speed = min(changes, key=lambda s: abs(float(s) - speed_m_s))
+        return float(changes[speed]["passive"][metric]["mean"]), float(speed)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{path}: no measured change of {metric} for mode {mode!r} ({exc}); run `make tune`") from None
+
+
+def resolve_bound(v: Any, key: str, mode: str, speed_m_s: float) -> float:
+    if isinstance(v, str):
+        offset = _study_rule(v)
+        change, _ = study_change_pct(mode, STUDY_METRIC[key], speed_m_s)
+        return change + (offset or 0.0)
+    return float(v)
+
+
+def _bound_value(src: str, key: str, v: Any) -> Any:
+    if isinstance(v, str):
+        if _study_rule(v) is None:
+            raise _fail(src, key, f"{v!r}: expected a number of percent or \"study\", \"study + X\", \"study - X\" "
+                                  f"(the shipped mode's measured change, tools/data/tune.json)")
+        return v
+    return _number(src, key, v, lo=-100.0)
+
+
+def _bounds(src: str, table: Any) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise _fail(src, "bounds", "expected a table")
-    _known(src, "bounds", table, BOUND_KEYS)
-    return {k: _number(src, f"bounds.{k}", v, lo=0.0) for k, v in table.items()}
+    _known(src, "bounds", table, BOUND_KEYS + DRIVE_MODES)
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if k in DRIVE_MODES:
+            if not isinstance(v, dict):
+                raise _fail(src, f"bounds.{k}", "expected a table ([bounds.<mode>])")
+            _known(src, f"bounds.{k}", v, BOUND_KEYS)
+            out[k] = {kk: _bound_value(src, f"bounds.{k}.{kk}", vv) for kk, vv in v.items()}
+        else:
+            out[k] = _bound_value(src, f"bounds.{k}", v)
+    return out
 
 
 def _constants_ref(src: str, key: str, v: Any, base: Path) -> str:
@@ -311,14 +380,18 @@ def _matrix(src: str, i: int, m: Any, base: Path, faults: dict[str, dict], start
             raise _fail(src, f"{where}.faults", f"{v!r} is a wire fault: it runs only in mode \"wire\" "
                                                 f"(put it in a matrix whose mode is [\"wire\"])")
     constants = _constants_ref(src, f"{where}.firmware_constants", m.get("firmware_constants", "designed"), base)
+    drive_modes = axis("drive_mode", "balanced")
+    for v in drive_modes:
+        if v not in DRIVE_MODES:
+            raise _fail(src, f"{where}.drive_mode", f"{v!r}: expected one of {', '.join(DRIVE_MODES)}")
     windows = {(f, d): _window(src, f, faults, d, f"{where}.duration_s")
                for f in names if f != "none" for d in durations}
     out = []
-    for mode, road, speed, dur, seed, v0, ps, pol, fw, fault in itertools.product(
-            modes, roads, speeds, durations, seeds, volts, params, policies, builds, names):
+    for mode, road, speed, dur, seed, v0, ps, pol, fw, fault, dm in itertools.product(
+            modes, roads, speeds, durations, seeds, volts, params, policies, builds, names, drive_modes):
         win = windows.get((fault, dur))
         out.append(Scenario(start + len(out), mode, road, speed, dur, seed, v0, ps, pol, fw, fault,
-                            win.start_tick if win else None, win.window_ticks if win else None, constants))
+                            win.start_tick if win else None, win.window_ticks if win else None, constants, dm))
     return out
 
 
