@@ -569,7 +569,7 @@ def _run(args: argparse.Namespace, params, faults: tuple[str, ...], live) -> int
               f"mostly an open-circuit damper; --discharge-topology bypass runs the documented fix")
     recs = {"passive": results[names[("passive", first)]][0], "controlled": results[names[("balanced", first)]][0]}
     html = demo_report(out, recs, {"passive": t_p, "controlled": t_c},
-                       report_rows(means["passive"], means["balanced"]), pngs)
+                       report_rows(figs["passive"], figs["controlled"]), pngs)
     wall = time.perf_counter() - t_start
     def over_seeds(setting: str) -> dict:
         return {"mean": means[setting], "per_seed": per_seed[setting],

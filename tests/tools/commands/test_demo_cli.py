@@ -5,6 +5,7 @@ in the output directory; and the firmware's passive policy it compares against."
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -127,3 +128,53 @@ def test_passive_policy_holds_the_passive_code_and_reports_its_force():
     # the energy manager still runs under the passive policy
     assert any(passive.gate_a)
     assert Controller(policy=POLICY_PASSIVE).policy == POLICY_PASSIVE
+
+
+def test_demo_compares_passive_the_best_passive_and_the_three_modes_on_paired_seeds(demo_run):
+    """The passive code labelled with its resistance and damping ratio, the tuning study's best
+    fixed resistor for comfort and the three drive modes, each on the same three road seeds over
+    the wire; the changes paired per seed; the line of what the modes trade."""
+    import math
+
+    from hil.wire.protocol import DRIVE_MODES
+
+    out, r = demo_run
+    rep = json.loads((out / "demo_report.json").read_text())
+    seeds = rep["seeds"]
+    assert len(seeds) >= 3 and seeds[0] == rep["seed"]
+    gen = load_params("paper_table1").generator
+    p = rep["passive"]
+    assert p["digipot_code"] == constants.DIGIPOT_PASSIVE_CODE
+    assert p["resistance_ohm"] == pytest.approx(gen.digipot_resistance_ohm(constants.DIGIPOT_PASSIVE_CODE))
+    q = load_params("paper_table1").quarter_car
+    ce = constants.EHA_KC / (constants.EHA_R_SERIES_OHM + p["resistance_ohm"])
+    zeta = (q.inherent_damping_n_s_per_m + ce) / (2 * math.sqrt(q.spring_stiffness_n_per_m * q.sprung_mass_kg))
+    assert p["damping_ratio"] == pytest.approx(zeta, rel=1e-6)
+    tune = json.loads((Path(__file__).resolve().parents[3] / "tools" / "data" / "tune.json").read_text())
+    assert rep["best_passive"]["digipot_code"] == tune["references"]["20"]["best_passive"]["code"]
+    for setting in ("passive", "best_passive", "comfort", "balanced", "harvest"):
+        per = rep[setting]["per_seed"]
+        assert len(per) == len(seeds)
+        assert rep[setting]["mean"]["sigma_a_wk_m_s2"] == pytest.approx(
+            sum(f["sigma_a_wk_m_s2"] for f in per) / len(per), rel=1e-12)
+        if setting != "passive":
+            ch = rep["paired_change_vs_passive"][setting]["harvested_energy_j"]["per_seed"]
+            want = [100 * (f["harvested_energy_j"] - b["harvested_energy_j"]) / b["harvested_energy_j"]
+                    for f, b in zip(per, rep["passive"]["per_seed"])]
+            assert ch == pytest.approx(want, rel=1e-12)
+    # `controlled` is the balanced mode's first seed, the session in controlled/
+    assert rep["balanced"]["per_seed"][0]["sigma_a_wk_m_s2"] == rep["controlled"]["sigma_a_wk_m_s2"]
+    # each mode ran over the wire selected by the plant's vehicle frame
+    for name, mode in (("controlled", "balanced"), ("comfort", "comfort"), ("harvest", "harvest"),
+                       (f"seed{seeds[-1]}/harvest", "harvest")):
+        rec = json.loads((out / name / "session.json").read_text())
+        assert rec["metrics"]["drive_mode"]["active"] == mode and rec["configuration"]["drive_mode"] == f"{mode}@0"
+        switches = rec["metrics"]["drive_mode"]["switches"]   # balanced is the start mode: no switch
+        assert [w["mode"] for w in switches] == ([] if mode == "balanced" else [DRIVE_MODES[mode]])
+    for name in ("passive", "best_passive"):
+        rec = json.loads((out / name / "session.json").read_text())
+        assert rec["configuration"]["policy"] == 2
+    codes = np.loadtxt(out / "best_passive" / "plant_truth.csv", delimiter=",", skiprows=1, usecols=1)
+    assert set(codes[1:].astype(int)) == {rep["best_passive"]["digipot_code"]}
+    assert rep["modes_trade"] in r.stdout and rep["modes_trade"].startswith("modes")
+    assert "paired change against passive, mean [min..max]" in r.stdout
