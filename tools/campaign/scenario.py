@@ -387,6 +387,8 @@ def run_job(job: dict) -> dict | None:
                       "sigma_fd_vs_passive": _ratio(metrics.get("sigma_fd"), ref_m.get("sigma_fd"))}
             metrics.update({f"{k}_pct": v for k, v in ratios.items()})
             # reported beside the bounded two: comfort as ISO 2631-1 weighs it and the harvest
+            metrics["passive_sigma_a_wk"] = ref_m.get("sigma_a_wk")
+            metrics["passive_harvested_energy_j"] = ref_m.get("harvested_energy_j")
             metrics["sigma_a_wk_vs_passive_pct"] = _ratio(metrics.get("sigma_a_wk"), ref_m.get("sigma_a_wk"))
             metrics["harvested_energy_vs_passive_pct"] = _ratio(metrics.get("harvested_energy_j"),
                                                                 ref_m.get("harvested_energy_j"))
