@@ -88,12 +88,14 @@ def test_the_campaign_reports_the_modes_against_passive_by_road_and_speed(tmp_pa
     assert r.returncode in (0, 1), r.stderr[-2000:]
     summ = json.loads((out / "summary.json").read_text())
     table = summ["modes_vs_passive"]
+    modes = ("comfort", "balanced", "harvest")
     assert [(e["road"], e["speed_m_s"], e["drive_mode"]) for e in table] == [
-        (road, speed, mode) for road in ("A", "C") for speed in (10.0, 30.0) for mode in ("comfort", "balanced", "harvest")]
+        (road, speed, mode) for road in ("A", "C") for speed in (10.0, 30.0) for mode in modes]
     rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     for e in table:
-        mine = [x["metrics"] for x in rows if x["axes"]["road"] == e["road"] and x["axes"]["speed_m_s"] == e["speed_m_s"]
-                and x["axes"]["drive_mode"] == e["drive_mode"]]
+        ax = [(x["axes"], x["metrics"]) for x in rows]
+        mine = [m for a, m in ax if (a["road"], a["speed_m_s"], a["drive_mode"]) == (e["road"], e["speed_m_s"],
+                                                                                  e["drive_mode"])]
         assert e["scenarios"] == len(mine) == 1
         m = mine[0]
         want = 100 * (m["sigma_a_wk"] - m["passive_sigma_a_wk"]) / m["passive_sigma_a_wk"]
