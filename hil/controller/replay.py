@@ -74,9 +74,21 @@ def replay(frames: list[can.Message], *, firmware: str = "py", policy: int = 0,
     ctl = new_controller(firmware, policy)
     hal = WireHal(codec)
     hal.expected_echo = COUNTER_NONE if mode == MODE_LOCKSTEP else None
-    handlers = {"EHA_SENSOR_A": hal.sensor_a, "EHA_SENSOR_B": hal.sensor_b}
+    handlers = {"EHA_SENSOR_A": hal.sensor_a, "EHA_SENSOR_B": hal.sensor_b, "EHA_VEHICLE": hal.vehicle}
+    # a session that played the vehicle logged its own EHA_VEHICLE as sent and read it back; the
+    # peer's vehicle frames it did not use
+    vid = codec.spec("EHA_VEHICLE").frame_id
+    played = any(not f.is_rx and f.arbitration_id == vid for f in frames)
+    if played:
+        del handlers["EHA_VEHICLE"]
     for i, f in enumerate(frames):
         name = ids.get(f.arbitration_id)
+        if played and not f.is_rx and f.arbitration_id == vid:
+            try:
+                hal.vehicle(codec.decode(f, scaling=False))
+            except FrameError:
+                pass
+            continue
         if f.is_rx:
             try:
                 frame = codec.decode(f, scaling=False)

@@ -9,6 +9,7 @@ from array import array
 
 from firmware_py.controller import MODE_BALANCED, MODE_HARVEST, Controller
 from firmware_py.hal import HAL_ERROR, HAL_OK
+from hil.controller.replay import replay
 from hil.controller.session import LockstepSession
 from hil.transport import TransportConfig, open_transport
 from hil.wire.codec import FrameCodec
@@ -123,6 +124,9 @@ def test_the_vehicle_frame_switches_the_mode_the_status_echoes_it_and_the_table_
     assert ctl.forces[:at] == balanced[:at]
     assert ctl.forces[at + FADE_TICKS:] == harvest[at + FADE_TICKS:]
     assert harvest[at + FADE_TICKS:] != balanced[at + FADE_TICKS:]
+    # the log alone replays the run, the switch included, with no difference
+    res = replay(read_log(log))
+    assert res.commands == ticks and res.differences == 0, res.to_dict()
 
 
 def test_an_invalid_and_then_a_missing_vehicle_frame_are_counted_and_the_mode_kept(plants, tmp_path):
@@ -167,3 +171,5 @@ def test_a_session_that_plays_the_vehicle_sends_the_frame_and_reads_its_own(plan
             if not f.is_rx and f.arbitration_id == vid]
     assert sent == [MODE_HARVEST] * (1 + ticks // VEHICLE_CYCLE)   # one before the start, then every cycle
     assert proc.summary["e2e_errors"] == 0                          # the plant checked them and let them be
+    res = replay(read_log(log.path))                                # its own frames replay the run
+    assert res.commands == ticks and res.differences == 0, res.to_dict()
