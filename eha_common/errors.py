@@ -15,6 +15,7 @@ into FirmwareBuildError).
     |   +-- LogFormatError            hil.wire.log
     |   +-- FaultSpecError            hil.wire.protocol
     |   +-- BenchArgumentError        hil.wire.protocol
+    |   +-- DriveModeSpecError        hil.wire.protocol: a --drive-mode schedule
     |   +-- TransportConfigError      hil.transport.base
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC

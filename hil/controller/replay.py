@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import can
 
 from firmware_py import constants as fw_constants
-from hil.controller.session import WireHal, new_controller
+from hil.controller.session import new_controller
+from hil.controller.wirehal import WireHal
 from hil.wire.codec import FrameCodec, FrameError
 from hil.wire.e2e import COUNTER_NONE
 from hil.wire.protocol import CMD_STOP, MODE_LOCKSTEP
