@@ -239,8 +239,9 @@ def plots(out: Path, passive: dict[str, np.ndarray], controlled: dict[str, np.nd
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per session (default 10, as "
-                                                                     "Table 2)")
+    parser.add_argument("--duration", type=float, default=6.0,
+                        help="simulated seconds per session, each setting on each seed (default 6: 15 sessions "
+                             "stay well under two minutes on 2 cores; Table 2's one road was 10 s)")
     parser.add_argument("--supercap-initial-v", type=float, default=8.9,
                         help="initial supercap voltage, V (default 8.9: it crosses 9 V during the run)")
     parser.add_argument("--seed", type=int, default=1, help="road and sensor-noise seed")
@@ -308,7 +309,7 @@ def plant_faults(specs: list[str], ticks: int) -> tuple[str, ...]:
 def modes_report(means: dict[str, dict], changes: dict, seeds: list[int], duration_s: float, road: str,
                  speed: float, topology: str, passive_info: dict, best_info: dict, trade: str) -> str:
     cols = [s for s in SETTINGS if s in means]
-    w = 12
+    w = 13
     rows = [f"ISO 8608 class {road} road, {speed:g} m/s, {duration_s:g} s per road, seeds "
             f"{', '.join(map(str, seeds))} (each setting on the same roads), lockstep over the SLCAN socket, "
             f"discharge topology {topology}",
@@ -317,7 +318,7 @@ def modes_report(means: dict[str, dict], changes: dict, seeds: list[int], durati
             f"({best_info['resistance_ohm']:.2f} ohm, damping ratio {best_info['damping_ratio']:.3f}), the tuning "
             f"study's best fixed resistor for Wk comfort",
             "",
-            f"{'mean over the seeds':<42}" + "".join(f"{SETTING_LABELS[c]:>{w}}" for c in cols)]
+            f"{'mean over the seeds':<41}" + "".join(f"{SETTING_LABELS[c]:>{w}}" for c in cols)]
     for key, label, fmt in REPORT_ROWS:
         rows.append(f"{label:<42}" + "".join(f"{fmt.format(means[c][key]):>{w}}" for c in cols))
     rows.append("")
