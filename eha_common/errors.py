@@ -17,6 +17,7 @@ into FirmwareBuildError).
     |   +-- BenchArgumentError        hil.wire.protocol
     |   +-- FmuError                  hil.plant.fmu_map: a plant FMU or its mapping file (docs/fmi.md)
     |   |   +-- FmuRunError           hil.plant.fmu: a call of the plant FMU failed
+    |   +-- DriveModeSpecError        hil.wire.protocol: a --drive-mode schedule
     |   +-- TransportConfigError      hil.transport.base
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC

@@ -45,6 +45,8 @@ class LockstepRun(SessionRun):
     # an FMU as the plant and its mapping file (the plant process's --plant-fmu, --fmu-map; docs/fmi.md)
     plant_fmu: str | None = None
     fmu_map: str | None = None
+    # the vehicle's drive-mode schedule the plant plays, MODE[@STEP][,...] (None: balanced)
+    drive_mode: str | None = None
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     `xcp`: a hil.xcp.XcpEndpoint that measures this session's firmware (docs/xcp.md); lossless in
     lockstep (a full DAQ queue makes the session wait); `xcp_wait_s`: how long the session waits
     before its start for the master to start DAQ (0: it does not wait)."""
-    controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
+    controller = new_controller(run.firmware, run.policy, run.passive_code)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = load_params(run.params)
@@ -83,7 +85,7 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     proc = PlantProcess(plant_args(run.transport, ticks=run.ticks, seed=run.seed, params=run.params, road=run.road,
                                    speed_m_s=run.speed_m_s, supercap_initial_v=run.supercap_initial_v,
                                    truth=truth_path, faults=run.plant_faults, plant_fmu=run.plant_fmu,
-                                   fmu_map=run.fmu_map))
+                                   fmu_map=run.fmu_map, drive_mode=run.drive_mode))
     cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
     link = open_transport(cfg)
     log = FrameLog(out / run.log_name)

@@ -1,7 +1,8 @@
 """Controller-side lockstep session: firmware_py's `Controller.tick(hal)` bound to a transport.
 
-`WireHal` implements firmware_py.hal.Hal over the frames of hil/eha.dbc: the plant's sensor
-frames fill the ADC and speed buffers, the firmware's outputs become the EHA_CMD frame.
+`WireHal` (hil.controller.wirehal) implements firmware_py.hal.Hal over the frames of
+hil/eha.dbc: the plant's sensor and vehicle frames fill the ADC, speed and drive-mode buffers,
+the firmware's outputs become the EHA_CMD frame.
 `LockstepSession` runs the loop, one control period per round trip:
 
     tick k:  controller.tick(hal)                     reads the sensor frames of plant step k
@@ -10,19 +11,8 @@ frames fill the ADC and speed buffers, the firmware's outputs become the EHA_CMD
              wait for EHA_SENSOR_A of step k+1        (EHA_SENSOR_B / HIL_DIAG come before it)
 
 Time in the session is the tick index (deterministic); the only wall clock is the reply
-timeout. What the HAL returns (firmware_py/hal.py statuses):
-
-* ADC: HAL_OK when this tick's EHA_SENSOR_A (the one whose CmdEcho is the counter of the
-  command just sent: a late answer to an earlier command is data, but not this tick's)
-  arrived and passed E2E and EHA_SENSOR_B (the
-  supercap channel) is within its 10-tick schedule; HAL_STALE when EHA_SENSOR_A did not
-  arrive this tick (late, lost) or EHA_SENSOR_B is late, the buffer keeping the last values;
-  HAL_ERROR when this tick's frame failed E2E (CRC-8, repeated or skipped alive counter),
-  or when either frame's data is older than its E2E timeout (3 ticks for A, 30 for B) or the
-  link is down.
-* speed (EHA_SENSOR_B, 100 Hz): HAL_OK while its last valid frame is within its 10-tick
-  schedule (the firmware's 3-tick stale rule is meant for samples that are due each tick),
-  HAL_STALE when late, HAL_ERROR past 30 ticks or on an E2E failure of that frame.
+timeout. What the HAL returns is `hil.controller.wirehal.WireHal`'s (re-exported here, with
+its timeouts).
 
 The firmware's fault manager takes it from there (safe state). A lost reply is waited for
 `reply_timeout_s` (wall clock) and then the tick goes on with what the HAL has.
@@ -34,7 +24,6 @@ from __future__ import annotations
 
 import hashlib
 import time
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -43,31 +32,24 @@ import can
 
 from eha_common.errors import InputError
 from firmware_py import constants as fw_constants
-from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE, Controller
-from firmware_py.hal import (
-    ADC_CHANNELS,
-    ADC_DEFLECTION,
-    ADC_GEN_CURRENT,
-    ADC_SPRUNG_ACC,
-    ADC_SUPERCAP_V,
-    ADC_UNSPRUNG_ACC,
-    HAL_ERROR,
-    HAL_OK,
-    HAL_STALE,
+from firmware_py.controller import MODE_NAMES, POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE, Controller
+from hil.controller.wirehal import (  # noqa: F401 - re-exported: the sessions' HAL and its timeouts
+    MAX_DELTA_COUNTER,
+    SENSOR_A_TIMEOUT_TICKS,
+    SENSOR_B_TIMEOUT_TICKS,
+    VEHICLE_TIMEOUT_TICKS,
+    WireHal,
 )
 from hil.host.stopping import StopRequest
 from hil.transport import Transport, TransportClosedError, TransportError
 from hil.wire.codec import FrameCodec, FrameCrcError, FrameError
-from hil.wire.e2e import COUNTER_NONE, AliveCounters, E2EChecker, accepted
+from hil.wire.e2e import COUNTER_NONE, AliveCounters
 from hil.wire.log import FrameLog
 from hil.wire.protocol import ACK_DONE, CMD_RESET, CMD_START, CMD_STOP, HELLO_MATCH, MODE_LOCKSTEP
 
-SENSOR_A_TIMEOUT_TICKS = 3
-SENSOR_B_TIMEOUT_TICKS = 30
 STATUS_EVERY_TICKS = 10
 # how long a session waits for HIL_HELLO_ACK before it records the peer as unchecked
 HELLO_TIMEOUT_S = 1.0
-MAX_DELTA_COUNTER = 2
 CONTROL_PERIOD_US = int(round(fw_constants.CONTROL_PERIOD_S * 1e6))
 
 EST_SIGNALS = ("EstDeflection", "EstSprungVel", "EstTyreDeflection", "EstUnsprungVel")
@@ -75,107 +57,6 @@ EST_SIGNALS = ("EstDeflection", "EstSprungVel", "EstTyreDeflection", "EstUnsprun
 
 class SessionError(TransportError):
     """The session cannot go on (no answer to a control frame, link down at start)."""
-
-
-class WireHal:
-    """firmware_py.hal.Hal over the received frames (one instance per session)."""
-
-    def __init__(self, codec: FrameCodec) -> None:
-        self.codec = codec
-        # one lost frame (already reported as that tick's stale/error) is tolerated by the
-        # counter check; two in a row are a WRONG_SEQUENCE error once, then it resynchronises
-        self.check_a = E2EChecker("EHA_SENSOR_A", timeout=SENSOR_A_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
-        self.check_b = E2EChecker("EHA_SENSOR_B", timeout=SENSOR_B_TIMEOUT_TICKS, max_delta_counter=MAX_DELTA_COUNTER)
-        self.b_cycle = codec.spec("EHA_SENSOR_B").cycle_time_ms
-        self.counts = array("H", bytes(2 * ADC_CHANNELS))
-        self.speed_raw = 0
-        self.plant_step = -1
-        self.cmd_echo = COUNTER_NONE
-        # counter of the EHA_CMD this step must answer (lockstep); None: any frame is new (real time)
-        self.expected_echo: int | None = COUNTER_NONE
-        self.late_frames = 0  # valid EHA_SENSOR_A answering an earlier command (after a timeout)
-        self.now = 0  # tick index: the checkers' clock
-        self.a_new = False  # a valid EHA_SENSOR_A arrived for this tick
-        self.a_error = False  # this tick's EHA_SENSOR_A failed E2E
-        self.b_error = False
-        self.link_down = False
-        # outputs of the last tick
-        self.digipot_code = 255
-        self.gate_a = False
-        self.gate_b = False
-
-    # -- frames in (called by the session) -------------------------------------------------
-    def sensor_a(self, frame) -> None:
-        status = self.check_a.check(frame.counter, self.now)
-        if accepted(status):
-            s = frame.signals
-            c = self.counts
-            c[ADC_SPRUNG_ACC] = s["AdcSprungAcc"]
-            c[ADC_UNSPRUNG_ACC] = s["AdcUnsprungAcc"]
-            c[ADC_DEFLECTION] = s["AdcDeflection"]
-            c[ADC_GEN_CURRENT] = s["AdcGenCurrent"]
-            self.cmd_echo = s["CmdEcho"]
-            if self.expected_echo is None or self.cmd_echo == self.expected_echo:
-                self.a_new = True
-            else:
-                self.late_frames += 1  # newer data than the buffer had, but not this step's
-        else:
-            self.a_error = True
-
-    def sensor_b(self, frame) -> None:
-        status = self.check_b.check(frame.counter, self.now)
-        if accepted(status):
-            s = frame.signals
-            self.counts[ADC_SUPERCAP_V] = s["AdcSupercapV"]
-            self.speed_raw = s["VehicleSpeed"]
-            self.plant_step = s["PlantStep"]
-            self.b_error = False
-        else:
-            self.b_error = True
-
-    def crc_failed(self, name: str) -> None:
-        if name == "EHA_SENSOR_A":
-            self.check_a.crc_failed(self.now)
-            self.a_error = True
-        elif name == "EHA_SENSOR_B":
-            self.check_b.crc_failed(self.now)
-            self.b_error = True
-
-    def next_tick(self) -> None:
-        self.now += 1
-        self.a_new = False
-        self.a_error = False
-
-    # -- the Hal protocol (called by the firmware) ------------------------------------------
-    def _b_status(self) -> int:
-        chk = self.check_b
-        if self.link_down or self.b_error or not chk.fresh(self.now):
-            return HAL_ERROR
-        return HAL_OK if self.now - chk.last_ok_time <= self.b_cycle else HAL_STALE
-
-    def read_adc(self, counts) -> int:
-        if self.link_down or self.a_error or not self.check_a.fresh(self.now):
-            return HAL_ERROR
-        b = self._b_status()
-        if b == HAL_ERROR:
-            return HAL_ERROR
-        src = self.counts
-        for i in range(ADC_CHANNELS):
-            counts[i] = src[i]
-        return HAL_OK if self.a_new and b == HAL_OK else HAL_STALE
-
-    def read_speed(self, speed) -> int:
-        status = self._b_status()
-        if status != HAL_ERROR:
-            speed[0] = self.speed_raw
-        return status
-
-    def write_digipot(self, code: int) -> None:
-        self.digipot_code = int(code)
-
-    def set_gates(self, gate_a: bool, gate_b: bool) -> None:
-        self.gate_a = bool(gate_a)
-        self.gate_b = bool(gate_b)
 
 
 @dataclass
@@ -223,6 +104,9 @@ class SessionRun:
     policy: int = 0  # firmware_py.controller POLICY_*
     log_name: str = "frames.blf"  # .blf or .asc
     firmware: str = "py"  # FIRMWARE_BUILDS: the Python model or the C build
+    # POLICY_PASSIVE's code when not the set's (a fixed resistor elsewhere on the digipot; the
+    # Python build only: the C build's constants are compiled in)
+    passive_code: int | None = None
 
 
 class DbcMismatchError(InputError):
@@ -256,9 +140,20 @@ def add_firmware_argument(parser) -> None:
                              "the C99 build; `make c-lib`)")
 
 
-def new_controller(build: str = "py", policy: int = 0):
+def new_controller(build: str = "py", policy: int = 0, passive_code: int | None = None):
     """The firmware of `build`: "py" (firmware_py, the model) or "c" (firmware_c, the C99
-    build through its ctypes binding); both have the same surface behind the same HAL."""
+    build through its ctypes binding); both have the same surface behind the same HAL.
+    `passive_code`: another fixed code for POLICY_PASSIVE (and the safe state), Python only."""
+    if passive_code is not None:
+        if build != "py":
+            raise FirmwareBuildError(f"--firmware {build}: another passive code needs the Python build (the C "
+                                     f"build's constants are compiled in)")
+        if not 0 <= int(passive_code) <= 255:
+            raise FirmwareBuildError(f"passive code {passive_code}: expected a digipot code 0..255")
+        import types
+        ns = types.SimpleNamespace(**{k: getattr(fw_constants, k) for k in dir(fw_constants) if k.isupper()})
+        ns.DIGIPOT_PASSIVE_CODE = int(passive_code)
+        return Controller(policy=policy, constants=ns)
     if build == "py":
         return Controller(policy=policy)
     if build == "c":
@@ -300,7 +195,7 @@ class LockstepSession:
     mode = MODE_LOCKSTEP  # the HIL_CTRL Mode this session asks the plant for
 
     def __init__(self, transport: Transport, controller, *, codec: FrameCodec | None = None,
-                 log: FrameLog | None = None, reply_timeout_s: float = 2.0) -> None:
+                 log: FrameLog | None = None, reply_timeout_s: float = 2.0, vehicle_mode: int | None = None) -> None:
         self.transport = transport
         self.controller = controller
         self.codec = codec or FrameCodec()
@@ -326,10 +221,17 @@ class LockstepSession:
         # hil.xcp.slave.XcpSlave (docs/xcp.md) or None: its lock is held through each tick, DAQ at its end
         self.xcp = None
         c = self.codec
+        # the DriveMode this session sends as the vehicle (None: the peer plays the vehicle)
+        self.vehicle_mode = vehicle_mode
+        self._vehicle_every = c.spec("EHA_VEHICLE").cycle_time_ms
+        self.peer_vehicle_frames = 0   # vehicle frames of the peer not used (this session plays the vehicle)
+        self._last_mode = int(getattr(controller, "drive_mode", 0))
+        self.mode_events: list[dict] = []   # {"tick", "mode", "from"}: each switch of the firmware's mode
         self._ids = {s.frame_id: s.name for s in c.specs}
         self._handlers: dict[str, Callable] = {
             "EHA_SENSOR_A": self.hal.sensor_a,
             "EHA_SENSOR_B": self.hal.sensor_b,
+            "EHA_VEHICLE": self._vehicle,
             "HIL_DIAG": self._diag,
             "HIL_ACK": self._ack,
             "HIL_HELLO_ACK": self._hello_ack,
@@ -362,6 +264,21 @@ class LockstepSession:
         if handler is not None:
             handler(frame)
         return frame.name
+
+    def _vehicle(self, frame) -> None:
+        if self.vehicle_mode is None:
+            self.hal.vehicle(frame)
+        else:
+            self.peer_vehicle_frames += 1
+
+    def _send_vehicle(self) -> None:
+        """This session as the vehicle: one EHA_VEHICLE out, and the same frame into its own HAL."""
+        counter = self.counters.next("EHA_VEHICLE")
+        msg = self.codec.encode("EHA_VEHICLE", {"DriveMode": int(self.vehicle_mode)}, counter)
+        self.transport.send(msg)
+        if self.log is not None:
+            self.log.tx(msg)
+        self.hal.vehicle(self.codec.decode(msg, scaling=False))
 
     def _diag(self, frame) -> None:
         self.stats.plant_diag = dict(frame.signals)
@@ -434,6 +351,8 @@ class LockstepSession:
         if seed is not None:
             self._control(CMD_RESET, seed)
         self.hal.expected_echo = COUNTER_NONE  # the step-0 frames answer no command yet
+        if self.vehicle_mode is not None:
+            self._send_vehicle()   # the vehicle's first frame, read at tick 0
         self._control(CMD_START)
         if not self._wait_for("EHA_SENSOR_A", self.reply_timeout_s):
             raise SessionError(f"no EHA_SENSOR_A after start within {self.reply_timeout_s} s")
@@ -453,6 +372,10 @@ class LockstepSession:
                 xcp.end_tick(self.tick_index, self._xcp_timestamp_us())
         # the channels clipped since the last EHA_STATUS (its AdcClipped)
         self._clipped_since_status |= self.controller.adc_clipped
+        mode = self.controller.drive_mode
+        if mode != self._last_mode:
+            self.mode_events.append({"tick": self.tick_index, "mode": int(mode), "from": self._last_mode})
+            self._last_mode = int(mode)
         if fault != self._last_fault:
             self.fault_events.append(FaultEvent(self.tick_index, fault, self._last_fault))
             self._last_fault = fault
@@ -470,6 +393,8 @@ class LockstepSession:
         outputs. Returns EHA_CMD's alive counter (what the plant echoes)."""
         ctl, hal = self.controller, self.hal
         with self.transport.batch():
+            if self.vehicle_mode is not None and (k + 1) % self._vehicle_every == 0:
+                self._send_vehicle()   # read at the next tick, as the plant's frame would be
             if k % STATUS_EVERY_TICKS == 0:
                 self._send_status(k)
             return self._send("EHA_CMD", {
@@ -513,7 +438,8 @@ class LockstepSession:
         # out-of-range values go out at the range limit *with their flag set*: the codec itself
         # stays strict, the session decides and says so in the frame
         clipped, self._clipped_since_status = self._clipped_since_status, 0
-        self._send("EHA_STATUS", {"ForceSaturated": int(f_sat), "FaultCode": int(ctl.fault) & 0xFF,
+        self._send("EHA_STATUS", {"ForceSaturated": int(f_sat), "ActiveMode": int(ctl.drive_mode) & 0x3,
+                                  "ModeFading": int(ctl.mode_fading) & 0x1, "FaultCode": int(ctl.fault) & 0xFF,
                                   "DesiredForce": min(max(force, -16384.0), 16383.5), "StatusTickIndex": k & 0xFFFF,
                                   "AdcClipped": clipped & 0x1F},
                    scaling=True)
@@ -589,7 +515,17 @@ class LockstepSession:
             "link_errors": dict(self.transport.stats.errors),
             "plant_diag": dict(self.stats.plant_diag),
             "frames_logged": self.log.frames_logged if self.log is not None else 0,
+            "drive_mode": self.drive_mode_record(),
         }
+
+    def drive_mode_record(self) -> dict:
+        """The drive-mode input and what the firmware made of it."""
+        ctl = self.controller
+        return {"active": MODE_NAMES[int(ctl.drive_mode)], "switches": list(self.mode_events),
+                "rejected_ticks": int(ctl.mode_rejects), "vehicle_frames": self.hal.vehicle_frames,
+                "vehicle_counter_errors": self.hal.check_v.errors,
+                "played_by": "controller" if self.vehicle_mode is not None else "peer",
+                "peer_vehicle_frames_unused": self.peer_vehicle_frames}
 
     def record(self) -> dict:
         stop = self.stop_info or {"reason": "completed", "at_tick": self.tick_index}

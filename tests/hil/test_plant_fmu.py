@@ -66,7 +66,7 @@ def test_exported_plant_fmu_passes_fmpy_validation(our_fmu):
 
 def test_demo_on_our_plant_fmu_gives_the_native_truth_files(our_fmu, work):
     native, fmu = work / "native", work / "fmu"
-    common = ("demo", "--duration", "0.6", "--seed", "5", "--log-format", "asc")
+    common = ("demo", "--duration", "0.6", "--seed", "5", "--log-format", "asc", "--seeds", "1", "--modes", "balanced")
     r = _eha(*common, "--out", str(native))
     assert r.returncode == 0, r.stderr
     r = _eha(*common, "--out", str(fmu), "--plant-fmu", str(our_fmu))
@@ -87,7 +87,7 @@ def test_a_quarter_car_of_another_tool_is_the_vehicle_and_the_firmware_controls_
     params = work / "no_rotor.toml"
     params.write_text(dumps_params(load_params("paper_table1").with_values(eha={"rotor_inertia_kg_m2": 0.0}),
                                    {"derived from": "paper_table1"}), encoding="utf-8")
-    common = ("demo", "--duration", "2", "--seed", "2", "--params", str(params))
+    common = ("demo", "--duration", "2", "--seed", "2", "--params", str(params), "--seeds", "1", "--modes", "balanced")
     r = _eha(*common, "--out", str(work / "qc"), "--plant-fmu", str(fmu), "--fmu-map", str(mapping))
     assert r.returncode == 0, r.stderr
     r = _eha(*common, "--out", str(work / "qc_native"))
@@ -141,7 +141,8 @@ def test_a_failing_do_step_stops_the_run_cleanly(quarter_car, work):
     failing.write_text(QUARTER_CAR_MAP.replace("[outputs]", "[parameters]\nfail_at_s = 0.2\n[outputs]"),
                        encoding="utf-8")
     out = work / "failing"
-    r = _eha("demo", "--duration", "0.5", "--out", str(out), "--plant-fmu", str(fmu), "--fmu-map", str(failing))
+    r = _eha("demo", "--duration", "0.5", "--seeds", "1", "--modes", "balanced", "--out", str(out), "--plant-fmu", str(fmu),
+             "--fmu-map", str(failing))
     assert r.returncode == 2
     assert "linear_quarter_car.fmu" in r.stderr and "doStep(0.200000" in r.stderr
     record = json.loads((out / "controlled" / "session.json").read_text())

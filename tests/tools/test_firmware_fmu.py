@@ -101,7 +101,8 @@ def test_fmi_cosimulation_gives_the_commands_of_the_wire_session_with_the_c_buil
     plant = work / "eha_plant.fmu"
     assert _eha("export-fmu", "plant", "--out", str(plant)).returncode == 0
     demo = work / "demo"
-    r = _eha("demo", "--firmware", "c", "--duration", "1", "--seed", "3", "--out", str(demo))
+    r = _eha("demo", "--firmware", "c", "--duration", "1", "--seed", "3", "--seeds", "1", "--modes", "balanced",
+             "--out", str(demo))
     assert r.returncode == 0, r.stderr
     out = work / "cosim"
     r = _eha("cosim", "--firmware-fmu", str(firmware_fmu), "--plant-fmu", str(plant), "--out", str(out),

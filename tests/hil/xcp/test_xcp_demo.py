@@ -98,8 +98,8 @@ def _log_per_tick(path):
 
 def test_pyxcp_records_the_demo_session_losslessly_and_it_equals_the_log(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--duration", str(TICKS / 1000),
-                             "--out", str(out), "--xcp", "127.0.0.1:0", "--xcp-wait", "120"],
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "demo", "--duration", str(TICKS / 1000), "--seeds", "1",
+                             "--modes", "balanced", "--out", str(out), "--xcp", "127.0.0.1:0", "--xcp-wait", "120"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen: list[str] = []
     try:
