@@ -72,7 +72,6 @@ import collections
 import contextlib
 import json
 import math
-import os
 import sys
 import time
 from array import array
@@ -82,7 +81,6 @@ from typing import Callable
 import can
 
 from eha_common.errors import InputError
-from eha_common.fileio import write_text_atomic
 from hil.host.pollwait import DEFAULT_SPIN_S
 from hil.host.rtsched import RealtimeSched, apply_realtime, percentile
 from hil.plant.faults import PlantFaults
@@ -99,6 +97,7 @@ from hil.plant.link import (
     startup_failed,
     stop_server_on_signals,
 )
+from hil.plant.truth import TRUTH_POS, write_truth_csv
 from hil.transport import StreamEndpoint, TransportClosedError
 from hil.wire.codec import FrameCodec, FrameCrcError, FrameError, SignalRangeError
 from hil.wire.e2e import COUNTER_NONE, AliveCounters, E2EChecker, accepted
@@ -122,7 +121,7 @@ from hil.wire.protocol import (
 )
 from plant_sim.eha import PlantCoefficients, max_stable_step_s
 from plant_sim.params import ParamSet, load_params
-from plant_sim.plant import ScalarPlant, output_index
+from plant_sim.plant import ScalarPlant
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
 
@@ -274,7 +273,7 @@ class PlantServer:
         if self.record_truth:
             values = self.plant.output_values
             self.truth.append((step, self.held_code, int(self.held[1]), int(self.held[2]))
-                              + tuple(values[i] for i in _TRUTH_POS) + (self.plant.supercap_bank_v,))
+                              + tuple(values[i] for i in TRUTH_POS) + (self.plant.supercap_bank_v,))
 
     def _send_diag(self) -> None:
         sat = 0xFFFF
@@ -488,26 +487,6 @@ class PlantServer:
                 "last_e2e_errors": list(self.last_e2e_errors),
                 "cpu_s_since_start": (round(time.process_time() - self.cpu_at_start, 6)
                                       if self.cpu_at_start is not None else 0.0)}
-
-
-TRUTH_FIELDS = ("time_s", "sprung_acc_m_s2", "unsprung_acc_m_s2", "suspension_deflection_m",
-                "suspension_velocity_m_s", "sprung_velocity_m_s", "unsprung_velocity_m_s", "tyre_deflection_m",
-                "tyre_dynamic_force_n", "road_displacement_m", "actuator_force_n", "generator_current_a",
-                "generator_emf_v", "regen_power_w", "supercap_voltage_v", "battery_voltage_v", "battery_soc")
-# the bank's own (capacitance) voltage, after the PlantOutputs columns (supercap_voltage_v is the
-# terminal voltage, with the ESR drop of the step's current)
-TRUTH_HEADER = ("step", "digipot_code", "gate_a", "gate_b") + TRUTH_FIELDS + ("supercap_bank_v",)
-_TRUTH_POS = output_index(TRUTH_FIELDS)
-
-
-def write_truth_csv(path: str | os.PathLike[str], rows: list[tuple]) -> None:
-    """The plant's physical outputs per step (what the wire does not carry: tyre force, regen
-    power, ...), one row per sensor sample, for reports and plots."""
-    lines = [",".join(TRUTH_HEADER)]
-    # a column no part of the plant fills (an FMU plant's, docs/fmi.md) is an empty cell
-    lines += [",".join(repr(v) if isinstance(v, float) else ("" if v is None else str(v)) for v in row)
-              for row in rows]
-    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

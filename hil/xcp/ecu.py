@@ -20,6 +20,7 @@ move (an A2L a user keeps must stay valid): new fields go after the last one of 
 from __future__ import annotations
 
 from firmware_py import constants as fw_constants
+from firmware_py.controller import MODE_NAMES
 from firmware_py.hal import ADC_CHANNELS, ADC_MAX_COUNT, DIGIPOT_CODE_MAX, DIGIPOT_CODE_MIN
 from hil.xcp.calibration import REFERENCE_ONLY, Binding, Pages, Rule
 from hil.xcp.memory import FLOAT32_MAX, IDENTICAL, AddressMap, Axis, Compu, Field, Region, layout
@@ -36,6 +37,7 @@ EST_UNITS = ("m", "m/s", "m", "m/s", "m")
 EST_TEXT = ("suspension deflection x2 - x1", "sprung-mass velocity x2'", "tyre deflection x1 - z",
             "unsprung-mass velocity x1'", "road displacement z")
 
+DRIVE_MODE_NAMES = tuple((v, name.upper()) for v, name in enumerate(MODE_NAMES))   # MODE_* values
 EM_STATES = ((0, "EM_OFF"), (1, "EM_CHARGE"), (2, "EM_DEAD_TO_DISCHARGE"), (3, "EM_DISCHARGE"),
              (4, "EM_DEAD_TO_CHARGE"))
 
@@ -67,6 +69,11 @@ def controller_fields(g) -> list[Field]:
     f += [Field(EST_SIGNALS[i], 0x18 + 4 * i, "FLOAT32_IEEE", f"estimated state {i}: {EST_TEXT[i]}",
                 compu=Compu(f"CM_Est_{EST_UNITS[i].replace('/', '_per_')}", unit=EST_UNITS[i])) for i in range(5)]
     f += [Field("AdcClipped", 0x2C, "UBYTE", "CLIP_* bits: channels at their sensor's full scale this tick"),
+          # the drive mode is a measurement: the vehicle frame selects it (docs/firmware.md#drive-modes)
+          Field("DriveMode", 0x2D, "UBYTE", "drive mode whose regulator table the law uses",
+                compu=Compu("CM_DriveMode", "tab_verb", table=DRIVE_MODE_NAMES)),
+          Field("ModeFading", 0x2E, "UBYTE", "1 while a drive-mode switch's cross-fade runs"),
+          Field("ModeRejects", 0x30, "UWORD", "ticks whose drive-mode input was unusable (saturating)"),
           # the same byte as DigipotCode, through the digipot's resistance: R = wiper + code / (codes per ohm)
           Field("LoadResistance", 0x0C, "UBYTE", "generator load resistance the digipot code sets", compu=ohm,
                 alias=True)]
@@ -79,7 +86,7 @@ def _controller_reader(target) -> tuple:
     e = c.estimate
     return (n[0], n[1], n[2], n[3], n[4], c.speed_buffer[0], c.digipot_code, 1 if c.gate_a else 0,
             1 if c.gate_b else 0, c.em_state, c.fault, c.speed_bin, c.force_cmd_n, e[0], e[1], e[2], e[3], e[4],
-            c.adc_clipped)
+            c.adc_clipped, c.drive_mode, 1 if c.mode_fading else 0, c.mode_rejects)
 
 
 SESSION_COUNTERS = (

@@ -141,8 +141,8 @@ def test_a_failing_do_step_stops_the_run_cleanly(quarter_car, work):
     failing.write_text(QUARTER_CAR_MAP.replace("[outputs]", "[parameters]\nfail_at_s = 0.2\n[outputs]"),
                        encoding="utf-8")
     out = work / "failing"
-    r = _eha("demo", "--duration", "0.5", "--seeds", "1", "--modes", "balanced", "--out", str(out), "--plant-fmu", str(fmu),
-             "--fmu-map", str(failing))
+    r = _eha("demo", "--duration", "0.5", "--seeds", "1", "--modes", "balanced", "--out", str(out),
+             "--plant-fmu", str(fmu), "--fmu-map", str(failing))
     assert r.returncode == 2
     assert "linear_quarter_car.fmu" in r.stderr and "doStep(0.200000" in r.stderr
     record = json.loads((out / "controlled" / "session.json").read_text())

@@ -42,8 +42,8 @@ from hil.host.stopping import stop_on_signals
 from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.transport import TransportConfig, TransportError
-from hil.xcp.cli import add_xcp_arguments, xcp_from_args
 from hil.wire.protocol import DRIVE_MODES
+from hil.xcp.cli import add_xcp_arguments, xcp_from_args
 from tools.cliargs import RigConfigError, check_bitrate, check_interface
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.report import session_report

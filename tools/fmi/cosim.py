@@ -10,13 +10,15 @@ control period k (hil.plant.server, hil.controller.session.WireHal):
    plant process draws it);
 2. the slow channels held for 10 ms: the supercap count and the speed come with EHA_SENSOR_B,
    every 10th step, and are held in between, as the firmware's HAL buffer holds them;
-3. the HAL statuses of a healthy lockstep wire: HAL_OK for the ADC and the speed every tick;
+3. the HAL statuses of a healthy lockstep wire: HAL_OK for the ADC and the speed every tick,
+   and the vehicle's balanced drive mode, HAL_OK on EHA_VEHICLE's 100 ms cycle and HAL_STALE
+   between its frames (the plant process plays the vehicle so in `eha demo`);
 4. one doStep of the firmware FMU (one tick) with those inputs;
 5. the power stage: both gates on is shoot-through and opens both (the plant process's rule);
    the digipot code becomes R through the parameter set's digipot;
 6. one doStep of the plant FMU with R and the gates.
 
-The truth file it writes has the plant process's layout (hil.plant.server.write_truth_csv), so
+The truth file it writes has the plant process's layout (hil.plant.truth.write_truth_csv), so
 the commands (digipot code, gates) and the whole plant response can be compared with a wire
 session's, row for row.
 """
@@ -31,18 +33,20 @@ from pathlib import Path
 
 from eha_common.errors import InputError
 from eha_common.fileio import write_text_atomic
-from firmware_py.hal import ADC_CHANNEL_NAMES, ADC_CHANNELS, ADC_SUPERCAP_V, HAL_OK
+from firmware_py.hal import ADC_CHANNEL_NAMES, ADC_CHANNELS, ADC_SUPERCAP_V, HAL_OK, HAL_STALE
 from hil.plant.fmu import FmuPlant, FmuRunError, free_instance, open_plant_fmu
-from hil.plant.server import TRUTH_FIELDS, write_truth_csv
-from hil.wire.protocol import CONTROL_PERIOD_S
+from hil.plant.truth import TRUTH_POS, write_truth_csv
+from hil.wire.codec import FrameCodec
+from hil.wire.protocol import CONTROL_PERIOD_S, DRIVE_MODES
 from plant_sim.params import ParamSet
-from plant_sim.plant import output_index
 from plant_sim.road import iso8608_road
 from plant_sim.sensors import SensorModel
 from tools.fmi.firmware_fmu import INPUTS, OUTPUTS
 
-SLOW_EVERY = 10   # EHA_SENSOR_B's cycle (hil/eha.dbc), the supercap channel and the speed
-_TRUTH_POS = output_index(TRUTH_FIELDS)
+# the frames' cycles in control periods (hil/eha.dbc, 1 ms each): EHA_SENSOR_B brings the supercap
+# channel and the speed, EHA_VEHICLE the vehicle's drive mode
+SLOW_EVERY = FrameCodec().spec("EHA_SENSOR_B").cycle_time_ms
+VEHICLE_EVERY = FrameCodec().spec("EHA_VEHICLE").cycle_time_ms
 
 
 class CosimError(InputError):
@@ -151,7 +155,7 @@ def run_cosim(c: Cosim) -> dict:
         counts = sensors.adc_counts_of(plant)
         speed = sensors.speed_count(c.speed_m_s)
         values = plant.output_values
-        truth.append((step, held_code, int(held_a), int(held_b)) + tuple(values[i] for i in _TRUTH_POS)
+        truth.append((step, held_code, int(held_a), int(held_b)) + tuple(values[i] for i in TRUTH_POS)
                      + (plant.supercap_bank_v,))
         return counts, speed
 
@@ -161,7 +165,10 @@ def run_cosim(c: Cosim) -> dict:
             if k % SLOW_EVERY == 0:
                 slow = (counts[ADC_SUPERCAP_V], speed)
             adc = [slow[0] if i == ADC_SUPERCAP_V else counts[i] for i in range(ADC_CHANNELS)]
+            # the vehicle frame of a healthy wire: the balanced mode on EHA_VEHICLE's cycle
+            mode_status = HAL_OK if k % VEHICLE_EVERY == 0 else HAL_STALE
             out = fw.tick({"adc_status": HAL_OK, "speed_status": HAL_OK, "speed_raw": slow[1],
+                           "mode_status": mode_status, "mode_raw": DRIVE_MODES["balanced"],
                            **{f"adc_{name}": adc[i] for i, name in enumerate(ADC_CHANNEL_NAMES)}})
             code, a, b = int(out["digipot_code"]), bool(out["gate_a"]), bool(out["gate_b"])
             commands.append((code, int(a), int(b)))

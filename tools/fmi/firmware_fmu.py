@@ -37,7 +37,7 @@ CFLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wdouble
 @dataclass(frozen=True)
 class Variable:
     """One FMU variable. role: for an input, what it is in the eha_step call (adc_status,
-    count (with its channel in EHA_ADC_* order), speed_status, speed_raw); for an output or
+    count (with its channel in EHA_ADC_* order), speed_status, speed_raw, mode_status, mode_raw); for an output or
     the parameter, the C expression over the Instance `s` it reads or the field it sets."""
     name: str
     causality: str            # parameter | input | output | independent
@@ -63,6 +63,11 @@ VARIABLES: tuple[Variable, ...] = (
     Variable("adc_gen_current", "input", "Int32", "count:4", "ADC counts, generator current", **_COUNT),
     Variable("speed_status", "input", "Int32", "speed_status", "the speed read's HAL status (as adc_status)", start=2),
     Variable("speed_raw", "input", "Int32", "speed_raw", "vehicle speed, 0.01 m/s", **_COUNT),
+    Variable("mode_status", "input", "Int32", "mode_status",
+             "the drive-mode read's HAL status (as adc_status): HAL_OK on a new EHA_VEHICLE frame, "
+             "HAL_STALE (no news) between frames", start=1),
+    Variable("mode_raw", "input", "Int32", "mode_raw", "the vehicle's DriveMode: 0 comfort, 1 balanced, 2 harvest",
+             start=1, min=0, max=255),
     Variable("digipot_code", "output", "Int32", "s->ctl.digipot_code", "digital potentiometer code 0..255"),
     Variable("gate_a", "output", "Boolean", "s->ctl.gate_a", "MOSFET A (charge)"),
     Variable("gate_b", "output", "Boolean", "s->ctl.gate_b", "MOSFET B (discharge)"),
@@ -70,6 +75,9 @@ VARIABLES: tuple[Variable, ...] = (
     Variable("fault", "output", "Int32", "s->ctl.fault", "fault word (EHA_FAULT_* bits)"),
     Variable("speed_bin", "output", "Int32", "s->ctl.speed_bin", "active gain-table speed bin"),
     Variable("adc_clipped", "output", "Int32", "s->ctl.adc_clipped", "channels at their sensor's full scale (bits)"),
+    Variable("drive_mode", "output", "Int32", "s->ctl.drive_mode", "the drive mode whose table the law uses"),
+    Variable("mode_fading", "output", "Boolean", "s->ctl.mode_fading", "a mode switch's cross-fade is running"),
+    Variable("mode_rejects", "output", "Int32", "s->ctl.mode_rejects", "ticks whose mode input was unusable"),
     Variable("force_cmd_n", "output", "Float64", "(double)s->ctl.force_cmd_n", "force command on the sprung mass, N"),
     Variable("estimate_deflection_m", "output", "Float64", "(double)s->ctl.estimate[0]", "estimate of x2 - x1, m"),
     Variable("estimate_sprung_velocity_m_s", "output", "Float64", "(double)s->ctl.estimate[1]", "estimate of x2', m/s"),
@@ -141,7 +149,8 @@ def render_vars_header() -> str:
     out += ["/* one tick: the HAL's reads as the inputs give them */", "static void fmu_step(Instance *s) {",
             f"    const uint16_t counts[EHA_NCH] = {{{counts}}};",
             f"    (void)eha_step(&s->ctl, s->in[{_slot(by_role['adc_status'])}], counts, "
-            f"s->in[{_slot(by_role['speed_status'])}], (uint16_t)s->in[{_slot(by_role['speed_raw'])}]);", "}", ""]
+            f"s->in[{_slot(by_role['speed_status'])}], (uint16_t)s->in[{_slot(by_role['speed_raw'])}], "
+            f"s->in[{_slot(by_role['mode_status'])}], (uint8_t)s->in[{_slot(by_role['mode_raw'])}]);", "}", ""]
     return "\n".join(out)
 
 

@@ -56,11 +56,14 @@ def test_realtime_daq_counts_every_tick_and_matches_the_log(tmp_path):
     assert ks == sorted(set(ks)) and ks[0] == 0
     ts = [r["ts_ns"] for r in rows]
     assert all(b > a for a, b in zip(ts, ts[1:]))
-    # real time: the measured start of tick k after the first release, never before its release
-    # (k periods, plus the releases the loop skipped), at most its lateness after it
+    # real time: the slave stamps each tick with its measured start after the first release, and
+    # pyxcp's decoder gives them relative to the first sample (tick 0's start, itself up to its
+    # lateness after that release): tick k's is at least k periods less that lateness, at most
+    # (k + the releases the loop skipped) periods plus a tick's lateness
     late_ns = rec["timing"]["release_lateness_us"]["max"] * 1000 + 1000
     skipped = rec["timing"]["skipped_releases"]
-    assert all(k * 1_000_000 - 1000 <= t <= (k + skipped) * 1_000_000 + late_ns for t, k in zip(ts, ks))
+    bad = [(k, t) for t, k in zip(ts, ks) if not k * 1_000_000 - late_ns <= t <= (k + skipped) * 1_000_000 + late_ns]
+    assert not bad, (len(bad), bad[:5], skipped, late_ns)
     # the command each tick sent (the last one in the log is the safe state); what the firmware
     # read is compared in lockstep (test_xcp_demo): in real time a late frame leaves the HAL's
     # buffer as it was (HAL_STALE / HAL_ERROR), so the newest frame in the log is not always it
