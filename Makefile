@@ -166,3 +166,39 @@ debian-test debian-c-check:
 
 c-clean:
 	rm -rf firmware_c/build
+
+# The Cortex-M4F image of the tick for QEMU's mps2-an386 board (firmware_c/pil, docs/firmware.md
+# "Processor in the loop"): eha_controller.c and its generated header with the same strict flags,
+# beside the image's own startup code, UART driver and linker script, -nostdlib (libgcc only).
+# PIL_IMAGE is the raw flash image QEMU boots and whose SHA-256 is the build id; PIL_ELF its
+# symbols. `make test` builds it when arm-none-eabi-gcc is there (the short PIL replay skips
+# without it, and fails instead where EHA_REQUIRE_PIL=1, as in .ci/run); `make c-check` runs
+# every vector and the long back-to-back stream on it. A campaign builds one image per designed
+# parameter set by this rule (FW_SRC, FW_DEPS, PIL_ELF and PIL_IMAGE set on the command line).
+.PHONY: pil pil-no-gcc
+PIL_CC      ?= arm-none-eabi-gcc
+PIL_OBJCOPY ?= arm-none-eabi-objcopy
+PIL_TARGET  := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+PIL_OPT     := -O2
+PIL_FLAGS   := -ffreestanding -fno-unwind-tables -fno-asynchronous-unwind-tables -ffunction-sections -fdata-sections
+PIL_SRC     := firmware_c/pil/startup.c firmware_c/pil/pil_main.c firmware_c/pil/mem.c
+PIL_LD      := firmware_c/pil/mps2_an386.ld
+PIL_ELF     := firmware_c/build/pil/eha_pil.elf
+PIL_IMAGE   := firmware_c/build/pil/eha_pil.bin
+HAVE_PIL_CC := $(shell command -v $(PIL_CC) 2>/dev/null)
+
+test: pil
+
+pil: $(if $(HAVE_PIL_CC),$(PIL_IMAGE),pil-no-gcc)
+
+pil-no-gcc:
+	@echo "pil: $(PIL_CC) not found (Debian package gcc-arm-none-eabi): the Cortex-M4F image is not built, its tests skip"
+
+$(PIL_ELF): $(FW_DEPS) $(PIL_SRC) firmware_c/pil/pil.h $(PIL_LD)
+	@mkdir -p $(@D)
+	$(PIL_CC) $(FW_CFLAGS) $(PIL_TARGET) $(PIL_OPT) $(PIL_FLAGS) -I$(dir $(FW_SRC)) -Ifirmware_c/pil \
+	  -nostdlib -T $(PIL_LD) -Wl,--gc-sections -Wl,-Map=$(@:.elf=.map) -o $@ $(FW_SRC) $(PIL_SRC) -lgcc
+
+$(PIL_IMAGE): $(PIL_ELF)
+	@mkdir -p $(@D)
+	$(PIL_OBJCOPY) -O binary $< $@
