@@ -35,6 +35,36 @@ def need_gcc() -> str:
     return GCC
 
 
+PIL_CC = shutil.which("arm-none-eabi-gcc")
+REQUIRE_PIL = os.environ.get("EHA_REQUIRE_PIL") == "1"
+PIL_SOURCES = SOURCES + sorted((REPO / "firmware_c" / "pil").iterdir())
+
+
+def need_pil() -> Path:
+    """The Cortex-M4F image (make pil) and the emulator to run it. Without arm-none-eabi-gcc or
+    qemu-system-arm the PIL tests skip and say which; where EHA_REQUIRE_PIL=1 (.ci/run) they
+    fail instead. A missing or stale image is a failure that names the make target."""
+    from hil.controller import pil
+
+    missing = []
+    if PIL_CC is None:
+        missing.append("arm-none-eabi-gcc (Debian package gcc-arm-none-eabi)")
+    if shutil.which(pil.QEMU) is None:
+        missing.append(f"{pil.QEMU} (Debian package qemu-system-arm)")
+    if missing:
+        why = f"{' and '.join(missing)} not installed (.ci/install-debian test): the Cortex-M4F image cannot run here"
+        if REQUIRE_PIL:
+            pytest.fail(f"EHA_REQUIRE_PIL=1 but {why}")
+        pytest.skip(why)
+    image = pil.image_path()
+    if not image.is_file():
+        pytest.fail(f"{image}: the Cortex-M4F image is missing; run `{pil.MAKE_TARGET}`")
+    newest = max(s.stat().st_mtime for s in PIL_SOURCES)
+    if os.environ.get(pil.IMAGE_ENV) is None and image.stat().st_mtime < newest:
+        pytest.fail(f"{image}: the Cortex-M4F image is older than its sources; run `{pil.MAKE_TARGET}`")
+    return image
+
+
 def need_build(path: Path, what: str) -> Path:
     need_gcc()
     if not path.is_file():

@@ -62,6 +62,14 @@ def asan_replay() -> Path:
     return need_build(ASAN_REPLAY, "the sanitizer build of the replay program")
 
 
+@pytest.fixture(scope="session")
+def pil_image() -> Path:
+    """The Cortex-M4F image of the tick (make pil) with QEMU to run it (tests/c_build.py:
+    skipped without them, failed instead where EHA_REQUIRE_PIL=1)."""
+    from c_build import need_pil
+    return need_pil()
+
+
 @pytest.fixture
 def browser(tmp_path):
     """Headless chromium over its DevTools pipe (tests/live_checks.py); skipped where it is

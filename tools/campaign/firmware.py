@@ -4,13 +4,15 @@ the run into the output directory, never by touching the committed constants.
 * Python build: `eha gains`' generator (tools.firmware.gains.generate) for the set, written as a
   constants module `OUT/firmware/<label>/constants.py` and handed to the controller as data
   (tools.firmware.constcheck.load_constants, never imported or executed).
-* C build: its constants are compiled in (eha_controller.c includes eha_firmware.h), so a
-  per-set table needs a per-set library: the header is rendered from the same constants
-  (tools.firmware.export.render_header), put beside copies of the C sources in
-  `OUT/firmware/<label>/c/` (a quoted include is looked up beside the source first, so the
+* C build (and its Cortex-M4F image, the "arm" build): its constants are compiled in
+  (eha_controller.c includes eha_firmware.h), so a per-set table needs a per-set library: the
+  header is rendered from the same constants (tools.firmware.export.render_header), put beside
+  copies of the C sources in `OUT/firmware/<label>/c/` (a quoted include is looked up beside the source first, so the
   committed header must not be next to it), and the Makefile's own rule for the library is run
   on those paths (`make FW_SRC=... FW_LIB=...`: the same compiler and strict flags as
-  `make c-lib`).
+  `make c-lib`). The arm build's image is made the same way by `make pil`'s rule, in
+  `OUT/firmware/<label>/arm/`: one image per designed parameter set, run on QEMU
+  (hil.controller.pil).
 
 "shipped" runs the committed firmware on purpose (a mismatch study): firmware_py.constants and
 the library `make c-lib` built. A path runs a constants module given by the file (a test-only
@@ -39,10 +41,10 @@ C_SOURCES = ("eha_controller.c", "eha_controller.h")
 
 @dataclass(frozen=True)
 class FirmwareRef:
-    build: str                 # "py" or "c"
+    build: str                 # "py", "c" or "arm"
     label: str                 # the directory under OUT/firmware/ ("shipped" for the committed one)
     constants: str | None      # a constants module's path; None: the committed firmware_py.constants
-    library: str | None        # the C build's shared library; None for the Python build
+    library: str | None        # the C build's shared library or the arm build's image; None for py
 
 
 def _label(params: str, constants: str) -> str:
@@ -87,6 +89,42 @@ def _build_library(constants_path: str | None, cdir: Path, progress) -> Path:
     return lib
 
 
+def build_image(cdir: Path, header: str, progress=print) -> Path:
+    """The Cortex-M4F image (make pil's rule) of the C sources with `header` as its generated
+    eha_firmware.h, in `cdir`; kept when already current."""
+    from tools.firmware.export import FIRMWARE_C_DIR, HEADER_NAME
+
+    make = shutil.which("make")
+    if make is None or not (REPO / "Makefile").is_file():
+        raise FirmwareBuildError("--firmware arm with a designed gain table: needs make and the checkout's Makefile "
+                                 "to build the per-set image")
+    if shutil.which("arm-none-eabi-gcc") is None:
+        raise FirmwareBuildError("--firmware arm: arm-none-eabi-gcc not installed (Debian package gcc-arm-none-eabi: "
+                                 ".ci/install-debian test)")
+    cdir.mkdir(parents=True, exist_ok=True)
+    for name in C_SOURCES:
+        _write_if_changed(cdir / name, (FIRMWARE_C_DIR / name).read_text(encoding="utf-8"))
+    _write_if_changed(cdir / HEADER_NAME, header)
+    image = cdir / "eha_pil.bin"
+    deps = " ".join(str(cdir / n) for n in (*C_SOURCES, HEADER_NAME))
+    cmd = [make, "-s", "-C", str(REPO), f"FW_SRC={cdir / 'eha_controller.c'}", f"FW_DEPS={deps}",
+           f"PIL_ELF={cdir / 'eha_pil.elf'}", f"PIL_IMAGE={image}", str(image)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0 or not image.is_file():
+        raise FirmwareBuildError(f"PIL image of {cdir}: make failed ({r.returncode}): {(r.stderr or r.stdout)[-400:]}")
+    progress(f"[campaign] PIL image {image}")
+    return image
+
+
+def _build_image_of(constants_path: str | None, cdir: Path, progress) -> Path:
+    from firmware_py import constants as committed
+    from tools.firmware.constcheck import load_constants
+    from tools.firmware.export import render_header
+
+    consts = committed if constants_path is None else load_constants(constants_path)
+    return build_image(cdir, render_header(consts), progress)
+
+
 def prepare(campaign: Campaign, out: Path, progress=print) -> dict[tuple[str, str, str], FirmwareRef]:
     """One FirmwareRef per (params, firmware_constants, build) the scenarios use; generated
     tables and libraries go under OUT/firmware/ (kept when already current: a resume reuses them)."""
@@ -122,6 +160,15 @@ def prepare(campaign: Campaign, out: Path, progress=print) -> dict[tuple[str, st
                     raise FirmwareBuildError(f"firmware c: {library} is not there; run `make c-lib`")
             else:
                 library = str(_build_library(constants, out / "firmware" / label / "c", progress))
+        elif sc.firmware == "arm":
+            if constants is None:
+                from hil.controller import pil
+
+                library = str(pil.image_path())
+                if not Path(library).is_file():
+                    raise FirmwareBuildError(f"firmware arm: {library} is not there; run `make pil`")
+            else:
+                library = str(_build_image_of(constants, out / "firmware" / label / "arm", progress))
         refs[key] = FirmwareRef(sc.firmware, label, constants, library)
     return refs
 
@@ -147,6 +194,13 @@ def controller(ref: FirmwareRef, policy: int):
         from firmware_py.controller import Controller
 
         return Controller(policy=policy, constants=_constants(ref.constants))
+    if ref.build == "arm":
+        from hil.controller.pil import PilController, PilError
+
+        try:
+            return PilController(policy=policy, image=Path(ref.library))
+        except PilError as exc:
+            raise FirmwareBuildError(f"firmware arm: {exc}") from None
     import firmware_c
 
     try:
