@@ -123,7 +123,8 @@ clean:
 # the ctypes binding and the replay program under -fsanitize=address,undefined, both with the
 # strict flags. `make test` builds them when gcc is there (their tests skip without it, and fail
 # instead where EHA_REQUIRE_GCC=1, as in .ci/run);
-# `make c-check` runs the full checks (coverage, analyzers, ARM sizes) into out/c_check.json.
+# `make c-check` runs the full checks (coverage, MC/DC, analyzers, ARM sizes, the PIL replay on
+# the Cortex-M4F image) into out/c_check.json.
 .PHONY: c-lib c-lib-no-gcc c-check c-clean
 CC_FW      ?= gcc
 FW_CFLAGS  := -std=c99 -pedantic -Wall -Wextra -Wconversion -Wdouble-promotion -Wshadow -Werror -ffp-contract=off
@@ -151,10 +152,10 @@ $(FW_ASAN): $(FW_DEPS) firmware_c/host/eha_replay.c
 	$(CC_FW) $(FW_CFLAGS) -D_POSIX_C_SOURCE=199309L -O1 -g -fno-omit-frame-pointer \
 	  -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ $(FW_SRC) firmware_c/host/eha_replay.c
 
-# c-check installs what it needs from Debian first (.ci/debian/c-check), then builds c-lib in a
-# second make, which sees a gcc installed by the first step.
+# c-check installs what it needs from Debian first (.ci/debian/c-check), then builds c-lib and
+# the PIL image in a second make, which sees the compilers installed by the first step.
 c-check: debian-c-check $(STAMP)
-	$(MAKE) --no-print-directory c-lib
+	$(MAKE) --no-print-directory c-lib pil
 	$(PY) -m tools.c_check --cc "$(CC_FW)" --cflags "$(FW_CFLAGS)" --out out/c_check.json
 
 # The Debian packages of a target (.ci/debian/TARGET), installed where missing by

@@ -35,7 +35,7 @@ def need_gcc() -> str:
     return GCC
 
 
-PIL_CC = shutil.which("arm-none-eabi-gcc")
+PIL_CC = shutil.which(os.environ.get("PIL_CC", "arm-none-eabi-gcc"))
 REQUIRE_PIL = os.environ.get("EHA_REQUIRE_PIL") == "1"
 PIL_SOURCES = SOURCES + sorted((REPO / "firmware_c" / "pil").iterdir())
 

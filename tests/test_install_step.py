@@ -40,6 +40,11 @@ def test_every_target_the_makefile_and_ci_install_has_its_list():
     assert "debian-c-check" in (REPO / "Makefile").read_text(encoding="utf-8")
     assert targets <= {p.name for p in (REPO / ".ci" / "debian").iterdir()}
     assert "cppcheck" in (REPO / ".ci" / "debian" / "c-check").read_text(encoding="utf-8").split()
+    for pkg in ("gcc-arm-none-eabi", "qemu-system-arm", "clang-19", "libclang-rt-19-dev", "llvm-19"):
+        assert pkg in (REPO / ".ci" / "debian" / "c-check").read_text(encoding="utf-8").split(), pkg
+    for pkg in ("gcc-arm-none-eabi", "qemu-system-arm"):
+        assert pkg in (REPO / ".ci" / "debian" / "test").read_text(encoding="utf-8").split(), pkg
+    assert "EHA_REQUIRE_PIL=1" in (REPO / ".ci" / "run").read_text(encoding="utf-8")
 
 
 def test_an_unknown_target_is_refused_with_the_known_ones():
@@ -81,3 +86,18 @@ def test_ci_fails_the_c_tests_where_gcc_is_missing_instead_of_skipping_them(requ
         assert r.returncode == 1 and "EHA_REQUIRE_GCC=1 but gcc is not installed" in r.stdout, r.stdout
     else:
         assert r.returncode == 0 and "1 skipped" in r.stdout and "gcc not installed" in r.stdout, r.stdout
+
+
+@pytest.mark.parametrize("required", [False, True])
+def test_ci_fails_the_pil_tests_where_the_arm_toolchain_is_missing_instead_of_skipping_them(required):
+    env = dict(os.environ, PIL_CC="eha-no-such-arm-gcc")
+    env.pop("EHA_REQUIRE_PIL", None)
+    if required:
+        env["EHA_REQUIRE_PIL"] = "1"
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs",
+                        "tests/firmware_c/test_pil.py::test_the_image_names_the_constants_it_was_built_from_and_its_hash"],
+                       cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    if required:
+        assert r.returncode == 1 and "EHA_REQUIRE_PIL=1 but arm-none-eabi-gcc" in r.stdout, r.stdout
+    else:
+        assert r.returncode == 0 and "1 skipped" in r.stdout and "gcc-arm-none-eabi" in r.stdout, r.stdout

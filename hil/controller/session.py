@@ -239,7 +239,7 @@ def firmware_build_id() -> str:
     return h.hexdigest()[:16]
 
 
-FIRMWARE_BUILDS = ("py", "c")
+FIRMWARE_BUILDS = ("py", "c", "arm")
 # the firmware's control policies by the names commands and campaign files give them
 FIRMWARE_POLICIES = {"lqg": POLICY_LQG, "paper_rule": POLICY_PAPER_RULE, "passive": POLICY_PASSIVE}
 
@@ -249,17 +249,26 @@ class FirmwareBuildError(InputError):
 
 
 def add_firmware_argument(parser) -> None:
-    """`--firmware py|c`, as every command that runs a session takes it."""
+    """`--firmware py|c|arm`, as every command that runs a session takes it."""
     parser.add_argument("--firmware", choices=FIRMWARE_BUILDS, default="py",
-                        help="the firmware that runs: py (firmware_py, the model) or c (firmware_c, "
-                             "the C99 build; `make c-lib`)")
+                        help="the firmware that runs: py (firmware_py, the model), c (firmware_c, the C99 "
+                             "build; `make c-lib`) or arm (its Cortex-M4F image on QEMU's mps2-an386, the "
+                             "tick over the emulated UART; `make pil`)")
 
 
 def new_controller(build: str = "py", policy: int = 0):
-    """The firmware of `build`: "py" (firmware_py, the model) or "c" (firmware_c, the C99
-    build through its ctypes binding); both have the same surface behind the same HAL."""
+    """The firmware of `build`: "py" (firmware_py, the model), "c" (firmware_c, the C99
+    build through its ctypes binding) or "arm" (the Cortex-M4F image of the same C on QEMU,
+    hil.controller.pil); all have the same surface behind the same HAL."""
     if build == "py":
         return Controller(policy=policy)
+    if build == "arm":
+        from hil.controller.pil import PilController, PilError  # starts QEMU: only when asked for
+
+        try:
+            return PilController(policy=policy)
+        except PilError as exc:
+            raise FirmwareBuildError(f"--firmware arm: {exc}") from None
     if build == "c":
         import firmware_c  # loads the shared library: only when the C build is asked for
 
@@ -271,11 +280,17 @@ def new_controller(build: str = "py", policy: int = 0):
 
 
 def firmware_identity(controller=None) -> dict:
-    """Which firmware build ran: "py" or "c", its build id (firmware_py: the sources and
-    constants, firmware_c: the shared library's SHA-256), and the hashes of the parameter set,
-    calibration and design file its constants were generated from."""
+    """Which firmware build ran: "py", "c" or "arm", its build id (firmware_py: the sources and
+    constants, firmware_c: the shared library's SHA-256, arm: the image's SHA-256, with the
+    QEMU command line it ran under), and the hashes of the parameter set, calibration and
+    design file its constants were generated from."""
     out = {"build": "py", "build_id": firmware_build_id(), "params_hash": fw_constants.PARAM_HASH,
            "calibration_hash": fw_constants.CALIBRATION_HASH, "design_hash": fw_constants.DESIGN_HASH}
+    image = getattr(controller, "image", None)
+    if image is not None and hasattr(image, "sha256"):
+        out.update(build="arm", build_id=image.sha256[:16], image=str(image.path), image_sha256=image.sha256,
+                   c_build=image.build_id, qemu=image.qemu_command)
+        return out
     library = getattr(controller, "library", None)
     if library is not None and hasattr(library, "sha256"):
         out.update(build="c", build_id=library.sha256[:16], library=str(library.path), c_build=library.build_id)

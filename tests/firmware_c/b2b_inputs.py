@@ -57,10 +57,12 @@ STATS = {"vectors_files": 0, "vectors_ticks": 0, "vectors_mismatched_ticks": 0,
          "fault_bits_seen": 0, "em_states_seen": 0}
 
 KINDS = ("adc_range", "adc_stuck", "adc_frozen", "adc_stale", "adc_error", "adc_unknown", "adc_wild",
-         "speed_stale", "speed_error", "speed_jump", "speed_over", "overvoltage", "estimator", "reset")
+         "speed_stale", "speed_error", "speed_jump", "speed_over", "overvoltage", "estimator", "reset",
+         "adc_clip", "deflection_step", "supercap_zero")
 UNKNOWN_STATUSES = (3, 7, 255, -1, 2 ** 31 - 1, -(2 ** 31), 2 ** 40)
 LENGTHS = {"adc_stuck": (150, 320), "estimator": (60, 260), "overvoltage": (20, 200), "adc_range": (1, 60),
-           "speed_over": (1, 40), "reset": (1, 1), "speed_jump": (1, 1)}
+           "speed_over": (1, 40), "reset": (1, 1), "speed_jump": (1, 1), "adc_clip": (1, 40),
+           "deflection_step": (1, 20), "supercap_zero": (1, 4)}
 DEFAULT_LENGTH = (1, 12)
 
 
@@ -200,6 +202,14 @@ def inputs(sc: Scenario) -> list[tuple]:
                 counts = [rng.randint(0, 0xFFFF) for _ in range(5)]
             elif kind == "adc_unknown":
                 adc_status = UNKNOWN_STATUSES[ep.arg % len(UNKNOWN_STATUSES)]
+            elif kind == "adc_clip":          # a measurement at its sensor's full scale: in band, clipped
+                ch = ep.arg % 3
+                counts[ch] = C.ADC_CLIP_MAX[ch] if ep.arg % 2 else C.ADC_CLIP_MIN[ch]
+            elif kind == "deflection_step":   # the deflection leaps across its band, short of clipping
+                lo_c, hi_c = C.ADC_CLIP_MIN[H.ADC_DEFLECTION], C.ADC_CLIP_MAX[H.ADC_DEFLECTION]
+                counts[H.ADC_DEFLECTION] = hi_c - 1 - ep.arg % 64 if ep.arg % 2 else lo_c + 1 + ep.arg % 64
+            elif kind == "supercap_zero":     # the bank reads 0 V (in its band: an empty bank is valid)
+                counts[H.ADC_SUPERCAP_V] = C.ADC_VALID_MIN[H.ADC_SUPERCAP_V]
             elif kind == "adc_wild":
                 counts = [rng.randint(0, 0xFFFF) if rng.random() < 0.5 else c for c in counts]
             elif kind == "speed_stale":
@@ -270,6 +280,10 @@ def _curated() -> dict[str, Scenario]:
         out[kind] = Scenario(seed=1000 + i, ticks=900, policy=i % 3, amplitude=1.0, speed0=1000 + 300 * i,
                              speed_sweep=False, supercap_targets=(6.0,), supercap_rate=0.01,
                              episodes=(Episode(kind, 150, hi, 2 * i + 1), Episode(kind, 150 + hi + 160, lo, 2 * i)))
+    # the bank reading 0 V now and then through charge and discharge (gate A, then gate B, on)
+    out["supercap_zero_gated"] = Scenario(seed=78, ticks=2500, policy=0, amplitude=0.5, speed0=2000, speed_sweep=False,
+                                          supercap_targets=(9.4, 3.6, 9.2, 3.9), supercap_rate=0.01,
+                                          episodes=tuple(Episode("supercap_zero", t, 1, t) for t in range(40, 2500, 61)))
     out["supercap_4v_9v"] = Scenario(seed=77, ticks=2500, policy=0, amplitude=0.5, speed0=2000, speed_sweep=True,
                                      supercap_targets=(9.4, 3.6, 9.2, 3.9, 10.2, 3.8), supercap_rate=0.01,
                                      episodes=())

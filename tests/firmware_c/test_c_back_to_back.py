@@ -57,7 +57,7 @@ def test_the_curated_scenarios_reach_every_input_fault_recover_and_visit_every_e
     of its states."""
     kind_bit = {"adc_range": 0x01, "adc_stuck": 0x02, "adc_frozen": 0x02, "adc_stale": 0x04, "adc_error": 0x04,
                 "adc_unknown": 0x04, "speed_stale": 0x08, "speed_error": 0x08, "speed_jump": 0x10,
-                "speed_over": 0x10, "overvoltage": 0x20, "estimator": 0x40}
+                "speed_over": 0x10, "overvoltage": 0x20, "estimator": 0x40, "deflection_step": 0x40}
     states = 0
     for name, sc in b2b_inputs.CURATED.items():
         ctl = Controller(policy=sc.policy)

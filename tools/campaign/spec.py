@@ -27,7 +27,7 @@ from tools.faults.matrix import TARGET_SAFE_TICKS
 SCHEMA = "eha-campaign"
 VERSION = 1
 MODES = ("wire", "inprocess")
-BUILDS = ("py", "c")
+BUILDS = ("py", "c", "arm")
 # the road classes the plant process is valid for (`python -m hil.plant_server --help`: A..E)
 ROAD_CLASSES = ("A", "B", "C", "D", "E")
 # the speeds the firmware's gain table is designed for (firmware_py/firmware.toml's grid)
@@ -92,7 +92,7 @@ class Scenario:
     supercap_initial_v: float
     params: str            # a set name or a TOML path (resolved against the campaign file)
     policy: str
-    firmware: str          # "py" or "c"
+    firmware: str          # "py", "c" or "arm"
     fault: str
     fault_start_tick: int | None
     fault_window_ticks: int | None

@@ -55,8 +55,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.json)
     logs = Path(args.logs) if args.logs else out.parent / "faults"
     extra = {"constants": load_constants(args.firmware_constants)} if args.firmware_constants else {}
-    if extra and args.firmware == "c":
-        raise InputError("--firmware-constants: the C build has its constants compiled in; use --firmware py")
+    if extra and args.firmware in ("c", "arm"):
+        raise InputError(f"--firmware-constants: the {'C build' if args.firmware == 'c' else 'arm image'} has its "
+                         f"constants compiled in; use --firmware py")
     cfg = MatrixConfig(logs_dir=logs, pre_ticks=args.pre, window_ticks=args.window, post_ticks=args.post,
                        seed=args.seed, firmware=args.firmware, **extra)
     with stop_on_signals() as stop:

@@ -13,12 +13,21 @@
      from on purpose (docs/firmware-arithmetic.md) are listed apart, any other is a finding;
   5. the tick's cost: the C tick in a native loop and one call through the ctypes binding;
   6. when arm-none-eabi-gcc is installed: the same source for a Cortex-M4F at -Os, flash and
-     RAM read from the object files, and what software double adds.
+     RAM read from the object files, and what software double adds;
+  7. processor in the loop (`make pil`'s image on QEMU's mps2-an386, tests/firmware_c/test_pil.py
+     with the long profile): every vector file and a back-to-back stream of >= 1e5 ticks against
+     firmware_py, the instructions per tick (QEMU -icount shift=0), the stack by painting beside
+     -fcallgraph-info's static figure, flash and RAM of the linked image, its hash and the QEMU
+     command line;
+  8. MC/DC: the library built by clang-19 with the same strict flags and -fcoverage-mcdc, driven
+     by the same tests (the vectors and the long back-to-back stream), llvm-cov-19's decisions
+     and conditions, every condition not covered listed with its reason (MCDC_UNCOVERED).
 
-It installs nothing (`make c-check` does, before it: gcovr is in the lock's dev extra, gcc and
-cppcheck are .ci/debian/c-check, installed by .ci/install-debian): a missing tool is named with
+It installs nothing (`make c-check` does, before it: gcovr is in the lock's dev extra, gcc,
+cppcheck, gcc-arm-none-eabi, qemu-system-arm, clang-19, libclang-rt-19-dev and llvm-19 are
+.ci/debian/c-check, installed by .ci/install-debian): a missing tool is named with
 where it comes from, and the exit code is 2. Exit 1 when a figure misses its bound (mismatches,
-coverage, analyzer, cppcheck, sanitizer), else 0.
+coverage, MC/DC, analyzer, cppcheck, sanitizer, PIL), else 0.
 """
 
 from __future__ import annotations
@@ -51,7 +60,17 @@ MISRA_DEVIATIONS = {
     "15.5": "early returns where the Python tick returns or raises, so both read alike",
     "20.10": "## builds the name of each compile-time check",
 }
-LIMITS = {"line_coverage_pct": 95.0, "branch_coverage_pct": 90.0, "back_to_back_ticks": 100000}
+LIMITS = {"line_coverage_pct": 95.0, "branch_coverage_pct": 90.0, "back_to_back_ticks": 100000,
+          "pil_back_to_back_ticks": 100000, "mcdc_pct": 90.0}
+PIL_TEST = REPO / "tests" / "firmware_c" / "test_pil.py"
+PIL_ELF = FW / "build" / "pil" / "eha_pil.elf"
+PIL_IMAGE = FW / "build" / "pil" / "eha_pil.bin"
+# The clock the instruction counts are put against: a Cortex-M4F part's usual top speed (the
+# STM32F405/407 datasheet, DS8626: 168 MHz), and the 25 MHz the MPS2 board's AN386 image runs at.
+PIL_STATED_CLOCK_HZ = 168_000_000
+PIL_BOARD_CLOCK_HZ = 25_000_000
+PIL_NOTE = ("an emulator counts instructions, not cycles: QEMU models no pipeline, flash wait states or bus, so "
+            "the times at a clock are at one instruction per cycle, a lower bound on the real tick")
 
 
 def _which(name: str, package: str, missing: list[str]) -> str | None:
@@ -81,8 +100,8 @@ def coverage_and_back_to_back(cc: str, cflags: list[str], gcovr: str, report: di
     stats = cov / "stats.json"
     env = dict(os.environ, EHA_FIRMWARE_C_LIB=str(lib), EHA_B2B_PROFILE="c-check", EHA_C_CHECK_STATS=str(stats))
     t0 = time.perf_counter()
-    r = _run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(REPO / "tests" / "firmware_c")],
-             env=env, cwd=REPO)
+    r = _run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(REPO / "tests" / "firmware_c"),
+              f"--ignore={PIL_TEST}"], env=env, cwd=REPO)
     report["tests_firmware_c"] = {"exit_code": r.returncode, "seconds": round(time.perf_counter() - t0, 1),
                                   "summary": (r.stdout.strip().splitlines() or [""])[-1]}
     if not stats.is_file():
@@ -261,6 +280,224 @@ def arm(cflags: list[str], report: dict) -> None:
     }
 
 
+def _static_stack(ci: Path, root: str) -> dict:
+    """The deepest static stack from `root` over gcc's -fcallgraph-info=su graph: the frames of
+    the translation unit's functions on the worst call path; libgcc's routines (no frame size
+    in the graph) count 0, so this is a lower bound."""
+    text = ci.read_text(encoding="utf-8")
+    frames: dict[str, int] = {}
+    for m in re.finditer(r'node: \{ title: "([^"]+)" label: "([^"]*)"', text):
+        b = re.search(r"\\n(\d+) bytes \((?:static|dynamic[^)]*)\)", m.group(2))
+        frames[m.group(1).rsplit(":", 1)[-1]] = int(b.group(1)) if b else 0
+    calls: dict[str, set[str]] = {}
+    for m in re.finditer(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', text):
+        calls.setdefault(m.group(1).rsplit(":", 1)[-1], set()).add(m.group(2).rsplit(":", 1)[-1])
+
+    def deepest(f: str, seen: tuple[str, ...]) -> tuple[int, list[str]]:
+        best = (0, [])
+        for g in sorted(calls.get(f, ())):
+            if g not in seen:
+                d, path = deepest(g, (*seen, g))
+                if d > best[0]:
+                    best = (d, path)
+        return frames.get(f, 0) + best[0], [f, *best[1]]
+
+    total, path = deepest(root, (root,))
+    return {"bytes": total, "path": " -> ".join(f"{f} ({frames.get(f, 0)})" for f in path)}
+
+
+def pil(cflags: list[str], report: dict) -> None:
+    """The PIL replay on QEMU's mps2-an386 (tests/firmware_c/test_pil.py, long profile) and the
+    image's cost: instructions and stack per tick, flash and RAM."""
+    out = BUILD / "pil"
+    out.mkdir(parents=True, exist_ok=True)
+    stats = out / "stats.json"
+    stats.unlink(missing_ok=True)
+    env = dict(os.environ, EHA_B2B_PROFILE="c-check", EHA_C_CHECK_STATS=str(stats), EHA_REQUIRE_PIL="1")
+    t0 = time.perf_counter()
+    r = _run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(PIL_TEST)], env=env, cwd=REPO)
+    report["tests_pil"] = {"exit_code": r.returncode, "seconds": round(time.perf_counter() - t0, 1),
+                           "summary": (r.stdout.strip().splitlines() or [""])[-1]}
+    if not stats.is_file():
+        raise SystemExit(f"c-check: tests/firmware_c/test_pil.py wrote no counts:\n{r.stdout}\n{r.stderr}")
+    st = json.loads(stats.read_text(encoding="utf-8"))
+    for key in ("pil_vectors_files", "pil_vectors_ticks", "pil_vectors_mismatched_ticks", "pil_back_to_back_examples",
+                "pil_back_to_back_ticks", "pil_back_to_back_mismatched_ticks", "pil_first_difference",
+                "pil_stack_bytes_max"):
+        report[key] = st.get(key)
+    ins = sorted(st.get("pil_instructions") or [0])
+    report["pil_instructions_per_tick_max"] = ins[-1]
+    report["pil_instructions_per_tick_median"] = ins[len(ins) // 2]
+    report["pil_instructions_per_tick_min"] = ins[0]
+    report["pil_instructions_method"] = (
+        "QEMU -icount shift=0 (1 ns of virtual time per instruction); the image reads its CMSDK timer 0 (25 MHz of "
+        "virtual time, 40 instructions a count) before and after eha_step, less the cost of one reading; over "
+        f"every tick of the {report['pil_vectors_files']} vector files; good to 40 instructions")
+    import hashlib
+
+    from hil.controller import pil as pil_host
+    report["pil_image"] = str(PIL_IMAGE.relative_to(REPO))
+    report["pil_image_sha256"] = hashlib.sha256(PIL_IMAGE.read_bytes()).hexdigest()
+    report["pil_qemu_command"] = shlex.join(pil_host.qemu_command(PIL_IMAGE.relative_to(REPO), 0)).replace(
+        "port=0", "port=<the host's listener>")
+    report["pil_fpscr"] = "0x00000000: RMode round to nearest, FZ 0, DN 0 (firmware_c/pil/startup.c)"
+    # the static stack of the tick: the same compile as the image's, with gcc's call graph
+    gcc = shutil.which("arm-none-eabi-gcc") or "arm-none-eabi-gcc"
+    target = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-O2", "-ffreestanding",
+              "-fno-unwind-tables", "-fno-asynchronous-unwind-tables", "-ffunction-sections", "-fdata-sections"]
+    obj = out / "eha_controller.o"
+    _check(_run([gcc, *cflags, *target, f"-I{FW}", "-fstack-usage", "-fcallgraph-info=su", "-c", "-o", str(obj),
+                 str(SOURCE)]), "arm call graph")
+    static = _static_stack(out / "eha_controller.ci", "eha_step")
+    report["pil_stack_bytes_static"] = static["bytes"]
+    report["pil_stack_static_path"] = static["path"]
+    report["pil_stack_method"] = (
+        "painted: the image fills its stack below the step's caller with a pattern before eha_step and finds the "
+        "lowest word changed after it (libgcc's routines included; a frame reserved and never written is not "
+        "seen); static: gcc -fstack-usage / -fcallgraph-info=su over the worst call path of eha_step, libgcc's "
+        "routines counted 0 (a lower bound)")
+    size_exe = shutil.which("arm-none-eabi-size") or "arm-none-eabi-size"
+    sec = _sizes(size_exe, PIL_ELF)
+    report["pil_sections_bytes"] = {k: v for k, v in sec.items() if not k.startswith((".debug", ".ARM.attributes"))}
+    report["pil_flash_bytes"] = sum(v for k, v in sec.items() if k in (".vectors", ".text", ".rodata", ".ARM.exidx",
+                                                                        ".data"))
+    report["pil_ram_bytes"] = sum(v for k, v in sec.items() if k in (".data", ".bss", ".stack"))
+    report["pil_ram_bytes_without_stack"] = sum(v for k, v in sec.items() if k in (".data", ".bss"))
+    report["pil_image_bytes"] = PIL_IMAGE.stat().st_size
+    period_s = 1e-3
+    for name, hz in (("stated", PIL_STATED_CLOCK_HZ), ("board", PIL_BOARD_CLOCK_HZ)):
+        report[f"pil_tick_us_max_at_{name}_clock"] = round(ins[-1] / hz * 1e6, 1)
+        report[f"pil_period_fraction_max_at_{name}_clock"] = round(ins[-1] / hz / period_s, 4)
+    report["pil_stated_clock_hz"] = PIL_STATED_CLOCK_HZ
+    report["pil_board_clock_hz"] = PIL_BOARD_CLOCK_HZ
+    report["pil_note"] = PIL_NOTE
+
+
+# MC/DC conditions the tests cannot cover, each with its reason (docs/firmware-arithmetic.md,
+# "Coverage that cannot be reached"): keyed by the function and the condition's source text.
+MCDC_UNCOVERED: dict[tuple[str, str], str] = {
+    ("is_finite", "d <= DBL_MAX"):
+        "its independence pair needs d = +inf; is_finite sees the digipot code of a resistance clamped to "
+        "[R_MIN, R_MAX] and the speed bin of a count, finite or NaN, never +inf",
+    ("adc_checks", "noisy_any != 0"):
+        "decided by the constants: three channels are noise-checked (EHA_ADC_STUCK_TICKS), so noisy_any is "
+        "never 0 when the test runs",
+    ("fault_manager", "(gates & GATE_B) == 0u"):
+        "the interlock's both-gates case: the energy manager never asks for both gates, so GATE_B is never set "
+        "where GATE_A is",
+}
+
+
+def _function_at(lines: list[str], line: int) -> str:
+    for i in range(line - 1, -1, -1):
+        m = re.match(r"^(?:static )?[\w ]+?\b(\w+)\(", lines[i])
+        if m and not lines[i].startswith((" ", "\t", "}")):
+            return m.group(1)
+    return "?"
+
+
+def mcdc(cflags: list[str], report: dict) -> None:
+    """MC/DC of the clang-19 build under the same tests as the coverage run (the long profile)."""
+    clang = shutil.which("clang-19")
+    profdata = shutil.which("llvm-profdata-19")
+    cov = shutil.which("llvm-cov-19")
+    missing = [f"{n} (Debian package {p})" for n, p, w in (("clang-19", "clang-19", clang), ("llvm-profdata-19",
+               "llvm-19", profdata), ("llvm-cov-19", "llvm-19", cov)) if w is None]
+    if missing:
+        raise SystemExit(f"c-check: missing {'; '.join(missing)}: .ci/install-debian c-check")
+    d = BUILD / "mcdc"
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True)
+    lib = d / "libeha_fw.so"
+    flags = ["-O0", "-fPIC", "-shared", "-fprofile-instr-generate", "-fcoverage-mapping", "-fcoverage-mcdc"]
+    r = _run([clang, *cflags, *flags, "-o", str(lib), str(SOURCE)])
+    if r.returncode != 0 and "libclang_rt.profile" in r.stderr:
+        raise SystemExit("c-check: clang-19's profile runtime is missing (Debian package libclang-rt-19-dev)")
+    _check(r, "clang-19 MC/DC build")
+    env = dict(os.environ, EHA_FIRMWARE_C_LIB=str(lib), EHA_B2B_PROFILE="c-check",
+               LLVM_PROFILE_FILE=str(d / "run-%p.profraw"))
+    t0 = time.perf_counter()
+    r = _run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(REPO / "tests" / "firmware_c"),
+              f"--ignore={PIL_TEST}", f"--ignore={REPO / 'tests' / 'firmware_c' / 'test_c_sanitizer.py'}"],
+             env=env, cwd=REPO)
+    report["tests_mcdc"] = {"compiler": _run([clang, "--version"]).stdout.splitlines()[0], "exit_code": r.returncode,
+                            "seconds": round(time.perf_counter() - t0, 1),
+                            "summary": (r.stdout.strip().splitlines() or [""])[-1]}
+    raws = sorted(d.glob("run-*.profraw"))
+    if not raws:
+        raise SystemExit(f"c-check: the MC/DC run wrote no profile:\n{r.stdout}\n{r.stderr}")
+    merged = d / "merged.profdata"
+    _check(_run([profdata, "merge", "-sparse", "-o", str(merged), *map(str, raws)]), "llvm-profdata merge")
+    ex = _run([cov, "export", "-format=text", "-instr-profile", str(merged), str(lib), str(SOURCE)])
+    _check(ex, "llvm-cov export")
+    data = json.loads(ex.stdout)["data"][0]
+    src = SOURCE.read_text(encoding="utf-8").splitlines()
+    decisions = 0
+    conditions = 0
+    covered = 0
+    uncovered = []
+    for f in data["files"]:
+        if Path(f["filename"]).name != SOURCE.name:
+            continue
+        for rec in f.get("mcdc_records", []):
+            line, col, _eline, _ecol = rec[0], rec[1], rec[2], rec[3]
+            flags_ = rec[-1] if isinstance(rec[-1], list) else []
+            decisions += 1
+            conditions += len(flags_)
+            covered += sum(1 for x in flags_ if x)
+            if not all(flags_):
+                uncovered.append((line, col, flags_))
+    show = _run([cov, "show", "--show-mcdc", "-instr-profile", str(merged), str(lib), str(SOURCE)])
+    _check(show, "llvm-cov show --show-mcdc")
+    listed = []
+    unexplained = []
+    for line, col, flags_ in uncovered:
+        spans = _condition_spans(show.stdout, line, col)
+        fn = _function_at(src, line)
+        for i, ok in enumerate(flags_):
+            if ok:
+                continue
+            text = _span_text(src, spans[i]) if i < len(spans) else f"condition {i + 1}"
+            why = MCDC_UNCOVERED.get((fn, text))
+            entry = {"function": fn, "decision": f"{line}:{col}", "condition": f"C{i + 1}",
+                     "text": text, "at": f"{spans[i][0]}:{spans[i][1]}" if i < len(spans) else None,
+                     "reason": why}
+            listed.append(entry)
+            if why is None:
+                unexplained.append(f"{fn} {line}:{col} C{i + 1} {text!r}")
+    report["mcdc_decisions"] = decisions
+    report["mcdc_conditions"] = conditions
+    report["mcdc_conditions_covered"] = covered
+    report["mcdc_pct"] = round(100.0 * covered / conditions, 2) if conditions else 0.0
+    report["mcdc_uncovered_conditions"] = listed
+    report["mcdc_unexplained"] = unexplained
+
+
+def _condition_spans(show: str, line: int, col: int) -> list[tuple[int, int]]:
+    """The conditions' (line, column) of the decision at line:col in llvm-cov show --show-mcdc."""
+    m = re.search(rf"MC/DC Decision Region \({line}:{col}\) to .*?\n(.*?)Executed MC/DC Test Vectors", show, re.S)
+    if not m:
+        return []
+    return [(int(a), int(b)) for a, b in re.findall(r"Condition C\d+ --> \((\d+):(\d+)\)", m.group(1))]
+
+
+def _span_text(src: list[str], at: tuple[int, int]) -> str:
+    """The condition's text from its start to the next && or || (or the decision's end)."""
+    line, col = at
+    text = src[line - 1][col - 1:]
+    depth = 0
+    for i, ch in enumerate(text):
+        if ch == "(":
+            depth += 1
+        elif ch == ")":
+            if depth == 0:
+                return text[:i].strip()
+            depth -= 1
+        elif depth == 0 and (text.startswith("&&", i) or text.startswith("||", i) or ch in "?;"):
+            return text[:i].strip()
+    return text.strip()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.c_check", description=__doc__.splitlines()[0])
     p.add_argument("--cc", default="gcc")
@@ -282,9 +519,12 @@ def main(argv: list[str] | None = None) -> int:
     cppcheck(cpp, report)
     tick_cost(cc, cflags, report)
     arm(shlex.split(args.cflags), report)
+    mcdc(cflags, report)
+    pil(shlex.split(args.cflags), report)
     failures = []
     for key in ("vectors_mismatched_ticks", "back_to_back_mismatched_ticks", "closed_loop_mismatched_ticks",
-                "analyzer_warnings", "cppcheck_findings", "sanitizer_reports"):
+                "analyzer_warnings", "cppcheck_findings", "sanitizer_reports", "pil_vectors_mismatched_ticks",
+                "pil_back_to_back_mismatched_ticks"):
         if report.get(key, 1) != 0:
             failures.append(f"{key} = {report.get(key)}")
     for key, lim in LIMITS.items():
@@ -294,6 +534,14 @@ def main(argv: list[str] | None = None) -> int:
         failures.append(f"vectors_files = {report['vectors_files']}, {len(VECTORS)} committed")
     if report["tests_firmware_c"]["exit_code"] != 0:
         failures.append(f"tests/firmware_c: {report['tests_firmware_c']['summary']}")
+    if report["pil_vectors_files"] != len(VECTORS):
+        failures.append(f"pil_vectors_files = {report['pil_vectors_files']}, {len(VECTORS)} committed")
+    for key in ("tests_pil", "tests_mcdc"):
+        if report[key]["exit_code"] != 0:
+            failures.append(f"{key}: {report[key]['summary']}")
+    if report["mcdc_unexplained"]:
+        failures.append(f"MC/DC conditions not covered and without a reason (MCDC_UNCOVERED): "
+                        f"{report['mcdc_unexplained']}")
     report["failures"] = failures
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -301,7 +549,11 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("vectors_files", "vectors_ticks", "vectors_mismatched_ticks", "back_to_back_ticks",
                 "back_to_back_mismatched_ticks", "closed_loop_ticks", "line_coverage_pct", "branch_coverage_pct",
                 "analyzer_warnings", "cppcheck_findings", "sanitizer_reports", "tick_c_us_median",
-                "tick_c_binding_us_median"):
+                "tick_c_binding_us_median", "mcdc_decisions", "mcdc_conditions", "mcdc_conditions_covered", "mcdc_pct",
+                "pil_vectors_files", "pil_vectors_ticks", "pil_vectors_mismatched_ticks", "pil_back_to_back_ticks",
+                "pil_back_to_back_mismatched_ticks", "pil_first_difference", "pil_instructions_per_tick_max",
+                "pil_instructions_per_tick_median", "pil_stack_bytes_max", "pil_stack_bytes_static",
+                "pil_flash_bytes", "pil_ram_bytes", "pil_tick_us_max_at_stated_clock", "pil_image_sha256"):
         print(f"{key}: {report.get(key)}")
     if "flash_bytes" in report["arm"]:
         print(f"arm flash_bytes: {report['arm']['flash_bytes']}, controller_state_bytes: "
