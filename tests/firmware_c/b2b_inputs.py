@@ -283,7 +283,8 @@ def _curated() -> dict[str, Scenario]:
     # the bank reading 0 V now and then through charge and discharge (gate A, then gate B, on)
     out["supercap_zero_gated"] = Scenario(seed=78, ticks=2500, policy=0, amplitude=0.5, speed0=2000, speed_sweep=False,
                                           supercap_targets=(9.4, 3.6, 9.2, 3.9), supercap_rate=0.01,
-                                          episodes=tuple(Episode("supercap_zero", t, 1, t) for t in range(40, 2500, 61)))
+                                          episodes=tuple(Episode("supercap_zero", t, 1, t)
+                                                         for t in range(40, 2500, 61)))
     out["supercap_4v_9v"] = Scenario(seed=77, ticks=2500, policy=0, amplitude=0.5, speed0=2000, speed_sweep=True,
                                      supercap_targets=(9.4, 3.6, 9.2, 3.9, 10.2, 3.8), supercap_rate=0.01,
                                      episodes=())
