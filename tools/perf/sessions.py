@@ -24,6 +24,12 @@
   viewer process of the bench's own reading GET /stream all along as `realtime_live_*`
   (`realtime_live_p99_jitter_us`, `realtime_live_overrun_pct` under the same targets;
   `realtime_live_stream_events`: the samples the viewer read, 501 for the whole run);
+* `pil_lockstep_realtime_factor` (with `_best` and `_worst`): the same lockstep session with
+  `--firmware arm`, the tick on the Cortex-M4F image in QEMU over its UART (hil.controller.pil),
+  PIL_RUNS runs of PIL_LOCKSTEP_TICKS alternating with the model and the C build in the same
+  run (`lockstep_realtime_factor_py_beside_pil`, `lockstep_realtime_factor_c_beside_pil`): how
+  fast the emulated MCU runs the loop, beside the host builds; left out (with the reason in
+  `pil_skipped`) where the image or QEMU is missing;
 * `can_bus_load_pct`: the DBC's frame set at 1 Mbit/s, worst-case stuffing (hil.wire.busload).
 
 A real-time run during which the hypervisor stole more than STEAL_RERUN_PCT of the CPU
@@ -60,6 +66,8 @@ from hil.transport import TransportConfig
 from hil.wire.busload import bus_load
 
 LOCKSTEP_TICKS = 5000
+PIL_LOCKSTEP_TICKS = 1000
+PIL_RUNS = 3
 LOCKSTEP_RUNS = 5
 WAIT_RUNS = 3  # per way of waiting, idle and loaded
 # a real-time run is repeated while the hypervisor took more than this share of the CPU time
@@ -244,6 +252,7 @@ def _lockstep_figures(progress: Callable[[str], None], out: dict[str, float]) ->
         out["lockstep_realtime_factor_py_beside_c"] = _median(py_runs)
     out["lockstep_loaded_realtime_factor_best"] = max(loaded)
     out["lockstep_loaded_realtime_factor_worst"] = min(loaded)
+    _pil_figures(progress, out)
     for mode in WAIT_MODES:
         idle = [r[0]["lockstep_realtime_factor"] for r in _lockstep_runs(progress, WAIT_RUNS, mode)]
         with CompetingLoad():
@@ -254,6 +263,31 @@ def _lockstep_figures(progress: Callable[[str], None], out: dict[str, float]) ->
                 "lockstep_plant_cpu_us_per_tick", "lockstep_cpu_bound_realtime_factor"):
         if key in lock:
             out[key] = lock[key]
+
+
+def _pil_figures(progress: Callable[[str], None], out: dict) -> None:
+    """The lockstep session with the tick on the emulated MCU, alternating with py and c."""
+    from hil.controller import pil
+
+    why = pil.missing_reason()
+    if why is not None:
+        out["pil_skipped"] = why
+        progress(f"pil: skipped ({why})")
+        return
+    builds = ["arm", "py"] + (["c"] if firmware_c.library_path().exists() else [])
+    runs: dict[str, list[float]] = {b: [] for b in builds}
+    for _ in range(PIL_RUNS):
+        for build in builds:
+            runs[build].append(measure_lockstep("slcan", ticks=PIL_LOCKSTEP_TICKS, seed=1, firmware=build)
+                               ["lockstep_realtime_factor"])
+    pil.close_targets()
+    out["pil_lockstep_realtime_factor"] = _median(runs["arm"])
+    out["pil_lockstep_realtime_factor_best"] = max(runs["arm"])
+    out["pil_lockstep_realtime_factor_worst"] = min(runs["arm"])
+    out["lockstep_realtime_factor_py_beside_pil"] = _median(runs["py"])
+    if "c" in runs:
+        out["lockstep_realtime_factor_c_beside_pil"] = _median(runs["c"])
+    progress(f"pil lockstep x{out['pil_lockstep_realtime_factor']:.3f} (py x{_median(runs['py']):.2f} beside it)")
 
 
 def _realtime_figures(progress: Callable[[str], None], out: dict[str, float], parts: list[str] | None) -> None:
