@@ -19,6 +19,7 @@ into FirmwareBuildError).
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
     |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
+    |   +-- PilError                  hil.controller.pil: the Cortex-M4F image or QEMU cannot run here
     |   +-- LiveAddressError          hil.live.address: a --live address refused or that cannot be served
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
     |       ForceTestFormatError, LogConversionError, ExecutorError,
@@ -31,6 +32,7 @@ into FirmwareBuildError).
     |   +-- TransportClosedError      the peer closed the link
     |   +-- PlantProcessError         hil.controller.spawn
     |   +-- SessionError              hil.controller.session
+    |   +-- PilLinkError              hil.controller.pil: the emulated MCU stopped answering
     |   +-- BenchSessionError         hil.controller.bench_session
     |   +-- LiveServerError           hil.live.server: the live-view server process did not come up
     +-- ScenarioStoppedError          tools.campaign.scenario: a stop request ended a scenario (not an

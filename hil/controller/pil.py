@@ -44,7 +44,7 @@ from array import array
 from dataclasses import dataclass
 from pathlib import Path
 
-from eha_common.errors import InputError
+from eha_common.errors import InputError, TransportError
 from hil.transport.seriallink import cobs_decode, cobs_encode, crc16
 
 REPO = Path(__file__).resolve().parents[2]
@@ -87,7 +87,13 @@ _ERRORS = {1: "bad COBS", 2: "bad CRC-16", 3: "unknown request", 4: "bad length"
 
 
 class PilError(InputError):
-    """The PIL target cannot run here (no image, no QEMU) or stopped answering."""
+    """The PIL target cannot run here: no image, no QEMU, an image of another protocol, or an
+    emulator that does not come up."""
+
+
+class PilLinkError(TransportError):
+    """The running target stopped answering: the UART link lost, no reply in time, a crash
+    report, a refused request or a broken reply frame."""
 
 
 @dataclass(frozen=True)
@@ -148,7 +154,11 @@ class PilTarget:
         finally:
             listener.close()
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._hello()
+        try:
+            self._hello()
+        except Exception:
+            self.close()
+            raise
 
     # -- process and link ------------------------------------------------------------------
     def _accept(self, listener: socket.socket) -> socket.socket:
@@ -196,10 +206,10 @@ class PilTarget:
         try:
             self.sock.sendall(data)
         except OSError as exc:
-            raise PilError(f"PIL target {self.image_file.name}: UART link lost ({exc}); {self._qemu_said()}") from None
+            raise PilLinkError(f"PIL target {self.image_file.name}: UART link lost ({exc}); {self._qemu_said()}") from None
 
     def receive(self, expect: str) -> bytes:
-        """The next reply's payload, checked to be `expect`; PilError on a timeout, a crash
+        """The next reply's payload, checked to be `expect`; PilLinkError on a timeout, a crash
         report, an error reply or a broken frame."""
         buf = self._buf
         deadline = time.monotonic() + self.reply_timeout_s
@@ -214,31 +224,31 @@ class PilTarget:
             left = deadline - time.monotonic()
             if left <= 0 or not self.alive:
                 state = "exited" if not self.alive else f"no reply within {self.reply_timeout_s} s"
-                raise PilError(f"PIL target {self.image_file.name}: {state} waiting for '{expect}'; "
+                raise PilLinkError(f"PIL target {self.image_file.name}: {state} waiting for '{expect}'; "
                                f"{self._qemu_said()}")
             if select.select([self.sock], [], [], min(left, 0.5))[0]:
                 chunk = self.sock.recv(65536)
                 if not chunk:
-                    raise PilError(f"PIL target {self.image_file.name}: the UART link closed; {self._qemu_said()}")
+                    raise PilLinkError(f"PIL target {self.image_file.name}: the UART link closed; {self._qemu_said()}")
                 buf += chunk
 
     def _check(self, raw: bytes, expect: str) -> bytes:
         try:
             body = cobs_decode(raw)
         except ValueError as exc:
-            raise PilError(f"PIL target: a reply frame with {exc}") from None
+            raise PilLinkError(f"PIL target: a reply frame with {exc}") from None
         if len(body) < 3 or crc16(body[:-2]) != int.from_bytes(body[-2:], "big"):
-            raise PilError(f"PIL target: a reply frame of {len(body)} bytes with a bad CRC-16")
+            raise PilLinkError(f"PIL target: a reply frame of {len(body)} bytes with a bad CRC-16")
         payload = body[:-2]
         kind = chr(payload[0])
         if kind == "x":
             what, cfsr, hfsr, mmfar, bfar = struct.unpack_from("<5I", payload, 1)
-            raise PilError(f"PIL target crashed ({'fault' if what else 'unexpected exception'}): CFSR 0x{cfsr:08X} "
+            raise PilLinkError(f"PIL target crashed ({'fault' if what else 'unexpected exception'}): CFSR 0x{cfsr:08X} "
                            f"HFSR 0x{hfsr:08X} MMFAR 0x{mmfar:08X} BFAR 0x{bfar:08X}")
         if kind == "e":
-            raise PilError(f"PIL target refused request {chr(payload[2])!r}: {_ERRORS.get(payload[1], payload[1])}")
+            raise PilLinkError(f"PIL target refused request {chr(payload[2])!r}: {_ERRORS.get(payload[1], payload[1])}")
         if kind != expect:
-            raise PilError(f"PIL target: reply {kind!r} where {expect!r} was expected")
+            raise PilLinkError(f"PIL target: reply {kind!r} where {expect!r} was expected")
         return payload[1:]
 
     def request(self, payload: bytes, expect: str) -> bytes:

@@ -263,11 +263,11 @@ def new_controller(build: str = "py", policy: int = 0):
     if build == "py":
         return Controller(policy=policy)
     if build == "arm":
-        from hil.controller.pil import PilController, PilError  # starts QEMU: only when asked for
+        from hil.controller.pil import PilController, PilError, PilLinkError  # starts QEMU: only when asked
 
         try:
             return PilController(policy=policy)
-        except PilError as exc:
+        except (PilError, PilLinkError) as exc:
             raise FirmwareBuildError(f"--firmware arm: {exc}") from None
     if build == "c":
         import firmware_c  # loads the shared library: only when the C build is asked for

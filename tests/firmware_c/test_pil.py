@@ -260,3 +260,21 @@ def test_an_image_with_one_perturbed_constant_is_caught_naming_the_first_differe
     assert re.match(rf"{CI_VECTORS[0]}: tick \d+: \w+(\[\d\])?: firmware_py .+, target .+", first), first
     print(f"perturbed {what}: caught at {first}")
 
+
+
+def test_a_refused_request_or_a_broken_frame_is_named_and_the_target_keeps_answering(target):
+    with pytest.raises(pil.PilLinkError, match="unknown request"):
+        target.request(b"Z", "z")
+    pil.PilController(policy=0, target=target)
+    with pytest.raises(pil.PilLinkError, match="bad length"):
+        target.request(b"S\x00", "s")
+    body = b"H"
+    target.send(pil.cobs_encode(body + bytes([0xDE, 0xAD])) + b"\x00")       # a wrong CRC-16
+    with pytest.raises(pil.PilLinkError, match="bad CRC-16"):
+        target.receive("h")
+    assert target.request(b"H", "h")[:4] == struct.pack("<I", pil.PROTOCOL)   # still there
+
+
+def test_a_missing_image_names_the_make_target(tmp_path):
+    with pytest.raises(pil.PilError, match="make pil"):
+        pil.PilController(image=tmp_path / "eha_pil.bin")

@@ -195,11 +195,11 @@ def controller(ref: FirmwareRef, policy: int):
 
         return Controller(policy=policy, constants=_constants(ref.constants))
     if ref.build == "arm":
-        from hil.controller.pil import PilController, PilError
+        from hil.controller.pil import PilController, PilError, PilLinkError
 
         try:
             return PilController(policy=policy, image=Path(ref.library))
-        except PilError as exc:
+        except (PilError, PilLinkError) as exc:
             raise FirmwareBuildError(f"firmware arm: {exc}") from None
     import firmware_c
 

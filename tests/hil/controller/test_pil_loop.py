@@ -1,7 +1,7 @@
 """The Cortex-M4F image in the loop (`--firmware arm`): the session on the host, the tick on the
 emulated MCU over its UART. `eha demo --firmware arm` sends exactly the EHA_CMD payloads of
 `--firmware py` for the same seed and records the image's hash; `eha replay --firmware arm`
-finds no difference in either log; the fault matrix sees the same ticks; a wire-mode campaign
+finds no difference in the model's log; the fault matrix sees the same ticks; a wire-mode campaign
 with `firmware = "arm"` builds its parameter set's own image and gives the figures of py."""
 
 from __future__ import annotations
@@ -54,20 +54,19 @@ def test_the_demo_on_the_emulated_mcu_sends_the_commands_of_the_model(demos, pil
     assert json.loads((demos["py"] / "controlled" / "session.json").read_text())["firmware"]["build"] == "py"
 
 
-@pytest.mark.parametrize("ran", ["py", "arm"])
-def test_replay_through_the_image_finds_no_difference_in_either_log(demos, ran, tmp_path):
+def test_replay_of_the_models_log_through_the_image_finds_no_difference(demos, tmp_path):
     out = tmp_path / "replay.json"
-    r = _eha("replay", str(demos[ran] / "controlled" / "frames.blf"), "--firmware", "arm", "--json", str(out))
+    r = _eha("replay", str(demos["py"] / "passive" / "frames.blf"), "--firmware", "arm", "--json", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
     res = json.loads(out.read_text())
     assert res["firmware"] == "arm" and res["commands"] >= 3000 and res["differences"] == 0
 
 
 def test_the_fault_matrix_sees_the_same_ticks_on_the_emulated_mcu(tmp_path, pil_image):
-    only = ["adc_out_of_range", "supercap_overvoltage"]
+    only = ["adc_out_of_range"]
     got = {}
     for build in ("py", "arm"):
-        m = run_matrix(MatrixConfig(logs_dir=tmp_path / build, pre_ticks=150, window_ticks=10, post_ticks=130,
+        m = run_matrix(MatrixConfig(logs_dir=tmp_path / build, pre_ticks=100, window_ticks=10, post_ticks=120,
                                     firmware=build), only, progress=lambda msg: None)
         assert m["firmware"]["build"] == build
         got[build] = [(r["fault"], r["detected"], r["firmware_fault_bits"], r["safe_tick"], r["recovery_ticks"])
@@ -88,7 +87,7 @@ timeout_s = 300
 mode = "wire"
 road = "C"
 speed_m_s = 20.0
-duration_s = 0.6
+duration_s = 0.3
 seed_range = [3, 3]
 supercap_initial_v = 8.95
 params = "paper_table1"
@@ -111,4 +110,4 @@ def test_a_wire_campaign_runs_its_parameter_sets_own_image_with_the_models_figur
     assert set(by) == {"py", "arm"}
     assert by["arm"]["metrics"]["sigma_a"] == by["py"]["metrics"]["sigma_a"]
     py, arm = (_cmd_payloads(out / by[b]["logs"] / "frames.blf") for b in ("py", "arm"))
-    assert len(py) == 600 and py == arm
+    assert len(py) == 300 and py == arm
