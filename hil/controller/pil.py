@@ -206,7 +206,8 @@ class PilTarget:
         try:
             self.sock.sendall(data)
         except OSError as exc:
-            raise PilLinkError(f"PIL target {self.image_file.name}: UART link lost ({exc}); {self._qemu_said()}") from None
+            raise PilLinkError(f"PIL target {self.image_file.name}: UART link lost ({exc}); "
+                               f"{self._qemu_said()}") from None
 
     def receive(self, expect: str) -> bytes:
         """The next reply's payload, checked to be `expect`; PilLinkError on a timeout, a crash
