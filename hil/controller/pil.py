@@ -415,6 +415,19 @@ class PilController:
         a window of requests in flight; on_tick(k, self) after each step (the outputs of tick k)."""
         t = self.target
         pending: list[bool] = []      # per request in flight: is it a reset
+        try:
+            self._run(ticks, on_tick, t, pending)
+        except BaseException:
+            # the replies still in flight would answer the next request: read them, or give the
+            # target up when the link itself failed
+            try:
+                while pending:
+                    t.receive("r" if pending.pop(0) else "s")
+            except PilLinkError:
+                t.close()
+            raise
+
+    def _run(self, ticks, on_tick, t: PilTarget, pending: list[bool]) -> None:
         k = 0
         it = iter(ticks)
         done = False

@@ -9,6 +9,7 @@ of >= 1e5 ticks, and records the counts, the instructions and the stack per tick
 
 from __future__ import annotations
 
+import random
 import re
 import struct
 from array import array
@@ -17,7 +18,7 @@ from pathlib import Path
 import b2b_inputs
 import pytest
 from b2b_inputs import PROFILE
-from hypothesis import Phase, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_py import constants as C
@@ -167,20 +168,39 @@ def test_curated_scenarios_on_the_target_give_identical_outputs_every_tick(targe
     assert bad == 0, f"{name}: {bad} of {ticks} ticks differ; first {first}"
 
 
-if PROFILE == "c-check":
-    # the structured scenarios of the host's back-to-back run, until the stream reaches 1e5
-    # ticks; no shrinking (each example is seconds on the emulator): the first difference is
-    # reported as it was found
-    @settings(b2b_inputs.B2B_SETTINGS, max_examples=400, phases=[Phase.generate])
-    @given(b2b_inputs.scenarios(max_ticks=2500))
-    def test_structured_scenarios_on_the_target_give_identical_outputs_every_tick(target, sc):
-        if STATS["pil_back_to_back_ticks"] >= B2B_TICKS_MIN:
-            return
-        ticks, bad, first = run_back_to_back(target, sc)
-        assert bad == 0, f"{bad} of {ticks} ticks differ; first {first}"
+def drawn_scenarios(seed: int):
+    """The structured scenarios of the host's back-to-back run (b2b_inputs), drawn one after the
+    other from a fixed seed with the shapes and ranges of b2b_inputs.scenarios: a plain stream,
+    without hypothesis's search (each scenario is seconds on the emulator)."""
+    rng = random.Random(seed)
+    while True:
+        ticks = rng.randint(300, 2500)
+        episodes = []
+        for _ in range(rng.randint(0, 6)):
+            kind = rng.choice(b2b_inputs.KINDS)
+            lo, hi = b2b_inputs.LENGTHS.get(kind, b2b_inputs.DEFAULT_LENGTH)
+            episodes.append(b2b_inputs.Episode(kind, rng.randint(0, ticks - 1), rng.randint(lo, hi),
+                                               rng.randint(0, 2 ** 16)))
+        yield b2b_inputs.Scenario(
+            seed=rng.getrandbits(32), ticks=ticks, policy=rng.choice((0, 1, 2)), amplitude=rng.uniform(0.05, 3.0),
+            speed0=rng.randint(0, C.SPEED_VALID_MAX_COUNT), speed_sweep=rng.random() < 0.5,
+            supercap_targets=tuple(rng.uniform(2.5, 11.2) for _ in range(rng.randint(1, 6))),
+            supercap_rate=rng.uniform(0.0005, 0.05), episodes=tuple(episodes))
 
-    def test_the_back_to_back_stream_on_the_target_reached_its_length():
-        assert STATS["pil_back_to_back_ticks"] >= B2B_TICKS_MIN
+
+@pytest.mark.skipif(PROFILE != "c-check", reason="the long stream runs in make c-check (EHA_B2B_PROFILE=c-check)")
+@pytest.mark.timeout(3600)      # >= 1e5 ticks at a few ms each on the emulator
+def test_the_back_to_back_stream_on_the_target_gives_identical_outputs_every_tick(target):
+    """After the curated scenarios, drawn ones until the stream holds >= 1e5 ticks."""
+    bad_runs = []
+    for sc in drawn_scenarios(24):
+        if STATS["pil_back_to_back_ticks"] >= B2B_TICKS_MIN:
+            break
+        ticks, bad, first = run_back_to_back(target, sc)
+        if bad:
+            bad_runs.append(f"{sc}: {bad} of {ticks} ticks differ; first {first}")
+    assert not bad_runs, bad_runs[0]
+    assert STATS["pil_back_to_back_ticks"] >= B2B_TICKS_MIN
 
 
 def test_the_startup_code_leaves_fpscr_at_round_to_nearest_without_flush_to_zero_or_default_nan(target):
