@@ -22,6 +22,7 @@ into FirmwareBuildError).
     |   +-- RtConfigError             hil.host.rtsched
     |   +-- DbcMismatchError          hil.controller.session: the plant speaks another DBC
     |   +-- FirmwareBuildError        hil.controller.session: a firmware build that cannot run here
+    |   +-- PilError                  hil.controller.pil: the Cortex-M4F image or QEMU cannot run here
     |   +-- LiveAddressError          hil.live.address: a --live address refused or that cannot be served
     |   +-- XcpAddressError           hil.xcp.cli: a --xcp address or --xcp-wait refused, or no listening there
     |   +-- DesignFileError, VectorFormatError, RigConfigError, DemoInputError,
@@ -36,6 +37,7 @@ into FirmwareBuildError).
     |   +-- TransportClosedError      the peer closed the link
     |   +-- PlantProcessError         hil.controller.spawn
     |   +-- SessionError              hil.controller.session
+    |   +-- PilLinkError              hil.controller.pil: the emulated MCU stopped answering
     |   +-- BenchSessionError         hil.controller.bench_session
     |   +-- LiveServerError           hil.live.server: the live-view server process did not come up
     +-- ScenarioStoppedError          tools.campaign.scenario: a stop request ended a scenario (not an
