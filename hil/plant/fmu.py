@@ -16,12 +16,13 @@ import atexit
 import collections
 import ctypes
 import math
+import os
 import shutil
 import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NoReturn
 
 from hil.plant.fmu_map import (
     FMI_TYPES,
@@ -109,6 +110,7 @@ class PlantFmu:
         three = self.version.startswith("3")
         cls = FMU3Slave if three else FMU2Slave
         what = "instantiate"
+        _LOADED[0] = True
         try:
             slave = cls(guid=self.guid, unzipDirectory=self.unzipdir, modelIdentifier=self.model_identifier,
                         instanceName="plant")
@@ -197,6 +199,27 @@ def open_plant_fmu(path: str | Path, mapping_path: str | Path | None = None, mod
         text = str(exc)
         raise FmuError(text if text.startswith(str(path)) else f"{path}: {text}") from None
     return fmu
+
+
+# whether this process loaded an FMU's shared library (PlantFmu.instance): then it ends through
+# end_process
+_LOADED = [False]
+
+
+def end_process(code: int) -> NoReturn:
+    """The end of a process (the plant process, `eha cosim`) with `code`. Where it loaded an FMU's
+    library, the exit handlers of Python run (the extracted copies go, files are closed) and the
+    process ends without the interpreter's own finalisation: pythonfmu's library (our plant FMU,
+    `eha export-fmu plant`) holds objects of the interpreter it embeds and frees them from the
+    C++ runtime's exit handlers after Python is gone, which now and then corrupts the heap and
+    aborts the process after its work is done ("corrupted double-linked list", exit 134; the
+    open NTNU-IHB/PythonFMU#228)."""
+    if not _LOADED[0]:
+        raise SystemExit(code)
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def free_instance(slave) -> None:

@@ -67,7 +67,8 @@ def test_one_do_step_is_one_tick_of_the_c_build(firmware_fmu):
     from fmpy.model_description import read_model_description
 
     from firmware_c import Controller
-    from firmware_py.hal import HAL_OK
+    from firmware_py.controller import MODE_BALANCED, MODE_HARVEST
+    from firmware_py.hal import HAL_OK, HAL_STALE
     md = read_model_description(str(firmware_fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     slave = FMU3Slave(guid=md.instantiationToken, unzipDirectory=extract(str(firmware_fmu)),
@@ -81,13 +82,15 @@ def test_one_do_step_is_one_tick_of_the_c_build(firmware_fmu):
     for k in range(200):
         counts = [2048 + (37 * k * (i + 1)) % 400 - 200 for i in range(5)]
         counts[3] = 3300
-        slave.setInt32([vr[v.name] for v in INPUTS], [HAL_OK, *counts, HAL_OK, 2000])
+        # the vehicle asks for harvest at tick 100 (a switch and its cross-fade), no news otherwise
+        mode = (HAL_OK, MODE_HARVEST) if k == 100 else (HAL_STALE, MODE_BALANCED)
+        slave.setInt32([vr[v.name] for v in INPUTS], [HAL_OK, *counts, HAL_OK, 2000, *mode])
         slave.doStep(k * 1e-3, 1e-3)
-        fault = ref.step(HAL_OK, counts, HAL_OK, 2000)
+        fault = ref.step(HAL_OK, counts, HAL_OK, 2000, *mode)
         got = dict(zip(ints, slave.getInt32([vr[n] for n in ints])))
         gates = slave.getBoolean([vr["gate_a"], vr["gate_b"]])
-        assert (got["digipot_code"], got["fault"], got["em_state"], got["speed_bin"]) == \
-               (ref.digipot_code, fault, ref.em_state, ref.speed_bin), k
+        assert (got["digipot_code"], got["fault"], got["em_state"], got["speed_bin"], got["drive_mode"]) == \
+               (ref.digipot_code, fault, ref.em_state, ref.speed_bin, ref.drive_mode), k
         assert (bool(gates[0]), bool(gates[1])) == (bool(ref.gate_a), bool(ref.gate_b))
         assert slave.getFloat64([vr["force_cmd_n"]])[0] == pytest.approx(ref.force_cmd_n, abs=0.0, rel=0.0)
     # a step of another size is refused: one doStep is one control period

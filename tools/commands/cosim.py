@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -31,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.plant.fmu import end_process
     from tools.fmi.cosim import Cosim, run_cosim, write_cosim
     if not math.isfinite(args.duration) or not 0.001 <= args.duration <= 600:
         raise InputError(f"--duration {args.duration}: expected 0.001..600 s")
@@ -39,9 +41,13 @@ def run(args: argparse.Namespace) -> int:
               road=args.road, speed_m_s=args.speed, supercap_initial_v=args.supercap_initial_v,
               policy=FIRMWARE_POLICIES[args.policy], fmu_map=Path(args.fmu_map) if args.fmu_map else None)
     t0 = time.perf_counter()
-    result = run_cosim(c)
-    paths = write_cosim(result, Path(args.out))
+    try:
+        result = run_cosim(c)
+        paths = write_cosim(result, Path(args.out))
+    except InputError as exc:   # after an FMU's library was loaded: ended here, as the command line would
+        print(f"eha cosim: error: {exc}", file=sys.stderr)
+        end_process(2)
     codes = {code for code, _, _ in result["commands"]}
     print(f"eha cosim: {ticks} ticks in {time.perf_counter() - t0:.1f} s, {len(codes)} distinct digipot codes, "
           f"fault word at the end {result['faults'][-1]:#06x}; wrote {paths['truth']} and {paths['commands']}")
-    return 0
+    end_process(0)   # hil.plant.fmu.end_process says why the process ends there
