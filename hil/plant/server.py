@@ -84,7 +84,7 @@ from eha_common.errors import InputError
 from hil.host.pollwait import DEFAULT_SPIN_S
 from hil.host.rtsched import RealtimeSched, apply_realtime, percentile
 from hil.plant.faults import PlantFaults
-from hil.plant.fmu import FmuPlant, FmuRunError, PlantFmu, add_fmu_arguments, fmu_from_args
+from hil.plant.fmu import FmuPlant, FmuRunError, PlantFmu, add_fmu_arguments, end_process, fmu_from_args
 from hil.plant.link import (
     LinkListener,
     OneLineParser,
@@ -591,4 +591,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    end_process(main())

@@ -21,6 +21,9 @@ from tools.faults.matrix import MatrixConfig, run_matrix
 REPO = Path(__file__).resolve().parents[3]
 CODEC = FrameCodec()
 CMD_ID = CODEC.spec("EHA_CMD").frame_id
+# the demo's length here: a tick on the emulated MCU costs a few ms of host time, and one second
+# of the loop is a thousand EHA_CMD frames to compare, each after the tick that made it
+DEMO_S = 1
 
 
 def _cmd_payloads(log: Path) -> list[bytes]:
@@ -37,7 +40,8 @@ def demos(tmp_path_factory, pil_image):
     d = tmp_path_factory.mktemp("pil_demo")
     out = {}
     for build in ("py", "arm"):
-        r = _eha("demo", "--firmware", build, "--duration", "3", "--out", str(d / build))
+        r = _eha("demo", "--firmware", build, "--duration", str(DEMO_S), "--seeds", "1", "--modes", "balanced",
+                 "--out", str(d / build))
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         out[build] = d / build
     return out
@@ -46,7 +50,7 @@ def demos(tmp_path_factory, pil_image):
 def test_the_demo_on_the_emulated_mcu_sends_the_commands_of_the_model(demos, pil_image):
     for run in ("controlled", "passive"):
         py, arm = (_cmd_payloads(demos[b] / run / "frames.blf") for b in ("py", "arm"))
-        assert len(py) >= 3000 and py == arm, run
+        assert len(py) >= 1000 * DEMO_S and py == arm, run
     rec = json.loads((demos["arm"] / "controlled" / "session.json").read_text())["firmware"]
     sha = hashlib.sha256(pil_image.read_bytes()).hexdigest()
     assert rec["build"] == "arm" and rec["image_sha256"] == sha and rec["build_id"] == sha[:16]
@@ -59,7 +63,7 @@ def test_replay_of_the_models_log_through_the_image_finds_no_difference(demos, t
     r = _eha("replay", str(demos["py"] / "passive" / "frames.blf"), "--firmware", "arm", "--json", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
     res = json.loads(out.read_text())
-    assert res["firmware"] == "arm" and res["commands"] >= 3000 and res["differences"] == 0
+    assert res["firmware"] == "arm" and res["commands"] >= 1000 * DEMO_S and res["differences"] == 0
 
 
 def test_the_fault_matrix_sees_the_same_ticks_on_the_emulated_mcu(tmp_path, pil_image):

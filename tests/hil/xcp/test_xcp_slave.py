@@ -18,8 +18,8 @@ import pytest
 from xcp_master import DaqCollector, DaqList, XcpResponseError, error_code, master
 
 from firmware_py import constants as g
-from firmware_py.controller import Controller
-from firmware_py.hal import HAL_OK
+from firmware_py.controller import MODE_NAMES, Controller
+from firmware_py.hal import HAL_OK, HAL_STALE
 from hil.xcp import XcpEndpoint
 from hil.xcp.calibration import Binding
 from tools.cli import main as eha
@@ -47,6 +47,9 @@ class BenchHal:
     def read_speed(self, speed) -> int:
         speed[0] = 2000
         return HAL_OK
+
+    def read_mode(self, mode) -> int:
+        return HAL_STALE   # no vehicle frame news: the start mode stands
 
     def write_digipot(self, code: int) -> None:
         pass
@@ -139,6 +142,7 @@ def test_a2l_parses_and_every_address_uploads_what_the_a2l_says(tmp_path, capfd,
         "GateB": int(ctl.gate_b), "EmState": ctl.em_state, "FaultWord": ctl.fault, "SpeedBin": ctl.speed_bin,
         "ForceCmd": array("f", [ctl.force_cmd_n])[0], "EstDeflection": est[0], "EstSprungVel": est[1],
         "EstTyreDeflection": est[2], "EstUnsprungVel": est[3], "EstRoad": est[4], "AdcClipped": ctl.adc_clipped,
+        "DriveMode": ctl.drive_mode, "ModeFading": int(ctl.mode_fading), "ModeRejects": ctl.mode_rejects,
         "TickIndex": 49,
     }
     with master(endpoint.server.port) as x:
@@ -150,6 +154,7 @@ def test_a2l_parses_and_every_address_uploads_what_the_a2l_says(tmp_path, capfd,
             else:  # the session's link counters: no session attached here
                 assert raw == 0, name
         assert ctl.fault == 0 and expected_meas["SpeedBin"] == 7  # healthy input at 20 m/s
+        assert expected_meas["DriveMode"] == MODE_NAMES.index("balanced")   # the mode at start
         for name, c in chars.items():
             dims = list(c.matrix_dim.numbers) if c.matrix_dim is not None else [1]
             if c.type in ("MAP", "CUBOID"):
