@@ -9,6 +9,9 @@ and a ctypes binding of its shared library with the surface of firmware_py's Con
     ctl.speed_bin, ctl.estimate, ctl.drive_mode, ctl.mode_fading, ctl.mode_rejects
                                                # the outputs, read from the C struct
     ctl.reset()
+    ctl.set_calibration(page)                  # a calibration page's bytes (eha_cal_t), None: the
+                                               # reference page; 0, or -1 when refused
+    ctl.calibration_bytes()                    # the page the tick reads
 
 A session can hand either Controller to the same HAL. This package is standard library only
 and imports nothing else of the project (it sits beside firmware_py, not above it).
@@ -73,6 +76,7 @@ class _Outputs(ctypes.Structure):
 _LAYOUT_FIELDS = ("digipot_code", "gate_a", "gate_b", "em_state", "fault", "speed_bin", "force_cmd_n", "estimate",
                   "adc_clipped", "drive_mode", "mode_fading", "mode_rejects")
 _HAL_STALE = 1           # the mode input's default: no news
+_CAL_LAYOUT_N = 28       # EHA_CAL_LAYOUT_N
 _MODE_BALANCED = 1
 
 
@@ -108,6 +112,18 @@ class _Library:
         lib.eha_layout.restype = None
         lib.eha_build_id.argtypes = []
         lib.eha_build_id.restype = ctypes.c_char_p
+        lib.eha_cal_reference.argtypes = []
+        lib.eha_cal_reference.restype = vp
+        lib.eha_set_cal.argtypes = [vp, vp]
+        lib.eha_set_cal.restype = i32
+        lib.eha_cal_layout.argtypes = [vp]
+        lib.eha_cal_layout.restype = None
+        cal_layout = (ctypes.c_uint32 * _CAL_LAYOUT_N)()
+        lib.eha_cal_layout(ctypes.addressof(cal_layout))
+        #: sizeof(eha_cal_t) and the byte offset of each of its fields, in declaration order
+        self.cal_size = int(cal_layout[0])
+        self.cal_offsets = tuple(int(v) for v in cal_layout[1:])
+        self.cal_reference = int(lib.eha_cal_reference())
         layout = (ctypes.c_uint32 * (1 + len(_LAYOUT_FIELDS)))()
         lib.eha_layout(ctypes.addressof(layout))
         want = [ctypes.sizeof(_Outputs)] + [getattr(_Outputs, f).offset for f in _LAYOUT_FIELDS]
@@ -163,6 +179,37 @@ class Controller:
         self._adc_counts_addr = self.adc_counts.buffer_info()[0]
         self.speed_buffer = array("H", bytes(2))
         self.mode_buffer = array("B", bytes(1))
+        # Two working pages of the calibration structure, this instance's RAM: a new set is
+        # written into the one the tick does not read, then eha_set_cal switches to it, so a
+        # refused set leaves the page in use untouched.
+        self._pages = [ctypes.create_string_buffer(lib.cal_size) for _ in range(2)]
+        self._page_in_use = -1   # -1: the reference page (flash)
+
+    # ------------------------------------------------------------------ calibration
+    def set_calibration(self, page) -> int:
+        """Point the tick at a calibration page (Controller.set_calibration, C: eha_set_cal):
+        `page` is the byte image of eha_cal_t (or an object with to_bytes(), such as
+        firmware_py.calibration.Calibration), None for the reference page. Returns 0, or -1
+        when the firmware refuses the set (the tick keeps its page)."""
+        if page is None:
+            self._page_in_use = -1
+            return self._lib.eha_set_cal(self._c, self.library.cal_reference)
+        data = page.to_bytes() if hasattr(page, "to_bytes") else bytes(page)
+        if len(data) != self.library.cal_size:
+            return -1
+        spare = 1 if self._page_in_use == 0 else 0
+        buf = self._pages[spare]
+        ctypes.memmove(buf, data, len(data))
+        if self._lib.eha_set_cal(self._c, ctypes.addressof(buf)) != 0:
+            return -1
+        self._page_in_use = spare
+        return 0
+
+    def calibration_bytes(self) -> bytes:
+        """The byte image of the calibration page the tick reads."""
+        if self._page_in_use < 0:
+            return ctypes.string_at(self.library.cal_reference, self.library.cal_size)
+        return self._pages[self._page_in_use].raw
 
     # ------------------------------------------------------------------ entry points
     def reset(self) -> None:

@@ -43,9 +43,8 @@ EHA_STATIC_ASSERT(nx, EHA_GT_NX == EHA_NX);
 EHA_STATIC_ASSERT(ny, EHA_GT_NY == EHA_NY);
 EHA_STATIC_ASSERT(subsets, EHA_GT_SUBSETS == EHA_NSUB && (EHA_CLIP_MEASUREMENTS + 1u) == (unsigned)EHA_NSUB);
 EHA_STATIC_ASSERT(bins, EHA_GT_BINS >= 1 && EHA_GT_BINS <= 65535);
-EHA_STATIC_ASSERT(dead_ticks, EHA_EM_DEAD_TICKS >= 1);
-EHA_STATIC_ASSERT(passive_code, EHA_DIGIPOT_PASSIVE_CODE >= EHA_DIGIPOT_CODE_MIN
-                  && EHA_DIGIPOT_PASSIVE_CODE <= EHA_DIGIPOT_CODE_MAX);
+EHA_STATIC_ASSERT(cal_bins, EHA_GT_BINS == EHA_NBIN);
+EHA_STATIC_ASSERT(cal_modes, EHA_MODE_COUNT == EHA_NMODE);
 EHA_STATIC_ASSERT(rmax_code, EHA_DIGIPOT_CODE_RMAX >= EHA_DIGIPOT_CODE_MIN
                   && EHA_DIGIPOT_CODE_RMAX <= EHA_DIGIPOT_CODE_MAX);
 EHA_STATIC_ASSERT(code_min, EHA_DIGIPOT_CODE_MIN == 0);
@@ -92,9 +91,9 @@ static int32_t to_index(double d, int32_t hi)
 }
 
 /* The stuck limit of channel i: its stuck_ticks, or INT32_MAX for an unchecked channel. */
-static int32_t adc_stuck_limit(int32_t i)
+static int32_t adc_stuck_limit(const eha_cal_t *cal, int32_t i)
 {
-    return (EHA_ADC_STUCK_TICKS[i] > 0u) ? (int32_t)EHA_ADC_STUCK_TICKS[i] : INT32_MAX;
+    return (cal->adc_stuck_ticks[i] > 0) ? cal->adc_stuck_ticks[i] : INT32_MAX;
 }
 
 /* ------------------------------------------------------------------ state */
@@ -105,8 +104,8 @@ static void select_mode_gains(eha_controller_t *c)
 {
     int32_t i;
     for (i = 0; i < EHA_NX; i++) {
-        c->k[i] = EHA_GT_MODE_K[c->drive_mode][c->speed_bin][i];
-        c->k_from[i] = EHA_GT_MODE_K[c->mode_from][c->speed_bin][i];
+        c->k[i] = c->cal->gt_mode_k[c->drive_mode][c->speed_bin][i];
+        c->k_from[i] = c->cal->gt_mode_k[c->mode_from][c->speed_bin][i];
     }
 }
 
@@ -118,21 +117,34 @@ static void select_bin(eha_controller_t *c, int32_t b)
     int32_t s;
     for (i = 0; i < EHA_NX; i++) {
         for (j = 0; j < EHA_NX; j++) {
-            c->ad[i * EHA_NX + j] = EHA_GT_AD[b][i][j];
+            c->ad[i * EHA_NX + j] = c->cal->gt_ad[b][i][j];
         }
         for (s = 0; s < EHA_NSUB; s++) {
             for (j = 0; j < EHA_NX; j++) {
-                c->m[(s * EHA_NX + i) * EHA_NX + j] = EHA_GT_M[b][s][i][j];
+                c->m[(s * EHA_NX + i) * EHA_NX + j] = c->cal->gt_m[b][s][i][j];
             }
             for (j = 0; j < EHA_NY; j++) {
-                c->l[(s * EHA_NX + i) * EHA_NY + j] = EHA_GT_L[b][s][i][j];
+                c->l[(s * EHA_NX + i) * EHA_NY + j] = c->cal->gt_l[b][s][i][j];
             }
-            c->nf[s * EHA_NX + i] = EHA_GT_NF[b][s][i];
+            c->nf[s * EHA_NX + i] = c->cal->gt_nf[b][s][i];
         }
-        c->bd[i] = EHA_GT_BD[b][i];
+        c->bd[i] = c->cal->gt_bd[b][i];
     }
     c->speed_bin = (uint16_t)b;
     select_mode_gains(c);
+}
+
+/* The values derived from the calibration page (Controller._derive). */
+static void derive(eha_controller_t *c)
+{
+    if (c->policy == EHA_POLICY_PASSIVE) {
+        c->hold_code = (int32_t)c->cal->digipot_passive_code;
+    } else {
+        c->hold_code = EHA_DIGIPOT_CODE_RMAX;
+    }
+    c->ce_passive = (float)((double)EHA_KC / ((double)EHA_R_SERIES_OHM + (double)EHA_DIGIPOT_WIPER_OHM
+                                              + (double)c->cal->digipot_passive_code
+                                                / (double)EHA_DIGIPOT_CODE_PER_OHM));
 }
 
 int32_t eha_init(eha_controller_t *c, int32_t policy)
@@ -141,15 +153,81 @@ int32_t eha_init(eha_controller_t *c, int32_t policy)
         return -1;
     }
     c->policy = policy;
-    if (policy == EHA_POLICY_PASSIVE) {
-        c->hold_code = EHA_DIGIPOT_PASSIVE_CODE;
-    } else {
-        c->hold_code = EHA_DIGIPOT_CODE_RMAX;
-    }
-    c->ce_passive = (float)((double)EHA_KC / ((double)EHA_R_SERIES_OHM + (double)EHA_DIGIPOT_WIPER_OHM
-                                              + (double)EHA_DIGIPOT_PASSIVE_CODE
-                                                / (double)EHA_DIGIPOT_CODE_PER_OHM));
+    c->cal = &EHA_CAL_REFERENCE;
+    derive(c);
     eha_reset(c);
+    return 0;
+}
+
+const eha_cal_t *eha_cal_reference(void)
+{
+    return &EHA_CAL_REFERENCE;
+}
+
+/* 1 when every one of the n floats at v is finite (firmware_py.calibration._finite). */
+static int32_t all_finite(const float *v, int32_t n)
+{
+    int32_t i;
+    int32_t ok = 1;
+    for (i = 0; i < n; i++) {
+        if (is_finite((double)v[i]) == 0) {
+            ok = 0;
+        }
+    }
+    return ok;
+}
+
+static int32_t ticks_ok(int32_t v, int32_t lo)
+{
+    return (v >= lo && v <= EHA_CAL_TICKS_MAX) ? 1 : 0;
+}
+
+/* 0 when the firmware accepts the page, -1 otherwise (firmware_py.calibration.check). */
+static int32_t cal_check(const eha_cal_t *k)
+{
+    int32_t i;
+    int32_t ok = 1;
+    const float scalars[7] = {k->em_charge_at_v, k->em_discharge_at_v, k->em_ov_cut_v, k->em_ov_recover_v,
+                              k->em_ov_hard_v, k->v_guard_m_s, k->est_max_residual_m};
+    if (all_finite(scalars, 7) == 0 || all_finite(k->est_limits, EHA_NX) == 0
+        || all_finite(k->adc_zero_count, EHA_NCH) == 0 || all_finite(k->adc_unit_per_count, EHA_NCH) == 0
+        || all_finite(&k->gt_mode_k[0][0][0], EHA_NMODE * EHA_NBIN * EHA_NX) == 0
+        || all_finite(&k->gt_bd[0][0], EHA_NBIN * EHA_NX) == 0
+        || all_finite(&k->gt_ad[0][0][0], EHA_NBIN * EHA_NX * EHA_NX) == 0
+        || all_finite(&k->gt_nf[0][0][0], EHA_NBIN * EHA_NSUB * EHA_NX) == 0
+        || all_finite(&k->gt_m[0][0][0][0], EHA_NBIN * EHA_NSUB * EHA_NX * EHA_NX) == 0
+        || all_finite(&k->gt_l[0][0][0][0], EHA_NBIN * EHA_NSUB * EHA_NX * EHA_NY) == 0) {
+        ok = 0;
+    } else if (!(k->em_charge_at_v < k->em_discharge_at_v && k->em_discharge_at_v < k->em_ov_cut_v
+                 && k->em_ov_cut_v <= k->em_ov_hard_v && k->em_ov_recover_v < k->em_ov_cut_v)) {
+        ok = 0;
+    } else if (ticks_ok(k->em_dead_ticks, 1) == 0 || ticks_ok(k->em_debounce_ticks, 0) == 0
+               || ticks_ok(k->fault_stale_ticks, 0) == 0 || ticks_ok(k->fault_recover_ticks, 0) == 0
+               || ticks_ok(k->est_residual_ticks, 1) == 0) {
+        ok = 0;
+    } else if (!(k->v_guard_m_s > 0.0f && k->est_max_residual_m > 0.0f)) {
+        ok = 0; /* the passive code is a uint8_t: always within the digipot's 0..255 */
+    } else {
+        for (i = 0; i < EHA_NCH; i++) {
+            if (!(k->adc_valid_min[i] >= 0 && k->adc_valid_min[i] < k->adc_valid_max[i]
+                  && k->adc_valid_max[i] <= (int32_t)EHA_ADC_MAX_COUNT && k->adc_clip_min[i] >= -1
+                  && k->adc_clip_min[i] <= (int32_t)EHA_ADC_MAX_COUNT && k->adc_clip_max[i] >= 0
+                  && k->adc_clip_max[i] <= (int32_t)EHA_ADC_MAX_COUNT && ticks_ok(k->adc_stuck_ticks[i], 0) != 0)) {
+                ok = 0;
+            }
+        }
+    }
+    return (ok != 0) ? 0 : -1;
+}
+
+int32_t eha_set_cal(eha_controller_t *c, const eha_cal_t *cal)
+{
+    if (cal == NULL || cal_check(cal) != 0) {
+        return -1;
+    }
+    c->cal = cal;
+    derive(c);
+    select_bin(c, (int32_t)c->speed_bin);
     return 0;
 }
 
@@ -184,10 +262,10 @@ void eha_reset(eha_controller_t *c)
     c->gate_a_prev = 0;
     c->resid_count = 0;
     c->em_count = 0;
-    c->em_dead = EHA_EM_DEAD_TICKS;
+    c->em_dead = c->cal->em_dead_ticks;
     c->em_state = EHA_EM_OFF;
     c->fault = EHA_FAULT_NONE;
-    c->digipot_code = EHA_DIGIPOT_PASSIVE_CODE;
+    c->digipot_code = c->cal->digipot_passive_code;
     c->gate_a = 0u;
     c->gate_b = 0u;
     c->force_cmd_n = 0.0f;
@@ -202,11 +280,11 @@ void eha_reset(eha_controller_t *c)
 
 static void safe_state(eha_controller_t *c)
 {
-    c->digipot_code = EHA_DIGIPOT_PASSIVE_CODE;
+    c->digipot_code = c->cal->digipot_passive_code;
     c->gate_a = 0u;
     c->gate_b = 0u;
     c->em_state = EHA_EM_OFF;
-    c->em_dead = EHA_EM_DEAD_TICKS;
+    c->em_dead = c->cal->em_dead_ticks;
     c->em_count = 0;
 }
 
@@ -237,15 +315,15 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
         c->adc_stale = 0;
         fresh = 1;
     } else if (adc_status == EHA_HAL_STALE) {
-        if (c->adc_stale <= EHA_FAULT_STALE_TICKS) { /* saturates at the limit + 1 */
+        if (c->adc_stale <= c->cal->fault_stale_ticks) { /* saturates at the limit + 1 */
             c->adc_stale++;
         }
         fresh = 0;
     } else { /* HAL_ERROR or an unknown status: the buffer is undefined */
-        c->adc_stale = EHA_FAULT_STALE_TICKS + 1;
+        c->adc_stale = c->cal->fault_stale_ticks + 1;
         fresh = 0;
     }
-    if (c->adc_stale > EHA_FAULT_STALE_TICKS) {
+    if (c->adc_stale > c->cal->fault_stale_ticks) {
         cond |= EHA_FAULT_ADC_STALE;
     }
     if (adc_status == EHA_HAL_OK || adc_status == EHA_HAL_STALE) {
@@ -254,7 +332,7 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
         int32_t i;
         for (i = 0; i < EHA_NCH; i++) {
             n[i] = (int32_t)counts[i];
-            if (n[i] < (int32_t)EHA_ADC_VALID_MIN[i] || n[i] > (int32_t)EHA_ADC_VALID_MAX[i]) {
+            if (n[i] < c->cal->adc_valid_min[i] || n[i] > c->cal->adc_valid_max[i]) {
                 in_range = 0;
             }
         }
@@ -265,7 +343,7 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
             /* Clipped: inside the band, at the sensor's own full-scale count (a healthy sensor
              * beyond its range, not a wiring fault). */
             for (i = 0; i < EHA_NCH; i++) {
-                if (n[i] <= EHA_ADC_CLIP_MIN[i] || n[i] >= EHA_ADC_CLIP_MAX[i]) {
+                if (n[i] <= c->cal->adc_clip_min[i] || n[i] >= c->cal->adc_clip_max[i]) {
                     clip |= (uint32_t)1u << (uint32_t)i;
                 }
             }
@@ -279,7 +357,7 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
             /* Stuck: the same count as last time, counted up to the channel's limit (the limit
              * is INT32_MAX for unchecked channels, so they never trip). */
             for (i = 0; i < EHA_NCH; i++) {
-                int32_t lim = adc_stuck_limit(i);
+                int32_t lim = adc_stuck_limit(c->cal, i);
                 if (n[i] == c->adc_last[i]) {
                     if (c->adc_same[i] < lim) {
                         c->adc_same[i]++;
@@ -300,7 +378,7 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
              * repeats its count in the same sample; for more than FAULT_STALE_TICKS samples that
              * is stale data (a clipped channel repeats its full-scale count by nature). */
             for (i = 0; i < EHA_NCH; i++) {
-                if (EHA_ADC_STUCK_TICKS[i] > 0u && (clip & ((uint32_t)1u << (uint32_t)i)) == 0u) {
+                if (c->cal->adc_stuck_ticks[i] > 0 && (clip & ((uint32_t)1u << (uint32_t)i)) == 0u) {
                     noisy_any = 1;
                     if (c->adc_same[i] == 0) {
                         all_repeat = 0;
@@ -308,24 +386,24 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
                 }
             }
             if (noisy_any != 0 && all_repeat != 0) {
-                if (c->adc_frozen <= EHA_FAULT_STALE_TICKS) { /* saturates at the limit + 1 */
+                if (c->adc_frozen <= c->cal->fault_stale_ticks) { /* saturates at the limit + 1 */
                     c->adc_frozen++;
                 }
             } else {
                 c->adc_frozen = 0;
             }
-            if (c->adc_frozen > EHA_FAULT_STALE_TICKS) {
+            if (c->adc_frozen > c->cal->fault_stale_ticks) {
                 cond |= EHA_FAULT_ADC_STUCK;
                 meas_ok = 0;
             }
         }
         /* Engineering units, stored as float variables (rounded to float32). */
-        c->y[0] = (float)(((double)n[0] - (double)EHA_ADC_ZERO_COUNT[0]) * (double)EHA_ADC_UNIT_PER_COUNT[0]);
-        c->y[1] = (float)(((double)n[1] - (double)EHA_ADC_ZERO_COUNT[1]) * (double)EHA_ADC_UNIT_PER_COUNT[1]);
-        c->y[2] = (float)(((double)n[2] - (double)EHA_ADC_ZERO_COUNT[2]) * (double)EHA_ADC_UNIT_PER_COUNT[2]);
-        c->f32[F32_SUPERCAP_V] = (float)(((double)n[3] - (double)EHA_ADC_ZERO_COUNT[3])
-                                         * (double)EHA_ADC_UNIT_PER_COUNT[3]);
-        c->y[3] = (float)(((double)n[4] - (double)EHA_ADC_ZERO_COUNT[4]) * (double)EHA_ADC_UNIT_PER_COUNT[4]);
+        c->y[0] = (float)(((double)n[0] - (double)c->cal->adc_zero_count[0]) * (double)c->cal->adc_unit_per_count[0]);
+        c->y[1] = (float)(((double)n[1] - (double)c->cal->adc_zero_count[1]) * (double)c->cal->adc_unit_per_count[1]);
+        c->y[2] = (float)(((double)n[2] - (double)c->cal->adc_zero_count[2]) * (double)c->cal->adc_unit_per_count[2]);
+        c->f32[F32_SUPERCAP_V] = (float)(((double)n[3] - (double)c->cal->adc_zero_count[3])
+                                         * (double)c->cal->adc_unit_per_count[3]);
+        c->y[3] = (float)(((double)n[4] - (double)c->cal->adc_zero_count[4]) * (double)c->cal->adc_unit_per_count[4]);
     } else {
         c->y[0] = 0.0f;
         c->y[1] = 0.0f;
@@ -369,9 +447,9 @@ static uint16_t adc_checks(eha_controller_t *c, int32_t adc_status, const uint16
         c->f32[F32_CURRENT_PREV] = c->y[3];
         /* Over-voltage of the bank: set at the cut, held until it is below the recover level. */
         ub = (double)c->f32[F32_BANK_V];
-        if (ub >= (double)EHA_EM_OV_CUT_V) {
+        if (ub >= (double)c->cal->em_ov_cut_v) {
             c->ov_latched = 1;
-        } else if (ub < (double)EHA_EM_OV_RECOVER_V) {
+        } else if (ub < (double)c->cal->em_ov_recover_v) {
             c->ov_latched = 0;
         } else {
             /* between recover and cut: the latch holds */
@@ -393,13 +471,13 @@ static uint16_t speed_checks(eha_controller_t *c, int32_t speed_status, uint16_t
     if (speed_status == EHA_HAL_OK) {
         c->speed_stale = 0;
     } else if (speed_status == EHA_HAL_STALE) {
-        if (c->speed_stale <= EHA_FAULT_STALE_TICKS) { /* saturates at the limit + 1 */
+        if (c->speed_stale <= c->cal->fault_stale_ticks) { /* saturates at the limit + 1 */
             c->speed_stale++;
         }
     } else {
-        c->speed_stale = EHA_FAULT_STALE_TICKS + 1;
+        c->speed_stale = c->cal->fault_stale_ticks + 1;
     }
-    if (c->speed_stale > EHA_FAULT_STALE_TICKS) {
+    if (c->speed_stale > c->cal->fault_stale_ticks) {
         cond |= EHA_FAULT_SPEED_STALE;
     }
     if (speed_status == EHA_HAL_OK || speed_status == EHA_HAL_STALE) {
@@ -544,7 +622,7 @@ static uint16_t kalman_update(eha_controller_t *c)
         if ((clip & EHA_CLIP_DEFLECTION) == 0u) {
             /* (a clipped deflection says nothing about the residual: the count holds) */
             double resid = (double)c->y[2] - (double)c->estimate[0];
-            if (resid > (double)EHA_EST_MAX_RESIDUAL_M || -resid > (double)EHA_EST_MAX_RESIDUAL_M) {
+            if (resid > (double)c->cal->est_max_residual_m || -resid > (double)c->cal->est_max_residual_m) {
                 c->resid_count++;
             } else {
                 c->resid_count = 0;
@@ -564,12 +642,12 @@ static uint16_t kalman_update(eha_controller_t *c)
     /* !(a <= b) is also true for NaN, so a NaN estimate counts as diverged. */
     for (i = 0; i < EHA_NX; i++) {
         double x = (double)c->estimate[i];
-        double lim = (double)EHA_EST_LIMITS[i];
+        double lim = (double)c->cal->est_limits[i];
         if (!(-lim <= x && x <= lim)) {
             diverged = 1;
         }
     }
-    if (diverged != 0 || c->resid_count >= EHA_EST_RESIDUAL_TICKS) {
+    if (diverged != 0 || c->resid_count >= c->cal->est_residual_ticks) {
         for (i = 0; i < EHA_NX; i++) {
             c->estimate[i] = 0.0f;
         }
@@ -588,7 +666,7 @@ static double semi_active_law(eha_controller_t *c, double f_des, double v_rel, d
 {
     double v = v_rel;
     double av = (v >= 0.0) ? v : -v;
-    double vg = (av > (double)EHA_V_GUARD_M_S) ? av : (double)EHA_V_GUARD_M_S;
+    double vg = (av > (double)c->cal->v_guard_m_s) ? av : (double)c->cal->v_guard_m_s;
     double c2vg = (double)EHA_C2_N_S2_PER_M2 * vg;
     double fmag;
     double f_least;
@@ -638,7 +716,7 @@ static double semi_active_law(eha_controller_t *c, double f_des, double v_rel, d
 static int32_t force_to_code(const eha_controller_t *c, double fmag, double v_rel)
 {
     double av = (v_rel >= 0.0) ? v_rel : -v_rel;
-    double vg = (av > (double)EHA_V_GUARD_M_S) ? av : (double)EHA_V_GUARD_M_S;
+    double vg = (av > (double)c->cal->v_guard_m_s) ? av : (double)c->cal->v_guard_m_s;
     double ce;
     double r;
     (void)c;
@@ -686,19 +764,19 @@ static uint8_t energy_manager(eha_controller_t *c)
         if (c->adc_fresh != 0) {
             int32_t beyond = 0;
             if (st == EHA_EM_CHARGE) {
-                if (usc >= (double)EHA_EM_DISCHARGE_AT_V) {
+                if (usc >= (double)c->cal->em_discharge_at_v) {
                     beyond = 1;
                 }
             } else {
-                if (usc <= (double)EHA_EM_CHARGE_AT_V) {
+                if (usc <= (double)c->cal->em_charge_at_v) {
                     beyond = 1;
                 }
             }
             c->em_count = (beyond != 0) ? c->em_count + 1 : 0;
-            if (c->em_count >= EHA_EM_DEBOUNCE_TICKS) {
+            if (c->em_count >= c->cal->em_debounce_ticks) {
                 c->em_count = 0;
                 /* This tick is already off: EM_DEAD_TICKS - 1 more to go. */
-                c->em_dead = EHA_EM_DEAD_TICKS - 1;
+                c->em_dead = c->cal->em_dead_ticks - 1;
                 if (st == EHA_EM_CHARGE) {
                     st = EHA_EM_DEAD_TO_DISCHARGE;
                 } else {
@@ -714,7 +792,7 @@ static uint8_t energy_manager(eha_controller_t *c)
         } else if (st == EHA_EM_DEAD_TO_CHARGE) {
             st = EHA_EM_CHARGE;
         } else { /* EM_OFF: pick the side the bank's voltage calls for */
-            if (usc >= (double)EHA_EM_DISCHARGE_AT_V) {
+            if (usc >= (double)c->cal->em_discharge_at_v) {
                 st = EHA_EM_DISCHARGE;
             } else {
                 st = EHA_EM_CHARGE;
@@ -726,7 +804,7 @@ static uint8_t energy_manager(eha_controller_t *c)
     if (st == EHA_EM_CHARGE) {
         /* never charge a bank at or above the cut, nor while the terminal reads at or above the
          * bank's rating (the hard limit) */
-        return ((double)c->f32[F32_BANK_V] >= (double)EHA_EM_OV_CUT_V || usc >= (double)EHA_EM_OV_HARD_V)
+        return ((double)c->f32[F32_BANK_V] >= (double)c->cal->em_ov_cut_v || usc >= (double)c->cal->em_ov_hard_v)
                    ? (uint8_t)0u
                    : GATE_A;
     }
@@ -750,7 +828,7 @@ static void fault_manager(eha_controller_t *c, uint16_t cond, int32_t code, uint
                 c->fault_clear[i] = 0;
             } else if ((fault & bit) != 0u && bit != EHA_FAULT_INTERNAL) {
                 c->fault_clear[i]++;
-                if (c->fault_clear[i] >= EHA_FAULT_RECOVER_TICKS) {
+                if (c->fault_clear[i] >= c->cal->fault_recover_ticks) {
                     c->fault_clear[i] = 0;
                     fault = (uint16_t)(fault & (uint16_t)~bit);
                 }
@@ -840,6 +918,38 @@ void eha_layout(uint32_t out[EHA_LAYOUT_N])
     out[10] = (uint32_t)offsetof(eha_controller_t, drive_mode);
     out[11] = (uint32_t)offsetof(eha_controller_t, mode_fading);
     out[12] = (uint32_t)offsetof(eha_controller_t, mode_rejects);
+}
+
+void eha_cal_layout(uint32_t out[EHA_CAL_LAYOUT_N])
+{
+    out[0] = (uint32_t)sizeof(eha_cal_t);
+    out[1] = (uint32_t)offsetof(eha_cal_t, em_charge_at_v);
+    out[2] = (uint32_t)offsetof(eha_cal_t, em_discharge_at_v);
+    out[3] = (uint32_t)offsetof(eha_cal_t, em_ov_cut_v);
+    out[4] = (uint32_t)offsetof(eha_cal_t, em_ov_recover_v);
+    out[5] = (uint32_t)offsetof(eha_cal_t, em_ov_hard_v);
+    out[6] = (uint32_t)offsetof(eha_cal_t, em_dead_ticks);
+    out[7] = (uint32_t)offsetof(eha_cal_t, em_debounce_ticks);
+    out[8] = (uint32_t)offsetof(eha_cal_t, fault_stale_ticks);
+    out[9] = (uint32_t)offsetof(eha_cal_t, fault_recover_ticks);
+    out[10] = (uint32_t)offsetof(eha_cal_t, v_guard_m_s);
+    out[11] = (uint32_t)offsetof(eha_cal_t, digipot_passive_code);
+    out[12] = (uint32_t)offsetof(eha_cal_t, est_max_residual_m);
+    out[13] = (uint32_t)offsetof(eha_cal_t, est_residual_ticks);
+    out[14] = (uint32_t)offsetof(eha_cal_t, est_limits);
+    out[15] = (uint32_t)offsetof(eha_cal_t, adc_zero_count);
+    out[16] = (uint32_t)offsetof(eha_cal_t, adc_unit_per_count);
+    out[17] = (uint32_t)offsetof(eha_cal_t, adc_valid_min);
+    out[18] = (uint32_t)offsetof(eha_cal_t, adc_valid_max);
+    out[19] = (uint32_t)offsetof(eha_cal_t, adc_clip_min);
+    out[20] = (uint32_t)offsetof(eha_cal_t, adc_clip_max);
+    out[21] = (uint32_t)offsetof(eha_cal_t, adc_stuck_ticks);
+    out[22] = (uint32_t)offsetof(eha_cal_t, gt_mode_k);
+    out[23] = (uint32_t)offsetof(eha_cal_t, gt_bd);
+    out[24] = (uint32_t)offsetof(eha_cal_t, gt_ad);
+    out[25] = (uint32_t)offsetof(eha_cal_t, gt_nf);
+    out[26] = (uint32_t)offsetof(eha_cal_t, gt_m);
+    out[27] = (uint32_t)offsetof(eha_cal_t, gt_l);
 }
 
 const char *eha_build_id(void)

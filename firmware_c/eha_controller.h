@@ -9,6 +9,7 @@
  *
  *   eha_controller_t ctl;
  *   if (eha_init(&ctl, EHA_POLICY_LQG) != 0) { ... bad policy ... }
+ *   (calibration: static eha_cal_t work = *eha_cal_reference(); ... eha_set_cal(&ctl, &work))
  *   every period:
  *       status_adc = hal_read_adc(counts); status_speed = hal_read_speed(&speed);
  *       status_mode = hal_read_mode(&mode);
@@ -26,8 +27,50 @@
 #define EHA_NFAULT 8    /* bits of the fault word */
 #define EHA_NSUB 8      /* measurement subsets of the filter's update (EHA_CLIP_MEASUREMENTS + 1) */
 
+#define EHA_NBIN 16      /* speed bins of the gain tables */
+#define EHA_NMODE 3      /* drive modes (EHA_MODE_*) */
+
 /* eha_layout(): how many values it writes, in this order */
 #define EHA_LAYOUT_N 13
+/* eha_cal_layout(): sizeof(eha_cal_t) and the offset of each of its fields, in order */
+#define EHA_CAL_LAYOUT_N 28
+
+/* The calibration structure: the values a calibration engineer tunes (firmware_py/calibration.py,
+ * the same fields in the same order; docs/xcp.md#calibration). Every field is 4-byte aligned,
+ * so its byte image is the XCP calibration segment in both builds. The reference page is the
+ * const object eha_cal_reference() returns (flash, generated from the constants); a working
+ * page is a copy in RAM the caller owns, which eha_set_cal points the tick at. */
+typedef struct eha_cal {
+    float em_charge_at_v;         /* energy manager: back to charging (A) at or below */
+    float em_discharge_at_v;      /* ... discharging (B) at or above */
+    float em_ov_cut_v;            /* over-voltage fault at or above */
+    float em_ov_recover_v;        /* ... clears below */
+    float em_ov_hard_v;           /* the bank's rating: no charging at or above */
+    int32_t em_dead_ticks;        /* both gates off between A and B, >= 1 */
+    int32_t em_debounce_ticks;
+    int32_t fault_stale_ticks;
+    int32_t fault_recover_ticks;
+    float v_guard_m_s;            /* the law's guard velocity, > 0 */
+    uint8_t digipot_passive_code; /* safe state and EHA_POLICY_PASSIVE */
+    float est_max_residual_m;
+    int32_t est_residual_ticks;
+    float est_limits[EHA_NX];
+    float adc_zero_count[EHA_NCH];      /* value = (count - zero) * unit_per_count */
+    float adc_unit_per_count[EHA_NCH];
+    int32_t adc_valid_min[EHA_NCH];
+    int32_t adc_valid_max[EHA_NCH];
+    int32_t adc_clip_min[EHA_NCH];      /* -1: no low clip */
+    int32_t adc_clip_max[EHA_NCH];
+    int32_t adc_stuck_ticks[EHA_NCH];   /* 0: no stuck check */
+    /* gain tables by speed bin: x[k] = M x[k-1] + NF F + L y per measurement subset; predict
+     * only x = AD x + BD F; F_lqg = -K x with K of the drive mode in use */
+    float gt_mode_k[EHA_NMODE][EHA_NBIN][EHA_NX];
+    float gt_bd[EHA_NBIN][EHA_NX];
+    float gt_ad[EHA_NBIN][EHA_NX][EHA_NX];
+    float gt_nf[EHA_NBIN][EHA_NSUB][EHA_NX];
+    float gt_m[EHA_NBIN][EHA_NSUB][EHA_NX][EHA_NX];
+    float gt_l[EHA_NBIN][EHA_NSUB][EHA_NX][EHA_NY];
+} eha_cal_t;
 
 typedef struct eha_controller {
     /* Outputs after each step: firmware_py's Controller attributes of the same names. This
@@ -46,6 +89,7 @@ typedef struct eha_controller {
     uint16_t mode_rejects;      /* ticks whose mode input was unusable, saturating */
 
     /* State: Controller's private attributes of the same names (without the underscore). */
+    const eha_cal_t *cal;       /* the calibration page the tick reads (Controller.cal) */
     int32_t policy;
     int32_t hold_code;          /* the code the law holds when it does not track a force */
     float ce_passive;           /* c_e at the passive code's resistance */
@@ -103,6 +147,24 @@ void eha_internal_fault(eha_controller_t *c);
  * code and leaves the force in force_cmd_n, or -1 where the Python law raises (a non-finite
  * intermediate). */
 int32_t eha_law(eha_controller_t *c, double f_des, double v_rel, double x2_dot);
+
+/* The reference page of the calibration structure (the flash image, from the generated
+ * constants). eha_init points a controller at it. */
+const eha_cal_t *eha_cal_reference(void);
+
+/* Point the tick at calibration page *cal (Controller.set_calibration): from the next step on
+ * the tick reads it, and the values derived from it (the passive force, the active bin's
+ * gains) follow. Call it between steps only; the page must stay valid while in use. Returns 0,
+ * or -1 (and changes nothing) when the set breaks a rule the firmware checks: a non-finite
+ * float, thresholds out of order (charge < discharge < over-voltage cut <= rating, recover <
+ * cut), a dead time or residual count below 1, another tick count below 0, any above
+ * EHA_CAL_TICKS_MAX, a guard velocity or residual bound not above 0, an ADC valid band outside
+ * 0..EHA_ADC_MAX_COUNT or empty, a clip count outside -1..EHA_ADC_MAX_COUNT. */
+int32_t eha_set_cal(eha_controller_t *c, const eha_cal_t *cal);
+#define EHA_CAL_TICKS_MAX 1000000
+
+/* For bindings: sizeof(eha_cal_t) and the offsets of its fields in declaration order. */
+void eha_cal_layout(uint32_t out[EHA_CAL_LAYOUT_N]);
 
 /* For bindings: sizeof(eha_controller_t) and the offsets of the output block, in this order:
  * size, digipot_code, gate_a, gate_b, em_state, fault, speed_bin, force_cmd_n, estimate,

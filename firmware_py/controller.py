@@ -16,6 +16,11 @@ Public API (stable; the hil sessions and the export build on it):
                                                  # hal.ADC_* order, speed_raw in 0.01 m/s, the
                                                  # drive-mode input (default HAL_STALE: no news)
     ctl.reset()                                  # cold start (the only way out of FAULT_INTERNAL)
+    ctl.cal                                      # the calibration page the tick reads
+                                                 # (firmware_py.calibration.Calibration: the
+                                                 # reference page of the constants at start)
+    ctl.set_calibration(page)                    # 0: the tick reads `page` from the next tick;
+                                                 # -1: refused, nothing changed (C: eha_set_cal)
 
 After each tick the outputs are the attributes `digipot_code` (int 0..255), `gate_a`, `gate_b`
 (bool), `fault` (int, the FAULT_* bit word), and for logging `em_state` (EM_*), `force_cmd_n`
@@ -26,7 +31,7 @@ input was unusable, saturating at MODE_REJECTS_MAX).
 
 The tick, in hardware order, one method per step; firmware_c/eha_controller.c has one C
 function per step under the same name, so each step reads beside its C twin:
- 1. adc_checks: ADC counts -> engineering units (generated calibration constants), range /
+ 1. adc_checks: ADC counts -> engineering units (the calibration structure's per-channel values), range /
     stuck / stale / hung-converter checks, the supercap over-voltage latch.
  2. speed_checks: vehicle speed -> m/s with freshness and validity checks.
     mode_checks: the drive-mode input (the vehicle frame's DriveMode): a valid fresh value is
@@ -78,6 +83,7 @@ from __future__ import annotations
 from array import array
 
 from firmware_py import constants as _generated
+from firmware_py.calibration import Calibration, check, f32, reference
 from firmware_py.hal import (
     ADC_CHANNELS,
     DIGIPOT_CODE_MAX,
@@ -166,22 +172,16 @@ class Controller:
         ns = int(g.GT_SUBSETS)
         if ns != CLIP_MEASUREMENTS + 1:
             raise ValueError(f"generated gain table has {ns} measurement subsets: expected {CLIP_MEASUREMENTS + 1}")
-        # Gain table, float32 as in flash.
-        self._gt_m = array("f", g.GT_M)
-        self._gt_nf = array("f", g.GT_NF)
-        self._gt_l = array("f", g.GT_L)
-        self._gt_ad = array("f", g.GT_AD)
-        self._gt_bd = array("f", g.GT_BD)
-        self._gt_mode_k = array("f", g.GT_MODE_K)
         if int(g.MODE_COUNT) != len(MODE_NAMES):
             raise ValueError(f"generated constants have {g.MODE_COUNT} drive modes: expected {len(MODE_NAMES)}")
         self._mode_start = int(g.MODE_START)
         self._fade_ticks = int(g.MODE_FADE_TICKS)
         if not 0 <= self._mode_start < len(MODE_NAMES) or self._fade_ticks < 1:
             raise ValueError("generated MODE_START outside the modes or MODE_FADE_TICKS < 1")
-        if (len(self._gt_m) != nb * ns * _NX * _NX or len(self._gt_nf) != nb * ns * _NX
-                or len(self._gt_l) != nb * ns * _NX * _NY or len(self._gt_ad) != nb * _NX * _NX
-                or len(self._gt_bd) != nb * _NX or len(self._gt_mode_k) != len(MODE_NAMES) * nb * _NX):
+        # The calibration structure: the reference page (flash) of these constants; the tick
+        # reads the page self.cal points at (set_calibration), C: eha_controller_t.cal.
+        ref = reference(g)
+        if ref.bins != nb or ref.subsets != ns or ref.modes != len(MODE_NAMES):
             raise ValueError("generated gain table has inconsistent sizes")
         self._bins = nb
         # The active bin's gains, copied on a bin change so the tick indexes with constants
@@ -193,17 +193,11 @@ class Controller:
         self._bd = array("f", bytes(4 * _NX))
         self._k = array("f", bytes(4 * _NX))        # the mode in use
         self._k_from = array("f", bytes(4 * _NX))   # the mode a running cross-fade leaves
-        # Calibration (float32 like the DSP's flash constants).
-        self._adc_zero = array("f", g.ADC_ZERO_COUNT)
-        self._adc_gain = array("f", g.ADC_UNIT_PER_COUNT)
-        self._adc_min = array("i", g.ADC_VALID_MIN)
-        self._adc_max = array("i", g.ADC_VALID_MAX)
-        self._adc_clip_lo = array("i", g.ADC_CLIP_MIN)
-        self._adc_clip_hi = array("i", g.ADC_CLIP_MAX)
-        self._adc_stuck_lim = array("i", [int(t) if int(t) > 0 else 0x7FFFFFFF for t in g.ADC_STUCK_TICKS])
-        # channels whose noise always toggles LSBs (those with a stuck check)
-        self._adc_noisy = array("i", [1 if int(t) > 0 else 0 for t in g.ADC_STUCK_TICKS])
-        self._adc_noisy_any = 1 if sum(self._adc_noisy) > 0 else 0
+        # Derived from the calibration (set_calibration): the stuck limit of each channel, the
+        # channels whose noise always toggles LSBs (those with a stuck check).
+        self._adc_stuck_lim = array("i", bytes(4 * ADC_CHANNELS))
+        self._adc_noisy = array("i", bytes(4 * ADC_CHANNELS))
+        self._adc_noisy_any = 0
         # Scalars as float32-rounded Python floats (read once per tick through locals).
         f32 = array("f", [0.0])
 
@@ -227,37 +221,14 @@ class Controller:
         self._wiper = r32(g.DIGIPOT_WIPER_OHM)
         self._code_per_ohm = r32(g.DIGIPOT_CODE_PER_OHM)
         self._code_rmax = int(g.DIGIPOT_CODE_RMAX)
-        self._passive_code = int(g.DIGIPOT_PASSIVE_CODE)
-        if not (DIGIPOT_CODE_MIN <= self._passive_code <= DIGIPOT_CODE_MAX
-                and DIGIPOT_CODE_MIN <= self._code_rmax <= DIGIPOT_CODE_MAX):
+        if not (DIGIPOT_CODE_MIN <= self._code_rmax <= DIGIPOT_CODE_MAX):
             raise ValueError("generated digipot codes outside 0..255")
-        # c_e at the passive code's resistance (the wiper plus code steps), for POLICY_PASSIVE's
-        # force report
-        self._ce_passive = r32(self._kc / (self._r_series + self._wiper + self._passive_code / self._code_per_ohm))
-        # the code the law holds when it does not track a force: the passive code for
-        # POLICY_PASSIVE, R_max (the least force) for the other two
-        self._hold_code = self._passive_code if self.policy == POLICY_PASSIVE else self._code_rmax
-        self._v_guard = r32(g.V_GUARD_M_S)
-        self._em_charge_v = r32(g.EM_CHARGE_AT_V)
-        self._em_discharge_v = r32(g.EM_DISCHARGE_AT_V)
-        self._em_ov_cut_v = r32(g.EM_OV_CUT_V)
-        self._em_ov_recover_v = r32(g.EM_OV_RECOVER_V)
-        self._em_ov_hard_v = r32(g.EM_OV_HARD_V)
         self._em_drop_k = r32(g.EM_CHARGE_DROP_V2_PER_A2)
         self._em_rise_k = r32(g.EM_DISCHARGE_RISE_V2)
         self._stop_bump = r32(g.STOP_BUMP_M)
         self._stop_rebound = r32(g.STOP_REBOUND_M)
         self._stop_k1 = r32(g.STOP_K1_N_PER_M)
         self._stop_k3 = r32(g.STOP_K3_N_PER_M3)
-        self._em_dead_ticks = int(g.EM_DEAD_TICKS)
-        self._em_debounce = int(g.EM_DEBOUNCE_TICKS)
-        if self._em_dead_ticks < 1:
-            raise ValueError("EM_DEAD_TICKS must be >= 1")
-        self._stale_ticks = int(g.FAULT_STALE_TICKS)
-        self._recover_ticks = int(g.FAULT_RECOVER_TICKS)
-        self._est_lim = array("f", g.EST_LIMITS)
-        self._est_max_resid = r32(g.EST_MAX_RESIDUAL_M)
-        self._est_resid_ticks = int(g.EST_RESIDUAL_TICKS)
         # Run-time state.
         self.estimate = array("f", bytes(4 * _NX))
         # [force_meas, force_cmd, speed, supercap terminal reading, bank voltage estimate,
@@ -270,7 +241,63 @@ class Controller:
         self.adc_counts = new_adc_buffer()
         self.speed_buffer = new_speed_buffer()
         self.mode_buffer = new_mode_buffer()
+        self.cal = ref
+        if check(ref) != 0:
+            raise ValueError("the generated calibration breaks a rule the firmware checks "
+                             "(firmware_py.calibration.check)")
+        self._derive()
         self.reset()
+
+    # ------------------------------------------------------------------ calibration
+    def set_calibration(self, cal: Calibration | bytes | None) -> int:
+        """Point the tick at calibration page `cal` (C: eha_set_cal): from the next tick on the
+        tick reads it, and the values derived from it (the passive force, the stuck limits, the
+        active bin's gains) follow. The caller changes a page only between ticks. `cal` is a
+        Calibration, its byte image (the C structure's), or None for the reference page.
+
+        Returns
+        -------
+        int
+            0; or -1 when the firmware refuses the set (firmware_py.calibration.check, or a page
+            of another table size): the tick keeps the page it had.
+        """
+        if cal is None:
+            cal = reference(self.constants)
+        elif not isinstance(cal, Calibration):
+            page = bytes(cal)
+            cal = Calibration(self._bins, CLIP_MEASUREMENTS + 1, len(MODE_NAMES))
+            if len(page) != cal.size:
+                return -1
+            cal.load(page)
+        if cal.bins != self._bins or cal.subsets != CLIP_MEASUREMENTS + 1 or cal.modes != len(MODE_NAMES):
+            return -1
+        if check(cal) != 0:
+            return -1
+        self.cal = cal
+        self._derive()
+        self.select_bin(self.speed_bin)
+        return 0
+
+    def calibration_bytes(self) -> bytes:
+        """The byte image of the calibration page the tick reads (the C structure's layout)."""
+        return self.cal.to_bytes()
+
+    def _derive(self) -> None:
+        cal = self.cal
+        noisy_any = 0
+        for i in range(ADC_CHANNELS):
+            t = cal.adc_stuck_ticks[i]
+            self._adc_stuck_lim[i] = t if t > 0 else 0x7FFFFFFF
+            self._adc_noisy[i] = 1 if t > 0 else 0
+            noisy_any = noisy_any | self._adc_noisy[i]
+        self._adc_noisy_any = noisy_any
+        # c_e at the passive code's resistance (the wiper plus code steps), for POLICY_PASSIVE's
+        # force report
+        self._ce_passive = f32(self._kc / (self._r_series + self._wiper
+                                           + cal.digipot_passive_code / self._code_per_ohm))
+        # the code the law holds when it does not track a force: the passive code for
+        # POLICY_PASSIVE, R_max (the least force) for the other two
+        self._hold_code = cal.digipot_passive_code if self.policy == POLICY_PASSIVE else self._code_rmax
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -305,10 +332,10 @@ class Controller:
         self._gate_a_prev = 0
         self._resid_count = 0
         self._em_count = 0          # debounce counter
-        self._em_dead = self._em_dead_ticks
+        self._em_dead = self.cal.em_dead_ticks
         self.em_state = EM_OFF
         self.fault = FAULT_NONE
-        self.digipot_code = self._passive_code
+        self.digipot_code = self.cal.digipot_passive_code
         self.gate_a = False
         self.gate_b = False
         self.force_cmd_n = 0.0
@@ -323,7 +350,8 @@ class Controller:
     def select_bin(self, b: int) -> None:
         """Copy bin b's gains into the active buffers (the tick calls it only on a bin change)."""
         m, nf, lg, ad, bd = self._m, self._nf, self._l, self._ad, self._bd
-        gm, gnf, gl, gad, gbd = self._gt_m, self._gt_nf, self._gt_l, self._gt_ad, self._gt_bd
+        cal = self.cal
+        gm, gnf, gl, gad, gbd = cal.gt_m, cal.gt_nf, cal.gt_l, cal.gt_ad, cal.gt_bd
         ns = CLIP_MEASUREMENTS + 1
         o = b * _NX * _NX
         for i in range(_NX * _NX):
@@ -346,7 +374,7 @@ class Controller:
     def select_mode_gains(self) -> None:
         """Copy the active bin's regulator rows of the mode in use and of the mode a fade
         leaves into their buffers (on a bin change and on a mode switch)."""
-        k, kf, gk = self._k, self._k_from, self._gt_mode_k
+        k, kf, gk = self._k, self._k_from, self.cal.gt_mode_k
         o = (self.drive_mode * self._bins + self.speed_bin) * _NX
         of = (self._mode_from * self._bins + self.speed_bin) * _NX
         for i in range(_NX):
@@ -429,11 +457,11 @@ class Controller:
         self.safe_state()
 
     def safe_state(self) -> None:
-        self.digipot_code = self._passive_code
+        self.digipot_code = self.cal.digipot_passive_code
         self.gate_a = False
         self.gate_b = False
         self.em_state = EM_OFF
-        self._em_dead = self._em_dead_ticks
+        self._em_dead = self.cal.em_dead_ticks
         self._em_count = 0
 
     def law(self, f_des: float, v_rel: float, x2_dot: float) -> int:
@@ -491,13 +519,13 @@ class Controller:
             self._adc_stale = 0
             fresh = 1
         elif adc_status == HAL_STALE:
-            if self._adc_stale <= self._stale_ticks:   # saturates at the limit + 1
+            if self._adc_stale <= self.cal.fault_stale_ticks:   # saturates at the limit + 1
                 self._adc_stale += 1
             fresh = 0
         else:  # HAL_ERROR or an unknown status: the buffer is undefined
-            self._adc_stale = self._stale_ticks + 1
+            self._adc_stale = self.cal.fault_stale_ticks + 1
             fresh = 0
-        if self._adc_stale > self._stale_ticks:
+        if self._adc_stale > self.cal.fault_stale_ticks:
             cond |= FAULT_ADC_STALE
         meas_ok = 0
         clip = 0
@@ -509,8 +537,8 @@ class Controller:
             n2 = int(counts[2])
             n3 = int(counts[3])
             n4 = int(counts[4])
-            lo = self._adc_min
-            hi = self._adc_max
+            lo = self.cal.adc_valid_min
+            hi = self.cal.adc_valid_max
             if (n0 < lo[0] or n0 > hi[0] or n1 < lo[1] or n1 > hi[1] or n2 < lo[2] or n2 > hi[2]
                     or n3 < lo[3] or n3 > hi[3] or n4 < lo[4] or n4 > hi[4]):
                 cond |= FAULT_ADC_RANGE
@@ -518,8 +546,8 @@ class Controller:
                 meas_ok = fresh
                 # Clipped: inside the band, at the sensor's own full-scale count (a healthy
                 # sensor beyond its range, not a wiring fault).
-                cl = self._adc_clip_lo
-                ch = self._adc_clip_hi
+                cl = self.cal.adc_clip_min
+                ch = self.cal.adc_clip_max
                 if n0 <= cl[0] or n0 >= ch[0]:
                     clip |= CLIP_SPRUNG_ACC
                 if n1 <= cl[1] or n1 >= ch[1]:
@@ -591,15 +619,15 @@ class Controller:
                 if ((u0 or u1 or u2 or u3 or u4) and (not u0 or same[0] > 0) and (not u1 or same[1] > 0)
                         and (not u2 or same[2] > 0) and (not u3 or same[3] > 0)
                         and (not u4 or same[4] > 0)):
-                    if self._adc_frozen <= self._stale_ticks:   # saturates at the limit + 1
+                    if self._adc_frozen <= self.cal.fault_stale_ticks:   # saturates at the limit + 1
                         self._adc_frozen += 1
                 else:
                     self._adc_frozen = 0
-                if self._adc_frozen > self._stale_ticks:
+                if self._adc_frozen > self.cal.fault_stale_ticks:
                     cond |= FAULT_ADC_STUCK
                     meas_ok = 0
-            z = self._adc_zero
-            gn = self._adc_gain
+            z = self.cal.adc_zero_count
+            gn = self.cal.adc_unit_per_count
             # Engineering units, stored as the DSP's float variables (rounded to float32).
             y[0] = (n0 - z[0]) * gn[0]
             y[1] = (n1 - z[1]) * gn[1]
@@ -648,9 +676,9 @@ class Controller:
             f32[5] = y[3]
             # Over-voltage of the bank: set at the cut, held until it is below the recover level.
             ub = f32[4]
-            if ub >= self._em_ov_cut_v:
+            if ub >= self.cal.em_ov_cut_v:
                 self._ov_latched = 1
-            elif ub < self._em_ov_recover_v:
+            elif ub < self.cal.em_ov_recover_v:
                 self._ov_latched = 0
         if self._ov_latched:
             cond |= FAULT_OVERVOLTAGE
@@ -665,11 +693,11 @@ class Controller:
         if speed_status == HAL_OK:
             self._speed_stale = 0
         elif speed_status == HAL_STALE:
-            if self._speed_stale <= self._stale_ticks:   # saturates at the limit + 1
+            if self._speed_stale <= self.cal.fault_stale_ticks:   # saturates at the limit + 1
                 self._speed_stale += 1
         else:
-            self._speed_stale = self._stale_ticks + 1
-        if self._speed_stale > self._stale_ticks:
+            self._speed_stale = self.cal.fault_stale_ticks + 1
+        if self._speed_stale > self.cal.fault_stale_ticks:
             cond |= FAULT_SPEED_STALE
         if speed_status == HAL_OK or speed_status == HAL_STALE:
             raw = int(speed_raw)
@@ -791,7 +819,7 @@ class Controller:
             if not clip & CLIP_DEFLECTION:
                 # (a clipped deflection says nothing about the residual: the count holds)
                 resid = defl - x[0]
-                if resid > self._est_max_resid or -resid > self._est_max_resid:
+                if resid > self.cal.est_max_residual_m or -resid > self.cal.est_max_residual_m:
                     self._resid_count += 1
                 else:
                     self._resid_count = 0
@@ -804,11 +832,11 @@ class Controller:
             x[2] = a[10] * x0 + a[11] * x1 + a[12] * x2 + a[13] * x3 + a[14] * x4 + bd[2] * fm
             x[3] = a[15] * x0 + a[16] * x1 + a[17] * x2 + a[18] * x3 + a[19] * x4 + bd[3] * fm
             x[4] = a[20] * x0 + a[21] * x1 + a[22] * x2 + a[23] * x3 + a[24] * x4 + bd[4] * fm
-        lim = self._est_lim
+        lim = self.cal.est_limits
         # `not (a <= b)` is also true for NaN, so a NaN estimate counts as diverged.
         if (not (-lim[0] <= x[0] <= lim[0]) or not (-lim[1] <= x[1] <= lim[1]) or not (-lim[2] <= x[2] <= lim[2])
                 or not (-lim[3] <= x[3] <= lim[3]) or not (-lim[4] <= x[4] <= lim[4])
-                or self._resid_count >= self._est_resid_ticks):
+                or self._resid_count >= self.cal.est_residual_ticks):
             for i in range(_NX):
                 x[i] = 0.0
             self._resid_count = 0
@@ -822,7 +850,7 @@ class Controller:
         holds the policy's fixed code (_hold_code: R_max, or the passive code)."""
         v = v_rel
         av = v if v >= 0.0 else -v
-        vg = av if av > self._v_guard else self._v_guard
+        vg = av if av > self.cal.v_guard_m_s else self.cal.v_guard_m_s
         c2vg = self._c2 * vg
         f32 = self._f32
         if self.policy == POLICY_PASSIVE:
@@ -856,7 +884,7 @@ class Controller:
         """Force -> R -> code: invert |F| = (c_e(R) + C2 |v|) |v| for R (below V_GUARD the
         velocity used is V_GUARD), clamp to the digipot's range, quantise to the 8-bit code."""
         av = v_rel if v_rel >= 0.0 else -v_rel
-        vg = av if av > self._v_guard else self._v_guard
+        vg = av if av > self.cal.v_guard_m_s else self.cal.v_guard_m_s
         ce = fmag / vg - self._c2 * vg
         r = self._kc / ce - self._r_series
         if r < self._r_min:
@@ -883,12 +911,12 @@ class Controller:
         st = self.em_state
         if st == EM_CHARGE or st == EM_DISCHARGE:
             if fresh:
-                beyond = usc >= self._em_discharge_v if st == EM_CHARGE else usc <= self._em_charge_v
+                beyond = usc >= self.cal.em_discharge_at_v if st == EM_CHARGE else usc <= self.cal.em_charge_at_v
                 self._em_count = self._em_count + 1 if beyond else 0
-                if self._em_count >= self._em_debounce:
+                if self._em_count >= self.cal.em_debounce_ticks:
                     self._em_count = 0
                     # This tick is already off: EM_DEAD_TICKS - 1 more to go.
-                    self._em_dead = self._em_dead_ticks - 1
+                    self._em_dead = self.cal.em_dead_ticks - 1
                     st = EM_DEAD_TO_DISCHARGE if st == EM_CHARGE else EM_DEAD_TO_CHARGE
         elif self._em_dead > 0:
             self._em_dead -= 1   # both off: this tick is one of the dead time
@@ -898,13 +926,13 @@ class Controller:
             elif st == EM_DEAD_TO_CHARGE:
                 st = EM_CHARGE
             else:  # EM_OFF: pick the side the bank's voltage calls for
-                st = EM_DISCHARGE if usc >= self._em_discharge_v else EM_CHARGE
+                st = EM_DISCHARGE if usc >= self.cal.em_discharge_at_v else EM_CHARGE
             self._em_count = 0
         self.em_state = st
         if st == EM_CHARGE:
             # never charge a bank at or above the cut, nor while the terminal reads at or above
             # the bank's rating (the hard limit: whatever the estimate of the ESR drop says)
-            return 0 if self._f32[4] >= self._em_ov_cut_v or usc >= self._em_ov_hard_v else 1
+            return 0 if self._f32[4] >= self.cal.em_ov_cut_v or usc >= self.cal.em_ov_hard_v else 1
         return 2 if st == EM_DISCHARGE else 0
 
     # 8. ----------------------------------------------------------------
@@ -915,7 +943,7 @@ class Controller:
         fault = self.fault
         if cond or fault:
             clear = self._fault_clear
-            rec = self._recover_ticks
+            rec = self.cal.fault_recover_ticks
             bit = 1
             for i in range(FAULT_BITS):
                 if cond & bit:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hil.xcp.a2l import A2L_NAME, a2l_sha256
-from hil.xcp.calibration import REFERENCE_ONLY, Binding
+from hil.xcp.calibration import Binding
 from hil.xcp.ecu import eha_map
 from hil.xcp.slave import XcpSlave
 from hil.xcp.tcp import XcpTcpServer
@@ -27,7 +27,7 @@ class XcpEndpoint:
     server: XcpTcpServer
 
     @classmethod
-    def serve(cls, host: str = "127.0.0.1", port: int = 0, *, binding: Binding = REFERENCE_ONLY,
+    def serve(cls, host: str = "127.0.0.1", port: int = 0, *, binding: Binding | None = None,
               constants=None) -> XcpEndpoint:
         from firmware_py import constants as fw_constants
 

@@ -1,33 +1,31 @@
 """The calibration segment's two pages and the checks a write must pass (docs/xcp.md#calibration).
 
-    pages = Pages(segment_region, reference_bytes, binding=REFERENCE_ONLY, rules=EHA_RULES)
+    pages = Pages(segment_region, reference_bytes, rules=EHA_RULES)
+    pages.attach(controller)               # the firmware it calibrates (either build)
     code = pages.write(address, data)      # 0, or the XCP error code of the refusal
     pages.read(address, size)              # from the page the XCP master accesses
 
 Page 0 is the reference page (the flash image: packed from the generated constants, never
 written); page 1 the working page (RAM, a copy of the reference at start). The master selects
 which page it reads and writes (SET_CAL_PAGE mode XCP) and which page the firmware reads
-(mode ECU), independently.
+(mode ECU), independently. The segment is the firmware's calibration structure byte for byte
+(firmware_py.calibration, C eha_cal_t): the firmware reads the working page as that structure,
+through the controller's set_calibration (the binding).
 
 A write (DOWNLOAD) is checked in this order, and refused with the first code that applies:
 
     ERR_ACCESS_DENIED    outside the segment, or not whole elements of one characteristic
-    ERR_WRITE_PROTECTED  the master's page is the reference page, or the firmware build reads
-                         no working page for this characteristic (binding.writable)
+    ERR_WRITE_PROTECTED  the master's page is the reference page, or the firmware attached
+                         reads no working page (binding.writable: the emulated target image)
     ERR_OUT_OF_RANGE     an element outside the characteristic's limits (or NaN)
     ERR_GENERIC          the whole set with this write breaks a rule between characteristics
-                         (e.g. charge < discharge < over-voltage cut)
+                         (e.g. charge < discharge < over-voltage cut), or the firmware's own
+                         check of the structure refuses it
 
 A refused write changes nothing. The slave serves commands between ticks only (the session
 holds the slave's lock through a tick), so a write that passes is checked as a whole set at
-the tick boundary where it takes effect: from the next tick the firmware reads it, through
-binding.apply, when its page is the working page.
-
-The binding is how a firmware build exposes its calibration structure (issue 25 item 1): the
-names it reads from a working page and how a committed value reaches it. Today's builds read
-their calibration as compile-time constants, so REFERENCE_ONLY declares nothing writable and
-no working page for the firmware: the characteristics are reference data the master can read
-from either page.
+the tick boundary where it takes effect: when the firmware reads the working page, it reads
+the new set from the next tick on.
 """
 
 from __future__ import annotations
@@ -47,20 +45,40 @@ SEGMENT = 0
 
 
 class Binding:
-    """What a firmware build reads from the working page (see the module text)."""
+    """How the working page reaches the firmware (see the module text): the controller the
+    slave measures, when it has set_calibration (firmware_py and firmware_c: their calibration
+    structure), gets the working page's bytes whenever the firmware is to read it; a controller
+    without one (the Cortex-M4F image on the emulator, whose RAM the host does not write) reads
+    its reference page only, and every write is refused while it is attached."""
 
-    #: the characteristics the firmware reads from the page it is given (writable on the working page)
-    writable: frozenset[str] = frozenset()
-    #: whether the firmware can be switched to the working page at all (SET_CAL_PAGE mode ECU)
-    reads_working_page: bool = False
+    def __init__(self, names=()) -> None:
+        self.names = frozenset(names)
+        self.controller = None
 
-    def apply(self, values: dict[str, tuple]) -> None:
-        """The values the firmware reads from the next tick on (name -> the physical elements)."""
-        if values:
-            raise NotImplementedError("this build reads no working page")
+    def _settable(self) -> bool:
+        return self.controller is None or hasattr(self.controller, "set_calibration")
 
+    @property
+    def writable(self) -> frozenset[str]:
+        """The characteristics the firmware reads from the page it is given."""
+        return self.names if self._settable() else frozenset()
 
-REFERENCE_ONLY = Binding()
+    @property
+    def reads_working_page(self) -> bool:
+        """Whether the firmware can be switched to the working page (SET_CAL_PAGE mode ECU)."""
+        return self._settable()
+
+    def commit(self, page: bytes | bytearray) -> int:
+        """The firmware reads `page` (the working page's bytes) from the next tick on: 0, or -1
+        when it refuses the set (its own check, firmware_py.calibration.check / eha_set_cal)."""
+        if self.controller is None:
+            return 0
+        return self.controller.set_calibration(bytes(page))
+
+    def use_reference(self) -> None:
+        """The firmware reads its reference page from the next tick on."""
+        if self.controller is not None and self._settable():
+            self.controller.set_calibration(None)
 
 
 @dataclass(frozen=True)
@@ -74,12 +92,12 @@ class Rule:
 class Pages:
     """The two pages of the calibration segment (`region`), with the checks of a write."""
 
-    def __init__(self, region: Region, reference: bytes, binding: Binding = REFERENCE_ONLY,
+    def __init__(self, region: Region, reference: bytes, binding: Binding | None = None,
                  rules: tuple[Rule, ...] = ()) -> None:
         if len(reference) != region.size:
             raise ValueError(f"reference page of {len(reference)} bytes for a {region.size}-byte segment")
         self.region = region
-        self.binding = binding
+        self.binding = binding if binding is not None else Binding(f.name for f in region.fields)
         self.rules = rules
         self.pages = {REFERENCE_PAGE: bytes(reference), WORKING_PAGE: bytearray(reference)}
         self.xcp_page = REFERENCE_PAGE   # the page the master reads and writes
@@ -146,11 +164,20 @@ class Pages:
         broken = self.broken_rules(candidate)
         if broken:
             return self._refuse(p.ERR_GENERIC, f"{f.name}: the set would break {'; '.join(broken)}")
+        if self.ecu_page == WORKING_PAGE and self.binding.commit(candidate) != 0:
+            return self._refuse(p.ERR_GENERIC, f"{f.name}: the firmware refused the set (its own check of the "
+                                               f"calibration structure)")
         page[o:o + n] = data
         self.writes += 1
-        if self.ecu_page == WORKING_PAGE:
-            self.binding.apply({f.name: self.values(page, f)})
         return 0
+
+    def attach(self, controller) -> None:
+        """The firmware the pages calibrate from now on: it reads the page the master selected
+        for the ECU (the working page, where the binding lets it)."""
+        self.binding.controller = controller
+        if self.ecu_page == WORKING_PAGE:
+            if not self.binding.reads_working_page or self.binding.commit(self.pages[WORKING_PAGE]) != 0:
+                self.ecu_page = REFERENCE_PAGE
 
     def set_page(self, mode: int, segment: int, page: int) -> int:
         if segment != SEGMENT and not mode & p.CAL_PAGE_ALL:
@@ -164,11 +191,16 @@ class Pages:
         if mode & p.CAL_PAGE_ECU and page == WORKING_PAGE and not self.binding.reads_working_page:
             return self._refuse(p.ERR_PAGE_NOT_VALID, "this firmware build reads its calibration as constants: "
                                                       "it cannot run on the working page")
+        if mode & p.CAL_PAGE_ECU and page != self.ecu_page:
+            if page == WORKING_PAGE:
+                if self.binding.commit(self.pages[WORKING_PAGE]) != 0:
+                    return self._refuse(p.ERR_GENERIC, "the firmware refused the working page (its own check of "
+                                                       "the calibration structure)")
+            else:
+                self.binding.use_reference()
+            self.ecu_page = page
         if mode & p.CAL_PAGE_XCP:
             self.xcp_page = page
-        if mode & p.CAL_PAGE_ECU and page != self.ecu_page:
-            self.ecu_page = page
-            self.binding.apply(self._writable_values(self.pages[page]))
         return 0
 
     def get_page(self, mode: int, segment: int) -> tuple[int, int]:
@@ -190,10 +222,7 @@ class Pages:
             return self._refuse(p.ERR_WRITE_PROTECTED, "the reference page (flash) is never written")
         if src_page == dst_page:
             return 0
+        if self.ecu_page == WORKING_PAGE and self.binding.commit(self.pages[src_page]) != 0:
+            return self._refuse(p.ERR_GENERIC, "the firmware refused the copied page")
         self.pages[WORKING_PAGE][:] = self.pages[src_page]
-        if self.ecu_page == WORKING_PAGE:
-            self.binding.apply(self._writable_values(self.pages[WORKING_PAGE]))
         return 0
-
-    def _writable_values(self, page) -> dict[str, tuple]:
-        return {f.name: self.values(page, f) for f in self.region.fields if f.name in self.binding.writable}

@@ -20,9 +20,10 @@ move (an A2L a user keeps must stay valid): new fields go after the last one of 
 from __future__ import annotations
 
 from firmware_py import constants as fw_constants
+from firmware_py.calibration import reference
 from firmware_py.controller import MODE_NAMES
 from firmware_py.hal import ADC_CHANNELS, ADC_MAX_COUNT, DIGIPOT_CODE_MAX, DIGIPOT_CODE_MIN
-from hil.xcp.calibration import REFERENCE_ONLY, Binding, Pages, Rule
+from hil.xcp.calibration import Binding, Pages, Rule
 from hil.xcp.memory import FLOAT32_MAX, IDENTICAL, AddressMap, Axis, Compu, Field, Region, layout
 
 CONTROLLER_BASE = 0x0001_0000
@@ -139,7 +140,7 @@ def _index_axis(name: str, n: int) -> Axis:
 # (name, constant, A2L type, kind, dims innermost first, compu, limits (None: the type's), text)
 def calibration_items(g) -> list[tuple]:
     v_hard = float(g.EM_OV_HARD_V)
-    nb, ns = int(g.GT_BINS), int(g.GT_SUBSETS)
+    nb, ns, nm = int(g.GT_BINS), int(g.GT_SUBSETS), int(g.MODE_COUNT)
     adc = (0, ADC_MAX_COUNT)
     return [
         # the energy manager's thresholds: within 0 V and the bank's rating (EM_OV_HARD_V)
@@ -162,11 +163,11 @@ def calibration_items(g) -> list[tuple]:
          "an input stale for more than this many ticks is a fault"),
         ("FAULT_RECOVER_TICKS", "SLONG", "VALUE", (1,), TICKS, (1.0, 60000.0),
          "a fault bit clears after this many ticks without its condition"),
-        ("V_GUARD_M_S", "FLOAT32_IEEE", "VALUE", (1,), Compu("CM_MeterPerSecond", unit="m/s"), (0.0, 1.0),
+        ("V_GUARD_M_S", "FLOAT32_IEEE", "VALUE", (1,), Compu("CM_MeterPerSecond", unit="m/s"), (0.001, 1.0),
          "the law's guard: below it the relative velocity used is this one"),
         ("DIGIPOT_PASSIVE_CODE", "UBYTE", "VALUE", (1,), IDENTICAL, (float(DIGIPOT_CODE_MIN), float(DIGIPOT_CODE_MAX)),
          "the passive digipot code (safe state and POLICY_PASSIVE)"),
-        ("EST_MAX_RESIDUAL_M", "FLOAT32_IEEE", "VALUE", (1,), Compu("CM_Meter", unit="m"), (0.0, 1.0),
+        ("EST_MAX_RESIDUAL_M", "FLOAT32_IEEE", "VALUE", (1,), Compu("CM_Meter", unit="m"), (0.0001, 1.0),
          "estimator: a deflection residual above this counts toward the estimator fault"),
         ("EST_RESIDUAL_TICKS", "SLONG", "VALUE", (1,), TICKS, (1.0, 60000.0),
          "estimator: this many consecutive large residuals are a fault"),
@@ -185,7 +186,8 @@ def calibration_items(g) -> list[tuple]:
         ("ADC_STUCK_TICKS", "SLONG", "VAL_BLK", (ADC_CHANNELS,), TICKS, (0.0, 60000.0),
          "per channel: the same count for this many ticks is a stuck sensor (0: no check)"),
         # the gain tables by speed (docs/firmware.md): one bin per speed of the uniform grid
-        ("GT_K", "FLOAT32_IEEE", "MAP", (5, nb), IDENTICAL, None, "LQR gain K by speed bin (F = -K x)"),
+        ("GT_MODE_K", "FLOAT32_IEEE", "CUBOID", (5, nb, nm), IDENTICAL, None,
+         "LQR gain K [mode][bin][state] of each drive mode by speed bin (F = -K x)"),
         ("GT_BD", "FLOAT32_IEEE", "MAP", (5, nb), IDENTICAL, None, "discrete input matrix Bd by speed bin"),
         ("GT_AD", "FLOAT32_IEEE", "CUBOID", (5, 5, nb), IDENTICAL, None,
          "discrete state matrix Ad [bin][row][column] by speed bin"),
@@ -201,6 +203,8 @@ def calibration_items(g) -> list[tuple]:
 def _axes(g, kind: str, dims: tuple[int, ...]) -> tuple[Axis, ...]:
     if kind == "MAP":
         return (_index_axis("state", dims[0]), _speed_axis(g))
+    if kind == "CUBOID" and dims[2] != int(g.GT_BINS):
+        return (_index_axis("state", dims[0]), _speed_axis(g), _index_axis("mode", dims[2]))
     if kind == "CUBOID":
         inner = "column" if dims[1] == dims[0] else "state"
         middle = "row" if dims[1] == dims[0] else "subset"
@@ -209,11 +213,18 @@ def _axes(g, kind: str, dims: tuple[int, ...]) -> tuple[Axis, ...]:
 
 
 def calibration_fields(g) -> list[Field]:
-    out, at = [], 0
-    for name, dtype, kind, dims, compu, limits, text in calibration_items(g):
-        f = Field(name, at, dtype, text, kind=kind, dims=dims, compu=compu, limits=limits, axes=_axes(g, kind, dims))
-        at = (at + f.size + 3) // 4 * 4
-        out.append(f)
+    """The characteristics at the offsets of the firmware's calibration structure
+    (firmware_py.calibration, C eha_cal_t): the segment is that structure byte for byte."""
+    cal = reference(g)
+    items = calibration_items(g)
+    names = [name.lower() for name, *_ in items]
+    if names != [name for name, _code, _n in cal.layout]:
+        raise ValueError(f"the calibration segment's characteristics {names} are not the firmware's calibration "
+                         f"structure {[n for n, _c, _k in cal.layout]}")
+    out = []
+    for name, dtype, kind, dims, compu, limits, text in items:
+        out.append(Field(name, cal.offset[name.lower()], dtype, text, kind=kind, dims=dims, compu=compu,
+                         limits=limits, axes=_axes(g, kind, dims)))
     return out
 
 
@@ -254,7 +265,7 @@ def epk_text(g) -> str:
     return f"EHA params {g.PARAM_HASH} calibration {g.CALIBRATION_HASH} design {g.DESIGN_HASH}"
 
 
-def eha_map(g=fw_constants, binding: Binding = REFERENCE_ONLY) -> tuple[AddressMap, Pages]:
+def eha_map(g=fw_constants, binding: Binding | None = None) -> tuple[AddressMap, Pages]:
     """The map and the calibration pages for a controller built from constants module `g`."""
     cal_fields = calibration_fields(g)
     epk = tuple(epk_text(g).encode("ascii"))

@@ -146,6 +146,7 @@ class XcpSlave:
         other thread of its process competes with the loop for the interpreter during a run."""
         with self.lock:
             self.controller = controller
+            self.pages.attach(controller)
             self.session = session
             self.lossless = bool(lossless)
             self.inline_send = bool(inline_send)

@@ -257,15 +257,16 @@ def test_internal_fault_and_reset_on_the_target_match_the_python_tick(target):
 
 def _perturbed_header() -> tuple[str, str]:
     """The generated header with the first LQ gain of the table the tick uses, per drive mode
-    (EHA_GT_MODE_K), 0.1 % larger wherever it has the first bin's value: (header, what)."""
+    (gt_mode_k of the reference page), 0.1 % larger wherever it has the first bin's value:
+    (header, what)."""
     text = render_header()
-    start = text.index("EHA_GT_MODE_K[")
+    start = text.index(".gt_mode_k = {")
     m = re.compile(r"\{(-?[0-9.e+-]+)f,").search(text, start)
     old = m.group(1)
     new = repr(struct.unpack("<f", struct.pack("<f", float(old) * 1.001))[0])
-    block_end = text.index("};", start)
+    block_end = text.index("\n    .gt_bd = ", start)
     block = text[start:block_end].replace("{" + old + "f,", "{" + new + "f,")
-    return text[:start] + block + text[block_end:], f"EHA_GT_MODE_K[*][*][0] {old} -> {new}"
+    return text[:start] + block + text[block_end:], f"gt_mode_k[*][*][0] {old} -> {new}"
 
 
 def test_an_image_with_one_perturbed_constant_is_caught_naming_the_first_difference(pil_image, tmp_path):

@@ -8,7 +8,6 @@ names for each refusal (docs/xcp.md#calibration), and the A2L as the parser read
 
 from __future__ import annotations
 
-import math
 import re
 import struct
 import threading
@@ -21,7 +20,6 @@ from firmware_py import constants as g
 from firmware_py.controller import MODE_NAMES, Controller
 from firmware_py.hal import HAL_OK, HAL_STALE
 from hil.xcp import XcpEndpoint
-from hil.xcp.calibration import Binding
 from tools.cli import main as eha
 
 ERR_OUT_OF_RANGE, ERR_WRITE_PROTECTED, ERR_ACCESS_DENIED = 0x22, 0x23, 0x24
@@ -231,20 +229,6 @@ def test_a_command_waits_for_the_tick_boundary(endpoint):
     assert struct.unpack("<I", result["v"])[0] == 41
 
 
-class _EnergyManagerOnWorkingPage(Binding):
-    """The binding a build gets with its calibration structure (issue 25 item 1): the energy
-    manager's thresholds read from the page it is given. Here it keeps what reached it."""
-
-    writable = frozenset({"EM_CHARGE_AT_V", "EM_DISCHARGE_AT_V", "EM_OV_CUT_V"})
-    reads_working_page = True
-
-    def __init__(self) -> None:
-        self.applied: list[dict] = []
-
-    def apply(self, values: dict) -> None:
-        self.applied.append(dict(values))
-
-
 def _down(x, address: int, data: bytes) -> int:
     x.setMta(address)
     try:
@@ -254,80 +238,119 @@ def _down(x, address: int, data: bytes) -> int:
     return 0
 
 
-def test_refused_downloads_have_their_code_and_change_nothing(endpoint):
-    """Today's builds read their calibration as constants: every write is refused."""
-    ctl = Controller()
+def _cal_value(ctl, amap, name: str) -> float:
+    """The value the firmware's tick reads (its calibration page, either build)."""
+    f = amap.field(name)
+    return struct.unpack_from("<f", ctl.calibration_bytes(), f.offset)[0]
+
+
+def test_refused_downloads_have_their_code_and_change_nothing(endpoint, build):
+    ctl = _controller(build)
     endpoint.slave.attach(ctl, None)
     amap = endpoint.slave.amap
     dis = amap.address_of("EM_DISCHARGE_AT_V")
     f85 = struct.pack("<f", 8.5)
+    reference = ctl.calibration_bytes()
     with master(endpoint.server.port) as x:
         before = _fetch(x, amap.by_name["calibration"].base, amap.by_name["calibration"].size)
+        assert before == reference                                             # the segment is the structure
         assert _down(x, dis, f85) == ERR_WRITE_PROTECTED                      # the reference page
         x.setCalPage(0x02, 0, 1)                                               # the master on the working page
         assert x.getCalPage(0x02, 0) == 1
-        assert _down(x, dis, f85) == ERR_WRITE_PROTECTED                      # a constant in this build
         assert _down(x, amap.address_of("DigipotCode"), b"\x00") == ERR_WRITE_PROTECTED  # a measurement
         assert _down(x, 0x0100_0000, f85) == ERR_ACCESS_DENIED                # outside the map
         with pytest.raises(XcpResponseError) as exc:
-            x.setCalPage(0x01, 0, 1)                                           # the firmware cannot run on it
-        assert error_code(exc.value) == ERR_PAGE_NOT_VALID
-        with pytest.raises(XcpResponseError) as exc:
             x.copyCalPage(0, 1, 0, 0)                                          # flash is never written
         assert error_code(exc.value) == ERR_WRITE_PROTECTED
-        assert x.identifier(0x81).startswith("ERR_WRITE_PROTECTED")
+        with pytest.raises(XcpResponseError) as exc:
+            x.setCalPage(0x01, 0, 2)                                           # no such page
+        assert error_code(exc.value) == ERR_PAGE_NOT_VALID
+        assert x.identifier(0x81).startswith("ERR_PAGE_NOT_VALID")
         for page in (0, 1):
             x.setCalPage(0x02, 0, page)
             assert _fetch(x, amap.by_name["calibration"].base, amap.by_name["calibration"].size) == before
         assert x.getCalPage(0x01, 0) == 0
     assert endpoint.slave.pages.writes == 0
+    assert ctl.calibration_bytes() == reference
 
 
-def test_working_page_limits_and_the_whole_set_check():
-    binding = _EnergyManagerOnWorkingPage()
-    ep = XcpEndpoint.serve("127.0.0.1", 0, binding=binding)
-    try:
-        amap = ep.slave.amap
-        ep.slave.attach(Controller(), None)
-        charge, dis, cut = (amap.address_of(n) for n in ("EM_CHARGE_AT_V", "EM_DISCHARGE_AT_V", "EM_OV_CUT_V"))
+class BankHal(BenchHal):
+    """BenchHal with the supercap bank held near `volts` (its count dithered by a few LSB)."""
 
-        def upload_f(x, a):
-            return struct.unpack("<f", x.shortUpload(4, a))[0]
+    def __init__(self, volts: float) -> None:
+        super().__init__()
+        self.sc = round(volts / g.ADC_UNIT_PER_COUNT[3] + g.ADC_ZERO_COUNT[3])
 
-        with master(ep.server.port) as x:
-            x.setCalPage(0x02, 0, 1)
-            # outside its limits (0 V .. the bank's rating EM_OV_HARD_V), NaN included
-            assert _down(x, dis, struct.pack("<f", g.EM_OV_HARD_V + 0.5)) == ERR_OUT_OF_RANGE
-            assert _down(x, dis, struct.pack("<f", math.nan)) == ERR_OUT_OF_RANGE
-            # within its limits but the set breaks charge < discharge < cut
-            assert _down(x, dis, struct.pack("<f", g.EM_OV_CUT_V + 0.1)) == ERR_GENERIC
-            assert _down(x, charge, struct.pack("<f", g.EM_DISCHARGE_AT_V + 0.5)) == ERR_GENERIC
-            assert "EM_CHARGE_AT_V < EM_DISCHARGE_AT_V" in x.identifier(0x81)
-            # half a float is not a value
-            assert _down(x, dis, b"\x00\x00") == ERR_ACCESS_DENIED
-            assert upload_f(x, dis) == g.EM_DISCHARGE_AT_V and ep.slave.pages.writes == 0
-            assert binding.applied == []
-            # accepted on the working page; the firmware sees it once it runs on that page
-            assert _down(x, dis, struct.pack("<f", 8.5)) == 0
-            assert upload_f(x, dis) == 8.5
-            assert binding.applied == []
-            x.setCalPage(0x01, 0, 1)
-            assert binding.applied[-1]["EM_DISCHARGE_AT_V"] == (8.5,)
-            # the over-voltage cut stays above its recovery voltage (10 V): at it, the set is refused
-            assert _down(x, cut, struct.pack("<f", g.EM_OV_RECOVER_V)) == ERR_GENERIC
-            assert _down(x, cut, struct.pack("<f", 10.25)) == 0
-            assert binding.applied[-1] == {"EM_OV_CUT_V": (10.25,)}
-            # back to the reference page: the firmware gets the flash values again
-            x.setCalPage(0x01, 0, 0)
-            assert binding.applied[-1]["EM_DISCHARGE_AT_V"] == (g.EM_DISCHARGE_AT_V,)
-            x.setCalPage(0x02, 0, 0)
-            assert upload_f(x, dis) == g.EM_DISCHARGE_AT_V
-            # the working page back to the reference
-            x.copyCalPage(0, 0, 0, 1)
-            x.setCalPage(0x02, 0, 1)
-            assert upload_f(x, dis) == g.EM_DISCHARGE_AT_V and upload_f(x, cut) == g.EM_OV_CUT_V
-    finally:
-        ep.close()
+    def read_adc(self, counts) -> int:
+        super().read_adc(counts)
+        counts[3] = self.sc + self.k % 5 - 2
+        return HAL_OK
+
+
+def test_download_of_the_discharge_threshold_moves_the_energy_manager(endpoint, build):
+    """9 V -> 8.5 V with the bank at 8.7 V: from the next tick the energy manager compares with
+    8.5 V; B switches on after the debounce and the dead time; back on the reference page the
+    firmware compares with 9 V again. Refused writes change nothing."""
+    from firmware_py.controller import EM_CHARGE, EM_DISCHARGE
+
+    ctl = _controller(build)
+    ep = endpoint
+    ep.slave.attach(ctl, None)
+    amap = ep.slave.amap
+    hal = BankHal(8.7)
+    dis, charge = amap.address_of("EM_DISCHARGE_AT_V"), amap.address_of("EM_CHARGE_AT_V")
+    k = 0
+
+    def run(n: int) -> list[tuple[int, int, int]]:
+        nonlocal k
+        out = []
+        for _ in range(n):
+            ep.slave.begin_tick()
+            ctl.tick(hal)
+            ep.slave.end_tick(k, k * 1000)
+            out.append((ctl.em_state, int(ctl.gate_a), int(ctl.gate_b)))
+            k += 1
+        return out
+
+    with master(ep.server.port) as x:
+        start = run(30)
+        assert start[-1] == (EM_CHARGE, 1, 0) and ctl.fault == 0       # 8.7 V < 9 V: charging
+        x.setCalPage(0x03, 0, 1)                                          # master and firmware on the working page
+        assert x.getCalPage(0x01, 0) == 1 and x.getCalPage(0x02, 0) == 1
+        assert run(20)[-1] == (EM_CHARGE, 1, 0)                           # the working page is the reference's copy
+        # refused: out of its limits (above the bank's rating), and a set with discharge below charge
+        assert _down(x, dis, struct.pack("<f", g.EM_OV_HARD_V + 0.5)) == ERR_OUT_OF_RANGE
+        assert _down(x, dis, struct.pack("<f", g.EM_CHARGE_AT_V - 0.5)) == ERR_GENERIC
+        assert "EM_CHARGE_AT_V < EM_DISCHARGE_AT_V < EM_OV_CUT_V" in x.identifier(0x81)
+        assert _cal_value(ctl, amap, "EM_DISCHARGE_AT_V") == 9.0 and ep.slave.pages.writes == 0
+        assert run(20)[-1] == (EM_CHARGE, 1, 0)
+        # accepted: the firmware reads 8.5 V from the next tick on
+        assert _down(x, dis, struct.pack("<f", 8.5)) == 0
+        assert _cal_value(ctl, amap, "EM_DISCHARGE_AT_V") == 8.5
+        after = run(12)
+        # the design (docs/firmware.md, energy manager): the threshold held for the debounce
+        # ticks, the last of them already both off, then both off for the dead time in all;
+        # B on the tick after
+        debounce, dead = g.EM_DEBOUNCE_TICKS, g.EM_DEAD_TICKS
+        first_b = next(i for i, (_s, _a, b) in enumerate(after) if b)
+        assert first_b == debounce - 1 + dead
+        assert [a for _s, a, _b in after[:debounce - 1]] == [1] * (debounce - 1)       # still charging
+        assert after[debounce - 1:first_b] == [(after[debounce - 1][0], 0, 0)] * dead  # the dead time
+        assert all(s == EM_DISCHARGE and (a, b) == (0, 1) for s, a, b in after[first_b:])
+        # back to the reference page: 9 V again (a cold start at 8.7 V charges and stays there)
+        x.setCalPage(0x01, 0, 0)
+        assert _cal_value(ctl, amap, "EM_DISCHARGE_AT_V") == 9.0
+        ctl.reset()
+        assert run(40)[-1] == (EM_CHARGE, 1, 0)
+        # the working page keeps 8.5 V for the master; COPY_CAL_PAGE puts the reference back
+        x.setCalPage(0x02, 0, 1)
+        assert struct.unpack("<f", x.shortUpload(4, dis))[0] == 8.5
+        x.copyCalPage(0, 0, 0, 1)
+        assert struct.unpack("<f", x.shortUpload(4, dis))[0] == 9.0
+        # the over-voltage cut stays above its recovery voltage
+        assert _down(x, amap.address_of("EM_OV_CUT_V"), struct.pack("<f", g.EM_OV_RECOVER_V)) == ERR_GENERIC
+        assert _down(x, charge, b"\x00\x00") == ERR_ACCESS_DENIED                # half a float
+    assert ctl.fault == 0
 
 
 def test_identification(endpoint, tmp_path):

@@ -11,7 +11,7 @@ import pytest
 from firmware_py import constants as C
 from firmware_py.controller import Controller
 from tools.commands.export import HEADER_NAME, SCENARIOS, render_header
-from tools.firmware.export import VECTOR_COLUMNS, read_vectors
+from tools.firmware.export import FIRMWARE_C_DIR, VECTOR_COLUMNS, read_vectors
 
 # the golden vectors are the firmware's (tests/firmware/golden, read by the C tests too)
 GOLDEN = Path(__file__).resolve().parents[2] / "firmware" / "golden"
@@ -66,12 +66,13 @@ def test_header_compiles_with_gcc_c99_wall_werror(tmp_path, gcc):
     (tmp_path / HEADER_NAME).write_text(render_header(), encoding="utf-8")
     src = tmp_path / "use.c"
     src.write_text('#include "eha_firmware.h"\n'
-                   "float first_gain(void) { return EHA_GT_K[0][0] + EHA_ADC_ZERO_COUNT[EHA_ADC_DEFLECTION]; }\n"
-                   "unsigned passive(void) { return EHA_DIGIPOT_PASSIVE_CODE + EHA_FAULT_INTERNAL; }\n",
+                   "float first_gain(void) { return EHA_CAL_REFERENCE.gt_mode_k[EHA_MODE_BALANCED][0][0]\n"
+                   "    + EHA_CAL_REFERENCE.adc_zero_count[EHA_ADC_DEFLECTION]; }\n"
+                   "unsigned passive(void) { return EHA_CAL_REFERENCE.digipot_passive_code + EHA_FAULT_INTERNAL; }\n",
                    encoding="utf-8")
     for target in (["-x", "c", str(tmp_path / HEADER_NAME)], [str(src)]):
         r = subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path),
-                            *target], capture_output=True, text=True)
+                            "-I", str(FIRMWARE_C_DIR), *target], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
 
 
