@@ -119,7 +119,7 @@ def firmware_build_id() -> str:
     constants (what a flashed image's build id stands for)."""
     root = Path(fw_constants.__file__).resolve().parent
     h = hashlib.sha256()
-    for name in ("controller.py", "hal.py", "constants.py"):
+    for name in ("controller.py", "calibration.py", "hal.py", "constants.py"):
         h.update(name.encode() + b"\0" + (root / name).read_bytes())
     return h.hexdigest()[:16]
 

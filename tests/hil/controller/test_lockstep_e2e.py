@@ -74,8 +74,9 @@ def frames_sha256(frames) -> str:
 # firmware that rides a clip, EHA_STATUS.AdcClipped) moved both, and so did the shipped table
 # becoming the tuning study's balanced design on the inertia model (docs/tuning.md). The drive
 # modes moved both: the plant's EHA_VEHICLE frame every 100 steps, EHA_STATUS's ActiveMode and
-# ModeFading, and the design file's hash (mode_fade_ticks).
-SEED11_LOG_SHA256 = "22cc15c15ace45f25c7d1c17422d152fd2082d4873f5d3f7675c5ea7647d4f19"
+# ModeFading, and the design file's hash (mode_fade_ticks). The calibration structure moved the
+# HELLO frame only: the firmware build id hashes the firmware's sources, calibration.py among them.
+SEED11_LOG_SHA256 = "fdc2978211472283064e68bf9be5ff902111edad8c24f98d37f2ccf5b6e95862"
 SEED11_LOG_WITHOUT_HELLO_SHA256 = "12998620c3176178443646e54116d75046963216f8cf1952fb818bd6430d0a5d"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 

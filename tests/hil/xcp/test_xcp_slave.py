@@ -407,3 +407,26 @@ def test_the_a2l_if_data_is_what_the_slave_answers(tmp_path, capfd, endpoint):
             assert x.upload(ev.eventChannelNameLength).decode() == name  # the MTA: the event's name
             assert (ev.eventChannelTimeCycle, ev.eventChannelPriority, kind) == (cycle, priority, "DAQ")
             assert unit == 6 and ev.eventChannelTimeUnit == "EVENT_CHANNEL_TIME_UNIT_1MS"
+
+
+def test_the_target_image_runs_its_reference_page_only(endpoint, pil_image):
+    """The Cortex-M4F image on the emulator has the structure in its RAM, but the host link does
+    not write it: while it is attached, the firmware cannot be put on the working page and
+    every DOWNLOAD is refused."""
+    from hil.controller import pil
+
+    target = pil.PilTarget(pil_image)
+    try:
+        ctl = pil.PilController(policy=0, target=target)
+        endpoint.slave.attach(ctl, None)
+        amap = endpoint.slave.amap
+        with master(endpoint.server.port) as x:
+            x.setCalPage(0x02, 0, 1)
+            assert _down(x, amap.address_of("EM_DISCHARGE_AT_V"), struct.pack("<f", 8.5)) == ERR_WRITE_PROTECTED
+            with pytest.raises(XcpResponseError) as exc:
+                x.setCalPage(0x01, 0, 1)
+            assert error_code(exc.value) == ERR_PAGE_NOT_VALID
+            assert x.getCalPage(0x01, 0) == 0
+        assert endpoint.slave.pages.writes == 0
+    finally:
+        target.close()
