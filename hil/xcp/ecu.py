@@ -19,6 +19,8 @@ move (an A2L a user keeps must stay valid): new fields go after the last one of 
 
 from __future__ import annotations
 
+import hashlib
+
 from firmware_py import constants as fw_constants
 from firmware_py.calibration import reference
 from firmware_py.controller import MODE_NAMES
@@ -261,8 +263,11 @@ EHA_RULES = _rules()
 
 def epk_text(g) -> str:
     """The EPK (the A2L's ECU program identifier, also at ADDR_EPK): the hashes of the parameter
-    set, calibration and design the constants were generated from, which both builds share."""
-    return f"EHA params {g.PARAM_HASH} calibration {g.CALIBRATION_HASH} design {g.DESIGN_HASH}"
+    set, calibration and design the constants were generated from, which both builds share, and
+    of the calibration structure's layout (its fields, types and sizes: an A2L of another
+    layout has another EPK)."""
+    layout = hashlib.sha256(repr(reference(g).layout).encode("ascii")).hexdigest()[:8]
+    return f"EHA params {g.PARAM_HASH} calibration {g.CALIBRATION_HASH} design {g.DESIGN_HASH} layout {layout}"
 
 
 def eha_map(g=fw_constants, binding: Binding | None = None) -> tuple[AddressMap, Pages]:

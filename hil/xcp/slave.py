@@ -26,6 +26,7 @@ slave's map generates, type 0x81 the reason of the last refused calibration writ
 
 from __future__ import annotations
 
+import hashlib
 import struct
 import threading
 from dataclasses import dataclass, field
@@ -551,5 +552,10 @@ class XcpSlave:
 
     # -- what a session record carries -------------------------------------------------------------
     def record(self) -> dict:
+        pages = self.pages
         return {**self.xcp_stats.to_dict(), "a2l": self.a2l_name, "a2l_sha256": self.a2l_hash,
-                "calibration_writes": self.pages.writes, "queue_capacity_dtos": self.queue.capacity}
+                "calibration_writes": pages.writes, "queue_capacity_dtos": self.queue.capacity,
+                # the page the firmware read at the end (0 reference, 1 working) and the working
+                # page's hash, so a record says which calibration its figures came from
+                "ecu_page": pages.ecu_page,
+                "working_page_sha256": hashlib.sha256(bytes(pages.pages[1])).hexdigest()}
