@@ -213,3 +213,28 @@ def test_ctypes_binding_keeps_the_page_in_use_when_a_set_is_refused(c_controller
     assert ctl.set_calibration(bad) == -1
     assert ctl._page_in_use == in_use and ctl.calibration_bytes() == good.to_bytes()
     assert ctypes.sizeof(ctl._pages[0]) == reference(g).size
+
+
+def test_a_page_without_stuck_checks_judges_no_channel_frozen(c_controller):
+    """With no channel noise-checked (every stuck_ticks 0), a converter repeating every count
+    is not a hung converter: there is no channel whose noise should have moved. Under the
+    reference page the same input is FAULT_ADC_STUCK after FAULT_STALE_TICKS samples."""
+    from firmware_py.controller import FAULT_ADC_STUCK
+
+    page = reference(g).copy()
+    for i in range(len(page.adc_stuck_ticks)):
+        page.adc_stuck_ticks[i] = 0
+    counts = [2047, 2047, 2047, 2300, 2047]
+    runs = {}
+    for name, cal in (("reference", None), ("no stuck checks", page)):
+        ctls = (Controller(), c_controller())
+        for ctl in ctls:
+            assert ctl.set_calibration(cal) == 0
+        faults = []
+        for _ in range(g.FAULT_STALE_TICKS + 5):
+            out = [ctl.step(0, counts, 0, 2000) for ctl in ctls]
+            assert out[0] == out[1]
+            faults.append(out[0])
+        runs[name] = faults
+    assert runs["reference"][-1] & FAULT_ADC_STUCK
+    assert not any(f & FAULT_ADC_STUCK for f in runs["no stuck checks"])

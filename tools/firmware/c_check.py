@@ -376,12 +376,6 @@ def pil(cflags: list[str], report: dict) -> None:
 # MC/DC conditions the tests cannot cover, each with its reason (docs/firmware-arithmetic.md,
 # "Coverage that cannot be reached"): keyed by the function and the condition's source text.
 MCDC_UNCOVERED: dict[tuple[str, str], str] = {
-    ("is_finite", "d <= DBL_MAX"):
-        "its independence pair needs d = +inf; is_finite sees the digipot code of a resistance clamped to "
-        "[R_MIN, R_MAX] and the speed bin of a count, finite or NaN, never +inf",
-    ("adc_checks", "noisy_any != 0"):
-        "decided by the constants: three channels are noise-checked (EHA_ADC_STUCK_TICKS), so noisy_any is "
-        "never 0 when the test runs",
     ("fault_manager", "(gates & GATE_B) == 0u"):
         "the interlock's both-gates case: the energy manager never asks for both gates, so GATE_B is never set "
         "where GATE_A is",
