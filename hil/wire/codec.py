@@ -22,6 +22,12 @@ the errors, so the fast path adds no behaviour of its own: the same bytes, value
 exceptions (tests/hil/wire/test_codec_compiled.py holds both against cantools).
 
 The frame set (ids, rates, directions) is documented in the DBC comments.
+
+XCP on CAN shares the bus (docs/xcp.md#xcp-on-can): the DBC's network attributes
+`XcpCanIdMaster` and `XcpCanIdSlave` (defaults 0x7F0 and 0x7F1 where a DBC has none) name its
+identifiers, `xcp_can_ids`. Their frames carry no E2E protection and are no message of the DBC:
+`is_xcp(frame)` tells a receiver to pass them on (to the slave, or past the plant) instead of
+counting them as unknown frames; `decode` still refuses them.
 """
 
 from __future__ import annotations
@@ -42,6 +48,10 @@ from eha_common.errors import InputError
 from hil.wire.e2e import _CRC8_TABLE, COUNTER_MODULO, CRC8_INIT, e2e_crc
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "eha.dbc"  # hil/eha.dbc: its path is a contract
+
+
+DEFAULT_XCP_CAN_IDS = (0x7F0, 0x7F1)  # (master -> slave, slave -> master) where the DBC names none
+XCP_ID_ATTRIBUTES = ("XcpCanIdMaster", "XcpCanIdSlave")
 
 
 class FrameError(InputError):
@@ -132,7 +142,8 @@ class FrameCodec:
         and the message.
     """
 
-    def __init__(self, dbc_path: str | Path = DBC_PATH, *, compiled: bool = True) -> None:
+    def __init__(self, dbc_path: str | Path = DBC_PATH, *, compiled: bool = True,
+                 xcp_can_ids: tuple[int, int] | None = None) -> None:
         self.dbc_path = Path(dbc_path)
         # the identity of the layout both ends must share: HIL_HELLO carries it at start
         try:
@@ -151,6 +162,8 @@ class FrameCodec:
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
             self._messages[spec.name] = msg
+        self.xcp_can_ids = self._xcp_ids(xcp_can_ids)
+        self._xcp_ids_set = frozenset(self.xcp_can_ids)
         self._layouts: dict[str, tuple[_Field, ...] | None] = {
             m.name: (_compile_layout(m) if compiled else None) for m in self.db.messages}
         # the hot paths' plans, flat tuples (no attribute lookups in the loops); only for
@@ -161,6 +174,27 @@ class FrameCodec:
             if layout is not None:
                 spec = self._by_name[name]
                 self._encode_plans[name], self._decode_plans[spec.frame_id] = _plans(spec, layout)
+
+    def _xcp_ids(self, given: tuple[int, int] | None) -> tuple[int, int]:
+        """XCP on CAN's (master, slave) identifiers: `given`, else the DBC's network attributes,
+        else DEFAULT_XCP_CAN_IDS; InputError when they are not two distinct 11-bit ids outside
+        the DBC's messages."""
+        if given is None:
+            attrs = self.db.dbc.attributes if self.db.dbc is not None else {}
+            given = tuple(int(attrs[a].value) if a in attrs else d
+                          for a, d in zip(XCP_ID_ATTRIBUTES, DEFAULT_XCP_CAN_IDS))
+        ids = tuple(int(i) for i in given)
+        where = f"{self.dbc_path}: XCP on CAN identifiers {', '.join(f'0x{i:X}' for i in ids)}"
+        if len(ids) != 2 or ids[0] == ids[1] or not all(0 <= i <= 0x7FF for i in ids):
+            raise InputError(f"{where}: two distinct 11-bit identifiers (0..0x7FF) expected")
+        taken = [f"0x{i:03X} ({self._by_id[i].name})" for i in ids if i in self._by_id]
+        if taken:
+            raise InputError(f"{where}: {', '.join(taken)} is a message of the DBC")
+        return ids  # type: ignore[return-value]
+
+    def is_xcp(self, frame: can.Message) -> bool:
+        """Whether `frame` is XCP on CAN traffic (a classic 11-bit frame on one of xcp_can_ids)."""
+        return frame.arbitration_id in self._xcp_ids_set and not frame.is_extended_id
 
     def _spec_of(self, msg) -> MessageSpec:
         crc_name, counter_name = f"{msg.name}_CRC", f"{msg.name}_Counter"

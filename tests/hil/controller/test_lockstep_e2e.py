@@ -74,8 +74,10 @@ def frames_sha256(frames) -> str:
 # firmware that rides a clip, EHA_STATUS.AdcClipped) moved both, and so did the shipped table
 # becoming the tuning study's balanced design on the inertia model (docs/tuning.md). The drive
 # modes moved both: the plant's EHA_VEHICLE frame every 100 steps, EHA_STATUS's ActiveMode and
-# ModeFading, and the design file's hash (mode_fade_ticks).
-SEED11_LOG_SHA256 = "22cc15c15ace45f25c7d1c17422d152fd2082d4873f5d3f7675c5ea7647d4f19"
+# ModeFading, and the design file's hash (mode_fade_ticks). The DBC's XCP on CAN identifiers (its
+# network attributes XcpCanIdMaster, XcpCanIdSlave) moved the DBC hash HIL_HELLO carries, and so
+# the log with it; the frames without HELLO did not move.
+SEED11_LOG_SHA256 = "9ff0183c3b43a22ef0832738869f867f0a001ff462ecba53b13453de7168a981"
 SEED11_LOG_WITHOUT_HELLO_SHA256 = "12998620c3176178443646e54116d75046963216f8cf1952fb818bd6430d0a5d"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
