@@ -54,14 +54,14 @@ from hil.plant.link import (
     OneLineParser,
     add_link_arguments,
     check_link_arguments,
-    open_endpoint,
+    open_link,
     out,
     serve,
     startup_failed,
     stop_server_on_signals,
 )
 from hil.transport import StreamEndpoint, TransportClosedError
-from hil.wire.codec import FrameCodec, FrameCrcError, FrameError, SignalRangeError
+from hil.wire.codec import DBC_PATH, FrameCodec, FrameCrcError, FrameError, SignalRangeError
 from hil.wire.e2e import AliveCounters, E2EChecker, accepted
 from hil.wire.log import FrameLog, log_format_of
 from hil.wire.protocol import (
@@ -128,6 +128,7 @@ class BenchServer:
         self.missed_commands = 0
         self.commands_after_end = 0
         self.daq_saturated = 0
+        self.xcp_frames = 0  # XCP on CAN frames seen on the bus (passed by, not link errors)
         self.last_e2e_errors: list[str] = []
         self.resistances: set[float] = set()
         self.fmu_error: str | None = None
@@ -226,7 +227,10 @@ class BenchServer:
             except FrameCrcError as exc:
                 self._e2e_error(str(exc))
             except FrameError as exc:
-                self.ep.stats.count_error("frame", str(exc))
+                if self.codec.is_xcp(msg):
+                    self.xcp_frames += 1  # XCP on CAN between the controller and a master: not the plant's
+                else:
+                    self.ep.stats.count_error("frame", str(exc))
             return
         try:
             frame = self.codec.decode(msg, scaling=False)
@@ -311,7 +315,8 @@ class BenchServer:
                 "sim_time_s": round(self.samples_sent * DAQ_PERIOD_S, 6), "frames_rx": st.rx_frames,
                 "frames_tx": st.tx_frames, "link_errors": dict(st.errors), "e2e_errors": self.e2e_errors,
                 "missed_commands": self.missed_commands, "commands_after_end": self.commands_after_end,
-                "daq_saturated": self.daq_saturated, "load_resistances_ohm": sorted(self.resistances),
+                "daq_saturated": self.daq_saturated, "xcp_frames": self.xcp_frames,
+                "load_resistances_ohm": sorted(self.resistances),
                 "effects": {k: v for k, v in {**asdict(self.cfg.params.effects),
                                               **asdict(self.cfg.bench)}.items() if v},
                 "segments": [asdict(s) for s in self.cfg.segments], "last_errors": list(st.last_errors),
@@ -371,7 +376,7 @@ def plant_main(argv: list[str]) -> int:
             raise BenchArgumentError("--effect: not with --plant-fmu (the FMU is the damper, effects and all)")
         fmu = fmu_from_args(args, "bench")
         server = BenchServer(BenchConfig(params, segments, args.seed, args.force_noise_n, bench, fmu),
-                             codec=FrameCodec(args.dbc) if args.dbc else None)
+                             codec=FrameCodec(args.dbc or DBC_PATH, xcp_can_ids=args.xcp_can_ids))
         if args.log:
             log_format_of(args.log)
     except FmuRunError as exc:
@@ -383,10 +388,10 @@ def plant_main(argv: list[str]) -> int:
     except OSError as exc:
         return startup_failed(exc, args.port)
     stopped_by = stop_server_on_signals(server)
-    stream = link.accept(args.accept_timeout)
+    stream = link.accept(args.accept_timeout, keep_listening=args.max_clients > 1)
     if stream is None:
         return 1
-    summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log)
+    summary = serve(server, open_link(args.transport, link, stream, args), args.log)
     if fmu is not None:
         summary["plant_fmu"] = fmu.describe()
         summary["plant_fmu_error"] = server.fmu_error

@@ -1,7 +1,8 @@
 """The plant process's side of the link, shared by its modes (hil.plant.server's road modes
 and hil.plant.bench_mode's force test): the common flags, the listener on 127.0.0.1 or a pty pair,
 the stdout protocol (`PORT` / `PTY`, `CONNECTED`, `STOPPED {json}`), the endpoint for a
-transport kind and the serve loop with its log, and the exit-2 line of a failed start."""
+transport kind (on a TCP port: the small bus of hil.plant.bus, the controller first, further
+clients joining) and the serve loop with its log, and the exit-2 line of a failed start."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import tty
 from eha_common.errors import InputError
 from hil.host.pollwait import HOST, WAIT_MODES
 from hil.host.stopping import STOP_SIGNALS
+from hil.plant.bus import DEFAULT_MAX_CLIENTS, MAX_CLIENTS_LIMIT, PlantBus
 from hil.plant.slcan import SlcanEndpoint
 from hil.plant.socketcand import SocketcandEndpoint
 from hil.transport import (
@@ -60,6 +62,13 @@ def add_link_arguments(ap: argparse.ArgumentParser) -> None:
                     help="waiting for a command: poll while a core is spare (adaptive), always poll, or block")
     ap.add_argument("--no-slcan-ack", action="store_true",
                     help="answer SLCAN transmits with a bare CR (LAWICEL auto poll off) instead of z CR")
+    ap.add_argument("--max-clients", type=int, default=DEFAULT_MAX_CLIENTS, metavar="N",
+                    help=f"nodes on the plant's bus at the TCP port, the controller (the first client) included "
+                         f"(default {DEFAULT_MAX_CLIENTS}, at most {MAX_CLIENTS_LIMIT}; 1: the controller alone, "
+                         f"point to point): later clients join over socketcand or SLCAN and get every frame")
+    ap.add_argument("--xcp-can-ids", default=None, metavar="MASTER,SLAVE",
+                    help="the XCP on CAN identifiers this plant lets pass (default: the DBC's XcpCanIdMaster, "
+                         "XcpCanIdSlave, else 0x7F0,0x7F1)")
 
 
 def check_link_arguments(args: argparse.Namespace) -> None:
@@ -68,12 +77,29 @@ def check_link_arguments(args: argparse.Namespace) -> None:
         raise InputError(f"--port: 0..65535 expected, got {args.port}")
     if not 0 <= args.seed <= 0xFFFF_FFFF:
         raise InputError(f"--seed: 0..4294967295 expected, got {args.seed}")
+    if not 1 <= args.max_clients <= MAX_CLIENTS_LIMIT:
+        raise InputError(f"--max-clients: 1..{MAX_CLIENTS_LIMIT} expected, got {args.max_clients}")
+    if args.xcp_can_ids is not None:
+        args.xcp_can_ids = parse_can_ids(args.xcp_can_ids, "--xcp-can-ids")
     if args.log is not None:
         try:
             log_format_of(args.log)
         except LogFormatError as exc:
             raise LogFormatError(f"--log {exc}") from None
     HOST.mode = args.wait
+
+
+def parse_can_ids(text: str, flag: str) -> tuple[int, int]:
+    """MASTER,SLAVE (hex with 0x, or decimal) as two 11-bit identifiers; InputError naming `flag`."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        ids = tuple(int(p, 0) for p in parts)
+    except ValueError:
+        ids = ()
+    if len(ids) != 2 or ids[0] == ids[1] or not all(0 <= i <= 0x7FF for i in ids):
+        raise InputError(f"{flag} {text!r}: expected MASTER,SLAVE, two distinct 11-bit CAN identifiers "
+                         f"(e.g. 0x7F0,0x7F1)")
+    return ids  # type: ignore[return-value]
 
 
 def out(line: str) -> None:
@@ -105,7 +131,19 @@ def serve(server, endpoint: StreamEndpoint, log_path: str | None, *, log_contain
         if log is not None:
             summary["log"] = str(log.close())
         endpoint.close()
+        if isinstance(endpoint, PlantBus):
+            summary["bus"] = endpoint.summary()
     return summary
+
+
+def open_link(kind: str, link: LinkListener, stream: ByteStream, args: argparse.Namespace):
+    """The endpoint the plant serves: on a TCP port with --max-clients above 1 the bus of
+    hil.plant.bus (the listener stays open for further clients), else the controller's
+    endpoint alone."""
+    endpoint = open_endpoint(kind, stream, ack_transmit=not args.no_slcan_ack)
+    if link.listener is None:
+        return endpoint
+    return PlantBus(endpoint, link.listener, max_clients=args.max_clients, ack_transmit=not args.no_slcan_ack)
 
 
 class LinkListener:
@@ -122,17 +160,23 @@ class LinkListener:
             self.listener = listen_loopback(port)
             out(f"PORT {self.listener.getsockname()[1]}")
 
-    def accept(self, timeout_s: float) -> ByteStream | None:
-        """The connected stream, or None after `STOPPED {"reason": "accept_timeout"}`."""
+    def accept(self, timeout_s: float, *, keep_listening: bool = False) -> ByteStream | None:
+        """The connected stream, or None after `STOPPED {"reason": "accept_timeout"}`. With
+        `keep_listening` the listener stays open (`self.listener`) for the bus's further
+        clients; otherwise it is closed."""
         if self.listener is not None:
+            stream = None
             try:
-                return accept_one(self.listener, timeout_s)
+                stream = accept_one(self.listener, timeout_s)
+                return stream
             except TransportError as exc:
                 print(f"plant_server: {exc}", file=sys.stderr)
                 out("STOPPED " + json.dumps({"reason": "accept_timeout"}))
                 return None
             finally:
-                self.listener.close()
+                if stream is None or not keep_listening:
+                    self.listener.close()
+                    self.listener = None
         # our slave fd keeps the pty alive until the client has it open; once its first bytes
         # arrive it is closed, so the client closing the slave reads as EIO: peer disconnected
         ready, _, _ = select.select([self.master], [], [], timeout_s)

@@ -90,7 +90,7 @@ from hil.plant.link import (
     OneLineParser,
     add_link_arguments,
     check_link_arguments,
-    open_endpoint,
+    open_link,
     out,
     positive_number,
     serve,
@@ -99,7 +99,7 @@ from hil.plant.link import (
 )
 from hil.plant.truth import TRUTH_POS, write_truth_csv
 from hil.transport import StreamEndpoint, TransportClosedError
-from hil.wire.codec import FrameCodec, FrameCrcError, FrameError, SignalRangeError
+from hil.wire.codec import DBC_PATH, FrameCodec, FrameCrcError, FrameError, SignalRangeError
 from hil.wire.e2e import COUNTER_NONE, AliveCounters, E2EChecker, accepted
 from hil.wire.log import REALTIME_CONTAINER_BYTES, FrameLog, log_format_of
 from hil.wire.protocol import (
@@ -186,6 +186,7 @@ class PlantServer:
         self.watchdog_trips = 0     # times the watchdog took over
         self.watchdog_steps = 0     # steps run in its passive state
         self.shoot_through = 0      # commands with both gates on, refused (both opened)
+        self.xcp_frames = 0         # XCP on CAN frames seen on the bus (passed by, not link errors)
         self.last_e2e_errors: collections.deque[str] = collections.deque(maxlen=16)
         self.cpu_at_start: float | None = None
         self.late_steps = 0  # real time: steps started more than one period late
@@ -302,7 +303,10 @@ class PlantServer:
             except FrameCrcError as exc:
                 self._e2e_error(str(exc))
             except FrameError as exc:
-                self.ep.stats.count_error("frame", str(exc))
+                if self.codec.is_xcp(msg):
+                    self.xcp_frames += 1  # XCP on CAN between the controller and a master: not the plant's
+                else:
+                    self.ep.stats.count_error("frame", str(exc))
 
     def _e2e_error(self, detail: str) -> None:
         self.e2e_errors += 1
@@ -480,7 +484,7 @@ class PlantServer:
                 "dbc_hash": self.codec.dbc_hash, "controller": self.controller_identity,
                 "watchdog_trips": self.watchdog_trips, "watchdog_steps": self.watchdog_steps,
                 "watchdog_after_steps": WATCHDOG_STEPS, "shoot_through": self.shoot_through,
-                "vehicle_frames": self.vehicle_frames,
+                "vehicle_frames": self.vehicle_frames, "xcp_frames": self.xcp_frames,
                 "step_lateness_us": self._lateness_us(),
                 "substeps": self.cfg.substeps if self.cfg.fmu is None else None,
                 "last_errors": list(st.last_errors),
@@ -544,7 +548,8 @@ def main(argv: list[str] | None = None) -> int:
                              fmu=fmu, drive_modes=parse_drive_modes(args.drive_mode))
         faults = PlantFaults([parse_plant_fault(f) for f in args.fault], seed=args.seed) if args.fault else None
         # the plant is built before binding: a bad road class or voltage is exit 2, not a hang
-        server = PlantServer(config, codec=FrameCodec(args.dbc) if args.dbc else None, record_truth=bool(args.truth),
+        codec = FrameCodec(args.dbc or DBC_PATH, xcp_can_ids=args.xcp_can_ids)
+        server = PlantServer(config, codec=codec, record_truth=bool(args.truth),
                              sensor_filter=faults.sensor_filter if faults else None,
                              line_noise=faults.line_noise if faults else None)
         if faults:   # the injected over-voltage reads a bank at 10.6 V with the step's ESR lift
@@ -565,11 +570,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         return startup_failed(exc, args.port)
     stopped_by = stop_server_on_signals(server)
-    stream = link.accept(args.accept_timeout)
+    stream = link.accept(args.accept_timeout, keep_listening=args.max_clients > 1)
     if stream is None:
         return 1
     applied = apply_realtime(sched) if sched.requested else None
-    summary = serve(server, open_endpoint(args.transport, stream, ack_transmit=not args.no_slcan_ack), args.log,
+    summary = serve(server, open_link(args.transport, link, stream, args), args.log,
                     log_container_bytes=REALTIME_CONTAINER_BYTES if config.mode == MODE_REALTIME else None)
     if applied is not None:
         summary["scheduling"] = applied.to_dict()

@@ -115,7 +115,7 @@ def listen_loopback(port: int = 0) -> socket.socket:
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind((LOOPBACK, port))
-    sock.listen(1)
+    sock.listen(4)  # the controller, and the plant bus's further clients (hil.plant.bus)
     return sock
 
 
