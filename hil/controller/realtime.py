@@ -351,8 +351,12 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     controller = new_controller(run.firmware, run.policy)  # a missing C build: before anything opens
     out = Path(run.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    codec = FrameCodec()
+    xcp_can = xcp if getattr(xcp, "transport", "tcp") == "can" else None  # XCP on CAN: on this session's bus
+    codec = FrameCodec(xcp_can_ids=xcp_can.ids if xcp_can is not None else None)
     link = open_transport(run.transport)
+    if xcp_can is not None:
+        cfg = run.transport
+        xcp_can.joined(f"{cfg.interface or cfg.kind}:{cfg.channel}")
     log = FrameLog(out / run.log_name, container_bytes=REALTIME_CONTAINER_BYTES)
     t0 = time.time()
     session = RealtimeSession(link, controller, codec=codec, log=log, spin_us=run.spin_us,
@@ -383,7 +387,9 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
                 session.run(run.ticks, progress=progress, stop=stop)
             finally:
                 restore(applied)
-                if xcp is not None:
+                if xcp_can is not None:
+                    xcp_can.server.send_queued()  # after the last tick: what the periods' budgets left
+                elif xcp is not None:
                     xcp.slave.end_inline_send()  # the rest goes out from the server's own thread
         finally:
             session.send_safe_state()   # the rig's last command, however the loop ended
@@ -392,6 +398,8 @@ def run_realtime(run: RealtimeRun, progress: Callable[[int], None] | None = None
     finally:
         if feed is not None:
             feed.finish()
+        if xcp_can is not None:
+            xcp_can.server.bind(None)  # the bus closes with the session
         link.close()
         log.close()
         record = {**identity, "status": status, **session.record(), "acks": session.acks,

@@ -81,13 +81,18 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     out.mkdir(parents=True, exist_ok=True)
     params = load_params(run.params)
     truth_path = out / "plant_truth.csv" if run.truth else None
-    codec = FrameCodec()
+    xcp_can = xcp if getattr(xcp, "transport", "tcp") == "can" else None  # XCP on CAN: on this session's bus
+    xcp_ids = xcp_can.ids if xcp_can is not None else None
+    codec = FrameCodec(xcp_can_ids=xcp_ids)
     proc = PlantProcess(plant_args(run.transport, ticks=run.ticks, seed=run.seed, params=run.params, road=run.road,
                                    speed_m_s=run.speed_m_s, supercap_initial_v=run.supercap_initial_v,
                                    truth=truth_path, faults=run.plant_faults, plant_fmu=run.plant_fmu,
-                                   fmu_map=run.fmu_map, drive_mode=run.drive_mode))
+                                   fmu_map=run.fmu_map, drive_mode=run.drive_mode, xcp_can_ids=xcp_ids))
     cfg = TransportConfig(kind=run.transport, channel=proc.channel_for(run.transport))
     link = open_transport(cfg)
+    if xcp_can is not None:
+        # where a master joins: the plant process's bus, over socketcand at its port
+        xcp_can.joined(f"socketcand://{proc.address}" if proc.port is not None else f"{run.transport}:{proc.url}")
     log = FrameLog(out / run.log_name)
     t0 = time.time()
     identity = {
@@ -113,6 +118,8 @@ def run_lockstep(run: LockstepRun, progress: Callable[[int], None] | None = None
     finally:
         if feed is not None:
             feed.finish()
+        if xcp_can is not None:
+            xcp_can.server.bind(None)  # the bus closes with the session
         link.close()
         log.close()
         proc.stop(10.0)

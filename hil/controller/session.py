@@ -198,6 +198,11 @@ def attach_xcp(session, xcp, *, lossless: bool, inline_send: bool = False, wait_
     tick; with `wait_s` > 0 wait that long for the master to start DAQ. Whether it did."""
     xcp.slave.attach(session.controller, session, lossless=lossless, inline_send=inline_send)
     session.xcp = xcp.slave
+    if getattr(xcp, "transport", "tcp") == "can":
+        # XCP on CAN: the master's frames come on this session's bus, so the wait receives them
+        session.attach_xcp_can(xcp.server, realtime=inline_send)
+        return session.serve_xcp_until(xcp.slave.daq_started, wait_s) if wait_s > 0 else \
+            xcp.slave.daq_started.is_set()
     return xcp.slave.daq_started.wait(wait_s) if wait_s > 0 else xcp.slave.daq_started.is_set()
 
 
@@ -235,6 +240,8 @@ class LockstepSession:
         self.live = None
         # hil.xcp.slave.XcpSlave (docs/xcp.md) or None: its lock is held through each tick, DAQ at its end
         self.xcp = None
+        # hil.xcp.can.XcpCanServer or None: XCP on CAN on this session's own bus (attach_xcp_can)
+        self.xcp_can = None
         c = self.codec
         # the DriveMode this session sends as the vehicle (None: the peer plays the vehicle)
         self.vehicle_mode = vehicle_mode
@@ -273,12 +280,49 @@ class LockstepSession:
             self.hal.crc_failed(name or "")
             return None
         except FrameError as exc:
+            if self.codec.is_xcp(msg):  # XCP on CAN: the slave's, or a master's talk to another node
+                xcp_can = self.xcp_can
+                if xcp_can is not None and xcp_can.handles(msg):
+                    xcp_can.on_frame(msg)
+                return None
             self.stats.error("frame", str(exc))
             return None
         handler = self._handlers.get(frame.name)
         if handler is not None:
             handler(frame)
         return frame.name
+
+    def _send_frame(self, msg: can.Message) -> None:
+        """A frame that is not the codec's (XCP on CAN), sent and logged like the others."""
+        self.transport.send(msg)
+        if self.log is not None:
+            self.log.tx(msg)
+
+    def attach_xcp_can(self, server, *, realtime: bool = False) -> None:
+        """Serve `server` (hil.xcp.can.XcpCanServer) on this session's bus: the master's frames
+        are answered as they are received (between ticks), the DTOs go out between ticks: in
+        lockstep all of them after the tick's commands, in real time in the loop's waits, a
+        bounded number a period (hil.xcp.can.RT_FRAMES_PER_TICK)."""
+        from hil.xcp.can import RT_FRAMES_PER_TICK
+
+        server.bind(self._send_frame, limit_per_tick=RT_FRAMES_PER_TICK if realtime else None)
+        self.xcp_can = server
+
+    def serve_xcp_until(self, event, timeout_s: float) -> bool:
+        """Before the first tick: receive (and so answer the XCP master) until `event` is set or
+        `timeout_s` passed; whether it was set. Other frames are handled as at any time."""
+        deadline = time.monotonic() + timeout_s
+        while not event.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            try:
+                msg = self.transport.recv(min(left, 0.05))
+            except TransportClosedError:
+                return event.is_set()
+            if msg is not None:
+                self._receive(msg)
+        return True
 
     def _vehicle(self, frame) -> None:
         if self.vehicle_mode is None:
@@ -412,9 +456,13 @@ class LockstepSession:
                 self._send_vehicle()   # read at the next tick, as the plant's frame would be
             if k % STATUS_EVERY_TICKS == 0:
                 self._send_status(k)
-            return self._send("EHA_CMD", {
+            counter = self._send("EHA_CMD", {
                 "DigipotCode": hal.digipot_code, "GateA": int(hal.gate_a), "GateB": int(hal.gate_b),
                 "EmState": int(ctl.em_state), "TickIndex": k & 0xFFFF})
+            xcp_can = self.xcp_can
+            if xcp_can is not None and xcp_can.limit_per_tick is None:
+                xcp_can.send_queued()  # lockstep: this tick's DAQ packets, after its command
+            return counter
 
     def tick(self) -> int:
         """One control period; returns the firmware's fault word."""

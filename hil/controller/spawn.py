@@ -26,12 +26,14 @@ from hil.wire.protocol import CONTROL_PERIOD_S
 def plant_args(transport: str, *, ticks: int, seed: int, params: str | None = None, road: str | None = None,
                speed_m_s: float | None = None, supercap_initial_v: float | None = None, truth: Path | None = None,
                faults: Sequence[str] = (), accept_timeout_s: float | None = None,
-               plant_fmu: str | None = None, fmu_map: str | None = None, drive_mode: str | None = None) -> list[str]:
+               plant_fmu: str | None = None, fmu_map: str | None = None, drive_mode: str | None = None,
+               xcp_can_ids: tuple[int, int] | None = None) -> list[str]:
     """The plant process's command line for a lockstep session of `ticks` control periods on
     an ephemeral loopback port (docs/wire.md#the-plant-process); what is None is left at the
     plant process's default. `faults`: NAME@START[-END] each (hil.wire.protocol.PlantFaultSpec);
     `drive_mode`: the vehicle's schedule MODE[@STEP][,...] (hil.wire.protocol.parse_drive_modes).
-    `plant_fmu`, `fmu_map`: an FMU as the plant and its mapping file (docs/fmi.md)."""
+    `plant_fmu`, `fmu_map`: an FMU as the plant and its mapping file (docs/fmi.md);
+    `xcp_can_ids`: the XCP on CAN identifiers the plant lets pass (docs/xcp.md#xcp-on-can)."""
     args = ["--transport", transport, "--port", "0", "--seed", str(seed),
             "--duration", f"{ticks * CONTROL_PERIOD_S + 1.0:g}"]
     for flag, value in (("--params", params), ("--road", road), ("--plant-fmu", plant_fmu), ("--fmu-map", fmu_map),
@@ -46,6 +48,8 @@ def plant_args(transport: str, *, ticks: int, seed: int, params: str | None = No
         args += ["--truth", str(truth)]
     for fault in faults:
         args += ["--fault", fault]
+    if xcp_can_ids is not None:
+        args += ["--xcp-can-ids", ",".join(f"0x{i:X}" for i in xcp_can_ids)]
     return args
 
 

@@ -6,7 +6,8 @@
     slave.begin_tick(); ...tick...; slave.end_tick(k, timestamp_us)   # the session, per tick
     slave.queue.pop(timeout)                   # the DTOs the transport sends between ticks
 
-Transport independent: hil.xcp.tcp frames the packets for XCP on TCP. The slave's `lock` is
+Transport independent: hil.xcp.tcp frames the packets for XCP on TCP, hil.xcp.can for XCP on
+CAN (MAX_CTO = MAX_DTO = 8, DAQ on the 10 ms event only). The slave's `lock` is
 held by the session for the whole of a tick (begin_tick .. end_tick) and by the transport for
 each command, so a command never runs inside a tick: an UPLOAD reads the state after a tick,
 and a calibration write takes effect at a tick boundary (hil.xcp.calibration).
@@ -101,7 +102,10 @@ class XcpSlave:
 
     def __init__(self, amap: AddressMap, pages: Pages, *, a2l_name: str = "eha", a2l_hash: str = "",
                  name: str = "eha-hil XCP slave", queue_dtos: int = DEFAULT_QUEUE_DTOS, max_cto: int = MAX_CTO,
-                 max_dto: int = MAX_DTO) -> None:
+                 max_dto: int = MAX_DTO, daq_events: frozenset[int] | None = None) -> None:
+        """`max_cto`, `max_dto`: the transport's packet sizes (8 on CAN); `daq_events`: the
+        event numbers a DAQ list may use on this transport (None: all of EVENTS; XCP on CAN
+        takes the 10 ms event only, hil.xcp.can)."""
         self.amap = amap
         self.pages = pages
         self.a2l_name = a2l_name
@@ -109,6 +113,9 @@ class XcpSlave:
         self.name = name
         self.max_cto = int(max_cto)
         self.max_dto = int(max_dto)
+        # the largest ODT entry: what one DTO holds after its PID, at most MAX_ODT_ENTRY_SIZE
+        self.max_odt_entry_size = min(MAX_ODT_ENTRY_SIZE, self.max_dto - 1)
+        self.daq_events = frozenset(e.number for e in EVENTS) if daq_events is None else frozenset(daq_events)
         self.lock = threading.Lock()
         self.queue = DtoQueue(queue_dtos)
         self.xcp_stats = XcpStats()
@@ -428,7 +435,7 @@ class XcpSlave:
         daq, odt, entry = self._ptr
         if entry >= len(self._lists[daq].odts[odt]):
             return self._err(p.ERR_OUT_OF_RANGE)
-        if bit_offset != 0xFF or ext != 0 or not 1 <= size <= MAX_ODT_ENTRY_SIZE:
+        if bit_offset != 0xFF or ext != 0 or not 1 <= size <= self.max_odt_entry_size:
             return self._err(p.ERR_OUT_OF_RANGE)
         r = self.amap.region(addr, size)
         if r is None:
@@ -445,8 +452,8 @@ class XcpSlave:
             return self._err(p.ERR_OUT_OF_RANGE)
         if mode & (p.DAQ_MODE_DIRECTION_STIM | p.DAQ_MODE_PID_OFF):
             return self._err(p.ERR_MODE_NOT_VALID)  # no STIM, no PID_OFF
-        if event >= len(EVENTS) or prescaler < 1:
-            return self._err(p.ERR_OUT_OF_RANGE)
+        if event >= len(EVENTS) or event not in self.daq_events or prescaler < 1:
+            return self._err(p.ERR_OUT_OF_RANGE)  # also an event this transport does not carry
         dl = self._lists[daq]
         if dl.running:
             return self._err(p.ERR_DAQ_ACTIVE)
@@ -535,7 +542,7 @@ class XcpSlave:
 
     def _get_daq_resolution_info(self, pkt: bytes) -> bytes:
         ts_mode = (p.TIMESTAMP_UNIT_1US << 4) | p.TIMESTAMP_SIZE_DWORD
-        return self._ok(bytes((1, MAX_ODT_ENTRY_SIZE, 1, 0, ts_mode)), struct.pack("<H", 1))
+        return self._ok(bytes((1, self.max_odt_entry_size, 1, 0, ts_mode)), struct.pack("<H", 1))
 
     def _get_daq_event_info(self, pkt: bytes) -> bytes:
         (event,) = struct.unpack_from("<H", pkt, 2)
