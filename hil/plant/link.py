@@ -31,6 +31,7 @@ from hil.transport import (
     accept_one,
     listen_loopback,
 )
+from hil.wire.codec import parse_can_ids
 from hil.wire.log import FrameLog, LogFormatError, log_format_of
 
 
@@ -87,19 +88,6 @@ def check_link_arguments(args: argparse.Namespace) -> None:
         except LogFormatError as exc:
             raise LogFormatError(f"--log {exc}") from None
     HOST.mode = args.wait
-
-
-def parse_can_ids(text: str, flag: str) -> tuple[int, int]:
-    """MASTER,SLAVE (hex with 0x, or decimal) as two 11-bit identifiers; InputError naming `flag`."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        ids = tuple(int(p, 0) for p in parts)
-    except ValueError:
-        ids = ()
-    if len(ids) != 2 or ids[0] == ids[1] or not all(0 <= i <= 0x7FF for i in ids):
-        raise InputError(f"{flag} {text!r}: expected MASTER,SLAVE, two distinct 11-bit CAN identifiers "
-                         f"(e.g. 0x7F0,0x7F1)")
-    return ids  # type: ignore[return-value]
 
 
 def out(line: str) -> None:

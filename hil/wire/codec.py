@@ -54,6 +54,20 @@ DEFAULT_XCP_CAN_IDS = (0x7F0, 0x7F1)  # (master -> slave, slave -> master) where
 XCP_ID_ATTRIBUTES = ("XcpCanIdMaster", "XcpCanIdSlave")
 
 
+def parse_can_ids(text: str, flag: str) -> tuple[int, int]:
+    """MASTER,SLAVE (hex with 0x, or decimal) as two distinct 11-bit identifiers; InputError
+    naming `flag` otherwise."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        ids = tuple(int(p, 0) for p in parts)
+    except ValueError:
+        ids = ()
+    if len(ids) != 2 or ids[0] == ids[1] or not all(0 <= i <= 0x7FF for i in ids):
+        raise InputError(f"{flag} {text!r}: expected MASTER,SLAVE, two distinct 11-bit CAN identifiers "
+                         f"(e.g. 0x7F0,0x7F1)")
+    return ids  # type: ignore[return-value]
+
+
 class FrameError(InputError):
     """A frame that cannot be encoded or decoded; the message names the frame."""
 

@@ -32,6 +32,10 @@ DBC. Written to --out:
 measurement and calibration master (pyxcp, CANape) records its firmware's signals on the 1 ms
 and 10 ms events, losslessly (lockstep waits for the DAQ queue), and reads the calibration
 pages; `--xcp-wait S` holds that session's start until the master started DAQ (at most S s).
+`--xcp-can [--xcp-can-ids MASTER,SLAVE]` serves XCP on CAN on the controlled session's own bus
+instead (docs/xcp.md#xcp-on-can): the plant process's endpoint is a small bus, and the demo
+prints `XCP can socketcand://127.0.0.1:PORT ids 0x7F0,0x7F1` where the master joins it
+(python-can's socketcand interface, channel can0) for calibration and the 10 ms event.
 
 `--fault NAME@START[-END]` (repeatable) switches a plant-side fault on in both sessions (the
 plant process's own syntax, checked here first); `--live HOST:PORT` shows both sessions live in
@@ -64,7 +68,7 @@ from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.wire.busload import bus_load
 from hil.wire.protocol import PLANT_FAULTS, parse_plant_fault
-from hil.xcp.cli import add_xcp_arguments, xcp_from_args
+from hil.xcp.cli import add_xcp_arguments, announce_line, xcp_from_args
 from plant_sim.comfort import BAND_NAMES
 from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
@@ -377,7 +381,11 @@ def run(args: argparse.Namespace) -> int:
     check_plant_fmu_arguments(args)
     xcp = xcp_from_args(args)
     try:
-        if xcp is not None:
+        if getattr(xcp, "transport", None) == "can":
+            # printed once the controlled session's plant is up: the master joins its bus (socketcand, can0)
+            xcp.announce = lambda url: print(announce_line(xcp, "the controlled session's bus: socketcand channel "
+                                                               "can0; its firmware"), flush=True)
+        elif xcp is not None:
             print(f"XCP {xcp.url} (the controlled session's firmware; A2L: eha a2l --out FILE)", flush=True)
         return run_with_live(args, "demo", lambda live: _run(args, params, faults, live, xcp))
     finally:

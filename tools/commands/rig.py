@@ -16,7 +16,10 @@ its traces and jitter histogram, self-contained), which feed `eha log2csv` / `eh
 
 `--xcp HOST:PORT` serves XCP on TCP beside the session (hil.xcp, docs/xcp.md): a master records
 the firmware's signals on its 1 ms and 10 ms events (a full DAQ queue drops samples and counts
-them: real time never waits for the master) and reads the calibration pages.
+them: real time never waits for the master) and reads the calibration pages. `--xcp-can
+[--xcp-can-ids MASTER,SLAVE]` serves XCP on CAN on the rig's own bus instead (the master joins
+it with its own adapter; docs/xcp.md#xcp-on-can): calibration and the 10 ms event, at most
+hil.xcp.can.RT_FRAMES_PER_TICK DAQ frames a period.
 
 `--live HOST:PORT` shows the session live (hil.live, docs/live.md): the loop publishes display
 samples into a shared-memory ring and never waits for the viewer.
@@ -43,7 +46,7 @@ from hil.live.address import add_live_arguments
 from hil.live.server import run_with_live
 from hil.transport import TransportConfig, TransportError
 from hil.wire.protocol import DRIVE_MODES
-from hil.xcp.cli import add_xcp_arguments, xcp_from_args
+from hil.xcp.cli import add_xcp_arguments, announce_line, xcp_from_args
 from tools.cliargs import RigConfigError, check_bitrate, check_interface
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.report import session_report
@@ -99,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
     RealtimeSched(args.rt_priority, args.cpu)  # checks the scheduling flags, as run_realtime does, before any start
     xcp = xcp_from_args(args)
     try:
-        if xcp is not None:
+        if getattr(xcp, "transport", None) == "can":
+            xcp.announce = lambda url: print(announce_line(xcp, "the session's bus"), flush=True)
+        elif xcp is not None:
             print(f"XCP {xcp.url} (A2L: eha a2l --out FILE)", flush=True)
         return run_with_live(args, "rig", lambda live: _run(args, run_cfg, interface, progress, live, xcp))
     finally:
