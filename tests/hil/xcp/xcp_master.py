@@ -1,7 +1,9 @@
-"""The real XCP master of the tests: pyxcp (from the lock) over TCP, configured in code.
+"""The real XCP master of the tests: pyxcp (from the lock) over TCP or CAN, configured in code.
 
-    with master(port) as x:               # a connected pyxcp Master
+    with master(port) as x:               # a connected pyxcp Master, XCP on TCP
         x.shortUpload(4, address)
+    with can_master(port) as x:           # XCP on CAN: a third node on the plant process's bus,
+        ...                               # over python-can's socketcand interface
     rec = DaqCollector(daq_lists)          # pyxcp's own DAQ decoder, the samples kept in memory
 """
 
@@ -11,12 +13,13 @@ import contextlib
 import logging
 import threading
 
+import can
 from pyxcp import Master
 from pyxcp.config import create_application_from_config, set_application
 from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
 from pyxcp.types import XcpResponseError
 
-__all__ = ["DaqCollector", "DaqList", "XcpResponseError", "error_code", "master"]
+__all__ = ["DaqCollector", "DaqList", "XcpResponseError", "can_master", "error_code", "master"]
 
 QUIET = logging.WARNING
 
@@ -36,6 +39,33 @@ def master(port: int, host: str = "127.0.0.1", policy=None):
         finally:
             with contextlib.suppress(Exception):
                 x.disconnect()
+
+
+@contextlib.contextmanager
+def can_master(port: int, ids: tuple[int, int] = (0x7F0, 0x7F1), host: str = "127.0.0.1", policy=None,
+               disconnect: bool = True):
+    """pyxcp's XCP on CAN over a python-can socketcand bus of the test's own (pyxcp's own
+    interface lookup would listen for socketcand beacons on the network first). The frames to
+    the slave are padded to 8 bytes, as the A2L's MAX_DLC_REQUIRED says. `disconnect=False`:
+    the session (and with it the bus) ends first, so no DISCONNECT is sent."""
+    bus = can.Bus(interface="socketcand", host=host, port=port, channel="can0", tcp_tune=True)
+    try:
+        app = create_application_from_config({"Transport": {"CAN": {"interface": "socketcand", "channel": "can0",
+                                                                     "can_id_master": ids[0], "can_id_slave": ids[1],
+                                                                     "max_dlc_required": True}},
+                                              "General": {"disable_error_handling": True}}, log_level=QUIET)
+        app.transport.timeout = 5.0
+        set_application(app)
+        with Master("can", config=app, policy=policy, transport_layer_interface=bus) as x:
+            x.connect()
+            try:
+                yield x
+            finally:
+                if disconnect:
+                    with contextlib.suppress(Exception):
+                        x.disconnect()
+    finally:
+        bus.shutdown()
 
 
 def error_code(exc: XcpResponseError) -> int:
