@@ -117,3 +117,11 @@ def check_plant_fmu_arguments(args: argparse.Namespace, mode: str = "road") -> N
             raise FmuError("--fmu-map: only with --plant-fmu")
         return
     open_plant_fmu(args.plant_fmu, args.fmu_map, mode).close()
+
+
+def dbc_xcp_can_ids(ids: tuple[int, int] | None) -> tuple[int, int]:
+    """XCP on CAN's identifiers for --xcp-can: `ids`, else the DBC's (docs/xcp.md#xcp-on-can);
+    InputError when one is a frame of the DBC."""
+    from hil.wire.codec import FrameCodec
+
+    return FrameCodec(xcp_can_ids=ids).xcp_can_ids

@@ -292,8 +292,9 @@ class LockstepSession:
             handler(frame)
         return frame.name
 
-    def _send_frame(self, msg: can.Message) -> None:
-        """A frame that is not the codec's (XCP on CAN), sent and logged like the others."""
+    def _send_frame(self, ident: int, data: bytes) -> None:
+        """A classic frame that is not the codec's (XCP on CAN), sent and logged like the others."""
+        msg = can.Message(arbitration_id=ident, is_extended_id=False, dlc=len(data), data=data)
         self.transport.send(msg)
         if self.log is not None:
             self.log.tx(msg)

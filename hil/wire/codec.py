@@ -44,6 +44,7 @@ import cantools
 from cantools.database.conversion import IdentityConversion, LinearConversion
 from cantools.database.errors import Error as CantoolsError
 
+from eha_common.canids import parse_can_ids  # noqa: F401 - re-exported for the plant's flags
 from eha_common.errors import InputError
 from hil.wire.e2e import _CRC8_TABLE, COUNTER_MODULO, CRC8_INIT, e2e_crc
 
@@ -52,20 +53,6 @@ DBC_PATH = Path(__file__).resolve().parents[1] / "eha.dbc"  # hil/eha.dbc: its p
 
 DEFAULT_XCP_CAN_IDS = (0x7F0, 0x7F1)  # (master -> slave, slave -> master) where the DBC names none
 XCP_ID_ATTRIBUTES = ("XcpCanIdMaster", "XcpCanIdSlave")
-
-
-def parse_can_ids(text: str, flag: str) -> tuple[int, int]:
-    """MASTER,SLAVE (hex with 0x, or decimal) as two distinct 11-bit identifiers; InputError
-    naming `flag` otherwise."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        ids = tuple(int(p, 0) for p in parts)
-    except ValueError:
-        ids = ()
-    if len(ids) != 2 or ids[0] == ids[1] or not all(0 <= i <= 0x7FF for i in ids):
-        raise InputError(f"{flag} {text!r}: expected MASTER,SLAVE, two distinct 11-bit CAN identifiers "
-                         f"(e.g. 0x7F0,0x7F1)")
-    return ids  # type: ignore[return-value]
 
 
 class FrameError(InputError):

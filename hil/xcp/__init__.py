@@ -1,8 +1,8 @@
 """XCP slave beside the firmware tick (docs/xcp.md): the protocol layer (hil.xcp.slave), the
 fixed virtual address map (hil.xcp.memory, hil.xcp.ecu), the calibration pages
 (hil.xcp.calibration), XCP on TCP (hil.xcp.tcp), XCP on CAN (hil.xcp.can) and the A2L generated
-from the map (hil.xcp.a2l). Standard library only, like the firmware it measures (python-can's
-Message is the one exception, on the CAN side).
+from the map (hil.xcp.a2l). Standard library only, like the firmware it measures: on CAN the
+session that owns the bus turns the slave's packets into frames.
 
     endpoint = XcpEndpoint.serve("127.0.0.1", 5555)   # before the session
     run_lockstep(run, xcp=endpoint)                    # the session attaches its controller

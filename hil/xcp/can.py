@@ -1,8 +1,8 @@
 """XCP on CAN (ASAM MCD-1 XCP V1.1 part 3, "XCP on CAN") on the session's own bus.
 
     server = XcpCanServer(slave, master_id=0x7F0, slave_id=0x7F1)
-    server.bind(send)                 # the session's frame sender (its transport, its log)
-    server.handles(msg)               # a command frame for this slave?
+    server.bind(send)                 # send(identifier, data): the session's frame sender
+    server.handles(msg)               # a command frame for this slave? (a python-can Message)
     server.on_frame(msg)              # its response goes out through `send` at once
     server.send_queued(limit)         # DTOs as frames, between ticks
 
@@ -24,9 +24,9 @@ from __future__ import annotations
 
 from typing import Callable
 
-import can
-
 from hil.xcp.slave import XcpSlave
+
+DEFAULT_CAN_IDS = (0x7F0, 0x7F1)  # master -> slave, slave -> master: the DBC's and the A2L's defaults
 
 MAX_CTO_CAN = 8
 MAX_DTO_CAN = 8
@@ -46,7 +46,7 @@ class XcpCanServer:
         self.slave = slave
         self.master_id = int(master_id)
         self.slave_id = int(slave_id)
-        self._send: Callable[[can.Message], None] | None = None
+        self._send: Callable[[int, bytes], None] | None = None
         self.frames_rx = 0        # command frames from the master
         self.frames_tx = 0        # response and DTO frames to the master
         self.sent_dtos = 0
@@ -58,31 +58,29 @@ class XcpCanServer:
         self._budget = 0
         slave.transmit = self._send_in_wait
 
-    def bind(self, send: Callable[[can.Message], None] | None, *, limit_per_tick: int | None = None) -> None:
-        """Frames go out through `send` (None: the bus is gone, nothing is sent); in real time
-        `limit_per_tick` bounds the DTO frames of one period."""
+    def bind(self, send: Callable[[int, bytes], None] | None, *, limit_per_tick: int | None = None) -> None:
+        """Frames go out through `send(identifier, data)`, a classic 11-bit frame of len(data)
+        bytes (None: the bus is gone, nothing is sent); in real time `limit_per_tick` bounds
+        the DTO frames of one period."""
         self._send = send
         self.limit_per_tick = limit_per_tick
 
-    def handles(self, msg: can.Message) -> bool:
+    def handles(self, msg) -> bool:
         return msg.arbitration_id == self.master_id and not msg.is_extended_id
-
-    def _frame(self, packet: bytes) -> can.Message:
-        return can.Message(arbitration_id=self.slave_id, is_extended_id=False, dlc=len(packet), data=packet)
 
     def _out(self, packet: bytes) -> bool:
         send = self._send
         if send is None:
             return False
         try:
-            send(self._frame(packet))
+            send(self.slave_id, packet)
         except Exception:  # noqa: BLE001 - a bus error loses this frame, never the session
             self.send_errors += 1
             return False
         self.frames_tx += 1
         return True
 
-    def on_frame(self, msg: can.Message) -> None:
+    def on_frame(self, msg) -> None:
         """One frame with the master's identifier: the command it carries, answered at once."""
         if msg.is_remote_frame or msg.is_extended_id or getattr(msg, "is_fd", False) or not msg.data:
             self.bad_frames += 1

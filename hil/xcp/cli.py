@@ -71,9 +71,11 @@ def add_xcp_arguments(parser, session: str) -> None:
                              f"clock) for the master to start DAQ (default 0: start at once)")
 
 
-def xcp_from_args(args):
+def xcp_from_args(args, check_can_ids=None):
     """A started hil.xcp.XcpEndpoint for --xcp, a hil.xcp.XcpCanEndpoint for --xcp-can (None
-    without either), after the flags are checked."""
+    without either), after the flags are checked. `check_can_ids(ids or None)`: the identifiers
+    to use, checked against the DBC (the command's; this package knows no DBC), raising
+    InputError; without it --xcp-can-ids or 0x7F0,0x7F1."""
     wait = args.xcp_wait
     if not math.isfinite(wait) or not 0 <= wait <= 3600:
         raise XcpAddressError(f"--xcp-wait {wait}: expected 0..3600 s")
@@ -84,15 +86,17 @@ def xcp_from_args(args):
     if ids_text is not None and not on_can:
         raise XcpAddressError("--xcp-can-ids without --xcp-can")
     if on_can:
-        from hil.wire.codec import FrameCodec, parse_can_ids
+        from eha_common.canids import parse_can_ids
         from hil.xcp import XcpCanEndpoint
+        from hil.xcp.can import DEFAULT_CAN_IDS
 
         ids = parse_can_ids(ids_text, "--xcp-can-ids") if ids_text is not None else None
-        try:
-            ids = FrameCodec(xcp_can_ids=ids).xcp_can_ids  # the DBC's when not given; never one of its frames
-        except InputError as exc:
-            raise XcpAddressError(f"--xcp-can-ids: {exc}") from None
-        return XcpCanEndpoint.on_bus(*ids)
+        if check_can_ids is not None:
+            try:
+                ids = check_can_ids(ids)
+            except InputError as exc:
+                raise XcpAddressError(f"--xcp-can-ids: {exc}") from None
+        return XcpCanEndpoint.on_bus(*(ids or DEFAULT_CAN_IDS))
     if args.xcp is None:
         if wait:
             raise XcpAddressError("--xcp-wait without --xcp or --xcp-can: there is no XCP slave to wait for")

@@ -74,7 +74,7 @@ from plant_sim.eha import PlantCoefficients
 from plant_sim.metrics import metrics_from_series
 from plant_sim.params import dumps_params, load_params
 from plant_sim.storage import SECONDS_PER_HOUR, StorageCoefficients, battery_ocv, load_path
-from tools.cliargs import add_plant_fmu_arguments, check_plant_fmu_arguments
+from tools.cliargs import add_plant_fmu_arguments, check_plant_fmu_arguments, dbc_xcp_can_ids
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.plots import new_figure, save_png
 from tools.outputs.report import demo_report
@@ -379,7 +379,7 @@ def run(args: argparse.Namespace) -> int:
     args.mode_list = [m for m in ("comfort", "balanced", "harvest") if m in modes or m == "balanced"]
     faults = plant_faults(args.fault, int(round(args.duration * 1000)))
     check_plant_fmu_arguments(args)
-    xcp = xcp_from_args(args)
+    xcp = xcp_from_args(args, check_can_ids=dbc_xcp_can_ids)
     try:
         if getattr(xcp, "transport", None) == "can":
             # printed once the controlled session's plant is up: the master joins its bus (socketcand, can0)

@@ -47,7 +47,7 @@ from hil.live.server import run_with_live
 from hil.transport import TransportConfig, TransportError
 from hil.wire.protocol import DRIVE_MODES
 from hil.xcp.cli import add_xcp_arguments, announce_line, xcp_from_args
-from tools.cliargs import RigConfigError, check_bitrate, check_interface
+from tools.cliargs import RigConfigError, check_bitrate, check_interface, dbc_xcp_can_ids
 from tools.outputs.mf4 import log_to_mf4
 from tools.outputs.report import session_report
 
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[rig] {k / 1000:.1f} / {ticks / 1000:.1f} s", file=sys.stderr, flush=True)
 
     RealtimeSched(args.rt_priority, args.cpu)  # checks the scheduling flags, as run_realtime does, before any start
-    xcp = xcp_from_args(args)
+    xcp = xcp_from_args(args, check_can_ids=dbc_xcp_can_ids)
     try:
         if getattr(xcp, "transport", None) == "can":
             xcp.announce = lambda url: print(announce_line(xcp, "the session's bus"), flush=True)

@@ -41,8 +41,8 @@ class Bus:
     def __init__(self) -> None:
         self.frames: list[can.Message] = []
 
-    def __call__(self, msg: can.Message) -> None:
-        self.frames.append(msg)
+    def __call__(self, ident: int, data: bytes) -> None:
+        self.frames.append(can.Message(arbitration_id=ident, is_extended_id=False, dlc=len(data), data=data))
 
 
 def _cmd(data: bytes, ident: int = 0x7F0, **kw) -> can.Message:
@@ -124,7 +124,7 @@ def test_bad_frames_and_the_real_time_budget(on_can):
     ep.slave.xcp_stats.tick = 8
     assert ep.slave.send_dtos() == RT_FRAMES_PER_TICK
     # a bus that refuses a frame loses it, never the session
-    def refuse(msg):
+    def refuse(ident, data):
         raise can.CanError("bus off")
     ep.server.bind(refuse)
     assert ep.server.send_queued() == 0 and ep.server.send_errors == 1
