@@ -6,7 +6,8 @@ SLCAN socket, the firmware in the demo's process): the demo prints where a maste
 controlled session's bus; pyxcp joins it over python-can's socketcand interface, CONNECTs,
 UPLOADs the energy manager's thresholds (compared with the design file's), is refused a list
 on the 1 ms event, and records a 10 ms list for the whole 2 s session. Every sample is
-checked against the session's own frame log at the same tick."""
+checked against the session's own frame log at the same tick. The real-time one does the same
+against `eha rig --xcp-can`, where a full queue drops samples and counts them."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from test_xcp_demo import _daq_list, _lines, _log_per_tick
 from xcp_master import DaqCollector, XcpResponseError, can_master, error_code
 
 from firmware_py.controller import Controller
+from hil.controller.spawn import PlantProcess
 from hil.xcp import XcpCanEndpoint
 from hil.xcp.can import RT_FRAMES_PER_TICK
 from hil.xcp.ecu import eha_map
@@ -204,3 +206,52 @@ def test_pyxcp_joins_the_demo_bus_and_records_the_10ms_event_as_logged(tmp_path)
     plant = record["plant"]
     assert plant["link_errors"] == {} and plant["xcp_frames"] == x["can"]["frames_rx"] + x["can"]["frames_tx"]
     assert plant["bus"]["clients_joined"] == 1 and plant["bus"]["frames_dropped"] == 0
+
+
+def test_real_time_xcp_on_can_counts_every_10ms_event_and_matches_the_log(tmp_path):
+    """`eha rig --xcp-can` against a real-time plant process: the master joins the plant's bus
+    (the rig's peer) over socketcand; every 10 ms event is a sample it got or a drop the slave
+    counted, and what it got is what the session logged at that tick."""
+    ticks = 2000
+    plant = PlantProcess(["--transport", "slcan", "--port", "0", "--mode", "realtime", "--duration", "120"])
+    rig = None
+    try:
+        rig = subprocess.Popen([sys.executable, "-m", "tools.cli", "rig", "--interface", "slcan", "--channel",
+                                plant.url, "--duration", str(ticks / 1000), "--out", str(tmp_path), "--xcp-can",
+                                "--xcp-wait", "60"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        q = _lines(rig)
+        seen: list[str] = []
+        while not (line := q.get(timeout=60) or "").startswith("XCP can "):
+            assert line, "eha rig ended without an XCP line:\n" + "".join(seen)
+            seen.append(line)
+        assert line.split()[2] == f"slcan:{plant.url}"   # the rig's bus: here the plant process's
+        amap, _pages = eha_map()
+        slow = _daq_list(amap, "slow", 1, ("TickIndex", "DigipotCode", "GateA", "GateB", "EmState"))
+        col = DaqCollector([slow])
+        with can_master(plant.port, policy=col, disconnect=False):
+            col.setup()
+            col.start()
+            assert rig.wait(timeout=120) == 0
+            rec = json.loads((tmp_path / "session.json").read_text())
+            assert col.wait(rec["xcp"]["samples"], 30.0)
+        assert plant.stop(10.0) == 0
+    finally:
+        if rig is not None and rig.poll() is None:
+            rig.kill()
+            rig.wait(10)
+        if plant.proc.returncode is None:
+            plant.terminate(5.0)
+    x = rec["xcp"]
+    assert x["transport"] == "can" and x["samples"] + x["overruns"] == ticks // 10
+    assert x["can"]["send_errors"] == 0 and plant.summary["link_errors"] == {}
+    heads = [h[0] for h in slow.headers]
+    rows = [dict(zip(heads, s[3])) | {"ts_ns": s[2]} for s in col.samples]
+    assert len(rows) == x["samples"]
+    ks = [r["TickIndex"] for r in rows]
+    assert ks == sorted(set(ks)) and all(k % 10 == 0 for k in ks)
+    ts = [r["ts_ns"] for r in rows]
+    assert all(b > a for a, b in zip(ts, ts[1:]))
+    logged, _status, _est, _codec = _log_per_tick(tmp_path / "frames.blf")
+    for r in rows:
+        assert {k: r[k] for k in heads if k != "TickIndex"} == \
+            {k: logged[r["TickIndex"]][k] for k in heads if k != "TickIndex"}, r["TickIndex"]
