@@ -168,9 +168,14 @@ class PlantBus:
         if self.clients:
             self._to_clients(msg, None)
 
-    @contextlib.contextmanager
     def batch(self):
         """The frames sent inside go out in one write per node at the end."""
+        if not self.clients:
+            return self.primary.batch()   # the controller alone: its own batch, nothing more per period
+        return self._batch_all()
+
+    @contextlib.contextmanager
+    def _batch_all(self):
         self._corked = True
         self.primary._cork()
         for c in self.clients:
@@ -189,19 +194,27 @@ class PlantBus:
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame for the plant: the controller's or a client's (relayed on as it is
         taken); None when `timeout` passed; TransportClosedError once the controller has gone."""
+        if not self.clients:
+            # the controller alone: its own wait, the listener looked at every ACCEPT_EVERY_S
+            listener = self.listener
+            if listener is None:
+                return self.primary.recv(timeout)
+            now = time.monotonic()
+            if now >= self._next_accept:
+                self._next_accept = now + ACCEPT_EVERY_S
+                if select.select([listener], [], [], 0)[0]:
+                    self._accept()
+            if not self.clients:
+                if timeout is not None and timeout <= ACCEPT_EVERY_S:
+                    return self.primary.recv(timeout)
+                msg = self.primary.recv(ACCEPT_EVERY_S)
+                if msg is not None:
+                    return msg
+                left = None if timeout is None else timeout - (time.monotonic() - now)
+                if left is not None and left <= 0:
+                    return None
+                return self.recv(left)
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not self.clients:
-            self._maybe_accept()
-            if self.clients:
-                break
-            if self.listener is None:
-                return self.primary.recv(None if deadline is None else max(0.0, deadline - time.monotonic()))
-            left = ACCEPT_EVERY_S if deadline is None else min(ACCEPT_EVERY_S, deadline - time.monotonic())
-            msg = self.primary.recv(max(0.0, left))
-            if msg is not None:
-                return msg
-            if deadline is not None and time.monotonic() >= deadline:
-                return None
         while True:
             msg = self._next()
             if msg is not None:
@@ -277,16 +290,6 @@ class PlantBus:
                 self._leave(c, f"write failed: {exc}")
                 continue
             c.delivered += 1
-
-    def _maybe_accept(self) -> None:
-        if self.listener is None:
-            return
-        now = time.monotonic()
-        if now < self._next_accept:
-            return
-        self._next_accept = now + ACCEPT_EVERY_S
-        if select.select([self.listener], [], [], 0)[0]:
-            self._accept()
 
     def _accept(self) -> None:
         try:
