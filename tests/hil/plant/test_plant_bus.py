@@ -54,11 +54,14 @@ def test_a_node_frame_reaches_plant_and_controller_and_never_comes_back(plants):
         assert bytes(got.data) == b"\xff\x00"
         # ... and a frame of no message and no XCP id reaches the plant, which counts it
         node.send(can.Message(arbitration_id=0x555, is_extended_id=False, data=bytes(8)))
+        # an XCP frame the session has no slave for: passed by at both ends, no error
+        node.send(can.Message(arbitration_id=XCP_SLAVE, is_extended_id=False, data=b"\xff"))
         session.start(seed=3)   # HIL_HELLO, reset, start: the plant has read the node's frames first
         session.run(20)
         # the node got the controller's frames and the plant's answers; the first after its own
-        # two frames is the controller's HIL_HELLO: neither of its own came back to it
+        # frames is the controller's HIL_HELLO: none of its own came back to it
         first = node.recv(TIMEOUT)
+        m = session.metrics()
         assert first is not None and first.arbitration_id == CODEC.spec("HIL_HELLO").frame_id
         _recv_id(node, CODEC.spec("HIL_HELLO_ACK").frame_id)
         _recv_id(node, CODEC.spec("EHA_CMD").frame_id)
@@ -70,10 +73,11 @@ def test_a_node_frame_reaches_plant_and_controller_and_never_comes_back(plants):
     assert plant.stop(TIMEOUT) == 0
     s = plant.summary
     assert s["reason"] == "stop_frame" and s["steps"] == 20
-    assert s["xcp_frames"] == 1                       # passed by, not a link error
+    assert s["xcp_frames"] == 2                       # passed by, not a link error
     assert s["link_errors"] == {"frame": 1}           # the 0x555 frame, from the node
+    assert m["frame_errors"] == 1                     # the controller too: 0x555 counted, XCP passed
     bus = s["bus"]
-    assert bus["clients_joined"] == 1 and bus["frames_from_clients"] == 2 and bus["frames_to_controller"] == 2
+    assert bus["clients_joined"] == 1 and bus["frames_from_clients"] == 3 and bus["frames_to_controller"] == 3
     assert bus["frames_dropped"] == 0 and bus["clients"][0]["kind"] == "socketcand"
     # the plant's own counters are the controller stream's, as without the node
     assert s["frames_rx"] == session.transport.stats.tx_frames
