@@ -255,3 +255,19 @@ def test_real_time_xcp_on_can_counts_every_10ms_event_and_matches_the_log(tmp_pa
     for r in rows:
         assert {k: r[k] for k in heads if k != "TickIndex"} == \
             {k: logged[r["TickIndex"]][k] for k in heads if k != "TickIndex"}, r["TickIndex"]
+
+
+@pytest.mark.parametrize("command", [["demo"], ["rig", "--interface", "slcan", "--channel", "socket://127.0.0.1:9"]])
+@pytest.mark.parametrize("flags,named", [
+    (["--xcp-can", "--xcp", "127.0.0.1:0"], "one transport at a time"),
+    (["--xcp-can-ids", "0x7F0,0x7F1"], "--xcp-can-ids without --xcp-can"),
+    (["--xcp-can", "--xcp-can-ids", "0x7F0"], "--xcp-can-ids '0x7F0': expected MASTER,SLAVE"),
+    (["--xcp-can", "--xcp-can-ids", "0x110,0x7F1"], "0x110 (EHA_SENSOR_A) is a message of the DBC"),
+])
+def test_bad_xcp_on_can_flags_exit_2_naming_them(tmp_path, capsys, command, flags, named):
+    from tools.cli import main as eha
+
+    assert eha([*command, *flags, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and named in err[0], err
+    assert not (tmp_path / "o").exists()
