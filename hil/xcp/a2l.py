@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from hil.xcp import slave as sl
 from hil.xcp.calibration import REFERENCE_PAGE, WORKING_PAGE, Pages
+from hil.xcp.can import CAN_DAQ_EVENTS, MAX_CTO_CAN, MAX_DTO_CAN
 from hil.xcp.memory import INT_RANGES, AddressMap, Compu, Field
 
 DEFAULT_TCP_PORT = 5555          # the port XCP on Ethernet is usually served on
@@ -144,6 +145,8 @@ A2ML = """    /begin A2ML
                 "BAUDRATE" ulong;
                 "SAMPLE_POINT" uchar;
                 "MAX_DLC_REQUIRED";
+                block "PROTOCOL_LAYER" struct Protocol_Layer;
+                block "DAQ" struct Daq;
               };
             };
           };
@@ -234,33 +237,52 @@ def _characteristic(addr: int, f: Field) -> list[str]:
     return out
 
 
-def _if_data_xcp(opt: A2lOptions) -> list[str]:
-    optional = ("GET_COMM_MODE_INFO", "GET_ID", "SET_MTA", "UPLOAD", "SHORT_UPLOAD", "DOWNLOAD", "SET_CAL_PAGE",
-                "GET_CAL_PAGE", "GET_PAG_PROCESSOR_INFO", "COPY_CAL_PAGE", "CLEAR_DAQ_LIST", "SET_DAQ_PTR",
-                "WRITE_DAQ", "SET_DAQ_LIST_MODE", "GET_DAQ_LIST_MODE", "START_STOP_DAQ_LIST", "START_STOP_SYNCH",
-                "GET_DAQ_CLOCK", "GET_DAQ_PROCESSOR_INFO", "GET_DAQ_RESOLUTION_INFO", "GET_DAQ_EVENT_INFO",
-                "FREE_DAQ", "ALLOC_DAQ", "ALLOC_ODT", "ALLOC_ODT_ENTRY")
-    out = ["    /begin IF_DATA XCP",
-           "      /begin PROTOCOL_LAYER",
-           "        0x0101 2000 2000 0 0 0 0 0",
-           f"        {sl.MAX_CTO} {sl.MAX_DTO} BYTE_ORDER_MSB_LAST ADDRESS_GRANULARITY_BYTE"]
-    out += [f"        OPTIONAL_CMD {c}" for c in optional]
-    out += ["      /end PROTOCOL_LAYER",
-            "      /begin DAQ",
-            f"        DYNAMIC {sl.MAX_DAQ} {len(sl.EVENTS)} 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE",
-            f"        IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {sl.MAX_ODT_ENTRY_SIZE}",
-            "        NO_OVERLOAD_INDICATION",
-            "        PRESCALER_SUPPORTED",
-            "        /begin TIMESTAMP_SUPPORTED 1 SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED"]
+_OPTIONAL_CMDS = ("GET_COMM_MODE_INFO", "GET_ID", "SET_MTA", "UPLOAD", "SHORT_UPLOAD", "DOWNLOAD", "SET_CAL_PAGE",
+                  "GET_CAL_PAGE", "GET_PAG_PROCESSOR_INFO", "COPY_CAL_PAGE", "CLEAR_DAQ_LIST", "SET_DAQ_PTR",
+                  "WRITE_DAQ", "SET_DAQ_LIST_MODE", "GET_DAQ_LIST_MODE", "START_STOP_DAQ_LIST", "START_STOP_SYNCH",
+                  "GET_DAQ_CLOCK", "GET_DAQ_PROCESSOR_INFO", "GET_DAQ_RESOLUTION_INFO", "GET_DAQ_EVENT_INFO",
+                  "FREE_DAQ", "ALLOC_DAQ", "ALLOC_ODT", "ALLOC_ODT_ENTRY")
+
+
+def _protocol_layer(indent: str, max_cto: int, max_dto: int) -> list[str]:
+    out = [f"{indent}/begin PROTOCOL_LAYER",
+           f"{indent}  0x0101 2000 2000 0 0 0 0 0",
+           f"{indent}  {max_cto} {max_dto} BYTE_ORDER_MSB_LAST ADDRESS_GRANULARITY_BYTE"]
+    out += [f"{indent}  OPTIONAL_CMD {c}" for c in _OPTIONAL_CMDS]
+    return out + [f"{indent}/end PROTOCOL_LAYER"]
+
+
+def _daq(indent: str, max_odt_entry: int, events: frozenset[int]) -> list[str]:
+    """The DAQ block; an event outside `events` takes no DAQ list (MAX_DAQ_LIST 0), as the slave
+    answers GET_DAQ_EVENT_INFO on that transport."""
+    out = [f"{indent}/begin DAQ",
+           f"{indent}  DYNAMIC {sl.MAX_DAQ} {len(sl.EVENTS)} 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE",
+           f"{indent}  IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {max_odt_entry}",
+           f"{indent}  NO_OVERLOAD_INDICATION",
+           f"{indent}  PRESCALER_SUPPORTED",
+           f"{indent}  /begin TIMESTAMP_SUPPORTED 1 SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED"]
     for ev in sl.EVENTS:
         short = ev.name.replace("_", "")[:8]
-        out.append(f"        /begin EVENT {_q(ev.name)} {_q(short)} {ev.number} DAQ 0xFF {ev.cycle_ms} 6 "
+        lists = "0xFF" if ev.number in events else "0"
+        out.append(f"{indent}  /begin EVENT {_q(ev.name)} {_q(short)} {ev.number} DAQ {lists} {ev.cycle_ms} 6 "
                    f"{ev.priority} /end EVENT")
-    out += ["      /end DAQ",
-            "      /begin PAG 0x01 /end PAG",
+    return out + [f"{indent}/end DAQ"]
+
+
+def _if_data_xcp(opt: A2lOptions) -> list[str]:
+    """The module's IF_DATA XCP: the protocol layer and DAQ of XCP on TCP, and in XCP_ON_CAN the
+    transport's own: 8-byte packets and DAQ on the 10 ms event only (docs/xcp.md#xcp-on-can)."""
+    all_events = frozenset(ev.number for ev in sl.EVENTS)
+    out = ["    /begin IF_DATA XCP"]
+    out += _protocol_layer("      ", sl.MAX_CTO, sl.MAX_DTO)
+    out += _daq("      ", min(sl.MAX_ODT_ENTRY_SIZE, sl.MAX_DTO - 1), all_events)
+    out += ["      /begin PAG 0x01 /end PAG",
             f"      /begin XCP_ON_TCP_IP 0x0100 {opt.tcp_port} ADDRESS {_q(opt.tcp_host)} /end XCP_ON_TCP_IP",
             f"      /begin XCP_ON_CAN 0x0100 CAN_ID_MASTER 0x{opt.can_id_master:X} CAN_ID_SLAVE "
-            f"0x{opt.can_id_slave:X} BAUDRATE {opt.can_bitrate} MAX_DLC_REQUIRED /end XCP_ON_CAN",
+            f"0x{opt.can_id_slave:X} BAUDRATE {opt.can_bitrate} MAX_DLC_REQUIRED"]
+    out += _protocol_layer("        ", MAX_CTO_CAN, MAX_DTO_CAN)
+    out += _daq("        ", min(sl.MAX_ODT_ENTRY_SIZE, MAX_DTO_CAN - 1), CAN_DAQ_EVENTS)
+    out += ["      /end XCP_ON_CAN",
             "    /end IF_DATA"]
     return out
 

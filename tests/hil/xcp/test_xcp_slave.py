@@ -383,8 +383,11 @@ def test_the_a2l_if_data_is_what_the_slave_answers(tmp_path, capfd, endpoint):
     assert "[error]" not in "".join(capfd.readouterr())
     pl, daq = top["PROTOCOL_LAYER"], top["DAQ"]
     assert top["XCP_ON_TCP_IP"][1:] == [endpoint.server.port, {"ADDRESS": "127.0.0.1"}]
-    assert top["XCP_ON_CAN"][1] == {"CAN_ID_MASTER": 0x7F0, "CAN_ID_SLAVE": 0x7F1, "BAUDRATE": 1_000_000,
-                                    "MAX_DLC_REQUIRED": True}
+    on_can = top["XCP_ON_CAN"][1]
+    assert {k: on_can[k] for k in ("CAN_ID_MASTER", "CAN_ID_SLAVE", "BAUDRATE", "MAX_DLC_REQUIRED")} == {
+        "CAN_ID_MASTER": 0x7F0, "CAN_ID_SLAVE": 0x7F1, "BAUDRATE": 1_000_000, "MAX_DLC_REQUIRED": True}
+    # the transport's own protocol layer and DAQ (tests/hil/xcp/test_xcp_can.py checks them on CAN)
+    assert set(on_can) == {"CAN_ID_MASTER", "CAN_ID_SLAVE", "BAUDRATE", "MAX_DLC_REQUIRED", "PROTOCOL_LAYER", "DAQ"}
     # the calibration segment: page 0 never written by the master, page 1 writable
     assert [(pg[0], pg[3]) for pg in seg[5]["PAGE"]] == [(0, "XCP_WRITE_ACCESS_NOT_ALLOWED"),
                                                          (1, "XCP_WRITE_ACCESS_DONT_CARE")]
