@@ -135,12 +135,17 @@ class FrameCodec:
         False: pack and unpack every frame through cantools (the reference the compiled
         layouts are tested against); True: cantools' layout compiled into shifts and masks
         where a message allows it (little-endian integer signals that fit their bits).
+    xcp_can_ids : (int, int) or None
+        XCP on CAN's (master, slave) identifiers, which receivers pass on instead of counting
+        them as unknown frames; None: the DBC's network attributes XcpCanIdMaster and
+        XcpCanIdSlave, else 0x7F0 and 0x7F1.
 
     Raises
     ------
     InputError
-        The DBC cannot be read, or a message lacks the E2E layout; the message names the file
-        and the message.
+        The DBC cannot be read, or a message lacks the E2E layout, or the XCP identifiers are
+        not two distinct 11-bit identifiers outside the DBC's messages; the message names the
+        file and the message.
     """
 
     def __init__(self, dbc_path: str | Path = DBC_PATH, *, compiled: bool = True,
