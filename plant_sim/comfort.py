@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
 
 # ISO 2631-1:1997 Annex A, Table A.1, the Wk row (Hz and quality factors)
 WK_PARAMETERS = {"f1": 0.4, "q1": 1.0 / math.sqrt(2.0), "f2": 100.0, "q2": 1.0 / math.sqrt(2.0),
@@ -68,6 +67,15 @@ def _warp(f_hz: float, fs: float) -> float:
     return 2.0 * fs * math.tan(math.pi * f_hz / fs)
 
 
+def _signal():
+    """scipy.signal, imported on first use rather than with this module: it takes about a
+    second to import, and every command-line start and plant process imports this module
+    through plant_sim.metrics whether or not it filters anything."""
+    from scipy import signal
+
+    return signal
+
+
 def wk_sos(fs_hz: float) -> np.ndarray:
     """Second-order sections of the digital Wk at sample rate fs_hz (module docstring)."""
     p = WK_PARAMETERS
@@ -79,6 +87,7 @@ def wk_sos(fs_hz: float) -> np.ndarray:
     if p["f2"] < _NYQUIST_USE * fs_hz:
         sections.insert(1, ([0.0, 0.0, w["f2"] ** 2], [1.0, w["f2"] / p["q2"], w["f2"] ** 2]))
     sos = []
+    signal = _signal()
     for b, a in sections:
         bd, ad = signal.bilinear(b, a, fs_hz)
         bd = np.concatenate([np.zeros(3 - len(bd)), bd]) if len(bd) < 3 else bd
@@ -90,6 +99,7 @@ def band_sos(lo_hz: float, hi_hz: float, fs_hz: float) -> np.ndarray | None:
     """Butterworth sections of one band (4th order), None when the band does not fit fs_hz."""
     if hi_hz >= _NYQUIST_USE * fs_hz:
         return None
+    signal = _signal()
     if lo_hz <= 0.0:
         return signal.butter(4, hi_hz, btype="lowpass", fs=fs_hz, output="sos")
     return signal.butter(2, [lo_hz, hi_hz], btype="bandpass", fs=fs_hz, output="sos")
@@ -97,7 +107,7 @@ def band_sos(lo_hz: float, hi_hz: float, fs_hz: float) -> np.ndarray | None:
 
 def sos_gain(sos: np.ndarray, f_hz, fs_hz: float) -> np.ndarray:
     """|H(e^{j 2 pi f / fs})| of sections sos at frequencies f_hz."""
-    _, h = signal.sosfreqz(sos, worN=np.asarray(f_hz, dtype=float), fs=fs_hz)
+    _, h = _signal().sosfreqz(sos, worN=np.asarray(f_hz, dtype=float), fs=fs_hz)
     return np.abs(h)
 
 
@@ -115,13 +125,14 @@ class ComfortSums:
         self._zi = {name: (None if sos is None else np.zeros((sos.shape[0], *self.shape, 2)))
                     for name, sos in self._filters}
         self.sq = {name: np.zeros(self.shape) for name in COMFORT_NAMES}
+        self._sosfilt = _signal().sosfilt
 
     def add_series(self, acc) -> None:
         a = np.asarray(acc, dtype=float)
         for name, sos in self._filters:
             if sos is None:
                 continue
-            y, self._zi[name] = signal.sosfilt(sos, a, axis=-1, zi=self._zi[name])
+            y, self._zi[name] = self._sosfilt(sos, a, axis=-1, zi=self._zi[name])
             self.sq[name] = self.sq[name] + (y * y).sum(-1)
 
     def sigmas(self, n: int) -> dict[str, np.ndarray]:

@@ -9,12 +9,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from plant_sim.params import QuarterCarParams
 from plant_sim.quarter_car import state_space
 from plant_sim.road import N0_PER_M, N00_PER_M, ROAD_CLASSES_G0_M3
+
+
+def _control():
+    """python-control, imported on the first design rather than with this module (it pulls
+    scipy.signal in: over a second at every start of the command line, which imports this
+    module through `eha gains` whether or not it designs anything)."""
+    import control
+
+    return control
 
 
 @dataclass(frozen=True)
@@ -62,7 +70,7 @@ def lqr_gain(qc: QuarterCarParams, w: LqrWeights = PAPER_WEIGHTS) -> np.ndarray:
     cross term N of eq (25)."""
     a, b, _, _ = state_space(qc)
     q, n, r = lqr_cost_matrices(qc, w)
-    k, _, _ = control.lqr(a, b[:, [1]], q, r, n)
+    k, _, _ = _control().lqr(a, b[:, [1]], q, r, n)
     return np.asarray(k, dtype=float).reshape(-1)
 
 
@@ -251,7 +259,7 @@ def regulator_gain(params, speed_m_s: float, dt_s: float, w: LqrWeights = PAPER_
     r = np.array([[w.r_force]]) + ctl.dw.T @ qw @ ctl.dw
     adc, bdc = c2d_zoh(ctl.a, ctl.bf, dt_s)
     qd, nd, rd = discretise_cost(ctl.a, ctl.bf, q, n_cross, r, dt_s)
-    k, _, lqr_poles = control.dlqr(adc, bdc, qd, rd, nd)
+    k, _, lqr_poles = _control().dlqr(adc, bdc, qd, rd, nd)
     return np.asarray(k, dtype=float).reshape(-1), np.asarray(lqr_poles)
 
 
@@ -276,7 +284,7 @@ def lqg_bin(params, speed_m_s: float, dt_s: float, meas_noise_var: np.ndarray,
     wc = np.diag([1.0, force_sigma_n ** 2 * dt_s])
     qn = discretise_noise(mdl.a, g, wc, dt_s)
     rn = np.diag(np.asarray(meas_noise_var, dtype=float))
-    _, p, kal_poles = control.dlqe(ad, np.eye(5), mdl.cm, qn, rn)
+    _, p, kal_poles = _control().dlqe(ad, np.eye(5), mdl.cm, qn, rn)
     p = np.asarray(p)
     lf, m, nf = subset_updates(p, mdl.cm, mdl.dm, rn, ad, bd)
     return LqgBin(float(speed_m_s), ad, bd.reshape(-1), np.asarray(k).reshape(-1), lf, m, nf,

@@ -1,26 +1,35 @@
 """Shared matplotlib helpers for the offline tools: the Agg backend (no display needed), one
-figure style, and PNGs written atomically like every other output."""
+figure style, and PNGs written atomically like every other output.
+
+matplotlib is imported on the first figure, not with this module: the command-line tools and
+the session processes import this module, and most of their runs draw nothing (pyplot alone
+costs a few tenths of a second at every start)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # headless: CI and the bench machine have no display
+from eha_common.fileio import atomic_path
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
-from eha_common.fileio import atomic_path  # noqa: E402
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (headless: CI and the bench machine have no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 BEFORE_STYLE = {"color": "tab:blue", "lw": 0.9, "label": "before optimisation"}
 AFTER_STYLE = {"color": "tab:red", "lw": 0.9, "label": "after optimisation"}
 
 
 def new_figure(nrows: int = 1, ncols: int = 1, *, width_in: float = 7.0, height_in: float = 3.6):
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width_in, height_in * nrows), squeeze=False)
+    fig, axes = pyplot().subplots(nrows, ncols, figsize=(width_in, height_in * nrows), squeeze=False)
     return fig, axes
 
 
@@ -30,7 +39,7 @@ def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
-    plt.close(fig)
+    pyplot().close(fig)
     return path
 
 

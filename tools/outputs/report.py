@@ -30,7 +30,7 @@ from eha_common.fileio import write_text_atomic
 from firmware_py.controller import FAULT_NAMES
 from hil.wire.codec import FrameCodec
 from hil.wire.log import recover_frames
-from tools.outputs.plots import new_figure, plt
+from tools.outputs.plots import new_figure, pyplot
 
 STYLE = """
 body { font-family: sans-serif; margin: 1.5em; color: #222; max-width: 1100px; }
@@ -86,7 +86,7 @@ def figure_img(fig, alt: str, dpi: int = 90) -> str:
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
+    pyplot().close(fig)
     return _img(buf.getvalue(), alt)
 
 
