@@ -224,13 +224,14 @@ def _lockstep_best(progress: Callable[[str], None]) -> tuple[dict, list[float], 
 
 
 def _realtime_least_steal(kind: str, ticks: int, out_dir: str, rt: bool, pty: bool,
-                          progress: Callable[[str], None], live: bool = False) -> tuple[dict, int]:
+                          progress: Callable[[str], None], live: bool = False,
+                          xcp: bool = False) -> tuple[dict, int]:
     """One real-time run, repeated (up to REALTIME_MAX_RUNS) while the hypervisor stole more
     than STEAL_RERUN_PCT of the machine's CPU time during it; the run with the least steal is
     kept. The choice looks only at the steal, never at the jitter. Returns (timing, runs)."""
     kept = None
     for i in range(REALTIME_MAX_RUNS):
-        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt, pty, live)
+        t = _realtime(kind, ticks, os.path.join(out_dir, str(i)), rt, pty, live, xcp=xcp)
         if kept is None or 0 <= t["host_steal_pct"] < kept["host_steal_pct"]:
             kept = t
         if t["host_steal_pct"] <= STEAL_RERUN_PCT:  # also -1: no steal figure on this host
@@ -255,15 +256,22 @@ XCP_TICKS = 5000
 def _xcp_figures(progress: Callable[[str], None], out: dict[str, float]) -> None:
     """XCP_PAIRS pairs of real-time runs over the SLCAN socket at SCHED_FIFO, each pair one run
     without XCP and one with the slave and a pyxcp master recording an 8-signal 1 ms DAQ list,
-    alternating: the medians, best and worst of p99 jitter and overruns of both, side by side."""
+    alternating: the medians, best and worst of p99 jitter and overruns of both, side by side.
+    Each run is repeated while the hypervisor stole more than STEAL_RERUN_PCT during it, as the
+    other real-time figures are (`_realtime_least_steal`; `<prefix>_runs` counts every run)."""
     runs: dict[str, list[dict]] = {"realtime_xcp_off": [], "realtime_xcp": []}
+    counts = {"realtime_xcp_off": 0, "realtime_xcp": 0}
     with tempfile.TemporaryDirectory(prefix="bench_xcp_") as tmp:
         for i in range(XCP_PAIRS):
             for prefix, on in (("realtime_xcp_off", False), ("realtime_xcp", True)):
                 progress(f"real time over slcan, {XCP_TICKS} ticks, SCHED_FIFO, "
                          f"{'with' if on else 'without'} a 1 ms XCP DAQ list (pair {i + 1} of {XCP_PAIRS})")
-                runs[prefix].append(_realtime("slcan", XCP_TICKS, os.path.join(tmp, f"{prefix}{i}"), True, xcp=on))
+                t, n = _realtime_least_steal("slcan", XCP_TICKS, os.path.join(tmp, f"{prefix}{i}"), True, False,
+                                             progress, xcp=on)
+                runs[prefix].append(t)
+                counts[prefix] += n
     for prefix, ts in runs.items():
+        out[f"{prefix}_runs"] = counts[prefix]
         p99 = sorted(t["period_jitter_us"]["p99"] for t in ts)
         over = sorted(t["overrun_pct"] for t in ts)
         out[f"{prefix}_p99_jitter_us_median"] = _median(p99)
