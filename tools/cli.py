@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import NoReturn
 
 from eha_common.errors import InputError
 
@@ -106,5 +107,17 @@ def command_main(name: str, prog: str, argv: list[str] | None = None) -> int:
         return 2
 
 
+def entry() -> NoReturn:
+    """The `eha` program (its console script and `python -m tools.cli`): main(), then the end of
+    the process. A command that loaded an FMU's library here (a campaign checks its plant FMU by
+    opening it) ends through hil.plant.fmu.end_process, whose docstring says why; main() itself
+    returns, for callers that run a command inside their own process."""
+    code = main()
+    fmu = sys.modules.get("hil.plant.fmu")
+    if fmu is not None:
+        fmu.end_process(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
