@@ -237,10 +237,7 @@ class PlantBus:
             _, w, _ = select.select([], wfds, [], max(0.0, end - time.monotonic()))
             for c in list(self.clients):
                 if c.fd in w:
-                    try:
-                        c.stream.pump()
-                    except TransportError as exc:
-                        self._leave(c, f"write failed: {exc}")
+                    self._pump(c)
         for c in list(self.clients):
             self._leave(c, "plant stopped")
         if self.listener is not None:
@@ -315,6 +312,15 @@ class PlantBus:
         self.clients.append(BusClient(self._numbers, stream, endpoint))
         self.joined += 1
 
+    def _pump(self, c: BusClient) -> bool:
+        """Write what the socket takes of `c`'s backlog; a failed write makes it leave (False)."""
+        try:
+            c.stream.pump()
+        except TransportError as exc:
+            self._leave(c, f"write failed: {exc}")
+            return False
+        return True
+
     def _leave(self, c: BusClient, reason: str) -> None:
         if c in self.clients:
             self.clients.remove(c)
@@ -374,12 +380,8 @@ class PlantBus:
             else:
                 primary._feed(chunk)
         for c in list(self.clients):
-            if c.fd in w:
-                try:
-                    c.stream.pump()
-                except TransportError as exc:
-                    self._leave(c, f"write failed: {exc}")
-                    continue
+            if c.fd in w and not self._pump(c):
+                continue
             if c.fd in r:
                 self._read_client(c)
         if lfd is not None and lfd in r:

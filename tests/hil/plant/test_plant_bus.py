@@ -37,6 +37,13 @@ def _recv_id(bus, ident: int, timeout: float = TIMEOUT) -> can.Message:
     raise AssertionError(f"no frame 0x{ident:X} within {timeout} s")
 
 
+def _recv_id_or_none(bus, ident: int, timeout: float) -> can.Message | None:
+    try:
+        return _recv_id(bus, ident, timeout)
+    except AssertionError:
+        return None
+
+
 def _session(plant) -> LockstepSession:
     link = CanTransport("slcan", plant.url)
     return LockstepSession(link, Controller(policy=POLICY_LQG))
@@ -97,9 +104,14 @@ def test_a_node_that_leaves_or_talks_garbage_does_not_end_the_session(plants):
         # an SLCAN node joins, then a node that sends garbage and vanishes
         slcan = can.Bus(interface="slcan", channel=f"socket://127.0.0.1:{plant.port}", bitrate=1_000_000,
                         sleep_after_open=0)
-        session.run(30)
-        got = _recv_id(slcan, CODEC.spec("EHA_CMD").frame_id)
-        assert len(got.data) == 8
+        # python-can's SLCAN client does not wait for an answer to its open: it is on the bus from
+        # the tick the plant has read it, so run until a command reaches it
+        ran, got, end = 0, None, time.monotonic() + TIMEOUT
+        while got is None and time.monotonic() < end:
+            session.run(5)
+            ran += 5
+            got = _recv_id_or_none(slcan, CODEC.spec("EHA_CMD").frame_id, 0.05)
+        assert got is not None and len(got.data) == 8
         with socket.create_connection(("127.0.0.1", plant.port), timeout=TIMEOUT) as junk:
             junk.sendall(b"< open can0 >< rawmode >")
             seen = b""
@@ -119,7 +131,7 @@ def test_a_node_that_leaves_or_talks_garbage_does_not_end_the_session(plants):
         link.close()
     assert plant.stop(TIMEOUT) == 0
     s = plant.summary
-    assert s["reason"] == "stop_frame" and s["steps"] == 120 and m["reply_timeouts"] == 0
+    assert s["reason"] == "stop_frame" and s["steps"] == 90 + ran and m["reply_timeouts"] == 0
     assert s["link_errors"] == {} and s["e2e_errors"] == 0
     bus = s["bus"]
     kinds = sorted(c["kind"] for c in bus["clients"])
