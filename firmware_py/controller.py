@@ -199,36 +199,30 @@ class Controller:
         self._adc_noisy = array("i", bytes(4 * ADC_CHANNELS))
         self._adc_noisy_any = 0
         # Scalars as float32-rounded Python floats (read once per tick through locals).
-        f32 = array("f", [0.0])
-
-        def r32(v: float) -> float:
-            f32[0] = v
-            return f32[0]
-
-        self._speed_per_count = r32(g.SPEED_M_S_PER_COUNT)
+        self._speed_per_count = f32(g.SPEED_M_S_PER_COUNT)
         self._speed_max_count = int(g.SPEED_VALID_MAX_COUNT)
         self._speed_max_step = int(g.SPEED_MAX_STEP_COUNT)
-        self._gt_u0 = r32(g.GT_SPEED0_M_S)
-        self._gt_inv_du = r32(g.GT_INV_SPEED_STEP_S_PER_M)
-        self._kc = r32(g.EHA_KC)
-        self._r_series = r32(g.EHA_R_SERIES_OHM)
-        self._c2 = r32(g.EHA_C2_N_S2_PER_M2)
-        self._n_per_a = r32(g.EHA_N_PER_A)
-        self._r_min = r32(g.R_MIN_OHM)
-        self._r_max = r32(g.R_MAX_OHM)
-        self._ce_rmin = r32(g.EHA_CE_RMIN_N_S_PER_M)
-        self._ce_rmax = r32(g.EHA_CE_RMAX_N_S_PER_M)
-        self._wiper = r32(g.DIGIPOT_WIPER_OHM)
-        self._code_per_ohm = r32(g.DIGIPOT_CODE_PER_OHM)
+        self._gt_u0 = f32(g.GT_SPEED0_M_S)
+        self._gt_inv_du = f32(g.GT_INV_SPEED_STEP_S_PER_M)
+        self._kc = f32(g.EHA_KC)
+        self._r_series = f32(g.EHA_R_SERIES_OHM)
+        self._c2 = f32(g.EHA_C2_N_S2_PER_M2)
+        self._n_per_a = f32(g.EHA_N_PER_A)
+        self._r_min = f32(g.R_MIN_OHM)
+        self._r_max = f32(g.R_MAX_OHM)
+        self._ce_rmin = f32(g.EHA_CE_RMIN_N_S_PER_M)
+        self._ce_rmax = f32(g.EHA_CE_RMAX_N_S_PER_M)
+        self._wiper = f32(g.DIGIPOT_WIPER_OHM)
+        self._code_per_ohm = f32(g.DIGIPOT_CODE_PER_OHM)
         self._code_rmax = int(g.DIGIPOT_CODE_RMAX)
         if not (DIGIPOT_CODE_MIN <= self._code_rmax <= DIGIPOT_CODE_MAX):
             raise ValueError("generated digipot codes outside 0..255")
-        self._em_drop_k = r32(g.EM_CHARGE_DROP_V2_PER_A2)
-        self._em_rise_k = r32(g.EM_DISCHARGE_RISE_V2)
-        self._stop_bump = r32(g.STOP_BUMP_M)
-        self._stop_rebound = r32(g.STOP_REBOUND_M)
-        self._stop_k1 = r32(g.STOP_K1_N_PER_M)
-        self._stop_k3 = r32(g.STOP_K3_N_PER_M3)
+        self._em_drop_k = f32(g.EM_CHARGE_DROP_V2_PER_A2)
+        self._em_rise_k = f32(g.EM_DISCHARGE_RISE_V2)
+        self._stop_bump = f32(g.STOP_BUMP_M)
+        self._stop_rebound = f32(g.STOP_REBOUND_M)
+        self._stop_k1 = f32(g.STOP_K1_N_PER_M)
+        self._stop_k3 = f32(g.STOP_K3_N_PER_M3)
         # Run-time state.
         self.estimate = array("f", bytes(4 * _NX))
         # [force_meas, force_cmd, speed, supercap terminal reading, bank voltage estimate,

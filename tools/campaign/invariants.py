@@ -32,10 +32,10 @@ under test: a test-only build with a shorter dead time must fail `dead_time`.
 from __future__ import annotations
 
 import math
-from array import array
 from dataclasses import dataclass, field
 
 from firmware_py import constants as shipped
+from firmware_py.calibration import f32
 from firmware_py.controller import (
     FAULT_ADC_RANGE,
     FAULT_ADC_STALE,
@@ -83,17 +83,13 @@ INJECTED_BITS = {
 }
 
 
-def _f32(v: float) -> float:
-    return array("f", [v])[0]
-
-
 _OV_COUNT_F32 = (float(shipped.ADC_ZERO_COUNT[ADC_SUPERCAP_V]), float(shipped.ADC_UNIT_PER_COUNT[ADC_SUPERCAP_V]))
 
 
 def reading_v(count: int) -> float:
     """The supercap voltage the firmware reads from a count (its float32 conversion)."""
     zero, unit = _OV_COUNT_F32
-    return _f32(_f32(count - _f32(zero)) * _f32(unit))
+    return f32(f32(count - f32(zero)) * f32(unit))
 
 
 @dataclass

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import csv
 import io
-from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -38,7 +37,7 @@ from eha_common.errors import InputError
 from firmware_py import constants as C
 from firmware_py import controller as ctl_mod
 from firmware_py import hal as H
-from firmware_py.calibration import Calibration
+from firmware_py.calibration import Calibration, f32
 from firmware_py.controller import POLICY_LQG, POLICY_PAPER_RULE, POLICY_PASSIVE
 from plant_sim.params import load_params
 from plant_sim.road import bump_road, iso8608_road
@@ -55,13 +54,9 @@ VECTOR_COLUMNS = (
 )
 
 
-def _f32(v: float) -> float:
-    return array("f", [v])[0]
-
-
 def _c_float(v: float) -> str:
     """A C float literal that denotes exactly the float32 nearest v."""
-    s = repr(_f32(v))
+    s = repr(f32(v))
     if s in ("inf", "-inf", "nan"):
         raise ValueError(f"constant {v!r} is not finite")
     return s + "f"

@@ -77,8 +77,8 @@ def frames_sha256(frames) -> str:
 # ModeFading, and the design file's hash (mode_fade_ticks). The DBC's XCP on CAN identifiers (its
 # network attributes XcpCanIdMaster, XcpCanIdSlave) moved the DBC hash HIL_HELLO carries, and the
 # calibration structure the firmware build id it carries (it hashes the firmware's sources,
-# calibration.py among them): both moved the HELLO frame only.
-SEED11_LOG_SHA256 = "c7ecba051d3f3260b81284812fe31face119ae51036b6f885e5ae9145072bd8b"
+# calibration.py among them): both moved the HELLO frame only, as does any edit of those sources.
+SEED11_LOG_SHA256 = "7b0e0c39a5ee0e0c5141869f59bb6306d19cde52db79a2f95b4f474fa32ea6de"
 SEED11_LOG_WITHOUT_HELLO_SHA256 = "12998620c3176178443646e54116d75046963216f8cf1952fb818bd6430d0a5d"
 HELLO_IDS = (CODEC.spec("HIL_HELLO").frame_id, CODEC.spec("HIL_HELLO_ACK").frame_id)
 
